@@ -1,0 +1,480 @@
+"""Vehicle model of the paper: longitudinal dynamics, fuel map, space-domain step and linearization.
+
+The model is the one of Abtahi, Rabbani & Nazari, *An Automatic Tuning MPC with Application to
+Ecological Cruise Control* (section 2, Table 1): a 2015 Ford Escape with the 1.6 L EcoBoost engine and
+the 6F35 six-speed automatic, cruising in 6th gear.
+
+Every physics function is a pure, vectorized numpy function of arrays in SI units; `VehicleParams`
+bundles the coefficients and offers the same functions as methods. One fuel map,
+:func:`fuel_rate_kg_h`, serves every module (DP, MPC fit, plant).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .units import S_PER_H, rpm_to_rad_s
+
+__all__ = [
+    "Powertrain",
+    "VehicleParams",
+    "LinearModel",
+    "FORD_ESCAPE_2015",
+    "acceleration_mps2",
+    "dv_ds",
+    "step_speed",
+    "torque_for_step_nm",
+    "equilibrium_torque_nm",
+    "fuel_rate_kg_h",
+    "stage_fuel_kg",
+    "engine_speed_rad_s",
+    "vehicle_speed_from_engine_mps",
+    "engine_fuel_rate_kg_h",
+    "full_load_torque_nm",
+    "motoring_torque_nm",
+    "linearize",
+]
+
+
+def _finite_positive(name: str, value: float) -> None:
+    if not np.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Parameters
+# ---------------------------------------------------------------------------------------------------
+
+#: 6F35 gear ratios, 1st..6th [-].
+GEAR_RATIOS_6F35 = (4.584, 2.964, 1.912, 1.446, 1.000, 0.746)
+
+#: Full-load torque of the 1.6 L EcoBoost over engine speed: 184 lb-ft (249.5 Nm) plateau from
+#: 2500 to 4000 rpm, 178 hp (133 kW) at 5700 rpm. Engine speeds [rpm] and torques [Nm].
+_FULL_LOAD_RPM = (700.0, 1000.0, 1500.0, 2000.0, 2500.0, 4000.0, 5000.0, 5700.0, 6500.0)
+_FULL_LOAD_NM = (125.0, 150.0, 200.0, 235.0, 249.5, 249.5, 238.0, 223.0, 185.0)
+
+
+@dataclass(frozen=True)
+class Powertrain:
+    """Driveline and engine parameters for the high-fidelity plant.
+
+    Parameters
+    ----------
+    mass_kg
+        Effective vehicle mass in 6th gear [kg] (body plus rotating inertias reflected to the wheel).
+    wheel_radius_m
+        Rolling radius [m]; 235/55R17 gives about 0.345 m.
+    gear_ratios
+        Transmission ratios, 1st to 6th [-].
+    final_drive
+        Final-drive ratio [-].
+    driveline_efficiency
+        Transmission plus final-drive efficiency eta [-].
+    full_load_rpm, full_load_nm
+        Full-load engine torque curve: engine speeds [rpm] (increasing) and torques [Nm].
+    motoring_nm_at_idle, motoring_nm_per_rad_s
+        Motoring (engine-braking, fuel cut) torque magnitude, ``T_mot(w) = -(c0 + c1*w)`` [Nm], [Nm s/rad].
+    idle_speed_rad_s, max_speed_rad_s
+        Idle and rev-limit engine speeds [rad/s].
+    engine_inertia_kgm2
+        Crankshaft, flywheel and converter-impeller inertia [kg m^2].
+    torque_time_constant_s
+        First-order lag of the delivered engine torque behind the request [s].
+
+    Notes
+    -----
+    The paper's tractive coefficient is ``alpha0 = i6 * i_fd * eta / (r * m)`` (eq. 1 with the 6th-gear
+    ratio). With the 6F35's i6 = 0.746, r = 0.345 m, eta = 0.90 and m = 2000 kg the final drive that
+    reproduces Table 1's alpha0 = 0.00315 1/(kg m) exactly is
+    ``i_fd = alpha0 * r * m / (i6 * eta) = 0.00315 * 0.345 * 2000 / (0.746 * 0.90) = 3.2373``, which is
+    within the range of the Escape's production final drives. The remaining Table 1 coefficients map to
+    ``alpha1 = g``, ``alpha2 = g * C_rr`` (C_rr = 0.00564), ``alpha3`` a linear (tyre/bearing) loss and
+    ``alpha4 = rho * Cd * A / (2 m)`` (rho * Cd * A = 1.131 kg/m).
+    """
+
+    mass_kg: float = 2000.0
+    wheel_radius_m: float = 0.345
+    gear_ratios: tuple[float, ...] = GEAR_RATIOS_6F35
+    final_drive: float = 0.00315 * 0.345 * 2000.0 / (0.746 * 0.90)
+    driveline_efficiency: float = 0.90
+    full_load_rpm: tuple[float, ...] = _FULL_LOAD_RPM
+    full_load_nm: tuple[float, ...] = _FULL_LOAD_NM
+    motoring_nm_at_idle: float = 12.0
+    motoring_nm_per_rad_s: float = 0.08
+    idle_speed_rad_s: float = float(rpm_to_rad_s(750.0))
+    max_speed_rad_s: float = float(rpm_to_rad_s(6500.0))
+    engine_inertia_kgm2: float = 0.16
+    torque_time_constant_s: float = 0.10
+
+    def __post_init__(self) -> None:
+        for name in ("mass_kg", "wheel_radius_m", "final_drive", "idle_speed_rad_s", "max_speed_rad_s",
+                     "engine_inertia_kgm2", "torque_time_constant_s"):
+            _finite_positive(name, getattr(self, name))
+        if not 0 < self.driveline_efficiency <= 1:
+            raise ValueError(f"driveline_efficiency must be in (0, 1], got {self.driveline_efficiency}")
+        if len(self.gear_ratios) < 1 or any(not np.isfinite(g) or g <= 0 for g in self.gear_ratios):
+            raise ValueError(f"gear_ratios must be positive numbers, got {self.gear_ratios}")
+        if any(a <= b for a, b in zip(self.gear_ratios, self.gear_ratios[1:], strict=False)):
+            raise ValueError(f"gear_ratios must decrease from 1st to top gear, got {self.gear_ratios}")
+        if len(self.full_load_rpm) != len(self.full_load_nm) or len(self.full_load_rpm) < 2:
+            raise ValueError("full_load_rpm and full_load_nm must have the same length (>= 2)")
+        if np.any(np.diff(self.full_load_rpm) <= 0):
+            raise ValueError("full_load_rpm must be strictly increasing")
+        if min(self.full_load_nm) <= 0:
+            raise ValueError("full_load_nm must be positive")
+        if self.motoring_nm_at_idle < 0 or self.motoring_nm_per_rad_s < 0:
+            raise ValueError("motoring torque coefficients must be >= 0 (they are magnitudes)")
+        if self.max_speed_rad_s <= self.idle_speed_rad_s:
+            raise ValueError("max_speed_rad_s must exceed idle_speed_rad_s")
+
+    @property
+    def n_gears(self) -> int:
+        """Number of forward gears."""
+        return len(self.gear_ratios)
+
+    @property
+    def top_gear_ratio(self) -> float:
+        """Overall ratio engine-to-wheel in top gear, ``i6 * i_fd`` [-]."""
+        return self.gear_ratios[-1] * self.final_drive
+
+    @property
+    def peak_torque_nm(self) -> float:
+        """Maximum of the full-load curve [Nm]."""
+        return float(max(self.full_load_nm))
+
+    @property
+    def alpha0(self) -> float:
+        """Tractive coefficient implied by the driveline, ``i6 * i_fd * eta / (r * m)`` [1/(kg m)]."""
+        return self.top_gear_ratio * self.driveline_efficiency / (self.wheel_radius_m * self.mass_kg)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Coefficients of the paper's vehicle model (Table 1) plus the powertrain of the plant.
+
+    Parameters
+    ----------
+    alpha0 .. alpha4
+        Eq. 1, ``a = alpha0*Te - alpha1*phi - alpha2 - alpha3*V - alpha4*V^2`` with a [m/s^2], Te [Nm],
+        phi the grade [rise/run], V [m/s]. Units: alpha0 [1/(kg m)], alpha1 [m/s^2], alpha2 [m/s^2],
+        alpha3 [1/s], alpha4 [1/m].
+    lambda0 .. lambda5
+        Eq. 2 fuel-rate polynomial, ``mdot = l0 + l1*V + l2*Te + l3*Te^2 + l4*Te*V + l5*V^2`` in [kg/h]
+        with V [m/s] and Te [Nm].
+    powertrain
+        Driveline and engine of the plant; its implied alpha0 must equal ``alpha0`` (0.1 %).
+    name
+        Human-readable name.
+    """
+
+    alpha0: float = 0.00315
+    alpha1: float = 9.81
+    alpha2: float = 0.05536
+    alpha3: float = 0.00229
+    alpha4: float = 2.8272e-4
+    lambda0: float = 0.5352
+    lambda1: float = -0.03021
+    lambda2: float = 0.00062
+    lambda3: float = 5.503e-5
+    lambda4: float = 0.00079
+    lambda5: float = 0.00131
+    powertrain: Powertrain = field(default_factory=Powertrain)
+    name: str = "2015 Ford Escape 1.6 L EcoBoost"
+
+    def __post_init__(self) -> None:
+        for name in ("alpha0", "alpha1", "alpha2", "alpha3", "alpha4", "lambda0", "lambda1", "lambda2",
+                     "lambda3", "lambda4", "lambda5"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not np.isfinite(value):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
+        _finite_positive("alpha0", self.alpha0)
+        _finite_positive("alpha1", self.alpha1)
+        for name in ("alpha2", "alpha3", "alpha4"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} is a resistance coefficient and must be >= 0")
+        if self.lambda3 <= 0:
+            raise ValueError("lambda3 must be > 0 so that the fuel map is convex in torque")
+        implied = self.powertrain.alpha0
+        if abs(implied - self.alpha0) > 1e-3 * self.alpha0:
+            raise ValueError(
+                f"powertrain implies alpha0 = i6*i_fd*eta/(r*m) = {implied:.6g} but alpha0 = {self.alpha0:.6g}; "
+                "change final_drive, mass_kg, wheel_radius_m or driveline_efficiency to match")
+
+    @classmethod
+    def ford_escape_2015(cls) -> VehicleParams:
+        """The paper's vehicle: 2015 Ford Escape, 1.6 L EcoBoost, 6F35 automatic (Table 1)."""
+        return cls()
+
+    # Thin wrappers so that a params object reads naturally in user code.
+    def acceleration_mps2(self, v_mps: ArrayLike, torque_nm: ArrayLike, grade: ArrayLike) -> np.ndarray:
+        """Eq. 1 acceleration [m/s^2]; see :func:`acceleration_mps2`."""
+        return acceleration_mps2(v_mps, torque_nm, grade, self)
+
+    def fuel_rate_kg_h(self, v_mps: ArrayLike, torque_nm: ArrayLike) -> np.ndarray:
+        """Eq. 2 fuel rate [kg/h] with fuel cut-off; see :func:`fuel_rate_kg_h`."""
+        return fuel_rate_kg_h(v_mps, torque_nm, self)
+
+    def equilibrium_torque_nm(self, v_mps: ArrayLike, grade: ArrayLike = 0.0) -> np.ndarray:
+        """Steady-state 6th-gear torque [Nm]; see :func:`equilibrium_torque_nm`."""
+        return equilibrium_torque_nm(v_mps, grade, self)
+
+    def linearize(self, v0_mps: float, ds_m: float = 30.0) -> LinearModel:
+        """Linear model and fuel fit around ``v0_mps``; see :func:`linearize`."""
+        return linearize(self, v0_mps, ds_m=ds_m)
+
+
+#: The paper's vehicle.
+FORD_ESCAPE_2015 = VehicleParams()
+
+
+# ---------------------------------------------------------------------------------------------------
+# Longitudinal dynamics
+# ---------------------------------------------------------------------------------------------------
+
+def acceleration_mps2(v_mps: ArrayLike, torque_nm: ArrayLike, grade: ArrayLike,
+                      params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """Longitudinal acceleration in 6th gear [m/s^2].
+
+    Parameters
+    ----------
+    v_mps : speed [m/s]
+    torque_nm : engine torque (6th-gear equivalent) [Nm]
+    grade : road grade [rise/run]
+    params : vehicle coefficients
+
+    Notes
+    -----
+    Paper eq. 1: ``a = alpha0*Te - alpha1*phi - alpha2 - alpha3*V - alpha4*V^2``.
+    """
+    v = np.asarray(v_mps, dtype=float)
+    p = params
+    return (p.alpha0 * np.asarray(torque_nm, dtype=float) - p.alpha1 * np.asarray(grade, dtype=float)
+            - p.alpha2 - p.alpha3 * v - p.alpha4 * v * v)
+
+
+def dv_ds(v_mps: ArrayLike, torque_nm: ArrayLike, grade: ArrayLike,
+          params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """Space-domain speed derivative dV/ds [1/s] (paper eq. 3a): ``a / V``."""
+    return acceleration_mps2(v_mps, torque_nm, grade, params) / np.asarray(v_mps, dtype=float)
+
+
+def step_speed(v_mps: ArrayLike, torque_nm: ArrayLike, grade: ArrayLike,
+               params: VehicleParams = FORD_ESCAPE_2015, ds_m: float = 30.0) -> np.ndarray:
+    """Speed after one position step [m/s], explicit Euler of eq. 3a.
+
+    Notes
+    -----
+    ``V(k+1) = V(k) + ds*(a0*T/V - a1*phi/V - a2/V - a3 - a4*V)`` (eq. 3a; eq. 8a of the DP).
+    """
+    v = np.asarray(v_mps, dtype=float)
+    return v + ds_m * dv_ds(v, torque_nm, grade, params)
+
+
+def torque_for_step_nm(v_mps: ArrayLike, v_next_mps: ArrayLike, grade: ArrayLike,
+                       params: VehicleParams = FORD_ESCAPE_2015, ds_m: float = 30.0) -> np.ndarray:
+    """Torque [Nm] that takes speed ``v_mps`` to ``v_next_mps`` in one step: the inverse of :func:`step_speed`.
+
+    Notes
+    -----
+    Solving eq. 3a (explicit Euler) for Te:
+    ``Te = [(V' - V) * V / ds + alpha1*phi + alpha2 + alpha3*V + alpha4*V^2] / alpha0``.
+    """
+    v = np.asarray(v_mps, dtype=float)
+    dv = np.asarray(v_next_mps, dtype=float) - v
+    p = params
+    resist = p.alpha1 * np.asarray(grade, dtype=float) + p.alpha2 + p.alpha3 * v + p.alpha4 * v * v
+    return (dv * v / ds_m + resist) / p.alpha0
+
+
+def equilibrium_torque_nm(v_mps: ArrayLike, grade: ArrayLike = 0.0,
+                          params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """Torque [Nm] that holds speed ``v_mps`` [m/s] constant on ``grade`` [rise/run] (eq. 1 with a = 0)."""
+    v = np.asarray(v_mps, dtype=float)
+    p = params
+    return (p.alpha1 * np.asarray(grade, dtype=float) + p.alpha2 + p.alpha3 * v + p.alpha4 * v * v) / p.alpha0
+
+
+# ---------------------------------------------------------------------------------------------------
+# Fuel
+# ---------------------------------------------------------------------------------------------------
+
+def fuel_rate_kg_h(v_mps: ArrayLike, torque_nm: ArrayLike,
+                   params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """Engine fuel mass flow [kg/h] in 6th gear, the one fuel map of the package.
+
+    Parameters
+    ----------
+    v_mps : vehicle speed [m/s] (stands for engine speed through the 6th-gear ratio)
+    torque_nm : engine torque [Nm]
+    params : vehicle coefficients
+
+    Notes
+    -----
+    Paper eq. 2, ``mdot = l0 + l1*V + l2*Te + l3*Te^2 + l4*Te*V + l5*V^2``, clamped at >= 0 and set to
+    zero for ``Te <= 0``: on overrun the engine control cuts fuel, so a negative (motoring or braking)
+    torque request burns nothing.
+    """
+    v = np.asarray(v_mps, dtype=float)
+    t = np.asarray(torque_nm, dtype=float)
+    p = params
+    mdot = p.lambda0 + p.lambda1 * v + p.lambda2 * t + p.lambda3 * t * t + p.lambda4 * t * v + p.lambda5 * v * v
+    return np.where(t > 0.0, np.maximum(mdot, 0.0), 0.0)
+
+
+def stage_fuel_kg(v_mps: ArrayLike, torque_nm: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+                  ds_m: float = 30.0) -> np.ndarray:
+    """Fuel burnt over one position step [kg]: ``ds * mdot(V, Te) / (3600 * V)`` (eq. 3b times ds)."""
+    v = np.asarray(v_mps, dtype=float)
+    return ds_m * fuel_rate_kg_h(v, torque_nm, params) / (S_PER_H * v)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Engine maps over engine speed (for the plant)
+# ---------------------------------------------------------------------------------------------------
+
+def engine_speed_rad_s(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+                       gear: int | None = None) -> np.ndarray:
+    """Engine speed [rad/s] at vehicle speed ``v_mps`` with the clutch locked in ``gear`` (1-based; top if None)."""
+    pt = params.powertrain
+    g = pt.n_gears if gear is None else gear
+    if not 1 <= g <= pt.n_gears:
+        raise ValueError(f"gear must be in 1..{pt.n_gears}, got {gear}")
+    ratio = pt.gear_ratios[g - 1] * pt.final_drive
+    return np.asarray(v_mps, dtype=float) * ratio / pt.wheel_radius_m
+
+
+def vehicle_speed_from_engine_mps(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """The 6th-gear vehicle speed [m/s] that corresponds to engine speed ``omega_e_rad_s`` [rad/s]."""
+    return np.asarray(omega_e_rad_s, dtype=float) * params.powertrain.wheel_radius_m / params.powertrain.top_gear_ratio
+
+
+def engine_fuel_rate_kg_h(omega_e_rad_s: ArrayLike, torque_nm: ArrayLike,
+                          params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """Engine fuel map over engine speed [rad/s] and torque [Nm] -> [kg/h].
+
+    Notes
+    -----
+    The paper's eq. 2 is written over vehicle speed in 6th gear; the engine map follows by substituting
+    ``V = omega_e * r / (i6 * i_fd)``, so every gear uses the same engine map and a downshift changes the
+    fuel rate only through the engine's operating point.
+    """
+    return fuel_rate_kg_h(vehicle_speed_from_engine_mps(omega_e_rad_s, params), torque_nm, params)
+
+
+def full_load_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """Full-load (wide-open throttle) engine torque [Nm] at engine speed [rad/s], linear in the table."""
+    pt = params.powertrain
+    return np.interp(np.asarray(omega_e_rad_s, dtype=float), rpm_to_rad_s(np.asarray(pt.full_load_rpm)),
+                     np.asarray(pt.full_load_nm))
+
+
+def motoring_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """Motoring (fuel cut, closed throttle) engine torque [Nm], negative: ``-(c0 + c1*omega)``."""
+    pt = params.powertrain
+    w = np.maximum(np.asarray(omega_e_rad_s, dtype=float), 0.0)
+    return -(pt.motoring_nm_at_idle + pt.motoring_nm_per_rad_s * w)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Linearization for the LMPC (paper section 3, eq. 6a)
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LinearModel:
+    """Linear space-domain model and linear fuel fit around a cruise point.
+
+    Attributes
+    ----------
+    v0_mps, torque0_nm
+        Linearization point: speed [m/s] and the flat-road 6th-gear equilibrium torque there [Nm].
+    ds_m
+        Position step [m].
+    a, b1, b2
+        Eq. 6a in deviations: ``dV(k+1) = a*dV(k) + b1*dT(k) + b2*phi(k)``; a [-], b1 [m/s/Nm], b2 [m/s].
+    c0, c1, c2
+        Linear fuel fit ``mf* = c0 + c1*dV + c2*dT`` of the absolute fuel rate: c0 [kg/h], c1 [kg/h per m/s],
+        c2 [kg/h per Nm].
+    fit_rmse_kg_h
+        Root-mean-square error of the fuel fit over its region [kg/h].
+    fit_speed_range_mps, fit_torque_range_nm
+        The operating region the fuel fit was made over.
+    """
+
+    v0_mps: float
+    torque0_nm: float
+    ds_m: float
+    a: float
+    b1: float
+    b2: float
+    c0: float
+    c1: float
+    c2: float
+    fit_rmse_kg_h: float
+    fit_speed_range_mps: tuple[float, float]
+    fit_torque_range_nm: tuple[float, float]
+
+    def step(self, dv_mps: ArrayLike, dtorque_nm: ArrayLike, grade: ArrayLike) -> np.ndarray:
+        """Next speed deviation [m/s] of eq. 6a."""
+        return (self.a * np.asarray(dv_mps, dtype=float) + self.b1 * np.asarray(dtorque_nm, dtype=float)
+                + self.b2 * np.asarray(grade, dtype=float))
+
+    def fuel_kg_h(self, dv_mps: ArrayLike, dtorque_nm: ArrayLike) -> np.ndarray:
+        """Linear fuel-rate fit [kg/h] in deviation variables."""
+        return self.c0 + self.c1 * np.asarray(dv_mps, dtype=float) + self.c2 * np.asarray(dtorque_nm, dtype=float)
+
+
+def linearize(params: VehicleParams, v0_mps: float, ds_m: float = 30.0,
+              fit_speed_halfwidth_mps: float = 3.0,
+              fit_torque_range_nm: tuple[float, float] | None = None,
+              n_fit: int = 41) -> LinearModel:
+    """Linearize the space-domain model at ``v0_mps`` and fit the fuel map linearly (paper section 3).
+
+    Parameters
+    ----------
+    params : vehicle coefficients
+    v0_mps : linearization speed [m/s], normally the set point Vref
+    ds_m : position step [m]
+    fit_speed_halfwidth_mps : the fuel fit covers ``v0 +- halfwidth`` [m/s] (the MPC's default speed band)
+    fit_torque_range_nm : torque range of the fit [Nm]; default ``(0.05*Tpk, Tpk)`` with Tpk the peak
+        engine torque, i.e. the fuelled part of the map where a cruising engine operates
+    n_fit : grid points per axis for the least-squares fit
+
+    Returns
+    -------
+    LinearModel
+
+    Notes
+    -----
+    With ``f(V, T, phi) = V + ds*(a0*T/V - a1*phi/V - a2/V - a3 - a4*V)`` (eq. 3a, explicit Euler) and the
+    flat-road equilibrium ``T0 = (a2 + a3*V0 + a4*V0^2)/a0``, the Jacobian at ``(V0, T0, 0)`` gives eq. 6a:
+    ``A = 1 + ds*(-a0*T0/V0^2 + a2/V0^2 - a4)``, ``B1 = ds*a0/V0``, ``B2 = -ds*a1/V0``. Because
+    ``f(V0, T0, 0) = V0`` the model needs no affine term in deviations. The fuel fit
+    ``mf* = c0 + c1*dV + c2*dT`` is the least-squares plane through eq. 2 on a uniform grid over the region.
+    """
+    _finite_positive("v0_mps", v0_mps)
+    _finite_positive("ds_m", ds_m)
+    if n_fit < 2:
+        raise ValueError("n_fit must be >= 2")
+    p = params
+    t0 = float(equilibrium_torque_nm(v0_mps, 0.0, p))
+    a = 1.0 + ds_m * (-p.alpha0 * t0 / v0_mps**2 + p.alpha2 / v0_mps**2 - p.alpha4)
+    b1 = ds_m * p.alpha0 / v0_mps
+    b2 = -ds_m * p.alpha1 / v0_mps
+
+    tpk = p.powertrain.peak_torque_nm
+    t_lo, t_hi = fit_torque_range_nm if fit_torque_range_nm is not None else (0.05 * tpk, tpk)
+    if not t_hi > t_lo > 0:
+        raise ValueError(f"fit_torque_range_nm must satisfy 0 < low < high (fuelled region), got {(t_lo, t_hi)}")
+    v_lo = max(v0_mps - fit_speed_halfwidth_mps, 0.5)
+    v_hi = v0_mps + fit_speed_halfwidth_mps
+    vv, tt = np.meshgrid(np.linspace(v_lo, v_hi, n_fit), np.linspace(t_lo, t_hi, n_fit))
+    y = fuel_rate_kg_h(vv, tt, p).ravel()
+    design = np.column_stack([np.ones(y.size), (vv - v0_mps).ravel(), (tt - t0).ravel()])
+    coef, *_ = np.linalg.lstsq(design, y, rcond=None)
+    rmse = float(np.sqrt(np.mean((design @ coef - y) ** 2)))
+    return LinearModel(v0_mps=float(v0_mps), torque0_nm=t0, ds_m=float(ds_m), a=float(a), b1=float(b1),
+                       b2=float(b2), c0=float(coef[0]), c1=float(coef[1]), c2=float(coef[2]),
+                       fit_rmse_kg_h=rmse, fit_speed_range_mps=(v_lo, v_hi), fit_torque_range_nm=(t_lo, t_hi))
