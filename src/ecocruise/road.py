@@ -220,6 +220,7 @@ class SyntheticRoadSpec:
     flat_fraction : probability that a section is flat
     min_peak_fraction : smallest peak grade of a hilly section, as a fraction of ``max_grade``
     taper_m : length of the raised-cosine blend at each section end [m]
+    lead_in_m : level stretch at the start [m]: a trip starts at its set point on level ground
     ds_m : position step [m]
     elevation0_m : starting elevation [m]
     """
@@ -233,6 +234,7 @@ class SyntheticRoadSpec:
     flat_fraction: float = 0.25
     min_peak_fraction: float = 0.35
     taper_m: float = 400.0
+    lead_in_m: float = 1000.0
     ds_m: float = DEFAULT_DS_M
     elevation0_m: float = 200.0
 
@@ -251,6 +253,8 @@ class SyntheticRoadSpec:
             raise ValueError("flat_fraction must be in [0, 1] (1 gives a level road)")
         if not 0 < self.min_peak_fraction <= 1:
             raise ValueError("min_peak_fraction must be in (0, 1]")
+        if not 0 <= self.lead_in_m < self.length_m:
+            raise ValueError("lead_in_m must be in [0, length_m)")
         if self.n_components < 1:
             raise ValueError("n_components must be >= 1")
 
@@ -276,19 +280,21 @@ def synthetic_grade(spec: SyntheticRoadSpec) -> np.ndarray:
     s = (np.arange(n) + 0.5) * spec.ds_m
     grade = np.zeros(n)
     # Section boundaries first, then their content, so that every section is drawn from the same stream.
-    bounds = [0.0]
+    bounds = [spec.lead_in_m]
     while bounds[-1] < spec.length_m:
         bounds.append(bounds[-1] + rng.uniform(*spec.section_length_range_m))
+    # A remainder shorter than the shortest section joins its neighbour: no stub of a hill at the end.
+    if len(bounds) > 2 and spec.length_m - bounds[-2] < spec.section_length_range_m[0]:
+        bounds.pop(-2)
     bounds[-1] = spec.length_m
     peaks: list[tuple[np.ndarray, float]] = []
-    for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
-        # The first section is always flat: a vehicle starts a trip at its set point on level ground.
-        flat = i == 0 or rng.uniform() < spec.flat_fraction
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        flat = rng.uniform() < spec.flat_fraction
         lam = rng.uniform(*spec.wavelength_range_m, size=spec.n_components)
         phase = rng.uniform(0, 2 * np.pi, size=spec.n_components)
         amp = rng.uniform(0.3, 1.0, size=spec.n_components)
         peak = rng.uniform(spec.min_peak_fraction, 1.0)
-        if flat:
+        if flat or b <= a:
             continue
         mask = (s >= a) & (s < b)
         x = s[mask] - a
