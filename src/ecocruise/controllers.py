@@ -1,0 +1,308 @@
+"""Cruise controllers behind one protocol: an observation of the vehicle in, a torque request out.
+
+Every controller requests tractive effort as a 6th-gear-equivalent engine torque [Nm] (the plant converts it
+to the engaged gear). The closed loop in :mod:`ecocruise.simulate` calls :meth:`Controller.reset` once per run
+and :meth:`Controller.act` at every update, ``substeps`` times per ``ds`` segment.
+
+- :class:`PI`: a conventional cruise controller holding Vref (the paper's baseline).
+- :class:`LMPC`: the linear MPC of paper eqs. 5-6 with a fixed weight gamma.
+- :class:`PTMPC`: the LMPC with gamma(k) from inverse optimization of the DP optimum (pre-tuned, full road knowledge).
+- :class:`ATMPC`: the LMPC with gamma predicted online by the neural tuner from the grade preview (the paper's AT-MPC).
+- :class:`DPReplay`: the DP torque fed open loop, as the paper does.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from .road import Road
+from .vehicle import FORD_ESCAPE_2015, VehicleParams, equilibrium_torque_nm
+
+__all__ = ["Observation", "ControlOutput", "Controller", "PI", "PIGains", "LMPC", "PTMPC", "ATMPC", "DPReplay",
+           "GammaPredictor"]
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a controller sees at an update.
+
+    Attributes
+    ----------
+    index : road segment the vehicle is entering (position = index*ds at a segment start)
+    position_m : travelled distance [m]
+    time_s : elapsed time [s]
+    v_mps : measured speed [m/s]
+    v_avg_mps : average speed since the start [m/s] (position/time; the set speed at t = 0)
+    gear : engaged gear (1..6)
+    """
+
+    index: int
+    position_m: float
+    time_s: float
+    v_mps: float
+    v_avg_mps: float
+    gear: int
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """A controller's answer: the torque request and what it cost to compute.
+
+    Attributes
+    ----------
+    torque_nm : 6th-gear-equivalent engine torque request [Nm]
+    gamma : MPC fuel weight used at this update (nan for controllers without one)
+    compute_s : wall time of the whole decision [s] (features + network + QP build + solve for AT-MPC)
+    solve_s : wall time of the QP solve alone [s] (nan if no QP)
+    fallback : the primary QP solver failed and the fallback answered
+    failed : every solver failed; the controller held a safe torque instead
+    """
+
+    torque_nm: float
+    gamma: float = math.nan
+    compute_s: float = 0.0
+    solve_s: float = math.nan
+    fallback: bool = False
+    failed: bool = False
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The controller protocol of the closed loop."""
+
+    name: str
+    substeps: int
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        """Prepare for a run on ``road`` at set point ``v_ref_mps`` [m/s]."""
+
+    def act(self, obs: Observation) -> ControlOutput:
+        """The torque request for the next ``ds/substeps`` metres."""
+
+
+# ---------------------------------------------------------------------------------------------------
+# PI cruise control
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PIGains:
+    """Gains of the PI cruise controller.
+
+    Parameters
+    ----------
+    kp_nm_per_mps : proportional gain [Nm per m/s]
+    ki_nm_per_m : integral gain [Nm per (m/s * s)] = [Nm/m]
+    torque_min_nm, torque_max_nm : output limits [Nm]; the integrator stops at them (anti-windup)
+
+    Notes
+    -----
+    In 6th gear ``dV/dt = alpha0*T + ...`` with alpha0 = 0.00315 1/(kg m), so ``kp = 100 Nm/(m/s)`` gives a
+    proportional speed loop with time constant ``1/(alpha0*kp)`` ~ 3.2 s, and ``ki = 15 Nm/m`` an integral time
+    ``kp/ki`` ~ 6.7 s: about critically damped, enough to reject a 2 % grade change (62 Nm) within
+    +-0.5 m/s, and slow enough for the torque lag and shift transients. The feed-forward is the flat-road
+    equilibrium torque at Vref: a conventional cruise control does not know the grade.
+    """
+
+    kp_nm_per_mps: float = 100.0
+    ki_nm_per_m: float = 15.0
+    torque_min_nm: float = -250.0
+    torque_max_nm: float = 249.5
+
+    def __post_init__(self) -> None:
+        if self.kp_nm_per_mps <= 0 or self.ki_nm_per_m < 0:
+            raise ValueError("PI gains must be kp > 0 and ki >= 0")
+        if not self.torque_min_nm < self.torque_max_nm:
+            raise ValueError("torque_min_nm must be below torque_max_nm")
+
+
+@dataclass
+class PI:
+    """Conventional PI cruise controller holding the set speed, with conditional-integration anti-windup.
+
+    It updates ``substeps`` times per segment (default 10, i.e. every 3 m or 0.1 s at 30 m/s), like the
+    continuous-time controller of a production cruise control.
+    """
+
+    gains: PIGains = field(default_factory=PIGains)
+    params: VehicleParams = FORD_ESCAPE_2015
+    substeps: int = 10
+    name: str = "PI"
+    _integral: float = field(default=0.0, init=False, repr=False)
+    _last_time: float = field(default=0.0, init=False, repr=False)
+    _v_ref: float = field(default=30.0, init=False, repr=False)
+    _feedforward: float = field(default=0.0, init=False, repr=False)
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        self._integral = 0.0
+        self._last_time = 0.0
+        self._v_ref = float(v_ref_mps)
+        self._feedforward = float(equilibrium_torque_nm(v_ref_mps, 0.0, self.params))
+
+    def act(self, obs: Observation) -> ControlOutput:
+        t0 = time.perf_counter()
+        g = self.gains
+        err = self._v_ref - obs.v_mps
+        dt = max(obs.time_s - self._last_time, 0.0)
+        self._last_time = obs.time_s
+        candidate = self._integral + g.ki_nm_per_m * err * dt
+        raw = self._feedforward + g.kp_nm_per_mps * err + candidate
+        # Conditional integration: freeze the integrator while the output saturates in the error's direction.
+        if (raw > g.torque_max_nm and err > 0) or (raw < g.torque_min_nm and err < 0):
+            candidate = self._integral
+        self._integral = candidate
+        torque = min(max(self._feedforward + g.kp_nm_per_mps * err + self._integral, g.torque_min_nm),
+                     g.torque_max_nm)
+        return ControlOutput(torque_nm=torque, compute_s=time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------------------------------
+# MPC-based controllers
+# ---------------------------------------------------------------------------------------------------
+
+class GammaPredictor(Protocol):
+    """Anything that predicts gamma from a grade preview and the set point (the neural tuner)."""
+
+    n_preview: int
+
+    def predict_one(self, grade_preview: np.ndarray, v_ref_mps: float) -> float:
+        """gamma [-] for the preview grades [rise/run] and set point [m/s]."""
+
+
+class _MPCBase:
+    """Shared receding-horizon logic: build the preview, solve the LMPC, apply the first torque."""
+
+    substeps = 1
+    name = "MPC"
+
+    def __init__(self, params: VehicleParams = FORD_ESCAPE_2015, config=None) -> None:  # noqa: ANN001
+        from .mpc import MPCConfig
+
+        self.params = params
+        self.config = config if config is not None else MPCConfig()
+        self._mpc = None
+        self._v_ref = math.nan
+        self._road: Road | None = None
+        self._last_torque = 0.0
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        from .mpc import LinearMPC
+
+        road.require_preview(self.config.horizon)
+        if self._mpc is None or v_ref_mps != self._v_ref:
+            self._mpc = LinearMPC(self.params, v_ref_mps, self.config)
+        self._v_ref = float(v_ref_mps)
+        self._road = road
+        self._last_torque = float(equilibrium_torque_nm(v_ref_mps, 0.0, self.params))
+
+    def _gamma(self, obs: Observation) -> float:
+        raise NotImplementedError
+
+    def act(self, obs: Observation) -> ControlOutput:
+        t0 = time.perf_counter()
+        gamma = self._gamma(obs)
+        preview = self._road.preview(obs.index, self.config.horizon).grade
+        try:
+            sol = self._mpc.solve(obs.v_mps, preview, gamma)
+        except (ValueError, ArithmeticError, RuntimeError):
+            # Every backend failed: hold the last torque, which the plant can always follow.
+            return ControlOutput(torque_nm=self._last_torque, gamma=gamma, compute_s=time.perf_counter() - t0,
+                                 failed=True)
+        self._last_torque = float(sol.first_torque_nm)
+        return ControlOutput(torque_nm=self._last_torque, gamma=gamma, compute_s=time.perf_counter() - t0,
+                             solve_s=float(sol.solve_time_s), fallback=bool(sol.fallback_used))
+
+
+class LMPC(_MPCBase):
+    """The linear MPC of paper eqs. 5-6 with a fixed fuel weight ``gamma``."""
+
+    def __init__(self, gamma: float, params: VehicleParams = FORD_ESCAPE_2015, config=None) -> None:  # noqa: ANN001
+        if not math.isfinite(gamma) or gamma < 0:
+            raise ValueError(f"gamma must be a finite number >= 0, got {gamma}")
+        super().__init__(params, config)
+        self.gamma = float(gamma)
+        self.name = f"LMPC(gamma={gamma:g})"
+
+    def _gamma(self, obs: Observation) -> float:
+        return self.gamma
+
+
+class PTMPC(_MPCBase):
+    """Pre-tuned MPC: gamma(k) from inverse optimization of the DP optimum of the same road and set point.
+
+    Parameters
+    ----------
+    gamma_by_index : gamma for every road segment (from :mod:`ecocruise.inverse`), length ``road.n_segments``
+    """
+
+    name = "PT-MPC"
+
+    def __init__(self, gamma_by_index: np.ndarray, params: VehicleParams = FORD_ESCAPE_2015,
+                 config=None) -> None:  # noqa: ANN001
+        g = np.asarray(gamma_by_index, dtype=float)
+        if g.ndim != 1 or g.size == 0 or not np.all(np.isfinite(g)) or np.any(g < 0):
+            raise ValueError("gamma_by_index must be a non-empty 1-D array of finite values >= 0")
+        super().__init__(params, config)
+        self.gamma_by_index = g
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        if self.gamma_by_index.size != road.n_segments:
+            raise ValueError(f"PT-MPC has {self.gamma_by_index.size} gammas but road {road.name!r} has "
+                             f"{road.n_segments} segments")
+        super().reset(road, v_ref_mps)
+
+    def _gamma(self, obs: Observation) -> float:
+        return float(self.gamma_by_index[min(obs.index, self.gamma_by_index.size - 1)])
+
+
+class ATMPC(_MPCBase):
+    """Auto-tuned MPC: each step predicts gamma from the grade preview and set point, then solves the LMPC."""
+
+    name = "AT-MPC"
+
+    def __init__(self, predictor: GammaPredictor, params: VehicleParams = FORD_ESCAPE_2015,
+                 config=None) -> None:  # noqa: ANN001
+        super().__init__(params, config)
+        self.predictor = predictor
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        road.require_preview(self.predictor.n_preview)
+        super().reset(road, v_ref_mps)
+
+    def _gamma(self, obs: Observation) -> float:
+        preview = self._road.preview(obs.index, self.predictor.n_preview).grade
+        return float(self.predictor.predict_one(preview, self._v_ref))
+
+
+# ---------------------------------------------------------------------------------------------------
+# DP replay
+# ---------------------------------------------------------------------------------------------------
+
+class DPReplay:
+    """Feeds the DP-optimal torque of each segment to the plant open loop (as the paper does).
+
+    Parameters
+    ----------
+    torque_nm : the DP torque per segment [Nm], length ``road.n_segments``
+    """
+
+    substeps = 1
+    name = "DP"
+
+    def __init__(self, torque_nm: np.ndarray) -> None:
+        t = np.asarray(torque_nm, dtype=float)
+        if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)):
+            raise ValueError("torque_nm must be a non-empty 1-D array of finite values")
+        self.torque_nm = t
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        if self.torque_nm.size != road.n_segments:
+            raise ValueError(f"DP replay has {self.torque_nm.size} torques but road {road.name!r} has "
+                             f"{road.n_segments} segments")
+
+    def act(self, obs: Observation) -> ControlOutput:
+        return ControlOutput(torque_nm=float(self.torque_nm[min(obs.index, self.torque_nm.size - 1)]))

@@ -1,0 +1,243 @@
+"""Closed-loop simulation of a controller on the nonlinear plant over a road -> :class:`SimResult`.
+
+The controller is called at the start of every ``ds`` segment (the paper's one update per 30 m), or
+``controller.substeps`` times per segment; between updates the plant integrates with its own small time
+step. The run covers the whole road (previews past the end are padded with the last grade); the metrics
+cover the road up to its end minus ``eval_margin_m`` (default 3 km, the longest preview), so that every
+controller is judged on the same stretch and none profits from the padded end.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controllers import Controller, Observation
+from .plant import EnergyAudit, Plant, PlantParams
+from .road import Road
+from .units import S_PER_H, l_per_100km, mpg_us
+
+__all__ = ["SimMetrics", "SimResult", "simulate", "DEFAULT_EVAL_MARGIN_M"]
+
+#: Metrics stop this far before the road end [m]: the tuner's 3-km preview is the longest one.
+DEFAULT_EVAL_MARGIN_M = 3000.0
+
+
+@dataclass(frozen=True)
+class SimMetrics:
+    """Summary of a closed-loop run over the evaluated stretch.
+
+    Attributes
+    ----------
+    distance_m, time_s, avg_speed_mps : evaluated distance [m], time [s], average speed [m/s]
+    fuel_kg, fuel_l_per_100km, mpg : fuel [kg], consumption [L/100 km], economy [US mpg]
+    gear_shifts : number of gear changes
+    solve_ms_median, solve_ms_p99 : QP solve time per update [ms] (nan without a QP)
+    step_ms_median, step_ms_p99 : whole controller decision per update [ms]
+    solver_fallbacks : updates where the primary QP solver failed and the fallback answered
+    solver_failures : updates where every solver failed (the controller held its last torque)
+    speed_violation_max_mps : largest excursion outside [Vref - band, Vref + band] [m/s]
+    speed_violation_integral_m : time integral of the excursion [m/s * s = m]
+    speed_rms_error_mps : RMS of V - Vref over the segments [m/s]
+    energy_residual_rel : energy-audit residual relative to the engine work [-]
+    """
+
+    distance_m: float
+    time_s: float
+    avg_speed_mps: float
+    fuel_kg: float
+    fuel_l_per_100km: float
+    mpg: float
+    gear_shifts: int
+    solve_ms_median: float
+    solve_ms_p99: float
+    step_ms_median: float
+    step_ms_p99: float
+    solver_fallbacks: int
+    solver_failures: int
+    speed_violation_max_mps: float
+    speed_violation_integral_m: float
+    speed_rms_error_mps: float
+    energy_residual_rel: float
+
+
+@dataclass(frozen=True, eq=False)
+class SimResult:
+    """Trajectories of a closed-loop run and its metrics.
+
+    Arrays over grid points (length ``n + 1``): ``position_m``, ``time_s``, ``v_mps``, ``v_avg_mps``, ``gear``,
+    ``fuel_kg_cum``. Arrays over segments (length ``n``): ``torque_request_nm`` (mean 6th-gear-equivalent
+    request), ``torque_delivered_nm`` (6th-gear-equivalent tractive torque delivered, brakes included),
+    ``engine_torque_nm``, ``engine_speed_rad_s``, ``fuel_rate_kg_h`` (segment mean), ``brake_force_n``,
+    ``gamma`` (nan without an MPC), ``compute_ms``, ``solve_ms``, ``fallback``, ``failed``.
+    ``n_eval`` is the number of segments the metrics cover.
+    """
+
+    road_name: str
+    controller: str
+    v_ref_mps: float
+    v_band_mps: float
+    position_m: np.ndarray
+    time_s: np.ndarray
+    v_mps: np.ndarray
+    v_avg_mps: np.ndarray
+    gear: np.ndarray
+    fuel_kg_cum: np.ndarray
+    torque_request_nm: np.ndarray
+    torque_delivered_nm: np.ndarray
+    engine_torque_nm: np.ndarray
+    engine_speed_rad_s: np.ndarray
+    fuel_rate_kg_h: np.ndarray
+    brake_force_n: np.ndarray
+    gamma: np.ndarray
+    compute_ms: np.ndarray
+    solve_ms: np.ndarray
+    fallback: np.ndarray
+    failed: np.ndarray
+    n_shifts: np.ndarray
+    n_eval: int
+    metrics: SimMetrics
+    energy: EnergyAudit
+    runtime_s: float
+
+    def summary(self) -> dict[str, float | int | str]:
+        """The headline figures as a flat mapping (for JSON and tables)."""
+        m = self.metrics
+        return {"road": self.road_name, "controller": self.controller, "v_ref_mps": self.v_ref_mps,
+                "distance_m": m.distance_m, "time_s": m.time_s, "avg_speed_mps": m.avg_speed_mps,
+                "fuel_kg": m.fuel_kg, "fuel_l_per_100km": m.fuel_l_per_100km, "mpg": m.mpg,
+                "gear_shifts": m.gear_shifts, "solve_ms_median": m.solve_ms_median, "solve_ms_p99": m.solve_ms_p99,
+                "step_ms_median": m.step_ms_median, "step_ms_p99": m.step_ms_p99,
+                "solver_fallbacks": m.solver_fallbacks, "solver_failures": m.solver_failures,
+                "speed_violation_max_mps": m.speed_violation_max_mps,
+                "speed_violation_integral_m": m.speed_violation_integral_m,
+                "speed_rms_error_mps": m.speed_rms_error_mps, "energy_residual_rel": m.energy_residual_rel,
+                "runtime_s": self.runtime_s}
+
+
+def _percentile(values: np.ndarray, q: float) -> float:
+    v = values[np.isfinite(values)]
+    return float(np.percentile(v, q)) if v.size else math.nan
+
+
+def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params: PlantParams | None = None,
+             v0_mps: float | None = None, v_band_mps: float = 3.0,
+             eval_margin_m: float = DEFAULT_EVAL_MARGIN_M, progress: bool = False) -> SimResult:
+    """Run ``controller`` in closed loop with the nonlinear plant over ``road``.
+
+    Parameters
+    ----------
+    road : the road; must be longer than ``eval_margin_m``
+    controller : any :class:`~ecocruise.controllers.Controller`
+    v_ref_mps : speed set point [m/s]
+    plant_params : plant parameters (default :class:`~ecocruise.plant.PlantParams`)
+    v0_mps : initial speed [m/s] (default ``v_ref_mps``, the paper's ``Vi = Vref``)
+    v_band_mps : half-width of the speed band used for the violation metrics [m/s]
+    eval_margin_m : metrics stop this far before the end of the road [m]
+    progress : show a tqdm progress bar on stderr
+
+    Returns
+    -------
+    SimResult
+    """
+    if not math.isfinite(v_ref_mps) or v_ref_mps <= 0:
+        raise ValueError(f"v_ref_mps must be positive, got {v_ref_mps}")
+    if eval_margin_m < 0:
+        raise ValueError("eval_margin_m must be >= 0")
+    n = road.n_segments
+    n_eval = n - int(round(eval_margin_m / road.ds_m))
+    if n_eval < 1:
+        raise ValueError(f"road {road.name!r} is {road.length_m:.0f} m long, shorter than the evaluation margin "
+                         f"of {eval_margin_m:.0f} m (the longest preview)")
+    t_start = time.perf_counter()
+    params = plant_params if plant_params is not None else PlantParams()
+    v0 = float(v_ref_mps if v0_mps is None else v0_mps)
+    plant = Plant(road, params, v0_mps=v0)
+    controller.reset(road, v_ref_mps)
+    sub = max(int(getattr(controller, "substeps", 1)), 1)
+    ds_sub = road.ds_m / sub
+
+    time_s = np.zeros(n + 1)
+    v = np.zeros(n + 1)
+    gear = np.zeros(n + 1, dtype=int)
+    fuel_cum = np.zeros(n + 1)
+    seg = {k: np.zeros(n) for k in ("treq", "tdel", "teng", "weng", "brake", "compute", "solve", "gamma")}
+    fallback = np.zeros(n, dtype=bool)
+    failed = np.zeros(n, dtype=bool)
+    shifts = np.zeros(n, dtype=int)
+    st = plant.state
+    v[0], gear[0] = st.v_mps, st.gear
+
+    iterator = range(n)
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, desc=f"{controller.name} on {road.name}", unit="seg", leave=False)
+    for k in iterator:
+        acc = dict.fromkeys(("treq", "tdel", "teng", "weng", "brake", "compute", "solve"), 0.0)
+        gam = math.nan
+        solved = False
+        for j in range(sub):
+            st = plant.state
+            obs = Observation(index=k, position_m=st.position_m, time_s=st.time_s, v_mps=st.v_mps,
+                              v_avg_mps=st.position_m / st.time_s if st.time_s > 0 else v0, gear=st.gear)
+            out = controller.act(obs)
+            log = plant.advance(out.torque_nm, ds_sub)
+            dt = log.t_end_s - log.t_start_s
+            acc["treq"] += out.torque_nm * dt
+            acc["tdel"] += log.torque_delivered_nm * dt
+            acc["teng"] += log.engine_torque_mean_nm * dt
+            acc["weng"] += log.omega_e_mean_rad_s * dt
+            acc["brake"] += log.brake_force_mean_n * dt
+            acc["compute"] += out.compute_s
+            if math.isfinite(out.solve_s):
+                acc["solve"] += out.solve_s
+                solved = True
+            if j == 0:
+                gam = out.gamma
+            fallback[k] |= out.fallback
+            failed[k] |= out.failed
+            shifts[k] += log.n_shifts
+        st = plant.state
+        time_s[k + 1], v[k + 1], gear[k + 1], fuel_cum[k + 1] = st.time_s, st.v_mps, st.gear, st.fuel_kg
+        seg_t = time_s[k + 1] - time_s[k]
+        for key in ("treq", "tdel", "teng", "weng", "brake"):
+            seg[key][k] = acc[key] / seg_t
+        seg["compute"][k] = acc["compute"] * 1e3
+        seg["solve"][k] = acc["solve"] * 1e3 if solved else math.nan
+        seg["gamma"][k] = gam
+
+    position = road.positions_m.copy()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v_avg = np.where(time_s > 0, position / np.where(time_s > 0, time_s, 1.0), v0)
+    fuel_rate = np.diff(fuel_cum) / np.diff(time_s) * S_PER_H
+
+    e = slice(0, n_eval)
+    dist = float(position[n_eval])
+    t_eval = float(time_s[n_eval])
+    fuel = float(fuel_cum[n_eval])
+    dt_seg = np.diff(time_s)[e]
+    v_mid = 0.5 * (v[:-1] + v[1:])[e]
+    excursion = np.maximum.reduce([np.zeros_like(v_mid), (v_ref_mps - v_band_mps) - v_mid,
+                                   v_mid - (v_ref_mps + v_band_mps)])
+    audit = plant.energy_audit()
+    metrics = SimMetrics(
+        distance_m=dist, time_s=t_eval, avg_speed_mps=dist / t_eval, fuel_kg=fuel,
+        fuel_l_per_100km=l_per_100km(fuel, dist), mpg=mpg_us(fuel, dist), gear_shifts=int(shifts[e].sum()),
+        solve_ms_median=_percentile(seg["solve"][e], 50), solve_ms_p99=_percentile(seg["solve"][e], 99),
+        step_ms_median=_percentile(seg["compute"][e], 50), step_ms_p99=_percentile(seg["compute"][e], 99),
+        solver_fallbacks=int(fallback[e].sum()), solver_failures=int(failed[e].sum()),
+        speed_violation_max_mps=float(excursion.max(initial=0.0)),
+        speed_violation_integral_m=float(np.sum(excursion * dt_seg)),
+        speed_rms_error_mps=float(np.sqrt(np.mean((v[1:n_eval + 1] - v_ref_mps) ** 2))),
+        energy_residual_rel=float(audit.relative_residual))
+    return SimResult(
+        road_name=road.name, controller=controller.name, v_ref_mps=float(v_ref_mps), v_band_mps=float(v_band_mps),
+        position_m=position, time_s=time_s, v_mps=v, v_avg_mps=v_avg, gear=gear, fuel_kg_cum=fuel_cum,
+        torque_request_nm=seg["treq"], torque_delivered_nm=seg["tdel"], engine_torque_nm=seg["teng"],
+        engine_speed_rad_s=seg["weng"], fuel_rate_kg_h=fuel_rate, brake_force_n=seg["brake"], gamma=seg["gamma"],
+        compute_ms=seg["compute"], solve_ms=seg["solve"], fallback=fallback, failed=failed, n_shifts=shifts,
+        n_eval=n_eval, metrics=metrics, energy=audit, runtime_s=time.perf_counter() - t_start)
