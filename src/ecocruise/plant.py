@@ -1039,7 +1039,10 @@ class Plant:
 
             self._v = v1
             self._we = we1
-            self._te = te + (t_cmd - te) * beta
+            te_next = te + (t_cmd - te) * beta
+            # A converged lag lands on its command: the exponential tail would otherwise keep a closed-pedal
+            # engine at +1e-9 Nm for ever, i.e. fuelled, where the map's cut-off applies at T <= 0.
+            self._te = t_cmd if abs(te_next - t_cmd) < 1e-3 else te_next
             self._te_eff = te_eff
             self._acc = acc
             self._brake = brake
