@@ -187,7 +187,6 @@ class _MPCBase:
         self._mpc = None
         self._v_ref = math.nan
         self._road: Road | None = None
-        self._last_torque = 0.0
 
     def reset(self, road: Road, v_ref_mps: float) -> None:
         from .mpc import LinearMPC
@@ -197,7 +196,6 @@ class _MPCBase:
             self._mpc = LinearMPC(self.params, v_ref_mps, self.config)
         self._v_ref = float(v_ref_mps)
         self._road = road
-        self._last_torque = float(equilibrium_torque_nm(v_ref_mps, 0.0, self.params))
 
     def _gamma(self, obs: Observation) -> float:
         raise NotImplementedError
@@ -206,15 +204,12 @@ class _MPCBase:
         t0 = time.perf_counter()
         gamma = self._gamma(obs)
         preview = self._road.preview(obs.index, self.config.horizon).grade
-        try:
-            sol = self._mpc.solve(obs.v_mps, preview, gamma)
-        except (ValueError, ArithmeticError, RuntimeError):
-            # Every backend failed: hold the last torque, which the plant can always follow.
-            return ControlOutput(torque_nm=self._last_torque, gamma=gamma, compute_s=time.perf_counter() - t0,
-                                 failed=True)
-        self._last_torque = float(sol.first_torque_nm)
-        return ControlOutput(torque_nm=self._last_torque, gamma=gamma, compute_s=time.perf_counter() - t0,
-                             solve_s=float(sol.solve_time_s), fallback=bool(sol.fallback_used))
+        sol = self._mpc.solve(obs.v_mps, preview, gamma)
+        # When every backend fails, LinearMPC plans to hold the current speed (equilibrium torque on the
+        # previewed grades, clipped): a safe request, and the failure is counted in the result.
+        return ControlOutput(torque_nm=float(sol.first_torque_nm), gamma=gamma, compute_s=time.perf_counter() - t0,
+                             solve_s=float(sol.solve_time_s), fallback=bool(sol.fallback_used),
+                             failed=not sol.success)
 
 
 class LMPC(_MPCBase):

@@ -1,0 +1,397 @@
+"""The linear MPC (LMPC) of the paper's section 3 (eqs. 5-6), with a per-step fuel weight gamma.
+
+:class:`LinearMPC` linearizes the vehicle at the speed set point (:func:`ecocruise.vehicle.linearize`),
+condenses the MPC to a QP in the N torques (:func:`ecocruise.qp.condense`) and solves it every step
+with DAQP, falling back to a second backend when DAQP fails or returns an unusable answer. gamma is an
+argument of every solve, so the same object serves the fixed-gamma LMPC, the pre-tuned PT-MPC and the
+auto-tuned AT-MPC (section 6), which change it at every step.
+
+The problem (paper eq. 5 and 6, deviations around the linearization point (V0, T0) = (Vref, T_eq(Vref)))::
+
+    min  gamma * sum_{k=1..N} mf*(k)^2 + (Vref - 1/(N+1) sum_{k=1..N+1} V(k))^2
+         [+ terminal_weight * (V(N+1) - Vref)^2]
+    s.t. dV(k+1) = a dV(k) + b1 dT(k) + b2 phi(k),   V(1) = Vi,
+         Vmin <= V(k) <= Vmax, k = 2..N+1   (soft, see below),
+         Tmin <= T(k) <= Tmax,  k = 1..N    (hard)
+
+with ``mf*(k) = c0 + c1 dV(k) + c2 dT(k)`` [kg/h, absolute]. The paper's eq. 5 writes the mean with
+1/N over the N+1 speeds; its inverse-optimization objective (eq. 11) uses 1/(N+1), which is the true
+mean and is used here. The speed bounds are soft: each violation ``s`` [m/s] costs
+``soft_linear_weight * s + soft_quadratic_weight / 2 * s^2``. The defaults (10 per m/s, 100 per
+(m/s)^2) put the linear part 9 times above the largest speed-bound multiplier measured in closed loop
+on rp1 (0.22, 0.65 and 1.09 for gamma = 0.001, 0.003 and 0.005), so the penalty is exact: whenever
+the hard-constrained problem is feasible with multipliers below that weight, the soft QP has the same
+solution (no slack); otherwise the violation is the least the torque limits allow, traded against the
+objective. The exact QP (with the scaling ``u = dT / torque_scale_nm`` and a 1e-6 Tikhonov term on
+``u``) and the multiplier conventions for the inverse optimization are in :mod:`ecocruise.qp`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .qp import BACKEND_NAMES, CondensedLMPC, QPBackend, QPResult, SoftQP, checked_objective, condense, make_backend
+from .vehicle import FORD_ESCAPE_2015, LinearModel, VehicleParams, equilibrium_torque_nm, linearize
+
+__all__ = ["MPCConfig", "MPCSolution", "LinearMPC"]
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Settings of the LMPC.
+
+    Parameters
+    ----------
+    horizon : N, prediction steps (paper: 60, i.e. 1.8 km at 30 m steps)
+    ds_m : position step [m]
+    v_band_mps : soft speed band below the set point, ``Vmin = Vref - v_band_mps`` [m/s]
+    v_band_upper_mps : band above the set point, ``Vmax = Vref + v_band_upper_mps`` [m/s]; None: the
+        same as ``v_band_mps``
+    torque_min_nm, torque_max_nm : hard engine-torque bounds [Nm]
+    soft_linear_weight : exact (L1) penalty of a speed-bound violation [objective per m/s]
+    soft_quadratic_weight : quadratic penalty of a violation [objective per (m/s)^2], > 0
+    terminal_weight : weight of ``(V(N+1) - Vref)^2`` [objective per (m/s)^2]; 0 is the paper's
+        formulation, whose mean-speed objective lets the speed sag to the lower bound at the horizon end
+    solver : primary QP backend (see :data:`ecocruise.qp.BACKEND_NAMES`)
+    fallback : backend used when the primary fails ("none" disables the fallback); the default
+        "scipy" needs nothing beyond numpy and scipy
+    torque_scale_nm : torque scaling of the decision variables [Nm] (conditioning only)
+    regularization : weight of ``|dT / torque_scale_nm|^2`` in the objective. It makes the QP strictly
+        convex at gamma = 0, where eq. 5 only fixes the mean speed: with 1e-9 DAQP cycled on 10-30 % of
+        random gamma = 0 problems and backends disagreed by 0.3 in ``u``; 1e-6 removes both and moves the
+        torques by less than 0.01 Nm for gamma >= 0.001 on rp1
+    bound_tol : tolerance on the scaled torque bounds when validating a solution [-]
+    objective_rtol : relative tolerance between the reported and the recomputed objective
+    """
+
+    horizon: int = 60
+    ds_m: float = 30.0
+    v_band_mps: float = 3.0
+    v_band_upper_mps: float | None = None
+    torque_min_nm: float = -250.0
+    torque_max_nm: float = 249.5
+    soft_linear_weight: float = 10.0
+    soft_quadratic_weight: float = 100.0
+    terminal_weight: float = 0.0
+    solver: str = "daqp"
+    fallback: str = "scipy"
+    torque_scale_nm: float = 100.0
+    regularization: float = 1e-6
+    bound_tol: float = 1e-6
+    objective_rtol: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {self.horizon!r}")
+        for name in ("ds_m", "v_band_mps", "torque_scale_nm", "soft_quadratic_weight", "bound_tol",
+                     "objective_rtol"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+        if self.v_band_upper_mps is not None and (not np.isfinite(self.v_band_upper_mps)
+                                                  or self.v_band_upper_mps <= 0):
+            raise ValueError(f"v_band_upper_mps must be positive or None, got {self.v_band_upper_mps!r}")
+        for name in ("soft_linear_weight", "terminal_weight", "regularization"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not (np.isfinite(self.torque_min_nm) and np.isfinite(self.torque_max_nm)
+                and self.torque_min_nm < self.torque_max_nm):
+            raise ValueError(f"need finite torque_min_nm < torque_max_nm, got {self.torque_min_nm}, "
+                             f"{self.torque_max_nm}")
+        if self.solver not in BACKEND_NAMES:
+            raise ValueError(f"solver must be one of {BACKEND_NAMES}, got {self.solver!r}")
+        if self.fallback not in (*BACKEND_NAMES, "none"):
+            raise ValueError(f"fallback must be one of {BACKEND_NAMES} or 'none', got {self.fallback!r}")
+
+    @property
+    def band_below_mps(self) -> float:
+        """Vref - Vmin [m/s]."""
+        return float(self.v_band_mps)
+
+    @property
+    def band_above_mps(self) -> float:
+        """Vmax - Vref [m/s]."""
+        return float(self.v_band_mps if self.v_band_upper_mps is None else self.v_band_upper_mps)
+
+
+@dataclass(frozen=True)
+class MPCSolution:
+    """One LMPC solve.
+
+    Attributes
+    ----------
+    torque_nm : (N,) planned engine torques T(1..N) [Nm]
+    v_mps : (N+1,) predicted speeds V(1..N+1) of the linear model [m/s]
+    fuel_kg_h_pred : (N,) predicted linear-fit fuel rates mf*(1..N) [kg/h]
+    objective : optimal objective of the QP (eq. 5, plus the soft penalty and the regularization) [-]
+    gamma : fuel weight used [1/(kg/h)^2]
+    v_ref_mps : speed set point [m/s]
+    status : the QP status ("optimal", "soft_optimal") or "failed" when every backend failed
+    backend : backend that produced the solution ("" when failed)
+    fallback_used : the primary backend failed and the fallback's answer is used
+    solve_time_s : QP solve time, all backends tried, validation included [s]
+    build_time_s : time to assemble the QP of this step [s]
+    slack_max_mps : largest speed-bound violation of the prediction [m/s]
+    soft_violation : ``slack_max_mps`` exceeds 1e-6 m/s
+    iterations : iterations of the backend that produced the solution
+    u : (N,) the QP's decision variables ``(T - T0) / torque_scale_nm``
+    """
+
+    torque_nm: np.ndarray
+    v_mps: np.ndarray
+    fuel_kg_h_pred: np.ndarray
+    objective: float
+    gamma: float
+    v_ref_mps: float
+    status: str
+    backend: str
+    fallback_used: bool
+    solve_time_s: float
+    build_time_s: float
+    slack_max_mps: float
+    soft_violation: bool
+    iterations: int
+    u: np.ndarray
+
+    @property
+    def first_torque_nm(self) -> float:
+        """The torque applied in a receding-horizon loop, T(1) [Nm]."""
+        return float(self.torque_nm[0])
+
+    @property
+    def mean_speed_mps(self) -> float:
+        """Mean of the N+1 predicted speeds [m/s] (the tracked quantity of eq. 5)."""
+        return float(self.v_mps.mean())
+
+    @property
+    def success(self) -> bool:
+        """A backend returned a validated optimum."""
+        return self.status != "failed"
+
+    @property
+    def step_time_s(self) -> float:
+        """Build plus solve time [s]."""
+        return self.build_time_s + self.solve_time_s
+
+
+#: Speed-bound violation above which a solution counts as violating the soft band [m/s].
+SOFT_VIOLATION_TOL_MPS = 1e-6
+
+
+class LinearMPC:
+    """The paper's LMPC (eqs. 5-6): condensed QP, DAQP with a counted fallback, gamma per solve.
+
+    Parameters
+    ----------
+    params : vehicle coefficients (Table 1)
+    v_ref_mps : initial speed set point, also the linearization speed [m/s]
+    config : :class:`MPCConfig`
+
+    Attributes
+    ----------
+    primary, fallback : the QP backends (fallback None when disabled)
+    n_solves, n_fallbacks, n_failures : solves, solves that used the fallback, solves where every
+        backend failed
+    last_qp : the :class:`~ecocruise.qp.SoftQP` of the last solve (H, f, A, bounds, soft weights)
+    last_primary_result, last_result : the primary backend's answer and the answer used (multipliers
+        in ``dual_bounds``/``dual_rows``, see :mod:`ecocruise.qp`)
+
+    Notes
+    -----
+    The model is linearized at the set point; a solve with a new ``v_ref_mps`` relinearizes once and
+    caches the condensed problem per set point. ``H = H_track + gamma H_fuel`` is rebuilt only when gamma
+    changes. See the module docstring for the problem and :mod:`ecocruise.qp` for the exact QP.
+    """
+
+    def __init__(self, params: VehicleParams = FORD_ESCAPE_2015, v_ref_mps: float = 30.0,
+                 config: MPCConfig | None = None) -> None:
+        self.params = params
+        self.config = MPCConfig() if config is None else config
+        if not isinstance(self.config, MPCConfig):
+            raise ValueError(f"config must be an MPCConfig, got {type(self.config).__name__}")
+        cfg = self.config
+        n = cfg.horizon
+        self._soft_linear = np.full(n, float(cfg.soft_linear_weight))
+        self._soft_quadratic = np.full(n, float(cfg.soft_quadratic_weight))
+        self._soft_linear.setflags(write=False)
+        self._soft_quadratic.setflags(write=False)
+        self._condensed: dict[float, CondensedLMPC] = {}
+        self._torque_bounds_u: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._hessian_key: tuple[float, float] | None = None
+        self._hessian: np.ndarray | None = None
+        self.primary: QPBackend = make_backend(cfg.solver)
+        self.fallback: QPBackend | None = None if cfg.fallback == "none" else make_backend(cfg.fallback)
+        self.n_solves = 0
+        self.n_fallbacks = 0
+        self.n_failures = 0
+        self.last_qp: SoftQP | None = None
+        self.last_primary_result: QPResult | None = None
+        self.last_result: QPResult | None = None
+        self._v_ref = 0.0
+        self.set_reference(v_ref_mps)
+
+    # -- set point and model --------------------------------------------------------------------
+    def set_reference(self, v_ref_mps: float) -> None:
+        """Set the speed set point [m/s]; relinearizes (cached per set point) when it changes."""
+        v = float(v_ref_mps)
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"v_ref_mps must be a finite positive speed, got {v_ref_mps!r}")
+        if v - self.config.band_below_mps <= 0:
+            raise ValueError(f"v_ref_mps = {v} leaves no positive lower speed bound with band "
+                             f"{self.config.band_below_mps} m/s")
+        if v not in self._condensed:
+            cfg = self.config
+            model = linearize(self.params, v, ds_m=cfg.ds_m,
+                              fit_speed_halfwidth_mps=max(cfg.band_below_mps, cfg.band_above_mps))
+            cond = condense(model, cfg.horizon, torque_scale_nm=cfg.torque_scale_nm,
+                            terminal_weight=cfg.terminal_weight, regularization=cfg.regularization)
+            bounds = cond.torque_bounds_u(cfg.torque_min_nm, cfg.torque_max_nm)
+            for arr in bounds:
+                arr.setflags(write=False)
+            self._condensed[v] = cond
+            self._torque_bounds_u[v] = bounds
+        self._v_ref = v
+
+    @property
+    def v_ref_mps(self) -> float:
+        """Current speed set point [m/s]."""
+        return self._v_ref
+
+    @property
+    def v_min_mps(self) -> float:
+        """Soft lower speed bound [m/s]."""
+        return self._v_ref - self.config.band_below_mps
+
+    @property
+    def v_max_mps(self) -> float:
+        """Soft upper speed bound [m/s]."""
+        return self._v_ref + self.config.band_above_mps
+
+    @property
+    def linear_model(self) -> LinearModel:
+        """Linear model and fuel fit at the current set point."""
+        return self._condensed[self._v_ref].model
+
+    @property
+    def condensed(self) -> CondensedLMPC:
+        """The condensed QP data at the current set point (prediction matrices, H_track, H_fuel, A)."""
+        return self._condensed[self._v_ref]
+
+    @property
+    def horizon(self) -> int:
+        """N."""
+        return self.config.horizon
+
+    def hessian(self, gamma: float) -> np.ndarray:
+        """``H(gamma) = H_track + gamma H_fuel`` at the current set point (cached for the last gamma)."""
+        key = (self._v_ref, float(gamma))
+        if key != self._hessian_key:
+            h = self.condensed.hessian(float(gamma))
+            h.setflags(write=False)
+            self._hessian, self._hessian_key = h, key
+        return self._hessian
+
+    # -- the QP ---------------------------------------------------------------------------------
+    def _check_inputs(self, v_mps: float, grade_preview: ArrayLike, gamma: float) -> np.ndarray:
+        if not np.isfinite(v_mps) or v_mps <= 0:
+            raise ValueError(f"v_mps must be a finite positive speed, got {v_mps!r}")
+        if not np.isfinite(gamma) or gamma < 0:
+            raise ValueError(f"gamma must be a finite number >= 0, got {gamma!r}")
+        g = np.asarray(grade_preview, dtype=float)
+        if g.shape != (self.horizon,):
+            raise ValueError(f"grade_preview must have shape ({self.horizon},), got {g.shape}")
+        if not np.all(np.isfinite(g)):
+            raise ValueError("grade_preview contains NaN or infinite values")
+        return g
+
+    def build_qp(self, v_mps: float, grade_preview: ArrayLike, gamma: float,
+                 v_ref_mps: float | None = None) -> SoftQP:
+        """The :class:`~ecocruise.qp.SoftQP` of one step (what :meth:`solve` hands to the backend).
+
+        Parameters
+        ----------
+        v_mps : measured speed Vi [m/s]
+        grade_preview : (N,) grades of the next N segments [rise/run]
+        gamma : fuel weight [1/(kg/h)^2], >= 0
+        v_ref_mps : set point [m/s]; None keeps the current one
+        """
+        if v_ref_mps is not None and float(v_ref_mps) != self._v_ref:
+            self.set_reference(v_ref_mps)
+        g = self._check_inputs(float(v_mps), grade_preview, float(gamma))
+        cfg = self.config
+        return self.condensed.build(float(v_mps), g, float(gamma), self._v_ref, self.v_min_mps, self.v_max_mps,
+                                    cfg.torque_min_nm, cfg.torque_max_nm, self._soft_linear, self._soft_quadratic,
+                                    hessian=self.hessian(float(gamma)),
+                                    torque_bounds_u=self._torque_bounds_u[self._v_ref])
+
+    def solve(self, v_mps: float, grade_preview: ArrayLike, gamma: float,
+              v_ref_mps: float | None = None) -> MPCSolution:
+        """Solve the LMPC at speed ``v_mps`` with the grade preview and fuel weight ``gamma``.
+
+        Parameters
+        ----------
+        v_mps : measured speed Vi [m/s]
+        grade_preview : (N,) grades phi(1..N) of the next N segments [rise/run]
+        gamma : fuel weight [1/(kg/h)^2], >= 0 (paper range 0.001-0.005)
+        v_ref_mps : set point [m/s]; None keeps the current one
+
+        Returns
+        -------
+        MPCSolution
+            Never raises for a solver failure: the primary backend's answer is validated
+            (:func:`ecocruise.qp.validate_result`); if it fails the fallback solves the same QP and
+            ``n_fallbacks`` counts it; if that fails too the status is "failed" (``n_failures``), and the
+            plan holds the current speed: the equilibrium torque on each previewed grade, clipped to the
+            torque bounds.
+        """
+        t0 = time.perf_counter()
+        qp = self.build_qp(v_mps, grade_preview, gamma, v_ref_mps)
+        t1 = time.perf_counter()
+        cfg = self.config
+        self.n_solves += 1
+        self.last_qp = qp
+        result = self.primary.solve(qp)
+        self.last_primary_result = result
+        ok, _, objective = checked_objective(qp, result, cfg.bound_tol, cfg.objective_rtol)
+        fallback_used = False
+        if not ok and self.fallback is not None:
+            fallback_used = True
+            self.n_fallbacks += 1
+            result = self.fallback.solve(qp)
+            ok, _, objective = checked_objective(qp, result, cfg.bound_tol, cfg.objective_rtol)
+        t2 = time.perf_counter()
+        self.last_result = result
+        cond = self.condensed
+        g = np.asarray(grade_preview, dtype=float)
+        if ok:
+            # Within bound_tol of the bounds by validation; clip so that the plan never exceeds them.
+            u = np.clip(result.x, qp.x_lower, qp.x_upper)
+            if not np.array_equal(u, result.x):
+                objective = qp.objective(u)
+            status, backend, iterations = result.status, result.backend, result.iterations
+        else:
+            self.n_failures += 1
+            hold = equilibrium_torque_nm(float(v_mps), g, self.params)
+            u = np.clip((hold - cond.torque0_nm) / cond.torque_scale_nm, qp.x_lower, qp.x_upper)
+            objective = qp.objective(u)
+            status, backend, iterations = "failed", "", 0
+        sl, su = qp.violations(u)
+        slack_max = float(max(sl.max(initial=0.0), su.max(initial=0.0)))
+        torque = cond.torques_nm(u)
+        speeds = cond.speeds_mps(float(v_mps), g, u)
+        lm = cond.model
+        fuel = lm.fuel_kg_h(speeds[:-1] - lm.v0_mps, torque - lm.torque0_nm)
+        return MPCSolution(
+            torque_nm=torque, v_mps=speeds, fuel_kg_h_pred=fuel, objective=objective, gamma=float(gamma),
+            v_ref_mps=self._v_ref, status=status, backend=backend, fallback_used=fallback_used,
+            solve_time_s=t2 - t1, build_time_s=t1 - t0, slack_max_mps=slack_max,
+            soft_violation=slack_max > SOFT_VIOLATION_TOL_MPS, iterations=iterations, u=u)
+
+    def reset_counters(self) -> None:
+        """Zero ``n_solves``, ``n_fallbacks`` and ``n_failures``."""
+        self.n_solves = self.n_fallbacks = self.n_failures = 0
