@@ -133,6 +133,230 @@ def cmd_road(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------------------------
+# dp
+# ---------------------------------------------------------------------------------------------------
+
+def _float_list(text: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return values
+
+
+def _setup_dp(p: argparse.ArgumentParser) -> None:
+    _add_road_source(p)
+    p.add_argument("--v-ref", type=float, required=True, metavar="MPS", help="set point Vref [m/s]")
+    p.add_argument("--method", choices=("lagrange", "exact"), default="lagrange",
+                   help="1-D DP with a multiplier on time (default) or the exact 2-D DP over speed and lag")
+    for flag, what in (("--v-min", "lowest speed [m/s] (default Vref-3)"),
+                       ("--v-max", "highest speed [m/s] (default Vref+3)"),
+                       ("--v-avg-min", "lowest average speed [m/s] (default Vref-1.5)"),
+                       ("--v-avg-max", "highest average speed [m/s] (default Vref+1.5)"),
+                       ("--torque-min", "lowest torque [Nm] (default -250)"),
+                       ("--torque-max", "highest torque [Nm] (default 249.5)"),
+                       ("--v-init", "initial speed [m/s] (default Vref)")):
+        p.add_argument(flag, type=float, default=None, metavar="X", help=what)
+    p.add_argument("--v-step", type=float, default=None, metavar="MPS", help="speed grid step [m/s] (default 0.1)")
+    p.add_argument("--frontier", type=_float_list, default=None, metavar="V1,V2,...",
+                   help="also solve at these target average speeds [m/s] (the DP frontier)")
+    p.add_argument("--out", metavar="DIR", help="write the trajectory (CSV) and a plot into DIR")
+
+
+def _dp_bounds(args: argparse.Namespace):  # noqa: ANN202
+    from .dp import DPBounds
+
+    v = args.v_ref
+    b = DPBounds.around(v, torque_min_nm=-250.0 if args.torque_min is None else args.torque_min,
+                        torque_max_nm=249.5 if args.torque_max is None else args.torque_max,
+                        v_init_mps=args.v_init)
+    changes = {k: getattr(args, a) for k, a in (("v_min_mps", "v_min"), ("v_max_mps", "v_max"),
+                                                ("v_avg_min_mps", "v_avg_min"), ("v_avg_max_mps", "v_avg_max"))
+               if getattr(args, a) is not None}
+    if changes:
+        import dataclasses
+
+        b = dataclasses.replace(b, **changes)
+    b.check_reference(v)
+    return b
+
+
+def _economy(fuel_kg: float, distance_m: float) -> dict[str, float]:
+    from .units import l_per_100km, mpg_us
+
+    return {"fuel_l_per_100km": l_per_100km(fuel_kg, distance_m), "mpg": mpg_us(fuel_kg, distance_m)}
+
+
+def cmd_dp(args: argparse.Namespace) -> int:
+    from .dp import DPGrid, dp_frontier, solve_dp
+
+    road = _load_road(args)
+    bounds = _dp_bounds(args)
+    grid = DPGrid() if args.v_step is None else DPGrid(v_step_mps=args.v_step)
+    _log(args, f"ecocruise: DP ({args.method}) on {road.name}, {road.length_m / 1000:.1f} km, Vref {args.v_ref:g} m/s")
+    sol = solve_dp(road, args.v_ref, bounds=bounds, method=args.method, grid=grid)
+    payload: dict[str, Any] = {
+        "road": road.name, "v_ref_mps": args.v_ref, "method": sol.method, "distance_m": sol.distance_m,
+        "time_s": sol.total_time_s, "avg_speed_mps": sol.avg_speed_mps, "fuel_kg": sol.fuel_kg,
+        **_economy(sol.fuel_kg, sol.distance_m), "runtime_s": sol.runtime_s, "lambda_kg_per_s": sol.lambda_,
+        "n_v_nodes": sol.n_v_nodes, "n_tau_nodes_max": sol.n_tau_nodes_max,
+        "active_bounds": list(sol.active.names()), "n_v_avg_violations": sol.n_v_avg_violations}
+    text = (f"DP {sol.method} on {road.name}: {sol.distance_m / 1000:.2f} km in {sol.total_time_s:.1f} s "
+            f"(avg {sol.avg_speed_mps:.3f} m/s), fuel {sol.fuel_kg:.4f} kg = {payload['fuel_l_per_100km']:.3f} "
+            f"L/100 km = {payload['mpg']:.2f} mpg; {sol.runtime_s:.2f} s")
+    if args.frontier:
+        fr = dp_frontier(road, args.v_ref, args.frontier, bounds=bounds, method=args.method, grid=grid)
+        payload["frontier"] = [{"avg_speed_mps": float(v), "fuel_kg": float(f)}
+                               for v, f in zip(fr.avg_speed_mps, fr.fuel_kg, strict=True)]
+        text += "\nfrontier:" + "".join(f"\n  {p['avg_speed_mps']:.3f} m/s  {p['fuel_kg']:.4f} kg"
+                                        for p in payload["frontier"])
+    if args.out:
+        from pathlib import Path
+
+        from .report import plot_dp, write_csv
+
+        out = Path(args.out)
+        csv = write_csv(out / f"dp_{road.name}.csv", {
+            "position_m": sol.position_m, "v_mps": sol.v_mps, "v_avg_mps": sol.v_avg_mps, "time_s": sol.time_s,
+            "torque_nm": sol.torque_nm, "stage_fuel_kg": sol.stage_fuel_kg})
+        png = plot_dp(sol, road, out / f"dp_{road.name}.png")
+        payload["files"] = [str(csv), str(png)]
+        text += f"\nwrote {csv} and {png}"
+    _emit(args, payload, text)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
+# inverse
+# ---------------------------------------------------------------------------------------------------
+
+def _setup_inverse(p: argparse.ArgumentParser) -> None:
+    _add_road_source(p)
+    p.add_argument("--v-ref", type=float, required=True, metavar="MPS", help="set point Vref [m/s]")
+    p.add_argument("--terminal-weight", type=float, default=0.0, metavar="W",
+                   help="LMPC terminal-speed weight (0 = the paper's formulation)")
+    p.add_argument("--out", metavar="DIR", help="write gamma(k) (CSV) and a plot into DIR")
+
+
+def cmd_inverse(args: argparse.Namespace) -> int:
+    from .experiments import pretuned_gamma
+    from .mpc import MPCConfig
+
+    road = _load_road(args)
+    road.require_preview(MPCConfig().horizon)
+    _log(args, f"ecocruise: DP and inverse optimization on {road.name} at Vref {args.v_ref:g} m/s")
+    pre = pretuned_gamma(road, args.v_ref, mpc_config=MPCConfig(terminal_weight=args.terminal_weight))
+    inv = pre.inverse
+    payload = {**inv.summary(), "dp_runtime_s": pre.dp.runtime_s}
+    text = (f"inverse optimization on {road.name} at {args.v_ref:g} m/s: {inv.n_windows} windows, gamma median "
+            f"{payload['gamma_median']:.3e} (p05 {payload['gamma_p05']:.3e}, p95 {payload['gamma_p95']:.3e}), "
+            f"zero {100 * payload['gamma_zero_fraction']:.1f} %, residual median {payload['residual_median']:.3f}, "
+            f"{inv.runtime_s:.2f} s (DP {pre.dp.runtime_s:.2f} s)")
+    if args.out:
+        from pathlib import Path
+
+        from .report import plot_inverse, write_csv
+
+        out = Path(args.out)
+        csv = write_csv(out / f"gamma_{road.name}.csv", {
+            "position_m": inv.position_m, "gamma": inv.gamma, "relative_residual": inv.relative_residual,
+            "status": inv.status, "n_active_torque": inv.n_active_torque, "n_active_speed": inv.n_active_speed})
+        png = plot_inverse(inv, road, out / f"gamma_{road.name}.png")
+        payload["files"] = [str(csv), str(png)]
+        text += f"\nwrote {csv} and {png}"
+    _emit(args, payload, text)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
+# simulate
+# ---------------------------------------------------------------------------------------------------
+
+def _setup_simulate(p: argparse.ArgumentParser) -> None:
+    from .experiments import CONTROLLER_KINDS
+
+    _add_road_source(p)
+    p.add_argument("--v-ref", type=float, required=True, metavar="MPS", help="set point Vref [m/s]")
+    p.add_argument("--controller", choices=CONTROLLER_KINDS, required=True,
+                   help="pi: cruise control; lmpc: linear MPC with fixed --gamma; dp: DP torque open loop; "
+                        "ptmpc: gamma from inverse optimization of the DP; atmpc: gamma from the neural tuner")
+    p.add_argument("--gamma", type=float, default=0.003, help="LMPC fuel weight (default 0.003)")
+    p.add_argument("--terminal-weight", type=float, default=0.0, metavar="W",
+                   help="LMPC terminal-speed weight (0 = the paper's formulation)")
+    p.add_argument("--model", metavar="DIR", help="AT-MPC tuner model directory (default: the user's trained model)")
+    p.add_argument("--out", metavar="DIR", help="write the trajectory (CSV) and a plot into DIR")
+
+
+def _sim_payload(res) -> dict[str, Any]:  # noqa: ANN001
+    keys = ("road", "controller", "v_ref_mps", "distance_m", "time_s", "avg_speed_mps", "fuel_kg",
+            "fuel_l_per_100km", "mpg", "gear_shifts", "solve_ms_median", "solve_ms_p99", "solver_fallbacks",
+            "solver_failures", "step_ms_median", "step_ms_p99", "speed_violation_max_mps", "energy_residual_rel",
+            "runtime_s")
+    summary = res.summary()
+    return {k: summary[k] for k in keys}
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .experiments import make_controller
+    from .mpc import MPCConfig
+    from .simulate import simulate
+
+    road = _load_road(args)
+    cfg = MPCConfig(terminal_weight=args.terminal_weight)
+    tuner = None
+    if args.controller == "atmpc":
+        from .tuner import load_default_tuner
+
+        tuner = load_default_tuner(args.model, log=lambda m: _log(args, m))
+    ctrl = make_controller(args.controller, road, args.v_ref, gamma=args.gamma, mpc_config=cfg, tuner=tuner)
+    _log(args, f"ecocruise: {ctrl.name} on {road.name} ({road.length_m / 1000:.1f} km) at {args.v_ref:g} m/s")
+    res = simulate(road, ctrl, args.v_ref, progress=not args.json)
+    payload = _sim_payload(res)
+    text = (f"{res.controller} on {res.road_name} (first {payload['distance_m'] / 1000:.2f} km): avg "
+            f"{payload['avg_speed_mps']:.3f} m/s, fuel {payload['fuel_kg']:.4f} kg = "
+            f"{payload['fuel_l_per_100km']:.3f} L/100 km = {payload['mpg']:.2f} mpg, {payload['gear_shifts']} shifts")
+    if np.isfinite(payload["solve_ms_median"]):
+        text += (f", QP solve {payload['solve_ms_median']:.3f} ms median / {payload['solve_ms_p99']:.3f} ms p99, "
+                 f"{payload['solver_fallbacks']} fallbacks")
+    if args.out:
+        from pathlib import Path
+
+        from .report import plot_simulation, simulation_columns, write_csv
+
+        out = Path(args.out)
+        stem = f"sim_{road.name}_{args.controller}"
+        csv = write_csv(out / f"{stem}.csv", simulation_columns(res))
+        png = plot_simulation([res], out / f"{stem}.png", road)
+        payload["files"] = [str(csv), str(png)]
+        text += f"\nwrote {csv} and {png}"
+    _emit(args, payload, text)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
+# bench
+# ---------------------------------------------------------------------------------------------------
+
+def _setup_bench(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=int, default=500, help="receding-horizon steps (default 500)")
+    p.add_argument("--no-ipopt", action="store_true", help="skip the CasADi + IPOPT comparison")
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import main as bench_main
+
+    if args.steps < 10:
+        raise ValueError(f"--steps must be >= 10, got {args.steps}")
+    _log(args, f"ecocruise: LMPC benchmark, {args.steps} steps on rp1" + ("" if args.no_ipopt else " (+ IPOPT)"))
+    payload = bench_main(args.steps, ipopt=not args.no_ipopt)
+    text = "\n".join(f"{k:40s} {v:.4g}" if isinstance(v, float) else f"{k:40s} {v}" for k, v in payload.items())
+    _emit(args, payload, text)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
 # entry point
 # ---------------------------------------------------------------------------------------------------
 
@@ -145,6 +369,10 @@ def build_parser() -> argparse.ArgumentParser:
     commands: list[tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[..., int]]] = [
         ("roads", "list the built-in roads", lambda p: None, cmd_roads),
         ("road", "figures (and a plot) of one road", _setup_road, cmd_road),
+        ("dp", "global fuel optimum by dynamic programming (and the DP frontier)", _setup_dp, cmd_dp),
+        ("inverse", "gamma along a road by inverse optimization of the DP optimum", _setup_inverse, cmd_inverse),
+        ("simulate", "closed loop of a controller on the nonlinear plant", _setup_simulate, cmd_simulate),
+        ("bench", "LMPC step time against CasADi + IPOPT", _setup_bench, cmd_bench),
     ]
     for name, help_text, setup, func in commands:
         p = sub.add_parser(name, help=help_text, description=help_text)
@@ -169,12 +397,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.showwarning = _show_warning
     try:
         return int(args.func(args))
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, RuntimeError) as exc:
         if os.environ.get("ECOCRUISE_DEBUG"):
             raise
         message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         sys.stderr.write(f"ecocruise: error: {message}\n")
-        return EXIT_USAGE
+        # Bad input is exit 2; a run that failed on valid input (e.g. the vehicle stalled) is exit 1.
+        return 1 if isinstance(exc, RuntimeError) else EXIT_USAGE
     except KeyboardInterrupt:
         sys.stderr.write("ecocruise: interrupted\n")
         return 130

@@ -30,11 +30,23 @@ speed sits exactly on the bound (an unknown with box bounds), and ``nu = 0`` ins
 
 The torque rows give ``p_{k+1}`` explicitly, so the p's are eliminated and the N speed rows ``k = 2..N+1``
 remain, linear in the unknowns ``Y = [gamma, mu (active torque bounds), nu (speeds on a bound)]``: this is
-the paper's ``Q Y = W`` (eq. 12) with the p's substituted. It is solved as eq. 13-14,
+the paper's ``Q Y = W`` (eq. 12) with the p's substituted (``rows="speed"``). Eliminating the p's the other
+way, from the speed rows by the backward recursion ``p_k = a p_{k+1} - dJ/dv_k``, leaves the N torque rows,
+whose residuals are ``T_j = b1 * sum_{k > j} a^(k-j-1) S_k`` of the speed-row residuals ``S_k`` (the
+gradient of the condensed QP). Both are exact for an exact LMPC solution; they weigh errors differently.
+The speed rows difference consecutive fuel rates (``m_{k-1} - a m_k`` scaled by ``c2/b1 ~ 12``), which
+amplifies the quantization of a DP trajectory; the torque rows sum them. Measured on rp1 / rp2 at 30 m/s:
+PT-MPC with torque-row gammas uses 1.3214 / 1.6280 kg at 30.11 / 30.07 m/s against 1.3366 / 1.6355 kg at
+30.35 / 30.15 m/s with speed-row gammas, the DP replay 1.3114 / 1.6264 kg at 30.07 / 30.03 m/s. The
+default is therefore ``rows="torque"``. Either system is solved as eq. 13-14,
 ``min ||sqrt(R) (Q Y - W)||^2`` s.t. ``gamma >= 0``, ``mu >= 0``, ``0 <= nu <= w``, with ``R`` diagonal,
-weight 1 at the row of ``V*(1)`` falling linearly to 0 at ``V*(N+1)``. Without active bounds (most windows)
-the problem is one-dimensional and solved in closed form for all windows at once; windows with active
-bounds use a bounded least squares (``scipy.optimize.lsq_linear``, BVLS).
+weight 1 at the row of ``T*(1)`` (or ``V*(1)``) falling linearly to 0 at the end of the horizon. Without
+active bounds (most windows) the problem is one-dimensional and solved in closed form for all windows at
+once; windows with active bounds use a bounded least squares (``scipy.optimize.lsq_linear``, BVLS).
+
+A DP trajectory that cruises at exactly Vref on a level stretch is reproduced by the LMPC only with
+gamma = 0 (any gamma > 0 makes the LMPC settle below Vref), so such windows come out as gamma = 0 with a
+relative residual of 1; gamma > 0 is recovered where the optimum modulates its speed over hills.
 """
 
 from __future__ import annotations
@@ -43,6 +55,7 @@ import enum
 import math
 import time
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -77,13 +90,18 @@ class InverseConfig:
     speed_active_tol_mps : a speed within this of a bound counts as on it [m/s]; beyond the bound by more
         it is a violation with a known multiplier ``w + q s``
     poor_fit_threshold : a window whose relative residual exceeds this is flagged poor [-]
+    rows : which stationarity rows carry the residual: ``"torque"`` (default; the p's follow from the
+        speed rows) or ``"speed"`` (the p's follow from the torque rows). See the module notes.
     """
 
     torque_active_tol_nm: float = 0.5
-    speed_active_tol_mps: float = 1e-3
+    speed_active_tol_mps: float = 0.02
     poor_fit_threshold: float = 0.5
+    rows: str = "torque"
 
     def __post_init__(self) -> None:
+        if self.rows not in ("torque", "speed"):
+            raise ValueError(f"rows must be 'torque' or 'speed', got {self.rows!r}")
         for name in ("torque_active_tol_nm", "speed_active_tol_mps", "poor_fit_threshold"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
@@ -118,11 +136,29 @@ class KKTStructure:
     terminal_weight: float
     rho_per_nm2: float
 
-    @property
-    def row_weights(self) -> np.ndarray:
-        """R for the speed rows V(2..N+1): ``1 - (k-1)/N``, i.e. 1 at V(1) falling linearly to 0 at V(N+1)."""
+    def row_weights(self, rows: str = "torque") -> np.ndarray:
+        """Diagonal of R: 1 at T*(1) (torque rows) or V*(1) (speed rows), falling linearly to 0 at the horizon end.
+
+        Torque rows T(1..N) get ``1 - (j-1)/N``; speed rows V(2..N+1) get ``1 - (k-1)/N``.
+        """
         n = self.horizon
-        return 1.0 - np.arange(1, n + 1) / n
+        start = 0 if rows == "torque" else 1
+        return 1.0 - np.arange(start, start + n) / n
+
+    @cached_property
+    def torque_row_map(self) -> np.ndarray:
+        """(N, N) map from speed-row to torque-row coefficients: ``M[j, k] = b1 * a^(k-j)`` for ``k >= j``."""
+        n = self.horizon
+        j, k = np.indices((n, n))
+        with np.errstate(over="ignore", invalid="ignore"):
+            return np.where(k >= j, self.model.b1 * self.model.a ** np.maximum(k - j, 0).astype(float), 0.0)
+
+    def to_torque_rows(self, x: np.ndarray) -> np.ndarray:
+        """Map speed-row coefficients (last axis: rows V(2..N+1)) to torque-row coefficients (rows T(1..N)).
+
+        With ``d_{N+1} = S_{N+1}``, ``d_k = S_k + a d_{k+1}`` the torque-row residual is ``T_j = b1 d_{j+1}``.
+        """
+        return np.asarray(x, dtype=float) @ self.torque_row_map.T
 
 
 def kkt_structure(mpc) -> KKTStructure:  # noqa: ANN001 - a LinearMPC (import kept lazy: no cycle)
@@ -248,9 +284,12 @@ def fit_window(kkt: KKTStructure, v_mps: np.ndarray, torque_nm: np.ndarray,
     if not (np.all(np.isfinite(v)) and np.all(np.isfinite(t))):
         raise ValueError("window contains non-finite values")
     alpha, beta = _alpha_beta(kkt, v, t, cfg.speed_active_tol_mps)
-    sw = np.sqrt(kkt.row_weights)
-    aw, bw = sw * alpha, sw * beta
     cols, upper, n_t, n_s = _active_columns(kkt, v, t, cfg)
+    if cfg.rows == "torque":
+        alpha, beta = kkt.to_torque_rows(alpha), kkt.to_torque_rows(beta)
+        cols = list(kkt.to_torque_rows(np.array(cols))) if cols else cols
+    sw = np.sqrt(kkt.row_weights(cfg.rows))
+    aw, bw = sw * alpha, sw * beta
     alpha_norm, beta_norm = float(np.linalg.norm(aw)), float(np.linalg.norm(bw))
     if not cols:
         return _closed_form(aw, bw, n_t, n_s, cfg)
@@ -376,7 +415,9 @@ def inverse_gamma(kkt: KKTStructure, v_mps: np.ndarray, torque_nm: np.ndarray, d
     vw = sliding_window_view(v, n + 1)[:n_win]
     tw = sliding_window_view(t, n)[:n_win]
     alpha, beta = _alpha_beta(kkt, vw, tw, cfg.speed_active_tol_mps)
-    sw = np.sqrt(kkt.row_weights)
+    if cfg.rows == "torque":
+        alpha, beta = kkt.to_torque_rows(alpha), kkt.to_torque_rows(beta)
+    sw = np.sqrt(kkt.row_weights(cfg.rows))
     aw, bw = alpha * sw, beta * sw
     aa = np.einsum("ij,ij->i", aw, aw)
     bb = np.einsum("ij,ij->i", bw, bw)
