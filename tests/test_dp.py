@@ -1,0 +1,380 @@
+"""Dynamic programming (paper section 4): brute force on tiny roads, method agreement, bounds, convergence."""
+
+from __future__ import annotations
+
+import itertools
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from ecocruise import dp
+from ecocruise.dp import (
+    DPBounds,
+    DPBoundsViolationWarning,
+    DPFallbackWarning,
+    DPGrid,
+    DPInfeasibleError,
+    DPSolution,
+    dp_frontier,
+    solve_dp,
+)
+from ecocruise.road import Road, synthetic_road
+from ecocruise.vehicle import FORD_ESCAPE_2015, stage_fuel_kg, step_speed, torque_for_step_nm
+
+P = FORD_ESCAPE_2015
+
+
+@pytest.fixture(scope="module")
+def rp1_piece() -> Road:
+    """The first 6 km of rp1: lead-in flat, then a hill."""
+    return synthetic_road("rp1").segment(0.0, 6000.0)
+
+
+def _brute_force(road: Road, bounds: DPBounds, v_step: float, per_step: bool = True
+                 ) -> tuple[float, np.ndarray, np.ndarray]:
+    """Enumerate every sequence of next-speed nodes; return the least fuel [kg] meeting the bounds.
+
+    Also returns the fuel and time of all torque-feasible sequences (for Lagrangian checks).
+    """
+    v, i0 = dp._speed_grid(bounds, v_step)
+    n, ds = road.n_segments, road.ds_m
+    seqs = np.array(list(itertools.product(range(v.size), repeat=n)))
+    vv = np.concatenate([np.full((len(seqs), 1), v[i0]), v[seqs]], axis=1)
+    torque = torque_for_step_nm(vv[:, :-1], vv[:, 1:], road.grade[None, :], P, ds)
+    ok = np.all((torque >= bounds.torque_min_nm - 1e-9) & (torque <= bounds.torque_max_nm + 1e-9), axis=1)
+    t = np.cumsum(ds / vv[:, :-1], axis=1)
+    v_avg = ds * np.arange(1, n + 1) / t
+    fuel = stage_fuel_kg(vv[:, :-1], torque, P, ds).sum(axis=1)
+    feasible = ok & (v_avg[:, -1] >= bounds.v_avg_target_mps - 1e-12) & (v_avg[:, -1] <= bounds.v_avg_max_mps)
+    if per_step:
+        feasible &= np.all((v_avg >= bounds.v_avg_min_mps - 1e-12) & (v_avg <= bounds.v_avg_max_mps + 1e-12), axis=1)
+    best = float(np.min(np.where(feasible, fuel, np.inf)))
+    return best, np.where(ok, fuel, np.inf), t[:, -1]
+
+
+def _check_trajectory(sol: DPSolution, road: Road, tol_v: float = 1e-9) -> None:
+    """Every bound of eq. 8 and the dynamics hold along a returned trajectory."""
+    b = sol.bounds
+    v, t = sol.v_mps, sol.time_s
+    assert v.shape == (road.n_segments + 1,) and sol.torque_nm.shape == (road.n_segments,)
+    assert v[0] == pytest.approx(b.v_init_mps, abs=1e-12)
+    assert np.all(v >= b.v_min_mps - tol_v) and np.all(v <= b.v_max_mps + tol_v)
+    lo, hi = b.final_speed_range_mps
+    assert lo - tol_v <= v[-1] <= hi + tol_v
+    assert np.all(sol.torque_nm >= b.torque_min_nm - 1e-6) and np.all(sol.torque_nm <= b.torque_max_nm + 1e-6)
+    # Eq. 8a (explicit Euler) reproduces the speeds from the torques; 8b the times.
+    np.testing.assert_allclose(step_speed(v[:-1], sol.torque_nm, road.grade, P, road.ds_m), v[1:], atol=1e-9)
+    np.testing.assert_allclose(np.diff(t), road.ds_m / v[:-1], rtol=1e-12)
+    np.testing.assert_allclose(sol.stage_fuel_kg, stage_fuel_kg(v[:-1], sol.torque_nm, P, road.ds_m), rtol=1e-12)
+    assert sol.fuel_kg == pytest.approx(sol.stage_fuel_kg.sum(), rel=1e-12)
+    assert sol.v_avg_mps[0] == pytest.approx(b.v_init_mps)
+    np.testing.assert_allclose(sol.v_avg_mps[1:], sol.position_m[1:] / t[1:], rtol=1e-12)
+    # Terminal average speed (8g).
+    assert b.v_avg_target_mps - 1e-9 <= sol.avg_speed_mps <= b.v_avg_max_mps + 1e-9
+    inside = (sol.v_avg_mps[1:] >= b.v_avg_min_mps - 1e-9) & (sol.v_avg_mps[1:] <= b.v_avg_max_mps + 1e-9)
+    assert sol.n_v_avg_violations == int(np.sum(~inside))
+    if sol.method == "exact":
+        assert sol.n_v_avg_violations == 0
+
+
+# ---------------------------------------------------------------------------------------------------
+# Options and errors
+# ---------------------------------------------------------------------------------------------------
+
+def test_bounds_around_defaults():
+    b = DPBounds.around(30.0)
+    assert (b.v_min_mps, b.v_max_mps) == (27.0, 33.0)
+    assert (b.v_avg_min_mps, b.v_avg_max_mps) == (28.5, 31.5)
+    assert (b.torque_min_nm, b.torque_max_nm) == (-250.0, 249.5)
+    assert b.v_init_mps == 30.0 and b.v_avg_target_mps == 30.0
+    assert b.final_speed_range_mps == (27.0, 33.0)
+    assert b.with_target(29.0).v_avg_target_mps == 29.0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"speed_halfwidth_mps": -1.0}, "speed_halfwidth_mps"),
+    ({"v_init_mps": 40.0}, "v_init_mps"),
+    ({"v_init_mps": 28.0}, "average-speed bounds"),
+    ({"v_avg_target_mps": 32.0}, "above v_avg_max_mps"),
+    ({"torque_min_nm": 300.0}, "torque_min_nm"),
+    ({"v_final_min_mps": 34.0}, "v_final_min_mps"),
+])
+def test_bounds_invalid(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        DPBounds.around(30.0, **kwargs)
+
+
+def test_bounds_invalid_direct():
+    with pytest.raises(ValueError, match="must be < v_max_mps"):
+        DPBounds(33.0, 27.0, 28.5, 31.5, -250.0, 249.5, 30.0, 30.0)
+    with pytest.raises(ValueError, match="must be > 0"):
+        DPBounds(0.0, 33.0, 28.5, 31.5, -250.0, 249.5, 30.0, 30.0)
+    with pytest.raises(ValueError, match="finite"):
+        DPBounds(27.0, float("nan"), 28.5, 31.5, -250.0, 249.5, 30.0, 30.0)
+
+
+def test_reference_outside_speed_bounds_and_bad_method(rp1_piece):
+    with pytest.raises(ValueError, match="v_ref_mps = 40"):
+        solve_dp(rp1_piece, 40.0, bounds=DPBounds.around(30.0))
+    with pytest.raises(ValueError, match="method"):
+        solve_dp(rp1_piece, 30.0, method="simplex")
+
+
+@pytest.mark.parametrize("kwargs", [{"v_step_mps": 0.0}, {"tau_step_s": -1.0}, {"lambda_batch": 1},
+                                    {"coast": 1}, {"memory_budget_mb": float("inf")}])
+def test_grid_invalid(kwargs):
+    with pytest.raises(ValueError):
+        DPGrid(**kwargs)
+
+
+@pytest.mark.parametrize("method", ["lagrange", "exact"])
+def test_infeasible_torque_on_a_climb(method):
+    road = Road("wall", 30.0, np.full(60, 0.05))
+    bounds = DPBounds.around(30.0, torque_max_nm=60.0)
+    with pytest.raises(DPInfeasibleError, match="no feasible speed profile"):
+        solve_dp(road, 30.0, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
+
+
+@pytest.mark.parametrize("method", ["lagrange", "exact"])
+def test_infeasible_average_speed_target(method):
+    # The target equals the top speed, but the trip starts 3 m/s slower.
+    road = Road("level", 30.0, np.zeros(20))
+    bounds = DPBounds(27.0, 33.0, 27.0, 33.0, -250.0, 249.5, 30.0, 33.0)
+    with pytest.raises(DPInfeasibleError, match="average"):
+        solve_dp(road, 30.0, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
+
+
+def test_infeasible_lag_window_is_named():
+    road = Road("climb", 30.0, np.concatenate([np.zeros(10), np.full(60, 0.05), np.zeros(10)]))
+    with pytest.raises(DPInfeasibleError, match="lag window"):
+        solve_dp(road, 30.0, method="exact", grid=DPGrid(v_step_mps=0.25, lag_window_s=0.05))
+
+
+# ---------------------------------------------------------------------------------------------------
+# Analytic tier: brute force on tiny roads
+# ---------------------------------------------------------------------------------------------------
+
+_TINY_GRADES = [np.array([0.0, 0.03, 0.04, -0.02, -0.04, 0.0]), np.array([-0.04, -0.03, 0.0, 0.02, 0.04, 0.01]),
+                np.array([0.01, -0.035, 0.045, -0.01, 0.0, 0.03])]
+
+
+@pytest.mark.parametrize("grade", _TINY_GRADES)
+def test_exact_equals_brute_force(grade):
+    """On a coarse speed grid the value is a step function of the lag (each jump: one more node of speed
+    somewhere); a fine lag grid resolves the steps and the 2-D DP finds the enumerated optimum."""
+    road = Road("tiny", 30.0, grade)
+    bounds = DPBounds.around(20.0, speed_halfwidth_mps=1.0, avg_speed_halfwidth_mps=0.3)
+    best, _, _ = _brute_force(road, bounds, 0.5)
+    for tau_step, rel in ((0.02, 0.1), (0.001, 1e-9)):
+        sol = solve_dp(road, 20.0, bounds=bounds, method="exact",
+                       grid=DPGrid(v_step_mps=0.5, tau_step_s=tau_step, coast=False))
+        # Always feasible, hence never below the optimum; equal to it once the lag grid is fine.
+        assert best * (1 - 1e-12) <= sol.fuel_kg <= best * (1 + rel)
+        _check_trajectory(sol, road)
+    assert sol.fuel_kg == pytest.approx(best, rel=1e-9)
+
+
+@pytest.mark.parametrize("grade", _TINY_GRADES)
+def test_lagrangian_dp_equals_brute_force(grade):
+    """For a fixed multiplier the 1-D DP minimizes fuel + lambda * time over all grid sequences."""
+    road = Road("tiny", 30.0, grade)
+    bounds = DPBounds.around(20.0, speed_halfwidth_mps=1.0)
+    grid = DPGrid(v_step_mps=0.5, coast=False)
+    _, fuel, t = _brute_force(road, bounds, 0.5)
+    tr = dp._build_transitions(road, P, bounds, grid)
+    lams = np.array([0.0, 3e-4, 1e-3, 3e-3])
+    values, _ = dp._lagrange_values(tr, lams)
+    for n, lam in enumerate(lams):
+        assert values[0, n, tr.i0] == pytest.approx(np.min(fuel + lam * t), rel=1e-12)
+
+
+@pytest.mark.parametrize("grade", _TINY_GRADES)
+def test_lagrange_bracketed_by_duality(grade):
+    """The dual value is a lower bound of the grid optimum; the solution meets the target."""
+    road = Road("tiny", 30.0, grade)
+    bounds = DPBounds.around(20.0, speed_halfwidth_mps=1.0)
+    relaxed, _, _ = _brute_force(road, bounds, 0.5, per_step=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DPBoundsViolationWarning)
+        sol = solve_dp(road, 20.0, bounds=bounds, grid=DPGrid(v_step_mps=0.5, coast=False))
+    assert sol.dual_bound_kg <= relaxed * (1 + 1e-12)
+    assert sol.fuel_kg >= relaxed * (1 - 1e-12)
+    _check_trajectory(sol, road)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Steady state and method agreement
+# ---------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("method", ["lagrange", "exact"])
+@pytest.mark.parametrize("v_ref", [27.0, 30.0])
+def test_flat_road_holds_reference_speed(method, v_ref):
+    road = Road("flat", 30.0, np.zeros(150))
+    grid = DPGrid(v_step_mps=0.1)
+    # Ending at the set point: nothing to gain from the kinetic energy of the start.
+    bounds = DPBounds.around(v_ref, v_final_min_mps=v_ref)
+    sol = solve_dp(road, v_ref, bounds=bounds, method=method, grid=grid)
+    assert np.max(np.abs(sol.v_mps - v_ref)) <= grid.v_step_mps + 1e-9
+    assert sol.avg_speed_mps == pytest.approx(v_ref, abs=grid.v_step_mps)
+    steady = stage_fuel_kg(v_ref, torque_for_step_nm(v_ref, v_ref, 0.0, P, 30.0), P, 30.0) * 150
+    assert sol.fuel_kg == pytest.approx(float(steady), rel=1e-3)
+
+
+def test_flat_road_pulse_and_glide_at_light_load():
+    """At 22 m/s the cruise torque (77 Nm) is far below the map's best fuel per work (about 120 Nm), and
+    fuel is cut at T <= 0: alternating a short pulse with a coast beats steady cruise (model property)."""
+    road = Road("flat", 30.0, np.zeros(150))
+    bounds = DPBounds.around(22.0, v_final_min_mps=22.0)
+    sol = solve_dp(road, 22.0, bounds=bounds)
+    steady = float(stage_fuel_kg(22.0, torque_for_step_nm(22.0, 22.0, 0.0, P, 30.0), P, 30.0)) * 150
+    assert sol.fuel_kg < steady * (1 - 5e-3)
+    assert np.mean(sol.torque_nm == 0.0) > 0.1
+    assert np.max(np.abs(sol.v_mps - 22.0)) < 0.5
+
+
+def test_flat_road_free_end_spends_kinetic_energy():
+    """With the paper's terminal bound (8f) only, the optimum cruises and coasts down at the end."""
+    road = Road("flat", 30.0, np.zeros(150))
+    sol = solve_dp(road, 30.0)
+    cruise = sol.v_mps[10:100]
+    assert np.ptp(cruise) <= 0.1 + 1e-9 and abs(cruise.mean() - 30.0) <= 0.1 + 1e-9
+    assert sol.v_mps[-1] < 29.0
+    assert np.sum(sol.torque_nm[-30:] == 0.0) >= 5  # coasting (fuel cut) towards the speed floor
+
+
+def test_exact_and_lagrange_agree_on_rp1_piece(rp1_piece):
+    lag = solve_dp(rp1_piece, 30.0, method="lagrange")
+    ex = solve_dp(rp1_piece, 30.0, method="exact")
+    assert lag.n_v_avg_violations == 0
+    assert ex.fuel_kg == pytest.approx(lag.fuel_kg, rel=1e-3)
+    # The exact method re-optimizes with interpolated values: no better than the Lagrange grid optimum
+    # by more than its interpolation error, and both multipliers agree.
+    assert ex.lambda_ == pytest.approx(lag.lambda_, rel=0.05)
+    for sol in (lag, ex):
+        _check_trajectory(sol, rp1_piece)
+        assert sol.active.terminal_target
+
+
+@pytest.mark.slow
+def test_exact_and_lagrange_agree_on_rp1():
+    road = synthetic_road("rp1")
+    lag = solve_dp(road, 30.0, method="lagrange")
+    ex = solve_dp(road, 30.0, method="exact")
+    assert ex.fuel_kg == pytest.approx(lag.fuel_kg, rel=1e-3)
+
+
+def test_coasting_moves_save_fuel(rp1_piece):
+    """Without the T = 0 move a coast must round to a node (braking or fuel at T = 0+)."""
+    with_coast = solve_dp(rp1_piece, 30.0, grid=DPGrid(coast=True))
+    without = solve_dp(rp1_piece, 30.0, grid=DPGrid(coast=False))
+    assert with_coast.fuel_kg < without.fuel_kg
+    assert np.any(with_coast.torque_nm == 0.0)
+
+
+def test_grid_refinement_converges(rp1_piece):
+    fuels = [solve_dp(rp1_piece, 30.0, grid=DPGrid(v_step_mps=dv)).fuel_kg for dv in (0.4, 0.2, 0.1, 0.05)]
+    steps = np.abs(np.diff(fuels))
+    assert np.all(np.diff(steps) < 0), fuels
+    lags = [solve_dp(rp1_piece, 30.0, method="exact", grid=DPGrid(v_step_mps=0.2, tau_step_s=h)).fuel_kg
+            for h in (0.4, 0.2, 0.1)]
+    assert abs(lags[2] - lags[1]) < abs(lags[1] - lags[0]), lags
+
+
+def test_checkpointed_exact_equals_stored(rp1_piece):
+    road = rp1_piece.segment(0.0, 3000.0)
+    grid = DPGrid(v_step_mps=0.2)
+    full = solve_dp(road, 30.0, method="exact", grid=grid)
+    # About 2 MB of value functions in all, 0.7 MB with checkpoints every 10 stages.
+    ckpt = solve_dp(road, 30.0, method="exact", grid=DPGrid(v_step_mps=0.2, memory_budget_mb=1.0))
+    assert full.storage == "all" and ckpt.storage == "checkpoint" and ckpt.n_dp_passes == 2
+    np.testing.assert_array_equal(full.v_mps, ckpt.v_mps)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Invariants: every bound holds (property test)
+# ---------------------------------------------------------------------------------------------------
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n=st.integers(5, 40), v_ref=st.floats(15.0, 32.0),
+       dv=st.floats(1.0, 3.0), dv_avg=st.floats(0.2, 2.0), t_max=st.floats(120.0, 249.5),
+       method=st.sampled_from(["lagrange", "exact"]), end_at_ref=st.booleans())
+def test_bounds_hold_on_random_roads(seed, n, v_ref, dv, dv_avg, t_max, method, end_at_ref):
+    rng = np.random.default_rng(seed)
+    road = Road("random", 30.0, np.clip(np.cumsum(rng.normal(0.0, 0.01, n)), -0.05, 0.05))
+    bounds = DPBounds.around(v_ref, speed_halfwidth_mps=dv, avg_speed_halfwidth_mps=dv_avg, torque_max_nm=t_max,
+                             v_final_min_mps=v_ref if end_at_ref else None)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DPBoundsViolationWarning)
+            warnings.simplefilter("ignore", DPFallbackWarning)
+            sol = solve_dp(road, v_ref, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
+    except DPInfeasibleError:
+        return
+    _check_trajectory(sol, road)
+    assert sol.n_fallback_steps == 0
+    assert (sol.method == method) == (sol.fallback == "")
+
+
+def test_lagrange_falls_back_to_exact_on_a_degenerate_descent():
+    """Downhill all the way every profile is fuel-free, T(lambda) jumps over the narrow terminal band."""
+    road = Road("descent", 30.0, np.array([-0.014, -0.028, -0.041, -0.034, -0.016]))
+    bounds = DPBounds.around(15.0, speed_halfwidth_mps=1.0, avg_speed_halfwidth_mps=0.25, torque_max_nm=120.0)
+    with pytest.warns(DPFallbackWarning, match="fell back"):
+        sol = solve_dp(road, 15.0, bounds=bounds, grid=DPGrid(v_step_mps=0.25))
+    assert sol.method == "exact" and "terminal average speed" in sol.fallback
+    _check_trajectory(sol, road)
+
+
+def test_lagrange_warns_when_per_step_average_bounds_are_violated():
+    # A climb right after a short level start drags the early average speed below Vref - 0.2.
+    road = Road("early climb", 30.0,
+                np.concatenate([np.zeros(10), np.full(40, 0.03), np.full(40, -0.03), np.zeros(40)]))
+    bounds = DPBounds.around(30.0, avg_speed_halfwidth_mps=0.2)
+    grid = DPGrid(v_step_mps=0.2)
+    with pytest.warns(DPBoundsViolationWarning, match="violate"):
+        lag = solve_dp(road, 30.0, bounds=bounds, grid=grid)
+    assert lag.n_v_avg_violations > 0 and lag.active.v_avg_min > 0
+    ex = solve_dp(road, 30.0, bounds=bounds, method="exact", grid=grid)
+    _check_trajectory(ex, road)
+    assert ex.active.v_avg_min + ex.active.v_avg_max > 0
+    # The per-step bounds cost fuel: the exact optimum is above the relaxed (Lagrange) one.
+    assert ex.fuel_kg > lag.fuel_kg
+
+
+# ---------------------------------------------------------------------------------------------------
+# Frontier
+# ---------------------------------------------------------------------------------------------------
+
+def test_frontier_fuel_increases_with_speed(rp1_piece):
+    targets = [29.0, 29.5, 30.0, 30.5, 31.0]
+    with warnings.catch_warnings():
+        # At 31 m/s the early average speed overshoots 31.5 m/s (not enforced by the Lagrange method).
+        warnings.simplefilter("ignore", DPBoundsViolationWarning)
+        fr = dp_frontier(rp1_piece, 30.0, targets)
+    assert np.all(np.diff(fr.fuel_kg) > 0)
+    assert np.all(fr.avg_speed_mps >= fr.target_avg_speed_mps - 1e-9)
+    np.testing.assert_allclose(fr.fuel_at(fr.target_avg_speed_mps), fr.fuel_kg)
+    mid = fr.fuel_at(29.75)
+    assert fr.fuel_kg[1] < mid < fr.fuel_kg[2]
+    assert fr.gap_pct(30.0, fr.fuel_kg[2] * 1.01) == pytest.approx(1.0, rel=1e-9)
+    assert np.isnan(fr.fuel_at(32.0))
+    assert [s.bounds.v_avg_target_mps for s in fr.solutions] == targets
+
+
+def test_frontier_rejects_target_outside_bounds(rp1_piece):
+    with pytest.raises(ValueError, match="above v_avg_max_mps"):
+        dp_frontier(rp1_piece, 30.0, [30.0, 32.0])
+
+
+def test_solution_properties(rp1_piece):
+    sol = solve_dp(rp1_piece, 30.0)
+    assert sol.distance_m == pytest.approx(6000.0)
+    assert sol.total_time_s == pytest.approx(6000.0 / sol.avg_speed_mps)
+    assert sol.n_stages == 200 and sol.position_m.size == 201
+    assert 0.0 <= sol.dual_gap_pct < 0.5
+    assert 3.0 < sol.l_per_100km < 10.0
+    assert sol.road_name == rp1_piece.name and sol.method == "lagrange" and sol.runtime_s > 0
+    assert "terminal_target" in sol.active.names()

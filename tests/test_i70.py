@@ -1,0 +1,53 @@
+"""A real mountain highway (I-70 Golden -> Vail, grades -8..+7 %): every controller completes and downshifts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ecocruise.controllers import LMPC, PI, DPReplay
+from ecocruise.dp import DPBounds, solve_dp
+from ecocruise.roads_io import load_road
+from ecocruise.simulate import simulate
+
+I70 = Path(__file__).resolve().parents[2] / "shared" / "roads" / "i70_golden_to_vail.csv"
+pytestmark = pytest.mark.skipif(not I70.is_file(), reason="../shared/roads is absent (a user's clone)")
+
+V_REF = 25.0
+
+
+def _bounds() -> DPBounds:
+    # 7 % climbs need ~310 Nm of 6th-gear-equivalent torque at 25 m/s: the plant delivers it in a lower gear, so
+    # the DP gets the torque of 4th gear and a wide speed band to stay feasible on this road.
+    return DPBounds.around(V_REF, speed_halfwidth_mps=10.0, avg_speed_halfwidth_mps=8.0, torque_max_nm=480.0)
+
+
+def _check(res) -> None:  # noqa: ANN001
+    assert res.metrics.distance_m > 0 and np.all(np.isfinite(res.v_mps))
+    assert res.v_mps.min() > 5.0
+    assert res.gear.min() <= 5  # downshifted on the climbs
+    assert res.metrics.gear_shifts >= 2
+    assert abs(res.metrics.energy_residual_rel) < 1e-3
+
+
+@pytest.fixture(scope="module")
+def climb():
+    """The first 40 km: Golden up the Front Range, the steepest grades of the road."""
+    return load_road(I70).segment(0.0, 40_000.0, name="i70_climb")
+
+
+@pytest.mark.parametrize("make", [lambda r: PI(), lambda r: LMPC(0.003),
+                                  lambda r: DPReplay(solve_dp(r, V_REF, bounds=_bounds()).torque_nm)],
+                         ids=["pi", "lmpc", "dp"])
+def test_controllers_complete_the_climb(climb, make):
+    _check(simulate(climb, make(climb), V_REF))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["pi", "lmpc", "dp"])
+def test_controllers_complete_whole_i70(kind):
+    road = load_road(I70)
+    ctrl = {"pi": PI(), "lmpc": LMPC(0.003)}.get(kind) or DPReplay(solve_dp(road, V_REF, bounds=_bounds()).torque_nm)
+    _check(simulate(road, ctrl, V_REF))
