@@ -46,7 +46,6 @@ the penalty above; the equality multipliers ``p_i`` of eq. 10 are eliminated by 
 
 from __future__ import annotations
 
-import contextlib
 import time
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
@@ -55,6 +54,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import linalg, optimize
 
+from ._blas import single_threaded_blas
 from .vehicle import LinearModel
 
 __all__ = [
@@ -482,7 +482,7 @@ class ScipyBackend:
         t0 = time.perf_counter()
         try:
             sq = _slack_form(qp)
-            with _single_threaded_blas():
+            with single_threaded_blas():
                 z, y, iters, ok, message = _interior_point(sq, _slack_start(qp, None), self.tol, self.max_iter,
                                                            self.kkt_tol)
         except (np.linalg.LinAlgError, ValueError) as exc:
@@ -497,16 +497,6 @@ class ScipyBackend:
                         solve_time_s=elapsed, backend=self.name, success=ok, exitflag=1 if ok else -4,
                         dual_bounds=y[n:2 * n] - y[:n], dual_rows=y[2 * n + m:2 * n + 2 * m] - y[2 * n:2 * n + m],
                         message=message)
-
-
-def _single_threaded_blas() -> contextlib.AbstractContextManager:
-    """Limit BLAS to one thread: the matrices are small (a few hundred rows), and a multi-threaded BLAS
-    on a busy machine was measured 40x slower (1.5 s instead of 36 ms per solve) on the N = 60 LMPC."""
-    try:
-        from threadpoolctl import threadpool_limits  # installed with scikit-learn
-    except ImportError:  # pragma: no cover - depends on the environment
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _interior_point(sq: _SlackQP, z0: np.ndarray, tol: float, max_iter: int,
