@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._atomic import atomic_path
+from ._blas import single_threaded_blas
 from .road import Road
 
 __all__ = [
@@ -432,6 +433,11 @@ class GammaTuner:
         return bool(self.coefs)
 
     @property
+    def n_preview(self) -> int:
+        """Preview length the tuner reads [segments] (the controller's ``GammaPredictor`` protocol)."""
+        return self.spec.n_preview
+
+    @property
     def metrics(self) -> TunerMetrics | None:
         """Test-set errors of the training run (``None`` before fit)."""
         return None if self.report is None else self.report.metrics
@@ -473,6 +479,11 @@ class GammaTuner:
         Random splits of consecutive road positions are strongly correlated, so the test figures measure
         interpolation on the training road; unseen roads are the real test (paper section 7).
         """
+        # Mini-batch SGD on small matrices: one BLAS thread (see ecocruise._blas for the measured slow-down).
+        with single_threaded_blas():
+            return self._fit(X, y, config)
+
+    def _fit(self, X: ArrayLike, y: ArrayLike, config: TunerConfig | None) -> TrainingReport:
         from sklearn.model_selection import train_test_split
         from sklearn.neural_network import MLPRegressor
         from sklearn.preprocessing import MinMaxScaler
