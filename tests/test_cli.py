@@ -84,3 +84,65 @@ def test_usage_error_exit_2(capsys):
         main(["road"])
     assert exc.value.code == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+@pytest.fixture(scope="module")
+def short_road_csv(tmp_path_factory) -> Path:
+    """A 9 km hilly road written as a grade CSV (exercises the file path of every command)."""
+    from ecocruise.road import synthetic_road
+    from ecocruise.roads_io import write_csv_road
+
+    path = tmp_path_factory.mktemp("roads") / "hills.csv"
+    write_csv_road(synthetic_road("rp1").segment(12_000, 21_000, name="hills"), path)
+    return path
+
+
+DP_KEYS = {"road", "v_ref_mps", "method", "distance_m", "time_s", "avg_speed_mps", "fuel_kg", "fuel_l_per_100km",
+           "mpg", "runtime_s"}
+SIM_KEYS = {"road", "controller", "v_ref_mps", "distance_m", "time_s", "avg_speed_mps", "fuel_kg",
+            "fuel_l_per_100km", "mpg", "gear_shifts", "solve_ms_median", "solve_ms_p99", "solver_fallbacks"}
+
+
+def test_dp_json_and_frontier(capsys, short_road_csv, tmp_path):
+    code, out, _ = run(capsys, "dp", "--road", str(short_road_csv), "--v-ref", "30", "--frontier", "29.5,30,30.5",
+                       "--out", str(tmp_path), "--json")
+    assert code == 0
+    payload = json.loads(out)
+    assert DP_KEYS <= payload.keys()
+    assert payload["avg_speed_mps"] >= 30.0 - 1e-6
+    assert payload["distance_m"] == pytest.approx(9000.0)
+    fuel = [p["fuel_kg"] for p in payload["frontier"]]
+    assert fuel == sorted(fuel)  # faster costs more fuel
+    assert len(payload["files"]) == 2 and all(Path(f).stat().st_size > 0 for f in payload["files"])
+
+
+def test_dp_impossible_bounds_exit_2(capsys, short_road_csv):
+    code, out, err = run(capsys, "dp", "--road", str(short_road_csv), "--v-ref", "30", "--v-min", "31", "--json")
+    assert code == 2 and out == "" and err.count("\n") == 1
+
+
+def test_simulate_json_keys(capsys, short_road_csv, tmp_path):
+    for controller in ("pi", "lmpc"):
+        code, out, _ = run(capsys, "simulate", "--road", str(short_road_csv), "--v-ref", "30", "--controller",
+                           controller, "--out", str(tmp_path), "--json")
+        assert code == 0
+        payload = json.loads(out)
+        assert SIM_KEYS <= payload.keys()
+        assert payload["distance_m"] == pytest.approx(6000.0)
+        assert payload["mpg"] > 20
+    assert (tmp_path / "sim_hills_lmpc.csv").stat().st_size > 0
+
+
+def test_inverse_json(capsys, short_road_csv):
+    code, out, _ = run(capsys, "inverse", "--road", str(short_road_csv), "--v-ref", "30", "--json")
+    assert code == 0
+    payload = json.loads(out)
+    assert payload["n_windows"] == 300 - 60 + 1
+    assert 0 <= payload["gamma_zero_fraction"] <= 1 and payload["gamma_p95"] >= payload["gamma_median"] >= 0
+
+
+def test_simulate_road_shorter_than_preview_exit_2(capsys, tmp_path):
+    short = tmp_path / "short.csv"
+    short.write_text("distance_m,grade_percent\n0,0\n900,1\n1500,0\n")
+    code, _, err = run(capsys, "simulate", "--road", str(short), "--v-ref", "30", "--controller", "lmpc")
+    assert code == 2 and "short.csv" in err and "shorter" in err and err.count("\n") == 1

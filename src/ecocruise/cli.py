@@ -82,10 +82,22 @@ def _add_road_source(p: argparse.ArgumentParser, flag: str | None = "--road") ->
                         "documented in roads_io)")
 
 
-def _load_road(args: argparse.Namespace):  # noqa: ANN202
-    from .roads_io import load_road
+def _load_road(args: argparse.Namespace, min_length_m: float = 0.0):  # noqa: ANN202
+    """Load the road of ``--road``; a road shorter than ``min_length_m`` (e.g. a preview) is an input error."""
+    from .roads_io import check_preview, load_road
 
-    return load_road(args.road, ds_m=args.ds, smooth_window_m=args.smooth_window)
+    road = load_road(args.road, ds_m=args.ds, smooth_window_m=args.smooth_window)
+    if min_length_m > 0:
+        check_preview(road, int(np.ceil(min_length_m / road.ds_m - 1e-9)), source=args.road)
+    return road
+
+
+def _closed_loop_length_m(ds_m: float) -> float:
+    """Shortest road for a closed-loop run: the 3-km evaluation margin (the longest preview) plus one MPC horizon."""
+    from .mpc import MPCConfig
+    from .simulate import DEFAULT_EVAL_MARGIN_M
+
+    return DEFAULT_EVAL_MARGIN_M + MPCConfig().horizon * ds_m
 
 
 def _road_payload(road) -> dict[str, Any]:  # noqa: ANN001
@@ -244,8 +256,7 @@ def cmd_inverse(args: argparse.Namespace) -> int:
     from .experiments import pretuned_gamma
     from .mpc import MPCConfig
 
-    road = _load_road(args)
-    road.require_preview(MPCConfig().horizon)
+    road = _load_road(args, min_length_m=MPCConfig().horizon * args.ds)
     _log(args, f"ecocruise: DP and inverse optimization on {road.name} at Vref {args.v_ref:g} m/s")
     pre = pretuned_gamma(road, args.v_ref, mpc_config=MPCConfig(terminal_weight=args.terminal_weight))
     inv = pre.inverse
@@ -303,13 +314,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .mpc import MPCConfig
     from .simulate import simulate
 
-    road = _load_road(args)
+    road = _load_road(args, min_length_m=_closed_loop_length_m(args.ds))
     cfg = MPCConfig(terminal_weight=args.terminal_weight)
     tuner = None
     if args.controller == "atmpc":
-        from .tuner import load_default_tuner
+        from .dataset import default_tuner
 
-        tuner = load_default_tuner(args.model, log=lambda m: _log(args, m))
+        tuner = default_tuner(args.model, log=lambda m: _log(args, m), progress=not args.json)
     ctrl = make_controller(args.controller, road, args.v_ref, gamma=args.gamma, mpc_config=cfg, tuner=tuner)
     _log(args, f"ecocruise: {ctrl.name} on {road.name} ({road.length_m / 1000:.1f} km) at {args.v_ref:g} m/s")
     res = simulate(road, ctrl, args.v_ref, progress=not args.json)
@@ -332,6 +343,131 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         payload["files"] = [str(csv), str(png)]
         text += f"\nwrote {csv} and {png}"
     _emit(args, payload, text)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
+# train
+# ---------------------------------------------------------------------------------------------------
+
+def _setup_train(p: argparse.ArgumentParser) -> None:
+    from .dataset import DEFAULT_SET_POINTS_MPS, QUICK_LENGTH_M, QUICK_MAX_EPOCHS
+    from .tuner import TunerConfig
+
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="model directory (default: the user's default model, which 'simulate --controller atmpc' "
+                        "uses without --model)")
+    p.add_argument("--set-points", type=_float_list, default=None, metavar="V1,V2,...",
+                   help="speed set points [m/s] (default " + ",".join(f"{v:g}" for v in DEFAULT_SET_POINTS_MPS) + ")")
+    p.add_argument("--road", default="trp", metavar="NAME|FILE", help="training road (default trp, the paper's)")
+    p.add_argument("--length-km", type=float, default=None, metavar="KM",
+                   help=f"use only the first KM km of the road (default: all of it; {QUICK_LENGTH_M / 1000:g} with "
+                        "--quick)")
+    p.add_argument("--epochs", type=int, default=None, metavar="N",
+                   help=f"most training epochs (default {TunerConfig().max_epochs}; {QUICK_MAX_EPOCHS} with --quick)")
+    p.add_argument("--quick", action="store_true",
+                   help=f"a short run: the first {QUICK_LENGTH_M / 1000:g} km of the road at the same set points and "
+                        f"{QUICK_MAX_EPOCHS} epochs")
+    p.add_argument("--scheduler", metavar="ADDR", default=None,
+                   help="compute the DP units on a Dask distributed cluster, e.g. tcp://HOST:8786 (needs the "
+                        "'cluster' extra; default: a local process pool)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="size of the local process pool (default: the CPU count)")
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import time
+    from pathlib import Path
+
+    from .dataset import QUICK_LENGTH_M, QUICK_MAX_EPOCHS, DatasetSpec, default_model_dir, train_tuner, training_summary
+    from .tuner import TunerConfig
+
+    t0 = time.perf_counter()
+    length_m = args.length_km * 1000.0 if args.length_km is not None else (QUICK_LENGTH_M if args.quick else None)
+    spec_kw: dict[str, Any] = {"road": args.road, "length_m": length_m}
+    if args.set_points is not None:
+        spec_kw["set_points_mps"] = tuple(args.set_points)
+    spec = DatasetSpec(**spec_kw)
+    epochs = args.epochs if args.epochs is not None else (QUICK_MAX_EPOCHS if args.quick else None)
+    cfg = TunerConfig() if epochs is None else TunerConfig(max_epochs=epochs)
+    out = Path(args.out).expanduser() if args.out else default_model_dir()
+    where = "all of it" if length_m is None else f"first {length_m / 1000:g} km"
+    _log(args, f"ecocruise: training the gamma tuner on {spec.road} ({where}) at "
+               f"{','.join(f'{v:g}' for v in spec.set_points_mps)} m/s, at most {cfg.max_epochs} epochs, into {out}")
+    tuner, report, ds = train_tuner(spec, cfg, out_dir=out, scheduler=args.scheduler, progress=not args.json,
+                                    max_workers=args.workers, log=lambda m: _log(args, m))
+    payload = training_summary(tuner, report, ds, out, time.perf_counter() - t0)
+    text = (f"trained the gamma tuner on {payload['n_samples']} samples ({ds.road_name}, "
+            f"{len(spec.set_points_mps)} set points) in {payload['runtime_s']:.1f} s "
+            f"(dataset {payload['dataset_runtime_s']:.1f} s, {payload['units_cached']} of "
+            f"{payload['units_cached'] + payload['units_computed']} units cached; {payload['epochs_run']} epochs)\n"
+            f"  test MSE {payload['test_mse']:.3e} (scaled {payload['test_mse_scaled']:.3e}), "
+            f"MAE {payload['test_mae']:.3e} (scaled {payload['test_mae_scaled']:.3e})\n"
+            f"  model in {out}")
+    _emit(args, payload, text)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------
+# reproduce
+# ---------------------------------------------------------------------------------------------------
+
+def _setup_reproduce(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", metavar="DIR", default="ecocruise-reproduce",
+                   help="output folder (default ./ecocruise-reproduce)")
+    p.add_argument("--quick", action="store_true",
+                   help="smoke-test size: the first 12 km of each road, 4 fixed gammas, the quick network (kept "
+                        "apart from the default model); under a minute on two cores")
+    p.add_argument("--scheduler", metavar="ADDR", default=None,
+                   help="compute the network's training set on a Dask distributed cluster, e.g. tcp://HOST:8786")
+    p.add_argument("--road", dest="roads", action="append", default=None, metavar="NAME|FILE",
+                   help="evaluate this road instead of the paper's rp1, rp2 and arp (repeatable; each needs a "
+                        "--v-ref, paired in order)")
+    p.add_argument("--v-ref", dest="v_refs", action="append", type=float, default=None, metavar="MPS",
+                   help="set point [m/s] of the --road at the same position")
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .experiments import ReproduceConfig, check_case, reproduce
+    from .roads_io import load_road
+
+    roads_in, v_refs = args.roads or [], args.v_refs or []
+    if len(roads_in) != len(v_refs):
+        raise ValueError(f"--road and --v-ref must come in pairs: got {len(roads_in)} --road and {len(v_refs)} "
+                         "--v-ref")
+    cfg = ReproduceConfig.quick_run() if args.quick else ReproduceConfig.full()
+    cases = None
+    if roads_in:
+        cases = []
+        for name, v in zip(roads_in, v_refs, strict=True):
+            road = load_road(name)
+            check_case(road, v, cfg)  # bad input fails here, before the network is trained
+            cases.append((road, v))
+    quiet = bool(args.json)
+
+    def log(message: str) -> None:
+        _log(args, message if message.startswith("ecocruise:") else f"ecocruise: {message}")
+
+    res = reproduce(args.out, scheduler=args.scheduler, roads=cases, progress=not quiet, log=None if quiet else log,
+                    config=cfg)
+    payload = res.to_json()
+    lines = [f"reproduce{' (quick)' if args.quick else ''}: {len(res.roads)} roads in "
+             f"{res.timings_s['total_s']:.0f} s (network {res.network.source}, {res.network.runtime_s:.0f} s)",
+             f"  {'road':6s} {'controller':20s} {'avg m/s':>8s} {'mpg':>7s} {'L/100km':>8s} {'gap %':>7s} "
+             f"{'vs PI %':>8s} {'step ms':>8s}"]
+    for row in res.rows():
+        def f(key: str, fmt: str, r=row) -> str:  # noqa: ANN001
+            v = r[key]
+            return format(v, fmt) if isinstance(v, float) and math.isfinite(v) else "-"
+        lines.append(f"  {row['road']:6s} {row['controller']:20s} {f('avg_speed_mps', '8.3f')} {f('mpg', '7.2f')} "
+                     f"{f('fuel_l_per_100km', '8.3f')} {f('gap_to_dp_frontier_pct', '+7.2f')}"
+                     f"{'*' if row['gap_extrapolated'] else ' '}{f('saving_vs_pi_pct', '+8.2f')} "
+                     f"{f('step_ms_median', '8.3f')}")
+    for c in res.claims:
+        verdict = "n/a" if c.held is None else ("held" if c.held else "NOT held")
+        lines.append(f"  claim {c.key}: {verdict} -- {c.measured}")
+    lines.append(f"  report: {res.files['report_html']}")
+    _emit(args, payload, "\n".join(lines))
     return 0
 
 
@@ -372,7 +508,11 @@ def build_parser() -> argparse.ArgumentParser:
         ("dp", "global fuel optimum by dynamic programming (and the DP frontier)", _setup_dp, cmd_dp),
         ("inverse", "gamma along a road by inverse optimization of the DP optimum", _setup_inverse, cmd_inverse),
         ("simulate", "closed loop of a controller on the nonlinear plant", _setup_simulate, cmd_simulate),
+        ("train", "build the gamma training set (DP + inverse optimization) and train the AT-MPC tuner",
+         _setup_train, cmd_train),
         ("bench", "LMPC step time against CasADi + IPOPT", _setup_bench, cmd_bench),
+        ("reproduce", "the paper's results end to end: every controller on rp1, rp2, arp, figures, HTML report",
+         _setup_reproduce, cmd_reproduce),
     ]
     for name, help_text, setup, func in commands:
         p = sub.add_parser(name, help=help_text, description=help_text)

@@ -6,16 +6,26 @@ headless and in threads, and are written atomically.
 
 from __future__ import annotations
 
+import base64
+import csv
+import html
+import io
+import json
+import math
 import os
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
-from ._atomic import atomic_path
+from ._atomic import atomic_path, write_text_atomic
 from .road import Road
+from .units import l_per_100km, mpg_us
 
-__all__ = ["save_figure", "plot_road", "write_csv", "simulation_columns", "plot_simulation", "plot_dp", "plot_inverse"]
+__all__ = ["save_figure", "plot_road", "write_csv", "simulation_columns", "plot_simulation", "plot_dp", "plot_inverse",
+           "jsonable", "write_json", "write_table_csv", "plot_fuel_economy", "plot_trajectories", "plot_network",
+           "reproduce_html", "write_reproduce_html"]
 
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 120) -> Path:
@@ -141,3 +151,313 @@ def plot_inverse(inv, road: Road, path: str | os.PathLike[str], predicted: np.nd
     for ax in (ax_h, ax_g):
         ax.grid(alpha=0.3)
     return save_figure(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------------
+# reproduce: tables, figures and the HTML report (issue 7)
+# ---------------------------------------------------------------------------------------------------
+
+#: ``L/100 km = K / mpg`` (both are the same fuel per distance): K = 1e5 * US gallon [L] / mile [m].
+_L100_TIMES_MPG = l_per_100km(1.0, 1000.0) * mpg_us(1.0, 1000.0)
+
+
+def jsonable(obj: object) -> object:
+    """Strict-JSON form: numpy scalars and arrays to Python, non-finite floats to None, tuples to lists."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [jsonable(v) for v in obj.tolist()]
+    if isinstance(obj, bool | np.bool_):
+        return bool(obj)
+    if isinstance(obj, int | np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    return obj
+
+
+def write_json(path: str | os.PathLike[str], obj: object) -> Path:
+    """Write ``obj`` as strict, indented JSON (NaN -> null) atomically."""
+    return write_text_atomic(path, json.dumps(jsonable(obj), indent=2, allow_nan=False) + "\n")
+
+
+def _csv_cell(value: object) -> object:
+    if value is None:
+        return ""
+    if isinstance(value, bool | np.bool_):
+        return "true" if value else "false"
+    if isinstance(value, float | np.floating):
+        f = float(value)
+        return "" if not math.isfinite(f) else repr(f)
+    return value
+
+
+def write_table_csv(path: str | os.PathLike[str], rows: Iterable[dict[str, object]],
+                    columns: Sequence[str]) -> Path:
+    """Write rows (mappings) as a CSV table with the given columns, atomically.
+
+    Missing and non-finite values are empty cells, booleans ``true``/``false``, floats in full precision.
+    """
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(list(columns))
+    for row in rows:
+        w.writerow([_csv_cell(row.get(c)) for c in columns])
+    return write_text_atomic(path, buf.getvalue())
+
+
+#: Marker styles after the paper's Fig. 6 legend.
+_STYLE = {
+    "DP": {"marker": "+", "color": "tab:red", "s": 140, "linewidths": 2.0, "label": "DP (replayed on the plant)"},
+    "PI": {"marker": "o", "color": "tab:red", "s": 55, "label": "PI cruise control"},
+    "PT-MPC": {"marker": "s", "facecolors": "none", "edgecolors": "darkgreen", "s": 90, "linewidths": 1.8,
+               "label": "PT-MPC (inverse-optimization gamma)"},
+    "AT-MPC": {"marker": "s", "facecolors": "none", "edgecolors": "limegreen", "s": 150, "linewidths": 1.8,
+               "label": "AT-MPC (network gamma)"},
+    "lmpc": {"marker": "o", "facecolors": "none", "edgecolors": "tab:blue", "s": 45, "linewidths": 1.1,
+             "label": "LMPC, fixed gamma"},
+}
+
+
+def plot_fuel_economy(roads, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - RoadExperiments
+    """The paper's main figure: elevation (top) and fuel economy vs average speed (bottom), one column per road.
+
+    Economy in US mpg on the left axis and L/100 km on the right; the DP frontier (the model's optimum on the
+    evaluated stretch, line), the DP replay, AT-MPC, PT-MPC, each fixed-gamma LMPC (labelled with gamma) and PI.
+    """
+    roads = list(roads)
+    n = len(roads)
+    fig = Figure(figsize=(5.2 * n + 0.6, 7.2), layout="constrained")
+    axes = fig.subplots(2, n, gridspec_kw={"height_ratios": [1.0, 2.6]}, squeeze=False)
+    for j, ex in enumerate(roads):
+        ax_h, ax = axes[0, j], axes[1, j]
+        road = ex.road
+        s_km = road.positions_m / 1000.0
+        ax_h.plot(s_km, road.elevation_m, color="tab:brown", lw=1.0)
+        ax_h.fill_between(s_km, road.elevation_m, road.elevation_m.min(), color="tab:brown", alpha=0.15)
+        ax_h.axvspan(ex.evaluated.length_m / 1000.0, road.length_m / 1000.0, color="0.85", alpha=0.6, lw=0)
+        ax_h.set_title(f"{road.name}, Vref = {ex.v_ref_mps:g} m/s")
+        ax_h.set_xlabel("distance [km]")
+        ax_h.set_ylabel("elevation [m]")
+        ax_h.grid(alpha=0.3)
+        dist = ex.evaluated.length_m
+        fr = ex.frontier
+        order = np.argsort(fr.avg_speed_mps)
+        fr_mpg = np.array([mpg_us(float(f), dist) for f in np.maximum.accumulate(fr.fuel_kg[order])])
+        ax.plot(fr.avg_speed_mps[order], fr_mpg, "-", color="k", lw=1.3, marker=".", ms=5,
+                label="DP frontier (model, evaluated stretch)")
+        lmpc_done = False
+        for run in ex.runs:
+            m = run.metrics
+            if m is None:
+                continue
+            style = dict(_STYLE["lmpc" if run.kind == "lmpc" else run.label])
+            if run.kind == "lmpc":
+                if lmpc_done:
+                    style.pop("label")
+                lmpc_done = True
+                ax.annotate(f"{run.gamma:.2g}", (m.avg_speed_mps, m.mpg), textcoords="offset points",
+                            xytext=(4, 3), fontsize=6.5, color="tab:blue")
+            ax.scatter([m.avg_speed_mps], [m.mpg], zorder=3, **style)
+        ax.axvline(ex.v_ref_mps, color="0.5", lw=0.7, ls="--")
+        ax.set_xlabel("average speed [m/s]")
+        ax.set_ylabel("fuel economy [mpg]")
+        sec = ax.secondary_yaxis("right", functions=(lambda x: _L100_TIMES_MPG / np.maximum(x, 1e-9),
+                                                     lambda x: _L100_TIMES_MPG / np.maximum(x, 1e-9)))
+        sec.set_ylabel("fuel consumption [L/100 km]")
+        ax.grid(alpha=0.3)
+    handles: dict[str, object] = {}
+    for ax in axes[1]:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center", ncol=min(6, len(handles)),
+               fontsize=8, frameon=False)
+    fig.suptitle("Fuel economy versus average speed (metrics over each road minus its last "
+                 f"{(roads[0].road.length_m - roads[0].evaluated.length_m) / 1000:g} km, grey)")
+    return save_figure(fig, path)
+
+
+def plot_trajectories(ex, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - a RoadExperiment
+    """Speed, average speed and engine torque over distance for AT-MPC, the best fixed-gamma LMPC and DP."""
+    fig = Figure(figsize=(10, 8), layout="constrained")
+    ax_v, ax_va, ax_t = fig.subplots(3, 1, sharex=True)
+    chosen = [("DP", ex.run("DP"), "tab:red"), ("AT-MPC", ex.run("AT-MPC"), "limegreen")]
+    best = ex.best_lmpc
+    if best is not None:
+        chosen.insert(1, (f"best fixed LMPC, gamma = {best.gamma:.3g}", best, "tab:blue"))
+    for label, run, color in chosen:
+        res = run.sim
+        if res is None:
+            continue
+        s = res.position_m / 1000.0
+        ax_v.plot(s, res.v_mps, lw=1.0, color=color, label=label)
+        ax_va.plot(s[1:], res.v_avg_mps[1:], lw=1.0, color=color)
+        ax_t.step(s[:-1], res.engine_torque_nm, where="post", lw=0.8, color=color)
+    end_km = ex.evaluated.length_m / 1000.0
+    for ax in (ax_v, ax_va, ax_t):
+        ax.axvline(end_km, color="0.5", lw=0.7, ls=":")
+        ax.grid(alpha=0.3)
+    for ax in (ax_v, ax_va):
+        ax.axhline(ex.v_ref_mps, color="0.4", lw=0.6, ls="--")
+    ax_v.set_ylabel("speed [m/s]")
+    ax_va.set_ylabel("average speed [m/s]")
+    ax_t.set_ylabel("engine torque [Nm]")
+    ax_t.set_xlabel("distance [km] (dotted: end of the evaluated stretch)")
+    ax_v.legend(loc="best", fontsize=8)
+    ax_v.set_title(f"{ex.road.name}, Vref = {ex.v_ref_mps:g} m/s: AT-MPC, best fixed-gamma LMPC and DP")
+    return save_figure(fig, path)
+
+
+def plot_network(net, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - a NetworkOutcome
+    """Training and validation loss per epoch, and predicted vs actual gamma on the test set."""
+    fig = Figure(figsize=(11, 4.6), layout="constrained")
+    ax_l, ax_p = fig.subplots(1, 2)
+    rep = net.report
+    if rep is not None and rep.train_loss.size:
+        ep = np.arange(1, rep.train_loss.size + 1)
+        ax_l.semilogy(ep, rep.train_loss, lw=1.2, label="training")
+        ax_l.semilogy(ep, rep.val_loss, lw=1.2, label="validation")
+        ax_l.axvline(rep.best_epoch, color="0.5", lw=0.7, ls="--", label=f"kept: epoch {rep.best_epoch}")
+        ax_l.legend(loc="best", fontsize=8)
+    else:
+        ax_l.text(0.5, 0.5, "no training curves stored with this model", ha="center", va="center",
+                  transform=ax_l.transAxes)
+    ax_l.set_xlabel("epoch")
+    ax_l.set_ylabel("MSE (Min-Max scaled) [-]")
+    ax_l.set_title("loss per epoch")
+    ax_l.grid(alpha=0.3, which="both")
+    if net.test_actual is not None and net.test_predicted is not None and net.test_actual.size:
+        a, p = net.test_actual, net.test_predicted
+        ax_p.scatter(a, p, s=4, alpha=0.35, color="tab:blue", lw=0)
+        hi = float(max(a.max(), p.max(), 1e-12)) * 1.05
+        ax_p.plot([0, hi], [0, hi], color="k", lw=0.8, label="predicted = actual")
+        ax_p.set_xlim(0, hi)
+        ax_p.set_ylim(0, hi)
+        ax_p.legend(loc="upper left", fontsize=8)
+        m = net.tuner.metrics
+        if m is not None:
+            ax_p.set_title(f"test set ({a.size} rows): MSE {m.mse_scaled:.3g} / MAE {m.mae_scaled:.3g} scaled")
+    else:
+        ax_p.text(0.5, 0.5, "test rows not available (model stored without its dataset)", ha="center",
+                  va="center", transform=ax_p.transAxes)
+        ax_p.set_title("test set")
+    ax_p.set_xlabel("gamma from inverse optimization (actual) [-]")
+    ax_p.set_ylabel("gamma from the network (predicted) [-]")
+    ax_p.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def _png_data_uri(path: str | os.PathLike[str]) -> str:
+    return "data:image/png;base64," + base64.b64encode(Path(path).read_bytes()).decode("ascii")
+
+
+def _num(value: object, fmt: str) -> str:
+    if value is None:
+        return "&ndash;"
+    if isinstance(value, float | np.floating):
+        return "&ndash;" if not math.isfinite(float(value)) else format(float(value), fmt)
+    return html.escape(str(value))
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:1.5em auto;max-width:1400px;
+padding:0 1em;color:#222}
+table{border-collapse:collapse;margin:0.6em 0 1.4em;font-size:0.88em}
+th,td{border:1px solid #ccc;padding:0.25em 0.55em;text-align:right;vertical-align:top}
+th{background:#f2f2f2} td.l,th.l{text-align:left}
+.held{background:#d9f2d9;font-weight:600;text-align:center} .not{background:#f8d7d7;font-weight:600;text-align:center}
+.na{background:#eee;text-align:center} img{max-width:100%;border:1px solid #ddd;margin:0.3em 0 1.2em}
+code{background:#f4f4f4;padding:0 0.2em} .small{font-size:0.85em;color:#555}
+"""
+
+
+def reproduce_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
+    """One self-contained HTML page: claims, figures (inlined PNG), results, network, settings, timings."""
+    e = html.escape
+    settings = result.settings()
+    f = result.files
+    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+             f"<title>ecocruise reproduce{' (quick)' if result.config.quick else ''}</title>",
+             f"<style>{_CSS}</style></head><body>",
+             f"<h1>AT-MPC paper, reproduced{' &mdash; quick run' if result.config.quick else ''}</h1>",
+             f"<p class='small'>ecocruise {e(str(settings['ecocruise_version']))}; "
+             f"{len(result.roads)} roads; total {result.timings_s.get('total_s', math.nan):.0f} s. "
+             "Metrics cover each road up to its end minus "
+             f"{result.config.eval_margin_m / 1000:g} km; the DP frontier is solved on that same stretch with the "
+             "terminal speed at least Vref; gaps are to the frontier at each run's own average speed "
+             "(interpolated, or extrapolated linearly from the two nearest points and marked *).</p>"]
+    parts.append("<h2>The paper's claims</h2><table><tr><th class='l'>claim (paper)</th>"
+                 "<th class='l'>criterion</th><th class='l'>measured</th><th>verdict</th></tr>")
+    for c in result.claims:
+        cls, word = ("na", "n/a") if c.held is None else (("held", "held") if c.held else ("not", "not held"))
+        parts.append(f"<tr><td class='l'>{e(c.paper)}</td><td class='l'>{e(c.criterion)}</td>"
+                     f"<td class='l'>{e(c.measured)}</td><td class='{cls}'>{word}</td></tr>")
+    parts.append("</table>")
+    figs = [("fig_fuel_economy", "Fig. 1 &mdash; fuel economy versus average speed (paper Fig. 6)"),
+            ("fig_trajectories", "Fig. 2 &mdash; speed, average speed and engine torque (paper Fig. 5)"),
+            ("fig_gamma", "Fig. 3 &mdash; elevation and gamma: inverse optimization vs network (paper Fig. 4)"),
+            ("fig_network", "Fig. 4 &mdash; network training and test predictions (paper Fig. 3)")]
+    parts.append(f"<h2>{figs[0][1]}</h2><img alt='fuel economy' src='{_png_data_uri(f[figs[0][0]])}'>")
+    parts.append("<h2>Results</h2><table><tr><th class='l'>road</th><th class='l'>controller</th>"
+                 "<th>avg speed [m/s]</th><th>fuel [kg]</th><th>L/100 km</th><th>mpg</th>"
+                 "<th>gap to DP frontier [%]</th><th>saving vs PI [%]</th><th>saving vs PI, gap-based [pp]</th>"
+                 "<th>gear shifts</th><th>QP solve median / p99 [ms]</th><th>step median [ms]</th>"
+                 "<th>solver fallbacks</th></tr>")
+    for row in result.rows():
+        star = "*" if row["gap_extrapolated"] else ""
+        err = f" <span class='small'>({e(str(row['error']))})</span>" if row["error"] else ""
+        parts.append(
+            f"<tr><td class='l'>{e(str(row['road']))}</td><td class='l'>{e(str(row['controller']))}{err}</td>"
+            f"<td>{_num(row['avg_speed_mps'], '.3f')}</td><td>{_num(row['fuel_kg'], '.4f')}</td>"
+            f"<td>{_num(row['fuel_l_per_100km'], '.3f')}</td><td>{_num(row['mpg'], '.2f')}</td>"
+            f"<td>{_num(row['gap_to_dp_frontier_pct'], '+.2f')}{star}</td>"
+            f"<td>{_num(row['saving_vs_pi_pct'], '+.2f')}</td>"
+            f"<td>{_num(row['saving_vs_pi_gap_pp'], '+.2f')}</td><td>{_num(row['gear_shifts'], 'd')}</td>"
+            f"<td>{_num(row['solve_ms_median'], '.3f')} / {_num(row['solve_ms_p99'], '.3f')}</td>"
+            f"<td>{_num(row['step_ms_median'], '.3f')}</td><td>{_num(row['solver_fallbacks'], 'd')}</td></tr>")
+    parts.append("</table>")
+    parts.append("<h3>DP frontier per road</h3><table><tr><th class='l'>road</th><th>target [m/s]</th>"
+                 "<th>avg speed [m/s]</th><th>fuel [kg]</th><th>L/100 km</th><th>mpg</th></tr>")
+    for ex in result.roads:
+        for p in ex.frontier_points():
+            parts.append(f"<tr><td class='l'>{e(ex.road.name)}</td><td>{p['target_avg_speed_mps']:.3f}</td>"
+                         f"<td>{p['avg_speed_mps']:.3f}</td><td>{p['fuel_kg']:.4f}</td>"
+                         f"<td>{p['fuel_l_per_100km']:.3f}</td><td>{p['mpg']:.2f}</td></tr>")
+    parts.append("</table>")
+    for key, title in figs[1:]:
+        parts.append(f"<h2>{title}</h2><img alt='{e(key)}' src='{_png_data_uri(f[key])}'>")
+    parts.append("<h2>Network</h2><table>")
+    for k, v in result.network.summary().items():
+        if isinstance(v, dict):
+            v = ", ".join(f"{a}: {b}" for a, b in v.items())
+        parts.append(f"<tr><th class='l'>{e(k)}</th><td class='l'>{e(str(jsonable(v)))}</td></tr>")
+    parts.append("</table><h2>Settings</h2><table>")
+    for k, v in settings.items():
+        parts.append(f"<tr><th class='l'>{e(k)}</th><td class='l'>{e(json.dumps(jsonable(v)))}</td></tr>")
+    for ex in result.roads:
+        parts.append(f"<tr><th class='l'>road {e(ex.road.name)}</th><td class='l'>{e(ex.road.source)}; "
+                     f"{ex.road.length_m / 1000:.2f} km driven, {ex.evaluated.length_m / 1000:.2f} km evaluated, "
+                     f"Vref {ex.v_ref_mps:g} m/s; gammas {', '.join(f'{g:.3g}' for g in ex.gammas)}</td></tr>")
+    parts.append("</table><h2>Timings [s]</h2><table>")
+    for k, v in result.timings_s.items():
+        parts.append(f"<tr><th class='l'>{e(k)}</th><td>{v:.1f}</td></tr>")
+    for ex in result.roads:
+        parts.append(f"<tr><th class='l'>{e(ex.road.name)}</th><td class='l'>"
+                     + ", ".join(f"{e(k)} {v:.1f}" for k, v in ex.timings_s.items()) + "</td></tr>")
+    parts.append("</table>")
+    warned = [(ex.road.name, w) for ex in result.roads for w in ex.warnings]
+    if warned:
+        parts.append("<h2>Warnings</h2><ul>" + "".join(f"<li>{e(n)}: {e(w)}</li>" for n, w in warned) + "</ul>")
+    parts.append("<h2>Files</h2><ul>" + "".join(f"<li><code>{e(Path(p).name)}</code></li>" for p in f.values())
+                 + "</ul></body></html>")
+    return "\n".join(parts) + "\n"
+
+
+def write_reproduce_html(result, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - a ReproduceResult
+    """Write :func:`reproduce_html` of ``result`` to ``path`` atomically."""
+    return write_text_atomic(path, reproduce_html(result))

@@ -1,0 +1,316 @@
+"""reproduce (issue 7): the frontier gap, the claims, and a tiny end-to-end run through the API and the CLI."""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import json
+import math
+import re
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ecocruise import experiments as ex
+from ecocruise.cli import main
+from ecocruise.experiments import (
+    RESULT_COLUMNS,
+    ClaimCriteria,
+    ControllerRun,
+    FrontierGap,
+    ReproduceConfig,
+    RoadExperiment,
+    evaluate_claims,
+    frontier_gap,
+    gamma_sweep,
+    reproduce,
+    saving_pct,
+)
+from ecocruise.road import Road
+from ecocruise.roads_io import builtin_road
+
+# ---------------------------------------------------------------------------------------------------
+# The gap metric, by hand
+# ---------------------------------------------------------------------------------------------------
+
+FR_V = np.array([29.0, 30.0, 31.0])
+FR_F = np.array([1.0, 1.1, 1.3])
+
+
+def test_gap_interpolates_between_frontier_points():
+    g = frontier_gap(FR_V, FR_F, 29.5, 1.1)
+    assert g.frontier_fuel_kg == pytest.approx(1.05, abs=1e-12)
+    assert g.gap_pct == pytest.approx(100 * 0.05 / 1.05, abs=1e-10)  # 4.7619 %
+    assert not g.extrapolated
+    assert frontier_gap(FR_V, FR_F, 30.5, 1.2).gap_pct == pytest.approx(0.0, abs=1e-10)
+    assert frontier_gap(FR_V, FR_F, 31.0, 1.3).extrapolated is False  # the end point is inside
+
+
+def test_gap_extrapolates_from_the_two_nearest_points_and_flags_it():
+    above = frontier_gap(FR_V, FR_F, 31.5, 1.33)  # slope 0.2 kg per m/s -> F = 1.4
+    assert above.frontier_fuel_kg == pytest.approx(1.4, abs=1e-12)
+    assert above.gap_pct == pytest.approx(-5.0, abs=1e-10)
+    assert above.extrapolated
+    below = frontier_gap(FR_V, FR_F, 28.5, 0.95)  # slope 0.1 -> F = 0.95
+    assert below.frontier_fuel_kg == pytest.approx(0.95, abs=1e-12)
+    assert below.gap_pct == pytest.approx(0.0, abs=1e-10)
+    assert below.extrapolated
+
+
+def test_gap_sorts_points_and_lifts_a_dip_to_the_running_maximum():
+    # Unsorted, and the fastest point burns less than the middle one (grid noise): lifted to 1.1.
+    g = frontier_gap([30.0, 29.0, 31.0], [1.1, 1.0, 1.05], 30.5, 1.1)
+    assert g.frontier_fuel_kg == pytest.approx(1.1, abs=1e-12)
+    assert g.gap_pct == pytest.approx(0.0, abs=1e-10)
+
+
+def test_gap_rejects_a_degenerate_frontier_and_passes_nan_through():
+    with pytest.raises(ValueError, match="at least two"):
+        frontier_gap([30.0], [1.0], 30.0, 1.0)
+    with pytest.raises(ValueError, match="distinct"):
+        frontier_gap([30.0, 30.0], [1.0, 1.1], 30.0, 1.0)
+    assert math.isnan(frontier_gap(FR_V, FR_F, math.nan, 1.0).gap_pct)
+
+
+def test_saving_against_pi():
+    assert saving_pct(1.0, 0.96) == pytest.approx(4.0, abs=1e-12)
+    assert saving_pct(2.0, 2.1) == pytest.approx(-5.0, abs=1e-12)
+
+
+def test_gamma_sweep_spans_the_percentiles_of_the_nonzero_gammas():
+    g = np.concatenate([np.zeros(50), np.geomspace(1e-4, 1e-2, 101)])
+    inv = SimpleNamespace(gamma=np.append(g, 5.0), valid=np.append(np.ones(g.size, bool), False))
+    sweep = gamma_sweep(inv, 8)
+    nz = g[g > 0]
+    assert sweep.size == 8
+    assert sweep[0] == pytest.approx(np.percentile(nz, 5), rel=1e-12)
+    assert sweep[-1] == pytest.approx(np.percentile(nz, 95), rel=1e-12)  # the invalid 5.0 is ignored
+    assert np.allclose(np.diff(np.log(sweep)), np.log(sweep[1] / sweep[0]), rtol=1e-9)
+    none = gamma_sweep(SimpleNamespace(gamma=np.zeros(10), valid=np.ones(10, bool)), 3)
+    assert none == pytest.approx([3e-4, 3e-3, 3e-2], rel=1e-12)
+    with pytest.raises(ValueError):
+        gamma_sweep(inv, 0)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="n_gammas"):
+        ReproduceConfig(n_gammas=0)
+    with pytest.raises(ValueError, match="frontier_halfwidth"):
+        ReproduceConfig(frontier_halfwidth_mps=1.6)
+    with pytest.raises(ValueError, match="road_length_m"):
+        ReproduceConfig(road_length_m=2000.0)
+    with pytest.raises(ValueError, match="dp_vs_pi"):
+        ClaimCriteria(dp_vs_pi_pct=(6.0, 2.0))
+    q = ReproduceConfig.quick_run()
+    assert q.quick and q.n_gammas == 4 and q.road_length_m == ex.QUICK_ROAD_LENGTH_M
+
+
+# ---------------------------------------------------------------------------------------------------
+# The claims, on hand-made results
+# ---------------------------------------------------------------------------------------------------
+
+def _run(road: str, label: str, kind: str, gap: float, mpg: float = 40.0, gamma: float = math.nan,
+         step_ms: float = 0.5) -> ControllerRun:
+    metrics = SimpleNamespace(mpg=mpg, step_ms_median=step_ms, solve_ms_median=step_ms / 2)
+    return ControllerRun(road=road, label=label, kind=kind, gamma=gamma, sim=SimpleNamespace(metrics=metrics),
+                         gap=FrontierGap(gap, 1.0, False), saving_vs_pi_pct=0.0, saving_vs_pi_gap_pp=0.0)
+
+
+def _experiment(name: str, dp_mpg: float, at_gap: float, pt_gap: float, lmpc_gaps: list[float],
+                gammas=(1e-3, 1e-2), step_ms: float = 0.5) -> RoadExperiment:
+    runs = [_run(name, "PI", "pi", 2.0, mpg=40.0), _run(name, "DP", "dp", 0.0, mpg=dp_mpg)]
+    runs += [_run(name, f"LMPC({g})", "lmpc", gp, gamma=g) for g, gp in zip(gammas, lmpc_gaps, strict=True)]
+    runs += [_run(name, "PT-MPC", "ptmpc", pt_gap), _run(name, "AT-MPC", "atmpc", at_gap, step_ms=step_ms)]
+    road = Road(name=name, ds_m=30.0, grade=np.zeros(10))
+    return RoadExperiment(road=road, v_ref_mps=30.0, evaluated=road, frontier=None, pretuned=None,
+                          gammas=np.array(gammas), predicted_gamma=np.zeros(10), runs=tuple(runs), timings_s={})
+
+
+def test_claims_held_on_results_that_match_the_paper():
+    roads = (_experiment("a", 41.6, 1.0, 0.5, [0.0, 2.0]), _experiment("b", 41.6, 0.3, 0.2, [2.0, 0.0]))
+    claims = {c.key: c for c in evaluate_claims(roads)}
+    assert claims["dp_vs_pi"].value == pytest.approx(4.0, abs=1e-9) and claims["dp_vs_pi"].held
+    assert claims["atmpc_close"].value == pytest.approx(0.5, abs=1e-9) and claims["atmpc_close"].held
+    # Each gamma is 2 pp above the best on one road (only the swept values are candidates).
+    assert claims["no_single_gamma"].value == pytest.approx(2.0, abs=1e-9) and claims["no_single_gamma"].held
+    assert claims["step_time"].value == pytest.approx(0.5) and claims["step_time"].held
+
+
+def test_claims_not_held_on_results_that_contradict_the_paper():
+    roads = (_experiment("a", 40.4, 2.5, 0.5, [0.0, 2.0], step_ms=9.0),
+             _experiment("b", 40.4, 0.3, 0.2, [0.3, 0.0]))
+    claims = {c.key: c for c in evaluate_claims(roads)}
+    assert claims["dp_vs_pi"].value == pytest.approx(1.0, abs=1e-9) and claims["dp_vs_pi"].held is False
+    assert claims["atmpc_close"].held is False  # |gap_AT| 2.5 % > 2 % and 2.0 pp from PT-MPC on road a
+    # gamma 1e-3 is best on road a and only 0.3 pp above road b's best: good enough on both.
+    assert claims["no_single_gamma"].value == pytest.approx(0.3, abs=1e-9)
+    assert claims["no_single_gamma"].held is False
+    assert claims["step_time"].held is False
+
+
+def test_no_single_gamma_without_overlapping_sweeps_compares_the_best_gammas():
+    roads = (_experiment("a", 41.6, 1.0, 0.5, [0.0, 2.0], gammas=(1e-4, 1e-3)),
+             _experiment("b", 41.6, 1.0, 0.5, [2.0, 0.0], gammas=(1e-2, 1e-1)))
+    claim = {c.key: c for c in evaluate_claims(roads)}["no_single_gamma"]
+    assert claim.held is True and math.isnan(claim.value) and "do not overlap" in claim.measured
+
+
+# ---------------------------------------------------------------------------------------------------
+# A tiny end-to-end run (two 6-km roads, two gammas, a 16-unit network trained on 12 km of trp)
+# ---------------------------------------------------------------------------------------------------
+
+def _tiny_config(model_dir: Path) -> ReproduceConfig:
+    from ecocruise.dataset import DatasetSpec
+    from ecocruise.tuner import TunerConfig
+
+    return ReproduceConfig(n_gammas=2, n_frontier=5, road_length_m=6000.0, model_dir=str(model_dir),
+                           dataset_spec=DatasetSpec(length_m=12000.0, set_points_mps=(25.0, 30.0)),
+                           tuner_config=TunerConfig(hidden_layers=(16,), max_epochs=3), dataset_executor="serial")
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("reproduce")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("ECOCRUISE_CACHE", str(root / "cache"))
+    try:
+        cfg = _tiny_config(root / "model")
+        lines: list[str] = []
+        res = reproduce(root / "out", roads=[(builtin_road("rp1"), 30.0), (builtin_road("arp"), 25.0)],
+                        config=cfg, progress=False, log=lines.append)
+        yield SimpleNamespace(result=res, out=root / "out", root=root, config=cfg, lines=lines)
+    finally:
+        mp.undo()
+
+
+def test_every_output_is_written(tiny):
+    for name in ex.OUTPUT_FILES.values():
+        p = tiny.out / name
+        assert p.is_file() and p.stat().st_size > 0, name
+    for name in ("fig1_fuel_economy.png", "fig2_trajectories.png", "fig3_gamma.png", "fig4_network.png"):
+        assert (tiny.out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(tiny.out.glob(".*.tmp*")), "temporary files left behind"
+    log = (tiny.out / "run.log").read_text()
+    assert "reproduce done" in log and "network: training" in log
+    assert any("reproduce done" in m for m in tiny.lines)
+
+
+def test_results_json_schema(tiny):
+    d = json.loads((tiny.out / "results.json").read_text())  # strict JSON: NaN would not parse as null
+    assert set(d) == {"settings", "results", "roads", "network", "claims", "timings_s", "files"}
+    rows = d["results"]
+    labels = ["PI", "DP", "LMPC", "LMPC", "PT-MPC", "AT-MPC"]
+    assert len(rows) == 2 * len(labels)
+    for row in rows:
+        assert tuple(row) == RESULT_COLUMNS
+        assert isinstance(row["road"], str) and isinstance(row["controller"], str)
+        assert isinstance(row["gap_extrapolated"], bool)
+        for k in ("gear_shifts", "solver_fallbacks", "solver_failures"):
+            assert isinstance(row[k], int) and row[k] >= 0
+        for k in ("distance_m", "time_s", "avg_speed_mps", "fuel_kg", "fuel_l_per_100km", "mpg",
+                  "gap_to_dp_frontier_pct", "saving_vs_pi_pct", "saving_vs_pi_gap_pp"):
+            assert isinstance(row[k], float), (row["controller"], k)
+        assert row["error"] is None
+        assert (row["solve_ms_median"] is None) == (row["kind"] in ("pi", "dp"))
+    assert [r["controller"].split("(")[0] for r in rows[:6]] == labels
+    assert {r["road"] for r in rows} == {"rp1", "arp"}
+    assert all(r["distance_m"] == pytest.approx(3000.0) for r in rows)  # 6 km minus the 3-km margin
+    assert all(r["saving_vs_pi_pct"] == 0.0 for r in rows if r["kind"] == "pi")
+    net = d["network"]
+    for k in ("test_mse", "test_mae", "test_mse_scaled", "test_mae_scaled"):
+        assert isinstance(net[k], float) and net[k] >= 0
+    assert net["source"] == "trained" and isinstance(net["n_test"], int) and net["n_test"] > 0
+    assert [c["key"] for c in d["claims"]] == ["dp_vs_pi", "atmpc_close", "no_single_gamma", "step_time"]
+    for c in d["claims"]:
+        assert c["held"] in (True, False, None) and isinstance(c["criterion"], str) and c["measured"]
+    for k in ("network_s", "road_rp1_s", "road_arp_s", "figures_s", "report_s", "total_s"):
+        assert isinstance(d["timings_s"][k], float) and d["timings_s"][k] >= 0
+    for road in d["roads"]:
+        assert len(road["frontier"]) == 5 and len(road["gammas"]) == 2
+        assert road["evaluated_m"] == pytest.approx(3000.0)
+
+
+def test_gaps_are_to_the_frontier_of_the_evaluated_stretch(tiny):
+    d = json.loads((tiny.out / "results.json").read_text())
+    for road in d["roads"]:
+        fr = road["frontier"]
+        assert all(p["avg_speed_mps"] >= p["target_avg_speed_mps"] - 1e-6 for p in fr)
+        v = [p["avg_speed_mps"] for p in fr]
+        f = [p["fuel_kg"] for p in fr]
+        assert min(v) == pytest.approx(road["v_ref_mps"] - 1.4, abs=0.05)
+        assert max(v) == pytest.approx(road["v_ref_mps"] + 1.4, abs=0.05)
+        for row in (r for r in d["results"] if r["road"] == road["road"]):
+            g = frontier_gap(np.array(v), np.array(f), row["avg_speed_mps"], row["fuel_kg"])
+            assert row["gap_to_dp_frontier_pct"] == pytest.approx(g.gap_pct, abs=1e-9)
+            assert row["gap_extrapolated"] == g.extrapolated
+
+
+def test_results_csv_matches_the_json(tiny):
+    with (tiny.out / "results.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    d = json.loads((tiny.out / "results.json").read_text())
+    assert len(rows) == len(d["results"]) and tuple(rows[0]) == RESULT_COLUMNS
+    for a, b in zip(rows, d["results"], strict=True):
+        assert a["controller"] == b["controller"]
+        assert float(a["fuel_kg"]) == pytest.approx(b["fuel_kg"], rel=1e-12)
+    with (tiny.out / "run_summary.csv").open(newline="") as fh:
+        summary = {(r["section"], r["name"]): r["value"] for r in csv.DictReader(fh)}
+    assert float(summary[("network", "test_mse")]) == pytest.approx(d["network"]["test_mse"], rel=1e-12)
+    assert ("timing_s", "total_s") in summary
+
+
+def test_report_html_is_self_contained_with_every_figure_and_the_claims(tiny):
+    page = (tiny.out / "report.html").read_text()
+    uris = re.findall(r"<img [^>]*src='data:image/png;base64,([A-Za-z0-9+/=]+)'", page)
+    assert len(uris) == 4
+    assert all(base64.b64decode(u)[:4] == b"\x89PNG" for u in uris)
+    assert "src='http" not in page and 'src="http' not in page and "<link" not in page
+    assert "The paper's claims" in page
+    for c in tiny.result.claims:
+        assert html.escape(c.criterion) in page and html.escape(c.paper) in page
+    assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 4
+    assert "LMPC(gamma=" in page and "AT-MPC" in page and "Settings" in page
+
+
+def test_a_road_file_flows_through_the_cli(tiny, tmp_path, monkeypatch, capsys):
+    # 6 km of gentle hills as a grade CSV; the stored tiny model is reused (no training).
+    s = np.arange(0.0, 6000.0 + 1.0, 30.0)
+    grade_pct = 2.0 * np.sin(2 * np.pi * s / 2500.0)
+    road_csv = tmp_path / "hills.csv"
+    road_csv.write_text("distance_m,grade_percent\n" + "".join(f"{a:.1f},{b:.6f}\n" for a, b in
+                                                            zip(s, grade_pct, strict=True)))
+    monkeypatch.setenv("ECOCRUISE_CACHE", str(tiny.root / "cache"))
+    monkeypatch.setattr(ReproduceConfig, "full", classmethod(lambda cls: tiny.config))
+    out = tmp_path / "repro"
+    code = main(["reproduce", "--road", str(road_csv), "--v-ref", "27", "--out", str(out), "--json"])
+    stdout, _ = capsys.readouterr()
+    assert code == 0
+    assert stdout.count("\n") == 1
+    d = json.loads(stdout)
+    assert d["network"]["source"] == "loaded"
+    assert {r["road"] for r in d["results"]} == {"hills"} and len(d["results"]) == 6
+    assert d["roads"][0]["v_ref_mps"] == 27.0 and d["roads"][0]["length_m"] == pytest.approx(6000.0)
+    assert json.loads((out / "results.json").read_text()) == d
+    assert (out / "report.html").is_file()
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["--road", "{bad}", "--v-ref", "25"], "abc"),
+    (["--road", "rp1"], "pairs"),
+    (["--road", "{short}", "--v-ref", "25"], "reproduce needs at least"),
+])
+def test_cli_bad_road_is_one_line_and_exit_2(argv, fragment, tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("distance_m,elevation_m\n0,1\n30,abc\n")
+    short = tmp_path / "short.csv"
+    short.write_text("distance_m,grade_percent\n0,1\n2000,1\n")
+    argv = [a.format(bad=bad, short=short) for a in argv]
+    code = main(["reproduce", *argv, "--out", str(tmp_path / "o"), "--json"])
+    out, err = capsys.readouterr()
+    assert code == 2
+    assert out == ""
+    assert err.count("\n") == 1 and err.startswith("ecocruise: error:") and fragment in err
+    assert not (tmp_path / "o").exists()
