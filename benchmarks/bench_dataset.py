@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _timing import median_time  # benchmarks/_timing.py (the script's own folder)
 
 from ecocruise.controllers import ATMPC
 from ecocruise.dataset import DatasetSpec, build_dataset, train_tuner
@@ -32,17 +33,6 @@ from ecocruise.tuner import GammaTuner, TunerConfig
 
 #: Section 6 of the paper, test set: MSE / MAE on scaled and original data.
 PAPER = {"test_mse_scaled": 3.03e-4, "test_mae_scaled": 7.90e-3, "test_mse": 1.647e-8, "test_mae": 5.79e-5}
-
-
-def _median_time(fn, repeat: int, number: int) -> float:  # noqa: ANN001
-    """Median over ``repeat`` runs of the mean time of ``number`` calls [s]."""
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            fn()
-        times.append((time.perf_counter() - t0) / number)
-    return float(np.median(times))
 
 
 def bench_full_dataset(root: Path, serial: bool) -> tuple[dict, object]:
@@ -100,8 +90,8 @@ def bench_atmpc_step(model_dir: Path) -> dict:
     def one() -> None:
         tuner.predict_one(previews[next(it) % len(previews)], v)
 
-    net_s = _median_time(one, repeat=7, number=500)
-    feat_s = _median_time(lambda: road.preview(5000 % road.n_segments, tuner.n_preview), repeat=7, number=2000)
+    net_s = median_time(one, repeat=7, number=500)
+    feat_s = median_time(lambda: road.preview(5000 % road.n_segments, tuner.n_preview), repeat=7, number=2000)
     return {"atmpc_rp1_step_ms_median": m.step_ms_median, "atmpc_rp1_step_ms_p99": m.step_ms_p99,
             "atmpc_rp1_solve_ms_median": m.solve_ms_median, "atmpc_rp1_solver_failures": m.solver_failures,
             "atmpc_rp1_fuel_kg": m.fuel_kg, "atmpc_rp1_avg_speed_mps": m.avg_speed_mps,

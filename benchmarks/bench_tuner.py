@@ -18,6 +18,7 @@ import time
 import warnings
 
 import numpy as np
+from _timing import median_time  # benchmarks/_timing.py (the script's own folder)
 
 from ecocruise.road import synthetic_road
 from ecocruise.tuner import N_PREVIEW, GammaTuner, TunerConfig, feature_vector, road_features
@@ -36,23 +37,12 @@ def synthetic_gamma(X: np.ndarray) -> np.ndarray:
     return 1e-4 + 4.9e-3 / (1.0 + np.exp(-z))
 
 
-def _median_time(fn, repeat: int, number: int) -> float:
-    """Median over ``repeat`` runs of the mean time of ``number`` calls [s]."""
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            fn()
-        times.append((time.perf_counter() - t0) / number)
-    return float(np.median(times))
-
-
 def main(quick: bool = False) -> dict:
     road = synthetic_road("trp")
     out: dict = {"n_segments": road.n_segments}
 
     # Feature construction: vectorized vs. one Road.preview per position.
-    t_vec = _median_time(lambda: road_features(road, 25.0), repeat=5, number=3)
+    t_vec = median_time(lambda: road_features(road, 25.0), repeat=5, number=3)
     idx = range(0, road.n_segments, 10)
     t0 = time.perf_counter()
     loop = np.array([feature_vector(road.preview(k, N_PREVIEW).grade, 25.0) for k in idx])
@@ -94,12 +84,12 @@ def main(quick: bool = False) -> dict:
     grade = road.preview(1234, N_PREVIEW).grade
     x_s = (feature_vector(grade, 25.0) * tuner.x_scale + tuner.x_min)[None, :]
     est = tuner.estimator
-    t_one = _median_time(lambda: tuner.predict_one(grade, 25.0), repeat=7, number=2000)
-    t_sk = _median_time(lambda: est.predict(x_s), repeat=7, number=500)
+    t_one = median_time(lambda: tuner.predict_one(grade, 25.0), repeat=7, number=2000)
+    t_sk = median_time(lambda: est.predict(x_s), repeat=7, number=500)
     out["predict_one_us"] = t_one * 1e6
     out["sklearn_predict_one_row_us"] = t_sk * 1e6
     out["predict_one_speedup_vs_sklearn"] = t_sk / t_one
-    out["predict_road_ms"] = _median_time(lambda: tuner.predict_road(road, 25.0), repeat=5, number=3) * 1e3
+    out["predict_road_ms"] = median_time(lambda: tuner.predict_road(road, 25.0), repeat=5, number=3) * 1e3
 
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()

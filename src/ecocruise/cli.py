@@ -15,6 +15,7 @@ import os
 import sys
 import warnings
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -98,6 +99,18 @@ def _closed_loop_length_m(ds_m: float) -> float:
     from .simulate import DEFAULT_EVAL_MARGIN_M
 
     return DEFAULT_EVAL_MARGIN_M + MPCConfig().horizon * ds_m
+
+
+def _write_outputs(args: argparse.Namespace, payload: dict[str, Any], text: str, stem: str,
+                   columns: dict[str, np.ndarray], plot: Callable[[Path], Path]) -> str:
+    """Write ``--out DIR/stem.csv`` (the columns) and ``DIR/stem.png`` (``plot(path)``); list them in the payload."""
+    from .report import write_csv
+
+    out = Path(args.out)
+    csv = write_csv(out / f"{stem}.csv", columns)
+    png = plot(out / f"{stem}.png")
+    payload["files"] = [str(csv), str(png)]
+    return text + f"\nwrote {csv} and {png}"
 
 
 def _road_payload(road) -> dict[str, Any]:  # noqa: ANN001
@@ -225,17 +238,11 @@ def cmd_dp(args: argparse.Namespace) -> int:
         text += "\nfrontier:" + "".join(f"\n  {p['avg_speed_mps']:.3f} m/s  {p['fuel_kg']:.4f} kg"
                                         for p in payload["frontier"])
     if args.out:
-        from pathlib import Path
+        from .report import plot_dp
 
-        from .report import plot_dp, write_csv
-
-        out = Path(args.out)
-        csv = write_csv(out / f"dp_{road.name}.csv", {
+        text = _write_outputs(args, payload, text, f"dp_{road.name}", {
             "position_m": sol.position_m, "v_mps": sol.v_mps, "v_avg_mps": sol.v_avg_mps, "time_s": sol.time_s,
-            "torque_nm": sol.torque_nm, "stage_fuel_kg": sol.stage_fuel_kg})
-        png = plot_dp(sol, road, out / f"dp_{road.name}.png")
-        payload["files"] = [str(csv), str(png)]
-        text += f"\nwrote {csv} and {png}"
+            "torque_nm": sol.torque_nm, "stage_fuel_kg": sol.stage_fuel_kg}, lambda path: plot_dp(sol, road, path))
     _emit(args, payload, text)
     return 0
 
@@ -266,17 +273,12 @@ def cmd_inverse(args: argparse.Namespace) -> int:
             f"zero {100 * payload['gamma_zero_fraction']:.1f} %, residual median {payload['residual_median']:.3f}, "
             f"{inv.runtime_s:.2f} s (DP {pre.dp.runtime_s:.2f} s)")
     if args.out:
-        from pathlib import Path
+        from .report import plot_inverse
 
-        from .report import plot_inverse, write_csv
-
-        out = Path(args.out)
-        csv = write_csv(out / f"gamma_{road.name}.csv", {
+        text = _write_outputs(args, payload, text, f"gamma_{road.name}", {
             "position_m": inv.position_m, "gamma": inv.gamma, "relative_residual": inv.relative_residual,
-            "status": inv.status, "n_active_torque": inv.n_active_torque, "n_active_speed": inv.n_active_speed})
-        png = plot_inverse(inv, road, out / f"gamma_{road.name}.png")
-        payload["files"] = [str(csv), str(png)]
-        text += f"\nwrote {csv} and {png}"
+            "status": inv.status, "n_active_torque": inv.n_active_torque, "n_active_speed": inv.n_active_speed},
+            lambda path: plot_inverse(inv, road, path))
     _emit(args, payload, text)
     return 0
 
@@ -332,16 +334,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         text += (f", QP solve {payload['solve_ms_median']:.3f} ms median / {payload['solve_ms_p99']:.3f} ms p99, "
                  f"{payload['solver_fallbacks']} fallbacks")
     if args.out:
-        from pathlib import Path
+        from .report import plot_simulation, simulation_columns
 
-        from .report import plot_simulation, simulation_columns, write_csv
-
-        out = Path(args.out)
-        stem = f"sim_{road.name}_{args.controller}"
-        csv = write_csv(out / f"{stem}.csv", simulation_columns(res))
-        png = plot_simulation([res], out / f"{stem}.png", road)
-        payload["files"] = [str(csv), str(png)]
-        text += f"\nwrote {csv} and {png}"
+        text = _write_outputs(args, payload, text, f"sim_{road.name}_{args.controller}", simulation_columns(res),
+                              lambda path: plot_simulation([res], path, road))
     _emit(args, payload, text)
     return 0
 
