@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecocruise.controllers import LMPC, PI, DPReplay
+from ecocruise.controllers import LMPC, PI, PTMPC, DPReplay
 from ecocruise.dp import DPBounds, solve_dp
+from ecocruise.experiments import pretuned_gamma
 from ecocruise.roads_io import load_road
 from ecocruise.simulate import simulate
 
@@ -38,9 +39,14 @@ def climb():
     return load_road(I70).segment(0.0, 40_000.0, name="i70_climb")
 
 
+def _ptmpc(road):  # noqa: ANN001, ANN202
+    pre = pretuned_gamma(road, V_REF, dp_bounds=_bounds())
+    return PTMPC(pre.inverse.gamma)
+
+
 @pytest.mark.parametrize("make", [lambda r: PI(), lambda r: LMPC(0.003),
-                                  lambda r: DPReplay(solve_dp(r, V_REF, bounds=_bounds()).torque_nm)],
-                         ids=["pi", "lmpc", "dp"])
+                                  lambda r: DPReplay(solve_dp(r, V_REF, bounds=_bounds()).torque_nm), _ptmpc],
+                         ids=["pi", "lmpc", "dp", "ptmpc"])
 def test_controllers_complete_the_climb(climb, make):
     _check(simulate(climb, make(climb), V_REF))
 

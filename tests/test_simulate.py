@@ -94,3 +94,17 @@ def test_rp1_pi_completes():
     res = simulate(synthetic_road("rp1"), PI(), 30.0)
     assert res.metrics.avg_speed_mps == pytest.approx(30.0, abs=0.1)
     assert res.metrics.fuel_l_per_100km == pytest.approx(5.3, abs=0.6)
+
+
+def test_lmpc_gamma_sweep_on_rp1_trades_speed_for_fuel():
+    """Closed loop on rp1: a larger fuel weight gives less fuel and a lower average speed (paper section 3)."""
+    from ecocruise.controllers import LMPC
+
+    road = synthetic_road("rp1")
+    runs = [simulate(road, LMPC(g), 30.0).metrics for g in (0.0005, 0.002, 0.005, 0.01)]
+    fuel = [m.fuel_kg for m in runs]
+    speed = [m.avg_speed_mps for m in runs]
+    assert all(a > b for a, b in zip(fuel, fuel[1:], strict=False))
+    assert all(a > b for a, b in zip(speed, speed[1:], strict=False))
+    assert all(m.solver_fallbacks == 0 and m.solver_failures == 0 for m in runs)
+    assert max(m.solve_ms_median for m in runs) < 5.0
