@@ -227,41 +227,34 @@ class WindowFit:
     n_active_speed: int
 
 
-def _active_columns(kkt: KKTStructure, v: np.ndarray, t: np.ndarray, cfg: InverseConfig):  # noqa: ANN202
-    """Columns of Q (speed rows) for the unknown multipliers of one window, with their upper bounds."""
+def _active_columns(kkt: KKTStructure, v: np.ndarray, t: np.ndarray,
+                    cfg: InverseConfig) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Speed-row coefficients (m, N) of the unknown multipliers of one window, their upper bounds, and counts.
+
+    Torque j on a bound adds ``sigma mu / b1`` to ``P_j``: +1/b1 in the row of V(j+1), -a/b1 in the row of V(j).
+    A speed V(k) on a bound adds ``sigma nu`` to its own row.
+    """
     n = kkt.horizon
     a, b1 = kkt.model.a, kkt.model.b1
-    cols, upper = [], []
-    n_t = n_s = 0
-    for j in range(n):  # torque j+1 (0-based j): P_{j+1} += sigma mu / b1 -> row j+1 gets +, row j gets -a
-        if t[j] >= kkt.torque_max_nm - cfg.torque_active_tol_nm:
-            sigma = 1.0
-        elif t[j] <= kkt.torque_min_nm + cfg.torque_active_tol_nm:
-            sigma = -1.0
-        else:
-            continue
-        c = np.zeros(n)
-        c[j] = sigma / b1            # row of V(j+2) holds P_{j+1}
-        if j >= 1:
-            c[j - 1] = -a * sigma / b1   # row of V(j+1) holds -a P_{j+1}
-        cols.append(c)
-        upper.append(np.inf)
-        n_t += 1
-    for i in range(n):  # speed V(i+2)
-        vk = v[i + 1]
-        if abs(vk - kkt.v_max_mps) <= cfg.speed_active_tol_mps:
-            sigma = 1.0
-        elif abs(vk - kkt.v_min_mps) <= cfg.speed_active_tol_mps:
-            sigma = -1.0
-        else:
-            continue
-        c = np.zeros(n)
-        c[i] = sigma
-        cols.append(c)
-        # on the bound nu is in [0, w]; a violation inside the tolerance has nu = w + q s
-        upper.append(kkt.soft_linear + kkt.soft_quadratic * cfg.speed_active_tol_mps)
-        n_s += 1
-    return cols, upper, n_t, n_s
+    t_hi = t >= kkt.torque_max_nm - cfg.torque_active_tol_nm
+    t_lo = ~t_hi & (t <= kkt.torque_min_nm + cfg.torque_active_tol_nm)
+    jt = np.flatnonzero(t_hi | t_lo)
+    sig_t = np.where(t_hi[jt], 1.0, -1.0)
+    cols_t = np.zeros((jt.size, n))
+    rows = np.arange(jt.size)
+    cols_t[rows, jt] = sig_t / b1
+    later = jt >= 1
+    cols_t[rows[later], jt[later] - 1] = -a * sig_t[later] / b1
+    vs = v[1:]
+    v_hi = np.abs(vs - kkt.v_max_mps) <= cfg.speed_active_tol_mps
+    v_lo = ~v_hi & (np.abs(vs - kkt.v_min_mps) <= cfg.speed_active_tol_mps)
+    js = np.flatnonzero(v_hi | v_lo)
+    cols_s = np.zeros((js.size, n))
+    cols_s[np.arange(js.size), js] = np.where(v_hi[js], 1.0, -1.0)
+    # on the bound nu is in [0, w]; a violation inside the tolerance has nu = w + q s
+    upper = np.concatenate([np.full(jt.size, np.inf),
+                            np.full(js.size, kkt.soft_linear + kkt.soft_quadratic * cfg.speed_active_tol_mps)])
+    return np.vstack([cols_t, cols_s]), upper, int(jt.size), int(js.size)
 
 
 def _relative(residual: float, beta_norm: float, alpha_norm: float, gamma: float) -> float:
@@ -287,13 +280,13 @@ def fit_window(kkt: KKTStructure, v_mps: np.ndarray, torque_nm: np.ndarray,
     cols, upper, n_t, n_s = _active_columns(kkt, v, t, cfg)
     if cfg.rows == "torque":
         alpha, beta = kkt.to_torque_rows(alpha), kkt.to_torque_rows(beta)
-        cols = list(kkt.to_torque_rows(np.array(cols))) if cols else cols
+        cols = kkt.to_torque_rows(cols)
     sw = np.sqrt(kkt.row_weights(cfg.rows))
     aw, bw = sw * alpha, sw * beta
     alpha_norm, beta_norm = float(np.linalg.norm(aw)), float(np.linalg.norm(bw))
-    if not cols:
+    if cols.shape[0] == 0:
         return _closed_form(aw, bw, n_t, n_s, cfg)
-    extra = sw[:, None] * np.column_stack(cols)
+    extra = sw[:, None] * cols.T
     design = np.column_stack([aw, extra])
     lower = np.zeros(design.shape[1])
     upper_b = np.array([np.inf, *upper])
