@@ -146,3 +146,13 @@ def test_simulate_road_shorter_than_preview_exit_2(capsys, tmp_path):
     short.write_text("distance_m,grade_percent\n0,0\n900,1\n1500,0\n")
     code, _, err = run(capsys, "simulate", "--road", str(short), "--v-ref", "30", "--controller", "lmpc")
     assert code == 2 and "short.csv" in err and "shorter" in err and err.count("\n") == 1
+
+
+def test_bench_json_keys(capsys):
+    code, out, _ = run(capsys, "bench", "--steps", "20", "--no-ipopt", "--lmpc-only", "--json")
+    assert code == 0
+    payload = json.loads(out)
+    assert {"lmpc_step_ms_median", "lmpc_step_ms_p99", "ipopt_step_ms_median", "speedup_vs_ipopt",
+            "max_rel_objective_diff"} <= payload.keys()
+    assert 0 < payload["lmpc_step_ms_median"] <= payload["lmpc_step_ms_p99"]
+    assert payload["n_fallbacks"] == 0

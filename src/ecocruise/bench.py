@@ -202,14 +202,59 @@ def run_lmpc_benchmark(n_steps: int = 500, gamma_schedule: str = "fixed", road_n
         ipopt_failures=ipopt_failures)
 
 
-def main(n_steps: int = 500, ipopt: bool = True) -> dict[str, float | int | str]:
-    """Both gamma schedules; the headline figures are the fixed-gamma LMPC's."""
+def run_pipeline_benchmarks(model_dir: str | None = None) -> dict[str, float | int | str]:
+    """The later issues' figures, timed in the same run: DP (lagrange) and inverse optimization on trp at
+    30 m/s, a closed-loop LMPC run on rp1, and the AT-MPC step on rp1 when a trained tuner exists.
+
+    Targets: DP lagrange on trp <= 10 s; the whole trp inverse in seconds (<= 0.5 ms per window); closed-loop
+    LMPC on rp1 <= 15 s; AT-MPC step median <= 1 ms.
+    """
+    from .controllers import ATMPC, LMPC
+    from .dp import solve_dp
+    from .inverse import inverse_gamma, kkt_structure
+    from .simulate import simulate
+
+    out: dict[str, float | int | str] = {}
+    trp = synthetic_road("trp")
+    dp = solve_dp(trp, 30.0)
+    out["dp_lagrange_trp_s"] = dp.runtime_s
+    inv = inverse_gamma(kkt_structure(LinearMPC(FORD_ESCAPE_2015, 30.0)), dp.v_mps, dp.torque_nm, ds_m=trp.ds_m)
+    out["inverse_trp_s"] = inv.runtime_s
+    out["inverse_ms_per_window"] = 1e3 * inv.runtime_s / inv.n_windows
+    rp1 = synthetic_road("rp1")
+    lmpc = simulate(rp1, LMPC(0.003), 30.0)
+    out["lmpc_closed_loop_rp1_s"] = lmpc.runtime_s
+    from .dataset import default_model_dir
+    from .tuner import GammaTuner
+
+    path = model_dir if model_dir is not None else default_model_dir()
+    try:
+        tuner = GammaTuner.load(path)
+    except (OSError, ValueError) as exc:
+        reason = str(exc).splitlines()[0]
+        out["atmpc_step_ms_median"] = f"skipped: no trained tuner ({reason}); run 'ecocruise train'"
+    else:
+        at = simulate(rp1, ATMPC(tuner), 30.0).metrics
+        out["atmpc_step_ms_median"] = at.step_ms_median
+        out["atmpc_step_ms_p99"] = at.step_ms_p99
+    return out
+
+
+def main(n_steps: int = 500, ipopt: bool = True, pipeline: bool = True,
+         model_dir: str | None = None) -> dict[str, float | int | str]:
+    """Both gamma schedules of the LMPC step (the headline figures are the fixed-gamma LMPC's), then the
+    pipeline figures of :func:`run_pipeline_benchmarks` unless ``pipeline`` is False."""
     fixed = run_lmpc_benchmark(n_steps, "fixed", ipopt=ipopt)
     varying = run_lmpc_benchmark(n_steps, "varying", ipopt=ipopt)
     out: dict[str, float | int | str] = fixed.as_dict()
     for key, value in varying.as_dict().items():
         if key not in ("road", "n_steps", "gamma_schedule"):
             out[f"varying_gamma_{key}"] = value
-    out["targets_met"] = "yes" if (fixed.lmpc_step_ms_median <= 0.5 and fixed.lmpc_step_ms_p99 <= 2.0
-                                   and not fixed.speedup_vs_ipopt < 30.0) else "no"
+    met = fixed.lmpc_step_ms_median <= 0.5 and fixed.lmpc_step_ms_p99 <= 2.0 and not fixed.speedup_vs_ipopt < 30.0
+    if pipeline:
+        out.update(run_pipeline_benchmarks(model_dir))
+        at = out.get("atmpc_step_ms_median")
+        met = (met and float(out["dp_lagrange_trp_s"]) <= 10.0 and float(out["inverse_ms_per_window"]) <= 0.5
+               and float(out["lmpc_closed_loop_rp1_s"]) <= 15.0 and (not isinstance(at, float) or at <= 1.0))
+    out["targets_met"] = "yes" if met else "no"
     return out

@@ -474,6 +474,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def _setup_bench(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=500, help="receding-horizon steps (default 500)")
     p.add_argument("--no-ipopt", action="store_true", help="skip the CasADi + IPOPT comparison")
+    p.add_argument("--lmpc-only", action="store_true",
+                   help="only the LMPC step (skip DP and inverse on trp, closed-loop LMPC and AT-MPC on rp1)")
+    p.add_argument("--model", metavar="DIR", help="tuner for the AT-MPC step (default: the user's trained model)")
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -482,7 +485,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.steps < 10:
         raise ValueError(f"--steps must be >= 10, got {args.steps}")
     _log(args, f"ecocruise: LMPC benchmark, {args.steps} steps on rp1" + ("" if args.no_ipopt else " (+ IPOPT)"))
-    payload = bench_main(args.steps, ipopt=not args.no_ipopt)
+    payload = bench_main(args.steps, ipopt=not args.no_ipopt, pipeline=not args.lmpc_only, model_dir=args.model)
     text = "\n".join(f"{k:40s} {v:.4g}" if isinstance(v, float) else f"{k:40s} {v}" for k, v in payload.items())
     _emit(args, payload, text)
     return 0
@@ -506,7 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("simulate", "closed loop of a controller on the nonlinear plant", _setup_simulate, cmd_simulate),
         ("train", "build the gamma training set (DP + inverse optimization) and train the AT-MPC tuner",
          _setup_train, cmd_train),
-        ("bench", "LMPC step time against CasADi + IPOPT", _setup_bench, cmd_bench),
+        ("bench", "LMPC step time against CasADi + IPOPT, and the pipeline's timings", _setup_bench, cmd_bench),
         ("reproduce", "the paper's results end to end: every controller on rp1, rp2, arp, figures, HTML report",
          _setup_reproduce, cmd_reproduce),
     ]
