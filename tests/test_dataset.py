@@ -14,6 +14,7 @@ import pytest
 
 import ecocruise.experiments as experiments
 from ecocruise import dataset as dsm
+from ecocruise import inverse as inverse_module
 from ecocruise.cli import main
 from ecocruise.dataset import (
     DEFAULT_SET_POINTS_MPS,
@@ -46,7 +47,7 @@ class _CountingDP:
 
     def __init__(self, monkeypatch: pytest.MonkeyPatch, fail_at_mps: float | None = None) -> None:
         self.calls: list[float] = []
-        real = dsm.solve_dp
+        real = inverse_module.solve_dp
 
         def wrapper(road, v_ref_mps, *args, **kwargs):  # noqa: ANN001, ANN202
             self.calls.append(float(v_ref_mps))
@@ -54,7 +55,7 @@ class _CountingDP:
                 raise RuntimeError(f"injected DP failure at {v_ref_mps}")
             return real(road, v_ref_mps, *args, **kwargs)
 
-        monkeypatch.setattr(dsm, "solve_dp", wrapper)
+        monkeypatch.setattr(inverse_module, "solve_dp", wrapper)  # the chain compute_unit runs (pretuned_gamma)
 
 
 @pytest.fixture(scope="module")

@@ -62,9 +62,9 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_path
-from .dp import DPBounds, DPBoundsViolationWarning, DPGrid, solve_dp
-from .inverse import InverseConfig, InverseStatus, inverse_gamma, kkt_structure
-from .mpc import LinearMPC, MPCConfig
+from .dp import DPBounds, DPBoundsViolationWarning, DPGrid
+from .inverse import InverseConfig, InverseStatus, pretuned_gamma
+from .mpc import MPCConfig
 from .road import Road
 from .tuner import DEFAULT_FEATURE_SPEC, FeatureSpec, GammaTuner, TrainingReport, TunerConfig, road_features
 from .vehicle import FORD_ESCAPE_2015, VehicleParams
@@ -428,15 +428,11 @@ def compute_unit(unit: WorkUnit) -> UnitResult:
     """
     from . import __version__
 
-    # The chain of experiments.pretuned_gamma, spelled out so that the cache key covers exactly the modules
-    # that compute the result (the KKT system is that of the LMPC built with the unit's MPC configuration).
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DPBoundsViolationWarning)
-        dp = solve_dp(unit.road, unit.v_ref_mps, unit.params, bounds=unit.dp_bounds, method=DP_METHOD,
-                      grid=unit.dp_grid)
-    kkt = kkt_structure(LinearMPC(unit.params, unit.v_ref_mps, unit.mpc_config))
-    inv = inverse_gamma(kkt, dp.v_mps, dp.torque_nm, ds_m=unit.road.ds_m, road_name=unit.road.name,
-                        config=unit.inverse_config)
+        pre = pretuned_gamma(unit.road, unit.v_ref_mps, unit.params, unit.mpc_config, dp_bounds=unit.dp_bounds,
+                             dp_grid=unit.dp_grid, inverse_config=unit.inverse_config, dp_method=DP_METHOD)
+    dp, inv = pre.dp, pre.inverse
     return UnitResult(
         key=unit.key, v_ref_mps=float(unit.v_ref_mps), gamma=np.asarray(inv.gamma, dtype=float),
         status=np.asarray(inv.status, dtype=np.int8), relative_residual=np.asarray(inv.relative_residual, dtype=float),

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from .controllers import ATMPC, LMPC, PI, PTMPC, Controller, DPReplay
-from .dp import DPBounds, DPFrontier, DPGrid, DPSolution, dp_frontier, solve_dp
-from .inverse import InverseConfig, InverseResult, inverse_gamma, kkt_structure
-from .mpc import LinearMPC, MPCConfig
+from .dp import DPBounds, DPFrontier, dp_frontier, solve_dp
+from .inverse import InverseResult, PretunedGamma, pretuned_gamma
+from .mpc import MPCConfig
 from .road import Road
 from .units import l_per_100km, mpg_us
 from .vehicle import FORD_ESCAPE_2015, VehicleParams
@@ -32,30 +32,6 @@ __all__ = ["CONTROLLER_KINDS", "PretunedGamma", "pretuned_gamma", "make_controll
 
 #: Controller names accepted by :func:`make_controller` and the CLI.
 CONTROLLER_KINDS = ("pi", "lmpc", "dp", "ptmpc", "atmpc")
-
-
-@dataclass(frozen=True)
-class PretunedGamma:
-    """The DP optimum of a road and the gamma(k) recovered from it by inverse optimization."""
-
-    dp: DPSolution
-    inverse: InverseResult
-
-
-def pretuned_gamma(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
-                   mpc_config: MPCConfig | None = None, dp: DPSolution | None = None,
-                   dp_bounds: DPBounds | None = None, dp_grid: DPGrid | None = None,
-                   inverse_config: InverseConfig | None = None) -> PretunedGamma:
-    """DP on ``road`` at ``v_ref_mps`` (unless given), then gamma(k) by inverse optimization (paper section 5).
-
-    The KKT structure is that of the LMPC built with ``mpc_config``, i.e. exactly the controller that will
-    use the gammas (PT-MPC) or learn from them (the tuner).
-    """
-    cfg = mpc_config if mpc_config is not None else MPCConfig()
-    sol = dp if dp is not None else solve_dp(road, v_ref_mps, params, bounds=dp_bounds, grid=dp_grid)
-    kkt = kkt_structure(LinearMPC(params, v_ref_mps, cfg))
-    inv = inverse_gamma(kkt, sol.v_mps, sol.torque_nm, ds_m=road.ds_m, road_name=road.name, config=inverse_config)
-    return PretunedGamma(dp=sol, inverse=inv)
 
 
 def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,

@@ -61,10 +61,13 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.optimize import lsq_linear
 
-from .vehicle import LinearModel
+from .dp import DPBounds, DPGrid, DPSolution, solve_dp
+from .mpc import LinearMPC, MPCConfig
+from .road import Road
+from .vehicle import FORD_ESCAPE_2015, LinearModel, VehicleParams
 
 __all__ = ["InverseStatus", "InverseConfig", "KKTStructure", "WindowFit", "InverseResult", "fit_window",
-           "inverse_gamma", "kkt_structure"]
+           "inverse_gamma", "kkt_structure", "PretunedGamma", "pretuned_gamma"]
 
 
 class InverseStatus(enum.IntEnum):
@@ -161,7 +164,7 @@ class KKTStructure:
         return np.asarray(x, dtype=float) @ self.torque_row_map.T
 
 
-def kkt_structure(mpc) -> KKTStructure:  # noqa: ANN001 - a LinearMPC (import kept lazy: no cycle)
+def kkt_structure(mpc: LinearMPC) -> KKTStructure:
     """The :class:`KKTStructure` of exactly the QP that ``mpc`` (a :class:`~ecocruise.mpc.LinearMPC`) solves."""
     cfg = mpc.config
     return KKTStructure(model=mpc.linear_model, horizon=int(cfg.horizon), v_ref_mps=float(mpc.v_ref_mps),
@@ -454,3 +457,29 @@ def inverse_gamma(kkt: KKTStructure, v_mps: np.ndarray, torque_nm: np.ndarray, d
         poor_fit=pad(rel > cfg.poor_fit_threshold, False), n_active_torque=pad(n_t, 0), n_active_speed=pad(n_s, 0),
         n_windows=int(n_win), v_ref_mps=float(kkt.v_ref_mps), horizon=n, road_name=road_name,
         runtime_s=time.perf_counter() - t_start)
+
+
+@dataclass(frozen=True)
+class PretunedGamma:
+    """The DP optimum of a road and the gamma(k) recovered from it by inverse optimization."""
+
+    dp: DPSolution
+    inverse: InverseResult
+
+
+def pretuned_gamma(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
+                   mpc_config: MPCConfig | None = None, dp: DPSolution | None = None,
+                   dp_bounds: DPBounds | None = None, dp_grid: DPGrid | None = None,
+                   inverse_config: InverseConfig | None = None, dp_method: str = "lagrange") -> PretunedGamma:
+    """DP on ``road`` at ``v_ref_mps`` (unless given), then gamma(k) by inverse optimization (paper section 5).
+
+    The KKT structure is that of the LMPC built with ``mpc_config``, i.e. exactly the controller that will
+    use the gammas (PT-MPC) or learn from them (the tuner). The training set (:mod:`ecocruise.dataset`), PT-MPC
+    and the CLI all go through this one chain.
+    """
+    cfg = mpc_config if mpc_config is not None else MPCConfig()
+    sol = dp if dp is not None else solve_dp(road, v_ref_mps, params, bounds=dp_bounds, method=dp_method,
+                                             grid=dp_grid)
+    kkt = kkt_structure(LinearMPC(params, v_ref_mps, cfg))
+    inv = inverse_gamma(kkt, sol.v_mps, sol.torque_nm, ds_m=road.ds_m, road_name=road.name, config=inverse_config)
+    return PretunedGamma(dp=sol, inverse=inv)
