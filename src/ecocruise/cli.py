@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from ._json import jsonable
 
 EXIT_USAGE = 2
 
@@ -33,27 +34,9 @@ class _ArgumentParser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
-def _jsonable(obj: Any) -> Any:
-    """Convert numpy scalars/arrays and non-finite floats to strict JSON values (NaN/inf -> null)."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [_jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        f = float(obj)
-        return f if math.isfinite(f) else None
-    return obj
-
-
 def _emit(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
     if args.json:
-        sys.stdout.write(json.dumps(_jsonable(payload), allow_nan=False) + "\n")
+        sys.stdout.write(json.dumps(jsonable(payload), allow_nan=False) + "\n")
     else:
         sys.stdout.write(text.rstrip("\n") + "\n")
 

@@ -20,6 +20,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ._atomic import atomic_path, write_text_atomic
+from ._json import jsonable
 from .road import Road
 from .units import l_per_100km, mpg_us
 
@@ -159,26 +160,6 @@ def plot_inverse(inv, road: Road, path: str | os.PathLike[str], predicted: np.nd
 
 #: ``L/100 km = K / mpg`` (both are the same fuel per distance): K = 1e5 * US gallon [L] / mile [m].
 _L100_TIMES_MPG = l_per_100km(1.0, 1000.0) * mpg_us(1.0, 1000.0)
-
-
-def jsonable(obj: object) -> object:
-    """Strict-JSON form: numpy scalars and arrays to Python, non-finite floats to None, tuples to lists."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, bool | np.bool_):
-        return bool(obj)
-    if isinstance(obj, int | np.integer):
-        return int(obj)
-    if isinstance(obj, float | np.floating):
-        f = float(obj)
-        return f if math.isfinite(f) else None
-    if isinstance(obj, os.PathLike):
-        return os.fspath(obj)
-    return obj
 
 
 def write_json(path: str | os.PathLike[str], obj: object) -> Path:
