@@ -108,3 +108,68 @@ def test_lmpc_gamma_sweep_on_rp1_trades_speed_for_fuel():
     assert all(a > b for a, b in zip(speed, speed[1:], strict=False))
     assert all(m.solver_fallbacks == 0 and m.solver_failures == 0 for m in runs)
     assert max(m.solve_ms_median for m in runs) < 5.0
+
+
+# --- kinetic-energy-corrected fuel --------------------------------------------------------------------------
+
+def test_ke_correction_credits_exactly_k_times_the_energy_stored():
+    from ecocruise.simulate import ke_corrected_fuel_kg
+    from ecocruise.vehicle import kinetic_energy_j, marginal_fuel_kg_per_j
+
+    p = FORD_ESCAPE_2015
+    fuel_ke, corr, k = ke_corrected_fuel_kg(1.0, 30.0, 31.0, 30.0, p)
+    de = 0.5 * p.powertrain.mass_kg * (31.0 ** 2 - 30.0 ** 2)  # 61 kJ
+    assert k == float(marginal_fuel_kg_per_j(30.0, p))
+    # A run that ends 1 m/s faster than it started has k*dE of its fuel still in the vehicle.
+    assert corr == pytest.approx(-k * de, rel=1e-12)
+    assert fuel_ke == pytest.approx(1.0 - k * de, rel=1e-12)
+    assert float(kinetic_energy_j(31.0) - kinetic_energy_j(30.0)) == pytest.approx(de, rel=1e-12)
+    # Ending slower than the start is charged for the energy spent; ending at the start speed changes nothing.
+    assert ke_corrected_fuel_kg(1.0, 30.0, 29.0, 30.0, p)[1] > 0
+    assert ke_corrected_fuel_kg(1.0, 30.0, 30.0, 30.0, p)[0] == 1.0
+
+
+def test_run_metrics_carry_the_ke_correction(pi_gentle):
+    from ecocruise.vehicle import kinetic_energy_j, marginal_fuel_kg_per_j
+
+    m = pi_gentle.metrics
+    assert m.v_start_mps == pi_gentle.v_mps[0]
+    assert m.v_end_mps == pi_gentle.v_mps[pi_gentle.n_eval]
+    k = float(marginal_fuel_kg_per_j(30.0))
+    de = float(kinetic_energy_j(m.v_end_mps) - kinetic_energy_j(m.v_start_mps))
+    assert m.ke_factor_kg_per_j == k
+    assert m.ke_correction_kg == pytest.approx(-k * de, rel=1e-12, abs=1e-15)
+    assert m.fuel_ke_kg == pytest.approx(m.fuel_kg - k * de, rel=1e-12)
+    assert m.fuel_ke_kg_per_km == pytest.approx(1000.0 * m.fuel_ke_kg / m.distance_m)
+    s = pi_gentle.summary()
+    assert s["fuel_ke_kg"] == m.fuel_ke_kg and s["v_end_mps"] == m.v_end_mps
+
+
+class _CoastAtTheEnd:
+    """PI, except that it coasts (0 Nm) from ``coast_from_m`` on: a run that differs only in a final coast-down."""
+
+    def __init__(self, coast_from_m: float) -> None:
+        self.inner = PI()
+        self.coast_from_m = coast_from_m
+        self.substeps = self.inner.substeps
+        self.name = "PI+coast"
+
+    def reset(self, road, v_ref_mps):  # noqa: ANN001, ANN201
+        self.inner.reset(road, v_ref_mps)
+
+    def act(self, obs):  # noqa: ANN001, ANN201
+        from ecocruise.controllers import ControlOutput
+
+        out = self.inner.act(obs)
+        return ControlOutput(torque_nm=0.0) if obs.position_m >= self.coast_from_m - 1e-9 else out
+
+
+def test_a_final_coast_down_costs_the_same_after_the_ke_correction(gentle, pi_gentle):
+    m_pi = pi_gentle.metrics
+    coast = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 150.0), 30.0)
+    m_c = coast.metrics
+    assert m_c.v_end_mps < m_pi.v_end_mps - 0.4  # it did coast down
+    raw = abs(m_c.fuel_kg - m_pi.fuel_kg) / m_pi.fuel_kg
+    corrected = abs(m_c.fuel_ke_kg - m_pi.fuel_ke_kg) / m_pi.fuel_ke_kg
+    assert raw > 0.005  # the raw fuel books the coast as a saving of over 0.5 %
+    assert corrected < 0.001  # the corrected fuel agrees within 0.1 %

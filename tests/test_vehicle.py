@@ -159,3 +159,34 @@ def test_acceleration_vectorized_shapes():
     a = acceleration_mps2(np.full(5, 30.0), np.linspace(0, 200, 5), 0.0, P)
     assert a.shape == (5,)
     assert np.all(np.diff(a) > 0)
+
+
+def test_marginal_fuel_per_wheel_joule_known_values():
+    from ecocruise.vehicle import marginal_fuel_kg_per_j
+
+    p = FORD_ESCAPE_2015
+    for v in (20.0, 25.0, 30.0):
+        t0 = float(equilibrium_torque_nm(v, 0.0, p))
+        analytic = (p.lambda2 + 2 * p.lambda3 * t0 + p.lambda4 * v) / (3600.0 * p.powertrain.mass_kg * p.alpha0 * v)
+        assert float(marginal_fuel_kg_per_j(v, p)) == pytest.approx(analytic, rel=1e-9)
+    # The figures quoted in the docstring: 55.2 g/MJ at 30 m/s, 53.8 g/MJ at 25 m/s.
+    assert float(marginal_fuel_kg_per_j(30.0)) * 1e9 == pytest.approx(55.18, abs=0.01)
+    assert float(marginal_fuel_kg_per_j(25.0)) * 1e9 == pytest.approx(53.75, abs=0.01)
+
+
+def test_marginal_fuel_matches_a_small_speed_change_in_steady_cruise():
+    """k dE is the fuel of doing the work dE at the wheel at the cruise point (finite-difference check)."""
+    from ecocruise.vehicle import marginal_fuel_kg_per_j
+
+    p = FORD_ESCAPE_2015
+    v, dt_s, dtq = 30.0, 1.0, 1.0
+    t0 = float(equilibrium_torque_nm(v, 0.0, p))
+    extra_work_j = p.powertrain.mass_kg * p.alpha0 * dtq * v * dt_s
+    extra_fuel_kg = float(fuel_rate_kg_h(v, t0 + dtq, p) - fuel_rate_kg_h(v, t0, p)) * dt_s / 3600.0
+    assert extra_fuel_kg / extra_work_j == pytest.approx(float(marginal_fuel_kg_per_j(v, p)), rel=2e-3)
+
+
+def test_kinetic_energy_uses_the_effective_mass():
+    from ecocruise.vehicle import kinetic_energy_j
+
+    assert float(kinetic_energy_j(30.0)) == pytest.approx(0.5 * 2000.0 * 900.0, rel=1e-12)

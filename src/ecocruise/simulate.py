@@ -5,6 +5,24 @@ The controller is called at the start of every ``ds`` segment (the paper's one u
 step. The run covers the whole road (previews past the end are padded with the last grade); the metrics
 cover the road up to its end minus ``eval_margin_m`` (default 3 km, the longest preview), so that every
 controller is judged on the same stretch and none profits from the padded end.
+
+Kinetic-energy-corrected fuel
+-----------------------------
+Runs end the evaluated stretch at different speeds. A run that ends faster than it started has burnt fuel
+into kinetic energy that is still in the vehicle (it has not been spent on the road yet, and a later coast
+gets it back); one that ends slower has driven on stored energy instead of fuel. Every comparison therefore
+uses
+
+``fuel_ke_kg = fuel_kg - k * (E_kin(v_end) - E_kin(v_start))``, ``E_kin = m V^2 / 2``,
+
+i.e. the stored energy gained is credited and the stored energy spent is charged at ``k``. (With the
+opposite sign a run that coasts down at the end of the stretch would be credited twice: once for the fuel it
+did not burn and once for the energy it spent; the test bench checks that a final coast-down leaves
+``fuel_ke_kg`` unchanged within 0.1 %.)
+
+with ``k`` [kg/J] the model's marginal fuel per joule at the wheel in steady cruise at Vref
+(:func:`~ecocruise.vehicle.marginal_fuel_kg_per_j`: 55.2 g/MJ at 30 m/s, 53.8 g/MJ at 25 m/s) and ``m`` the
+effective mass (:func:`~ecocruise.vehicle.kinetic_energy_j`). The raw ``fuel_kg`` stays alongside.
 """
 
 from __future__ import annotations
@@ -19,8 +37,9 @@ from .controllers import Controller, Observation
 from .plant import EnergyAudit, Plant, PlantParams
 from .road import Road
 from .units import S_PER_H, l_per_100km, mpg_us
+from .vehicle import VehicleParams, kinetic_energy_j, marginal_fuel_kg_per_j
 
-__all__ = ["SimMetrics", "SimResult", "simulate", "DEFAULT_EVAL_MARGIN_M"]
+__all__ = ["SimMetrics", "SimResult", "simulate", "ke_corrected_fuel_kg", "DEFAULT_EVAL_MARGIN_M"]
 
 #: Metrics stop this far before the road end [m]: the tuner's 3-km preview is the longest one.
 DEFAULT_EVAL_MARGIN_M = 3000.0
@@ -43,6 +62,11 @@ class SimMetrics:
     speed_violation_integral_m : time integral of the excursion [m/s * s = m]
     speed_rms_error_mps : RMS of V - Vref over the segments [m/s]
     energy_residual_rel : energy-audit residual relative to the engine work [-]
+    v_start_mps, v_end_mps : speed at the start and at the end of the evaluated stretch [m/s]
+    ke_factor_kg_per_j : ``k``, the marginal fuel per wheel joule in steady cruise at Vref [kg/J]
+    ke_correction_kg : ``-k * (E_kin(v_end) - E_kin(v_start))`` [kg] (negative for a run that ends faster)
+    fuel_ke_kg : ``fuel_kg + ke_correction_kg``, the figure every comparison uses [kg]
+    fuel_cut_time_s : time with the injection cut (deceleration fuel cut-off) over the stretch [s]
     """
 
     distance_m: float
@@ -62,6 +86,17 @@ class SimMetrics:
     speed_violation_integral_m: float
     speed_rms_error_mps: float
     energy_residual_rel: float
+    v_start_mps: float
+    v_end_mps: float
+    ke_factor_kg_per_j: float
+    ke_correction_kg: float
+    fuel_ke_kg: float
+    fuel_cut_time_s: float
+
+    @property
+    def fuel_ke_kg_per_km(self) -> float:
+        """Kinetic-energy-corrected fuel per distance [kg/km]."""
+        return 1000.0 * self.fuel_ke_kg / self.distance_m
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,7 +107,8 @@ class SimResult:
     ``fuel_kg_cum``. Arrays over segments (length ``n``): ``torque_request_nm`` (mean 6th-gear-equivalent
     request), ``torque_delivered_nm`` (6th-gear-equivalent tractive torque delivered, brakes included),
     ``engine_torque_nm``, ``engine_speed_rad_s``, ``fuel_rate_kg_h`` (segment mean), ``brake_force_n``,
-    ``gamma`` (nan without an MPC), ``compute_ms``, ``solve_ms``, ``fallback``, ``failed``.
+    ``gamma`` (nan without an MPC), ``compute_ms``, ``solve_ms``, ``fallback``, ``failed``, ``fuel_cut_s`` (time
+    with the injection cut in the segment).
     ``n_eval`` is the number of segments the metrics cover.
     """
 
@@ -98,6 +134,7 @@ class SimResult:
     fallback: np.ndarray
     failed: np.ndarray
     n_shifts: np.ndarray
+    fuel_cut_s: np.ndarray
     n_eval: int
     metrics: SimMetrics
     energy: EnergyAudit
@@ -115,7 +152,31 @@ class SimResult:
                 "speed_violation_max_mps": m.speed_violation_max_mps,
                 "speed_violation_integral_m": m.speed_violation_integral_m,
                 "speed_rms_error_mps": m.speed_rms_error_mps, "energy_residual_rel": m.energy_residual_rel,
-                "runtime_s": self.runtime_s}
+                "v_start_mps": m.v_start_mps, "v_end_mps": m.v_end_mps, "ke_correction_kg": m.ke_correction_kg,
+                "fuel_ke_kg": m.fuel_ke_kg, "fuel_cut_time_s": m.fuel_cut_time_s, "runtime_s": self.runtime_s}
+
+
+def ke_corrected_fuel_kg(fuel_kg: float, v_start_mps: float, v_end_mps: float, v_ref_mps: float,
+                         params: VehicleParams) -> tuple[float, float, float]:
+    """Kinetic-energy-corrected fuel of a run (see the module notes).
+
+    Parameters
+    ----------
+    fuel_kg : fuel burnt [kg]
+    v_start_mps, v_end_mps : speed at the start and the end of the run [m/s]
+    v_ref_mps : set point [m/s]; ``k`` is taken in steady cruise there
+    params : the vehicle model
+
+    Returns
+    -------
+    (fuel_ke_kg, correction_kg, k_kg_per_j)
+        ``correction_kg = -k * (E_kin(v_end) - E_kin(v_start))``: negative for a run that ends faster than it
+        started (the stored energy is credited), positive for one that ends slower.
+    """
+    k = float(marginal_fuel_kg_per_j(v_ref_mps, params))
+    de = float(kinetic_energy_j(v_end_mps, params) - kinetic_energy_j(v_start_mps, params))
+    corr = -k * de
+    return float(fuel_kg) + corr, corr, k
 
 
 def _percentile(values: np.ndarray, q: float) -> float:
@@ -164,7 +225,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     v = np.zeros(n + 1)
     gear = np.zeros(n + 1, dtype=int)
     fuel_cum = np.zeros(n + 1)
-    seg = {k: np.zeros(n) for k in ("treq", "tdel", "teng", "weng", "brake", "compute", "solve", "gamma")}
+    seg = {k: np.zeros(n) for k in ("treq", "tdel", "teng", "weng", "brake", "compute", "solve", "gamma", "cut")}
     fallback = np.zeros(n, dtype=bool)
     failed = np.zeros(n, dtype=bool)
     shifts = np.zeros(n, dtype=int)
@@ -177,7 +238,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
 
         iterator = tqdm(iterator, desc=f"{controller.name} on {road.name}", unit="seg", leave=False)
     for k in iterator:
-        acc = dict.fromkeys(("treq", "tdel", "teng", "weng", "brake", "compute", "solve"), 0.0)
+        acc = dict.fromkeys(("treq", "tdel", "teng", "weng", "brake", "compute", "solve", "cut"), 0.0)
         gam = math.nan
         solved = False
         for j in range(sub):
@@ -192,6 +253,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
             acc["teng"] += log.engine_torque_mean_nm * dt
             acc["weng"] += log.omega_e_mean_rad_s * dt
             acc["brake"] += log.brake_force_mean_n * dt
+            acc["cut"] += getattr(log, "fuel_cut_time_s", 0.0)
             acc["compute"] += out.compute_s
             if math.isfinite(out.solve_s):
                 acc["solve"] += out.solve_s
@@ -209,6 +271,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
         seg["compute"][k] = acc["compute"] * 1e3
         seg["solve"][k] = acc["solve"] * 1e3 if solved else math.nan
         seg["gamma"][k] = gam
+        seg["cut"][k] = acc["cut"]
 
     position = road.positions_m.copy()
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -224,6 +287,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     excursion = np.maximum.reduce([np.zeros_like(v_mid), (v_ref_mps - v_band_mps) - v_mid,
                                    v_mid - (v_ref_mps + v_band_mps)])
     audit = plant.energy_audit()
+    fuel_ke, ke_corr, ke_k = ke_corrected_fuel_kg(fuel, float(v[0]), float(v[n_eval]), v_ref_mps, params.vehicle)
     metrics = SimMetrics(
         distance_m=dist, time_s=t_eval, avg_speed_mps=dist / t_eval, fuel_kg=fuel,
         fuel_l_per_100km=l_per_100km(fuel, dist), mpg=mpg_us(fuel, dist), gear_shifts=int(shifts[e].sum()),
@@ -233,11 +297,14 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
         speed_violation_max_mps=float(excursion.max(initial=0.0)),
         speed_violation_integral_m=float(np.sum(excursion * dt_seg)),
         speed_rms_error_mps=float(np.sqrt(np.mean((v[1:n_eval + 1] - v_ref_mps) ** 2))),
-        energy_residual_rel=float(audit.relative_residual))
+        energy_residual_rel=float(audit.relative_residual), v_start_mps=float(v[0]), v_end_mps=float(v[n_eval]),
+        ke_factor_kg_per_j=ke_k, ke_correction_kg=ke_corr, fuel_ke_kg=fuel_ke,
+        fuel_cut_time_s=float(seg["cut"][e].sum()))
     return SimResult(
         road_name=road.name, controller=controller.name, v_ref_mps=float(v_ref_mps), v_band_mps=float(v_band_mps),
         position_m=position, time_s=time_s, v_mps=v, v_avg_mps=v_avg, gear=gear, fuel_kg_cum=fuel_cum,
         torque_request_nm=seg["treq"], torque_delivered_nm=seg["tdel"], engine_torque_nm=seg["teng"],
         engine_speed_rad_s=seg["weng"], fuel_rate_kg_h=fuel_rate, brake_force_n=seg["brake"], gamma=seg["gamma"],
         compute_ms=seg["compute"], solve_ms=seg["solve"], fallback=fallback, failed=failed, n_shifts=shifts,
+        fuel_cut_s=seg["cut"],
         n_eval=n_eval, metrics=metrics, energy=audit, runtime_s=time.perf_counter() - t_start)

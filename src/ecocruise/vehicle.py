@@ -30,6 +30,8 @@ __all__ = [
     "equilibrium_torque_nm",
     "fuel_rate_kg_h",
     "stage_fuel_kg",
+    "kinetic_energy_j",
+    "marginal_fuel_kg_per_j",
     "engine_speed_rad_s",
     "vehicle_speed_from_engine_mps",
     "engine_fuel_rate_kg_h",
@@ -329,6 +331,46 @@ def stage_fuel_kg(v_mps: ArrayLike, torque_nm: ArrayLike, params: VehicleParams 
     """Fuel burnt over one position step [kg]: ``ds * mdot(V, Te) / (3600 * V)`` (eq. 3b times ds)."""
     v = np.asarray(v_mps, dtype=float)
     return ds_m * fuel_rate_kg_h(v, torque_nm, params) / (S_PER_H * v)
+
+
+def kinetic_energy_j(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """Kinetic energy [J] of the vehicle at ``v_mps`` [m/s]: ``m V^2 / 2`` with the effective mass ``m``.
+
+    ``m`` = ``Powertrain.mass_kg``, the paper's effective mass in 6th gear (rotating inertia included, the
+    mass behind ``alpha0``), so that the energy is the one eq. 1 stores and returns.
+    """
+    v = np.asarray(v_mps, dtype=float)
+    return 0.5 * params.powertrain.mass_kg * v * v
+
+
+def marginal_fuel_kg_per_j(v_ref_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """Marginal fuel per joule of wheel work in steady cruise on the flat at ``v_ref_mps`` [kg/J].
+
+    The price at which kinetic energy is exchanged for fuel: a run that ends faster than it started has
+    stored energy that it has not yet paid for, and one that ends slower has spent energy it did not burn.
+
+    Notes
+    -----
+    In 6th gear the wheel force is ``m alpha0 Te`` (eq. 1), so the wheel power at speed ``V`` is
+    ``P = m alpha0 Te V`` and ``dP/dTe = m alpha0 V``. The fuel map (eq. 2) gives
+    ``d mdot/dTe = l2 + 2 l3 Te + l4 V`` [kg/h per Nm]. At the steady-cruise torque ``Te0(V)``
+    (eq. 1 with a = 0 on the flat) the marginal fuel per joule at the wheel is
+
+    ``k = (l2 + 2 l3 Te0 + l4 V) / (3600 m alpha0 V)``.
+
+    For the paper's vehicle ``k`` = 55.2 g/MJ at 30 m/s and 53.8 g/MJ at 25 m/s. It is the slope of fuel
+    against wheel work at the operating point every controller cruises about, so a small change of stored
+    kinetic energy ``dE`` is worth ``k dE`` of fuel (:func:`ecocruise.simulate.simulate` books it as
+    ``fuel_ke_kg``).
+    """
+    v = np.asarray(v_ref_mps, dtype=float)
+    p = params
+    t0 = equilibrium_torque_nm(v, 0.0, p)
+    # A central difference of the package's fuel map rather than the polynomial's derivative, so that any
+    # fuel map works; the map is smooth at the cruise torque and the difference is exact for a quadratic.
+    h = 1e-2
+    dmdot_dt = (fuel_rate_kg_h(v, t0 + h, p) - fuel_rate_kg_h(v, t0 - h, p)) / (2.0 * h)
+    return dmdot_dt / (S_PER_H * p.powertrain.mass_kg * p.alpha0 * v)
 
 
 # ---------------------------------------------------------------------------------------------------
