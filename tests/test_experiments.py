@@ -1,9 +1,10 @@
-"""reproduce (issue 7): the frontier gap, the claims, and a tiny end-to-end run through the API and the CLI."""
+"""reproduce: the frontier gap, the claims, the evaluation grid, and a tiny end-to-end run through the API and CLI."""
 
 from __future__ import annotations
 
 import base64
 import csv
+import dataclasses
 import html
 import json
 import math
@@ -112,17 +113,19 @@ def test_config_validation():
 # The claims, on hand-made results
 # ---------------------------------------------------------------------------------------------------
 
-def _run(road: str, label: str, kind: str, gap: float, mpg: float = 40.0, gamma: float = math.nan,
+def _run(road: str, label: str, kind: str, gap: float, saving: float = 0.0, gamma: float = math.nan,
          step_ms: float = 0.5) -> ControllerRun:
-    metrics = SimpleNamespace(mpg=mpg, step_ms_median=step_ms, solve_ms_median=step_ms / 2)
+    metrics = SimpleNamespace(step_ms_median=step_ms, solve_ms_median=step_ms / 2)
     return ControllerRun(road=road, label=label, kind=kind, gamma=gamma, sim=SimpleNamespace(metrics=metrics),
-                         gap=FrontierGap(gap, 1.0, False), saving_vs_pi_pct=0.0, saving_vs_pi_gap_pp=0.0)
+                         gap=FrontierGap(gap, 1.0, False), saving_vs_pi_pct=0.0, saving_vs_pi_equal_speed_pct=saving,
+                         v_ref_mps=30.0)
 
 
-def _experiment(name: str, dp_mpg: float, at_gap: float, pt_gap: float, lmpc_gaps: list[float],
+def _experiment(name: str, dp_saving: float, at_gap: float, pt_gap: float, lmpc_gaps: list[float],
                 gammas=(1e-3, 1e-2), step_ms: float = 0.5) -> RoadExperiment:
-    runs = [_run(name, "PI", "pi", 2.0, mpg=40.0), _run(name, "DP", "dp", 0.0, mpg=dp_mpg)]
-    runs += [_run(name, f"LMPC({g})", "lmpc", gp, gamma=g) for g, gp in zip(gammas, lmpc_gaps, strict=True)]
+    runs = [_run(name, "PI", "pi", 2.0), _run(name, "DP", "dp", 0.0, saving=dp_saving)]
+    runs += [_run(name, f"LMPC({g})", "lmpc", gp, gamma=g, saving=2.0 - gp)
+             for g, gp in zip(gammas, lmpc_gaps, strict=True)]
     runs += [_run(name, "PT-MPC", "ptmpc", pt_gap), _run(name, "AT-MPC", "atmpc", at_gap, step_ms=step_ms)]
     road = Road(name=name, ds_m=30.0, grade=np.zeros(10))
     return RoadExperiment(road=road, v_ref_mps=30.0, evaluated=road, frontier=None, pretuned=None,
@@ -130,7 +133,7 @@ def _experiment(name: str, dp_mpg: float, at_gap: float, pt_gap: float, lmpc_gap
 
 
 def test_claims_held_on_results_that_match_the_paper():
-    roads = (_experiment("a", 41.6, 1.0, 0.5, [0.0, 2.0]), _experiment("b", 41.6, 0.3, 0.2, [2.0, 0.0]))
+    roads = (_experiment("a", 4.0, 1.0, 0.5, [0.0, 2.0]), _experiment("b", 4.0, 0.3, 0.2, [2.0, 0.0]))
     claims = {c.key: c for c in evaluate_claims(roads)}
     assert claims["dp_vs_pi"].value == pytest.approx(4.0, abs=1e-9) and claims["dp_vs_pi"].held
     assert claims["atmpc_close"].value == pytest.approx(0.5, abs=1e-9) and claims["atmpc_close"].held
@@ -140,11 +143,14 @@ def test_claims_held_on_results_that_match_the_paper():
 
 
 def test_claims_not_held_on_results_that_contradict_the_paper():
-    roads = (_experiment("a", 40.4, 2.5, 0.5, [0.0, 2.0], step_ms=9.0),
-             _experiment("b", 40.4, 0.3, 0.2, [0.3, 0.0]))
+    roads = (_experiment("a", 1.0, 2.5, 0.5, [0.0, 2.0], step_ms=9.0),
+             _experiment("b", 1.0, 0.3, 0.2, [0.3, 0.0]))
     claims = {c.key: c for c in evaluate_claims(roads)}
     assert claims["dp_vs_pi"].value == pytest.approx(1.0, abs=1e-9) and claims["dp_vs_pi"].held is False
     assert claims["atmpc_close"].held is False  # |gap_AT| 2.5 % > 2 % and 2.0 pp from PT-MPC on road a
+    # The verdict names the parts of the criterion that decided it.
+    measured = claims["atmpc_close"].measured
+    assert "because |AT - PT|" in measured and "because |gap_AT|" in measured
     # gamma 1e-3 is best on road a and only 0.3 pp above road b's best: good enough on both.
     assert claims["no_single_gamma"].value == pytest.approx(0.3, abs=1e-9)
     assert claims["no_single_gamma"].held is False
@@ -152,14 +158,14 @@ def test_claims_not_held_on_results_that_contradict_the_paper():
 
 
 def test_no_single_gamma_without_overlapping_sweeps_compares_the_best_gammas():
-    roads = (_experiment("a", 41.6, 1.0, 0.5, [0.0, 2.0], gammas=(1e-4, 1e-3)),
-             _experiment("b", 41.6, 1.0, 0.5, [2.0, 0.0], gammas=(1e-2, 1e-1)))
+    roads = (_experiment("a", 4.0, 1.0, 0.5, [0.0, 2.0], gammas=(1e-4, 1e-3)),
+             _experiment("b", 4.0, 1.0, 0.5, [2.0, 0.0], gammas=(1e-2, 1e-1)))
     claim = {c.key: c for c in evaluate_claims(roads)}["no_single_gamma"]
     assert claim.held is True and math.isnan(claim.value) and "do not overlap" in claim.measured
 
 
 # ---------------------------------------------------------------------------------------------------
-# A tiny end-to-end run (two 6-km roads, two gammas, a 16-unit network trained on 12 km of trp)
+# A tiny end-to-end run (two 6-km roads, rp1 also at 25 m/s, two gammas, a 16-unit network on 12 km of trp)
 # ---------------------------------------------------------------------------------------------------
 
 def _tiny_config(model_dir: Path) -> ReproduceConfig:
@@ -168,7 +174,8 @@ def _tiny_config(model_dir: Path) -> ReproduceConfig:
 
     return ReproduceConfig(n_gammas=2, n_frontier=5, road_length_m=6000.0, model_dir=str(model_dir),
                            dataset_spec=DatasetSpec(length_m=12000.0, set_points_mps=(25.0, 30.0)),
-                           tuner_config=TunerConfig(hidden_layers=(16,), max_epochs=3), dataset_executor="serial")
+                           tuner_config=TunerConfig(hidden_layers=(16,), max_epochs=3), dataset_executor="serial",
+                           set_points_mps=(25.0,), pi_line_offsets_mps=(-1.0, -0.5, 0.0, 0.5, 1.0))
 
 
 @pytest.fixture(scope="module")
@@ -190,7 +197,8 @@ def test_every_output_is_written(tiny):
     for name in ex.OUTPUT_FILES.values():
         p = tiny.out / name
         assert p.is_file() and p.stat().st_size > 0, name
-    for name in ("fig1_fuel_economy.png", "fig2_trajectories.png", "fig3_gamma.png", "fig4_network.png"):
+    for name in ("fig1_fuel_economy.png", "fig2_trajectories.png", "fig3_gamma.png", "fig4_network.png",
+                 "fig5_savings_vs_set_point.png"):
         assert (tiny.out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(tiny.out.glob(".*.tmp*")), "temporary files left behind"
     log = (tiny.out / "run.log").read_text()
@@ -203,20 +211,23 @@ def test_results_json_schema(tiny):
     assert set(d) == {"settings", "results", "roads", "network", "claims", "timings_s", "files"}
     rows = d["results"]
     labels = ["PI", "DP", "LMPC", "LMPC", "PT-MPC", "AT-MPC"]
-    assert len(rows) == 2 * len(labels)
+    assert len(rows) == 3 * len(labels)  # rp1 at 30 and 25 m/s, arp at 25 m/s
     for row in rows:
         assert tuple(row) == RESULT_COLUMNS
         assert isinstance(row["road"], str) and isinstance(row["controller"], str)
-        assert isinstance(row["gap_extrapolated"], bool)
+        for k in ("gap_extrapolated", "pi_line_extrapolated", "below_plant_frontier"):
+            assert isinstance(row[k], bool)
         for k in ("gear_shifts", "solver_fallbacks", "solver_failures"):
             assert isinstance(row[k], int) and row[k] >= 0
-        for k in ("distance_m", "time_s", "avg_speed_mps", "fuel_kg", "fuel_l_per_100km", "mpg",
-                  "gap_to_dp_frontier_pct", "saving_vs_pi_pct", "saving_vs_pi_gap_pp"):
+        for k in ("distance_m", "time_s", "avg_speed_mps", "fuel_kg", "fuel_l_per_100km", "mpg", "fuel_ke_kg",
+                  "ke_correction_kg", "v_end_mps", "gap_to_dp_frontier_pct", "gap_to_plant_frontier_pct",
+                  "saving_vs_pi_pct", "saving_vs_pi_equal_speed_pct", "avg_speed_diff_to_pi_mps"):
             assert isinstance(row[k], float), (row["controller"], k)
+        assert row["fuel_ke_kg"] == pytest.approx(row["fuel_kg"] + row["ke_correction_kg"], rel=1e-12)
         assert row["error"] is None
         assert (row["solve_ms_median"] is None) == (row["kind"] in ("pi", "dp"))
     assert [r["controller"].split("(")[0] for r in rows[:6]] == labels
-    assert {r["road"] for r in rows} == {"rp1", "arp"}
+    assert [(r["road"], r["v_ref_mps"]) for r in rows[::6]] == [("rp1", 30.0), ("rp1", 25.0), ("arp", 25.0)]
     assert all(r["distance_m"] == pytest.approx(3000.0) for r in rows)  # 6 km minus the 3-km margin
     assert all(r["saving_vs_pi_pct"] == 0.0 for r in rows if r["kind"] == "pi")
     net = d["network"]
@@ -226,26 +237,49 @@ def test_results_json_schema(tiny):
     assert [c["key"] for c in d["claims"]] == ["dp_vs_pi", "atmpc_close", "no_single_gamma", "step_time"]
     for c in d["claims"]:
         assert c["held"] in (True, False, None) and isinstance(c["criterion"], str) and c["measured"]
-    for k in ("network_s", "road_rp1_s", "road_arp_s", "figures_s", "report_s", "total_s"):
+    for k in ("network_s", "grid_s", "road_rp1@30_s", "road_rp1@25_s", "road_arp@25_s", "figures_s", "report_s",
+              "total_s"):
         assert isinstance(d["timings_s"][k], float) and d["timings_s"][k] >= 0
+    assert [(r["key"], r["primary"]) for r in d["roads"]] == [("rp1@30", True), ("rp1@25", False), ("arp@25", True)]
     for road in d["roads"]:
         assert len(road["frontier"]) == 5 and len(road["gammas"]) == 2
         assert road["evaluated_m"] == pytest.approx(3000.0)
+        assert road["pi_line"]["monotone"] is True and len(road["pi_line"]["set_points_mps"]) == 5
 
 
-def test_gaps_are_to_the_frontier_of_the_evaluated_stretch(tiny):
+def test_the_claims_use_the_roads_own_set_points(tiny):
+    measured = " ".join(c.measured for c in tiny.result.claims)
+    assert "rp1@30" in measured and "arp@25" in measured and "rp1@25" not in measured
+
+
+def test_pi_is_on_its_own_line(tiny):
+    for e in tiny.result.roads:
+        line = e.pi_line
+        assert line.is_monotone()
+        assert line.residual_rms_pct < 0.5
+        # PI itself is one of the line's points: its equal-speed saving is the fit's residual there.
+        assert abs(e.run("PI").saving_vs_pi_equal_speed_pct) < 0.1
+        assert e.run("PI").avg_speed_diff_to_pi_mps == 0.0
+
+
+def test_gaps_are_to_the_frontiers_of_the_evaluated_stretch(tiny):
     d = json.loads((tiny.out / "results.json").read_text())
     for road in d["roads"]:
         fr = road["frontier"]
         assert all(p["avg_speed_mps"] >= p["target_avg_speed_mps"] - 1e-6 for p in fr)
         v = [p["avg_speed_mps"] for p in fr]
-        f = [p["fuel_kg"] for p in fr]
+        f = [p["fuel_ke_kg"] for p in fr]
         assert min(v) == pytest.approx(road["v_ref_mps"] - 1.4, abs=0.05)
         assert max(v) == pytest.approx(road["v_ref_mps"] + 1.4, abs=0.05)
-        for row in (r for r in d["results"] if r["road"] == road["road"]):
-            g = frontier_gap(np.array(v), np.array(f), row["avg_speed_mps"], row["fuel_kg"])
+        pv = [p["plant_avg_speed_mps"] for p in fr]
+        pf = [p["plant_fuel_ke_kg"] for p in fr]
+        for row in (r for r in d["results"] if r["road"] == road["road"] and r["v_ref_mps"] == road["v_ref_mps"]):
+            g = frontier_gap(np.array(v), np.array(f), row["avg_speed_mps"], row["fuel_ke_kg"])
             assert row["gap_to_dp_frontier_pct"] == pytest.approx(g.gap_pct, abs=1e-9)
-            assert row["gap_extrapolated"] == g.extrapolated
+            gp = frontier_gap(np.array(pv), np.array(pf), row["avg_speed_mps"], row["fuel_ke_kg"])
+            assert row["gap_to_plant_frontier_pct"] == pytest.approx(gp.gap_pct, abs=1e-9)
+            assert row["gap_extrapolated"] == gp.extrapolated
+            assert row["below_plant_frontier"] == (gp.gap_pct < -0.2)
 
 
 def test_results_csv_matches_the_json(tiny):
@@ -265,7 +299,7 @@ def test_results_csv_matches_the_json(tiny):
 def test_report_html_is_self_contained_with_every_figure_and_the_claims(tiny):
     page = (tiny.out / "report.html").read_text()
     uris = re.findall(r"<img [^>]*src='data:image/png;base64,([A-Za-z0-9+/=]+)'", page)
-    assert len(uris) == 4
+    assert len(uris) == 5
     assert all(base64.b64decode(u)[:4] == b"\x89PNG" for u in uris)
     assert "src='http" not in page and 'src="http' not in page and "<link" not in page
     assert "The paper's claims" in page
@@ -273,6 +307,7 @@ def test_report_html_is_self_contained_with_every_figure_and_the_claims(tiny):
         assert html.escape(c.criterion) in page and html.escape(c.paper) in page
     assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 4
     assert "LMPC(gamma=" in page and "AT-MPC" in page and "Settings" in page
+    assert "Is the comparison fair?" in page and "PI line" in page and "plant frontier" in page
 
 
 def test_a_road_file_flows_through_the_cli(tiny, tmp_path, monkeypatch, capsys):
@@ -291,7 +326,8 @@ def test_a_road_file_flows_through_the_cli(tiny, tmp_path, monkeypatch, capsys):
     assert stdout.count("\n") == 1
     d = json.loads(stdout)
     assert d["network"]["source"] == "loaded"
-    assert {r["road"] for r in d["results"]} == {"hills"} and len(d["results"]) == 6
+    # The tiny configuration also evaluates every road at 25 m/s.
+    assert {r["road"] for r in d["results"]} == {"hills"} and len(d["results"]) == 12
     assert d["roads"][0]["v_ref_mps"] == 27.0 and d["roads"][0]["length_m"] == pytest.approx(6000.0)
     assert json.loads((out / "results.json").read_text()) == d
     assert (out / "report.html").is_file()
@@ -314,3 +350,47 @@ def test_cli_bad_road_is_one_line_and_exit_2(argv, fragment, tmp_path, capsys):
     assert out == ""
     assert err.count("\n") == 1 and err.startswith("ecocruise: error:") and fragment in err
     assert not (tmp_path / "o").exists()
+
+
+# ---------------------------------------------------------------------------------------------------
+# The evaluation grid: the same numbers on every executor
+# ---------------------------------------------------------------------------------------------------
+
+def _grid_numbers(experiments) -> list[tuple]:  # noqa: ANN001
+    out = []
+    for e in experiments:
+        for r in (*e.runs, *e.pi_runs):
+            m = r.metrics
+            out.append((e.key, r.label, m.fuel_kg, m.fuel_ke_kg, m.avg_speed_mps, r.gap.gap_pct,
+                        r.saving_vs_pi_equal_speed_pct))
+        out.append((e.key, "frontier", *e.frontier.plant_fuel_ke_kg, *e.frontier.model_fuel_ke_kg))
+    return out
+
+
+@pytest.fixture(scope="module")
+def grid_serial(tiny):
+    cases = ex.expand_cases([(builtin_road("arp").segment(0.0, 6000.0, name="arp"), 25.0)])
+    return cases, ex.evaluate_grid(cases, tiny.result.network.tuner, tiny.config, executor="serial")
+
+
+def test_grid_on_a_local_pool_equals_serial(tiny, grid_serial):
+    cases, serial = grid_serial
+    pool = ex.evaluate_grid(cases, tiny.result.network.tuner, dataclasses.replace(tiny.config, max_workers=2),
+                            executor="local")
+    assert _grid_numbers(pool) == _grid_numbers(serial)
+
+
+def test_grid_on_a_dask_cluster_equals_serial(tiny, grid_serial, dask_scheduler):
+    cases, serial = grid_serial
+    on_dask = ex.evaluate_grid(cases, tiny.result.network.tuner, tiny.config, scheduler=dask_scheduler)
+    assert _grid_numbers(on_dask) == _grid_numbers(serial)
+
+
+def test_expand_cases_adds_each_set_point_once():
+    r = Road(name="r", ds_m=30.0, grade=np.zeros(10))
+    cases = ex.expand_cases([(r, 30.0)], (20.0, 25.0, 30.0, 25.0))
+    assert [(c.v_ref_mps, c.primary) for c in cases] == [(30.0, True), (20.0, False), (25.0, False)]
+    with pytest.raises(ValueError, match="pi_line_offsets"):
+        ReproduceConfig(pi_line_offsets_mps=(-1.0, 1.0, 2.0, 3.0))  # no 0: no PI run at the set point
+    with pytest.raises(ValueError, match="set_points"):
+        ReproduceConfig(set_points_mps=(math.inf,))

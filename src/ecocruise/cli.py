@@ -9,6 +9,7 @@ to see one).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -398,7 +399,13 @@ def _setup_reproduce(p: argparse.ArgumentParser) -> None:
                    help="smoke-test size: the first 12 km of each road, 4 fixed gammas, the quick network (kept "
                         "apart from the default model); under a minute on two cores")
     p.add_argument("--scheduler", metavar="ADDR", default=None,
-                   help="compute the network's training set on a Dask distributed cluster, e.g. tcp://HOST:8786")
+                   help="compute the network's training set and the evaluation grid on a Dask distributed cluster, "
+                        "e.g. tcp://HOST:8786 (default: a local process pool)")
+    p.add_argument("--set-points", type=_float_list, default=None, metavar="V1,V2,...",
+                   help="also evaluate every road at these set points [m/s] (full run default 20,25,30; --quick "
+                        "default none: each road at its own set point only)")
+    p.add_argument("--serial", action="store_true",
+                   help="run the evaluation grid in this process instead of a local process pool")
     p.add_argument("--road", dest="roads", action="append", default=None, metavar="NAME|FILE",
                    help="evaluate this road instead of the paper's rp1, rp2 and arp (repeatable; each needs a "
                         "--v-ref, paired in order)")
@@ -415,6 +422,13 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         raise ValueError(f"--road and --v-ref must come in pairs: got {len(roads_in)} --road and {len(v_refs)} "
                          "--v-ref")
     cfg = ReproduceConfig.quick_run() if args.quick else ReproduceConfig.full()
+    changes: dict[str, object] = {}
+    if args.set_points is not None:
+        changes["set_points_mps"] = tuple(args.set_points)
+    if args.serial:
+        changes["executor"] = "serial"
+    if changes:
+        cfg = dataclasses.replace(cfg, **changes)
     cases = None
     if roads_in:
         cases = []
@@ -430,17 +444,20 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     res = reproduce(args.out, scheduler=args.scheduler, roads=cases, progress=not quiet, log=None if quiet else log,
                     config=cfg)
     payload = res.to_json()
-    lines = [f"reproduce{' (quick)' if args.quick else ''}: {len(res.roads)} roads in "
+    lines = [f"reproduce{' (quick)' if args.quick else ''}: {len(res.roads)} road and set-point cases in "
              f"{res.timings_s['total_s']:.0f} s (network {res.network.source}, {res.network.runtime_s:.0f} s)",
-             f"  {'road':6s} {'controller':20s} {'avg m/s':>8s} {'mpg':>7s} {'L/100km':>8s} {'gap %':>7s} "
-             f"{'vs PI %':>8s} {'step ms':>8s}"]
+             "  fuel_ke: kinetic-energy-corrected; 'eq-speed %': saving vs the PI line at the run's own speed; "
+             "'gap %': to the plant frontier",
+             f"  {'road':9s} {'controller':20s} {'avg m/s':>8s} {'fuel_ke kg':>10s} {'eq-speed %':>10s} "
+             f"{'gap %':>7s} {'step ms':>8s}"]
     for row in res.rows():
         def f(key: str, fmt: str, r=row) -> str:  # noqa: ANN001
             v = r[key]
             return format(v, fmt) if isinstance(v, float) and math.isfinite(v) else "-"
-        lines.append(f"  {row['road']:6s} {row['controller']:20s} {f('avg_speed_mps', '8.3f')} {f('mpg', '7.2f')} "
-                     f"{f('fuel_l_per_100km', '8.3f')} {f('gap_to_dp_frontier_pct', '+7.2f')}"
-                     f"{'*' if row['gap_extrapolated'] else ' '}{f('saving_vs_pi_pct', '+8.2f')} "
+        case = f"{row['road']}@{row['v_ref_mps']:g}"
+        lines.append(f"  {case:9s} {row['controller']:20s} {f('avg_speed_mps', '8.3f')} {f('fuel_ke_kg', '10.4f')} "
+                     f"{f('saving_vs_pi_equal_speed_pct', '+10.2f')}{'*' if row['pi_line_extrapolated'] else ' '}"
+                     f"{f('gap_to_plant_frontier_pct', '+7.2f')}{'*' if row['gap_extrapolated'] else ' '}"
                      f"{f('step_ms_median', '8.3f')}")
     for c in res.claims:
         verdict = "n/a" if c.held is None else ("held" if c.held else "NOT held")

@@ -63,6 +63,7 @@ import numpy as np
 
 from ._atomic import atomic_path
 from .dp import DPBounds, DPBoundsViolationWarning, DPGrid
+from .executors import EXECUTORS, DaskUnavailableError, Progress, resolve_executor, run_tasks
 from .inverse import InverseConfig, InverseStatus, pretuned_gamma
 from .mpc import MPCConfig
 from .road import Road
@@ -103,8 +104,6 @@ DEFAULT_SET_POINTS_MPS = (20.0, 22.0, 25.0, 28.0, 30.0, 32.0)
 QUICK_LENGTH_M = 30_000.0
 #: Epochs of the quick mode.
 QUICK_MAX_EPOCHS = 40
-#: Executors accepted by :func:`build_dataset` ("dask" needs a scheduler address).
-EXECUTORS = ("local", "serial", "dask")
 #: DP method of every unit.
 DP_METHOD = "lagrange"
 #: Source modules whose text enters :func:`code_fingerprint`: those a unit's result is computed by. The road
@@ -122,10 +121,6 @@ _EPOCH_S_PER_SAMPLE = 3e-5
 
 class DatasetBuildError(RuntimeError):
     """Some work units failed; the others were computed and cached (a rerun resumes)."""
-
-
-class DaskUnavailableError(RuntimeError):
-    """A Dask scheduler was asked for but ``dask.distributed`` is not installed."""
 
 
 def _stderr_log(message: str) -> None:
@@ -709,102 +704,6 @@ def default_model_dir() -> Path:
     return _user_cache_dir() / "model"
 
 
-def _run_serial(todo: list[WorkUnit], on_done: Callable[[WorkUnit, UnitResult | BaseException], None]) -> None:
-    for unit in todo:
-        try:
-            res = compute_unit(unit)
-        except Exception as exc:  # noqa: BLE001 - reported per unit by on_done
-            on_done(unit, exc)
-        else:
-            on_done(unit, res)
-
-
-def _pool_context():  # noqa: ANN202 - a multiprocessing context
-    """Start method of the local pool: fork on Linux, spawn elsewhere.
-
-    spawn and forkserver re-import the caller's main module in every child, which breaks any script without an
-    ``if __name__ == "__main__":`` guard; fork does not, and starts in milliseconds. The children only run numpy
-    code, and the pool forks before the progress bar starts its monitor thread. macOS gets spawn (fork is unsafe
-    with its system libraries).
-    """
-    import multiprocessing
-
-    if sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods():
-        return multiprocessing.get_context("fork")
-    return multiprocessing.get_context("spawn")
-
-
-def _run_local(todo: list[WorkUnit], max_workers: int | None,
-               on_done: Callable[[WorkUnit, UnitResult | BaseException], None],
-               started: Callable[[], None]) -> None:
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    workers = min(max_workers or os.cpu_count() or 1, len(todo))
-    if workers <= 1:
-        started()
-        _run_serial(todo, on_done)
-        return
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context())
-    try:
-        # With fork the pool starts all its workers at the first submit: before any thread of ours exists.
-        futures = {pool.submit(compute_unit, u): u for u in todo}
-        started()
-        for fut in as_completed(futures):
-            unit = futures[fut]
-            exc = fut.exception()
-            on_done(unit, exc if exc is not None else fut.result())
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
-
-
-class _Progress:
-    """A tqdm bar over the units on stderr, created on :meth:`start` (after a forking pool has started)."""
-
-    def __init__(self, total: int, initial: int, desc: str, enabled: bool) -> None:
-        self.total, self.initial, self.desc, self.enabled = total, initial, desc, enabled
-        self._bar = None
-
-    def start(self) -> None:
-        if self._bar is None and self.enabled:
-            from tqdm import tqdm
-
-            self._bar = tqdm(total=self.total, initial=self.initial, desc=self.desc, unit="unit", file=sys.stderr,
-                             leave=False)
-
-    def update(self) -> None:
-        self.start()
-        if self._bar is not None:
-            self._bar.update(1)
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
-
-
-def _run_dask(todo: list[WorkUnit], scheduler: str, connect_timeout_s: float,
-              on_done: Callable[[WorkUnit, UnitResult | BaseException], None]) -> None:
-    try:
-        from dask.distributed import Client, as_completed
-    except ImportError as exc:
-        raise DaskUnavailableError("a Dask scheduler was given but dask.distributed is not installed; install the "
-                                   "'cluster' extra: pip install 'ecocruise[cluster]'") from exc
-    client = Client(scheduler, timeout=connect_timeout_s)
-    try:
-        futures = {client.submit(compute_unit, u, key=f"ecocruise-unit-{u.key}", pure=False): u for u in todo}
-        for fut in as_completed(list(futures)):
-            unit = futures[fut]
-            try:
-                res = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a failed task is reported per unit
-                on_done(unit, exc)
-            else:
-                on_done(unit, res)
-    finally:
-        client.close()
-
-
 def build_dataset(spec: DatasetSpec | None = None, cache_dir: str | os.PathLike | None = None,
                   executor: str = "local", scheduler: str | None = None, progress: bool = True,
                   max_workers: int | None = None, connect_timeout_s: float = 30.0,
@@ -838,14 +737,7 @@ def build_dataset(spec: DatasetSpec | None = None, cache_dir: str | os.PathLike 
     """
     t0 = time.perf_counter()
     spec = DatasetSpec() if spec is None else spec
-    if executor not in EXECUTORS:
-        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
-    if scheduler is not None:
-        if executor == "serial":
-            raise ValueError("executor='serial' conflicts with a Dask scheduler address")
-        executor = "dask"
-    elif executor == "dask":
-        raise ValueError("executor='dask' needs a scheduler address, e.g. scheduler='tcp://127.0.0.1:8786'")
+    executor = resolve_executor(executor, scheduler)
     if max_workers is not None and (isinstance(max_workers, bool) or not isinstance(max_workers, int)
                                     or max_workers < 1):
         raise ValueError(f"max_workers must be a positive integer or None, got {max_workers!r}")
@@ -865,9 +757,10 @@ def build_dataset(spec: DatasetSpec | None = None, cache_dir: str | os.PathLike 
     failures: list[str] = []
     expected_code = code_fingerprint()
 
-    bar = _Progress(len(units), n_cached, f"gamma dataset {road.name}", progress)
+    bar = Progress(len(units), n_cached, f"gamma dataset {road.name}", progress)
 
-    def on_done(unit: WorkUnit, outcome: UnitResult | BaseException) -> None:
+    def on_done(i: int, outcome: UnitResult | BaseException) -> None:
+        unit = todo[i]
         if isinstance(outcome, BaseException):
             failures.append(f"{unit.v_ref_mps:g} m/s: {type(outcome).__name__}: {outcome}")
         elif outcome.code != expected_code or outcome.key != unit.key:
@@ -879,15 +772,8 @@ def build_dataset(spec: DatasetSpec | None = None, cache_dir: str | os.PathLike 
         bar.update()
 
     try:
-        if todo:
-            if executor == "serial":
-                bar.start()
-                _run_serial(todo, on_done)
-            elif executor == "local":
-                _run_local(todo, max_workers, on_done, started=bar.start)
-            else:
-                bar.start()
-                _run_dask(todo, scheduler, connect_timeout_s, on_done)  # type: ignore[arg-type]
+        run_tasks(compute_unit, todo, executor=executor, scheduler=scheduler, on_done=on_done, started=bar.start,
+                  max_workers=max_workers, connect_timeout_s=connect_timeout_s, key_prefix="ecocruise-unit")
     finally:
         bar.close()
     if failures:

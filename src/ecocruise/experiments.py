@@ -1,7 +1,11 @@
-"""The paper's experiments: building controllers from the offline pipeline, gamma sweeps, the DP frontier.
+"""The paper's experiments: building controllers from the offline pipeline, the evaluation grid, ``reproduce``.
 
 This is the layer that chains the modules (DP -> inverse optimization -> PT-MPC; tuner -> AT-MPC) so that the
-CLI and the report never compute anything of their own.
+CLI and the report never compute anything of their own. The evaluation grid (roads x set points x
+controllers x gamma sweep x PI line x plant frontier) is a list of independent tasks that runs on the same
+executors as the training set (:func:`ecocruise.executors.run_tasks`: a local process pool by default, a Dask
+cluster with a scheduler address), with one progress bar; the comparison of the runs is
+:mod:`ecocruise.accounting`'s, the paper's claims are :mod:`ecocruise.claims`'.
 """
 
 from __future__ import annotations
@@ -16,19 +20,31 @@ from pathlib import Path
 
 import numpy as np
 
+from .accounting import (
+    PLANT_FRONTIER_TOLERANCE_PCT,
+    Frontier,
+    FrontierGap,
+    PILine,
+    fit_pi_line,
+    frontier_gap,
+    saving_pct,
+)
+from .claims import PAPER_STEP_MS, Claim, ClaimCriteria, evaluate_claims
 from .controllers import ATMPC, LMPC, PI, PTMPC, Controller, DPReplay
-from .dp import DPBounds, DPFrontier, dp_frontier, solve_dp
+from .dp import DPBounds, dp_frontier, solve_dp
+from .executors import Progress, run_tasks
 from .inverse import InverseResult, PretunedGamma, pretuned_gamma
 from .mpc import MPCConfig
 from .road import Road
-from .units import l_per_100km, mpg_us
+from .units import mpg_us
 from .vehicle import FORD_ESCAPE_2015, VehicleParams
 
 __all__ = ["CONTROLLER_KINDS", "PretunedGamma", "pretuned_gamma", "make_controller",
            "PAPER_CASES", "PAPER_STEP_MS", "FrontierGap", "frontier_gap", "saving_pct", "gamma_sweep",
            "ClaimCriteria", "ReproduceConfig", "ControllerRun", "RoadExperiment", "NetworkOutcome", "Claim",
            "ReproduceResult", "RESULT_COLUMNS", "OUTPUT_FILES", "frontier_targets", "evaluation_stretch",
-           "check_case", "evaluate_road", "evaluate_claims", "obtain_network", "paper_cases", "reproduce"]
+           "check_case", "EvalCase", "expand_cases", "evaluate_grid", "evaluate_road", "evaluate_claims",
+           "obtain_network", "paper_cases", "reproduce", "PILine", "Frontier"]
 
 #: Controller names accepted by :func:`make_controller` and the CLI.
 CONTROLLER_KINDS = ("pi", "lmpc", "dp", "ptmpc", "atmpc")
@@ -71,69 +87,6 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
 #: The paper's test cases (section 7): road name and set point [m/s].
 PAPER_CASES: tuple[tuple[str, float], ...] = (("rp1", 30.0), ("rp2", 30.0), ("arp", 25.0))
 
-#: The paper's median MPC step (IPOPT in MATLAB, section 6) [ms].
-PAPER_STEP_MS = 80.0
-
-
-@dataclass(frozen=True)
-class FrontierGap:
-    """Fuel of a run against the DP frontier at the run's own average speed.
-
-    Attributes
-    ----------
-    gap_pct : ``100*(fuel - F(v))/F(v)`` [%], ``F`` the frontier fuel at the run's average speed ``v``
-    frontier_fuel_kg : ``F(v)`` [kg]
-    extrapolated : ``v`` lay outside the frontier's speed range; ``F`` was extended linearly from the two
-        nearest frontier points
-    """
-
-    gap_pct: float
-    frontier_fuel_kg: float
-    extrapolated: bool
-
-
-def frontier_gap(frontier_speed_mps: np.ndarray, frontier_fuel_kg: np.ndarray, avg_speed_mps: float,
-                 fuel_kg: float) -> FrontierGap:
-    """Gap [%] of a run (``avg_speed_mps`` [m/s], ``fuel_kg`` [kg]) to a frontier given as points.
-
-    Parameters
-    ----------
-    frontier_speed_mps : average speeds the frontier's optima achieve [m/s] (any order, >= 2 distinct)
-    frontier_fuel_kg : their fuel [kg]
-    avg_speed_mps, fuel_kg : the run's average speed [m/s] and fuel [kg] over the same stretch
-
-    Notes
-    -----
-    The frontier is piecewise linear between its points, sorted by speed, through the running maximum of
-    the fuel (least fuel for an average speed *at least* ``v``: a point that grid noise puts below a slower
-    one is lifted to it, as :meth:`~ecocruise.dp.DPFrontier.fuel_at` does). Outside the range the two
-    nearest points are extended linearly and the result is flagged ``extrapolated``.
-    """
-    v = np.asarray(frontier_speed_mps, dtype=float).ravel()
-    f = np.asarray(frontier_fuel_kg, dtype=float).ravel()
-    if v.shape != f.shape or v.size < 2 or not (np.all(np.isfinite(v)) and np.all(np.isfinite(f))):
-        raise ValueError("the frontier needs at least two finite (speed, fuel) points of equal count")
-    order = np.argsort(v, kind="stable")
-    v, f = v[order], np.maximum.accumulate(f[order])
-    if np.any(np.diff(v) <= 0):
-        raise ValueError("frontier speeds must be distinct")
-    if not (math.isfinite(avg_speed_mps) and math.isfinite(fuel_kg)):
-        return FrontierGap(math.nan, math.nan, False)
-    x = float(avg_speed_mps)
-    extrapolated = x < v[0] or x > v[-1]
-    if extrapolated:
-        i = 0 if x < v[0] else v.size - 2
-        ref = float(f[i] + (f[i + 1] - f[i]) * (x - v[i]) / (v[i + 1] - v[i]))
-    else:
-        ref = float(np.interp(x, v, f))
-    return FrontierGap(gap_pct=100.0 * (float(fuel_kg) - ref) / ref, frontier_fuel_kg=ref,
-                       extrapolated=bool(extrapolated))
-
-
-def saving_pct(fuel_ref_kg: float, fuel_kg: float) -> float:
-    """Fuel saved against a reference run [%]: ``100*(fuel_ref - fuel)/fuel_ref``."""
-    return 100.0 * (fuel_ref_kg - fuel_kg) / fuel_ref_kg
-
 
 def gamma_sweep(inverse: InverseResult, n: int, percentiles: tuple[float, float] = (5.0, 95.0)) -> np.ndarray:
     """``n`` fixed LMPC weights, log-spaced over the spread of the nonzero gammas of an inverse optimization.
@@ -156,37 +109,6 @@ def gamma_sweep(inverse: InverseResult, n: int, percentiles: tuple[float, float]
         if hi <= lo * 1.01:  # a degenerate spread still gets a sweep: a factor of 10 around it
             lo, hi = lo / np.sqrt(10.0), lo * np.sqrt(10.0)
     return np.geomspace(lo, hi, n) if n > 1 else np.array([float(np.sqrt(lo * hi))])
-
-
-@dataclass(frozen=True)
-class ClaimCriteria:
-    """Thresholds that decide whether each of the paper's claims holds in a run (printed in the report).
-
-    Parameters
-    ----------
-    dp_vs_pi_pct : range [%] of the mean fuel-economy improvement of the DP replay over PI that matches the
-        paper's "about 4 %"
-    close_to_ptmpc_pp : AT-MPC's frontier gap may differ from PT-MPC's by at most this [percentage points]
-    close_to_frontier_pct : AT-MPC's |gap| to the DP frontier may be at most this [%]
-    gamma_regret_pp : a fixed gamma is "good" on a road when its gap is within this of the road's best fixed
-        gamma [percentage points]
-    step_ms_max : AT-MPC's median controller step must stay below this [ms] (a tenth of the paper's 80 ms)
-    """
-
-    dp_vs_pi_pct: tuple[float, float] = (2.0, 6.0)
-    close_to_ptmpc_pp: float = 1.0
-    close_to_frontier_pct: float = 2.0
-    gamma_regret_pp: float = 0.5
-    step_ms_max: float = 8.0
-
-    def __post_init__(self) -> None:
-        lo, hi = self.dp_vs_pi_pct
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-            raise ValueError(f"dp_vs_pi_pct must be an increasing finite pair, got {self.dp_vs_pi_pct}")
-        for name in ("close_to_ptmpc_pp", "close_to_frontier_pct", "gamma_regret_pp", "step_ms_max"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0:
-                raise ValueError(f"{name} must be a positive number, got {value}")
 
 
 @dataclass(frozen=True)
@@ -213,6 +135,14 @@ class ReproduceConfig:
     mpc_config : the LMPC settings shared by LMPC, PT-MPC and AT-MPC
     criteria : thresholds of the claims table
     quick : whether this is the quick (smoke-test) configuration; recorded in the results
+    set_points_mps : set points [m/s] evaluated on every road besides its own (paper) set point; the room for
+        eco-driving grows at lower speed (full run: 20, 25, 30; quick run: none)
+    pi_line_offsets_mps : PI's set points on each road and set point, as offsets from Vref [m/s]; must include 0
+        (that PI run is the "PI" row) and span the runs' average speeds (the paper LMPC runs up to 1 m/s fast)
+    pi_line_degree : degree of the PI line's polynomial fit
+    executor : where the evaluation grid runs: "local" (a process pool), "serial" (this process); a Dask
+        scheduler given to :func:`reproduce` takes precedence
+    max_workers : size of the local pool (default: the CPU count)
     """
 
     n_gammas: int = 8
@@ -228,6 +158,11 @@ class ReproduceConfig:
     mpc_config: MPCConfig | None = None
     criteria: ClaimCriteria = ClaimCriteria()
     quick: bool = False
+    set_points_mps: tuple[float, ...] = (20.0, 25.0, 30.0)
+    pi_line_offsets_mps: tuple[float, ...] = (-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5)
+    pi_line_degree: int = 2
+    executor: str = "local"
+    max_workers: int | None = None
 
     def __post_init__(self) -> None:
         for name, low in (("n_gammas", 1), ("n_frontier", 2)):
@@ -248,6 +183,19 @@ class ReproduceConfig:
             raise ValueError(f"gamma_percentiles must satisfy 0 <= low < high <= 100, got {self.gamma_percentiles}")
         if self.dataset_executor not in ("local", "serial"):
             raise ValueError(f"dataset_executor must be 'local' or 'serial', got {self.dataset_executor!r}")
+        if self.executor not in ("local", "serial"):
+            raise ValueError(f"executor must be 'local' or 'serial', got {self.executor!r}")
+        for v in self.set_points_mps:
+            if not isinstance(v, int | float) or not math.isfinite(v) or not 5.0 <= v <= 50.0:
+                raise ValueError(f"set_points_mps must be finite speeds within 5..50 m/s, got {self.set_points_mps}")
+        offs = self.pi_line_offsets_mps
+        if (not all(isinstance(o, int | float) and math.isfinite(o) for o in offs) or 0.0 not in offs
+                or len(set(offs)) != len(offs) or len(offs) < self.pi_line_degree + 2):
+            raise ValueError(f"pi_line_offsets_mps must be {self.pi_line_degree + 2} or more distinct finite offsets "
+                             f"including 0, got {offs}")
+        if self.max_workers is not None and (isinstance(self.max_workers, bool) or not isinstance(self.max_workers, int)
+                                             or self.max_workers < 1):
+            raise ValueError(f"max_workers must be a positive integer or None, got {self.max_workers!r}")
 
     @classmethod
     def full(cls) -> ReproduceConfig:
@@ -266,6 +214,7 @@ class ReproduceConfig:
         from .tuner import TunerConfig
 
         return cls(n_gammas=4, road_length_m=QUICK_ROAD_LENGTH_M, quick=True, dataset_spec=DatasetSpec.quick(),
+                   set_points_mps=(), pi_line_offsets_mps=(-1.0, -0.5, 0.0, 0.5, 1.0),
                    tuner_config=TunerConfig(max_epochs=QUICK_MAX_EPOCHS))
 
 
@@ -277,18 +226,22 @@ QUICK_MODEL_DIRNAME = "quick-model"
 
 @dataclass(frozen=True, eq=False)
 class ControllerRun:
-    """One controller on one road: its closed-loop run and how it compares.
+    """One controller on one road at one set point: its closed-loop run and how it compares.
 
     Attributes
     ----------
     road, label, kind : road name, controller label ("PI", "DP", "LMPC(gamma=...)", "PT-MPC", "AT-MPC") and
         kind (:data:`CONTROLLER_KINDS`)
+    v_ref_mps : the set point [m/s]
     gamma : the fixed weight of an LMPC (nan otherwise)
     sim : the :class:`~ecocruise.simulate.SimResult` (None if the run raised; see ``error``)
-    gap : fuel above the DP frontier at the run's own average speed
-    saving_vs_pi_pct : ``100*(fuel_PI - fuel)/fuel_PI`` at the actual figures [%]
-    saving_vs_pi_gap_pp : PI's frontier gap minus this run's [percentage points]: the saving once both are
-        brought to the same average speed along the frontier
+    gap : kinetic-energy-corrected fuel above the *plant* frontier at the run's own average speed
+    model_gap : the same against the DP's model frontier
+    saving_vs_pi_pct : ``100*(fuel_PI - fuel)/fuel_PI``, raw fuel as run [%]
+    saving_vs_pi_equal_speed_pct : ``100 * (1 - fuel_ke_per_km / PI_line(v_avg))`` [%]: the saving against
+        PI at the run's own average speed, on the plant (see :mod:`ecocruise.accounting`)
+    pi_line_extrapolated : the run's average speed lies outside the PI line's measured range
+    avg_speed_diff_to_pi_mps : the run's average speed minus PI's at the same set point [m/s]
     error : the message of an exception that ended the run, else None
     """
 
@@ -299,13 +252,23 @@ class ControllerRun:
     sim: object | None
     gap: FrontierGap
     saving_vs_pi_pct: float
-    saving_vs_pi_gap_pp: float
+    saving_vs_pi_equal_speed_pct: float = math.nan
+    model_gap: FrontierGap = FrontierGap(math.nan, math.nan, False)
+    pi_line_extrapolated: bool = False
+    avg_speed_diff_to_pi_mps: float = math.nan
+    v_ref_mps: float = math.nan
     error: str | None = None
 
     @property
     def metrics(self):  # noqa: ANN201 - SimMetrics | None
         """The run's :class:`~ecocruise.simulate.SimMetrics` (None if it raised)."""
         return None if self.sim is None else self.sim.metrics
+
+    @property
+    def below_plant_frontier(self) -> bool:
+        """The run lands more than :data:`~ecocruise.accounting.PLANT_FRONTIER_TOLERANCE_PCT` below the plant
+        frontier: a defect to investigate (the frontier is the optimum of the same plant's model), not a result."""
+        return bool(math.isfinite(self.gap.gap_pct) and self.gap.gap_pct < -PLANT_FRONTIER_TOLERANCE_PCT)
 
     def row(self) -> dict[str, object]:
         """The run as one flat row of ``results.json`` / ``results.csv``."""
@@ -315,12 +278,21 @@ class ControllerRun:
         def get(name: str) -> float:
             return nan if m is None else getattr(m, name)
 
-        return {"road": self.road, "controller": self.label, "kind": self.kind, "gamma": self.gamma,
-                "distance_m": get("distance_m"), "time_s": get("time_s"), "avg_speed_mps": get("avg_speed_mps"),
+        dist = get("distance_m")
+        fke = get("fuel_ke_kg")
+        return {"road": self.road, "v_ref_mps": self.v_ref_mps, "controller": self.label, "kind": self.kind,
+                "gamma": self.gamma, "distance_m": dist, "time_s": get("time_s"), "avg_speed_mps": get("avg_speed_mps"),
                 "fuel_kg": get("fuel_kg"), "fuel_l_per_100km": get("fuel_l_per_100km"), "mpg": get("mpg"),
-                "gap_to_dp_frontier_pct": self.gap.gap_pct, "gap_extrapolated": self.gap.extrapolated,
-                "saving_vs_pi_pct": self.saving_vs_pi_pct, "saving_vs_pi_gap_pp": self.saving_vs_pi_gap_pp,
+                "v_end_mps": get("v_end_mps"), "ke_correction_kg": get("ke_correction_kg"), "fuel_ke_kg": fke,
+                "mpg_ke": nan if m is None else mpg_us(fke, dist),
+                "saving_vs_pi_equal_speed_pct": self.saving_vs_pi_equal_speed_pct,
+                "pi_line_extrapolated": self.pi_line_extrapolated,
+                "avg_speed_diff_to_pi_mps": self.avg_speed_diff_to_pi_mps,
+                "gap_to_plant_frontier_pct": self.gap.gap_pct, "gap_extrapolated": self.gap.extrapolated,
+                "below_plant_frontier": self.below_plant_frontier,
+                "gap_to_dp_frontier_pct": self.model_gap.gap_pct, "saving_vs_pi_pct": self.saving_vs_pi_pct,
                 "gear_shifts": -1 if m is None else int(m.gear_shifts),
+                "fuel_cut_time_s": get("fuel_cut_time_s"),
                 "solve_ms_median": get("solve_ms_median"), "solve_ms_p99": get("solve_ms_p99"),
                 "step_ms_median": get("step_ms_median"), "step_ms_p99": get("step_ms_p99"),
                 "solver_fallbacks": -1 if m is None else int(m.solver_fallbacks),
@@ -331,48 +303,62 @@ class ControllerRun:
 
 
 #: Columns of ``results.csv`` (the keys of :meth:`ControllerRun.row`).
-RESULT_COLUMNS = ("road", "controller", "kind", "gamma", "distance_m", "time_s", "avg_speed_mps", "fuel_kg",
-                  "fuel_l_per_100km", "mpg", "gap_to_dp_frontier_pct", "gap_extrapolated", "saving_vs_pi_pct",
-                  "saving_vs_pi_gap_pp", "gear_shifts", "solve_ms_median", "solve_ms_p99", "step_ms_median",
-                  "step_ms_p99", "solver_fallbacks", "solver_failures", "speed_violation_max_mps", "runtime_s",
-                  "error")
+RESULT_COLUMNS = ("road", "v_ref_mps", "controller", "kind", "gamma", "distance_m", "time_s", "avg_speed_mps",
+                  "fuel_kg", "fuel_l_per_100km", "mpg", "v_end_mps", "ke_correction_kg", "fuel_ke_kg", "mpg_ke",
+                  "saving_vs_pi_equal_speed_pct", "pi_line_extrapolated", "avg_speed_diff_to_pi_mps",
+                  "gap_to_plant_frontier_pct", "gap_extrapolated", "below_plant_frontier", "gap_to_dp_frontier_pct",
+                  "saving_vs_pi_pct", "gear_shifts", "fuel_cut_time_s", "solve_ms_median", "solve_ms_p99",
+                  "step_ms_median", "step_ms_p99", "solver_fallbacks", "solver_failures", "speed_violation_max_mps",
+                  "runtime_s", "error")
 
 
 @dataclass(frozen=True, eq=False)
 class RoadExperiment:
-    """Everything :func:`reproduce` computed on one road.
+    """Everything the evaluation grid computed on one road at one set point.
 
     Attributes
     ----------
     road : the road driven (cut to ``road_length_m`` in the quick run)
     v_ref_mps : set point [m/s]
+    primary : whether this is the road's own (paper) set point; the claims use those
     evaluated : the stretch the metrics and the frontier cover (``road`` minus its last ``eval_margin_m``)
-    frontier : DP frontier on ``evaluated`` (terminal speed >= Vref)
+    frontier : the DP frontier on ``evaluated`` (terminal speed >= Vref), on the model and replayed on the
+        plant, kinetic-energy corrected
+    pi_line : PI's fuel_ke per km against average speed (None if too few PI runs finished)
     pretuned : DP over the whole road (replayed open loop) and gamma(k) by inverse optimization (PT-MPC)
     gammas : the fixed LMPC weights swept [-]
     predicted_gamma : the network's gamma at every segment of ``road`` [-]
     runs : PI, DP replay, each LMPC, PT-MPC, AT-MPC
-    timings_s : wall time of each stage on this road [s]
+    pi_runs : PI at each of the PI line's set points (one of them is the "PI" run)
+    timings_s : compute time of each stage on this road, summed over its tasks [s]
     warnings : warnings raised while computing (DP per-step bound reports, set-point extrapolation)
     """
 
     road: Road
     v_ref_mps: float
     evaluated: Road
-    frontier: DPFrontier
-    pretuned: PretunedGamma
+    frontier: Frontier | None
+    pretuned: PretunedGamma | None
     gammas: np.ndarray
     predicted_gamma: np.ndarray
     runs: tuple[ControllerRun, ...]
     timings_s: dict[str, float]
     warnings: tuple[str, ...] = ()
+    primary: bool = True
+    pi_line: PILine | None = None
+    pi_runs: tuple[ControllerRun, ...] = ()
+
+    @property
+    def key(self) -> str:
+        """``road@Vref``, e.g. ``rp1@30``: names the experiment in logs, tables and claims."""
+        return f"{self.road.name}@{self.v_ref_mps:g}"
 
     def run(self, label: str) -> ControllerRun:
         """The run with this label (KeyError if none)."""
         for r in self.runs:
             if r.label == label:
                 return r
-        raise KeyError(f"no run {label!r} on {self.road.name} (have {', '.join(r.label for r in self.runs)})")
+        raise KeyError(f"no run {label!r} on {self.key} (have {', '.join(r.label for r in self.runs)})")
 
     @property
     def lmpc_runs(self) -> tuple[ControllerRun, ...]:
@@ -381,7 +367,11 @@ class RoadExperiment:
 
     @property
     def best_lmpc(self) -> ControllerRun | None:
-        """The fixed-gamma LMPC with the smallest frontier gap (None if none finished)."""
+        """The fixed-gamma LMPC with the largest equal-speed saving against PI (by the plant-frontier gap when
+        no PI line is at hand; None if none finished)."""
+        ok = [r for r in self.lmpc_runs if math.isfinite(r.saving_vs_pi_equal_speed_pct)]
+        if ok:
+            return max(ok, key=lambda r: r.saving_vs_pi_equal_speed_pct)
         ok = [r for r in self.lmpc_runs if math.isfinite(r.gap.gap_pct)]
         return min(ok, key=lambda r: r.gap.gap_pct) if ok else None
 
@@ -393,26 +383,29 @@ class RoadExperiment:
         return best is not None and len(runs) > 1 and best.gamma in (runs[0].gamma, runs[-1].gamma)
 
     def frontier_points(self) -> list[dict[str, float]]:
-        """The frontier as rows (target, achieved average speed, fuel, consumption, economy)."""
-        dist = self.evaluated.length_m
-        return [{"target_avg_speed_mps": float(t), "avg_speed_mps": float(v), "fuel_kg": float(f),
-                 "fuel_l_per_100km": l_per_100km(float(f), dist), "mpg": mpg_us(float(f), dist)}
-                for t, v, f in zip(self.frontier.target_avg_speed_mps, self.frontier.avg_speed_mps,
-                                   self.frontier.fuel_kg, strict=True)]
+        """The frontier as rows (targets, model and plant average speed and fuel, consumption, economy)."""
+        return [] if self.frontier is None else self.frontier.points(self.evaluated.length_m)
 
     def summary(self) -> dict[str, object]:
-        """JSON-ready description of the road's experiment (without the per-controller rows)."""
+        """JSON-ready description of the experiment (without the per-controller rows)."""
         best = self.best_lmpc
-        return {"road": self.road.name, "source": self.road.source, "v_ref_mps": self.v_ref_mps,
-                "length_m": self.road.length_m, "evaluated_m": self.evaluated.length_m,
-                "frontier": self.frontier_points(), "gammas": [float(g) for g in self.gammas],
+        pre = self.pretuned
+        return {"road": self.road.name, "key": self.key, "source": self.road.source, "v_ref_mps": self.v_ref_mps,
+                "primary": self.primary, "length_m": self.road.length_m, "evaluated_m": self.evaluated.length_m,
+                "frontier": self.frontier_points(),
+                "plant_vs_model_frontier_max_pct": (math.nan if self.frontier is None else
+                                                    float(np.nanmax(np.abs(self.frontier.plant_vs_model_pct),
+                                                                    initial=math.nan))),
+                "pi_line": None if self.pi_line is None else self.pi_line.summary(),
+                "gammas": [float(g) for g in self.gammas],
                 "best_lmpc_gamma": math.nan if best is None else best.gamma,
                 "best_lmpc_at_sweep_edge": self.best_at_sweep_edge,
-                "inverse": self.pretuned.inverse.summary(),
-                "dp_replay_source": {"fuel_kg_model": self.pretuned.dp.fuel_kg,
-                                     "avg_speed_mps_model": self.pretuned.dp.avg_speed_mps,
-                                     "distance_m": self.pretuned.dp.distance_m},
-                "predicted_gamma_median": float(np.median(self.predicted_gamma)),
+                "inverse": None if pre is None else pre.inverse.summary(),
+                "dp_replay_source": None if pre is None else {"fuel_kg_model": pre.dp.fuel_kg,
+                                                              "avg_speed_mps_model": pre.dp.avg_speed_mps,
+                                                              "distance_m": pre.dp.distance_m},
+                "predicted_gamma_median": float(np.median(self.predicted_gamma)) if self.predicted_gamma.size
+                else math.nan,
                 "timings_s": dict(self.timings_s), "warnings": list(self.warnings)}
 
 
@@ -462,28 +455,6 @@ class NetworkOutcome:
         return out
 
 
-@dataclass(frozen=True)
-class Claim:
-    """One of the paper's claims next to what the run measured.
-
-    Attributes
-    ----------
-    key : short identifier
-    paper : the claim in the paper's words
-    criterion : what "held" means here, with its thresholds
-    measured : the measured figures, in words
-    value : the headline figure the criterion tests (units in ``criterion``)
-    held : whether the criterion is met (None when it could not be evaluated)
-    """
-
-    key: str
-    paper: str
-    criterion: str
-    measured: str
-    value: float
-    held: bool | None
-
-
 @dataclass(frozen=True, eq=False)
 class ReproduceResult:
     """Outcome of :func:`reproduce`: per-road experiments, the network, the claims, timings and files.
@@ -522,8 +493,13 @@ class ReproduceResult:
                 "frontier_halfwidth_mps": c.frontier_halfwidth_mps, "road_length_m": c.road_length_m,
                 "eval_margin_m": c.eval_margin_m, "mpc_horizon": mpc.horizon,
                 "mpc_terminal_weight": mpc.terminal_weight, "mpc_solver": mpc.solver,
-                "frontier_method": "lagrange DP on each road minus its last eval_margin_m, terminal speed >= Vref",
+                "frontier_method": "lagrange DP on each road minus its last eval_margin_m, terminal speed >= Vref; "
+                                   "each optimum replayed open loop on the plant (the plant frontier)",
                 "dp_replay": "lagrange DP over the whole road at Vref, torque fed open loop to the plant",
+                "fuel_comparison": "kinetic-energy-corrected fuel (fuel_ke_kg); equal-speed saving against the PI "
+                                   "line; gap to the plant frontier",
+                "set_points_mps": list(c.set_points_mps), "pi_line_offsets_mps": list(c.pi_line_offsets_mps),
+                "pi_line_degree": c.pi_line_degree, "executor": c.executor,
                 "criteria": {"dp_vs_pi_pct": list(c.criteria.dp_vs_pi_pct),
                              "close_to_ptmpc_pp": c.criteria.close_to_ptmpc_pp,
                              "close_to_frontier_pct": c.criteria.close_to_frontier_pct,
@@ -579,214 +555,327 @@ def check_case(road: Road, v_ref_mps: float, config: ReproduceConfig | None = No
     evaluation_stretch(road, cfg.eval_margin_m)
 
 
-def evaluate_road(road: Road, v_ref_mps: float, tuner, config: ReproduceConfig | None = None,  # noqa: ANN001
-                  params: VehicleParams = FORD_ESCAPE_2015, log=_noop, tick=None) -> RoadExperiment:  # noqa: ANN001
-    """The paper's comparison on one road: DP frontier, DP replay, PI, LMPC sweep, PT-MPC and AT-MPC.
+@dataclass(frozen=True)
+class EvalCase:
+    """One road at one set point of the evaluation grid.
+
+    Attributes
+    ----------
+    road : the road (driven whole)
+    v_ref_mps : set point [m/s]
+    primary : the road's own (paper) set point, which the claims use
+    """
+
+    road: Road
+    v_ref_mps: float
+    primary: bool = True
+
+    @property
+    def key(self) -> str:
+        """``road@Vref``."""
+        return f"{self.road.name}@{self.v_ref_mps:g}"
+
+
+def expand_cases(cases: list[tuple[Road, float]], set_points_mps: tuple[float, ...] = ()) -> list[EvalCase]:
+    """Each ``(road, Vref)`` as its primary case, then the road at every other set point of ``set_points_mps``."""
+    out: list[EvalCase] = []
+    for road, v in cases:
+        out.append(EvalCase(road, float(v), True))
+        for sp in sorted(set(float(x) for x in set_points_mps)):
+            if abs(sp - float(v)) > 1e-9:
+                out.append(EvalCase(road, sp, False))
+    return out
+
+
+# -- the grid's tasks (module level and frozen, so that a process pool or a Dask worker can run them) ----------
+
+@dataclass(frozen=True)
+class _PretuneTask:
+    case: int
+    road: Road
+    v_ref_mps: float
+    params: VehicleParams
+    mpc_config: MPCConfig
+
+
+@dataclass(frozen=True)
+class _FrontierTask:
+    case: int
+    evaluated: Road
+    v_ref_mps: float
+    targets_mps: tuple[float, ...]
+    params: VehicleParams
+
+
+@dataclass(frozen=True)
+class _RunTask:
+    case: int
+    label: str
+    kind: str
+    road: Road
+    v_ref_mps: float
+    set_point_mps: float
+    gamma: float
+    params: VehicleParams
+    mpc_config: MPCConfig
+    eval_margin_m: float
+    pretuned: PretunedGamma | None = None
+    tuner: object | None = None
+
+
+@dataclass(frozen=True)
+class _TaskOutcome:
+    value: object
+    warnings: tuple[str, ...]
+    runtime_s: float
+
+
+def _frontier_on_plant(task: _FrontierTask) -> Frontier:
+    """DP frontier on the evaluated stretch, each optimum replayed open loop on the plant, KE-corrected."""
+    from .simulate import ke_corrected_fuel_kg, simulate
+
+    v_ref, params = task.v_ref_mps, task.params
+    fr = dp_frontier(task.evaluated, v_ref, np.asarray(task.targets_mps), params,
+                     bounds=DPBounds.around(v_ref, v_final_min_mps=v_ref))
+    n = len(fr.solutions)
+    model_ke = np.array([ke_corrected_fuel_kg(s.fuel_kg, float(s.v_mps[0]), float(s.v_mps[-1]), v_ref, params)[0]
+                         for s in fr.solutions])
+    plant = {k: np.full(n, math.nan) for k in ("v", "f", "fke", "vend")}
+    for i, sol in enumerate(fr.solutions):
+        try:
+            res = simulate(task.evaluated, DPReplay(sol.torque_nm), v_ref, eval_margin_m=0.0)
+        except Exception:  # noqa: BLE001 - a failed replay leaves a hole in the plant frontier (nan), not a crash
+            continue
+        m = res.metrics
+        plant["v"][i], plant["f"][i], plant["fke"][i], plant["vend"][i] = (m.avg_speed_mps, m.fuel_kg, m.fuel_ke_kg,
+                                                                           m.v_end_mps)
+    return Frontier(target_avg_speed_mps=np.asarray(fr.target_avg_speed_mps, dtype=float),
+                    model_avg_speed_mps=np.asarray(fr.avg_speed_mps, dtype=float),
+                    model_fuel_kg=np.asarray(fr.fuel_kg, dtype=float), model_fuel_ke_kg=model_ke,
+                    plant_avg_speed_mps=plant["v"], plant_fuel_kg=plant["f"], plant_fuel_ke_kg=plant["fke"],
+                    plant_v_end_mps=plant["vend"])
+
+
+def _grid_task(task: object) -> _TaskOutcome:
+    """Run one task of the evaluation grid; warnings are caught and returned with the result."""
+    from .simulate import simulate
+
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as wlist:
+        warnings.simplefilter("always")
+        if isinstance(task, _PretuneTask):
+            value: object = pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config)
+        elif isinstance(task, _FrontierTask):
+            value = _frontier_on_plant(task)
+        elif isinstance(task, _RunTask):
+            ctrl = make_controller(task.kind, task.road, task.set_point_mps, task.params, gamma=task.gamma,
+                                   mpc_config=task.mpc_config, pretuned=task.pretuned, tuner=task.tuner)
+            value = simulate(task.road, ctrl, task.set_point_mps, eval_margin_m=task.eval_margin_m)
+        else:
+            raise TypeError(f"unknown grid task {type(task).__name__}")
+    caught = tuple(sorted({f"{w.category.__name__}: {w.message}" for w in wlist}))
+    return _TaskOutcome(value, caught, time.perf_counter() - t0)
+
+
+def _error_text(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"
+
+
+def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None = None,  # noqa: ANN001
+                  params: VehicleParams = FORD_ESCAPE_2015, executor: str | None = None,
+                  scheduler: str | None = None, progress: bool = False, log=_noop) -> tuple[RoadExperiment, ...]:  # noqa: ANN001
+    """Every controller on every case, compared on the plant: the evaluation grid of :func:`reproduce`.
 
     Parameters
     ----------
-    road : the road (driven whole; metrics over all but its last ``config.eval_margin_m``)
-    v_ref_mps : set point [m/s]
+    cases : the roads and set points (:func:`expand_cases`)
     tuner : the AT-MPC's :class:`~ecocruise.tuner.GammaTuner`
     config : settings (default :class:`ReproduceConfig`)
     params : vehicle model of the DP and the MPCs
+    executor : "local" (process pool), "serial"; default ``config.executor``; a ``scheduler`` means Dask
+    scheduler : Dask scheduler address
+    progress : one tqdm bar over all tasks on stderr
     log : callable taking one message line
-    tick : callable called with a short description after each unit of work (progress), or None
 
     Returns
     -------
-    RoadExperiment
+    tuple of RoadExperiment, one per case in order
 
     Notes
     -----
-    The frontier is computed by DP on the evaluated stretch itself, with the terminal speed bounded below by
-    Vref (:meth:`DPBounds.around` ``(v_final_min_mps=Vref)``). Every controller starts at Vref and is judged
-    up to the stretch's end, where it is still driving; a frontier free to end slow would count the
-    starting kinetic energy as fuel saved, which no controller can bank. The DP that is replayed on the
-    plant is solved over the whole road (as the controllers drive it) with the default bounds.
+    Two waves of independent tasks. The first: per case, the DP over the whole road with gamma(k) by inverse
+    optimization; the DP frontier on the evaluated stretch (terminal speed >= Vref, so that no optimum counts
+    the starting kinetic energy as saved fuel), each optimum replayed on the plant; and PI at every set point
+    of the PI line. The second, which needs the first's DP and gammas: the DP replay, the fixed-gamma LMPC
+    sweep, PT-MPC and AT-MPC. Every run starts at Vref and is judged on the evaluated stretch with
+    kinetic-energy-corrected fuel; its equal-speed saving is taken against the PI line and its gap against the
+    plant frontier (:mod:`ecocruise.accounting`). The result does not depend on the executor.
     """
-    from .simulate import simulate
-
     cfg = config if config is not None else ReproduceConfig()
     mpc_cfg = cfg.mpc_config if cfg.mpc_config is not None else MPCConfig()
-    check_case(road, v_ref_mps, cfg)
-    tick = tick if tick is not None else _noop
-    timings: dict[str, float] = {}
-    caught: list[str] = []
-    t_road = time.perf_counter()
-    with warnings.catch_warnings(record=True) as wlist:
-        warnings.simplefilter("always")
-        pre = pretuned_gamma(road, v_ref_mps, params, mpc_cfg)
-        timings["dp_s"] = pre.dp.runtime_s
-        timings["inverse_s"] = pre.inverse.runtime_s
-        tick(f"{road.name}: DP + inverse")
-        ev = evaluation_stretch(road, cfg.eval_margin_m)
-        t0 = time.perf_counter()
-        frontier = dp_frontier(ev, v_ref_mps, frontier_targets(v_ref_mps, cfg.n_frontier, cfg.frontier_halfwidth_mps),
-                               params, bounds=DPBounds.around(v_ref_mps, v_final_min_mps=v_ref_mps))
-        timings["frontier_s"] = time.perf_counter() - t0
-        tick(f"{road.name}: DP frontier")
-        gammas = gamma_sweep(pre.inverse, cfg.n_gammas, cfg.gamma_percentiles)
-        predicted = tuner.predict_road(road, v_ref_mps)
-        log(f"{road.name}: DP {pre.dp.fuel_kg:.4f} kg (model) in {pre.dp.runtime_s:.1f} s; frontier "
-            f"{frontier.fuel_kg.min():.4f}..{frontier.fuel_kg.max():.4f} kg over "
-            f"{frontier.avg_speed_mps.min():.2f}..{frontier.avg_speed_mps.max():.2f} m/s in "
-            f"{timings['frontier_s']:.1f} s; gamma sweep {gammas[0]:.3g}..{gammas[-1]:.3g}")
-        plan: list[tuple[str, str, float]] = [("PI", "pi", math.nan), ("DP", "dp", math.nan)]
-        plan += [(f"LMPC(gamma={g:.3g})", "lmpc", float(g)) for g in gammas]
-        plan += [("PT-MPC", "ptmpc", math.nan), ("AT-MPC", "atmpc", math.nan)]
-        sims: list[tuple[str, str, float, object | None, str | None]] = []
-        t0 = time.perf_counter()
-        for label, kind, gamma in plan:
-            try:
-                ctrl = make_controller(kind, road, v_ref_mps, params, gamma=0.0 if kind != "lmpc" else gamma,
-                                       mpc_config=mpc_cfg, pretuned=pre, tuner=tuner)
-                res = simulate(road, ctrl, v_ref_mps, eval_margin_m=cfg.eval_margin_m)
-                sims.append((label, kind, gamma, res, None))
-                m = res.metrics
-                log(f"{road.name}: {label:18s} avg {m.avg_speed_mps:.3f} m/s, {m.fuel_kg:.4f} kg, {m.mpg:.2f} mpg, "
-                    f"{m.gear_shifts} shifts, step {m.step_ms_median:.3f} ms ({res.runtime_s:.1f} s)")
-            except Exception as exc:  # noqa: BLE001 - one failed run must not lose the others
-                sims.append((label, kind, gamma, None, f"{type(exc).__name__}: {exc}"))
-                log(f"{road.name}: {label} failed: {type(exc).__name__}: {exc}")
-            tick(f"{road.name}: {label}")
-        timings["simulations_s"] = time.perf_counter() - t0
-        caught = sorted({f"{w.category.__name__}: {w.message}" for w in wlist})
-    for message in caught:
-        log(f"{road.name}: warning: {message}")
+    ex_name = executor if executor is not None else cfg.executor
+    for c in cases:
+        check_case(c.road, c.v_ref_mps, cfg)
+    n_c = len(cases)
+    evaluated = [evaluation_stretch(c.road, cfg.eval_margin_m) for c in cases]
+    offsets = sorted(float(o) for o in cfg.pi_line_offsets_mps)
+    n_second = n_c * (cfg.n_gammas + 3)
+    wave1: list[object] = []
+    for i, c in enumerate(cases):
+        wave1.append(_PretuneTask(i, c.road, c.v_ref_mps, params, mpc_cfg))
+        wave1.append(_FrontierTask(i, evaluated[i], c.v_ref_mps,
+                                   tuple(float(x) for x in frontier_targets(c.v_ref_mps, cfg.n_frontier,
+                                                                            cfg.frontier_halfwidth_mps)), params))
+        for o in offsets:
+            label = "PI" if o == 0.0 else f"PI({c.v_ref_mps + o:g})"
+            wave1.append(_RunTask(i, label, "pi", c.road, c.v_ref_mps, c.v_ref_mps + o, math.nan, params, mpc_cfg,
+                                  cfg.eval_margin_m))
+    bar = Progress(len(wave1) + n_second, 0, "evaluation grid", progress, unit="task")
+    caught: list[set[str]] = [set() for _ in cases]
+    timings: list[dict[str, float]] = [dict.fromkeys(("dp_inverse_s", "frontier_s", "pi_line_s", "simulations_s"),
+                                                     0.0) for _ in cases]
 
-    def gap_of(res) -> FrontierGap:  # noqa: ANN001
-        if res is None:
-            return FrontierGap(math.nan, math.nan, False)
-        return frontier_gap(frontier.avg_speed_mps, frontier.fuel_kg, res.metrics.avg_speed_mps,
-                            res.metrics.fuel_kg)
+    def say(message: str) -> None:
+        bar.write(message, log)
 
-    pi_res = sims[0][3]
-    pi_gap = gap_of(pi_res)
-    runs = []
-    for label, kind, gamma, res, err in sims:
-        gap = gap_of(res)
-        if res is None or pi_res is None:
-            saving, saving_gap = math.nan, math.nan
-        else:
-            saving = saving_pct(pi_res.metrics.fuel_kg, res.metrics.fuel_kg)
-            saving_gap = pi_gap.gap_pct - gap.gap_pct
-        runs.append(ControllerRun(road=road.name, label=label, kind=kind, gamma=gamma, sim=res, gap=gap,
-                                  saving_vs_pi_pct=saving, saving_vs_pi_gap_pp=saving_gap, error=err))
-    timings["total_s"] = time.perf_counter() - t_road
-    return RoadExperiment(road=road, v_ref_mps=float(v_ref_mps), evaluated=ev, frontier=frontier, pretuned=pre,
-                          gammas=gammas, predicted_gamma=np.asarray(predicted, dtype=float), runs=tuple(runs),
-                          timings_s=timings, warnings=tuple(caught))
+    def describe(task: object) -> str:
+        c = cases[task.case]  # type: ignore[attr-defined]
+        if isinstance(task, _PretuneTask):
+            return f"{c.key}: DP + inverse"
+        if isinstance(task, _FrontierTask):
+            return f"{c.key}: frontier"
+        return f"{c.key}: {task.label}"  # type: ignore[attr-defined]
 
+    def run_wave(tasks: list[object]) -> list[object]:
+        def done(j: int, outcome: object) -> None:
+            task = tasks[j]
+            i = task.case  # type: ignore[attr-defined]
+            if isinstance(outcome, _TaskOutcome):
+                caught[i].update(outcome.warnings)
+                stage = ("dp_inverse_s" if isinstance(task, _PretuneTask) else "frontier_s"
+                         if isinstance(task, _FrontierTask) else "pi_line_s" if task.kind == "pi"  # type: ignore
+                         else "simulations_s")
+                timings[i][stage] += outcome.runtime_s
+                v = outcome.value
+                if isinstance(task, _RunTask):
+                    m = v.metrics  # type: ignore[attr-defined]
+                    say(f"{cases[i].key}: {task.label:18s} avg {m.avg_speed_mps:.3f} m/s, {m.fuel_kg:.4f} kg "
+                        f"({m.fuel_ke_kg:.4f} KE-corrected), {m.mpg:.2f} mpg, {m.gear_shifts} shifts, "
+                        f"step {m.step_ms_median:.3f} ms ({outcome.runtime_s:.1f} s)")
+            else:
+                say(f"{describe(task)} failed: {_error_text(outcome)}")  # type: ignore[arg-type]
+            bar.update(describe(task))
 
-# ---------------------------------------------------------------------------------------------------
-# The paper's claims
-# ---------------------------------------------------------------------------------------------------
+        return run_tasks(_grid_task, tasks, executor=ex_name, scheduler=scheduler, on_done=done, started=bar.start,
+                         max_workers=cfg.max_workers, key_prefix="ecocruise-grid")
 
-def _fmt_roads(values: dict[str, float], fmt: str = "{:+.2f}") -> str:
-    return ", ".join(f"{k} {fmt.format(v)}" for k, v in values.items())
+    try:
+        out1 = run_wave(wave1)
+        pre: list[PretunedGamma] = []
+        fronts: list[Frontier] = []
+        pi_runs: list[list[tuple[_RunTask, object]]] = [[] for _ in cases]
+        for task, outcome in zip(wave1, out1, strict=True):
+            i = task.case  # type: ignore[attr-defined]
+            if isinstance(task, _RunTask):
+                pi_runs[i].append((task, outcome))
+                continue
+            if not isinstance(outcome, _TaskOutcome):
+                raise outcome  # type: ignore[misc] - without the DP or the frontier there is nothing to compare
+            (pre if isinstance(task, _PretuneTask) else fronts).append(outcome.value)  # type: ignore[arg-type]
+        gammas = [gamma_sweep(p.inverse, cfg.n_gammas, cfg.gamma_percentiles) for p in pre]
+        for i, c in enumerate(cases):
+            p, fr = pre[i], fronts[i]
+            ok = fr.plant_ok
+            say(f"{c.key}: DP {p.dp.fuel_kg:.4f} kg (model) in {p.dp.runtime_s:.1f} s; frontier "
+                f"{fr.model_fuel_ke_kg.min():.4f}..{fr.model_fuel_ke_kg.max():.4f} kg KE-corrected over "
+                f"{fr.model_avg_speed_mps.min():.2f}..{fr.model_avg_speed_mps.max():.2f} m/s, on the plant within "
+                f"{np.nanmax(np.abs(fr.plant_vs_model_pct), initial=math.nan):.3f} % ({int(ok.sum())}/{ok.size} "
+                f"replays); gamma sweep {gammas[i][0]:.3g}..{gammas[i][-1]:.3g}")
+        wave2: list[object] = []
+        for i, c in enumerate(cases):
+            plan: list[tuple[str, str, float]] = [("DP", "dp", 0.0)]
+            plan += [(f"LMPC(gamma={g:.3g})", "lmpc", float(g)) for g in gammas[i]]
+            plan += [("PT-MPC", "ptmpc", 0.0), ("AT-MPC", "atmpc", 0.0)]
+            for label, kind, gamma in plan:
+                wave2.append(_RunTask(i, label, kind, c.road, c.v_ref_mps, c.v_ref_mps, gamma, params, mpc_cfg,
+                                      cfg.eval_margin_m, pretuned=pre[i] if kind in ("dp", "ptmpc") else None,
+                                      tuner=tuner if kind == "atmpc" else None))
+        out2 = run_wave(wave2)
+    finally:
+        bar.close()
+    main_runs: list[list[tuple[_RunTask, object]]] = [[] for _ in cases]
+    for task, outcome in zip(wave2, out2, strict=True):
+        main_runs[task.case].append((task, outcome))  # type: ignore[attr-defined]
 
-
-def _claim_dp_vs_pi(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
-    lo, hi = c.dp_vs_pi_pct
-    paper = "Comparing PI to DP, the best solution on the Pareto line, fuel economy improves by 4 % on average."
-    criterion = (f"held if the mean over the roads of 100*(mpg_DP - mpg_PI)/mpg_PI, the DP optimum replayed open "
-                 f"loop on the plant against PI, lies within {lo:g}..{hi:g} %")
-    replay: dict[str, float] = {}
-    bound: dict[str, float] = {}
-    for ex in roads:
-        dp, pi = ex.run("DP").metrics, ex.run("PI").metrics
-        if dp is not None and pi is not None:
-            replay[ex.road.name] = 100.0 * (dp.mpg - pi.mpg) / pi.mpg
-        g = ex.run("PI").gap.gap_pct
-        if math.isfinite(g):
-            # fuel_PI = F(v_PI)*(1 + g/100), so the optimum's economy gain over PI at PI's speed is g itself.
-            bound[ex.road.name] = g
-    if not replay:
-        return Claim("dp_vs_pi", paper, criterion, "DP replay or PI did not finish on any road", math.nan, None)
-    mean = float(np.mean(list(replay.values())))
-    measured = (f"DP replay vs PI: {_fmt_roads(replay)} %, mean {mean:+.2f} %. The DP frontier at PI's own "
-                f"average speed (the model's optimum, no plant mismatch) beats PI by {_fmt_roads(bound)} %"
-                + (f", mean {np.mean(list(bound.values())):+.2f} %" if bound else ""))
-    return Claim("dp_vs_pi", paper, criterion, measured, mean, bool(lo <= mean <= hi))
-
-
-def _claim_atmpc_close(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
-    paper = ("AT-MPC produces a result close to DP on all road profiles, and close to PT-MPC (the network "
-             "reproduces the inverse-optimization gammas).")
-    criterion = (f"held if on every road |gap_AT - gap_PT| <= {c.close_to_ptmpc_pp:g} percentage points and "
-                 f"|gap_AT| <= {c.close_to_frontier_pct:g} %, gaps to the DP frontier at each run's own speed")
-    at: dict[str, float] = {}
-    pt: dict[str, float] = {}
-    for ex in roads:
-        at[ex.road.name] = ex.run("AT-MPC").gap.gap_pct
-        pt[ex.road.name] = ex.run("PT-MPC").gap.gap_pct
-    if not all(math.isfinite(v) for v in (*at.values(), *pt.values())):
-        return Claim("atmpc_close", paper, criterion, "AT-MPC or PT-MPC did not finish on every road", math.nan,
-                     False)
-    diff = {k: abs(at[k] - pt[k]) for k in at}
-    worst = max(diff.values())
-    held = all(diff[k] <= c.close_to_ptmpc_pp and abs(at[k]) <= c.close_to_frontier_pct for k in at)
-    measured = (f"gap to the frontier, AT-MPC: {_fmt_roads(at)} %; PT-MPC: {_fmt_roads(pt)} %; "
-                f"|AT - PT| largest {worst:.2f} pp")
-    return Claim("atmpc_close", paper, criterion, measured, worst, bool(held))
+    experiments = []
+    for i, c in enumerate(cases):
+        experiments.append(_assemble_case(c, evaluated[i], pre[i], fronts[i], gammas[i], pi_runs[i], main_runs[i],
+                                          tuner, cfg, params, timings[i], tuple(sorted(caught[i]))))
+    for ex in experiments:
+        for message in ex.warnings:
+            log(f"{ex.key}: warning: {message}")
+    return tuple(experiments)
 
 
-def _claim_no_single_gamma(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
-    paper = "A fixed value of gamma does not produce desirable results for all road profiles and set points."
-    criterion = (f"held if no fixed gamma is within {c.gamma_regret_pp:g} pp of the best fixed gamma's gap on "
-                 f"every road: gap(gamma) per road is interpolated linearly in log(gamma) between the swept "
-                 f"values and tested at every swept gamma inside all roads' sweep ranges; if those ranges do not "
-                 f"overlap, held if the best gamma differs between roads")
-    curves = []
-    for ex in roads:
-        pts = [(math.log(r.gamma), r.gap.gap_pct) for r in ex.lmpc_runs if math.isfinite(r.gap.gap_pct)]
-        if len(pts) >= 2:
-            x, y = np.array(pts).T
-            curves.append((ex.road.name, x, y, float(y.min()), float(math.exp(x[int(np.argmin(y))]))))
-    if len(curves) < 2:
-        return Claim("no_single_gamma", paper, criterion, "needs two roads with a finished gamma sweep", math.nan,
-                     None)
-    best = {name: g for name, _, _, _, g in curves}
-    lo = max(x[0] for _, x, _, _, _ in curves)
-    hi = min(x[-1] for _, x, _, _, _ in curves)
-    if lo > hi:
-        differ = len({round(math.log10(g), 6) for g in best.values()}) > 1
-        measured = (f"best fixed gamma per road: {_fmt_roads(best, '{:.3g}')}; the sweep ranges do not overlap "
-                    f"(no gamma was tried on every road)")
-        return Claim("no_single_gamma", paper, criterion, measured, math.nan, bool(differ))
-    cand = np.unique(np.concatenate([[lo, hi]] + [x[(x >= lo) & (x <= hi)] for _, x, _, _, _ in curves]))
-    regret = np.max([np.interp(cand, x, y) - b for _, x, y, b, _ in curves], axis=0)
-    i = int(np.argmin(regret))
-    value = float(regret[i])
-    edge = [ex.road.name for ex in roads if ex.best_at_sweep_edge]
-    measured = (f"best fixed gamma per road: {_fmt_roads(best, '{:.3g}')}; the most universal gamma, "
-                f"{math.exp(cand[i]):.3g}, is {value:.2f} pp above the best on its worst road"
-                + (f" (on {', '.join(edge)} the best gamma is at the edge of the sweep)" if edge else ""))
-    return Claim("no_single_gamma", paper, criterion, measured, value, bool(value > c.gamma_regret_pp))
+def _assemble_case(case: EvalCase, evaluated: Road, pre: PretunedGamma, frontier: Frontier, gammas: np.ndarray,
+                   pi_outcomes: list[tuple[_RunTask, object]], outcomes: list[tuple[_RunTask, object]],
+                   tuner, cfg: ReproduceConfig, params: VehicleParams, timings: dict[str, float],  # noqa: ANN001
+                   caught: tuple[str, ...]) -> RoadExperiment:
+    """One case's runs compared: the PI line, equal-speed savings and frontier gaps."""
+    from .simulate import ke_corrected_fuel_kg
+
+    v_ref = case.v_ref_mps
+    # PI at the PI line's set points. Their fuel is KE-corrected at this case's Vref, like every run it is
+    # compared with (k differs by < 1 % over the line's span, a negligible share of a small correction).
+    pts = []
+    for task, outcome in pi_outcomes:
+        if isinstance(outcome, _TaskOutcome):
+            m = outcome.value.metrics  # type: ignore[attr-defined]
+            fke = ke_corrected_fuel_kg(m.fuel_kg, m.v_start_mps, m.v_end_mps, v_ref, params)[0]
+            pts.append((task.set_point_mps, m.avg_speed_mps, 1000.0 * fke / m.distance_m))
+    pi_line = None
+    if len(pts) >= cfg.pi_line_degree + 2:
+        sp, v, f = (np.array(x) for x in zip(*pts, strict=True))
+        pi_line = fit_pi_line(sp, v, f, degree=cfg.pi_line_degree)
+    pi_main = next((o for t, o in pi_outcomes if t.label == "PI"), None)
+    pi_sim = pi_main.value if isinstance(pi_main, _TaskOutcome) else None
+
+    def compare(task: _RunTask, outcome: object) -> ControllerRun:
+        if not isinstance(outcome, _TaskOutcome):
+            nan_gap = FrontierGap(math.nan, math.nan, False)
+            return ControllerRun(road=case.road.name, label=task.label, kind=task.kind,
+                                 gamma=task.gamma if task.kind == "lmpc" else math.nan, sim=None,
+                                 gap=nan_gap, saving_vs_pi_pct=math.nan, v_ref_mps=v_ref,
+                                 error=_error_text(outcome))  # type: ignore[arg-type]
+        res = outcome.value
+        m = res.metrics  # type: ignore[attr-defined]
+        fke = ke_corrected_fuel_kg(m.fuel_kg, m.v_start_mps, m.v_end_mps, v_ref, params)[0]
+        eq = math.nan if pi_line is None else pi_line.saving_pct(m.avg_speed_mps, 1000.0 * fke / m.distance_m)
+        return ControllerRun(
+            road=case.road.name, label=task.label, kind=task.kind,
+            gamma=task.gamma if task.kind == "lmpc" else math.nan, sim=res,
+            gap=frontier.plant_gap(m.avg_speed_mps, fke), model_gap=frontier.model_gap(m.avg_speed_mps, fke),
+            saving_vs_pi_pct=math.nan if pi_sim is None else saving_pct(pi_sim.metrics.fuel_kg, m.fuel_kg),
+            saving_vs_pi_equal_speed_pct=eq,
+            pi_line_extrapolated=bool(pi_line is not None and pi_line.extrapolated(m.avg_speed_mps)),
+            avg_speed_diff_to_pi_mps=math.nan if pi_sim is None else m.avg_speed_mps - pi_sim.metrics.avg_speed_mps,
+            v_ref_mps=v_ref)
+
+    pi_runs = tuple(compare(t, o) for t, o in pi_outcomes)
+    runs = tuple([next(r for r in pi_runs if r.label == "PI")] + [compare(t, o) for t, o in outcomes])
+    timings = dict(timings)
+    timings["total_s"] = float(sum(timings.values()))
+    return RoadExperiment(road=case.road, v_ref_mps=v_ref, evaluated=evaluated, frontier=frontier, pretuned=pre,
+                          gammas=gammas, predicted_gamma=np.asarray(tuner.predict_road(case.road, v_ref), dtype=float),
+                          runs=runs, timings_s=timings, warnings=caught, primary=case.primary, pi_line=pi_line,
+                          pi_runs=pi_runs)
 
 
-def _claim_step_time(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
-    paper = f"The median run time of each MPC step was {PAPER_STEP_MS / 1000:g} s (IPOPT, MATLAB)."
-    criterion = (f"held if AT-MPC's median controller step (network + QP) is below {c.step_ms_max:g} ms on every "
-                 f"road, i.e. at least {PAPER_STEP_MS / c.step_ms_max:g} times faster than the paper's")
-    step = {ex.road.name: ex.run("AT-MPC").metrics.step_ms_median for ex in roads
-            if ex.run("AT-MPC").metrics is not None}
-    solve = {ex.road.name: ex.run("AT-MPC").metrics.solve_ms_median for ex in roads
-             if ex.run("AT-MPC").metrics is not None}
-    if len(step) < len(roads) or not step:
-        return Claim("step_time", paper, criterion, "AT-MPC did not finish on every road", math.nan, False)
-    worst = max(step.values())
-    measured = (f"AT-MPC step median {_fmt_roads(step, '{:.3f}')} ms (QP solve alone {_fmt_roads(solve, '{:.3f}')} ms)"
-                f"; {PAPER_STEP_MS / worst:.0f}x below the paper's 80 ms")
-    return Claim("step_time", paper, criterion, measured, worst, bool(worst < c.step_ms_max))
-
-
-def evaluate_claims(roads: tuple[RoadExperiment, ...], criteria: ClaimCriteria | None = None) -> tuple[Claim, ...]:
-    """The paper's four claims of section 7, each decided from the measured numbers by ``criteria``."""
-    c = criteria if criteria is not None else ClaimCriteria()
-    return (_claim_dp_vs_pi(roads, c), _claim_atmpc_close(roads, c), _claim_no_single_gamma(roads, c),
-            _claim_step_time(roads, c))
+def evaluate_road(road: Road, v_ref_mps: float, tuner, config: ReproduceConfig | None = None,  # noqa: ANN001
+                  params: VehicleParams = FORD_ESCAPE_2015, log=_noop, executor: str = "serial") -> RoadExperiment:  # noqa: ANN001
+    """The paper's comparison on one road at one set point (:func:`evaluate_grid` of one case)."""
+    return evaluate_grid([EvalCase(road, float(v_ref_mps), True)], tuner, config, params, executor=executor,
+                         log=log)[0]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -900,7 +989,8 @@ def _cut(road: Road, length_m: float | None) -> Road:
 #: Output files of :func:`reproduce` (name -> file inside the output folder).
 OUTPUT_FILES = {"results_json": "results.json", "results_csv": "results.csv", "summary_csv": "run_summary.csv",
                 "fig_fuel_economy": "fig1_fuel_economy.png", "fig_trajectories": "fig2_trajectories.png",
-                "fig_gamma": "fig3_gamma.png", "fig_network": "fig4_network.png", "report_html": "report.html",
+                "fig_gamma": "fig3_gamma.png", "fig_network": "fig4_network.png",
+                "fig_savings": "fig5_savings_vs_set_point.png", "report_html": "report.html",
                 "run_log": "run.log"}
 
 
@@ -913,9 +1003,9 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
     ----------
     out_dir : output folder (created); every file is written atomically (see :data:`OUTPUT_FILES`)
     quick : the smoke-test settings (:meth:`ReproduceConfig.quick_run`) instead of the full ones
-    scheduler : Dask scheduler address for the network's training set (the road runs stay local)
+    scheduler : Dask scheduler address for the network's training set and the evaluation grid
     roads : ``(road, v_ref [m/s])`` pairs; default the paper's (:func:`paper_cases`). Roads longer than
-        ``config.road_length_m`` are cut to it.
+        ``config.road_length_m`` are cut to it. Each road is also evaluated at ``config.set_points_mps``.
     progress : tqdm progress bars on stderr
     log : callable taking one message line (they also go to ``run.log``); default: none
     config : settings; overrides ``quick`` when given
@@ -926,11 +1016,11 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
 
     Notes
     -----
-    On each road (:func:`evaluate_road`): DP over the whole road, gamma(k) by inverse optimization, the DP
-    frontier on the evaluated stretch (the road minus its last ``eval_margin_m``, terminal speed >= Vref), then
-    PI, the DP replay, the LMPC sweep, PT-MPC and AT-MPC on the plant. Each run's gap to the frontier at its
-    own average speed (:func:`frontier_gap`) and its saving against PI follow; :func:`evaluate_claims`
-    decides the paper's claims.
+    The evaluation grid (:func:`evaluate_grid`) runs on every road at its own set point and at
+    ``config.set_points_mps``: DP over the whole road, gamma(k) by inverse optimization, the DP frontier on the
+    evaluated stretch (the road minus its last ``eval_margin_m``, terminal speed >= Vref) on the model and
+    replayed on the plant, the PI line, then the DP replay, the LMPC sweep, PT-MPC and AT-MPC on the plant.
+    :func:`evaluate_claims` decides the paper's claims on the roads' own set points.
     """
     from tqdm import tqdm
 
@@ -964,31 +1054,24 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         names = [r.name for r, _ in cases]
         if len(set(names)) != len(names):
             raise ValueError(f"road names must be distinct (they key the results), got {names}")
+        grid = expand_cases(cases, cfg.set_points_mps)
         say(f"reproduce ({'quick' if cfg.quick else 'full'}) into {out}: "
-            + ", ".join(f"{r.name} ({r.length_m / 1000:.1f} km, {v:g} m/s)" for r, v in cases))
+            + ", ".join(f"{r.name} ({r.length_m / 1000:.1f} km, {v:g} m/s)" for r, v in cases)
+            + (f"; also at {', '.join(f'{x:g}' for x in cfg.set_points_mps)} m/s" if cfg.set_points_mps else ""))
         network = obtain_network(cfg, scheduler=scheduler, progress=progress, log=say)
         timings["network_s"] = network.runtime_s
-        n_units = sum(2 + cfg.n_gammas + 3 for _ in cases)
-        bar = tqdm(total=n_units, desc="reproduce", unit="run", file=sys.stderr, disable=not progress, leave=False)
-        experiments: list[RoadExperiment] = []
-        try:
-            for r, v in cases:
-                def tick(what: str) -> None:
-                    bar.set_postfix_str(what, refresh=False)
-                    bar.update(1)
-
-                ex = evaluate_road(r, v, network.tuner, cfg, log=say, tick=tick)
-                experiments.append(ex)
-                timings[f"road_{r.name}_s"] = ex.timings_s["total_s"]
-        finally:
-            bar.close()
-        roads_done = tuple(experiments)
-        claims = evaluate_claims(roads_done, cfg.criteria)
+        t0 = time.perf_counter()
+        roads_done = evaluate_grid(grid, network.tuner, cfg, scheduler=scheduler, progress=progress, log=say)
+        timings["grid_s"] = time.perf_counter() - t0
+        for ex in roads_done:
+            timings[f"road_{ex.key}_s"] = ex.timings_s["total_s"]
+        claims = evaluate_claims(tuple(ex for ex in roads_done if ex.primary), cfg.criteria)
         for c in claims:
             say(f"claim {c.key}: {'held' if c.held else ('n/a' if c.held is None else 'NOT held')} -- {c.measured}")
         files = {k: str(out / v) for k, v in OUTPUT_FILES.items()}
         t0 = time.perf_counter()
-        rp.plot_fuel_economy(roads_done, files["fig_fuel_economy"])
+        rp.plot_fuel_economy(tuple(ex for ex in roads_done if ex.primary), files["fig_fuel_economy"])
+        rp.plot_savings_vs_set_point(roads_done, files["fig_savings"])
         first = roads_done[0]
         rp.plot_trajectories(first, files["fig_trajectories"])
         rp.plot_inverse(first.pretuned.inverse, first.road, files["fig_gamma"], predicted=first.predicted_gamma)

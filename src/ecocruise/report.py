@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 
 from ._atomic import atomic_path, write_text_atomic
 from ._json import jsonable
+from .accounting import PLANT_FRONTIER_TOLERANCE_PCT
 from .road import Road
 from .units import l_per_100km, mpg_us
 
@@ -208,8 +209,9 @@ _STYLE = {
 def plot_fuel_economy(roads, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - RoadExperiments
     """The paper's main figure: elevation (top) and fuel economy vs average speed (bottom), one column per road.
 
-    Economy in US mpg on the left axis and L/100 km on the right; the DP frontier (the model's optimum on the
-    evaluated stretch, line), the DP replay, AT-MPC, PT-MPC, each fixed-gamma LMPC (labelled with gamma) and PI.
+    Economy from the kinetic-energy-corrected fuel, in US mpg on the left axis and L/100 km on the right: the
+    DP frontier on the model (line) and replayed on the plant (dashed), the PI line (PI at several set points,
+    dotted, fitted), the DP replay, AT-MPC, PT-MPC, each fixed-gamma LMPC (labelled with gamma) and PI.
     """
     roads = list(roads)
     n = len(roads)
@@ -228,10 +230,25 @@ def plot_fuel_economy(roads, path: str | os.PathLike[str]) -> Path:  # noqa: ANN
         ax_h.grid(alpha=0.3)
         dist = ex.evaluated.length_m
         fr = ex.frontier
-        order = np.argsort(fr.avg_speed_mps)
-        fr_mpg = np.array([mpg_us(float(f), dist) for f in np.maximum.accumulate(fr.fuel_kg[order])])
-        ax.plot(fr.avg_speed_mps[order], fr_mpg, "-", color="k", lw=1.3, marker=".", ms=5,
-                label="DP frontier (model, evaluated stretch)")
+        if fr is not None:
+            order = np.argsort(fr.model_avg_speed_mps)
+            fr_mpg = [mpg_us(float(x), dist) for x in np.maximum.accumulate(fr.model_fuel_ke_kg[order])]
+            ax.plot(fr.model_avg_speed_mps[order], fr_mpg, "-", color="k", lw=1.3, marker=".", ms=5,
+                    label="DP frontier (model)")
+            ok = fr.plant_ok
+            if ok.sum() >= 2:
+                order = np.argsort(fr.plant_avg_speed_mps[ok])
+                pl_mpg = [mpg_us(float(x), dist) for x in np.maximum.accumulate(fr.plant_fuel_ke_kg[ok][order])]
+                ax.plot(fr.plant_avg_speed_mps[ok][order], pl_mpg, "--", color="0.35", lw=1.1,
+                        label="DP frontier replayed on the plant")
+        line = ex.pi_line
+        if line is not None:
+            lo, hi = line.speed_range_mps
+            vv = np.linspace(lo, hi, 60)
+            ax.plot(vv, [mpg_us(float(x) * dist / 1000.0, dist) for x in line.fuel_ke_kg_per_km_at(vv)], ":",
+                    color="tab:orange", lw=1.2, label="PI line (PI at several set points, fit)")
+            ax.scatter(line.avg_speed_mps, [mpg_us(float(x) * dist / 1000.0, dist) for x in line.fuel_ke_kg_per_km],
+                       s=10, color="tab:orange", zorder=2)
         lmpc_done = False
         for run in ex.runs:
             m = run.metrics
@@ -242,12 +259,15 @@ def plot_fuel_economy(roads, path: str | os.PathLike[str]) -> Path:  # noqa: ANN
                 if lmpc_done:
                     style.pop("label")
                 lmpc_done = True
-                ax.annotate(f"{run.gamma:.2g}", (m.avg_speed_mps, m.mpg), textcoords="offset points",
-                            xytext=(4, 3), fontsize=6.5, color="tab:blue")
-            ax.scatter([m.avg_speed_mps], [m.mpg], zorder=3, **style)
+                k = sum(1 for r in ex.lmpc_runs if r.gamma < run.gamma)
+                # Alternate the labels above and below the points, so that neighbouring gammas do not overlap.
+                ax.annotate(f"{run.gamma:.2g}", (m.avg_speed_mps, mpg_us(m.fuel_ke_kg, m.distance_m)),
+                            textcoords="offset points", xytext=(4, 4 if k % 2 == 0 else -9), fontsize=6.5,
+                            color="tab:blue")
+            ax.scatter([m.avg_speed_mps], [mpg_us(m.fuel_ke_kg, m.distance_m)], zorder=3, **style)
         ax.axvline(ex.v_ref_mps, color="0.5", lw=0.7, ls="--")
         ax.set_xlabel("average speed [m/s]")
-        ax.set_ylabel("fuel economy [mpg]")
+        ax.set_ylabel("fuel economy, KE-corrected [mpg]")
         sec = ax.secondary_yaxis("right", functions=(lambda x: _L100_TIMES_MPG / np.maximum(x, 1e-9),
                                                      lambda x: _L100_TIMES_MPG / np.maximum(x, 1e-9)))
         sec.set_ylabel("fuel consumption [L/100 km]")
@@ -263,6 +283,46 @@ def plot_fuel_economy(roads, path: str | os.PathLike[str]) -> Path:  # noqa: ANN
     return save_figure(fig, path)
 
 
+_SAVING_SERIES = (("DP", "DP replay", "tab:red", "D"), ("best LMPC", "best fixed-gamma LMPC", "tab:blue", "o"),
+                  ("PT-MPC", "PT-MPC", "darkorange", "^"), ("AT-MPC", "AT-MPC", "limegreen", "s"))
+
+
+def plot_savings_vs_set_point(experiments, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001
+    """Equal-speed saving against PI versus set point, one panel per road, one line per controller.
+
+    The saving is ``100 * (1 - fuel_ke_per_km / PI_line(v_avg))``: against a PI that drove at the run's own
+    average speed on the plant. The best fixed-gamma LMPC is the one with the largest such saving.
+    """
+    experiments = list(experiments)
+    names = list(dict.fromkeys(ex.road.name for ex in experiments))
+    fig = Figure(figsize=(4.6 * len(names) + 0.6, 4.2), layout="constrained")
+    axes = fig.subplots(1, len(names), squeeze=False)[0]
+    for ax, name in zip(axes, names, strict=True):
+        exs = sorted((ex for ex in experiments if ex.road.name == name), key=lambda ex: ex.v_ref_mps)
+        for key, label, color, marker in _SAVING_SERIES:
+            xs, ys = [], []
+            for ex in exs:
+                run = ex.best_lmpc if key == "best LMPC" else next((r for r in ex.runs if r.label == key), None)
+                if run is not None and math.isfinite(run.saving_vs_pi_equal_speed_pct):
+                    xs.append(ex.v_ref_mps)
+                    ys.append(run.saving_vs_pi_equal_speed_pct)
+            if xs:
+                ax.plot(xs, ys, marker=marker, color=color, lw=1.2, ms=6, label=label)
+        ax.axhline(0.0, color="0.4", lw=0.8)
+        ax.set_title(name)
+        ax.set_xlabel("set point [m/s]")
+        ax.set_ylabel("saving vs PI at equal speed [%]")
+        ax.grid(alpha=0.3)
+    handles: dict[str, object] = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center", ncol=4, fontsize=8,
+               frameon=False)
+    fig.suptitle("Equal-speed saving against the PI line (kinetic-energy-corrected fuel, on the plant)")
+    return save_figure(fig, path)
+
+
 def plot_trajectories(ex, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - a RoadExperiment
     """Speed, average speed and engine torque over distance for AT-MPC, the best fixed-gamma LMPC and DP."""
     fig = Figure(figsize=(10, 8), layout="constrained")
@@ -270,7 +330,7 @@ def plot_trajectories(ex, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001
     chosen = [("DP", ex.run("DP"), "tab:red"), ("AT-MPC", ex.run("AT-MPC"), "limegreen")]
     best = ex.best_lmpc
     if best is not None:
-        chosen.insert(1, (f"best fixed LMPC, gamma = {best.gamma:.3g}", best, "tab:blue"))
+        chosen.insert(1, (f"best fixed LMPC by equal-speed saving, gamma = {best.gamma:.3g}", best, "tab:blue"))
     for label, run, color in chosen:
         res = run.sim
         if res is None:
@@ -352,7 +412,8 @@ table{border-collapse:collapse;margin:0.6em 0 1.4em;font-size:0.88em}
 th,td{border:1px solid #ccc;padding:0.25em 0.55em;text-align:right;vertical-align:top}
 th{background:#f2f2f2} td.l,th.l{text-align:left}
 .held{background:#d9f2d9;font-weight:600;text-align:center} .not{background:#f8d7d7;font-weight:600;text-align:center}
-.na{background:#eee;text-align:center} img{max-width:100%;border:1px solid #ddd;margin:0.3em 0 1.2em}
+.na{background:#eee;text-align:center} .flag{background:#fde2c8;font-weight:600;text-align:left}
+img{max-width:100%;border:1px solid #ddd;margin:0.3em 0 1.2em}
 code{background:#f4f4f4;padding:0 0.2em} .small{font-size:0.85em;color:#555}
 """
 
@@ -367,11 +428,15 @@ def reproduce_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
              f"<style>{_CSS}</style></head><body>",
              f"<h1>AT-MPC paper, reproduced{' &mdash; quick run' if result.config.quick else ''}</h1>",
              f"<p class='small'>ecocruise {e(str(settings['ecocruise_version']))}; "
-             f"{len(result.roads)} roads; total {result.timings_s.get('total_s', math.nan):.0f} s. "
+             f"{len(result.roads)} road and set-point cases; total {result.timings_s.get('total_s', math.nan):.0f} s. "
              "Metrics cover each road up to its end minus "
-             f"{result.config.eval_margin_m / 1000:g} km; the DP frontier is solved on that same stretch with the "
-             "terminal speed at least Vref; gaps are to the frontier at each run's own average speed "
-             "(interpolated, or extrapolated linearly from the two nearest points and marked *).</p>"]
+             f"{result.config.eval_margin_m / 1000:g} km. Every fuel figure that is compared is kinetic-energy "
+             "corrected (<code>fuel_ke</code>: the stored kinetic energy gained over the stretch is credited at "
+             "the marginal fuel per wheel joule in steady cruise at Vref). Savings are against the <em>PI "
+             "line</em> (PI at several set points on the same road, fitted) at each run's own average speed; "
+             "gaps are to the <em>plant frontier</em> (the DP optima of the stretch, terminal speed at least "
+             "Vref, replayed on the plant) at the run's own average speed (extrapolated linearly from the two "
+             "nearest points and marked *). The claims use each road's own set point.</p>"]
     parts.append("<h2>The paper's claims</h2><table><tr><th class='l'>claim (paper)</th>"
                  "<th class='l'>criterion</th><th class='l'>measured</th><th>verdict</th></tr>")
     for c in result.claims:
@@ -382,35 +447,63 @@ def reproduce_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
     figs = [("fig_fuel_economy", "Fig. 1 &mdash; fuel economy versus average speed (paper Fig. 6)"),
             ("fig_trajectories", "Fig. 2 &mdash; speed, average speed and engine torque (paper Fig. 5)"),
             ("fig_gamma", "Fig. 3 &mdash; elevation and gamma: inverse optimization vs network (paper Fig. 4)"),
-            ("fig_network", "Fig. 4 &mdash; network training and test predictions (paper Fig. 3)")]
+            ("fig_network", "Fig. 4 &mdash; network training and test predictions (paper Fig. 3)"),
+            ("fig_savings", "Fig. 5 &mdash; equal-speed saving against PI versus set point")]
     parts.append(f"<h2>{figs[0][1]}</h2><img alt='fuel economy' src='{_png_data_uri(f[figs[0][0]])}'>")
-    parts.append("<h2>Results</h2><table><tr><th class='l'>road</th><th class='l'>controller</th>"
-                 "<th>avg speed [m/s]</th><th>fuel [kg]</th><th>L/100 km</th><th>mpg</th>"
-                 "<th>gap to DP frontier [%]</th><th>saving vs PI [%]</th><th>saving vs PI, gap-based [pp]</th>"
-                 "<th>gear shifts</th><th>QP solve median / p99 [ms]</th><th>step median [ms]</th>"
-                 "<th>solver fallbacks</th></tr>")
+    parts.append("<h2>Results</h2><table><tr><th class='l'>road</th><th>Vref [m/s]</th><th class='l'>controller</th>"
+                 "<th>avg speed [m/s]</th><th>fuel [kg]</th><th>fuel, KE-corrected [kg]</th><th>mpg (KE)</th>"
+                 "<th>saving vs PI at equal speed [%]</th><th>gap to plant frontier [%]</th>"
+                 "<th>gap to model frontier [%]</th><th>saving vs PI as run, raw [%]</th>"
+                 "<th>gear shifts</th><th>fuel cut [s]</th><th>QP solve median / p99 [ms]</th>"
+                 "<th>step median [ms]</th><th>solver fallbacks</th></tr>")
     for row in result.rows():
         star = "*" if row["gap_extrapolated"] else ""
+        pstar = "*" if row["pi_line_extrapolated"] else ""
         err = f" <span class='small'>({e(str(row['error']))})</span>" if row["error"] else ""
         parts.append(
-            f"<tr><td class='l'>{e(str(row['road']))}</td><td class='l'>{e(str(row['controller']))}{err}</td>"
+            f"<tr><td class='l'>{e(str(row['road']))}</td><td>{_num(row['v_ref_mps'], 'g')}</td>"
+            f"<td class='l'>{e(str(row['controller']))}{err}</td>"
             f"<td>{_num(row['avg_speed_mps'], '.3f')}</td><td>{_num(row['fuel_kg'], '.4f')}</td>"
-            f"<td>{_num(row['fuel_l_per_100km'], '.3f')}</td><td>{_num(row['mpg'], '.2f')}</td>"
-            f"<td>{_num(row['gap_to_dp_frontier_pct'], '+.2f')}{star}</td>"
-            f"<td>{_num(row['saving_vs_pi_pct'], '+.2f')}</td>"
-            f"<td>{_num(row['saving_vs_pi_gap_pp'], '+.2f')}</td><td>{_num(row['gear_shifts'], 'd')}</td>"
+            f"<td>{_num(row['fuel_ke_kg'], '.4f')}</td><td>{_num(row['mpg_ke'], '.2f')}</td>"
+            f"<td>{_num(row['saving_vs_pi_equal_speed_pct'], '+.2f')}{pstar}</td>"
+            f"<td>{_num(row['gap_to_plant_frontier_pct'], '+.2f')}{star}</td>"
+            f"<td>{_num(row['gap_to_dp_frontier_pct'], '+.2f')}</td>"
+            f"<td>{_num(row['saving_vs_pi_pct'], '+.2f')}</td><td>{_num(row['gear_shifts'], 'd')}</td>"
+            f"<td>{_num(row['fuel_cut_time_s'], '.0f')}</td>"
             f"<td>{_num(row['solve_ms_median'], '.3f')} / {_num(row['solve_ms_p99'], '.3f')}</td>"
             f"<td>{_num(row['step_ms_median'], '.3f')}</td><td>{_num(row['solver_fallbacks'], 'd')}</td></tr>")
     parts.append("</table>")
-    parts.append("<h3>DP frontier per road</h3><table><tr><th class='l'>road</th><th>target [m/s]</th>"
-                 "<th>avg speed [m/s]</th><th>fuel [kg]</th><th>L/100 km</th><th>mpg</th></tr>")
+    parts.append(f"<h2>{figs[4][1]}</h2><img alt='savings' src='{_png_data_uri(f[figs[4][0]])}'>")
+    parts.append(_fairness_html(result))
+    parts.append("<h3>DP frontier per road (model and plant, KE-corrected)</h3><table><tr><th class='l'>road</th>"
+                 "<th>Vref</th><th>target [m/s]</th><th>model avg speed [m/s]</th><th>model fuel_ke [kg]</th>"
+                 "<th>plant avg speed [m/s]</th><th>plant fuel_ke [kg]</th><th>plant vs model [%]</th>"
+                 "<th>plant end speed [m/s]</th></tr>")
     for ex in result.roads:
         for p in ex.frontier_points():
-            parts.append(f"<tr><td class='l'>{e(ex.road.name)}</td><td>{p['target_avg_speed_mps']:.3f}</td>"
-                         f"<td>{p['avg_speed_mps']:.3f}</td><td>{p['fuel_kg']:.4f}</td>"
-                         f"<td>{p['fuel_l_per_100km']:.3f}</td><td>{p['mpg']:.2f}</td></tr>")
+            parts.append(f"<tr><td class='l'>{e(ex.road.name)}</td><td>{ex.v_ref_mps:g}</td>"
+                         f"<td>{p['target_avg_speed_mps']:.3f}</td><td>{p['avg_speed_mps']:.3f}</td>"
+                         f"<td>{p['fuel_ke_kg']:.4f}</td><td>{_num(p['plant_avg_speed_mps'], '.3f')}</td>"
+                         f"<td>{_num(p['plant_fuel_ke_kg'], '.4f')}</td>"
+                         f"<td>{_num(p['plant_vs_model_pct'], '+.3f')}</td>"
+                         f"<td>{_num(p['plant_v_end_mps'], '.2f')}</td></tr>")
     parts.append("</table>")
-    for key, title in figs[1:]:
+    parts.append("<h3>PI line per road</h3><table><tr><th class='l'>road</th><th>Vref</th>"
+                 "<th class='l'>PI set points [m/s]</th><th class='l'>fit</th><th>residual RMS / max [%]</th>"
+                 "<th>monotone</th></tr>")
+    for ex in result.roads:
+        line = ex.pi_line
+        if line is None:
+            parts.append(f"<tr><td class='l'>{e(ex.road.name)}</td><td>{ex.v_ref_mps:g}</td>"
+                         "<td class='l' colspan='4'>too few PI runs finished</td></tr>")
+            continue
+        parts.append(f"<tr><td class='l'>{e(ex.road.name)}</td><td>{ex.v_ref_mps:g}</td>"
+                     f"<td class='l'>{', '.join(f'{x:g}' for x in line.set_points_mps)}</td>"
+                     f"<td class='l'>degree {line.coefficients.size - 1} in average speed</td>"
+                     f"<td>{line.residual_rms_pct:.3f} / {line.residual_max_pct:.3f}</td>"
+                     f"<td>{'yes' if line.is_monotone() else 'NO'}</td></tr>")
+    parts.append("</table>")
+    for key, title in figs[1:4]:
         parts.append(f"<h2>{title}</h2><img alt='{e(key)}' src='{_png_data_uri(f[key])}'>")
     parts.append("<h2>Network</h2><table>")
     for k, v in result.network.summary().items():
@@ -421,22 +514,57 @@ def reproduce_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
     for k, v in settings.items():
         parts.append(f"<tr><th class='l'>{e(k)}</th><td class='l'>{e(json.dumps(jsonable(v)))}</td></tr>")
     for ex in result.roads:
-        parts.append(f"<tr><th class='l'>road {e(ex.road.name)}</th><td class='l'>{e(ex.road.source)}; "
+        parts.append(f"<tr><th class='l'>road {e(ex.key)}</th><td class='l'>{e(ex.road.source)}; "
                      f"{ex.road.length_m / 1000:.2f} km driven, {ex.evaluated.length_m / 1000:.2f} km evaluated, "
                      f"Vref {ex.v_ref_mps:g} m/s; gammas {', '.join(f'{g:.3g}' for g in ex.gammas)}</td></tr>")
     parts.append("</table><h2>Timings [s]</h2><table>")
     for k, v in result.timings_s.items():
         parts.append(f"<tr><th class='l'>{e(k)}</th><td>{v:.1f}</td></tr>")
     for ex in result.roads:
-        parts.append(f"<tr><th class='l'>{e(ex.road.name)}</th><td class='l'>"
+        parts.append(f"<tr><th class='l'>{e(ex.key)}</th><td class='l'>"
                      + ", ".join(f"{e(k)} {v:.1f}" for k, v in ex.timings_s.items()) + "</td></tr>")
     parts.append("</table>")
-    warned = [(ex.road.name, w) for ex in result.roads for w in ex.warnings]
+    warned = [(ex.key, w) for ex in result.roads for w in ex.warnings]
     if warned:
         parts.append("<h2>Warnings</h2><ul>" + "".join(f"<li>{e(n)}: {e(w)}</li>" for n, w in warned) + "</ul>")
     parts.append("<h2>Files</h2><ul>" + "".join(f"<li><code>{e(Path(p).name)}</code></li>" for p in f.values())
                  + "</ul></body></html>")
     return "\n".join(parts) + "\n"
+
+
+def _fairness_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
+    """The "Is the comparison fair?" section: per run what the corrections did, and the runs to investigate."""
+    e = html.escape
+    parts = ["<h2>Is the comparison fair?</h2><p class='small'>Per run: where it ends (a run that ends faster "
+             "than it started has fuel stored as kinetic energy, credited in <code>fuel_ke</code>), how large that "
+             "correction is, how far its average speed is from PI's at the same set point (the equal-speed "
+             "saving removes that difference along the PI line; * marks a speed outside the PI line's range, "
+             "an extrapolation) and its gap to the plant frontier. A run more than "
+             f"{PLANT_FRONTIER_TOLERANCE_PCT:g} % below the plant frontier cannot be right (the frontier is the "
+             "optimum of the same vehicle) and is flagged for investigation.</p>",
+             "<table><tr><th class='l'>road</th><th>Vref</th><th class='l'>controller</th><th>end speed [m/s]</th>"
+             "<th>KE correction [g]</th><th>KE correction [%]</th><th>avg speed &minus; PI's [m/s]</th>"
+             "<th>gap to plant frontier [%]</th><th class='l'>flag</th></tr>"]
+    flagged = []
+    for row in result.rows():
+        fuel, corr = row["fuel_kg"], row["ke_correction_kg"]
+        pct = 100.0 * corr / fuel if isinstance(fuel, float) and math.isfinite(fuel) and fuel > 0 else math.nan
+        below = bool(row["below_plant_frontier"])
+        if below:
+            flagged.append(f"{row['road']}@{row['v_ref_mps']:g} {row['controller']}")
+        flag = "below the plant frontier: investigate" if below else ""
+        pstar = "*" if row["pi_line_extrapolated"] else ""
+        parts.append(f"<tr><td class='l'>{e(str(row['road']))}</td><td>{_num(row['v_ref_mps'], 'g')}</td>"
+                     f"<td class='l'>{e(str(row['controller']))}</td><td>{_num(row['v_end_mps'], '.2f')}</td>"
+                     f"<td>{_num(1000.0 * corr if isinstance(corr, float) else corr, '+.1f')}</td>"
+                     f"<td>{_num(pct, '+.2f')}</td><td>{_num(row['avg_speed_diff_to_pi_mps'], '+.3f')}{pstar}</td>"
+                     f"<td>{_num(row['gap_to_plant_frontier_pct'], '+.2f')}</td>"
+                     f"<td class='{'flag' if below else 'l'}'>{flag}</td></tr>")
+    parts.append("</table>")
+    if flagged:
+        parts.insert(1, "<p class='flag'>Runs below the plant frontier (to investigate): " + e(", ".join(flagged))
+                     + "</p>")
+    return "\n".join(parts)
 
 
 def write_reproduce_html(result, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - a ReproduceResult

@@ -1,0 +1,194 @@
+"""The paper's claims (section 7), each decided from the measured numbers by explicit criteria.
+
+Every criterion works on the comparison of :mod:`ecocruise.accounting`: kinetic-energy-corrected fuel, savings
+against the PI line at equal average speed, gaps to the plant frontier. :func:`evaluate_claims` takes the
+experiments at the roads' own (paper) set points.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .experiments import RoadExperiment
+
+__all__ = ["ClaimCriteria", "Claim", "evaluate_claims", "PAPER_STEP_MS"]
+
+#: The paper's median MPC step (IPOPT in MATLAB, section 6) [ms].
+PAPER_STEP_MS = 80.0
+
+
+@dataclass(frozen=True)
+class ClaimCriteria:
+    """Thresholds that decide whether each of the paper's claims holds in a run (printed in the report).
+
+    Parameters
+    ----------
+    dp_vs_pi_pct : range [%] of the mean equal-speed saving of the DP replay against PI that matches the
+        paper's "about 4 %"
+    close_to_ptmpc_pp : AT-MPC's plant-frontier gap may differ from PT-MPC's by at most this [percentage points]
+    close_to_frontier_pct : AT-MPC's |gap| to the plant frontier may be at most this [%]
+    gamma_regret_pp : a fixed gamma is "good" on a road when its gap is within this of the road's best fixed
+        gamma [percentage points]
+    step_ms_max : AT-MPC's median controller step must stay below this [ms] (a tenth of the paper's 80 ms)
+    """
+
+    dp_vs_pi_pct: tuple[float, float] = (2.0, 6.0)
+    close_to_ptmpc_pp: float = 1.0
+    close_to_frontier_pct: float = 2.0
+    gamma_regret_pp: float = 0.5
+    step_ms_max: float = 8.0
+
+    def __post_init__(self) -> None:
+        lo, hi = self.dp_vs_pi_pct
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"dp_vs_pi_pct must be an increasing finite pair, got {self.dp_vs_pi_pct}")
+        for name in ("close_to_ptmpc_pp", "close_to_frontier_pct", "gamma_regret_pp", "step_ms_max"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a positive number, got {value}")
+
+
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One of the paper's claims next to what the run measured.
+
+    Attributes
+    ----------
+    key : short identifier
+    paper : the claim in the paper's words
+    criterion : what "held" means here, with its thresholds
+    measured : the measured figures, in words
+    value : the headline figure the criterion tests (units in ``criterion``)
+    held : whether the criterion is met (None when it could not be evaluated)
+    """
+
+    key: str
+    paper: str
+    criterion: str
+    measured: str
+    value: float
+    held: bool | None
+
+
+
+
+def _fmt_roads(values: dict[str, float], fmt: str = "{:+.2f}") -> str:
+    return ", ".join(f"{k} {fmt.format(v)}" for k, v in values.items())
+
+
+def _claim_dp_vs_pi(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
+    lo, hi = c.dp_vs_pi_pct
+    paper = "Comparing PI to DP, the best solution on the Pareto line, fuel economy improves by 4 % on average."
+    criterion = (f"held if the mean over the roads of the DP optimum's equal-speed saving against PI, the DP "
+                 f"replayed open loop on the plant and compared with the PI line at its own average speed "
+                 f"(kinetic-energy-corrected fuel), lies within {lo:g}..{hi:g} %")
+    replay: dict[str, float] = {}
+    bound: dict[str, float] = {}
+    for ex in roads:
+        s_dp = ex.run("DP").saving_vs_pi_equal_speed_pct
+        if math.isfinite(s_dp):
+            replay[ex.key] = s_dp
+        g = ex.run("PI").gap.gap_pct
+        if math.isfinite(g):
+            # fuel_PI = F(v_PI)*(1 + g/100): the plant frontier at PI's own speed saves 100*g/(100 + g) %.
+            bound[ex.key] = 100.0 * g / (100.0 + g)
+    if not replay:
+        return Claim("dp_vs_pi", paper, criterion, "DP replay or the PI line did not finish on any road", math.nan,
+                     None)
+    mean = float(np.mean(list(replay.values())))
+    measured = (f"DP replay, equal-speed saving vs PI: {_fmt_roads(replay)} %, mean {mean:+.2f} %. The plant "
+                f"frontier at PI's own average speed saves {_fmt_roads(bound)} %"
+                + (f", mean {np.mean(list(bound.values())):+.2f} %" if bound else ""))
+    return Claim("dp_vs_pi", paper, criterion, measured, mean, bool(lo <= mean <= hi))
+
+
+def _claim_atmpc_close(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
+    paper = ("AT-MPC produces a result close to DP on all road profiles, and close to PT-MPC (the network "
+             "reproduces the inverse-optimization gammas).")
+    criterion = (f"held if on every road |gap_AT - gap_PT| <= {c.close_to_ptmpc_pp:g} percentage points and "
+                 f"|gap_AT| <= {c.close_to_frontier_pct:g} %, gaps to the plant frontier (the DP optima replayed on "
+                 f"the plant, kinetic-energy-corrected fuel) at each run's own average speed")
+    at: dict[str, float] = {}
+    pt: dict[str, float] = {}
+    for ex in roads:
+        at[ex.key] = ex.run("AT-MPC").gap.gap_pct
+        pt[ex.key] = ex.run("PT-MPC").gap.gap_pct
+    if not all(math.isfinite(v) for v in (*at.values(), *pt.values())):
+        return Claim("atmpc_close", paper, criterion, "AT-MPC or PT-MPC did not finish on every road", math.nan,
+                     False)
+    diff = {k: abs(at[k] - pt[k]) for k in at}
+    worst = max(diff.values())
+    far_pt = [k for k in at if diff[k] > c.close_to_ptmpc_pp]
+    far_fr = [k for k in at if abs(at[k]) > c.close_to_frontier_pct]
+    held = not far_pt and not far_fr
+    measured = (f"gap to the plant frontier, AT-MPC: {_fmt_roads(at)} %; PT-MPC: {_fmt_roads(pt)} %; "
+                f"|AT - PT| largest {worst:.2f} pp"
+                + (f"; not held on {', '.join(far_pt)} because |AT - PT| > {c.close_to_ptmpc_pp:g} pp"
+                   if far_pt else "")
+                + (f"; not held on {', '.join(far_fr)} because |gap_AT| > {c.close_to_frontier_pct:g} %"
+                   if far_fr else ""))
+    return Claim("atmpc_close", paper, criterion, measured, worst, bool(held))
+
+
+def _claim_no_single_gamma(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
+    paper = "A fixed value of gamma does not produce desirable results for all road profiles and set points."
+    criterion = (f"held if no fixed gamma is within {c.gamma_regret_pp:g} pp of the best fixed gamma's gap on "
+                 f"every road: gap(gamma) per road is interpolated linearly in log(gamma) between the swept "
+                 f"values and tested at every swept gamma inside all roads' sweep ranges; if those ranges do not "
+                 f"overlap, held if the best gamma differs between roads")
+    curves = []
+    for ex in roads:
+        pts = [(math.log(r.gamma), r.gap.gap_pct) for r in ex.lmpc_runs if math.isfinite(r.gap.gap_pct)]
+        if len(pts) >= 2:
+            x, y = np.array(pts).T
+            curves.append((ex.key, x, y, float(y.min()), float(math.exp(x[int(np.argmin(y))]))))
+    if len(curves) < 2:
+        return Claim("no_single_gamma", paper, criterion, "needs two roads with a finished gamma sweep", math.nan,
+                     None)
+    best = {name: g for name, _, _, _, g in curves}
+    lo = max(x[0] for _, x, _, _, _ in curves)
+    hi = min(x[-1] for _, x, _, _, _ in curves)
+    if lo > hi:
+        differ = len({round(math.log10(g), 6) for g in best.values()}) > 1
+        measured = (f"best fixed gamma per road: {_fmt_roads(best, '{:.3g}')}; the sweep ranges do not overlap "
+                    f"(no gamma was tried on every road)")
+        return Claim("no_single_gamma", paper, criterion, measured, math.nan, bool(differ))
+    cand = np.unique(np.concatenate([[lo, hi]] + [x[(x >= lo) & (x <= hi)] for _, x, _, _, _ in curves]))
+    regret = np.max([np.interp(cand, x, y) - b for _, x, y, b, _ in curves], axis=0)
+    i = int(np.argmin(regret))
+    value = float(regret[i])
+    edge = [ex.key for ex in roads if ex.best_at_sweep_edge]
+    measured = (f"best fixed gamma per road: {_fmt_roads(best, '{:.3g}')}; the most universal gamma, "
+                f"{math.exp(cand[i]):.3g}, is {value:.2f} pp above the best on its worst road"
+                + (f" (on {', '.join(edge)} the best gamma is at the edge of the sweep)" if edge else ""))
+    return Claim("no_single_gamma", paper, criterion, measured, value, bool(value > c.gamma_regret_pp))
+
+
+def _claim_step_time(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
+    paper = f"The median run time of each MPC step was {PAPER_STEP_MS / 1000:g} s (IPOPT, MATLAB)."
+    criterion = (f"held if AT-MPC's median controller step (network + QP) is below {c.step_ms_max:g} ms on every "
+                 f"road, i.e. at least {PAPER_STEP_MS / c.step_ms_max:g} times faster than the paper's")
+    step = {ex.key: ex.run("AT-MPC").metrics.step_ms_median for ex in roads
+            if ex.run("AT-MPC").metrics is not None}
+    solve = {ex.key: ex.run("AT-MPC").metrics.solve_ms_median for ex in roads
+             if ex.run("AT-MPC").metrics is not None}
+    if len(step) < len(roads) or not step:
+        return Claim("step_time", paper, criterion, "AT-MPC did not finish on every road", math.nan, False)
+    worst = max(step.values())
+    measured = (f"AT-MPC step median {_fmt_roads(step, '{:.3f}')} ms (QP solve alone {_fmt_roads(solve, '{:.3f}')} ms)"
+                f"; {PAPER_STEP_MS / worst:.0f}x below the paper's 80 ms")
+    return Claim("step_time", paper, criterion, measured, worst, bool(worst < c.step_ms_max))
+
+
+def evaluate_claims(roads: tuple[RoadExperiment, ...], criteria: ClaimCriteria | None = None) -> tuple[Claim, ...]:
+    """The paper's four claims of section 7, each decided from the measured numbers by ``criteria``."""
+    c = criteria if criteria is not None else ClaimCriteria()
+    return (_claim_dp_vs_pi(roads, c), _claim_atmpc_close(roads, c), _claim_no_single_gamma(roads, c),
+            _claim_step_time(roads, c))
