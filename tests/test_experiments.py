@@ -27,9 +27,9 @@ from ecocruise.experiments import (
     evaluate_claims,
     frontier_gap,
     gamma_sweep,
-    reproduce,
     saving_pct,
 )
+from ecocruise.reproduce import OUTPUT_FILES, PARTIAL_DIRNAME, reproduce
 from ecocruise.road import Road
 from ecocruise.roads_io import builtin_road
 
@@ -194,7 +194,7 @@ def tiny(tmp_path_factory):
 
 
 def test_every_output_is_written(tiny):
-    for name in ex.OUTPUT_FILES.values():
+    for name in OUTPUT_FILES.values():
         p = tiny.out / name
         assert p.is_file() and p.stat().st_size > 0, name
     for name in ("fig1_fuel_economy.png", "fig2_trajectories.png", "fig3_gamma.png", "fig4_network.png",
@@ -394,3 +394,26 @@ def test_expand_cases_adds_each_set_point_once():
         ReproduceConfig(pi_line_offsets_mps=(-1.0, 1.0, 2.0, 3.0))  # no 0: no PI run at the set point
     with pytest.raises(ValueError, match="set_points"):
         ReproduceConfig(set_points_mps=(math.inf,))
+
+
+def test_an_interrupted_rerun_leaves_the_complete_run_untouched(tiny, tmp_path, monkeypatch):
+    import shutil
+
+    from ecocruise import reproduce as rmod
+
+    out = tmp_path / "out"
+    shutil.copytree(tiny.out, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+
+    def interrupted(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(rmod, "evaluate_grid", interrupted)
+    monkeypatch.setenv("ECOCRUISE_CACHE", str(tiny.root / "cache"))
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(out, roads=[(builtin_road("rp1"), 30.0)], config=tiny.config, progress=False)
+    after = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert after == before  # results, report and log of the complete run, byte for byte
+    partial = (out / PARTIAL_DIRNAME / "run.log").read_text()
+    assert "interrupted" in partial and "untouched" in partial
+    assert not (out / PARTIAL_DIRNAME / "results.json").exists()

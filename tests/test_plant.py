@@ -361,9 +361,19 @@ def test_invariants_for_any_held_request(t6: float, v0: float, grade: float) -> 
     for log in logs:
         assert log.brake_force_mean_n >= 0.0 and log.fuel_kg >= 0.0
         assert log.engine_torque_mean_nm <= PT.peak_torque_nm + 1e-9
-    if t6 <= 0 and all(log.converter_locked_end and log.n_shifts == 0 for log in logs):
-        assert logs[-1].fuel_kg == 0.0  # fuel cut on overrun (an open converter idles, fuelled)
-    assert plant.energy_audit().relative_residual < 0.005
+    if (t6 <= 0 and s.omega_e_rad_s > plant.params.dfco_reengage_speed_rad_s
+            and all(log.converter_locked_end and log.n_shifts == 0 for log in logs)):
+        # Fuel cut on a closed pedal (an open converter idles, fuelled; so does an engine at or below the
+        # re-engagement speed). Locked and without a shift the engine speed only falls: it was above all along.
+        assert logs[-1].fuel_kg == 0.0
+    audit = plant.energy_audit()
+    if t6 > 0:
+        assert audit.relative_residual < 0.005
+    else:
+        # A closed pedal cuts the injection: at a request near 0 Nm the engine does (next to) no work and
+        # relative_residual loses its scale. The residual (round-off, the kinematic mismatch of a locked inertia
+        # phase) is then judged against the larger of the engine work and the kinetic energy given up.
+        assert abs(audit.residual_j) < 0.005 * max(audit.engine_work_abs_j, abs(audit.kinetic_change_j))
 
 
 # ---------------------------------------------------------------------------------------------------

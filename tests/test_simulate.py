@@ -166,10 +166,44 @@ class _CoastAtTheEnd:
 
 def test_a_final_coast_down_costs_the_same_after_the_ke_correction(gentle, pi_gentle):
     m_pi = pi_gentle.metrics
-    coast = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 150.0), 30.0)
+    coast = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 90.0), 30.0)
     m_c = coast.metrics
-    assert m_c.v_end_mps < m_pi.v_end_mps - 0.4  # it did coast down
+    assert m_c.v_end_mps < m_pi.v_end_mps - 1.0  # it did coast down, by 1.5 m/s
     raw = abs(m_c.fuel_kg - m_pi.fuel_kg) / m_pi.fuel_kg
     corrected = abs(m_c.fuel_ke_kg - m_pi.fuel_ke_kg) / m_pi.fuel_ke_kg
-    assert raw > 0.005  # the raw fuel books the coast as a saving of over 0.5 %
+    assert raw > 0.01  # the raw fuel books the coast as a saving of over 1 %
     assert corrected < 0.001  # the corrected fuel agrees within 0.1 %
+
+
+def test_a_longer_coast_down_agrees_at_equal_average_speed(gentle, pi_gentle):
+    """A 150-m coast also drives slower; against PI at the same average speed the corrected fuel agrees."""
+    from ecocruise.accounting import fit_pi_line
+
+    m_pi = pi_gentle.metrics
+    m_c = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 150.0), 30.0).metrics
+    runs = [simulate(gentle, PI(), v).metrics for v in (29.0, 29.5, 30.5, 31.0)] + [m_pi]
+    line = fit_pi_line(np.array([m.avg_speed_mps for m in runs]), np.array([m.avg_speed_mps for m in runs]),
+                       np.array([1000.0 * m.fuel_ke_kg / m.distance_m for m in runs]))
+    assert abs(m_c.fuel_kg - m_pi.fuel_kg) / m_pi.fuel_kg > 0.02
+    assert abs(line.saving_pct(m_c.avg_speed_mps, 1000.0 * m_c.fuel_ke_kg / m_c.distance_m)) < 0.1
+
+
+def test_dp_replay_lag_compensation_is_a_feed_forward_on_tip_ins():
+    from ecocruise.controllers import Observation
+
+    road = Road(name="r", ds_m=30.0, grade=np.zeros(4))
+    ctrl = DPReplay(np.array([100.0, 0.0, 120.0, 80.0]), lag_s=0.1)
+    ctrl.reset(road, 30.0)
+
+    def at(k: int) -> float:
+        return ctrl.act(Observation(index=k, position_m=30.0 * k, time_s=float(k), v_mps=30.0, v_avg_mps=30.0,
+                                    gear=6)).torque_nm
+
+    assert at(0) == 100.0  # the plant starts in steady state: nothing to compensate
+    assert at(1) == 0.0  # a closed pedal is sent as it is (the fuel cut takes the torque away at once)
+    assert at(2) == pytest.approx(120.0 + 120.0 * 0.1 * 30.0 / 30.0)  # tip-in from a cut engine: T0 = 0
+    assert at(3) == pytest.approx(80.0 - 40.0 * 0.1)  # a lagged decrease is compensated too
+    assert DPReplay(np.array([100.0, 0.0, 120.0])).act(
+        Observation(index=2, position_m=60.0, time_s=2.0, v_mps=30.0, v_avg_mps=30.0, gear=6)).torque_nm == 120.0
+    with pytest.raises(ValueError, match="lag_s"):
+        DPReplay(np.array([1.0]), lag_s=-0.1)

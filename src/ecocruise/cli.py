@@ -414,7 +414,8 @@ def _setup_reproduce(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from .experiments import ReproduceConfig, check_case, reproduce
+    from .experiments import ReproduceConfig, check_case
+    from .reproduce import reproduce
     from .roads_io import load_road
 
     roads_in, v_refs = args.roads or [], args.v_refs or []

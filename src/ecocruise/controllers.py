@@ -283,21 +283,45 @@ class DPReplay:
     Parameters
     ----------
     torque_nm : the DP torque per segment [Nm], length ``road.n_segments``
+    lag_s : time constant [s] of the engine's torque lag to compensate (0: the plain open-loop replay)
+
+    Notes
+    -----
+    The plant delivers a positive torque through a first-order lag of time constant ``tau`` (the engine's
+    torque build-up), while the DP plans with torque steps. A step from ``T0`` to ``T1 > 0`` at a segment
+    start therefore delivers ``T1 dt - (T1 - T0) tau`` of torque-time over the segment of duration ``dt``
+    instead of ``T1 dt``; over a road with many coast/tip-in cycles the replay falls behind the plan (on rp1
+    it ran 0.15 m/s slower). With ``lag_s = tau`` the replay requests the feed-forward
+    ``T1 + (T1 - T0) tau / dt`` in the segment of the step, which delivers the planned torque-time to first order
+    in ``tau/dt`` (about 0.1 at 30 m/s), and the plan itself in every later segment. ``T0`` is the previous
+    planned torque, taken as 0 after a closed-pedal segment (a cut engine delivers no positive torque, so its
+    torque starts from zero); a closed-pedal request (``T1 <= 0``) is sent as it is, since the fuel cut-off
+    takes the torque away at once. ``dt`` is estimated as ``ds / v`` at the segment start.
     """
 
     substeps = 1
     name = "DP"
 
-    def __init__(self, torque_nm: np.ndarray) -> None:
+    def __init__(self, torque_nm: np.ndarray, lag_s: float = 0.0) -> None:
         t = np.asarray(torque_nm, dtype=float)
         if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)):
             raise ValueError("torque_nm must be a non-empty 1-D array of finite values")
+        if not math.isfinite(lag_s) or lag_s < 0:
+            raise ValueError(f"lag_s must be a finite time >= 0 s, got {lag_s!r}")
         self.torque_nm = t
+        self.lag_s = float(lag_s)
+        self._ds_m = 30.0
 
     def reset(self, road: Road, v_ref_mps: float) -> None:
         if self.torque_nm.size != road.n_segments:
             raise ValueError(f"DP replay has {self.torque_nm.size} torques but road {road.name!r} has "
                              f"{road.n_segments} segments")
+        self._ds_m = float(road.ds_m)
 
     def act(self, obs: Observation) -> ControlOutput:
-        return ControlOutput(torque_nm=float(self.torque_nm[min(obs.index, self.torque_nm.size - 1)]))
+        k = min(obs.index, self.torque_nm.size - 1)
+        t1 = float(self.torque_nm[k])
+        if self.lag_s > 0.0 and t1 > 0.0 and obs.v_mps > 0.0:
+            t0 = max(float(self.torque_nm[k - 1]), 0.0) if k > 0 else t1
+            t1 += (t1 - t0) * self.lag_s * obs.v_mps / self._ds_m
+        return ControlOutput(torque_nm=t1)

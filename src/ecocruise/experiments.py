@@ -1,4 +1,4 @@
-"""The paper's experiments: building controllers from the offline pipeline, the evaluation grid, ``reproduce``.
+"""The paper's experiments: building controllers from the offline pipeline, and the evaluation grid.
 
 This is the layer that chains the modules (DP -> inverse optimization -> PT-MPC; tuner -> AT-MPC) so that the
 CLI and the report never compute anything of their own. The evaluation grid (roads x set points x
@@ -11,12 +11,9 @@ cluster with a scheduler address), with one progress bar; the comparison of the 
 from __future__ import annotations
 
 import math
-import os
-import sys
 import time
 import warnings
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,10 +38,9 @@ from .vehicle import FORD_ESCAPE_2015, VehicleParams
 
 __all__ = ["CONTROLLER_KINDS", "PretunedGamma", "pretuned_gamma", "make_controller",
            "PAPER_CASES", "PAPER_STEP_MS", "FrontierGap", "frontier_gap", "saving_pct", "gamma_sweep",
-           "ClaimCriteria", "ReproduceConfig", "ControllerRun", "RoadExperiment", "NetworkOutcome", "Claim",
-           "ReproduceResult", "RESULT_COLUMNS", "OUTPUT_FILES", "frontier_targets", "evaluation_stretch",
-           "check_case", "EvalCase", "expand_cases", "evaluate_grid", "evaluate_road", "evaluate_claims",
-           "obtain_network", "paper_cases", "reproduce", "PILine", "Frontier"]
+           "ClaimCriteria", "ReproduceConfig", "ControllerRun", "RoadExperiment", "Claim",
+           "RESULT_COLUMNS", "frontier_targets", "evaluation_stretch", "check_case", "EvalCase", "expand_cases",
+           "evaluate_grid", "evaluate_road", "evaluate_claims", "paper_cases", "PILine", "Frontier"]
 
 #: Controller names accepted by :func:`make_controller` and the CLI.
 CONTROLLER_KINDS = ("pi", "lmpc", "dp", "ptmpc", "atmpc")
@@ -57,7 +53,8 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
 
     Parameters
     ----------
-    kind : "pi", "lmpc" (fixed ``gamma``), "dp" (DP replay), "ptmpc" (gamma from inverse optimization of the
+    kind : "pi", "lmpc" (fixed ``gamma``), "dp" (DP replay, compensating the engine's torque lag), "ptmpc"
+        (gamma from inverse optimization of the
         DP of this road), "atmpc" (gamma from ``tuner``, a :class:`~ecocruise.tuner.GammaTuner`)
     road, v_ref_mps : road and set point [m/s]
     gamma : the LMPC's fixed weight
@@ -75,13 +72,14 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
         return ATMPC(tuner, params=params, config=mpc_config)
     if kind == "dp":
         sol = pretuned.dp if pretuned is not None else solve_dp(road, v_ref_mps, params)
-        return DPReplay(sol.torque_nm)
+        # The replay compensates the engine's torque lag (a feed-forward), so that the plant drives the plan.
+        return DPReplay(sol.torque_nm, lag_s=params.powertrain.torque_time_constant_s)
     pre = pretuned if pretuned is not None else pretuned_gamma(road, v_ref_mps, params, mpc_config)
     return PTMPC(np.asarray(pre.inverse.gamma), params=params, config=mpc_config)
 
 
 # ===================================================================================================
-# The paper's results section end to end (issue 7): ``reproduce``
+# The evaluation grid of ``reproduce`` (:mod:`ecocruise.reproduce`)
 # ===================================================================================================
 
 #: The paper's test cases (section 7): road name and set point [m/s].
@@ -113,7 +111,7 @@ def gamma_sweep(inverse: InverseResult, n: int, percentiles: tuple[float, float]
 
 @dataclass(frozen=True)
 class ReproduceConfig:
-    """Settings of :func:`reproduce`.
+    """Settings of :func:`~ecocruise.reproduce.reproduce`.
 
     Parameters
     ----------
@@ -131,7 +129,7 @@ class ReproduceConfig:
     model_dir : where the trained network is kept; None: the user's default model (full run) or a quick
         model in its own folder of the cache, which never replaces the default one
     dataset_executor : how missing training-set units are computed: "local" (a process pool) or "serial"
-        (this process); a Dask scheduler given to :func:`reproduce` takes precedence
+        (this process); a Dask scheduler given to :func:`~ecocruise.reproduce.reproduce` takes precedence
     mpc_config : the LMPC settings shared by LMPC, PT-MPC and AT-MPC
     criteria : thresholds of the claims table
     quick : whether this is the quick (smoke-test) configuration; recorded in the results
@@ -141,7 +139,7 @@ class ReproduceConfig:
         (that PI run is the "PI" row) and span the runs' average speeds (the paper LMPC runs up to 1 m/s fast)
     pi_line_degree : degree of the PI line's polynomial fit
     executor : where the evaluation grid runs: "local" (a process pool), "serial" (this process); a Dask
-        scheduler given to :func:`reproduce` takes precedence
+        scheduler given to :func:`~ecocruise.reproduce.reproduce` takes precedence
     max_workers : size of the local pool (default: the CPU count)
     """
 
@@ -409,111 +407,6 @@ class RoadExperiment:
                 "timings_s": dict(self.timings_s), "warnings": list(self.warnings)}
 
 
-@dataclass(frozen=True, eq=False)
-class NetworkOutcome:
-    """The gamma network used by AT-MPC and how it was obtained.
-
-    Attributes
-    ----------
-    tuner : the :class:`~ecocruise.tuner.GammaTuner`
-    report : its :class:`~ecocruise.tuner.TrainingReport` (from the fit or the model manifest; may be None)
-    test_actual, test_predicted : gamma on the test set, inverse optimization vs network (None when the
-        training set is not at hand)
-    model_dir : where the model is stored
-    source : "trained" (fitted in this run) or "loaded" (a stored model that matched the settings)
-    dataset : JSON-ready description of the training set
-    runtime_s : wall time to obtain it [s]
-    """
-
-    tuner: object
-    report: object | None
-    test_actual: np.ndarray | None
-    test_predicted: np.ndarray | None
-    model_dir: str
-    source: str
-    dataset: dict[str, object]
-    runtime_s: float
-
-    def summary(self) -> dict[str, object]:
-        """The network's test metrics and training figures, JSON-ready."""
-        m = self.tuner.metrics
-        out: dict[str, object] = {
-            "model_dir": self.model_dir, "source": self.source, "runtime_s": self.runtime_s,
-            "layer_sizes": list(self.tuner.layer_sizes),
-            "v_ref_range_mps": None if self.tuner.v_ref_range_mps is None else list(self.tuner.v_ref_range_mps),
-            "test_mse_scaled": math.nan if m is None else m.mse_scaled,
-            "test_mae_scaled": math.nan if m is None else m.mae_scaled,
-            "test_mse": math.nan if m is None else m.mse, "test_mae": math.nan if m is None else m.mae,
-            "n_test": 0 if m is None else int(m.n_samples), "dataset": dict(self.dataset)}
-        r = self.report
-        if r is not None:
-            out.update({"epochs_run": int(r.epochs_run), "best_epoch": int(r.best_epoch),
-                        "n_train": int(r.n_train), "n_validation": int(r.n_validation),
-                        "train_loss_final": float(r.train_loss[-1]) if r.train_loss.size else math.nan,
-                        "val_loss_best": float(np.min(r.val_loss)) if r.val_loss.size else math.nan,
-                        "fit_runtime_s": float(r.runtime_s)})
-        return out
-
-
-@dataclass(frozen=True, eq=False)
-class ReproduceResult:
-    """Outcome of :func:`reproduce`: per-road experiments, the network, the claims, timings and files.
-
-    Attributes
-    ----------
-    out_dir : output folder
-    config : the settings used
-    roads : one :class:`RoadExperiment` per road, in order
-    network : the gamma network
-    claims : the paper's claims, each held or not
-    timings_s : wall time per stage [s] (network, each road, figures, report, total)
-    files : output name -> path
-    """
-
-    out_dir: str
-    config: ReproduceConfig
-    roads: tuple[RoadExperiment, ...]
-    network: NetworkOutcome
-    claims: tuple[Claim, ...]
-    timings_s: dict[str, float]
-    files: dict[str, str]
-
-    def rows(self) -> list[dict[str, object]]:
-        """Every road's controller rows (``results.csv``)."""
-        return [r.row() for ex in self.roads for r in ex.runs]
-
-    def settings(self) -> dict[str, object]:
-        """The settings that shaped the numbers, JSON-ready."""
-        c = self.config
-        from . import __version__
-
-        mpc = c.mpc_config if c.mpc_config is not None else MPCConfig()
-        return {"ecocruise_version": __version__, "quick": c.quick, "n_gammas": c.n_gammas,
-                "gamma_percentiles": list(c.gamma_percentiles), "n_frontier": c.n_frontier,
-                "frontier_halfwidth_mps": c.frontier_halfwidth_mps, "road_length_m": c.road_length_m,
-                "eval_margin_m": c.eval_margin_m, "mpc_horizon": mpc.horizon,
-                "mpc_terminal_weight": mpc.terminal_weight, "mpc_solver": mpc.solver,
-                "frontier_method": "lagrange DP on each road minus its last eval_margin_m, terminal speed >= Vref; "
-                                   "each optimum replayed open loop on the plant (the plant frontier)",
-                "dp_replay": "lagrange DP over the whole road at Vref, torque fed open loop to the plant",
-                "fuel_comparison": "kinetic-energy-corrected fuel (fuel_ke_kg); equal-speed saving against the PI "
-                                   "line; gap to the plant frontier",
-                "set_points_mps": list(c.set_points_mps), "pi_line_offsets_mps": list(c.pi_line_offsets_mps),
-                "pi_line_degree": c.pi_line_degree, "executor": c.executor,
-                "criteria": {"dp_vs_pi_pct": list(c.criteria.dp_vs_pi_pct),
-                             "close_to_ptmpc_pp": c.criteria.close_to_ptmpc_pp,
-                             "close_to_frontier_pct": c.criteria.close_to_frontier_pct,
-                             "gamma_regret_pp": c.criteria.gamma_regret_pp,
-                             "step_ms_max": c.criteria.step_ms_max}}
-
-    def to_json(self) -> dict[str, object]:
-        """The whole result as one JSON-ready object (``results.json``; NaN stays NaN here)."""
-        return {"settings": self.settings(), "results": self.rows(),
-                "roads": [ex.summary() for ex in self.roads], "network": self.network.summary(),
-                "claims": [asdict(c) for c in self.claims], "timings_s": dict(self.timings_s),
-                "files": dict(self.files)}
-
-
 # ---------------------------------------------------------------------------------------------------
 # One road
 # ---------------------------------------------------------------------------------------------------
@@ -537,7 +430,7 @@ def evaluation_stretch(road: Road, eval_margin_m: float) -> Road:
 
 
 def check_case(road: Road, v_ref_mps: float, config: ReproduceConfig | None = None) -> None:
-    """Raise ``ValueError`` if ``road`` at ``v_ref_mps`` cannot go through :func:`reproduce`."""
+    """Raise ``ValueError`` if ``road`` at ``v_ref_mps`` cannot go through :func:`~ecocruise.reproduce.reproduce`."""
     cfg = config if config is not None else ReproduceConfig()
     if not math.isfinite(v_ref_mps) or not 5.0 <= v_ref_mps <= 50.0:
         raise ValueError(f"v_ref for road {road.name!r} must be within 5..50 m/s, got {v_ref_mps}")
@@ -643,7 +536,8 @@ def _frontier_on_plant(task: _FrontierTask) -> Frontier:
     plant = {k: np.full(n, math.nan) for k in ("v", "f", "fke", "vend")}
     for i, sol in enumerate(fr.solutions):
         try:
-            res = simulate(task.evaluated, DPReplay(sol.torque_nm), v_ref, eval_margin_m=0.0)
+            res = simulate(task.evaluated, DPReplay(sol.torque_nm, lag_s=params.powertrain.torque_time_constant_s),
+                           v_ref, eval_margin_m=0.0)
         except Exception:  # noqa: BLE001 - a failed replay leaves a hole in the plant frontier (nan), not a crash
             continue
         m = res.metrics
@@ -684,7 +578,7 @@ def _error_text(exc: BaseException) -> str:
 def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None = None,  # noqa: ANN001
                   params: VehicleParams = FORD_ESCAPE_2015, executor: str | None = None,
                   scheduler: str | None = None, progress: bool = False, log=_noop) -> tuple[RoadExperiment, ...]:  # noqa: ANN001
-    """Every controller on every case, compared on the plant: the evaluation grid of :func:`reproduce`.
+    """Every controller on every case, compared on the plant: the evaluation grid of ``reproduce``.
 
     Parameters
     ----------
@@ -878,98 +772,6 @@ def evaluate_road(road: Road, v_ref_mps: float, tuner, config: ReproduceConfig |
                          log=log)[0]
 
 
-# ---------------------------------------------------------------------------------------------------
-# The network
-# ---------------------------------------------------------------------------------------------------
-
-def _test_set(tuner, report, dataset) -> tuple[np.ndarray | None, np.ndarray | None]:  # noqa: ANN001
-    """gamma of the test rows: (inverse optimization, network), or (None, None) without the rows."""
-    if report is None or dataset is None or report.test_index.size == 0:
-        return None, None
-    idx = np.asarray(report.test_index, dtype=int)
-    if idx.max(initial=-1) >= dataset.n_samples:
-        return None, None
-    return np.asarray(dataset.y[idx], dtype=float), np.asarray(tuner.predict(dataset.X[idx]), dtype=float)
-
-
-def _dataset_info(dataset, spec) -> dict[str, object]:  # noqa: ANN001
-    if dataset is None:
-        return {"road": spec.road, "set_points_mps": list(spec.set_points_mps), "length_m": spec.length_m,
-                "n_samples": None, "spec_hash": None}
-    b = dataset.build
-    return {"road": dataset.road_name, "set_points_mps": [v for v, _ in dataset.n_per_set_point],
-            "length_m": spec.length_m, "n_samples": dataset.n_samples, "spec_hash": dataset.spec_hash,
-            "units_cached": None if b is None else b.n_cached, "units_computed": None if b is None else b.n_computed,
-            "build_runtime_s": None if b is None else b.runtime_s}
-
-
-def obtain_network(config: ReproduceConfig, scheduler: str | None = None, progress: bool = True,
-                   log=_noop) -> NetworkOutcome:  # noqa: ANN001
-    """The AT-MPC network of a :func:`reproduce` run: a stored model when it fits, else trained now.
-
-    Full run (``config.quick`` False): the model in ``config.model_dir`` or the user's default model
-    (:func:`~ecocruise.dataset.default_model_dir`) is loaded when it loads, as
-    :func:`~ecocruise.dataset.default_tuner` does; otherwise it is trained there by
-    :func:`~ecocruise.dataset.train_tuner` on ``config.dataset_spec`` (the dataset's units are cached, so only
-    missing ones are computed, on ``scheduler`` if given). Quick run: the same in the quick model's own
-    folder (``cache_dir()/quick-model``), reused only if it was trained with the same settings on the same
-    dataset (same content hash), so it never stands in for, or replaces, the default model.
-    """
-    from .dataset import DatasetSpec, GammaDataset, cache_dir, default_model_dir, train_tuner
-    from .tuner import GammaTuner, TunerConfig
-
-    t0 = time.perf_counter()
-    spec = config.dataset_spec if config.dataset_spec is not None else DatasetSpec()
-    tcfg = config.tuner_config if config.tuner_config is not None else TunerConfig()
-    if config.model_dir is not None:
-        model_dir = Path(config.model_dir).expanduser()
-    else:
-        model_dir = (cache_dir() / QUICK_MODEL_DIRNAME) if config.quick else default_model_dir()
-    tuner = dataset = None
-    if (model_dir / "manifest.json").exists():
-        try:
-            tuner = GammaTuner.load(model_dir)
-        except ValueError as exc:
-            log(f"network: the model in {model_dir} is unusable ({exc}); retraining it")
-        else:
-            try:
-                dataset = GammaDataset.load(model_dir / "dataset.npz")
-            except ValueError:
-                dataset = None
-            current = spec.spec_hash()
-            same = dataset is not None and dataset.spec_hash == current
-            if config.quick and not (same and tuner.config == tcfg):
-                log(f"network: the quick model in {model_dir} was trained with other settings or code; retraining")
-                tuner = dataset = None
-            elif not same:
-                log(f"network: note: the model in {model_dir} was trained on a dataset other than the current "
-                    f"specification (settings or code changed); using it as it is ('ecocruise train' refreshes it)")
-    if tuner is not None:
-        report = tuner.report
-        source = "loaded"
-        log(f"network: loaded {model_dir}")
-    else:
-        km = "all" if spec.length_m is None else f"the first {spec.length_m / 1000:g} km"
-        log(f"network: training on {km} of {spec.road} at {len(spec.set_points_mps)} set points, at most "
-            f"{tcfg.max_epochs} epochs, into {model_dir}")
-        tuner, report, dataset = train_tuner(spec, tcfg, out_dir=model_dir, executor=config.dataset_executor,
-                                             scheduler=scheduler, progress=progress, log=log)
-        source = "trained"
-    actual, predicted = _test_set(tuner, report, dataset)
-    runtime = time.perf_counter() - t0
-    m = tuner.metrics
-    if m is not None:
-        log(f"network ({source}, {runtime:.1f} s): test MSE {m.mse_scaled:.3g} scaled / {m.mse:.3g}, MAE "
-            f"{m.mae_scaled:.3g} scaled / {m.mae:.3g} on {m.n_samples} samples")
-    return NetworkOutcome(tuner=tuner, report=report, test_actual=actual, test_predicted=predicted,
-                          model_dir=str(model_dir), source=source, dataset=_dataset_info(dataset, spec),
-                          runtime_s=runtime)
-
-
-# ---------------------------------------------------------------------------------------------------
-# reproduce
-# ---------------------------------------------------------------------------------------------------
-
 def paper_cases(road_length_m: float | None = None) -> list[tuple[Road, float]]:
     """The built-in test roads with the paper's set points (rp1 and rp2 at 30 m/s, arp at 25 m/s).
 
@@ -984,131 +786,3 @@ def _cut(road: Road, length_m: float | None) -> Road:
     if length_m is None or road.length_m <= length_m + 1e-9 * length_m:
         return road
     return road.segment(0.0, length_m, name=road.name)
-
-
-#: Output files of :func:`reproduce` (name -> file inside the output folder).
-OUTPUT_FILES = {"results_json": "results.json", "results_csv": "results.csv", "summary_csv": "run_summary.csv",
-                "fig_fuel_economy": "fig1_fuel_economy.png", "fig_trajectories": "fig2_trajectories.png",
-                "fig_gamma": "fig3_gamma.png", "fig_network": "fig4_network.png",
-                "fig_savings": "fig5_savings_vs_set_point.png", "report_html": "report.html",
-                "run_log": "run.log"}
-
-
-def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: str | None = None,
-              roads: list[tuple[Road, float]] | None = None, progress: bool = True, log=None,  # noqa: ANN001
-              config: ReproduceConfig | None = None) -> ReproduceResult:
-    """The paper's results section end to end: network, then every controller on every road, figures, report.
-
-    Parameters
-    ----------
-    out_dir : output folder (created); every file is written atomically (see :data:`OUTPUT_FILES`)
-    quick : the smoke-test settings (:meth:`ReproduceConfig.quick_run`) instead of the full ones
-    scheduler : Dask scheduler address for the network's training set and the evaluation grid
-    roads : ``(road, v_ref [m/s])`` pairs; default the paper's (:func:`paper_cases`). Roads longer than
-        ``config.road_length_m`` are cut to it. Each road is also evaluated at ``config.set_points_mps``.
-    progress : tqdm progress bars on stderr
-    log : callable taking one message line (they also go to ``run.log``); default: none
-    config : settings; overrides ``quick`` when given
-
-    Returns
-    -------
-    ReproduceResult
-
-    Notes
-    -----
-    The evaluation grid (:func:`evaluate_grid`) runs on every road at its own set point and at
-    ``config.set_points_mps``: DP over the whole road, gamma(k) by inverse optimization, the DP frontier on the
-    evaluated stretch (the road minus its last ``eval_margin_m``, terminal speed >= Vref) on the model and
-    replayed on the plant, the PI line, then the DP replay, the LMPC sweep, PT-MPC and AT-MPC on the plant.
-    :func:`evaluate_claims` decides the paper's claims on the roads' own set points.
-    """
-    from tqdm import tqdm
-
-    from . import report as rp
-
-    cfg = config if config is not None else (ReproduceConfig.quick_run() if quick else ReproduceConfig.full())
-    out = Path(out_dir).expanduser()
-    out.mkdir(parents=True, exist_ok=True)
-    lines: list[str] = []
-    user_log = log if log is not None else _noop
-
-    def say(message: str) -> None:
-        stamp = time.strftime("%Y-%m-%d %H:%M:%S")
-        lines.append(f"{stamp} {message}")
-        if progress:
-            # Clear and redraw any live progress bar around the line, so the two do not interleave.
-            with tqdm.external_write_mode(file=sys.stderr):
-                user_log(message)
-        else:
-            user_log(message)
-
-    t_start = time.perf_counter()
-    timings: dict[str, float] = {}
-    try:
-        cases = roads if roads is not None else paper_cases()
-        cases = [(_cut(r, cfg.road_length_m), float(v)) for r, v in cases]
-        if not cases:
-            raise ValueError("no roads to evaluate")
-        for r, v in cases:  # fail on bad input before the long work
-            check_case(r, v, cfg)
-        names = [r.name for r, _ in cases]
-        if len(set(names)) != len(names):
-            raise ValueError(f"road names must be distinct (they key the results), got {names}")
-        grid = expand_cases(cases, cfg.set_points_mps)
-        say(f"reproduce ({'quick' if cfg.quick else 'full'}) into {out}: "
-            + ", ".join(f"{r.name} ({r.length_m / 1000:.1f} km, {v:g} m/s)" for r, v in cases)
-            + (f"; also at {', '.join(f'{x:g}' for x in cfg.set_points_mps)} m/s" if cfg.set_points_mps else ""))
-        network = obtain_network(cfg, scheduler=scheduler, progress=progress, log=say)
-        timings["network_s"] = network.runtime_s
-        t0 = time.perf_counter()
-        roads_done = evaluate_grid(grid, network.tuner, cfg, scheduler=scheduler, progress=progress, log=say)
-        timings["grid_s"] = time.perf_counter() - t0
-        for ex in roads_done:
-            timings[f"road_{ex.key}_s"] = ex.timings_s["total_s"]
-        claims = evaluate_claims(tuple(ex for ex in roads_done if ex.primary), cfg.criteria)
-        for c in claims:
-            say(f"claim {c.key}: {'held' if c.held else ('n/a' if c.held is None else 'NOT held')} -- {c.measured}")
-        files = {k: str(out / v) for k, v in OUTPUT_FILES.items()}
-        t0 = time.perf_counter()
-        rp.plot_fuel_economy(tuple(ex for ex in roads_done if ex.primary), files["fig_fuel_economy"])
-        rp.plot_savings_vs_set_point(roads_done, files["fig_savings"])
-        first = roads_done[0]
-        rp.plot_trajectories(first, files["fig_trajectories"])
-        rp.plot_inverse(first.pretuned.inverse, first.road, files["fig_gamma"], predicted=first.predicted_gamma)
-        rp.plot_network(network, files["fig_network"])
-        timings["figures_s"] = time.perf_counter() - t0
-        timings["total_s"] = time.perf_counter() - t_start
-        result = ReproduceResult(out_dir=str(out), config=cfg, roads=roads_done, network=network, claims=claims,
-                                 timings_s=timings, files=files)
-        t0 = time.perf_counter()
-        rp.write_table_csv(files["results_csv"], result.rows(), RESULT_COLUMNS)
-        rp.write_table_csv(files["summary_csv"], _summary_rows(result), ("section", "name", "value"))
-        rp.write_reproduce_html(result, files["report_html"])
-        timings["report_s"] = time.perf_counter() - t0
-        timings["total_s"] = time.perf_counter() - t_start
-        rp.write_json(files["results_json"], result.to_json())
-        say(f"reproduce done in {timings['total_s']:.1f} s; results in {out}")
-        return result
-    finally:
-        # The log is written last (or on failure, up to the failure), so the results never lack their log.
-        from ._atomic import write_text_atomic
-
-        write_text_atomic(out / OUTPUT_FILES["run_log"], "\n".join(lines) + "\n")
-
-
-def _summary_rows(result: ReproduceResult) -> list[dict[str, object]]:
-    """``run_summary.csv``: the network's test metrics, the claims and the timings as (section, name, value)."""
-    rows: list[dict[str, object]] = []
-    for k, v in result.network.summary().items():
-        if not isinstance(v, dict | list):
-            rows.append({"section": "network", "name": k, "value": v})
-    for c in result.claims:
-        rows.append({"section": "claim", "name": c.key, "value": "n/a" if c.held is None else ("held" if c.held
-                                                                                             else "not held")})
-        rows.append({"section": "claim_value", "name": c.key, "value": c.value})
-    for k, v in result.timings_s.items():
-        rows.append({"section": "timing_s", "name": k, "value": v})
-    for ex in result.roads:
-        for k, v in ex.timings_s.items():
-            rows.append({"section": f"timing_s_{ex.road.name}", "name": k, "value": v})
-    return rows

@@ -38,9 +38,29 @@ are distances along the road; the integrated elevation uses ``sin(theta)``.
 Driveline model
 ---------------
 * Engine: first-order lag of the delivered torque behind the clipped request
-  (``Powertrain.torque_time_constant_s``); full-load and motoring limits over engine speed; fuel cut on
-  overrun; a rev limiter; an idle governor that holds the engine at idle when the converter is open.
-  Fuel is :func:`~ecocruise.vehicle.engine_fuel_rate_kg_h`, the package's one fuel map.
+  (``Powertrain.torque_time_constant_s``); full-load and motoring limits over engine speed; a rev limiter;
+  an idle governor that holds the engine at idle when the converter is open. Fuel is
+  :func:`~ecocruise.vehicle.engine_fuel_rate_kg_h`, the package's one fuel map.
+* Deceleration fuel cut-off (DFCO), as the engine controller does it: injection stops when the torque
+  request is at or below zero (closed pedal) for at least :attr:`PlantParams.dfco_entry_delay_s` and the
+  engine spins above :attr:`PlantParams.dfco_reengage_speed_rad_s`; it resumes on a positive request or when
+  the engine speed falls to the re-engagement speed (so the idle governor, which acts near idle, always has
+  fuel; a downshift that lifts the engine above it cuts again). While cut, a step burns exactly nothing and
+  the delivered torque has no combustion part: its positive part vanishes at once, it falls toward the
+  request through the lag and never below the motoring torque, and a positive request raises it through the
+  lag from there. With the injection on, the map applies at ``T > 0``; at ``T <= 0`` (entry delay, low
+  engine speed, the first steps of a tip-in) the engine burns the map's ``T = 0+`` rate, the map's zero
+  there standing for the cut it does not have.
+  Before the cut-off the engine stayed fuelled after every closed-pedal request while the lagged torque
+  decayed to 0 (it snaps to its command within 1e-3 Nm): about 1.5 s at up to the ``T = 0+`` rate of
+  0.6-0.8 kg/h. A 140 -> 0 Nm coast entry at 30.6 m/s cost 0.39 g (0.30 g at 25.2 m/s), and in the DP
+  optimum (``solve_dp(road, v_ref)``) replayed on the plant the closed-pedal stages burnt 23.6 g on rp1
+  (204 stages, 69 coast entries), 13.3 g on rp2 and 17.3 g on arp, where the DP's model burns none: the plant
+  ended 1.05 %, 0.50 % and 1.75 % above the model's fuel. They now burn nothing, and the plant ends
+  0.55 %, 0.26 % and 0.83 % *below* it: the 0.1 s lag still holds the torque back on every tip-in after a
+  coast, which the lagged torque tail of the coast entry no longer gives back, so the plant drives a little
+  slower than the DP planned (up to 0.39 m/s, the road 5.1 s, 2.9 s and 5.8 s longer) and burns less. With
+  the lag removed (``torque_time_constant_s`` -> 1e-6 s) the replay lands within 0.07 % of the model.
 * Torque converter: K-factor capacity ``T_pump = (omega_e / K)^2`` below the coupling point, a torque ratio
   falling linearly from the stall ratio to 1 at the coupling point, a fluid coupling above it whose capacity
   vanishes at speed ratio 1, and the mirror image on overrun. It locks up above a vehicle speed per gear
@@ -98,6 +118,9 @@ __all__ = [
 GASOLINE_LHV_J_PER_KG = 43.0e6
 #: Below this vehicle speed [m/s] the plant raises :class:`PlantStalled`.
 STALL_SPEED_MPS = 0.5
+#: Torque [Nm] at which a fuelled engine that delivers ``T <= 0`` is charged: the smallest positive float, so
+#: that it burns the map's limit from above, ``mdot(omega, 0+)``, the least fuel that keeps it running.
+_T_FUELLED_MIN_NM = math.ulp(0.0)
 
 _INF = math.inf
 
@@ -290,6 +313,23 @@ class PlantParams:
     idle_governor_gain_nm_s_per_rad
         Proportional gain of the idle-speed governor [Nm s/rad] (on top of a feed-forward of the converter
         load).
+    dfco_entry_delay_s
+        Deceleration fuel cut-off: time the torque request must stay at or below zero before injection
+        stops [s], >= 0. The default 0 cuts at once, which is what the paper's model assumes (its fuel map
+        burns nothing at ``T <= 0``, so the DP plans a closed-pedal stage as free); a production calibration
+        delays the cut by a fraction of a second to a few seconds for drivability. During the delay the
+        engine is fuelled: it burns the map's rate while the lagged torque decays, then the ``T = 0+`` rate.
+        The timer runs over consecutive closed-pedal :meth:`Plant.advance` calls and restarts on a positive
+        request.
+    dfco_reengage_speed_rad_s
+        Engine speed [rad/s] at or below which injection resumes with a closed pedal (and above which it
+        may be cut); must lie between ``Powertrain.idle_speed_rad_s`` and ``Powertrain.max_speed_rad_s``.
+        The default, 1000 rpm (104.7 rad/s), is 250 rpm above the 750 rpm idle, a typical warm-engine
+        value (production engines resume at roughly 900-1300 rpm): the margin lets combustion restart before
+        the engine, no longer carried by the wheels once the converter opens, sinks to idle, where the idle
+        governor needs fuel. In the paper's cruise band (20-33 m/s in 6th gear, 1340-2200 rpm) the engine
+        is always above it, so every closed-pedal stage of a cruise runs with the injection cut; in 6th gear
+        the cut ends below 15.0 m/s.
     """
 
     vehicle: VehicleParams = FORD_ESCAPE_2015
@@ -298,6 +338,8 @@ class PlantParams:
     converter: TorqueConverter = field(default_factory=TorqueConverter)
     brake_max_n: float = 15_000.0
     idle_governor_gain_nm_s_per_rad: float = 5.0
+    dfco_entry_delay_s: float = 0.0
+    dfco_reengage_speed_rad_s: float = 1000.0 * 2.0 * math.pi / 60.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.vehicle, VehicleParams):
@@ -309,6 +351,16 @@ class PlantParams:
         if self.brake_max_n < 0:
             raise ValueError("brake_max_n must be >= 0")
         _positive("idle_governor_gain_nm_s_per_rad", self.idle_governor_gain_nm_s_per_rad)
+        _finite("dfco_entry_delay_s", self.dfco_entry_delay_s)
+        if self.dfco_entry_delay_s < 0:
+            raise ValueError(f"dfco_entry_delay_s must be >= 0, got {self.dfco_entry_delay_s}")
+        _finite("dfco_reengage_speed_rad_s", self.dfco_reengage_speed_rad_s)
+        pt = self.vehicle.powertrain
+        if not pt.idle_speed_rad_s < self.dfco_reengage_speed_rad_s < pt.max_speed_rad_s:
+            raise ValueError(
+                f"dfco_reengage_speed_rad_s must lie above the idle speed {pt.idle_speed_rad_s:.2f} rad/s (the "
+                f"idle governor needs fuel) and below the rev limit {pt.max_speed_rad_s:.2f} rad/s, got "
+                f"{self.dfco_reengage_speed_rad_s}")
         n = self.vehicle.powertrain.n_gears
         if len(self.shift.upshift_light_mps) != n - 1:
             raise ValueError(f"the shift schedule has {len(self.shift.upshift_light_mps) + 1} gears, "
@@ -349,6 +401,8 @@ class PlantState:
     n_shifts : shifts started since the start
     shifting : a shift is in progress
     target_gear : the gear being engaged (equals ``gear`` when not shifting)
+    fuel_cut : injection cut by the deceleration fuel cut-off in the last step (for a new plant: the steady
+        state it starts in has a closed pedal and the engine above the re-engagement speed)
     """
 
     time_s: float
@@ -363,6 +417,7 @@ class PlantState:
     n_shifts: int
     shifting: bool = False
     target_gear: int = 0
+    fuel_cut: bool = False
 
 
 @dataclass(frozen=True)
@@ -389,6 +444,7 @@ class SegmentLog:
     brake_force_mean_n : mean friction-brake force (magnitude) [N]
     converter_locked_end : lock-up state at the end
     n_steps : integration steps taken
+    fuel_cut_time_s : time with the injection cut (deceleration fuel cut-off) in the segment [s]
     """
 
     t_start_s: float
@@ -406,6 +462,7 @@ class SegmentLog:
     brake_force_mean_n: float
     converter_locked_end: bool
     n_steps: int
+    fuel_cut_time_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -650,6 +707,11 @@ class Plant:
         self._we = we
         self._te = te
         self._te_eff = te
+        # Deceleration fuel cut-off: time with a closed pedal [s] and the injection state. A plant that
+        # starts in steady state on a closed pedal has held it for long, like its time in gear.
+        self._w_reengage = params.dfco_reengage_speed_rad_s
+        self._t_closed = _INF if t6 <= 0.0 else 0.0
+        self._cut = t6 <= 0.0 and we > self._w_reengage
         self._v0 = v
         self._we0 = we
         self._elev0 = self._elev
@@ -733,7 +795,8 @@ class Plant:
         return PlantState(time_s=self._t, position_m=self._pos, v_mps=self._v, gear=self._gear,
                           omega_e_rad_s=self._we, engine_torque_nm=self._te_eff, converter_locked=self._locked,
                           fuel_kg=self._fuel, elevation_m=self._elev, n_shifts=self._n_shifts,
-                          shifting=self._phase != 0, target_gear=self._g_to if self._phase else self._gear)
+                          shifting=self._phase != 0, target_gear=self._g_to if self._phase else self._gear,
+                          fuel_cut=self._cut)
 
     def energy_audit(self) -> EnergyAudit:
         """Cumulative energy balance since construction; see :class:`EnergyAudit`."""
@@ -897,6 +960,14 @@ class Plant:
         f_des = t6 * c * i6 * eta
         # Engine torque request = kreq / i_k (see _t_req).
         kreq = t6 * i6 if t6 >= 0 else t6 * eta * eta * i6
+        # Deceleration fuel cut-off: a closed pedal (request <= 0, the engine request has the same sign) cuts
+        # the injection once the entry delay has run, while the engine spins above the re-engagement speed.
+        closed = t6 <= 0.0
+        w_re = self._w_reengage
+        delay = p.dfco_entry_delay_s - 1e-9  # the timer is a sum of steps; do not miss the step it lands on
+        t_closed = self._t_closed if closed else 0.0
+        cut = self._cut
+        t_cut = 0.0
         e = self._e
         e_eng = e_abs = e_roll = e_lin = e_aero = e_mesh = e_conv = e_shift = e_brake = e_dh = 0.0
 
@@ -939,6 +1010,7 @@ class Plant:
             we = self._we
             te = self._te
             locked = self._locked
+            cut = closed and t_closed >= delay and we > w_re
 
             # Engine torque command (lagged below) and brakes.
             t_req = kreq / ik
@@ -958,6 +1030,13 @@ class Plant:
                 t_cmd = t_req
             if we >= w_max and t_cmd > t_mot:
                 t_cmd = t_mot
+            if cut:
+                # No fuel, no combustion: the positive part of the lagged torque vanishes at once, the rest stays
+                # above motoring. The lag state restarts from here, so a positive request later rises from <= 0.
+                if te > 0.0:
+                    te = 0.0
+                elif te < t_mot:
+                    te = t_mot
             if t_req < t_mot:
                 brake = (te * c * ik * (eta if te >= 0.0 else inv_eta)) - f_des
                 brake = 0.0 if brake < 0.0 else (b_max if brake > b_max else brake)
@@ -990,7 +1069,7 @@ class Plant:
                 tp, kp, tr = _converter_scalar(we, w_in, inv_k2, trs, src)
                 dw = h * (te - tp) / (J + h * kp)
                 te_eff = te
-                if tp + kp * dw + kgov * (w_idle - we - dw) > te:
+                if not cut and tp + kp * dw + kgov * (w_idle - we - dw) > te:
                     # Idle governor: the delivered torque is max(lagged torque, governor) at the step's end.
                     tg0 = tp + kgov * (w_idle - we)
                     dw = h * (tg0 - tp) / (J + h * (kp + kgov))
@@ -1032,16 +1111,22 @@ class Plant:
             s_we += wm * h
             s_brake += brake * h
             s_fw += (f_w - brake + m_rot * acc) * h
-            ws.append(wm)
-            ts.append(te_eff)
-            hs.append(h)
+            if cut:
+                t_cut += h  # a cut step burns exactly nothing: it stays out of the fuel-map call
+            else:
+                # With the injection on, the engine burns at least the map's T = 0+ rate: the map's zero at
+                # T <= 0 stands for the cut, which this step does not have (entry delay, low engine speed).
+                ws.append(wm)
+                ts.append(te_eff if te_eff > 0.0 else _T_FUELLED_MIN_NM)
+                hs.append(h)
+            if closed:
+                t_closed += h
             n_steps += 1
 
             self._v = v1
             self._we = we1
             te_next = te + (t_cmd - te) * beta
-            # A converged lag lands on its command: the exponential tail would otherwise keep a closed-pedal
-            # engine at +1e-9 Nm for ever, i.e. fuelled, where the map's cut-off applies at T <= 0.
+            # A converged lag lands on its command (within 1e-3 Nm) instead of creeping toward it for ever.
             self._te = t_cmd if abs(te_next - t_cmd) < 1e-3 else te_next
             self._te_eff = te_eff
             self._acc = acc
@@ -1053,6 +1138,8 @@ class Plant:
             else:
                 self._t_in_gear += h
             if v1 < STALL_SPEED_MPS:
+                self._t_closed = t_closed
+                self._cut = cut
                 self._elev += e_dh
                 self._flush(e, e_eng, e_abs, e_roll, e_lin, e_aero, e_mesh, e_conv, e_shift, e_brake, e_dh)
                 self._fuel += self._fuel_kg(ws, ts, hs)
@@ -1062,6 +1149,8 @@ class Plant:
             if self._pos >= target:
                 break
 
+        self._t_closed = t_closed
+        self._cut = cut
         self._elev += e_dh
         self._flush(e, e_eng, e_abs, e_roll, e_lin, e_aero, e_mesh, e_conv, e_shift, e_brake, e_dh)
         fuel = self._fuel_kg(ws, ts, hs)
@@ -1074,7 +1163,7 @@ class Plant:
             torque_delivered_nm=s_fw * inv_t / (c * i6 * eta), engine_torque_mean_nm=s_te * inv_t,
             omega_e_mean_rad_s=s_we * inv_t, gear_end=self._gear, n_shifts=self._n_shifts - n_shifts0,
             fuel_kg=fuel, brake_force_mean_n=s_brake * inv_t, converter_locked_end=self._locked,
-            n_steps=n_steps)
+            n_steps=n_steps, fuel_cut_time_s=t_cut)
 
     @staticmethod
     def _flush(e: _Ledger, eng: float, eng_abs: float, roll: float, lin: float, aero: float, mesh: float,

@@ -418,11 +418,15 @@ code{background:#f4f4f4;padding:0 0.2em} .small{font-size:0.85em;color:#555}
 """
 
 
-def reproduce_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
-    """One self-contained HTML page: claims, figures (inlined PNG), results, network, settings, timings."""
+def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noqa: ANN001 - a ReproduceResult
+    """One self-contained HTML page: claims, figures (inlined PNG), results, network, settings, timings.
+
+    ``figures`` maps the figure keys of ``result.files`` to where the PNGs are now (default ``result.files``;
+    ``reproduce`` passes its staging folder's).
+    """
     e = html.escape
     settings = result.settings()
-    f = result.files
+    f = dict(result.files) if figures is None else figures
     parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
              f"<title>ecocruise reproduce{' (quick)' if result.config.quick else ''}</title>",
              f"<style>{_CSS}</style></head><body>",
@@ -527,7 +531,8 @@ def reproduce_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
     warned = [(ex.key, w) for ex in result.roads for w in ex.warnings]
     if warned:
         parts.append("<h2>Warnings</h2><ul>" + "".join(f"<li>{e(n)}: {e(w)}</li>" for n, w in warned) + "</ul>")
-    parts.append("<h2>Files</h2><ul>" + "".join(f"<li><code>{e(Path(p).name)}</code></li>" for p in f.values())
+    parts.append("<h2>Files</h2><ul>" + "".join(f"<li><code>{e(Path(p).name)}</code></li>"
+                                                for p in result.files.values())
                  + "</ul></body></html>")
     return "\n".join(parts) + "\n"
 
@@ -567,6 +572,7 @@ def _fairness_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
     return "\n".join(parts)
 
 
-def write_reproduce_html(result, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - a ReproduceResult
+def write_reproduce_html(result, path: str | os.PathLike[str],  # noqa: ANN001 - a ReproduceResult
+                         figures: dict[str, str] | None = None) -> Path:
     """Write :func:`reproduce_html` of ``result`` to ``path`` atomically."""
-    return write_text_atomic(path, reproduce_html(result))
+    return write_text_atomic(path, reproduce_html(result, figures))

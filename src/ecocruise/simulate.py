@@ -253,7 +253,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
             acc["teng"] += log.engine_torque_mean_nm * dt
             acc["weng"] += log.omega_e_mean_rad_s * dt
             acc["brake"] += log.brake_force_mean_n * dt
-            acc["cut"] += getattr(log, "fuel_cut_time_s", 0.0)
+            acc["cut"] += log.fuel_cut_time_s
             acc["compute"] += out.compute_s
             if math.isfinite(out.solve_s):
                 acc["solve"] += out.solve_s

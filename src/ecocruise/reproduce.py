@@ -1,0 +1,386 @@
+"""``reproduce``: the paper's results section end to end, from the network to the report.
+
+It obtains the AT-MPC network (:func:`obtain_network`), runs the evaluation grid of
+:mod:`ecocruise.experiments` over the roads and set points, decides the paper's claims
+(:mod:`ecocruise.claims`), and writes the figures, tables and the HTML report (:mod:`ecocruise.report`) into a
+staging folder whose files are moved in together at the end.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .claims import Claim, evaluate_claims
+from .experiments import (
+    QUICK_MODEL_DIRNAME,
+    RESULT_COLUMNS,
+    ReproduceConfig,
+    RoadExperiment,
+    _cut,
+    _noop,
+    check_case,
+    evaluate_grid,
+    expand_cases,
+    paper_cases,
+)
+from .mpc import MPCConfig
+from .road import Road
+
+__all__ = ["NetworkOutcome", "ReproduceResult", "OUTPUT_FILES", "PARTIAL_DIRNAME", "obtain_network", "reproduce"]
+
+
+@dataclass(frozen=True, eq=False)
+class NetworkOutcome:
+    """The gamma network used by AT-MPC and how it was obtained.
+
+    Attributes
+    ----------
+    tuner : the :class:`~ecocruise.tuner.GammaTuner`
+    report : its :class:`~ecocruise.tuner.TrainingReport` (from the fit or the model manifest; may be None)
+    test_actual, test_predicted : gamma on the test set, inverse optimization vs network (None when the
+        training set is not at hand)
+    model_dir : where the model is stored
+    source : "trained" (fitted in this run) or "loaded" (a stored model that matched the settings)
+    dataset : JSON-ready description of the training set
+    runtime_s : wall time to obtain it [s]
+    """
+
+    tuner: object
+    report: object | None
+    test_actual: np.ndarray | None
+    test_predicted: np.ndarray | None
+    model_dir: str
+    source: str
+    dataset: dict[str, object]
+    runtime_s: float
+
+    def summary(self) -> dict[str, object]:
+        """The network's test metrics and training figures, JSON-ready."""
+        m = self.tuner.metrics
+        out: dict[str, object] = {
+            "model_dir": self.model_dir, "source": self.source, "runtime_s": self.runtime_s,
+            "layer_sizes": list(self.tuner.layer_sizes),
+            "v_ref_range_mps": None if self.tuner.v_ref_range_mps is None else list(self.tuner.v_ref_range_mps),
+            "test_mse_scaled": math.nan if m is None else m.mse_scaled,
+            "test_mae_scaled": math.nan if m is None else m.mae_scaled,
+            "test_mse": math.nan if m is None else m.mse, "test_mae": math.nan if m is None else m.mae,
+            "n_test": 0 if m is None else int(m.n_samples), "dataset": dict(self.dataset)}
+        r = self.report
+        if r is not None:
+            out.update({"epochs_run": int(r.epochs_run), "best_epoch": int(r.best_epoch),
+                        "n_train": int(r.n_train), "n_validation": int(r.n_validation),
+                        "train_loss_final": float(r.train_loss[-1]) if r.train_loss.size else math.nan,
+                        "val_loss_best": float(np.min(r.val_loss)) if r.val_loss.size else math.nan,
+                        "fit_runtime_s": float(r.runtime_s)})
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class ReproduceResult:
+    """Outcome of :func:`reproduce`: per-road experiments, the network, the claims, timings and files.
+
+    Attributes
+    ----------
+    out_dir : output folder
+    config : the settings used
+    roads : one :class:`RoadExperiment` per road, in order
+    network : the gamma network
+    claims : the paper's claims, each held or not
+    timings_s : wall time per stage [s] (network, each road, figures, report, total)
+    files : output name -> path
+    """
+
+    out_dir: str
+    config: ReproduceConfig
+    roads: tuple[RoadExperiment, ...]
+    network: NetworkOutcome
+    claims: tuple[Claim, ...]
+    timings_s: dict[str, float]
+    files: dict[str, str]
+
+    def rows(self) -> list[dict[str, object]]:
+        """Every road's controller rows (``results.csv``)."""
+        return [r.row() for ex in self.roads for r in ex.runs]
+
+    def settings(self) -> dict[str, object]:
+        """The settings that shaped the numbers, JSON-ready."""
+        c = self.config
+        from . import __version__
+
+        mpc = c.mpc_config if c.mpc_config is not None else MPCConfig()
+        return {"ecocruise_version": __version__, "quick": c.quick, "n_gammas": c.n_gammas,
+                "gamma_percentiles": list(c.gamma_percentiles), "n_frontier": c.n_frontier,
+                "frontier_halfwidth_mps": c.frontier_halfwidth_mps, "road_length_m": c.road_length_m,
+                "eval_margin_m": c.eval_margin_m, "mpc_horizon": mpc.horizon,
+                "mpc_terminal_weight": mpc.terminal_weight, "mpc_solver": mpc.solver,
+                "frontier_method": "lagrange DP on each road minus its last eval_margin_m, terminal speed >= Vref; "
+                                   "each optimum replayed open loop on the plant (the plant frontier)",
+                "dp_replay": "lagrange DP over the whole road at Vref, torque fed open loop to the plant",
+                "fuel_comparison": "kinetic-energy-corrected fuel (fuel_ke_kg); equal-speed saving against the PI "
+                                   "line; gap to the plant frontier",
+                "set_points_mps": list(c.set_points_mps), "pi_line_offsets_mps": list(c.pi_line_offsets_mps),
+                "pi_line_degree": c.pi_line_degree, "executor": c.executor,
+                "criteria": {"dp_vs_pi_pct": list(c.criteria.dp_vs_pi_pct),
+                             "close_to_ptmpc_pp": c.criteria.close_to_ptmpc_pp,
+                             "close_to_frontier_pct": c.criteria.close_to_frontier_pct,
+                             "gamma_regret_pp": c.criteria.gamma_regret_pp,
+                             "step_ms_max": c.criteria.step_ms_max}}
+
+    def to_json(self) -> dict[str, object]:
+        """The whole result as one JSON-ready object (``results.json``; NaN stays NaN here)."""
+        return {"settings": self.settings(), "results": self.rows(),
+                "roads": [ex.summary() for ex in self.roads], "network": self.network.summary(),
+                "claims": [asdict(c) for c in self.claims], "timings_s": dict(self.timings_s),
+                "files": dict(self.files)}
+
+
+# ---------------------------------------------------------------------------------------------------
+# The network
+# ---------------------------------------------------------------------------------------------------
+
+def _test_set(tuner, report, dataset) -> tuple[np.ndarray | None, np.ndarray | None]:  # noqa: ANN001
+    """gamma of the test rows: (inverse optimization, network), or (None, None) without the rows."""
+    if report is None or dataset is None or report.test_index.size == 0:
+        return None, None
+    idx = np.asarray(report.test_index, dtype=int)
+    if idx.max(initial=-1) >= dataset.n_samples:
+        return None, None
+    return np.asarray(dataset.y[idx], dtype=float), np.asarray(tuner.predict(dataset.X[idx]), dtype=float)
+
+
+def _dataset_info(dataset, spec) -> dict[str, object]:  # noqa: ANN001
+    if dataset is None:
+        return {"road": spec.road, "set_points_mps": list(spec.set_points_mps), "length_m": spec.length_m,
+                "n_samples": None, "spec_hash": None}
+    b = dataset.build
+    return {"road": dataset.road_name, "set_points_mps": [v for v, _ in dataset.n_per_set_point],
+            "length_m": spec.length_m, "n_samples": dataset.n_samples, "spec_hash": dataset.spec_hash,
+            "units_cached": None if b is None else b.n_cached, "units_computed": None if b is None else b.n_computed,
+            "build_runtime_s": None if b is None else b.runtime_s}
+
+
+def obtain_network(config: ReproduceConfig, scheduler: str | None = None, progress: bool = True,
+                   log=_noop) -> NetworkOutcome:  # noqa: ANN001
+    """The AT-MPC network of a :func:`reproduce` run: a stored model when it fits, else trained now.
+
+    Full run (``config.quick`` False): the model in ``config.model_dir`` or the user's default model
+    (:func:`~ecocruise.dataset.default_model_dir`) is loaded when it loads, as
+    :func:`~ecocruise.dataset.default_tuner` does; otherwise it is trained there by
+    :func:`~ecocruise.dataset.train_tuner` on ``config.dataset_spec`` (the dataset's units are cached, so only
+    missing ones are computed, on ``scheduler`` if given). Quick run: the same in the quick model's own
+    folder (``cache_dir()/quick-model``), reused only if it was trained with the same settings on the same
+    dataset (same content hash), so it never stands in for, or replaces, the default model.
+    """
+    from .dataset import DatasetSpec, GammaDataset, cache_dir, default_model_dir, train_tuner
+    from .tuner import GammaTuner, TunerConfig
+
+    t0 = time.perf_counter()
+    spec = config.dataset_spec if config.dataset_spec is not None else DatasetSpec()
+    tcfg = config.tuner_config if config.tuner_config is not None else TunerConfig()
+    if config.model_dir is not None:
+        model_dir = Path(config.model_dir).expanduser()
+    else:
+        model_dir = (cache_dir() / QUICK_MODEL_DIRNAME) if config.quick else default_model_dir()
+    tuner = dataset = None
+    if (model_dir / "manifest.json").exists():
+        try:
+            tuner = GammaTuner.load(model_dir)
+        except ValueError as exc:
+            log(f"network: the model in {model_dir} is unusable ({exc}); retraining it")
+        else:
+            try:
+                dataset = GammaDataset.load(model_dir / "dataset.npz")
+            except ValueError:
+                dataset = None
+            current = spec.spec_hash()
+            same = dataset is not None and dataset.spec_hash == current
+            if config.quick and not (same and tuner.config == tcfg):
+                log(f"network: the quick model in {model_dir} was trained with other settings or code; retraining")
+                tuner = dataset = None
+            elif not same:
+                log(f"network: note: the model in {model_dir} was trained on a dataset other than the current "
+                    f"specification (settings or code changed); using it as it is ('ecocruise train' refreshes it)")
+    if tuner is not None:
+        report = tuner.report
+        source = "loaded"
+        log(f"network: loaded {model_dir}")
+    else:
+        km = "all" if spec.length_m is None else f"the first {spec.length_m / 1000:g} km"
+        log(f"network: training on {km} of {spec.road} at {len(spec.set_points_mps)} set points, at most "
+            f"{tcfg.max_epochs} epochs, into {model_dir}")
+        tuner, report, dataset = train_tuner(spec, tcfg, out_dir=model_dir, executor=config.dataset_executor,
+                                             scheduler=scheduler, progress=progress, log=log)
+        source = "trained"
+    actual, predicted = _test_set(tuner, report, dataset)
+    runtime = time.perf_counter() - t0
+    m = tuner.metrics
+    if m is not None:
+        log(f"network ({source}, {runtime:.1f} s): test MSE {m.mse_scaled:.3g} scaled / {m.mse:.3g}, MAE "
+            f"{m.mae_scaled:.3g} scaled / {m.mae:.3g} on {m.n_samples} samples")
+    return NetworkOutcome(tuner=tuner, report=report, test_actual=actual, test_predicted=predicted,
+                          model_dir=str(model_dir), source=source, dataset=_dataset_info(dataset, spec),
+                          runtime_s=runtime)
+
+
+# ---------------------------------------------------------------------------------------------------
+# reproduce
+# ---------------------------------------------------------------------------------------------------
+
+#: Staging folder of a :func:`reproduce` run inside its output folder; what a failed run leaves behind.
+PARTIAL_DIRNAME = ".partial"
+
+#: Output files of :func:`reproduce` (name -> file inside the output folder).
+OUTPUT_FILES = {"results_json": "results.json", "results_csv": "results.csv", "summary_csv": "run_summary.csv",
+                "fig_fuel_economy": "fig1_fuel_economy.png", "fig_trajectories": "fig2_trajectories.png",
+                "fig_gamma": "fig3_gamma.png", "fig_network": "fig4_network.png",
+                "fig_savings": "fig5_savings_vs_set_point.png", "report_html": "report.html",
+                "run_log": "run.log"}
+
+
+def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: str | None = None,
+              roads: list[tuple[Road, float]] | None = None, progress: bool = True, log=None,  # noqa: ANN001
+              config: ReproduceConfig | None = None) -> ReproduceResult:
+    """The paper's results section end to end: network, then every controller on every road, figures, report.
+
+    Parameters
+    ----------
+    out_dir : output folder (created). The run writes into a staging folder inside it, ``.partial``, and moves
+        its files (:data:`OUTPUT_FILES`) into ``out_dir`` together when it has finished, so an earlier complete
+        run is never mixed with a partial one. A run that fails or is interrupted leaves its log, with the
+        reason, in ``out_dir/.partial/run.log`` and the earlier run's files untouched.
+    quick : the smoke-test settings (:meth:`ReproduceConfig.quick_run`) instead of the full ones
+    scheduler : Dask scheduler address for the network's training set and the evaluation grid
+    roads : ``(road, v_ref [m/s])`` pairs; default the paper's (:func:`paper_cases`). Roads longer than
+        ``config.road_length_m`` are cut to it. Each road is also evaluated at ``config.set_points_mps``.
+    progress : tqdm progress bars on stderr
+    log : callable taking one message line (they also go to ``run.log``); default: none
+    config : settings; overrides ``quick`` when given
+
+    Returns
+    -------
+    ReproduceResult
+
+    Notes
+    -----
+    The evaluation grid (:func:`~ecocruise.experiments.evaluate_grid`) runs on every road at its own set point and at
+    ``config.set_points_mps``: DP over the whole road, gamma(k) by inverse optimization, the DP frontier on the
+    evaluated stretch (the road minus its last ``eval_margin_m``, terminal speed >= Vref) on the model and
+    replayed on the plant, the PI line, then the DP replay, the LMPC sweep, PT-MPC and AT-MPC on the plant.
+    :func:`evaluate_claims` decides the paper's claims on the roads' own set points.
+    """
+    from tqdm import tqdm
+
+    from . import report as rp
+
+    cfg = config if config is not None else (ReproduceConfig.quick_run() if quick else ReproduceConfig.full())
+    import shutil
+
+    out = Path(out_dir).expanduser()
+    out.mkdir(parents=True, exist_ok=True)
+    stage = out / PARTIAL_DIRNAME
+    if stage.exists():
+        shutil.rmtree(stage)  # a stale staging folder of an earlier, interrupted run
+    stage.mkdir()
+    finished = False
+    lines: list[str] = []
+    user_log = log if log is not None else _noop
+
+    def say(message: str) -> None:
+        stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+        lines.append(f"{stamp} {message}")
+        if progress:
+            # Clear and redraw any live progress bar around the line, so the two do not interleave.
+            with tqdm.external_write_mode(file=sys.stderr):
+                user_log(message)
+        else:
+            user_log(message)
+
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    try:
+        cases = roads if roads is not None else paper_cases()
+        cases = [(_cut(r, cfg.road_length_m), float(v)) for r, v in cases]
+        if not cases:
+            raise ValueError("no roads to evaluate")
+        for r, v in cases:  # fail on bad input before the long work
+            check_case(r, v, cfg)
+        names = [r.name for r, _ in cases]
+        if len(set(names)) != len(names):
+            raise ValueError(f"road names must be distinct (they key the results), got {names}")
+        grid = expand_cases(cases, cfg.set_points_mps)
+        say(f"reproduce ({'quick' if cfg.quick else 'full'}) into {out}: "
+            + ", ".join(f"{r.name} ({r.length_m / 1000:.1f} km, {v:g} m/s)" for r, v in cases)
+            + (f"; also at {', '.join(f'{x:g}' for x in cfg.set_points_mps)} m/s" if cfg.set_points_mps else ""))
+        network = obtain_network(cfg, scheduler=scheduler, progress=progress, log=say)
+        timings["network_s"] = network.runtime_s
+        t0 = time.perf_counter()
+        roads_done = evaluate_grid(grid, network.tuner, cfg, scheduler=scheduler, progress=progress, log=say)
+        timings["grid_s"] = time.perf_counter() - t0
+        for ex in roads_done:
+            timings[f"road_{ex.key}_s"] = ex.timings_s["total_s"]
+        claims = evaluate_claims(tuple(ex for ex in roads_done if ex.primary), cfg.criteria)
+        for c in claims:
+            say(f"claim {c.key}: {'held' if c.held else ('n/a' if c.held is None else 'NOT held')} -- {c.measured}")
+        files = {k: str(out / v) for k, v in OUTPUT_FILES.items()}
+        staged = {k: str(stage / v) for k, v in OUTPUT_FILES.items()}
+        t0 = time.perf_counter()
+        rp.plot_fuel_economy(tuple(ex for ex in roads_done if ex.primary), staged["fig_fuel_economy"])
+        rp.plot_savings_vs_set_point(roads_done, staged["fig_savings"])
+        first = roads_done[0]
+        rp.plot_trajectories(first, staged["fig_trajectories"])
+        rp.plot_inverse(first.pretuned.inverse, first.road, staged["fig_gamma"], predicted=first.predicted_gamma)
+        rp.plot_network(network, staged["fig_network"])
+        timings["figures_s"] = time.perf_counter() - t0
+        timings["total_s"] = time.perf_counter() - t_start
+        result = ReproduceResult(out_dir=str(out), config=cfg, roads=roads_done, network=network, claims=claims,
+                                 timings_s=timings, files=files)
+        t0 = time.perf_counter()
+        rp.write_table_csv(staged["results_csv"], result.rows(), RESULT_COLUMNS)
+        rp.write_table_csv(staged["summary_csv"], _summary_rows(result), ("section", "name", "value"))
+        rp.write_reproduce_html(result, staged["report_html"], figures=staged)
+        timings["report_s"] = time.perf_counter() - t0
+        timings["total_s"] = time.perf_counter() - t_start
+        rp.write_json(staged["results_json"], result.to_json())
+        say(f"reproduce done in {timings['total_s']:.1f} s; results in {out}")
+        finished = True
+        return result
+    except BaseException as exc:
+        what = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"failed: {type(exc).__name__}: {exc}"
+        lines.append(f"{time.strftime('%Y-%m-%d %H:%M:%S')} reproduce {what}; the files of any earlier complete run "
+                     f"in {out} are untouched")
+        raise
+    finally:
+        from ._atomic import write_text_atomic
+
+        # The log is written last (or on failure, up to the failure), so the results never lack their log.
+        write_text_atomic(stage / OUTPUT_FILES["run_log"], "\n".join(lines) + "\n")
+        if finished:
+            # Move the complete run in: each file by an atomic rename, all at once at the very end.
+            for name in OUTPUT_FILES.values():
+                os.replace(stage / name, out / name)
+            shutil.rmtree(stage, ignore_errors=True)
+
+
+def _summary_rows(result: ReproduceResult) -> list[dict[str, object]]:
+    """``run_summary.csv``: the network's test metrics, the claims and the timings as (section, name, value)."""
+    rows: list[dict[str, object]] = []
+    for k, v in result.network.summary().items():
+        if not isinstance(v, dict | list):
+            rows.append({"section": "network", "name": k, "value": v})
+    for c in result.claims:
+        rows.append({"section": "claim", "name": c.key, "value": "n/a" if c.held is None else ("held" if c.held
+                                                                                             else "not held")})
+        rows.append({"section": "claim_value", "name": c.key, "value": c.value})
+    for k, v in result.timings_s.items():
+        rows.append({"section": "timing_s", "name": k, "value": v})
+    for ex in result.roads:
+        for k, v in ex.timings_s.items():
+            rows.append({"section": f"timing_s_{ex.road.name}", "name": k, "value": v})
+    return rows
