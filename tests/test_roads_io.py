@@ -204,7 +204,8 @@ def test_csv_header_is_case_and_space_insensitive_extra_columns_ignored(tmp_path
 
 def test_csv_elevation_road_and_repeated_distances_merged(tmp_path: Path) -> None:
     p = write(tmp_path / "elev.csv", "distance_m,elevation_m\n0,100\n30,101\n30,103\n60,102\n90,102\n")
-    road = load_csv_road(p, smooth_window_m=0)
+    with pytest.warns(RoadDataWarning, match=r"1 point\(s\) repeat the distance .*row 4, 30 m.*averaged"):
+        road = load_csv_road(p, smooth_window_m=0)
     np.testing.assert_allclose(road.elevation_m, [100, 102, 102, 102], rtol=0, atol=1e-12)
     np.testing.assert_allclose(road.grade, [2 / 30, 0.0, 0.0], rtol=0, atol=1e-12)
 
@@ -249,7 +250,9 @@ def test_drive_cycle_distance_is_trapezoidal_and_stops_are_merged(tmp_path: Path
     s = np.concatenate([[0.0], np.cumsum(np.diff(t) * 0.5 * (v[1:] + v[:-1]))])
     rows = "\n".join(f"{a:g},{b:.6f},{0.03 * c:.9f}" for a, b, c in zip(t, v, s, strict=True))
     p = write(tmp_path / "cycle.csv", "time_s,speed_mps,elevation_m\n" + rows + "\n")
-    road = load_drive_cycle_csv(p, smooth_window_m=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RoadDataWarning)  # a drive cycle's stops repeat distances by nature
+        road = load_drive_cycle_csv(p, smooth_window_m=0)
     assert road.length_m == pytest.approx(np.floor(s[-1] / 30) * 30, abs=1e-9)
     np.testing.assert_allclose(road.grade, 0.03, rtol=0, atol=1e-6)
     assert load_road(p, smooth_window_m=0).n_segments == road.n_segments  # dispatch on the time_s column

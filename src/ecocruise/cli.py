@@ -35,6 +35,17 @@ class _ArgumentParser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
+def _finite_float(text: str) -> float:
+    """argparse type: a finite number (``inf`` and ``nan`` parse as floats but are no speed, weight or length)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
 def _emit(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
     if args.json:
         sys.stdout.write(json.dumps(jsonable(payload), allow_nan=False) + "\n")
@@ -45,6 +56,31 @@ def _emit(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
 def _log(args: argparse.Namespace, message: str) -> None:
     """A progress/log line on stderr (kept under --json too: stdout stays a single JSON object)."""
     sys.stderr.write(message + "\n")
+
+
+def _check_output_path(path: str | None, flag: str, folder: bool) -> None:
+    """Fail on an unusable output path before any work: ``folder`` paths must be (or become) folders, others files.
+
+    Raises ``ValueError`` naming the option when the path exists with the wrong kind, or when the nearest
+    existing folder above it cannot be written.
+    """
+    if path is None:
+        return
+    p = Path(path).expanduser()
+    if p.exists():
+        if folder and not p.is_dir():
+            raise ValueError(f"{flag} {path}: exists and is not a folder")
+        if not folder and p.is_dir():
+            raise ValueError(f"{flag} {path}: is a folder; give a file name such as {Path(path) / 'plot.png'}")
+        target = p if p.is_dir() else p.parent
+    else:
+        target = p.parent
+        while not target.exists() and target != target.parent:
+            target = target.parent
+        if not target.is_dir():
+            raise ValueError(f"{flag} {path}: {target} is not a folder")
+    if not os.access(target, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {path}: {target} is not writable")
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
@@ -61,8 +97,8 @@ def _add_road_source(p: argparse.ArgumentParser, flag: str | None = "--road") ->
         p.add_argument("road", metavar="NAME|FILE", help=what)
     else:
         p.add_argument(flag, dest="road", required=True, metavar="NAME|FILE", help=what)
-    p.add_argument("--ds", type=float, default=30.0, metavar="M", help="position step [m] (default 30)")
-    p.add_argument("--smooth-window", type=float, default=None, metavar="M",
+    p.add_argument("--ds", type=_finite_float, default=30.0, metavar="M", help="position step [m] (default 30)")
+    p.add_argument("--smooth-window", type=_finite_float, default=None, metavar="M",
                    help="smoothing window [m] for the profile (elevation input is always smoothed; default window "
                         "documented in roads_io)")
 
@@ -152,12 +188,14 @@ def _float_list(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
     if not values:
         raise argparse.ArgumentTypeError("expected at least one number")
+    if not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"every value must be a finite number, got {text!r}")
     return values
 
 
 def _setup_dp(p: argparse.ArgumentParser) -> None:
     _add_road_source(p)
-    p.add_argument("--v-ref", type=float, required=True, metavar="MPS", help="set point Vref [m/s]")
+    p.add_argument("--v-ref", type=_finite_float, required=True, metavar="MPS", help="set point Vref [m/s]")
     p.add_argument("--method", choices=("lagrange", "exact"), default="lagrange",
                    help="1-D DP with a multiplier on time (default) or the exact 2-D DP over speed and lag")
     for flag, what in (("--v-min", "lowest speed [m/s] (default Vref-3)"),
@@ -167,8 +205,9 @@ def _setup_dp(p: argparse.ArgumentParser) -> None:
                        ("--torque-min", "lowest torque [Nm] (default -250)"),
                        ("--torque-max", "highest torque [Nm] (default 249.5)"),
                        ("--v-init", "initial speed [m/s] (default Vref)")):
-        p.add_argument(flag, type=float, default=None, metavar="X", help=what)
-    p.add_argument("--v-step", type=float, default=None, metavar="MPS", help="speed grid step [m/s] (default 0.1)")
+        p.add_argument(flag, type=_finite_float, default=None, metavar="X", help=what)
+    p.add_argument("--v-step", type=_finite_float, default=None, metavar="MPS",
+                   help="speed grid step [m/s] (default 0.1)")
     p.add_argument("--frontier", type=_float_list, default=None, metavar="V1,V2,...",
                    help="also solve at these target average speeds [m/s] (the DP frontier)")
     p.add_argument("--out", metavar="DIR", help="write the trajectory (CSV) and a plot into DIR")
@@ -237,8 +276,8 @@ def cmd_dp(args: argparse.Namespace) -> int:
 
 def _setup_inverse(p: argparse.ArgumentParser) -> None:
     _add_road_source(p)
-    p.add_argument("--v-ref", type=float, required=True, metavar="MPS", help="set point Vref [m/s]")
-    p.add_argument("--terminal-weight", type=float, default=0.0, metavar="W",
+    p.add_argument("--v-ref", type=_finite_float, required=True, metavar="MPS", help="set point Vref [m/s]")
+    p.add_argument("--terminal-weight", type=_finite_float, default=0.0, metavar="W",
                    help="LMPC terminal-speed weight (0 = the paper's formulation)")
     p.add_argument("--out", metavar="DIR", help="write gamma(k) (CSV) and a plot into DIR")
 
@@ -275,12 +314,12 @@ def _setup_simulate(p: argparse.ArgumentParser) -> None:
     from .experiments import CONTROLLER_KINDS
 
     _add_road_source(p)
-    p.add_argument("--v-ref", type=float, required=True, metavar="MPS", help="set point Vref [m/s]")
+    p.add_argument("--v-ref", type=_finite_float, required=True, metavar="MPS", help="set point Vref [m/s]")
     p.add_argument("--controller", choices=CONTROLLER_KINDS, required=True,
                    help="pi: cruise control; lmpc: linear MPC with fixed --gamma; dp: DP torque open loop; "
                         "ptmpc: gamma from inverse optimization of the DP; atmpc: gamma from the neural tuner")
-    p.add_argument("--gamma", type=float, default=0.003, help="LMPC fuel weight (default 0.003)")
-    p.add_argument("--terminal-weight", type=float, default=0.0, metavar="W",
+    p.add_argument("--gamma", type=_finite_float, default=0.003, help="LMPC fuel weight (default 0.003)")
+    p.add_argument("--terminal-weight", type=_finite_float, default=0.0, metavar="W",
                    help="LMPC terminal-speed weight (0 = the paper's formulation)")
     p.add_argument("--model", metavar="DIR", help="AT-MPC tuner model directory (default: the user's trained model)")
     p.add_argument("--out", metavar="DIR", help="write the trajectory (CSV) and a plot into DIR")
@@ -340,7 +379,7 @@ def _setup_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set-points", type=_float_list, default=None, metavar="V1,V2,...",
                    help="speed set points [m/s] (default " + ",".join(f"{v:g}" for v in DEFAULT_SET_POINTS_MPS) + ")")
     p.add_argument("--road", default="trp", metavar="NAME|FILE", help="training road (default trp, the paper's)")
-    p.add_argument("--length-km", type=float, default=None, metavar="KM",
+    p.add_argument("--length-km", type=_finite_float, default=None, metavar="KM",
                    help=f"use only the first KM km of the road (default: all of it; {QUICK_LENGTH_M / 1000:g} with "
                         "--quick)")
     p.add_argument("--epochs", type=int, default=None, metavar="N",
@@ -409,7 +448,7 @@ def _setup_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--road", dest="roads", action="append", default=None, metavar="NAME|FILE",
                    help="evaluate this road instead of the paper's rp1, rp2 and arp (repeatable; each needs a "
                         "--v-ref, paired in order)")
-    p.add_argument("--v-ref", dest="v_refs", action="append", type=float, default=None, metavar="MPS",
+    p.add_argument("--v-ref", dest="v_refs", action="append", type=_finite_float, default=None, metavar="MPS",
                    help="set point [m/s] of the --road at the same position")
 
 
@@ -536,6 +575,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     warnings.showwarning = _show_warning
     try:
+        # Output paths are checked before the work, so that a long computation never ends in "File exists".
+        _check_output_path(getattr(args, "out", None), "--out", folder=True)
+        _check_output_path(getattr(args, "plot", None), "--plot", folder=False)
         return int(args.func(args))
     except (ValueError, OSError, RuntimeError) as exc:
         if os.environ.get("ECOCRUISE_DEBUG"):

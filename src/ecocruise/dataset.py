@@ -42,6 +42,7 @@ Remote workers (Dask) only compute and return arrays: the client checks that the
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import functools
@@ -51,6 +52,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 import time
 import warnings
 import zipfile
@@ -690,7 +692,18 @@ def _assemble(spec: DatasetSpec, road: Road, results: Sequence[UnitResult], spec
 def _user_cache_dir() -> Path:
     env = os.environ.get("ECOCRUISE_CACHE")
     d = Path(env).expanduser() if env else Path.home() / ".cache" / "ecocruise"
-    d.mkdir(parents=True, exist_ok=True)
+    created = not d.exists()
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        # A folder that exists but cannot be written (or /proc) fails here, before any work is done.
+        with tempfile.NamedTemporaryFile(dir=d, prefix=".probe-"):
+            pass
+    except OSError as exc:
+        if created and d.is_dir():
+            with contextlib.suppress(OSError):
+                d.rmdir()  # leave nothing behind
+        where = "ECOCRUISE_CACHE" if env else "the default cache folder"
+        raise ValueError(f"the cache folder {d} ({where}) is unusable: {exc.strerror or exc}") from None
     return d
 
 

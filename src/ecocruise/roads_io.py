@@ -383,7 +383,7 @@ def _drive_cycle_from_table(table: _Table, ds_m: float, smooth_window_m: float |
     if kind == "grade":
         values = values * _GRADE_COLUMNS[column]
     return _road_from_samples(table.path, distance, values, kind, ds_m, smooth_window_m, name,
-                              labels=[f"row {n}" for n in table.lines])
+                              labels=[f"row {n}" for n in table.lines], warn_repeats=False)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -579,8 +579,13 @@ def _merge_repeats(distance: np.ndarray, values: np.ndarray) -> tuple[np.ndarray
 
 
 def _road_from_samples(path: Path | str, distance: np.ndarray, values: np.ndarray, kind: str, ds_m: float,
-                       smooth_window_m: float | None, name: str | None, labels: Sequence[str]) -> Road:
-    """Validate samples read from ``path`` and build the road (``kind``: 'grade' or 'elevation')."""
+                       smooth_window_m: float | None, name: str | None, labels: Sequence[str],
+                       warn_repeats: bool = True) -> Road:
+    """Validate samples read from ``path`` and build the road (``kind``: 'grade' or 'elevation').
+
+    Samples at the same distance are averaged; for a profile file that is a :class:`RoadDataWarning` (a drive
+    cycle's stops repeat distances by nature, so ``warn_repeats=False`` there).
+    """
     path = Path(path)
     _check_ds(ds_m, path)
     _check_window(smooth_window_m, path)
@@ -591,9 +596,16 @@ def _road_from_samples(path: Path | str, distance: np.ndarray, values: np.ndarra
         i = int(back[0]) + 1
         raise RoadDataError(f"{path}: {labels[i]}: distance decreases "
                             f"({distance[i - 1]:g} -> {distance[i]:g} m)")
+    repeats = np.flatnonzero(np.diff(distance) == 0)
+    first_repeat = (labels[int(repeats[0]) + 1], float(distance[int(repeats[0]) + 1])) if repeats.size else None
     distance, values = _merge_repeats(distance, values)
     if distance.size < 2:
         raise RoadDataError(f"{path}: all points lie at the same distance; a road profile needs at least two")
+    if first_repeat is not None and warn_repeats:
+        # After the checks above, so that a file that is refused gets its one error line and no warning.
+        warnings.warn(f"{path}: {repeats.size} point(s) repeat the distance of the point before (first at "
+                      f"{first_repeat[0]}, {first_repeat[1]:g} m); their {kind} values were averaged",
+                      RoadDataWarning, stacklevel=3)
     length = distance[-1] - distance[0]
     if _grid_size(length, ds_m) < 1:
         raise RoadDataError(f"{path}: road of {length:g} m is shorter than one segment of {ds_m:g} m")
