@@ -156,3 +156,58 @@ def test_bench_json_keys(capsys):
             "max_rel_objective_diff"} <= payload.keys()
     assert 0 < payload["lmpc_step_ms_median"] <= payload["lmpc_step_ms_p99"]
     assert payload["n_fallbacks"] == 0
+
+
+# -- bad input is found before the work, in one line --------------------------------------------------------
+
+def _one_error_line(code: int, out: str, err: str, fragment: str) -> None:
+    assert code == 2, err
+    assert out == ""
+    assert err.count("\n") == 1 and err.startswith("ecocruise: error:"), err
+    assert fragment in err, err
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["simulate", "--road", "rp1", "--v-ref", "inf", "--controller", "pi"], "must be a finite number"),
+    (["simulate", "--road", "rp1", "--v-ref", "nan", "--controller", "pi"], "must be a finite number"),
+    (["dp", "--road", "rp1", "--v-ref", "30", "--frontier", "29,inf"], "finite number"),
+    (["reproduce", "--quick", "--set-points", "20,nan"], "finite number"),
+])
+def test_non_finite_numbers_are_refused(capsys, argv, fragment):
+    with pytest.raises(SystemExit) as exc:
+        main([*argv, "--json"])
+    out, err = capsys.readouterr()
+    _one_error_line(int(exc.value.code), out, err, fragment)
+
+
+@pytest.mark.parametrize("command", [
+    ["dp", "--road", "rp1", "--v-ref", "30"],
+    ["inverse", "--road", "rp1", "--v-ref", "30"],
+    ["simulate", "--road", "rp1", "--v-ref", "30", "--controller", "pi"],
+    ["train", "--quick"],
+    ["reproduce", "--quick"],
+])
+def test_an_output_path_that_is_a_file_fails_before_the_work(capsys, tmp_path, command):
+    taken = tmp_path / "taken"
+    taken.write_text("x")
+    code, out, err = run(capsys, *command, "--out", str(taken), "--json")
+    _one_error_line(code, out, err, "exists and is not a folder")
+    assert taken.read_text() == "x"
+
+
+def test_a_plot_path_that_is_a_folder_is_refused_without_a_temporary_name(capsys, tmp_path):
+    code, out, err = run(capsys, "road", "arp", "--plot", str(tmp_path), "--json")
+    _one_error_line(code, out, err, "is a folder")
+    assert ".tmp" not in err and list(tmp_path.iterdir()) == []
+
+
+def test_an_unusable_cache_folder_is_one_line_and_leaves_nothing(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("ECOCRUISE_CACHE", "/proc/ecocruise-cache")
+    code, out, err = run(capsys, "simulate", "--road", "rp1", "--v-ref", "30", "--controller", "atmpc", "--json")
+    _one_error_line(code, out, err, "cache folder /proc/ecocruise-cache (ECOCRUISE_CACHE) is unusable")
+    assert not Path("/proc/ecocruise-cache").exists()
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    monkeypatch.setenv("ECOCRUISE_CACHE", str(blocked / "cache"))
+    code, out, err = run(capsys, "train", "--quick", "--json")
+    _one_error_line(code, out, err, "is unusable")
