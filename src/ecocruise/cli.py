@@ -13,7 +13,9 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -25,6 +27,8 @@ from . import __version__
 from ._json import jsonable
 
 EXIT_USAGE = 2
+#: Exit code after Ctrl-C (128 + SIGINT, as shells report it).
+EXIT_INTERRUPTED = 130
 
 
 class _ArgumentParser(argparse.ArgumentParser):
@@ -566,8 +570,30 @@ def _setup_road(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="FILE.png", help="write elevation and grade over distance to a PNG")
 
 
+def _interrupt_once(signum: int, frame: object) -> None:
+    """SIGINT handler: the first Ctrl-C stops the run; later ones are ignored while it winds down (no traceback)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``ecocruise`` command; returns the exit code."""
+    previous = None
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        previous = signal.signal(signal.SIGINT, _interrupt_once)
+    code = EXIT_USAGE
+    try:
+        code = _main(argv)
+        return code
+    finally:
+        # After an interrupt Ctrl-C stays ignored: the process is about to exit, and a second one must not
+        # print a traceback from the interpreter's shutdown.
+        if previous is not None and code != EXIT_INTERRUPTED:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
@@ -587,8 +613,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         # Bad input is exit 2; a run that failed on valid input (e.g. the vehicle stalled) is exit 1.
         return 1 if isinstance(exc, RuntimeError) else EXIT_USAGE
     except KeyboardInterrupt:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while it winds down prints no traceback
         sys.stderr.write("ecocruise: interrupted\n")
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -105,6 +105,30 @@ def _run_serial(fn: Callable[[Any], Any], tasks: Sequence[Any], on_done: OnDone)
             on_done(i, res)
 
 
+def _ignore_sigint() -> None:
+    """Pool worker initializer: Ctrl-C is the parent's to handle (it stops the workers itself, at once)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _stop_workers(pool) -> None:  # noqa: ANN001 - a ProcessPoolExecutor
+    """Terminate a pool's worker processes now, instead of letting them finish their current task.
+
+    ``shutdown(cancel_futures=True)`` only drops the queued tasks, and the interpreter's exit then waits for
+    the running ones (a DP unit takes tens of seconds), so an interrupted run would hang that long. The
+    executor has no public way to do this before Python 3.14 (``terminate_workers``).
+    """
+    terminate = getattr(pool, "terminate_workers", None)
+    if terminate is not None:
+        terminate()
+        return
+    for proc in list(getattr(pool, "_processes", {}).values()):
+        if proc.is_alive():
+            proc.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _run_local(fn: Callable[[Any], Any], tasks: Sequence[Any], max_workers: int | None, on_done: OnDone,
                started: Callable[[], None]) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -114,7 +138,7 @@ def _run_local(fn: Callable[[Any], Any], tasks: Sequence[Any], max_workers: int 
         started()
         _run_serial(fn, tasks, on_done)
         return
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=pool_context())
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=pool_context(), initializer=_ignore_sigint)
     try:
         # With fork the pool starts all its workers at the first submit: before any thread of ours exists.
         futures = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
@@ -123,7 +147,7 @@ def _run_local(fn: Callable[[Any], Any], tasks: Sequence[Any], max_workers: int 
             exc = fut.exception()
             on_done(futures[fut], exc if exc is not None else fut.result())
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        _stop_workers(pool)
         raise
     pool.shutdown(wait=True)
 

@@ -70,6 +70,22 @@ class SetPointExtrapolationWarning(UserWarning):
 # Features
 # ---------------------------------------------------------------------------------------------------
 
+
+def _partial_fit_interruptible(est, X: np.ndarray, y: np.ndarray) -> None:  # noqa: ANN001 - an MLPRegressor
+    """One ``partial_fit`` pass that lets Ctrl-C through.
+
+    scikit-learn's MLP catches ``KeyboardInterrupt`` inside its SGD loop, warns "Training interrupted by
+    user." and returns as if the epoch had finished, so a Ctrl-C would only end one epoch and the training
+    (and the command) would go on. The warning is turned back into the interrupt.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        est.partial_fit(X, y)
+    for w in caught:
+        if "interrupted by user" in str(w.message):
+            raise KeyboardInterrupt
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+
 @dataclass(frozen=True)
 class FeatureSpec:
     """Definition of the tuner's input vector.
@@ -530,7 +546,7 @@ class GammaTuner:
         stopped_early = False
         for epoch in range(1, cfg.max_epochs + 1):
             order = rng.permutation(idx_train.size)
-            est.partial_fit(X_tr[order], y_tr[order])
+            _partial_fit_interruptible(est, X_tr[order], y_tr[order])
             objective.append(float(est.loss_))
             tr = float(np.mean((est.predict(X_tr) - y_tr) ** 2))
             va = float(np.mean((est.predict(X_val) - y_val) ** 2))
