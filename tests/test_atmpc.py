@@ -65,3 +65,15 @@ def test_cli_simulate_atmpc_with_model(model: tuple[GammaTuner, Path], capsys: p
     payload = json.loads(stdout)
     assert payload["controller"] == "AT-MPC" and payload["solver_failures"] == 0
     assert payload["step_ms_median"] > 0
+
+
+def test_cli_atmpc_outside_the_trained_range_needs_allow_extrapolation(model: tuple[GammaTuner, Path],
+                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    _, out = model  # trained on 20..30 m/s
+    argv = ["simulate", "--road", "arp", "--v-ref", "33", "--controller", "atmpc", "--model", str(out), "--json"]
+    code = main(argv)
+    stdout, stderr = capsys.readouterr()
+    assert code == 2 and stdout == ""
+    assert stderr.count("\n") == 1 and "outside the 20..30 m/s" in stderr and "--allow-extrapolation" in stderr
+    assert main([*argv, "--allow-extrapolation"]) == 0
+    assert json.loads(capsys.readouterr().out)["v_ref_mps"] == 33.0

@@ -326,12 +326,16 @@ def _setup_simulate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--terminal-weight", type=_finite_float, default=0.0, metavar="W",
                    help="LMPC terminal-speed weight (0 = the paper's formulation)")
     p.add_argument("--model", metavar="DIR", help="AT-MPC tuner model directory (default: the user's trained model)")
+    p.add_argument("--allow-extrapolation", action="store_true",
+                   help="let AT-MPC run at a set point outside the range its network was trained on (otherwise an "
+                        "error: the network's gamma there is a guess)")
     p.add_argument("--out", metavar="DIR", help="write the trajectory (CSV) and a plot into DIR")
 
 
 def _sim_payload(res) -> dict[str, Any]:  # noqa: ANN001
     keys = ("road", "controller", "v_ref_mps", "distance_m", "time_s", "avg_speed_mps", "fuel_kg",
-            "fuel_l_per_100km", "mpg", "gear_shifts", "solve_ms_median", "solve_ms_p99", "solver_fallbacks",
+            "fuel_l_per_100km", "mpg", "v_start_mps", "v_end_mps", "ke_correction_kg", "fuel_ke_kg",
+            "fuel_cut_time_s", "gear_shifts", "solve_ms_median", "solve_ms_p99", "solver_fallbacks",
             "solver_failures", "step_ms_median", "step_ms_p99", "speed_violation_max_mps", "energy_residual_rel",
             "runtime_s")
     summary = res.summary()
@@ -350,12 +354,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from .dataset import default_tuner
 
         tuner = default_tuner(args.model, log=lambda m: _log(args, m), progress=not args.json)
+        rng = tuner.v_ref_range_mps
+        if rng is not None and not rng[0] <= args.v_ref <= rng[1] and not args.allow_extrapolation:
+            raise ValueError(f"--v-ref {args.v_ref:g} m/s is outside the {rng[0]:g}..{rng[1]:g} m/s its network was "
+                             "trained on; retrain with 'ecocruise train --set-points ...' or pass "
+                             "--allow-extrapolation")
     ctrl = make_controller(args.controller, road, args.v_ref, gamma=args.gamma, mpc_config=cfg, tuner=tuner)
     _log(args, f"ecocruise: {ctrl.name} on {road.name} ({road.length_m / 1000:.1f} km) at {args.v_ref:g} m/s")
     res = simulate(road, ctrl, args.v_ref, progress=not args.json)
     payload = _sim_payload(res)
     text = (f"{res.controller} on {res.road_name} (first {payload['distance_m'] / 1000:.2f} km): avg "
-            f"{payload['avg_speed_mps']:.3f} m/s, fuel {payload['fuel_kg']:.4f} kg = "
+            f"{payload['avg_speed_mps']:.3f} m/s (ends at {payload['v_end_mps']:.2f}), "
+            f"fuel {payload['fuel_kg']:.4f} kg "
+            f"({payload['fuel_ke_kg']:.4f} kg kinetic-energy corrected) = "
             f"{payload['fuel_l_per_100km']:.3f} L/100 km = {payload['mpg']:.2f} mpg, {payload['gear_shifts']} shifts")
     if np.isfinite(payload["solve_ms_median"]):
         text += (f", QP solve {payload['solve_ms_median']:.3f} ms median / {payload['solve_ms_p99']:.3f} ms p99, "
