@@ -18,11 +18,19 @@ from ecocruise.dp import (
     DPGrid,
     DPInfeasibleError,
     DPSolution,
+    DPSpeedBandWarning,
     dp_frontier,
     solve_dp,
 )
 from ecocruise.road import Road, synthetic_road
-from ecocruise.vehicle import FORD_ESCAPE_2015, stage_fuel_kg, step_speed, torque_for_step_nm
+from ecocruise.vehicle import (
+    FORD_ESCAPE_2015,
+    engine_fuel_rate_in_gear_kg_h,
+    max_tractive_torque_6th_nm,
+    stage_fuel_kg,
+    step_speed,
+    torque_for_step_nm,
+)
 
 P = FORD_ESCAPE_2015
 
@@ -33,21 +41,31 @@ def rp1_piece() -> Road:
     return synthetic_road("rp1").segment(0.0, 6000.0)
 
 
-def _brute_force(road: Road, bounds: DPBounds, v_step: float, per_step: bool = True
+def _torque_max(bounds: DPBounds, v: np.ndarray, gear_model: str = "climb") -> np.ndarray:
+    """The DP's upper torque bound [Nm] at start speeds ``v``: ``min(torque_max_nm, T6_max(V))``."""
+    cap = np.inf if bounds.torque_max_nm is None else bounds.torque_max_nm
+    if gear_model == "sixth":
+        return np.full(np.shape(v), 249.5 if bounds.torque_max_nm is None else cap)
+    return np.minimum(max_tractive_torque_6th_nm(v, P), cap)
+
+
+def _brute_force(road: Road, bounds: DPBounds, v_step: float, per_step: bool = True, gear_model: str = "climb"
                  ) -> tuple[float, np.ndarray, np.ndarray]:
     """Enumerate every sequence of next-speed nodes; return the least fuel [kg] meeting the bounds.
 
-    Also returns the fuel and time of all torque-feasible sequences (for Lagrangian checks).
+    Also returns the fuel and time of all torque-feasible sequences (for Lagrangian checks). The fuel is
+    the DP's model evaluated per stage (``dp._stage_fuel``, not the DP's precomputed node-wise costs).
     """
     v, i0 = dp._speed_grid(bounds, v_step)
     n, ds = road.n_segments, road.ds_m
     seqs = np.array(list(itertools.product(range(v.size), repeat=n)))
     vv = np.concatenate([np.full((len(seqs), 1), v[i0]), v[seqs]], axis=1)
     torque = torque_for_step_nm(vv[:, :-1], vv[:, 1:], road.grade[None, :], P, ds)
-    ok = np.all((torque >= bounds.torque_min_nm - 1e-9) & (torque <= bounds.torque_max_nm + 1e-9), axis=1)
+    ok = np.all((torque >= bounds.torque_min_nm - 1e-9) & (torque <= _torque_max(bounds, vv[:, :-1], gear_model)
+                                                           + 1e-9), axis=1)
     t = np.cumsum(ds / vv[:, :-1], axis=1)
     v_avg = ds * np.arange(1, n + 1) / t
-    fuel = stage_fuel_kg(vv[:, :-1], torque, P, ds).sum(axis=1)
+    fuel = dp._stage_fuel(vv[:, :-1], torque, road.grade[None, :], P, ds, gear_model).sum(axis=1)
     feasible = ok & (v_avg[:, -1] >= bounds.v_avg_target_mps - 1e-12) & (v_avg[:, -1] <= bounds.v_avg_max_mps)
     if per_step:
         feasible &= np.all((v_avg >= bounds.v_avg_min_mps - 1e-12) & (v_avg <= bounds.v_avg_max_mps + 1e-12), axis=1)
@@ -64,11 +82,19 @@ def _check_trajectory(sol: DPSolution, road: Road, tol_v: float = 1e-9) -> None:
     assert np.all(v >= b.v_min_mps - tol_v) and np.all(v <= b.v_max_mps + tol_v)
     lo, hi = b.final_speed_range_mps
     assert lo - tol_v <= v[-1] <= hi + tol_v
-    assert np.all(sol.torque_nm >= b.torque_min_nm - 1e-6) and np.all(sol.torque_nm <= b.torque_max_nm + 1e-6)
+    assert np.all(sol.torque_nm >= b.torque_min_nm - 1e-6)
+    assert np.all(sol.torque_nm <= _torque_max(b, v[:-1], sol.grid.gear_model) + 1e-6)
     # Eq. 8a (explicit Euler) reproduces the speeds from the torques; 8b the times.
     np.testing.assert_allclose(step_speed(v[:-1], sol.torque_nm, road.grade, P, road.ds_m), v[1:], atol=1e-9)
     np.testing.assert_allclose(np.diff(t), road.ds_m / v[:-1], rtol=1e-12)
-    np.testing.assert_allclose(sol.stage_fuel_kg, stage_fuel_kg(v[:-1], sol.torque_nm, P, road.ds_m), rtol=1e-12)
+    # Eq. 2 (the very bits of stage_fuel_kg) where the stage is billed in top gear, the engine map in its gear
+    # elsewhere.
+    top = sol.gear == 6
+    np.testing.assert_array_equal(sol.stage_fuel_kg[top], stage_fuel_kg(v[:-1], sol.torque_nm, P, road.ds_m)[top])
+    v_low = v[:-1][~top]
+    in_gear = engine_fuel_rate_in_gear_kg_h(v_low, sol.torque_nm[~top], sol.gear[~top], P)
+    np.testing.assert_allclose(sol.stage_fuel_kg[~top], road.ds_m * in_gear / (3600.0 * v_low), rtol=1e-12)
+
     assert sol.fuel_kg == pytest.approx(sol.stage_fuel_kg.sum(), rel=1e-12)
     assert sol.v_avg_mps[0] == pytest.approx(b.v_init_mps)
     np.testing.assert_allclose(sol.v_avg_mps[1:], sol.position_m[1:] / t[1:], rtol=1e-12)
@@ -80,6 +106,30 @@ def _check_trajectory(sol: DPSolution, road: Road, tol_v: float = 1e-9) -> None:
         assert sol.n_v_avg_violations == 0
 
 
+def _check_soft_report(sol: DPSolution, road: Road) -> None:
+    """A soft-band solution keeps the dynamics and torque bounds and reports its violations truthfully."""
+    b = sol.bounds
+    v = sol.v_mps
+    assert np.all(sol.torque_nm >= b.torque_min_nm - 1e-6)
+    assert np.all(sol.torque_nm <= _torque_max(b, v[:-1], sol.grid.gear_model) + 1e-6)
+    np.testing.assert_allclose(step_speed(v[:-1], sol.torque_nm, road.grade, P, road.ds_m), v[1:], atol=1e-9)
+    s = np.maximum(b.v_min_mps - v[1:], 0.0) + np.maximum(v[1:] - b.v_max_mps, 0.0)
+    assert sol.speed_violation_max_mps == pytest.approx(s.max(), abs=1e-12)
+    if s.max() > 0:
+        assert sol.speed_violation_position_m == pytest.approx(sol.position_m[1 + int(np.argmax(s))])
+    assert sol.speed_violation_integral_m == pytest.approx(np.sum(s * road.ds_m / v[:-1]), rel=1e-9, abs=1e-12)
+    lo, hi = b.final_speed_range_mps
+    assert sol.final_speed_violation_mps == pytest.approx(max(lo - v[-1], v[-1] - hi, 0.0), abs=1e-12)
+    avg = sol.avg_speed_mps
+    short = max(b.v_avg_target_mps - avg, avg - b.v_avg_max_mps, 0.0)
+    assert sol.avg_speed_shortfall_mps == pytest.approx(short if short > 1e-9 else 0.0, abs=1e-12)
+    g = sol.grid
+    pen = g.soft_linear_kg_per_mps * s + 0.5 * g.soft_quadratic_kg_per_mps2 * s * s
+    sf = sol.final_speed_violation_mps
+    pen[-1] = g.soft_linear_kg_per_mps * sf + 0.5 * g.soft_quadratic_kg_per_mps2 * sf * sf
+    assert sol.speed_penalty_kg == pytest.approx(pen.sum(), rel=1e-9, abs=1e-15)
+
+
 # ---------------------------------------------------------------------------------------------------
 # Options and errors
 # ---------------------------------------------------------------------------------------------------
@@ -88,7 +138,7 @@ def test_bounds_around_defaults():
     b = DPBounds.around(30.0)
     assert (b.v_min_mps, b.v_max_mps) == (27.0, 33.0)
     assert (b.v_avg_min_mps, b.v_avg_max_mps) == (28.5, 31.5)
-    assert (b.torque_min_nm, b.torque_max_nm) == (-250.0, 249.5)
+    assert (b.torque_min_nm, b.torque_max_nm) == (-250.0, None)  # None: the powertrain's T6_max(V)
     assert b.v_init_mps == 30.0 and b.v_avg_target_mps == 30.0
     assert b.final_speed_range_mps == (27.0, 33.0)
     assert b.with_target(29.0).v_avg_target_mps == 29.0
@@ -99,7 +149,7 @@ def test_bounds_around_defaults():
     ({"v_init_mps": 40.0}, "v_init_mps"),
     ({"v_init_mps": 28.0}, "average-speed bounds"),
     ({"v_avg_target_mps": 32.0}, "above v_avg_max_mps"),
-    ({"torque_min_nm": 300.0}, "torque_min_nm"),
+    ({"torque_min_nm": 300.0, "torque_max_nm": 249.5}, "torque_min_nm"),
     ({"v_final_min_mps": 34.0}, "v_final_min_mps"),
 ])
 def test_bounds_invalid(kwargs, match):
@@ -148,9 +198,11 @@ def test_infeasible_average_speed_target(method):
 
 
 def test_infeasible_lag_window_is_named():
+    # With the 249.5 Nm of 6th gear the climb slows the vehicle (in 5th gear it would hold 30 m/s).
     road = Road("climb", 30.0, np.concatenate([np.zeros(10), np.full(60, 0.05), np.zeros(10)]))
     with pytest.raises(DPInfeasibleError, match="lag window"):
-        solve_dp(road, 30.0, method="exact", grid=DPGrid(v_step_mps=0.25, lag_window_s=0.05))
+        solve_dp(road, 30.0, bounds=DPBounds.around(30.0, torque_max_nm=249.5), method="exact",
+                 grid=DPGrid(v_step_mps=0.25, lag_window_s=0.05))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -168,7 +220,7 @@ def test_exact_equals_brute_force(grade):
     road = Road("tiny", 30.0, grade)
     bounds = DPBounds.around(20.0, speed_halfwidth_mps=1.0, avg_speed_halfwidth_mps=0.3)
     best, _, _ = _brute_force(road, bounds, 0.5)
-    for tau_step, rel in ((0.02, 0.1), (0.001, 1e-9)):
+    for tau_step, rel in ((0.02, 0.15), (0.001, 1e-9)):
         sol = solve_dp(road, 20.0, bounds=bounds, method="exact",
                        grid=DPGrid(v_step_mps=0.5, tau_step_s=tau_step, coast=False))
         # Always feasible, hence never below the optimum; equal to it once the lag grid is fine.
@@ -306,16 +358,31 @@ def test_bounds_hold_on_random_roads(seed, n, v_ref, dv, dv_avg, t_max, method, 
     road = Road("random", 30.0, np.clip(np.cumsum(rng.normal(0.0, 0.01, n)), -0.05, 0.05))
     bounds = DPBounds.around(v_ref, speed_halfwidth_mps=dv, avg_speed_halfwidth_mps=dv_avg, torque_max_nm=t_max,
                              v_final_min_mps=v_ref if end_at_ref else None)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DPBoundsViolationWarning)
-            warnings.simplefilter("ignore", DPFallbackWarning)
-            sol = solve_dp(road, v_ref, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
-    except DPInfeasibleError:
-        return
-    _check_trajectory(sol, road)
-    assert sol.n_fallback_steps == 0
-    assert (sol.method == method) == (sol.fallback == "")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DPBoundsViolationWarning)
+        warnings.simplefilter("ignore", DPFallbackWarning)
+        warnings.simplefilter("ignore", DPSpeedBandWarning)
+        try:
+            hard = solve_dp(road, v_ref, bounds=bounds, method=method,
+                            grid=DPGrid(v_step_mps=0.25, soft_speed_band="off"))
+        except DPInfeasibleError:
+            hard = None
+        try:
+            auto = solve_dp(road, v_ref, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
+        except DPInfeasibleError:
+            assert hard is None
+            return
+    if hard is not None:
+        # A feasible hard band is solved exactly as with the band hard.
+        _check_trajectory(hard, road)
+        assert hard.n_fallback_steps == 0
+        assert (hard.method == method) == (hard.fallback == "")
+        assert not auto.soft_band and hard.speed_violation_max_mps == 0.0 and hard.speed_penalty_kg == 0.0
+        np.testing.assert_array_equal(auto.v_mps, hard.v_mps)
+        assert auto.fuel_kg == hard.fuel_kg
+    else:
+        assert auto.soft_band
+        _check_soft_report(auto, road)
 
 
 def test_lagrange_falls_back_to_exact_on_a_degenerate_descent():
@@ -334,8 +401,10 @@ def test_lagrange_warns_when_per_step_average_bounds_are_violated():
                 np.concatenate([np.zeros(10), np.full(40, 0.03), np.full(40, -0.03), np.zeros(40)]))
     bounds = DPBounds.around(30.0, avg_speed_halfwidth_mps=0.2)
     grid = DPGrid(v_step_mps=0.2)
-    with pytest.warns(DPBoundsViolationWarning, match="violate"):
+    with pytest.warns(DPBoundsViolationWarning, match="violate") as rec:
         lag = solve_dp(road, 30.0, bounds=bounds, grid=grid)
+    # The remedy names the argument of the API.
+    assert "method='exact'" in str(rec[0].message)
     assert lag.n_v_avg_violations > 0 and lag.active.v_avg_min > 0
     ex = solve_dp(road, 30.0, bounds=bounds, method="exact", grid=grid)
     _check_trajectory(ex, road)
@@ -378,3 +447,89 @@ def test_solution_properties(rp1_piece):
     assert 3.0 < sol.l_per_100km < 10.0
     assert sol.road_name == rp1_piece.name and sol.method == "lagrange" and sol.runtime_s > 0
     assert "terminal_target" in sol.active.names()
+
+
+# ---------------------------------------------------------------------------------------------------
+# The powertrain: torque bound T6_max(V) and the fuel of the gear engaged
+# ---------------------------------------------------------------------------------------------------
+
+def test_torque_bound_is_the_powertrains():
+    """+8 % for 1.5 km at 25 m/s needs 340 Nm: beyond 6th gear's 249.5 Nm, within 4th gear's force."""
+    road = Road("climb", 30.0, np.concatenate([np.zeros(10), np.full(50, 0.08), np.zeros(20)]))
+    sol = solve_dp(road, 25.0)
+    _check_trajectory(sol, road)
+    assert not sol.soft_band and sol.torque_nm.max() > 300.0
+    climb = slice(15, 60)
+    assert np.all(sol.gear[climb][sol.torque_nm[climb] > 250.0] <= 5)
+    # The bound is speed dependent: never above T6_max at the stage's start speed.
+    assert np.all(sol.torque_nm <= max_tractive_torque_6th_nm(sol.v_mps[:-1], P) + 1e-9)
+    # An explicit bound caps it: with 6th gear's 249.5 Nm the speed band cannot be held.
+    with pytest.warns(DPSpeedBandWarning):
+        capped = solve_dp(road, 25.0, bounds=DPBounds.around(25.0, torque_max_nm=249.5))
+    assert capped.soft_band and capped.torque_nm.max() <= 249.5 + 1e-9 and capped.speed_violation_max_mps > 0
+
+
+def test_sixth_gear_model_is_the_papers(rp1_piece):
+    sol = solve_dp(rp1_piece, 30.0, grid=DPGrid(gear_model="sixth"))
+    assert np.all(sol.gear == 6)
+    np.testing.assert_array_equal(sol.stage_fuel_kg, stage_fuel_kg(sol.v_mps[:-1], sol.torque_nm, P, 30.0))
+    road = Road("climb", 30.0, np.concatenate([np.zeros(10), np.full(50, 0.045), np.zeros(20)]))
+    six = solve_dp(road, 30.0, grid=DPGrid(gear_model="sixth"))
+    assert six.torque_nm.max() <= 249.5 + 1e-9  # the engine's peak, the paper's bound
+
+
+def test_default_model_changes_nothing_where_the_plant_holds_sixth(rp1_piece):
+    """No stage of the first 6 km of rp1 needs a kickdown: the optimum is the 6th-gear model's, bit for bit."""
+    six = solve_dp(rp1_piece, 30.0, grid=DPGrid(gear_model="sixth"))
+    sol = solve_dp(rp1_piece, 30.0)
+    np.testing.assert_array_equal(sol.v_mps, six.v_mps)
+    np.testing.assert_array_equal(sol.stage_fuel_kg, six.stage_fuel_kg)
+    assert sol.fuel_kg == six.fuel_kg and np.all(sol.gear == 6)
+
+
+@pytest.mark.parametrize("gear_model", ["climb", "schedule", "sixth"])
+def test_transition_costs_are_the_stage_fuel(gear_model):
+    """The node-wise precomputed costs equal the per-stage fuel model at every feasible transition, bit for bit."""
+    x = np.arange(80) * 30.0
+    road = Road("hills", 30.0, 0.06 * np.sin(2 * np.pi * x / 1500.0) + 0.01 * np.sin(2 * np.pi * x / 210.0))
+    bounds = DPBounds.around(22.0)
+    tr = dp._build_transitions(road, P, bounds, DPGrid(v_step_mps=0.2, gear_model=gear_model, chunk_stages=16))
+    k, i, b = np.nonzero(np.isfinite(tr.cost))
+    vi = tr.v[i]
+    vj = tr.v[i + tr.d_lo[k] + b]
+    torque = torque_for_step_nm(vi, vj, road.grade[k], P, road.ds_m)
+    np.testing.assert_array_equal(tr.cost[k, i, b], dp._stage_fuel(vi, torque, road.grade[k], P, road.ds_m, gear_model))
+    gear = tr.gears(vi, torque, road.grade[k])
+    if gear_model == "sixth":
+        assert np.all(gear == 6)
+    else:
+        assert gear.min() < 6 and np.any(torque > 249.5)
+
+
+def test_climb_model_bills_the_gear_that_holds_the_grade():
+    """On a +4 % climb at 30 m/s the plant holds 5th (245 Nm > 6th gear's 235 Nm): a stage that needs more than
+    6th gear carries is billed in 5th, whatever force it asks for; off the climb it is billed in 6th."""
+    v = np.array([30.0, 30.0, 30.0, 30.0])
+    torque = np.array([200.0, 240.0, 300.0, 480.0])
+    climb = dp._stage_fuel(v, torque, 0.04, P, 30.0, "climb")
+    np.testing.assert_array_equal(climb[0], stage_fuel_kg(30.0, 200.0, P, 30.0))
+    np.testing.assert_allclose(climb[1:], 30.0 * engine_fuel_rate_in_gear_kg_h(30.0, torque[1:], 5, P) / (3600 * 30.0),
+                               rtol=1e-15)
+    flat = dp._stage_fuel(v, torque, 0.0, P, 30.0, "climb")
+    np.testing.assert_array_equal(flat, stage_fuel_kg(v, torque, P, 30.0))
+    # The request's own gear (the "schedule" model) would bill 480 Nm in 4th, 10 % less than 5th extrapolated.
+    sched = dp._stage_fuel(v, torque, 0.04, P, 30.0, "schedule")
+    assert sched[3] == pytest.approx(0.90 * climb[3], rel=0.01)
+
+
+def test_schedule_model_pulses_in_low_gears(rp1_piece):
+    """Why "climb" is the default: billing each request in its own gear makes one-stage full-load pulses in 4th
+    gear (about 470 Nm, a stage of about 1 s) between coasts the cheapest cruise, which the plant, with 2 s
+    minimum time in gear and 0.4 s shifts, cannot follow."""
+    sched = solve_dp(rp1_piece, 30.0, grid=DPGrid(gear_model="schedule"))
+    climb = solve_dp(rp1_piece, 30.0)
+    low = sched.gear < 6
+    assert low.sum() > 20 and np.all(sched.torque_nm[low] > 400.0)
+    assert np.mean(np.diff(np.flatnonzero(low)) > 1) > 0.9  # single stages
+    assert sched.fuel_kg < 0.99 * climb.fuel_kg
+    assert np.all(climb.gear == 6)

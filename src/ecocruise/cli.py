@@ -207,7 +207,8 @@ def _setup_dp(p: argparse.ArgumentParser) -> None:
                        ("--v-avg-min", "lowest average speed [m/s] (default Vref-1.5)"),
                        ("--v-avg-max", "highest average speed [m/s] (default Vref+1.5)"),
                        ("--torque-min", "lowest torque [Nm] (default -250)"),
-                       ("--torque-max", "highest torque [Nm] (default 249.5)"),
+                       ("--torque-max", "highest 6th-gear-equivalent torque [Nm] (default: what the powertrain "
+                                        "delivers at each speed in any gear, T6_max(V))"),
                        ("--v-init", "initial speed [m/s] (default Vref)")):
         p.add_argument(flag, type=_finite_float, default=None, metavar="X", help=what)
     p.add_argument("--v-step", type=_finite_float, default=None, metavar="MPS",
@@ -222,7 +223,7 @@ def _dp_bounds(args: argparse.Namespace):  # noqa: ANN202
 
     v = args.v_ref
     b = DPBounds.around(v, torque_min_nm=-250.0 if args.torque_min is None else args.torque_min,
-                        torque_max_nm=249.5 if args.torque_max is None else args.torque_max,
+                        torque_max_nm=args.torque_max,
                         v_init_mps=args.v_init)
     changes = {k: getattr(args, a) for k, a in (("v_min_mps", "v_min"), ("v_max_mps", "v_max"),
                                                 ("v_avg_min_mps", "v_avg_min"), ("v_avg_max_mps", "v_avg_max"))

@@ -52,6 +52,68 @@ Discretization
   ``M``-th stage is kept (``M ~ sqrt(P)``) and each segment is recomputed once during the forward pass
   (about twice the backward work, ``O(sqrt(P))`` stages in memory).
 
+Powertrain: torque bound and fuel (``DPGrid.gear_model``)
+---------------------------------------------------------
+The torque ``T`` of eq. 8 is the 6th-gear-equivalent request of every controller, the wheel force
+``T i6 i_fd eta / r``; the plant delivers it in the gear its shift schedule engages. The DP plans with that
+powertrain, not with 6th gear alone:
+
+* Upper torque bound (8e): ``T <= T6_max(V)``, the most force any gear delivers at the stage's start speed
+  (:func:`~ecocruise.vehicle.max_tractive_torque_6th_nm`: full load times ``i_g / i6``, over the gears
+  within idle and 95 % of the rev limit; 602 Nm at 30 m/s in 3rd gear), instead of the engine's 249.5 Nm
+  peak in 6th gear (about 1.57 kN at the wheel). An explicit ``DPBounds.torque_max_nm`` caps it:
+  ``T <= min(torque_max_nm, T6_max(V))``.
+* Fuel: where the schedule holds 6th gear for the stage's torque at its start speed
+  (:func:`~ecocruise.vehicle.gear_for_force`, the rule of ``Plant._initial_gear``), eq. 2 itself, bit for
+  bit. Elsewhere the engine map (:func:`~ecocruise.vehicle.engine_fuel_rate_in_gear_kg_h`: engine torque
+  ``T i6 / i_g`` at the engine speed of the gear) in the gear given by ``gear_model``:
+
+  ``"climb"`` (default)
+      the gear that holds the start speed on the stage's grade, ``gear_for_force(V, T_eq(V, phi))``: on a
+      climb steeper than 6th gear can hold (+4 % at 30 m/s needs 245 Nm, 6th gives 235 Nm) the plant's
+      kickdown gear, which burns 8-12 % less than eq. 2 extrapolated in 6th; off such climbs 6th gear,
+      whatever the torque (eq. 2 extrapolated, as in the paper's model).
+  ``"schedule"``
+      the request's own gear, ``gear_for_force(V, T)``. The optimum then pulses: one-stage requests near
+      full load in 4th gear (about 470 Nm at 29 m/s, a stage of about 1 s) between coasts beat steady
+      cruise, as full load in a low gear burns as little per unit of work as the best cruise point in 6th,
+      and coasting burns nothing; on rp1 it burns 2.6 % less than the 6th-gear model (96 one-stage pulses
+      in the first 12 km). The plant cannot follow such pulses (2 s minimum time in gear, 0.4 s per shift),
+      so this model is not the default.
+  ``"sixth"``
+      the paper's model: eq. 2 everywhere, and ``T <= 249.5`` Nm (the engine's peak) unless
+      ``torque_max_nm`` says otherwise.
+
+  With ``"climb"`` the built-in roads change only on their steepest climbs: the DP fuel falls by 0.70 %
+  (rp1, 30 m/s), 0.14 % (rp2) and 0.18 % (arp, 25 m/s); the first 12 km of rp1 have no such climb and give
+  the same bits as the 6th-gear model.
+
+Soft speed band (``DPGrid.soft_speed_band``)
+--------------------------------------------
+A climb steeper than the torque bound can hold pushes every speed profile below ``Vmin``; a hard band
+(8c, 8f) then has no path. As in the MPC (:mod:`ecocruise.mpc`), the band is soft: a speed ``V(k)``,
+``k = 1..P``, outside ``[Vmin, Vmax]`` by ``s`` [m/s] costs ``w1 s + w2 s^2 / 2`` [kg] per stage
+(``soft_linear_kg_per_mps``, ``soft_quadratic_kg_per_mps2``; the terminal speed against its own range
+``[v_final_min, v_final_max]``). The speed grid is extended below ``Vmin`` (above ``Vmax``) as far as the
+torque bounds force the speed (a forward pass at the torque bound on the grid) plus ``soft_margin_mps``,
+and with the band soft the Lagrange multiplier search stops at ``soft_lambda_max_kg_per_s``: a terminal
+average-speed target that the forced climbs make unreachable is then missed by as little as that price
+of time allows (an exact penalty ``lambda_max * max(0, t_P - S_P/Vs)`` on the trip time), instead of
+failing. The weights are exact penalties on the built-in roads: the linear weight (50 g per m/s per stage)
+is 15 times the largest speed-bound multiplier there (the terminal bound, where ending 1 m/s slower frees
+the kinetic energy ``m V`` worth about 3.3 g of fuel at 30 m/s; inside the roads the multipliers stay below
+0.6 g per m/s), and the multiplier cap (0.05 kg/s) is 26 times the largest time multiplier (0.0019 kg/s,
+rp1 at 30 m/s) and above the search's whole starting ladder up to 40 m/s. So wherever the hard band is
+feasible on those roads the soft optimum is the hard one (``"always"`` gives the same speeds on rp1).
+``"auto"`` (default) solves the hard problem and softens the band only when it has no path, so a feasible
+problem is solved exactly as with the hard band;
+``"always"`` solves the soft problem from the start; ``"off"`` raises :class:`DPInfeasibleError`. The
+solution reports the violation (:attr:`DPSolution.speed_violation_max_mps`, its position and time
+integral, and the penalty) and a :class:`DPSpeedBandWarning`. Infeasible then means bounds that
+contradict themselves, or a road the vehicle cannot climb at all (the speed at the torque bound falls to
+1 m/s). The exact method softens the speed band the same way; its per-step and terminal average-speed
+bounds (the lag bounds) stay hard and raise :class:`DPInfeasibleError` when they cannot be met.
+
 Grid defaults (:class:`DPGrid`), from a convergence study on rp1 at 30 m/s (see ``benchmarks/bench_dp.py``):
 ``v_step_mps = 0.1`` (fuel within about 0.1 % of the grid-converged value, 0.8 s for lagrange on rp1),
 ``tau_step_s = 0.05`` (exact within about 0.05 % of lagrange, 10 s on rp1; 0.1 s halves the time and
@@ -69,9 +131,22 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from .plant import ShiftSchedule
 from .road import Road
-from .units import l_per_100km
-from .vehicle import FORD_ESCAPE_2015, VehicleParams, stage_fuel_kg, step_speed, torque_for_step_nm
+from .units import S_PER_H, l_per_100km
+from .vehicle import (
+    FORD_ESCAPE_2015,
+    VehicleParams,
+    engine_fuel_rate_in_gear_kg_h,
+    equilibrium_torque_nm,
+    fuel_rate_kg_h,
+    gear_for_force,
+    gear_request_limits_6th_nm,
+    max_tractive_torque_6th_nm,
+    stage_fuel_kg,
+    step_speed,
+    torque_for_step_nm,
+)
 
 __all__ = [
     "DPBounds",
@@ -82,12 +157,19 @@ __all__ = [
     "DPInfeasibleError",
     "DPBoundsViolationWarning",
     "DPFallbackWarning",
+    "DPSpeedBandWarning",
+    "GEAR_MODELS",
+    "SOFT_BAND_MODES",
     "solve_dp",
     "dp_frontier",
 ]
 
 #: Methods accepted by :func:`solve_dp`.
 METHODS = ("lagrange", "exact")
+#: Powertrain models of the DP (``DPGrid.gear_model``).
+GEAR_MODELS = ("climb", "schedule", "sixth")
+#: Speed-band modes of the DP (``DPGrid.soft_speed_band``).
+SOFT_BAND_MODES = ("auto", "always", "off")
 
 #: Finite stand-in for an infeasible value-function node [kg]; nodes at or above half of it are infeasible.
 _BIG = 1.0e6
@@ -101,6 +183,9 @@ _N_SPLICE_PATHS = 10
 _LAMBDA_ATOL = 1e-9
 #: Most sweeps of the multiplier search.
 _MAX_SWEEPS = 40
+#: Lowest speed of a soft speed grid [m/s]: a road that pushes the speed at the torque bound below it cannot be
+#: climbed (the space-domain model divides by V, and its explicit Euler step is meaningless near a stop).
+_SOFT_FLOOR_MPS = 1.0
 
 
 class DPInfeasibleError(ValueError):
@@ -113,6 +198,14 @@ class DPBoundsViolationWarning(UserWarning):
 
 class DPFallbackWarning(UserWarning):
     """A Lagrange DP solve was handed to the exact method (see ``DPSolution.fallback``)."""
+
+
+class DPSpeedBandWarning(UserWarning):
+    """The torque bounds cannot hold the (soft) speed band: the optimum violates it (see ``DPSolution``)."""
+
+
+class _BandInfeasible(DPInfeasibleError):
+    """No path keeps the speed band with the torque bounds (the soft band applies)."""
 
 
 class _BandMissed(Exception):
@@ -139,8 +232,11 @@ class DPBounds:
     v_avg_min_mps, v_avg_max_mps
         Per-step average-speed bounds (8d) [m/s]; ``v_avg_max_mps`` is also the terminal upper bound (8g).
     torque_min_nm, torque_max_nm
-        Engine torque bounds (8e) [Nm]. Below the engine's motoring torque the friction brakes act; the
-        fuel map burns nothing for ``T <= 0``.
+        Torque bounds (8e) [Nm], 6th-gear-equivalent (the wheel force ``T i6 i_fd eta / r``). Below the
+        engine's motoring torque the friction brakes act; the fuel map burns nothing for ``T <= 0``.
+        ``torque_max_nm = None``: the powertrain's capability at the stage's start speed, ``T6_max(V)``
+        (:func:`~ecocruise.vehicle.max_tractive_torque_6th_nm`; the engine's 249.5 Nm peak with
+        ``DPGrid(gear_model="sixth")``). A number caps that: the bound is ``min(torque_max_nm, T6_max(V))``.
     v_init_mps
         Initial speed and average speed ``Vi`` (8h-i) [m/s].
     v_avg_target_mps
@@ -156,7 +252,7 @@ class DPBounds:
     v_avg_min_mps: float
     v_avg_max_mps: float
     torque_min_nm: float
-    torque_max_nm: float
+    torque_max_nm: float | None
     v_init_mps: float
     v_avg_target_mps: float
     v_final_min_mps: float | None = None
@@ -164,8 +260,10 @@ class DPBounds:
 
     def __post_init__(self) -> None:
         for name in ("v_min_mps", "v_max_mps", "v_avg_min_mps", "v_avg_max_mps", "torque_min_nm",
-                     "torque_max_nm", "v_init_mps", "v_avg_target_mps"):
+                     "v_init_mps", "v_avg_target_mps"):
             _finite(name, getattr(self, name))
+        if self.torque_max_nm is not None:
+            _finite("torque_max_nm", self.torque_max_nm)
         if self.v_min_mps <= 0:
             raise ValueError(f"v_min_mps must be > 0 (the space-domain model divides by V), got {self.v_min_mps}")
         if self.v_min_mps >= self.v_max_mps:
@@ -173,7 +271,7 @@ class DPBounds:
         if self.v_avg_min_mps <= 0 or self.v_avg_min_mps > self.v_avg_max_mps:
             raise ValueError(f"need 0 < v_avg_min_mps <= v_avg_max_mps, got [{self.v_avg_min_mps}, "
                              f"{self.v_avg_max_mps}]")
-        if self.torque_min_nm >= self.torque_max_nm:
+        if self.torque_max_nm is not None and self.torque_min_nm >= self.torque_max_nm:
             raise ValueError(f"torque_min_nm ({self.torque_min_nm}) must be < torque_max_nm ({self.torque_max_nm})")
         if not self.v_min_mps <= self.v_init_mps <= self.v_max_mps:
             raise ValueError(f"v_init_mps = {self.v_init_mps} outside the speed bounds "
@@ -210,14 +308,14 @@ class DPBounds:
 
     @classmethod
     def around(cls, v_ref_mps: float, speed_halfwidth_mps: float = 3.0, avg_speed_halfwidth_mps: float = 1.5,
-               torque_min_nm: float = -250.0, torque_max_nm: float = 249.5, v_init_mps: float | None = None,
+               torque_min_nm: float = -250.0, torque_max_nm: float | None = None, v_init_mps: float | None = None,
                v_avg_target_mps: float | None = None, v_final_min_mps: float | None = None,
                v_final_max_mps: float | None = None) -> DPBounds:
         """The paper's default bounds around a set point ``v_ref_mps`` [m/s].
 
         Speed in ``Vref +- speed_halfwidth_mps``, average speed in ``Vref +- avg_speed_halfwidth_mps``,
-        torque in ``[torque_min_nm, torque_max_nm]``, ``Vi = Vref`` and terminal target ``Vref`` unless given;
-        the terminal speed bounds default to the speed bounds.
+        torque in ``[torque_min_nm, torque_max_nm]`` (None: up to the powertrain's ``T6_max(V)``), ``Vi = Vref``
+        and terminal target ``Vref`` unless given; the terminal speed bounds default to the speed bounds.
         """
         _finite("v_ref_mps", v_ref_mps)
         for name, value in (("speed_halfwidth_mps", speed_halfwidth_mps),
@@ -272,6 +370,23 @@ class DPGrid:
         Memory the exact method may use for stored value functions before it switches to checkpoints [MB].
     chunk_stages
         Stages per chunk when the transition costs are precomputed.
+    gear_model
+        ``"climb"`` (default) and ``"schedule"``: torque bound ``T6_max(V)``, eq. 2 where the plant's schedule
+        holds 6th gear and the engine map in a lower gear elsewhere (``"climb"``: the gear that holds the start
+        speed on the stage's grade; ``"schedule"``: the request's own gear); ``"sixth"``: the paper's 6th-gear
+        model (eq. 2 everywhere, 249.5 Nm bound). See the module notes.
+    soft_speed_band
+        ``"auto"``: the speed band turns soft only when the hard band has no path; ``"always"``: soft from
+        the start; ``"off"``: hard (no path raises :class:`DPInfeasibleError`).
+    soft_linear_kg_per_mps, soft_quadratic_kg_per_mps2
+        Penalty of a speed ``s`` [m/s] outside the band at one point (one stage): ``w1 s + w2 s^2 / 2``
+        [kg]; ``w1`` [kg/(m/s)] > 0, ``w2`` [kg/(m/s)^2] >= 0.
+    soft_margin_mps
+        A soft speed grid reaches this far beyond the speed bounds and beyond the speeds the torque bounds
+        force [m/s].
+    soft_lambda_max_kg_per_s
+        With the soft band, the largest multiplier of the terminal average-speed target [kg/s] (the price of
+        a second of trip time beyond the target time); past it the target is missed and reported instead.
     """
 
     v_step_mps: float = 0.1
@@ -283,10 +398,16 @@ class DPGrid:
     lambda_max_kg_per_s: float = 10.0
     memory_budget_mb: float = 1024.0
     chunk_stages: int = 512
+    gear_model: str = "climb"
+    soft_speed_band: str = "auto"
+    soft_linear_kg_per_mps: float = 0.05
+    soft_quadratic_kg_per_mps2: float = 0.01
+    soft_margin_mps: float = 1.0
+    soft_lambda_max_kg_per_s: float = 0.05
 
     def __post_init__(self) -> None:
         for name in ("v_step_mps", "tau_step_s", "lag_window_s", "lambda_rtol", "lambda_max_kg_per_s",
-                     "memory_budget_mb"):
+                     "memory_budget_mb", "soft_linear_kg_per_mps", "soft_margin_mps", "soft_lambda_max_kg_per_s"):
             value = getattr(self, name)
             _finite(name, value)
             if value <= 0:
@@ -297,6 +418,13 @@ class DPGrid:
             raise ValueError(f"coast must be a bool, got {self.coast!r}")
         if not isinstance(self.chunk_stages, int) or self.chunk_stages < 1:
             raise ValueError(f"chunk_stages must be a positive integer, got {self.chunk_stages!r}")
+        _finite("soft_quadratic_kg_per_mps2", self.soft_quadratic_kg_per_mps2)
+        if self.soft_quadratic_kg_per_mps2 < 0:
+            raise ValueError(f"soft_quadratic_kg_per_mps2 must be >= 0, got {self.soft_quadratic_kg_per_mps2}")
+        if self.gear_model not in GEAR_MODELS:
+            raise ValueError(f"gear_model must be one of {GEAR_MODELS}, got {self.gear_model!r}")
+        if self.soft_speed_band not in SOFT_BAND_MODES:
+            raise ValueError(f"soft_speed_band must be one of {SOFT_BAND_MODES}, got {self.soft_speed_band!r}")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -310,7 +438,7 @@ class DPActiveBounds:
     Attributes
     ----------
     v_min, v_max
-        Points ``k = 1..P`` at the lowest / highest speed node.
+        Points ``k = 1..P`` at (or, with a soft band, beyond) the lowest / highest speed node of the band.
     torque_min, torque_max
         Stages whose next speed is the lowest / highest node the torque bound allows.
     v_avg_min, v_avg_max
@@ -367,7 +495,8 @@ class DPSolution:
         Lagrange: the weak-duality value ``F(meet) - lambda * slack`` [kg] of the bracket's meeting
         multiplier. With ``DPGrid(coast=False)`` no path on the same speed grid that meets the terminal
         target burns less (with or without the per-step bounds), so it bounds the gap left by the discrete
-        multiplier search (:attr:`dual_gap_pct`); with coasting it is an estimate. nan for exact.
+        multiplier search (:attr:`dual_gap_pct`); with coasting it is an estimate. With a soft band it bounds
+        fuel plus ``speed_penalty_kg``. nan for exact, and for a soft target missed at the multiplier cap.
     lambda_
         Multiplier of the terminal average-speed constraint [kg/s]: the one found (lagrange) or the
         median slope ``dJ/dtau`` of the value function along the trajectory (exact; nan if unavailable).
@@ -388,6 +517,27 @@ class DPSolution:
         ``"exact"``): the multiplier search can miss a narrow terminal band on degenerate problems.
     runtime_s
         Wall-clock time of the solve [s].
+    gear
+        Gear each stage's fuel is billed at, ``P`` values: top gear where the plant's schedule holds it for
+        the stage's torque at its start speed, else (``DPGrid.gear_model``) the gear that holds the start
+        speed on the stage's grade (``"climb"``) or :func:`~ecocruise.vehicle.gear_for_force` of the torque
+        (``"schedule"``); all top gear with ``"sixth"``.
+    soft_band
+        The speed band was soft (``soft_speed_band="always"``, or ``"auto"`` and the hard band had no path).
+    speed_violation_max_mps
+        Largest distance of a speed ``V(k)``, ``k = 1..P``, outside ``[v_min_mps, v_max_mps]`` [m/s] (0: none).
+    speed_violation_position_m
+        Where it occurs [m] (nan when there is none).
+    speed_violation_integral_m
+        Time integral of the violation, ``sum_k s(k) ds / V(k-1)`` over ``k = 1..P`` [m]: how far the vehicle
+        falls behind (or runs ahead of) the band's edge.
+    final_speed_violation_mps
+        Distance of ``V(P)`` outside the terminal speed range (:attr:`DPBounds.final_speed_range_mps`) [m/s].
+    speed_penalty_kg
+        Soft-band penalty of the trajectory, not included in ``fuel_kg`` [kg].
+    avg_speed_shortfall_mps
+        Distance of the terminal average speed outside ``[v_avg_target_mps, v_avg_max_mps]`` (8g) [m/s]; only a
+        soft band can leave it above 0 (the multiplier cap ``soft_lambda_max_kg_per_s``).
     """
 
     road_name: str
@@ -414,6 +564,14 @@ class DPSolution:
     storage: str
     fallback: str
     runtime_s: float
+    gear: np.ndarray
+    soft_band: bool
+    speed_violation_max_mps: float
+    speed_violation_position_m: float
+    speed_violation_integral_m: float
+    final_speed_violation_mps: float
+    speed_penalty_kg: float
+    avg_speed_shortfall_mps: float
 
     @property
     def distance_m(self) -> float:
@@ -432,8 +590,9 @@ class DPSolution:
 
     @property
     def dual_gap_pct(self) -> float:
-        """How far ``fuel_kg`` lies above :attr:`dual_bound_kg` [%] (Lagrange; nan for exact)."""
-        return 100.0 * (self.fuel_kg - self.dual_bound_kg) / self.dual_bound_kg
+        """How far ``fuel_kg`` (plus a soft band's ``speed_penalty_kg``) lies above :attr:`dual_bound_kg` [%]
+        (Lagrange; nan for exact)."""
+        return 100.0 * (self.fuel_kg + self.speed_penalty_kg - self.dual_bound_kg) / self.dual_bound_kg
 
     @property
     def l_per_100km(self) -> float:
@@ -493,7 +652,9 @@ class _Transitions:
     ``cost[k, i, b]`` is the fuel [kg] of going from node ``i`` to node ``i + d_lo[k] + b`` over stage ``k``
     (inf when the torque is out of bounds or the node is off the grid). Coasting from node ``i`` (``T = 0``,
     fuel cut) lands at ``coast_v[k, i]``, between nodes ``coast_j[k, i]`` and ``coast_j[k, i] + 1`` with
-    weight ``coast_w[k, i]`` on the upper one (``coast_j = -1``: not available).
+    weight ``coast_w[k, i]`` on the upper one (``coast_j = -1``: not available). With a soft band, ``pen[i]``
+    is the penalty [kg] of a point ``k = 1..P-1`` at node ``i`` and ``pen_final[i]`` that of the terminal point
+    (both zero, and unused, with the hard band); nodes ``i_lo .. i_hi`` lie inside the speed band.
     """
 
     v: np.ndarray
@@ -509,8 +670,20 @@ class _Transitions:
     grade: np.ndarray
     params: VehicleParams
     torque_min_nm: float
-    torque_max_nm: float
+    torque_cap_nm: float
+    tmax_node: np.ndarray
     coast: bool
+    gear_model: str
+    soft: bool
+    band_mps: tuple[float, float]
+    final_range_mps: tuple[float, float]
+    pen: np.ndarray
+    pen_final: np.ndarray
+    i_lo: int
+    i_hi: int
+    w_lin: float
+    w_quad: float
+    climb_maybe: np.ndarray
 
     @property
     def n_stages(self) -> int:
@@ -528,6 +701,58 @@ class _Transitions:
     def v_step(self) -> float:
         return float(self.v[1] - self.v[0])
 
+    def torque_max_at(self, v_mps: np.ndarray) -> np.ndarray:
+        """Upper torque bound [Nm] of a stage that starts at speed(s) ``v_mps`` [m/s].
+
+        Exact at the speed nodes; between two nodes (only a coast ends there) the smaller of their two
+        values, which never exceeds ``T6_max`` (checked on 0.1 m/s grids over 9-39 m/s) and falls below it only
+        in the one cell where a gear leaves the rev-limit band (``T6_max`` jumps down there). Evaluating
+        ``T6_max`` at every state off the grid would cost more than the rest of the forward pass.
+        """
+        x = (np.asarray(v_mps, dtype=float) - self.v[0]) / self.v_step
+        return self._torque_max_from(x, np.floor(x + 1e-9).astype(np.int64))
+
+    def _torque_max_from(self, x: np.ndarray, base: np.ndarray) -> np.ndarray:
+        """:meth:`torque_max_at` from the grid coordinate ``x`` of the speeds and its floor ``base``."""
+        last = self.n_v - 1
+        j = np.minimum(np.maximum(base, 0), last)
+        t = self.tmax_node
+        between = np.minimum(t[j], t[np.minimum(j + 1, last)])
+        return np.where(np.abs(x - j) < 1e-9, t[j], between)
+
+    def stage_fuel(self, v_mps: np.ndarray, torque_nm: np.ndarray, grade: np.ndarray,
+                   k: int | None = None) -> np.ndarray:
+        """Fuel [kg] of a stage on ``grade`` at start speed ``v_mps`` [m/s] and torque ``torque_nm`` [Nm]
+        (``k``: the stage, whose precomputed flag may skip the gear evaluation)."""
+        model = self.gear_model
+        if model == "climb" and k is not None and not self.climb_maybe[k]:
+            model = "sixth"  # no speed of the grid climbs here: top gear bills every request
+        return _stage_fuel(v_mps, torque_nm, grade, self.params, self.ds_m, model)
+
+    def gears(self, v_mps: np.ndarray, torque_nm: np.ndarray, grade: np.ndarray) -> np.ndarray:
+        """Gear each stage's fuel is billed at (top gear everywhere with ``gear_model="sixth"``)."""
+        v = np.asarray(v_mps, dtype=float)
+        t = np.asarray(torque_nm, dtype=float)
+        gear = _billed_gear(v, t, grade, self.params, self.gear_model)
+        shape = np.broadcast_shapes(v.shape, t.shape, np.shape(grade))
+        return np.full(shape, self.params.powertrain.n_gears) if gear is None else np.broadcast_to(gear, shape).copy()
+
+    def violation_mps(self, v_mps: np.ndarray, final: bool = False) -> np.ndarray:
+        """Distance [m/s] of speeds outside the speed band (``final``: the terminal speed range)."""
+        lo, hi = self.final_range_mps if final else self.band_mps
+        v = np.asarray(v_mps, dtype=float)
+        return np.maximum(lo - v, 0.0) + np.maximum(v - hi, 0.0)
+
+    def penalty_kg(self, s_mps: np.ndarray) -> np.ndarray:
+        """Soft-band penalty [kg] of violations ``s_mps`` [m/s] at one point each."""
+        return self.w_lin * s_mps + 0.5 * self.w_quad * s_mps * s_mps
+
+    def arrival_penalty(self, v_mps: np.ndarray) -> np.ndarray:
+        """Penalty [kg] of the point each stage arrives at, from speeds ``(..., P+1)``: ``(..., P)``."""
+        s = self.violation_mps(v_mps[..., 1:])
+        s[..., -1] = self.violation_mps(v_mps[..., -1], final=True)
+        return self.penalty_kg(s)
+
     def candidates(self, k: int, v_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Grid successors of (continuous) speeds ``v_mps`` ``(K,)`` over stage ``k``.
 
@@ -535,14 +760,16 @@ class _Transitions:
         bounds or the node is off the grid.
         """
         nv = self.n_v
-        base = np.floor((v_mps - self.v[0]) / self.v_step + 1e-9).astype(np.int64)
+        x = (v_mps - self.v[0]) / self.v_step
+        base = np.floor(x + 1e-9).astype(np.int64)
+        t_max = self._torque_max_from(x, base)[:, None]
         j = base[:, None] + (int(self.d_lo[k]) + np.arange(self.n_band + 1))[None, :]
         ok = (j >= 0) & (j < nv)
         j = np.minimum(np.maximum(j, 0), nv - 1)
         vk = v_mps[:, None]
         torque = torque_for_step_nm(vk, self.v[j], self.grade[k], self.params, self.ds_m)
-        ok &= (torque >= self.torque_min_nm - _EPS_NM) & (torque <= self.torque_max_nm + _EPS_NM)
-        return j, np.where(ok, stage_fuel_kg(vk, torque, self.params, self.ds_m), np.inf)
+        ok &= (torque >= self.torque_min_nm - _EPS_NM) & (torque <= t_max + _EPS_NM)
+        return j, np.where(ok, self.stage_fuel(vk, torque, self.grade[k], k), np.inf)
 
     def coast_landing(self, k: int, v_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Coasting (``T = 0``) from speeds ``v_mps``: next speed, lower node, weight and availability."""
@@ -554,10 +781,75 @@ class _Transitions:
         return np.asarray(vc, dtype=float), jl, x - jl, ok
 
 
-def _speed_grid(bounds: DPBounds, v_step_mps: float) -> tuple[np.ndarray, int]:
+#: The shift schedule the DP's gear model follows: the plant's default.
+_SCHEDULE = ShiftSchedule()
+
+
+def _billed_gear(v: np.ndarray, t: np.ndarray, grade: np.ndarray, params: VehicleParams, gear_model: str
+                 ) -> np.ndarray | None:
+    """Gear whose fuel a stage is billed at (start speed [m/s], torque [Nm], grade [-]); None: top gear
+    everywhere. ``"schedule"``: :func:`~ecocruise.vehicle.gear_for_force` of the request; ``"climb"``: where
+    top gear cannot carry the request, the gear that holds the start speed on the stage's grade."""
+    if gear_model == "sixth":
+        return None
+    top = params.powertrain.n_gears
+    # Top gear first, from the speeds alone (a lane's speed is shared by all its candidate torques).
+    lo, hi = gear_request_limits_6th_nm(v, params, _SCHEDULE, gear=top)
+    low = ~((t >= lo) & (t <= hi))
+    if not low.any():
+        return None
+    if gear_model == "climb":
+        return np.where(low, gear_for_force(v, equilibrium_torque_nm(v, grade, params), params, _SCHEDULE), top)
+    vb, tb, low = np.broadcast_arrays(v, t, low)
+    gear = np.full(low.shape, top)
+    gear[low] = gear_for_force(vb[low], tb[low], params, _SCHEDULE)
+    return gear
+
+
+def _stage_fuel(v_mps: np.ndarray, torque_nm: np.ndarray, grade: np.ndarray, params: VehicleParams, ds_m: float,
+                gear_model: str) -> np.ndarray:
+    """Fuel [kg] of stages (start speed [m/s], torque [Nm], grade [-]) under ``gear_model``: eq. 2 in top
+    gear (the bits of :func:`~ecocruise.vehicle.stage_fuel_kg`), the engine map in the billed gear elsewhere.
+
+    The same gears and bits as :func:`_scheduled_costs` (the same request limits, evaluated per entry).
+    """
+    v = np.asarray(v_mps, dtype=float)
+    t = np.asarray(torque_nm, dtype=float)
+    rate = fuel_rate_kg_h(v, t, params)
+    gear = _billed_gear(v, t, grade, params, gear_model)
+    if gear is not None:
+        down = gear != params.powertrain.n_gears
+        if down.any():
+            vb, tb, down = np.broadcast_arrays(v, t, down)
+            rate = np.array(np.broadcast_to(rate, down.shape))
+            rate[down] = engine_fuel_rate_in_gear_kg_h(vb[down], tb[down], gear[down], params)
+    # The expression of stage_fuel_kg, so that a stage in top gear costs the same bits.
+    return ds_m * rate / (S_PER_H * v)
+
+
+def _torque_cap(bounds: DPBounds, params: VehicleParams, gear_model: str) -> float:
+    """The explicit torque cap [Nm]: ``torque_max_nm``, or none (schedule) / the engine's peak (sixth)."""
+    if bounds.torque_max_nm is not None:
+        return float(bounds.torque_max_nm)
+    return float(params.powertrain.peak_torque_nm) if gear_model == "sixth" else math.inf
+
+
+def _torque_max(v_mps: np.ndarray, params: VehicleParams, gear_model: str, cap_nm: float) -> np.ndarray:
+    """Upper torque bound [Nm] at start speed(s) ``v_mps``: ``min(cap, T6_max(V))`` (schedule) or ``cap``."""
+    v = np.asarray(v_mps, dtype=float)
+    if gear_model == "sixth":
+        return np.full(v.shape, cap_nm)
+    return np.minimum(max_tractive_torque_6th_nm(v, params, _SCHEDULE.max_engine_speed_fraction), cap_nm)
+
+
+def _speed_grid(bounds: DPBounds, v_step_mps: float, lo_mps: float | None = None, hi_mps: float | None = None
+                ) -> tuple[np.ndarray, int]:
+    """Nodes ``Vi + n*v_step`` inside ``[lo, hi]`` (default: the speed bounds) and the index of ``Vi``."""
     vi = bounds.v_init_mps
-    n_lo = math.ceil((bounds.v_min_mps - vi) / v_step_mps - 1e-9)
-    n_hi = math.floor((bounds.v_max_mps - vi) / v_step_mps + 1e-9)
+    lo = bounds.v_min_mps if lo_mps is None else lo_mps
+    hi = bounds.v_max_mps if hi_mps is None else hi_mps
+    n_lo = math.ceil((lo - vi) / v_step_mps - 1e-9)
+    n_hi = math.floor((hi - vi) / v_step_mps + 1e-9)
     if n_hi - n_lo < 1:
         raise ValueError(f"v_step_mps = {v_step_mps} leaves fewer than 2 speed nodes in "
                          f"[{bounds.v_min_mps}, {bounds.v_max_mps}]")
@@ -565,13 +857,125 @@ def _speed_grid(bounds: DPBounds, v_step_mps: float) -> tuple[np.ndarray, int]:
     return vi + v_step_mps * n, int(-n_lo)
 
 
-def _build_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid: DPGrid) -> _Transitions:
-    v, i0 = _speed_grid(bounds, grid.v_step_mps)
+def _soft_speed_range(road: Road, params: VehicleParams, bounds: DPBounds, grid: DPGrid, cap_nm: float
+                      ) -> tuple[float, float]:
+    """Speed range [m/s] of a soft speed grid: the band, widened to the speeds the torque bounds force.
+
+    Notes
+    -----
+    Two forward passes on the speed nodes from ``Vi``: ``u`` moves to the highest node reachable at the upper
+    torque bound but not above ``Vmax`` (when the lower bound allows that), ``l`` to the lowest node
+    reachable at the lower bound but not below ``Vmin``. Each is a grid path, so the grid
+    ``[min(Vmin, min u), max(Vmax, max l)]`` (plus ``soft_margin_mps``) holds a path from ``Vi`` to the end.
+    """
+    dv, vi, ds = grid.v_step_mps, bounds.v_init_mps, road.ds_m
+    t_min = bounds.torque_min_nm
+    tmax_cache: dict[int, float] = {}
+
+    def t_max(n: int) -> float:
+        if n not in tmax_cache:
+            tmax_cache[n] = float(_torque_max(vi + dv * n, params, grid.gear_model, cap_nm))
+        return tmax_cache[n]
+
+    def step(n: int, torque: float, grade: float) -> float:
+        return float(step_speed(vi + dv * n, torque, grade, params, ds))
+
+    def below(x: float) -> int:
+        return math.floor((x - vi) / dv + 1e-9)
+
+    def above(x: float) -> int:
+        return math.ceil((x - vi) / dv - 1e-9)
+
+    n_top, n_bottom, n_floor = below(bounds.v_max_mps), above(bounds.v_min_mps), above(_SOFT_FLOOR_MPS)
+    u = lo_ = 0
+    u_min = lo_max = 0
+    for k, gk in enumerate(road.grade.tolist()):
+        up = step(u, t_max(u), gk)
+        if not up > _SOFT_FLOOR_MPS:
+            raise DPInfeasibleError(
+                f"no feasible speed profile: road {road.name!r} cannot be climbed with the torque bounds: at "
+                f"the upper bound the speed falls below {_SOFT_FLOOR_MPS} m/s at stage {k} "
+                f"(s = {k * ds:.0f} m, grade {gk:+.3f})")
+        u = max(above(step(u, t_min, gk)), min(n_top, below(up)))
+        u_min = min(u_min, u)
+        # The lowest path only bounds the grid from above; below the floor it no longer matters.
+        up = step(lo_, t_max(lo_), gk)
+        lo_ = max(n_floor, min(below(up) if up > _SOFT_FLOOR_MPS else n_floor,
+                               max(n_bottom, above(step(lo_, t_min, gk)))))
+        lo_max = max(lo_max, lo_)
+    lo = max(min(bounds.v_min_mps, vi + dv * u_min) - grid.soft_margin_mps, _SOFT_FLOOR_MPS)
+    hi = max(bounds.v_max_mps, vi + dv * lo_max) + grid.soft_margin_mps
+    return lo, hi
+
+
+def _scheduled_costs(cost: np.ndarray, ok: np.ndarray, torque: np.ndarray, v: np.ndarray, lim_lo: np.ndarray,
+                     lim_hi: np.ndarray, params: VehicleParams, ds_m: float, grade: np.ndarray | None) -> None:
+    """Replace, in place, the eq. 2 fuel of ``cost`` ``(K, n_v, n_band)`` by the fuel in the scheduled gear
+    wherever the schedule would not hold top gear.
+
+    ``lim_lo``, ``lim_hi`` ``(n_gears, n_v)``: the request limits of every gear at the nodes
+    (:func:`~ecocruise.vehicle.gear_request_limits_6th_nm`). Same gear and the same bits as
+    :meth:`_Transitions.stage_fuel` at every entry (same limits, same scan from the top gear down), at the
+    price of node-wise limits instead of per-entry ones.
+    """
+    n = lim_lo.shape[0]
+    held = (torque >= lim_lo[-1][None, :, None]) & (torque <= lim_hi[-1][None, :, None])
+    use = ok & ~held
+    nb = cost.shape[2]
+    if grade is not None:
+        # The gear that holds the start speed on the stage's grade (top gear off the climbs) bills every
+        # request the top gear cannot carry.
+        t_eq = equilibrium_torque_nm(v[None, :], grade[:, None], params)
+        eq_top = (t_eq >= lim_lo[-1][None, :]) & (t_eq <= lim_hi[-1][None, :])
+        use &= ~eq_top[:, :, None]
+        idx = np.flatnonzero(use)
+        if idx.size == 0:
+            return
+        node = (idx // nb) % v.size
+        t = t_eq.reshape(-1)[idx // nb]
+    else:
+        idx = np.flatnonzero(use)
+        if idx.size == 0:
+            return
+        node = (idx // nb) % v.size
+        t = torque.reshape(-1)[idx]
+    gear = np.zeros(idx.size, dtype=np.int64)
+    todo = np.arange(idx.size)
+    for g in range(n - 1, 0, -1):
+        if todo.size == 0:
+            break
+        nd = node[todo]
+        tt = t[todo]
+        hit = (tt >= lim_lo[g - 1][nd]) & (tt <= lim_hi[g - 1][nd])
+        gear[todo[hit]] = g
+        todo = todo[~hit]
+    if todo.size:
+        gear[todo] = gear_for_force(v[node[todo]], t[todo], params, _SCHEDULE)  # its rule when none qualifies
+    low = gear != n
+    idx, node, gear = idx[low], node[low], gear[low]
+    vv = v[node]
+    t = torque.reshape(-1)[idx]
+    np.put(cost, idx, ds_m * engine_fuel_rate_in_gear_kg_h(vv, t, gear, params) / (S_PER_H * vv))
+
+
+def _build_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid: DPGrid, soft: bool = False
+                       ) -> _Transitions:
+    """Speed grid and stage costs; ``soft``: the grid and penalties of the soft speed band."""
+    gear_model = grid.gear_model
+    cap = _torque_cap(bounds, params, gear_model)
+    lo_v = hi_v = None
+    if soft:
+        lo_v, hi_v = _soft_speed_range(road, params, bounds, grid, cap)
+    v, i0 = _speed_grid(bounds, grid.v_step_mps, lo_v, hi_v)
     nv, ds, dv = v.size, road.ds_m, grid.v_step_mps
     g = road.grade
+    tmax_node = _torque_max(v, params, gear_model, cap)
+    if not np.all(bounds.torque_min_nm < tmax_node):
+        raise ValueError(f"torque_min_nm = {bounds.torque_min_nm} Nm is not below the upper torque bound "
+                         f"({tmax_node.min():.1f} Nm at {v[np.argmin(tmax_node)]:.2f} m/s)")
     # Band of reachable next-node offsets per stage, from the torque bounds (eq. 8a is monotone in T).
     vn_lo = step_speed(v[None, :], bounds.torque_min_nm, g[:, None], params, ds)
-    vn_hi = step_speed(v[None, :], bounds.torque_max_nm, g[:, None], params, ds)
+    vn_hi = step_speed(v[None, :], tmax_node[None, :], g[:, None], params, ds)
     d_lo = np.ceil((vn_lo - v[None, :]) / dv - 1e-9).min(axis=1)
     d_hi = np.floor((vn_hi - v[None, :]) / dv + 1e-9).max(axis=1)
     d_lo = np.clip(d_lo, -(nv - 1), nv - 1).astype(np.int64)
@@ -579,39 +983,95 @@ def _build_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid
     bad = np.flatnonzero(d_hi < d_lo)
     if bad.size:
         k = int(bad[0])
-        raise DPInfeasibleError(
-            f"road {road.name!r}, stage {k} (s = {k * ds:.0f} m, grade {g[k]:+.3f}): no speed node in "
-            f"[{v[0]:.2f}, {v[-1]:.2f}] m/s is reachable with torque in [{bounds.torque_min_nm}, "
-            f"{bounds.torque_max_nm}] Nm")
+        raise (DPInfeasibleError if soft else _BandInfeasible)(
+            f"no feasible speed profile: road {road.name!r}, stage {k} (s = {k * ds:.0f} m, grade {g[k]:+.3f}): "
+            f"no speed node in [{v[0]:.2f}, {v[-1]:.2f}] m/s is reachable with torque in "
+            f"[{bounds.torque_min_nm}, {tmax_node.max():.1f}] Nm")
     n_band = int((d_hi - d_lo).max()) + 1
     cost = np.empty((g.size, nv, n_band))
     rows = np.arange(nv)
     cols = np.arange(n_band)
+    v3 = v[None, :, None]
+    t_hi = tmax_node[None, :, None] + _EPS_NM
+    lims = gear_request_limits_6th_nm(v, params, _SCHEDULE) if gear_model != "sixth" else None
+    climb_maybe = np.ones(g.size, dtype=bool)
+    if gear_model == "climb":
+        # Stages where some speed of the grid range may need a gear below top to hold it (25 Nm of margin:
+        # between two nodes the equilibrium torque and the top gear's limits move by a few Nm at most).
+        t_eq = equilibrium_torque_nm(v[None, :], g[:, None], params)
+        climb_maybe = np.any((t_eq > lims[1][-1][None, :] - 25.0) | (t_eq < lims[0][-1][None, :] + 25.0), axis=1)
+    # Eq. 8a inverted, T = (dV V / ds + resist(V, phi)) / alpha0, in the operations of torque_for_step_nm (the
+    # same bits): its speed-change term depends on the stage only through the band offset d_lo, of which a road
+    # has a few dozen, so it is tabulated once per offset and gathered per chunk.
+    offsets, d_index = np.unique(d_lo, return_inverse=True)
+    j_tab = rows[None, :, None] + offsets[:, None, None] + cols[None, None, :]
+    on_tab = (j_tab >= 0) & (j_tab < nv)
+    dv_tab = v[np.clip(j_tab, 0, nv - 1)] - v3
+    x_tab = dv_tab * v3 / ds
+    del j_tab, dv_tab
+    a1, a2, a3, a4, a0 = params.alpha1, params.alpha2, params.alpha3, params.alpha4, params.alpha0
     for k0 in range(0, g.size, grid.chunk_stages):
         k1 = min(k0 + grid.chunk_stages, g.size)
-        j = rows[None, :, None] + d_lo[k0:k1, None, None] + cols[None, None, :]
-        on_grid = (j >= 0) & (j < nv)
-        vj = v[np.clip(j, 0, nv - 1)]
-        vi = np.broadcast_to(v[None, :, None], vj.shape)
-        torque = torque_for_step_nm(vi, vj, g[k0:k1, None, None], params, ds)
-        ok = on_grid & (torque >= bounds.torque_min_nm - _EPS_NM) & (torque <= bounds.torque_max_nm + _EPS_NM)
-        cost[k0:k1] = np.where(ok, stage_fuel_kg(vi, torque, params, ds), np.inf)
+        di = d_index[k0:k1]
+        resist = a1 * g[k0:k1, None, None] + a2 + a3 * v3 + a4 * v3 * v3
+        torque = (x_tab[di] + resist) / a0
+        ok = on_tab[di] & (torque >= bounds.torque_min_nm - _EPS_NM) & (torque <= t_hi)
+        chunk = np.where(ok, stage_fuel_kg(v3, torque, params, ds), np.inf)
+        if lims is not None:
+            if gear_model == "schedule":
+                _scheduled_costs(chunk, ok, torque, v, lims[0], lims[1], params, ds, None)
+            else:
+                # Only the stages where some speed may climb (a few per cent of a rolling road).
+                ks = np.flatnonzero(climb_maybe[k0:k1])
+                if ks.size:
+                    sub = chunk[ks]
+                    _scheduled_costs(sub, ok[ks], torque[ks], v, lims[0], lims[1], params, ds, g[k0 + ks])
+                    chunk[ks] = sub
+        cost[k0:k1] = chunk
     vf_lo, vf_hi = bounds.final_speed_range_mps
     final_ok = (v >= vf_lo - 1e-9) & (v <= vf_hi + 1e-9)
     if not final_ok.any():
         raise DPInfeasibleError(f"no speed node (step {dv} m/s from Vi = {bounds.v_init_mps}) lies in the "
                                 f"terminal speed range [{vf_lo}, {vf_hi}] m/s")
-    coast = bool(grid.coast and bounds.torque_min_nm <= 0.0 <= bounds.torque_max_nm)
+    coast = bool(grid.coast and bounds.torque_min_nm <= 0.0 <= float(tmax_node.min()))
     vc = step_speed(v[None, :], 0.0, g[:, None], params, ds)
     x = (vc - v[0]) / dv
     c_ok = (x >= -1e-9) & (x <= nv - 1 + 1e-9) & coast
     x = np.clip(x, 0.0, nv - 1.0)
     coast_j = np.minimum(x.astype(np.int64), nv - 2)
     coast_w = x - coast_j
-    return _Transitions(v=v, i0=i0, final_ok=final_ok, ds_m=ds, dt_s=ds / v, d_lo=d_lo, cost=cost,
-                        coast_j=np.where(c_ok, coast_j, -1), coast_w=coast_w, coast_v=vc, grade=g, params=params,
-                        torque_min_nm=float(bounds.torque_min_nm), torque_max_nm=float(bounds.torque_max_nm),
-                        coast=coast)
+    band = (float(bounds.v_min_mps), float(bounds.v_max_mps))
+    i_lo = int(np.argmax(v >= band[0] - 1e-9))
+    i_hi = int(nv - 1 - np.argmax(v[::-1] <= band[1] + 1e-9))
+    tr = _Transitions(v=v, i0=i0, final_ok=final_ok, ds_m=ds, dt_s=ds / v, d_lo=d_lo, cost=cost,
+                      coast_j=np.where(c_ok, coast_j, -1), coast_w=coast_w, coast_v=vc, grade=g, params=params,
+                      torque_min_nm=float(bounds.torque_min_nm), torque_cap_nm=cap, tmax_node=tmax_node,
+                      coast=coast, gear_model=gear_model, soft=soft, band_mps=band,
+                      final_range_mps=(float(vf_lo), float(vf_hi)), pen=np.zeros(nv), pen_final=np.zeros(nv),
+                      i_lo=i_lo, i_hi=i_hi, w_lin=float(grid.soft_linear_kg_per_mps),
+                      w_quad=float(grid.soft_quadratic_kg_per_mps2), climb_maybe=climb_maybe)
+    if soft:
+        # Every terminal node is allowed, at the penalty of its distance to the terminal speed range.
+        tr = replace(tr, final_ok=np.ones(nv, dtype=bool), pen=tr.penalty_kg(tr.violation_mps(v)),
+                     pen_final=tr.penalty_kg(tr.violation_mps(v, final=True)))
+        worst = float(tr.pen.max()) * g.size + float(tr.pen_final.max())
+        if worst >= _BIG / 10:
+            # Values at or above _BIG / 2 mark infeasible states: a penalty sum near it would be read as one.
+            raise ValueError(f"soft speed band: the penalties could add up to {worst:.3g} kg on road {road.name!r}, "
+                             f"too close to the DP's infeasibility marker ({_BIG:g}); lower "
+                             f"soft_linear_kg_per_mps / soft_quadratic_kg_per_mps2")
+    return tr
+
+
+def _initial_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid: DPGrid) -> _Transitions:
+    """Transitions of the hard band (soft with ``soft_speed_band="always"``, or when the hard band has no
+    reachable node at some stage and the mode is ``"auto"``)."""
+    try:
+        return _build_transitions(road, params, bounds, grid, soft=grid.soft_speed_band == "always")
+    except _BandInfeasible:
+        if grid.soft_speed_band != "auto":
+            raise
+        return _build_transitions(road, params, bounds, grid, soft=True)
 
 
 def _band_view(x: np.ndarray, n_band: int, fill: float) -> tuple[np.ndarray, int]:
@@ -629,14 +1089,20 @@ def _band_view(x: np.ndarray, n_band: int, fill: float) -> tuple[np.ndarray, int
 
 @dataclass(frozen=True, eq=False)
 class _LagrangePoint:
-    """One evaluated multiplier: |lambda| [kg/s], speeds (P+1), stage fuel and coasting flags (P) and
-    trip time [s]."""
+    """One evaluated multiplier: |lambda| [kg/s], speeds (P+1), stage fuel and coasting flags (P), trip
+    time [s] and, with a soft band, the penalty of each stage's arrival point (P) [kg] (None: hard band)."""
 
     lam: float
     v: np.ndarray
     fuel: np.ndarray
     coast: np.ndarray
     time_s: float
+    pen: np.ndarray | None = None
+
+    @property
+    def score(self) -> np.ndarray:
+        """Per-stage objective [kg]: fuel, plus the soft-band penalty."""
+        return self.fuel if self.pen is None else self.fuel + self.pen
 
 
 def _lagrange_values(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -653,28 +1119,35 @@ def _lagrange_values(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np
     time_cost = lams[:, None] * tr.dt_s[None, :]
     values = np.empty((p + 1, n_l, nv))
     policy = np.empty((p, n_l, nv), dtype=np.int16 if nb < 32000 else np.int32)
-    values[p] = np.where(tr.final_ok, 0.0, _BIG)
+    values[p] = tr.pen_final if tr.soft else np.where(tr.final_ok, 0.0, _BIG)
     jp[:, pad:pad + nv] = values[p]
     tot = np.empty((n_l, nv, nb))
     flat = tot.reshape(n_l * nv, nb)
     rows = np.arange(n_l * nv)
+    # Per-stage constants hoisted out of the loop (it runs P times per sweep).
+    d_lo = tr.d_lo.tolist()
+    c_ok = tr.coast_j >= 0
+    c_any = c_ok.any(axis=1).tolist() if tr.coast else [False] * p
+    c_jl = np.where(c_ok, tr.coast_j, 0)
     for k in range(p - 1, -1, -1):
-        s0 = pad + int(tr.d_lo[k])
+        s0 = pad + d_lo[k]
         np.add(tr.cost[k][None, :, :], win[:, s0:s0 + nv, :], out=tot)
         b = flat.argmin(axis=1)
         jk = flat[rows, b].reshape(n_l, nv)
         b = b.reshape(n_l, nv)
-        cj = tr.coast_j[k]
-        ok = cj >= 0
-        if tr.coast and ok.any():
-            jl = np.where(ok, cj, 0)
+        if c_any[k]:
+            ok = c_ok[k]
+            jl = c_jl[k]
             jn = values[k + 1]
-            cv = jn[:, jl] + tr.coast_w[k][None, :] * (jn[:, jl + 1] - jn[:, jl])
+            j0 = jn[:, jl]
+            cv = j0 + tr.coast_w[k][None, :] * (jn[:, jl + 1] - j0)
             use = ok[None, :] & (cv < jk)
             jk = np.where(use, cv, jk)
             b = np.where(use, nb, b)
         policy[k] = b
         jk += time_cost
+        if tr.soft:
+            jk += tr.pen  # the penalty of point k, paid on leaving it (the same for every move)
         np.minimum(jk, _BIG, out=jk)
         values[k] = jk
         # The window view aliases jp, so the new stage is written only after the gather above.
@@ -794,7 +1267,7 @@ def _path_splices(tr: _Transitions, paths: list[_LagrangePoint], meets
                   ) -> tuple[np.ndarray, np.ndarray, float] | None:
     """Least-fuel path meeting the target among the evaluated paths and their single switches.
 
-    Returns (speeds, coasting flags, fuel [kg]), or None if none meets it.
+    Returns (speeds, coasting flags, objective [kg]: fuel plus a soft band's penalty), or None if none meets it.
 
     Notes
     -----
@@ -807,13 +1280,14 @@ def _path_splices(tr: _Transitions, paths: list[_LagrangePoint], meets
     """
     ds = tr.ds_m
     best_f, best = np.inf, None
-    for q in paths:
-        if meets(q.time_s) and q.fuel.sum() < best_f:
-            best_f, best = float(q.fuel.sum()), (q.v, q.coast)
-    pre = [(np.concatenate([[0.0], np.cumsum(ds / q.v[:-1])]), np.concatenate([[0.0], np.cumsum(q.fuel)]))
-           for q in paths]
+    scores = [q.score for q in paths]
+    for q, sc in zip(paths, scores, strict=True):
+        if meets(q.time_s) and sc.sum() < best_f:
+            best_f, best = float(sc.sum()), (q.v, q.coast)
+    pre = [(np.concatenate([[0.0], np.cumsum(ds / q.v[:-1])]), np.concatenate([[0.0], np.cumsum(sc)]))
+           for q, sc in zip(paths, scores, strict=True)]
     suf = [(np.concatenate([np.cumsum((ds / q.v[:-1])[::-1])[::-1], [0.0]]),
-            np.concatenate([np.cumsum(q.fuel[::-1])[::-1], [0.0]])) for q in paths]
+            np.concatenate([np.cumsum(sc[::-1])[::-1], [0.0]])) for q, sc in zip(paths, scores, strict=True)]
     for ia, qa in enumerate(paths):
         for ib, qb in enumerate(paths):
             if ia == ib:
@@ -823,8 +1297,11 @@ def _path_splices(tr: _Transitions, paths: list[_LagrangePoint], meets
             if not ok.any():
                 continue
             torque = torque_for_step_nm(qa.v[:-1], qb.v[1:], tr.grade, tr.params, ds)
-            ok &= (torque >= tr.torque_min_nm - _EPS_NM) & (torque <= tr.torque_max_nm + _EPS_NM)
-            f = pre[ia][1][:-1] + stage_fuel_kg(qa.v[:-1], torque, tr.params, ds) + suf[ib][1][1:]
+            ok &= (torque >= tr.torque_min_nm - _EPS_NM) & (torque <= tr.torque_max_at(qa.v[:-1]) + _EPS_NM)
+            junction = tr.stage_fuel(qa.v[:-1], torque, tr.grade)
+            if qb.pen is not None:
+                junction = junction + qb.pen  # the junction arrives at B's point k + 1
+            f = pre[ia][1][:-1] + junction + suf[ib][1][1:]
             f = np.where(ok, f, np.inf)
             k = int(np.argmin(f))
             if f[k] < best_f:
@@ -852,7 +1329,10 @@ def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m
     bracket (whole flat stretches switch speed node at once) is filled by :func:`_path_splices`.
     Weak duality bounds what is left: a path with ``T <= T_target`` burns at least
     ``F(hi) - lambda_hi * (T_target - T(hi))`` when ``hi`` minimizes the Lagrangian exactly (grid
-    transitions only); with coasting the interpolated successor values make it an estimate.
+    transitions only); with coasting the interpolated successor values make it an estimate. With a soft band
+    ``F`` includes the speed penalty, and the multipliers stop at ``soft_lambda_max_kg_per_s``: if the target
+    is still missed there, the path of that multiplier is returned (it minimizes fuel, penalty and
+    ``lambda_max * max(0, T - T_target)``), with a nan dual value.
     """
     t_max = distance_m / bounds.v_avg_target_mps
     t_min = distance_m / bounds.v_avg_max_mps
@@ -865,22 +1345,27 @@ def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m
         passes += 1
         values, policy = _lagrange_values(tr, lams)
         if values[0, 0, tr.i0] >= _BIG / 2:
-            raise DPInfeasibleError("no feasible speed profile: the torque and speed bounds cannot be met "
-                                    "over the whole road")
+            raise (DPInfeasibleError if tr.soft else _BandInfeasible)(
+                "no feasible speed profile: the torque and speed bounds cannot be met over the whole road")
         n_l = lams.size
         v, fuel, coast, _ = _rollout(tr, values, policy, np.full(n_l, tr.v[tr.i0]), 0, np.arange(n_l))
         times = tr.ds_m * np.sum(1.0 / v[:, :-1], axis=1)
-        new = [_LagrangePoint(abs(float(lam)), v[n], fuel[n], coast[n], float(times[n]))
+        pen = tr.arrival_penalty(v) if tr.soft else [None] * n_l
+        new = [_LagrangePoint(abs(float(lam)), v[n], fuel[n], coast[n], float(times[n]), pen[n])
                for n, lam in enumerate(lams)]
         evaluated.extend(new)
         return new
 
+    # A soft band makes the terminal target soft too: the multiplier stops at a price of time.
+    lam_cap = grid.soft_lambda_max_kg_per_s if tr.soft else grid.lambda_max_kg_per_s
     lam0 = max(abs(_steady_lambda(tr.params, bounds.v_avg_target_mps)), 1e-6)
     ladder = np.concatenate([[0.0], lam0 * np.geomspace(1.0 / 3.0, 3.0, n_l - 1)])
+    if tr.soft:
+        ladder = np.unique(np.minimum(ladder, lam_cap))
     pts = sweep(ladder)
     t0 = pts[0].time_s
     if t_min - 1e-9 <= t0 <= t_max + 1e-9:
-        return pts[0].v, pts[0].coast, 0.0, passes, float(pts[0].fuel.sum())
+        return pts[0].v, pts[0].coast, 0.0, passes, float(pts[0].score.sum())
     # Too slow: search lambda > 0; too fast: lambda < 0 (a reward on time).
     sign = 1.0 if t0 > t_max else -1.0
     if sign < 0:
@@ -899,7 +1384,9 @@ def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m
 
     fail, meet = bracket(pts, pts[0])
     while meet is None:
-        if fail.lam >= grid.lambda_max_kg_per_s:
+        if tr.soft and fail.lam >= lam_cap * (1.0 - 1e-12):
+            return fail.v, fail.coast, sign * fail.lam, passes, float("nan")
+        if fail.lam >= lam_cap:
             side = "target" if sign > 0 else "maximum"
             v_best = distance_m / fail.time_s
             raise DPInfeasibleError(
@@ -907,7 +1394,10 @@ def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m
                 f"average speed is {v_best:.3f} m/s, needed "
                 + (f">= {bounds.v_avg_target_mps}" if sign > 0 else f"<= {bounds.v_avg_max_mps}")
                 + " m/s (widen the speed or torque bounds)")
-        fail, meet = bracket(sweep(sign * fail.lam * np.geomspace(4.0, 4.0**n_l, n_l)), fail)
+        lams = fail.lam * np.geomspace(4.0, 4.0**n_l, n_l)
+        if tr.soft:
+            lams = np.unique(np.minimum(lams, lam_cap))
+        fail, meet = bracket(sweep(sign * lams), fail)
     t_goal = t_max if sign > 0 else t_min
     while (meet.lam - fail.lam > grid.lambda_rtol * meet.lam + _LAMBDA_ATOL
            and abs(meet.time_s - t_goal) > 1e-6 * t_goal and passes < _MAX_SWEEPS):
@@ -921,7 +1411,7 @@ def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m
         fail, meet = new_fail, (new_meet if new_meet is not None else meet)
     meet_time = meet.time_s
     slack = t_max - meet_time if sign > 0 else meet_time - t_min
-    dual = float(meet.fuel.sum()) - meet.lam * max(slack, 0.0)
+    dual = float(meet.score.sum()) - meet.lam * max(slack, 0.0)
     # The paths of the multipliers nearest the root, spliced pairwise (fill the jump of T at the root).
     near = sorted(evaluated, key=lambda q: abs(q.lam - 0.5 * (fail.lam + meet.lam)))[:_N_SPLICE_PATHS]
     def in_band(t: np.ndarray | float) -> np.ndarray:
@@ -1045,8 +1535,11 @@ def _assemble(ls: _LagSets, k: int, nodes: np.ndarray, v_lo: np.ndarray, v_hi: n
     return out
 
 
-def _terminal_values(ls: _LagSets, p: int) -> np.ndarray:
+def _terminal_values(tr: _Transitions, ls: _LagSets, p: int) -> np.ndarray:
     nv, n = ls.feas.shape[1], int(ls.n[p])
+    if tr.soft:
+        pen = tr.pen_final
+        return _assemble(ls, p, np.repeat(pen[:, None], n, axis=1), pen, pen)
     zero = np.zeros(nv)
     return _assemble(ls, p, np.zeros((nv, n)), zero, zero)
 
@@ -1122,6 +1615,8 @@ def _exact_stage(tr: _Transitions, ls: _LagSets, k: int, j_next: np.ndarray) -> 
         val = v_lo + a * (v_up - v_lo)  # coasting burns no fuel (T = 0 is cut off)
         val[bad] = np.inf
         out[rows] = np.minimum(out[rows], val)
+    if tr.soft:
+        out += tr.pen[:, None]  # the penalty of point k, paid on leaving it (the same for every move)
     np.minimum(out, _BIG, out=out)
     return _assemble(ls, k, out[:, 1:-1], out[:, 0], out[:, -1])
 
@@ -1183,6 +1678,10 @@ def _solve_exact(tr: _Transitions, bounds: DPBounds, grid: DPGrid
     p, nv = tr.n_stages, tr.n_v
     i0 = tr.i0
     if not (ls.feas[0, i0] and ls.lo[0, i0] - _EPS_S <= 0.0 <= ls.hi[0, i0] + _EPS_S):
+        if not tr.soft and _lagrange_values(tr, np.zeros(1))[0][0, 0, i0] >= _BIG / 2:
+            # Not the lag bounds: no path keeps the speed band at all.
+            raise _BandInfeasible("no feasible speed profile: the torque and speed bounds cannot be met over "
+                                  "the whole road")
         raise DPInfeasibleError(
             "no feasible speed profile: from Vi the terminal average-speed target and the per-step "
             "average-speed bounds cannot all be met with the speed and torque bounds "
@@ -1196,7 +1695,7 @@ def _solve_exact(tr: _Transitions, bounds: DPBounds, grid: DPGrid
             warnings.warn(f"exact DP needs about {need_mb:.0f} MB even with checkpoints (budget "
                           f"{grid.memory_budget_mb:.0f} MB); coarsen tau_step_s or lag_window_s", stacklevel=3)
     stored: dict[int, np.ndarray] = {}
-    j_terminal = _terminal_values(ls, p)
+    j_terminal = _terminal_values(tr, ls, p)
     jn = j_terminal
     for k in range(p - 1, -1, -1):
         jn = _exact_stage(tr, ls, k, jn)
@@ -1265,9 +1764,9 @@ def _active_bounds(tr: _Transitions, bounds: DPBounds, grid: DPGrid, v: np.ndarr
     dv = tr.v_step
     g, par, ds = tr.grade, tr.params, tr.ds_m
     vn = v[1:]
-    at_top = vn >= tr.v[-1] - 1e-9
-    at_bottom = vn <= tr.v[0] + 1e-9
-    up_bad = torque_for_step_nm(v[:-1], vn + dv, g, par, ds) > bounds.torque_max_nm + _EPS_NM
+    at_top = vn >= tr.v[tr.i_hi] - 1e-9
+    at_bottom = vn <= tr.v[tr.i_lo] + 1e-9
+    up_bad = torque_for_step_nm(v[:-1], vn + dv, g, par, ds) > tr.torque_max_at(v[:-1]) + _EPS_NM
     dn_bad = torque_for_step_nm(v[:-1], vn - dv, g, par, ds) < bounds.torque_min_nm - _EPS_NM
     lag = tk - s[1:] / bounds.v_avg_target_mps
     violations = int(np.sum((tk > t_hi + _EPS_S) | (tk < t_lo - _EPS_S)))
@@ -1282,14 +1781,23 @@ def _active_bounds(tr: _Transitions, bounds: DPBounds, grid: DPGrid, v: np.ndarr
     return active, violations
 
 
-def _solve(road: Road, v_ref_mps: float, params: VehicleParams, bounds: DPBounds, method: str, grid: DPGrid,
-           tr: _Transitions | None = None) -> DPSolution:
-    t0 = time.perf_counter()
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    bounds.check_reference(v_ref_mps)
-    if tr is None:
-        tr = _build_transitions(road, params, bounds, grid)
+def _violations(tr: _Transitions, v: np.ndarray) -> tuple[float, float, float, float, float]:
+    """Speed-band violation of a trajectory: max [m/s], its position [m], time integral [m], terminal-range
+    violation [m/s] and the soft penalty [kg] (0 with the hard band)."""
+    s = tr.violation_mps(v[1:])
+    s_max = float(s.max())
+    k = int(np.argmax(s))
+    pos = (k + 1) * tr.ds_m if s_max > 0.0 else float("nan")
+    integral = float(np.sum(s * tr.ds_m / v[:-1]))
+    final = float(tr.violation_mps(v[-1], final=True))
+    penalty = float(tr.arrival_penalty(v).sum()) if tr.soft else 0.0
+    return s_max, pos, integral, final, penalty
+
+
+def _solve_on(road: Road, v_ref_mps: float, bounds: DPBounds, method: str, grid: DPGrid, tr: _Transitions,
+              t0: float) -> DPSolution:
+    """Solve on the given transitions (hard or soft band)."""
+    params = tr.params
     p = tr.n_stages
     fallback = ""
     if method == "lagrange":
@@ -1302,29 +1810,43 @@ def _solve(road: Road, v_ref_mps: float, params: VehicleParams, bounds: DPBounds
             fallback = f"exact ({exc})"
             method = "exact"
             warnings.warn(f"lagrange DP on {road.name!r}: {exc}; fell back to method='exact'",
-                          DPFallbackWarning, stacklevel=3)
+                          DPFallbackWarning, stacklevel=4)
     if method == "exact":
         v, coast, lam, info = _solve_exact(tr, bounds, grid)
         dual = float("nan")
     # A coasting stage has T = 0 exactly; recomputing it from the speeds could land on T = 0+ and bill the
     # fuel map's cut-off step (eq. 2 jumps from 0 to about lambda0 + lambda1 V + lambda5 V^2 at T = 0+).
     torque = np.where(coast, 0.0, torque_for_step_nm(v[:-1], v[1:], road.grade, params, tr.ds_m))
-    fuel = stage_fuel_kg(v[:-1], torque, params, tr.ds_m)
+    fuel = tr.stage_fuel(v[:-1], torque, road.grade)
     t = np.concatenate([[0.0], np.cumsum(tr.ds_m / v[:-1])])
     pos = np.arange(p + 1) * tr.ds_m
     v_avg = np.concatenate([[bounds.v_init_mps], pos[1:] / t[1:]])
     vf_lo, vf_hi = bounds.final_speed_range_mps
-    if not (np.all(torque >= bounds.torque_min_nm - 1e-6) and np.all(torque <= bounds.torque_max_nm + 1e-6)
-            and v.min() >= bounds.v_min_mps - 1e-9 and v.max() <= bounds.v_max_mps + 1e-9
-            and vf_lo - 1e-9 <= v[-1] <= vf_hi + 1e-9):
+    speeds_ok = (v.min() >= tr.v[0] - 1e-9 and v.max() <= tr.v[-1] + 1e-9) if tr.soft else (
+        v.min() >= bounds.v_min_mps - 1e-9 and v.max() <= bounds.v_max_mps + 1e-9
+        and vf_lo - 1e-9 <= v[-1] <= vf_hi + 1e-9)
+    if not (np.all(torque >= bounds.torque_min_nm - 1e-6) and np.all(torque <= tr.torque_max_at(v[:-1]) + 1e-6)
+            and speeds_ok):
         raise RuntimeError(f"internal error: the {method} DP returned a trajectory outside its bounds")
     active, violations = _active_bounds(tr, bounds, grid, v, t, method, lam)
     if method == "lagrange" and violations:
         warnings.warn(f"lagrange DP on {road.name!r}: {violations} of {p} points violate the per-step "
                       f"average-speed bounds [{bounds.v_avg_min_mps}, {bounds.v_avg_max_mps}] m/s "
-                      f"(min {v_avg[1:].min():.3f}, max {v_avg[1:].max():.3f}); use method='exact'",
-                      DPBoundsViolationWarning, stacklevel=3)
-    for arr in (pos, v, v_avg, t, torque, fuel):
+                      f"(min {v_avg[1:].min():.3f}, max {v_avg[1:].max():.3f}), which the Lagrange method "
+                      f"does not enforce; use method='exact' (solve_dp, dp_frontier) to enforce them",
+                      DPBoundsViolationWarning, stacklevel=4)
+    s_max, s_pos, s_int, s_final, penalty = _violations(tr, v)
+    avg = float(pos[-1] / t[-1])
+    shortfall = max(bounds.v_avg_target_mps - avg, avg - bounds.v_avg_max_mps, 0.0)
+    shortfall = shortfall if shortfall > 1e-9 else 0.0
+    if tr.soft and (s_max > 0.0 or s_final > 0.0 or shortfall > 0.0):
+        warnings.warn(f"{method} DP on {road.name!r}: the torque bounds cannot hold the speed band "
+                      f"[{bounds.v_min_mps}, {bounds.v_max_mps}] m/s; the least-violating optimum leaves it by up "
+                      f"to {s_max:.2f} m/s (at s = {s_pos:.0f} m; {s_int:.1f} m in time integral), ends "
+                      f"{s_final:.2f} m/s outside the terminal range and {shortfall:.3f} m/s outside the terminal "
+                      f"average-speed bounds", DPSpeedBandWarning, stacklevel=4)
+    gear = tr.gears(v[:-1], torque, road.grade)
+    for arr in (pos, v, v_avg, t, torque, fuel, gear):
         arr.setflags(write=False)
     return DPSolution(
         road_name=road.name, method=method, v_ref_mps=float(v_ref_mps), bounds=bounds, grid=grid,
@@ -1333,7 +1855,28 @@ def _solve(road: Road, v_ref_mps: float, params: VehicleParams, bounds: DPBounds
         n_tau_nodes_max=int(info["n_tau_nodes_max"]), n_stages=p, active=active,
         n_v_avg_violations=violations, n_dp_passes=int(info["passes"]),
         n_fallback_steps=int(info["fallbacks"]), storage=str(info["storage"]), fallback=fallback,
-        runtime_s=time.perf_counter() - t0)
+        runtime_s=time.perf_counter() - t0, gear=gear, soft_band=tr.soft, speed_violation_max_mps=s_max,
+        speed_violation_position_m=s_pos, speed_violation_integral_m=s_int, final_speed_violation_mps=s_final,
+        speed_penalty_kg=penalty, avg_speed_shortfall_mps=shortfall)
+
+
+def _solve(road: Road, v_ref_mps: float, params: VehicleParams, bounds: DPBounds, method: str, grid: DPGrid,
+           tr: _Transitions | None = None) -> tuple[DPSolution, _Transitions]:
+    """Solve on ``tr`` (built if None); in ``"auto"`` mode a hard band without a path is solved again soft.
+    Returns the solution and the transitions it used."""
+    t0 = time.perf_counter()
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    bounds.check_reference(v_ref_mps)
+    if tr is None:
+        tr = _initial_transitions(road, params, bounds, grid)
+    try:
+        return _solve_on(road, v_ref_mps, bounds, method, grid, tr, t0), tr
+    except _BandInfeasible:
+        if grid.soft_speed_band != "auto" or tr.soft:
+            raise
+    tr = _build_transitions(road, params, bounds, grid, soft=True)
+    return _solve_on(road, v_ref_mps, bounds, method, grid, tr, t0), tr
 
 
 def solve_dp(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
@@ -1358,16 +1901,30 @@ def solve_dp(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2
     ValueError
         For inconsistent bounds or an unknown method.
     DPInfeasibleError
-        When no speed profile meets the bounds (a subclass of ``ValueError``).
+        When no speed profile meets the bounds (a subclass of ``ValueError``): bounds that contradict each
+        other, a road the vehicle cannot climb with the torque bounds, or (exact method; lagrange with the
+        hard band) average-speed bounds that cannot be met. With the default ``DPGrid(soft_speed_band="auto")``
+        a climb that only pushes the speed out of the band gives the least-violating optimum instead (see
+        :attr:`DPSolution.speed_violation_max_mps`; a :class:`DPSpeedBandWarning` is issued).
+
+    Warns
+    -----
+    DPBoundsViolationWarning
+        Lagrange: the per-step average-speed bounds (8d), which it does not enforce, are violated.
+    DPSpeedBandWarning
+        The soft speed band, or the soft terminal average-speed target, is violated.
+    DPFallbackWarning
+        A Lagrange solve was handed to the exact method.
 
     Notes
     -----
     Minimizes eq. 7, ``sum_k ds * mdot(V(k), T(k)) / V(k)``, subject to eq. 8a-i; see the module docstring
-    for the two methods and their discretization.
+    for the two methods, the powertrain model (torque bound and fuel of the gear engaged) and the soft
+    speed band.
     """
     bounds = DPBounds.around(v_ref_mps) if bounds is None else bounds
     grid = DPGrid() if grid is None else grid
-    return _solve(road, v_ref_mps, params, bounds, method, grid)
+    return _solve(road, v_ref_mps, params, bounds, method, grid)[0]
 
 
 def dp_frontier(road: Road, v_ref_mps: float, target_avg_speeds_mps: np.ndarray | list[float],
@@ -1395,8 +1952,14 @@ def dp_frontier(road: Road, v_ref_mps: float, target_avg_speeds_mps: np.ndarray 
     if targets.size < 1:
         raise ValueError("target_avg_speeds_mps is empty")
     per_target = [bounds.with_target(float(v)) for v in targets]  # validates every target
-    tr = _build_transitions(road, params, bounds, grid)
-    sols = tuple(_solve(road, v_ref_mps, params, b, method, grid, tr=tr) for b in per_target)
+    bounds.check_reference(v_ref_mps)
+    tr = _initial_transitions(road, params, bounds, grid)
+    sols = []
+    for b in per_target:
+        # A soft band found necessary for one target serves the others (only the terminal target moves).
+        sol, tr = _solve(road, v_ref_mps, params, b, method, grid, tr=tr)
+        sols.append(sol)
+    sols = tuple(sols)
     return DPFrontier(target_avg_speed_mps=targets, avg_speed_mps=np.array([s.avg_speed_mps for s in sols]),
                       fuel_kg=np.array([s.fuel_kg for s in sols]), solutions=sols)
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -28,7 +28,7 @@ from .accounting import (
 )
 from .claims import PAPER_STEP_MS, Claim, ClaimCriteria, evaluate_claims
 from .controllers import ATMPC, LMPC, PI, PTMPC, Controller, DPReplay
-from .dp import DPBounds, dp_frontier, solve_dp
+from .dp import DPBounds, DPSolution, dp_frontier, solve_dp
 from .executors import Progress, run_tasks
 from .inverse import InverseResult, PretunedGamma, pretuned_gamma
 from .mpc import MPCConfig
@@ -48,7 +48,8 @@ CONTROLLER_KINDS = ("pi", "lmpc", "dp", "ptmpc", "atmpc")
 
 def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
                     gamma: float = 0.003, mpc_config: MPCConfig | None = None,
-                    pretuned: PretunedGamma | None = None, tuner=None) -> Controller:  # noqa: ANN001
+                    pretuned: PretunedGamma | None = None, tuner=None,  # noqa: ANN001
+                    dp: DPSolution | None = None) -> Controller:
     """Build a controller by name (see :data:`CONTROLLER_KINDS`).
 
     Parameters
@@ -58,7 +59,8 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
         DP of this road), "atmpc" (gamma from ``tuner``, a :class:`~ecocruise.tuner.GammaTuner`)
     road, v_ref_mps : road and set point [m/s]
     gamma : the LMPC's fixed weight
-    pretuned : DP + inverse result to reuse for "dp" and "ptmpc" (computed if None)
+    pretuned : DP + inverse result to reuse for "ptmpc" (computed if None), and for "dp" without ``dp``
+    dp : the DP optimum that "dp" replays (default: ``pretuned``'s, else solved with the vehicle's own bounds)
     """
     if kind not in CONTROLLER_KINDS:
         raise ValueError(f"unknown controller {kind!r}; choose from {', '.join(CONTROLLER_KINDS)}")
@@ -71,7 +73,7 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
             raise ValueError("AT-MPC needs a trained tuner (see 'ecocruise train')")
         return ATMPC(tuner, params=params, config=mpc_config)
     if kind == "dp":
-        sol = pretuned.dp if pretuned is not None else solve_dp(road, v_ref_mps, params)
+        sol = dp if dp is not None else (pretuned.dp if pretuned is not None else solve_dp(road, v_ref_mps, params))
         # The replay compensates the engine's torque lag (a feed-forward), so that the plant drives the plan.
         return DPReplay(sol.torque_nm, lag_s=params.powertrain.torque_time_constant_s)
     pre = pretuned if pretuned is not None else pretuned_gamma(road, v_ref_mps, params, mpc_config)
@@ -323,7 +325,9 @@ class RoadExperiment:
     frontier : the DP frontier on ``evaluated`` (terminal speed >= Vref), on the model and replayed on the
         plant, kinetic-energy corrected
     pi_line : PI's fuel_ke per km against average speed (None if too few PI runs finished)
-    pretuned : DP over the whole road (replayed open loop) and gamma(k) by inverse optimization (PT-MPC)
+    pretuned : DP over the whole road within the LMPC's torque bounds and gamma(k) by inverse optimization
+        (PT-MPC)
+    dp : the vehicle's DP optimum over the whole road (its own torque range), replayed open loop ("DP")
     gammas : the fixed LMPC weights swept [-]
     predicted_gamma : the network's gamma at every segment of ``road`` [-]
     runs : PI, DP replay, each LMPC, PT-MPC, AT-MPC
@@ -345,6 +349,7 @@ class RoadExperiment:
     primary: bool = True
     pi_line: PILine | None = None
     pi_runs: tuple[ControllerRun, ...] = ()
+    dp: DPSolution | None = None
 
     @property
     def key(self) -> str:
@@ -399,9 +404,9 @@ class RoadExperiment:
                 "best_lmpc_gamma": math.nan if best is None else best.gamma,
                 "best_lmpc_at_sweep_edge": self.best_at_sweep_edge,
                 "inverse": None if pre is None else pre.inverse.summary(),
-                "dp_replay_source": None if pre is None else {"fuel_kg_model": pre.dp.fuel_kg,
-                                                              "avg_speed_mps_model": pre.dp.avg_speed_mps,
-                                                              "distance_m": pre.dp.distance_m},
+                "dp_replay_source": None if self.dp is None else {"fuel_kg_model": self.dp.fuel_kg,
+                                                                  "avg_speed_mps_model": self.dp.avg_speed_mps,
+                                                                  "distance_m": self.dp.distance_m},
                 "predicted_gamma_median": float(np.median(self.predicted_gamma)) if self.predicted_gamma.size
                 else math.nan,
                 "timings_s": dict(self.timings_s), "warnings": list(self.warnings)}
@@ -514,6 +519,7 @@ class _RunTask:
     eval_margin_m: float
     pretuned: PretunedGamma | None = None
     tuner: object | None = None
+    dp: DPSolution | None = None
 
 
 @dataclass(frozen=True)
@@ -558,12 +564,15 @@ def _grid_task(task: object) -> _TaskOutcome:
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")
         if isinstance(task, _PretuneTask):
-            value: object = pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config)
+            # The DP the LMPC learns from is held to the LMPC's torque bounds; the DP that is replayed is the
+            # vehicle's own optimum (it may climb with a kickdown's force).
+            value: object = (pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config),
+                             solve_dp(task.road, task.v_ref_mps, task.params))
         elif isinstance(task, _FrontierTask):
             value = _frontier_on_plant(task)
         elif isinstance(task, _RunTask):
             ctrl = make_controller(task.kind, task.road, task.set_point_mps, task.params, gamma=task.gamma,
-                                   mpc_config=task.mpc_config, pretuned=task.pretuned, tuner=task.tuner)
+                                   mpc_config=task.mpc_config, pretuned=task.pretuned, tuner=task.tuner, dp=task.dp)
             value = simulate(task.road, ctrl, task.set_point_mps, eval_margin_m=task.eval_margin_m)
         else:
             raise TypeError(f"unknown grid task {type(task).__name__}")
@@ -666,6 +675,7 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     try:
         out1 = run_wave(wave1)
         pre: list[PretunedGamma] = []
+        vehicle_dp: list[DPSolution] = []
         fronts: list[Frontier] = []
         pi_runs: list[list[tuple[_RunTask, object]]] = [[] for _ in cases]
         for task, outcome in zip(wave1, out1, strict=True):
@@ -675,12 +685,17 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
                 continue
             if not isinstance(outcome, _TaskOutcome):
                 raise outcome  # type: ignore[misc] - without the DP or the frontier there is nothing to compare
-            (pre if isinstance(task, _PretuneTask) else fronts).append(outcome.value)  # type: ignore[arg-type]
+            if isinstance(task, _PretuneTask):
+                pre.append(outcome.value[0])  # type: ignore[index]
+                vehicle_dp.append(outcome.value[1])  # type: ignore[index]
+            else:
+                fronts.append(outcome.value)  # type: ignore[arg-type]
         gammas = [gamma_sweep(p.inverse, cfg.n_gammas, cfg.gamma_percentiles) for p in pre]
         for i, c in enumerate(cases):
             p, fr = pre[i], fronts[i]
             ok = fr.plant_ok
-            say(f"{c.key}: DP {p.dp.fuel_kg:.4f} kg (model) in {p.dp.runtime_s:.1f} s; frontier "
+            say(f"{c.key}: DP {vehicle_dp[i].fuel_kg:.4f} kg (model; {p.dp.fuel_kg:.4f} kg within the MPC's torque "
+                f"bounds) in {p.dp.runtime_s + vehicle_dp[i].runtime_s:.1f} s; frontier "
                 f"{fr.model_fuel_ke_kg.min():.4f}..{fr.model_fuel_ke_kg.max():.4f} kg KE-corrected over "
                 f"{fr.model_avg_speed_mps.min():.2f}..{fr.model_avg_speed_mps.max():.2f} m/s, on the plant within "
                 f"{np.nanmax(np.abs(fr.plant_vs_model_pct), initial=math.nan):.3f} % ({int(ok.sum())}/{ok.size} "
@@ -692,8 +707,9 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
             plan += [("PT-MPC", "ptmpc", 0.0), ("AT-MPC", "atmpc", 0.0)]
             for label, kind, gamma in plan:
                 wave2.append(_RunTask(i, label, kind, c.road, c.v_ref_mps, c.v_ref_mps, gamma, params, mpc_cfg,
-                                      cfg.eval_margin_m, pretuned=pre[i] if kind in ("dp", "ptmpc") else None,
-                                      tuner=tuner if kind == "atmpc" else None))
+                                      cfg.eval_margin_m, pretuned=pre[i] if kind == "ptmpc" else None,
+                                      tuner=tuner if kind == "atmpc" else None,
+                                      dp=vehicle_dp[i] if kind == "dp" else None))
         out2 = run_wave(wave2)
     finally:
         bar.close()
@@ -703,8 +719,9 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
 
     experiments = []
     for i, c in enumerate(cases):
-        experiments.append(_assemble_case(c, evaluated[i], pre[i], fronts[i], gammas[i], pi_runs[i], main_runs[i],
-                                          tuner, cfg, params, timings[i], tuple(sorted(caught[i]))))
+        ex = _assemble_case(c, evaluated[i], pre[i], fronts[i], gammas[i], pi_runs[i], main_runs[i], tuner, cfg,
+                            params, timings[i], tuple(sorted(caught[i])))
+        experiments.append(replace(ex, dp=vehicle_dp[i]))
     for ex in experiments:
         for message in ex.warnings:
             log(f"{ex.key}: warning: {message}")

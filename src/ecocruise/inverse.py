@@ -475,9 +475,13 @@ def pretuned_gamma(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ES
 
     The KKT structure is that of the LMPC built with ``mpc_config``, i.e. exactly the controller that will
     use the gammas (PT-MPC) or learn from them (the tuner). The training set (:mod:`ecocruise.dataset`), PT-MPC
-    and the CLI all go through this one chain.
+    and the CLI all go through this one chain. Without ``dp_bounds`` the DP is held to the LMPC's own torque
+    bounds (:meth:`DPBounds.around` with ``mpc_config``'s), so that the optimum it learns from is one the LMPC
+    can reproduce; the DP of the vehicle itself may go above them on a climb (a kickdown's force).
     """
     cfg = mpc_config if mpc_config is not None else MPCConfig()
+    if dp_bounds is None:
+        dp_bounds = DPBounds.around(v_ref_mps, torque_min_nm=cfg.torque_min_nm, torque_max_nm=cfg.torque_max_nm)
     sol = dp if dp is not None else solve_dp(road, v_ref_mps, params, bounds=dp_bounds, method=dp_method,
                                              grid=dp_grid)
     kkt = kkt_structure(LinearMPC(params, v_ref_mps, cfg))
