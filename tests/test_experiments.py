@@ -417,3 +417,32 @@ def test_an_interrupted_rerun_leaves_the_complete_run_untouched(tiny, tmp_path, 
     partial = (out / PARTIAL_DIRNAME / "run.log").read_text()
     assert "interrupted" in partial and "untouched" in partial
     assert not (out / PARTIAL_DIRNAME / "results.json").exists()
+
+
+# ---------------------------------------------------------------------------------------------------
+# The plant frontier: each DP optimum of the frontier, replayed on the plant, burns what the model says
+# ---------------------------------------------------------------------------------------------------
+
+def _plant_frontier(road: Road, v_ref: float, n: int):  # noqa: ANN202
+    from ecocruise.vehicle import FORD_ESCAPE_2015
+
+    ev = ex.evaluation_stretch(road, 3000.0)
+    return ex._frontier_on_plant(ex._FrontierTask(0, ev, v_ref, tuple(ex.frontier_targets(v_ref, n, 1.4)),
+                                                  FORD_ESCAPE_2015))
+
+
+def _check_plant_frontier(fr) -> None:  # noqa: ANN001
+    assert fr.plant_ok.all()
+    pointwise = 100.0 * (fr.plant_fuel_ke_kg / fr.model_fuel_ke_kg - 1.0)
+    assert np.max(np.abs(pointwise)) < 0.2, pointwise  # measured 0.002-0.05 % at the paper's set points
+    assert np.max(np.abs(fr.plant_avg_speed_mps - fr.model_avg_speed_mps)) < 0.1
+
+
+def test_plant_frontier_matches_the_model_on_a_short_road():
+    _check_plant_frontier(_plant_frontier(builtin_road("rp1").segment(0.0, 15000.0, name="rp1"), 30.0, 3))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,v_ref", [("rp1", 30.0), ("rp2", 30.0), ("arp", 25.0)])
+def test_plant_frontier_matches_the_model(name, v_ref):
+    _check_plant_frontier(_plant_frontier(builtin_road(name), v_ref, 7))

@@ -326,3 +326,23 @@ def test_asymmetric_band() -> None:
     assert mpc.v_min_mps == 28.0 and mpc.v_max_mps == 31.0
     sol = mpc.solve(30.0, np.full(N, -0.04), 0.003)
     assert sol.v_mps.max() <= 31.0 + 1e-6
+
+
+def test_the_paper_formulation_is_exactly_the_lmpc() -> None:
+    """The controllers reach LinearMPC through the paper's law without changing a bit of the plan."""
+    from ecocruise.mpc import PaperFormulation, make_formulation
+
+    law = make_formulation("paper").make_law(FORD_ESCAPE_2015, 30.0, MPCConfig())
+    ref = LinearMPC()
+    grade = rp1_grade()
+    v = 30.0
+    for k in range(5):
+        preview = grade[40 * k:40 * k + N]
+        step = law.step(SimpleNamespace(v_mps=v), preview, 0.002 + 0.0005 * k)
+        sol = ref.solve(v, preview, 0.002 + 0.0005 * k)
+        assert step.torque_nm == sol.first_torque_nm and step.weight == 0.002 + 0.0005 * k
+        np.testing.assert_array_equal(step.solution.torque_nm, sol.torque_nm)
+        assert step.coast_entries == 0 and not step.failed and not step.fallback
+        v = float(sol.v_mps[1])
+    assert isinstance(law.solver, LinearMPC) and law.solver.n_solves == 5
+    assert PaperFormulation().name == "paper" and PaperFormulation().weight_name == "gamma"

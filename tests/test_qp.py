@@ -274,3 +274,14 @@ def test_daqp_backend_reports_failure_instead_of_raising() -> None:
     r = DAQPBackend().solve(bad)
     assert not r.success
     assert not validate_result(bad, r)[0]
+
+
+def test_daqp_settings_reach_the_solver() -> None:
+    """Settings given to the backend are applied to DAQP's workspace (an iteration limit of 1 must bite)."""
+    qp = random_qp(np.random.default_rng(7), n=12, m=10)
+    assert DAQPBackend().solve(qp).iterations > 1
+    limited = DAQPBackend(iter_limit=1).solve(qp)
+    assert not limited.success and limited.status == "iteration_limit"
+    backend = DAQPBackend(primal_tol=1e-10)
+    backend.solve(qp)
+    assert backend._model.settings["primal_tol"] == 1e-10

@@ -8,6 +8,9 @@ and :meth:`Controller.act` at every update, ``substeps`` times per ``ds`` segmen
 - :class:`LMPC`: the linear MPC of paper eqs. 5-6 with a fixed weight gamma.
 - :class:`PTMPC`: the LMPC with gamma(k) from inverse optimization of the DP optimum (pre-tuned, full road knowledge).
 - :class:`ATMPC`: the LMPC with gamma predicted online by the neural tuner from the grade preview (the paper's AT-MPC).
+- :class:`EcoLMPC`, :class:`EcoPTMPC`, :class:`EcoATMPC`: the same three with the eco formulation
+  (:mod:`ecocruise.eco`: fuel per distance with the cut-off plus a price of time lambda, a coast rule and
+  speed holding); every MPC controller takes ``formulation="paper" | "eco"``.
 - :class:`DPReplay`: the DP torque fed open loop, as the paper does.
 """
 
@@ -23,8 +26,8 @@ import numpy as np
 from .road import Road
 from .vehicle import FORD_ESCAPE_2015, VehicleParams, equilibrium_torque_nm
 
-__all__ = ["Observation", "ControlOutput", "Controller", "PI", "PIGains", "LMPC", "PTMPC", "ATMPC", "DPReplay",
-           "GammaPredictor"]
+__all__ = ["Observation", "ControlOutput", "Controller", "PI", "PIGains", "LMPC", "PTMPC", "ATMPC", "EcoLMPC",
+           "EcoPTMPC", "EcoATMPC", "DPReplay", "GammaPredictor"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,12 @@ class ControlOutput:
     solve_s : wall time of the QP solve alone [s] (nan if no QP)
     fallback : the primary QP solver failed and the fallback answered
     failed : every solver failed; the controller held a safe torque instead
+    coast_entries : coast phases entered so far in the run (the eco MPC's coast rule; 0 for the others)
+
+    Notes
+    -----
+    ``gamma`` carries the tuned weight of the MPC's formulation: the paper's gamma [1/(kg/h)^2], or for the
+    eco MPC the price of time lambda [kg/s] after its speed-holding trim.
     """
 
     torque_nm: float
@@ -69,6 +78,7 @@ class ControlOutput:
     solve_s: float = math.nan
     fallback: bool = False
     failed: bool = False
+    coast_entries: int = 0
 
 
 @runtime_checkable
@@ -174,56 +184,80 @@ class GammaPredictor(Protocol):
 
 
 class _MPCBase:
-    """Shared receding-horizon logic: build the preview, solve the LMPC, apply the first torque."""
+    """Shared receding-horizon logic: build the preview, let the formulation's law solve, apply its torque.
+
+    The subclasses choose where the weight of each update comes from (fixed, per road index, predicted);
+    ``formulation`` chooses the problem it enters ("paper": the LMPC of eqs. 5-6 with gamma; "eco": fuel
+    per distance plus a price of time lambda, :mod:`ecocruise.eco`), see
+    :class:`ecocruise.mpc.MPCFormulation`.
+    """
 
     substeps = 1
     name = "MPC"
 
-    def __init__(self, params: VehicleParams = FORD_ESCAPE_2015, config=None) -> None:  # noqa: ANN001
-        from .mpc import MPCConfig
+    def __init__(self, params: VehicleParams = FORD_ESCAPE_2015, config=None,  # noqa: ANN001
+                 formulation=None) -> None:  # noqa: ANN001
+        from .mpc import MPCConfig, make_formulation
 
         self.params = params
         self.config = config if config is not None else MPCConfig()
-        self._mpc = None
+        self.formulation = make_formulation(formulation)
+        self._law = None
         self._v_ref = math.nan
         self._road: Road | None = None
+        self._coast_entries = 0
+
+    @property
+    def law(self):  # noqa: ANN201
+        """The formulation's control law of the current set point (None before the first reset)."""
+        return self._law
+
+    @property
+    def coast_entries(self) -> int:
+        """Coast phases entered in the current run (0 for formulations without a coast rule)."""
+        return self._coast_entries
 
     def reset(self, road: Road, v_ref_mps: float) -> None:
-        from .mpc import LinearMPC
-
         road.require_preview(self.config.horizon)
-        if self._mpc is None or v_ref_mps != self._v_ref:
-            self._mpc = LinearMPC(self.params, v_ref_mps, self.config)
+        if self._law is None or v_ref_mps != self._v_ref:
+            self._law = self.formulation.make_law(self.params, v_ref_mps, self.config)
+        self._law.reset()
         self._v_ref = float(v_ref_mps)
         self._road = road
+        self._coast_entries = 0
 
     def _gamma(self, obs: Observation) -> float:
         raise NotImplementedError
 
     def act(self, obs: Observation) -> ControlOutput:
         t0 = time.perf_counter()
-        gamma = self._gamma(obs)
+        weight = self._gamma(obs)
         preview = self._road.preview(obs.index, self.config.horizon).grade
-        sol = self._mpc.solve(obs.v_mps, preview, gamma)
-        # When every backend fails, LinearMPC plans to hold the current speed (equilibrium torque on the
-        # previewed grades, clipped): a safe request, and the failure is counted in the result.
-        return ControlOutput(torque_nm=float(sol.first_torque_nm), gamma=gamma, compute_s=time.perf_counter() - t0,
-                             solve_s=float(sol.solve_time_s), fallback=bool(sol.fallback_used),
-                             failed=not sol.success)
+        step = self._law.step(obs, preview, weight)
+        self._coast_entries = step.coast_entries
+        return ControlOutput(torque_nm=step.torque_nm, gamma=step.weight, compute_s=time.perf_counter() - t0,
+                             solve_s=step.solve_time_s, fallback=step.fallback, failed=step.failed,
+                             coast_entries=step.coast_entries)
 
 
 class LMPC(_MPCBase):
-    """The linear MPC of paper eqs. 5-6 with a fixed fuel weight ``gamma``."""
+    """The linear MPC of paper eqs. 5-6 with a fixed fuel weight ``gamma``.
 
-    def __init__(self, gamma: float, params: VehicleParams = FORD_ESCAPE_2015, config=None) -> None:  # noqa: ANN001
+    ``formulation`` ("paper" by default, or "eco" / an :class:`ecocruise.mpc.MPCFormulation`) selects the
+    problem the fixed weight enters; :class:`EcoLMPC` is the eco MPC with its own defaults.
+    """
+
+    def __init__(self, gamma: float, params: VehicleParams = FORD_ESCAPE_2015, config=None,  # noqa: ANN001
+                 formulation=None) -> None:  # noqa: ANN001
         if not math.isfinite(gamma) or gamma < 0:
             raise ValueError(f"gamma must be a finite number >= 0, got {gamma}")
-        super().__init__(params, config)
-        self.gamma = float(gamma)
+        super().__init__(params, config, formulation)
+        self.gamma: float | None = float(gamma)
         self.name = f"LMPC(gamma={gamma:g})"
 
     def _gamma(self, obs: Observation) -> float:
-        return self.gamma
+        # None (the eco MPC without a given price of time): the formulation's nominal weight at Vref.
+        return self.gamma if self.gamma is not None else self._law.nominal_weight()
 
 
 class PTMPC(_MPCBase):
@@ -232,21 +266,22 @@ class PTMPC(_MPCBase):
     Parameters
     ----------
     gamma_by_index : gamma for every road segment (from :mod:`ecocruise.inverse`), length ``road.n_segments``
+    formulation : the problem the weights enter ("paper" by default; see :class:`LMPC`)
     """
 
     name = "PT-MPC"
 
     def __init__(self, gamma_by_index: np.ndarray, params: VehicleParams = FORD_ESCAPE_2015,
-                 config=None) -> None:  # noqa: ANN001
+                 config=None, formulation=None) -> None:  # noqa: ANN001
         g = np.asarray(gamma_by_index, dtype=float)
         if g.ndim != 1 or g.size == 0 or not np.all(np.isfinite(g)) or np.any(g < 0):
             raise ValueError("gamma_by_index must be a non-empty 1-D array of finite values >= 0")
-        super().__init__(params, config)
+        super().__init__(params, config, formulation)
         self.gamma_by_index = g
 
     def reset(self, road: Road, v_ref_mps: float) -> None:
         if self.gamma_by_index.size != road.n_segments:
-            raise ValueError(f"PT-MPC has {self.gamma_by_index.size} gammas but road {road.name!r} has "
+            raise ValueError(f"{self.name} has {self.gamma_by_index.size} weights but road {road.name!r} has "
                              f"{road.n_segments} segments")
         super().reset(road, v_ref_mps)
 
@@ -255,13 +290,16 @@ class PTMPC(_MPCBase):
 
 
 class ATMPC(_MPCBase):
-    """Auto-tuned MPC: each step predicts gamma from the grade preview and set point, then solves the LMPC."""
+    """Auto-tuned MPC: each step predicts gamma from the grade preview and set point, then solves the LMPC.
+
+    ``formulation`` selects the problem the predicted weight enters ("paper" by default; see :class:`LMPC`).
+    """
 
     name = "AT-MPC"
 
     def __init__(self, predictor: GammaPredictor, params: VehicleParams = FORD_ESCAPE_2015,
-                 config=None) -> None:  # noqa: ANN001
-        super().__init__(params, config)
+                 config=None, formulation=None) -> None:  # noqa: ANN001
+        super().__init__(params, config, formulation)
         self.predictor = predictor
 
     def reset(self, road: Road, v_ref_mps: float) -> None:
@@ -271,6 +309,75 @@ class ATMPC(_MPCBase):
     def _gamma(self, obs: Observation) -> float:
         preview = self._road.preview(obs.index, self.predictor.n_preview).grade
         return float(self.predictor.predict_one(preview, self._v_ref))
+
+
+# ---------------------------------------------------------------------------------------------------
+# The eco MPC (ecocruise.eco): the same three weight sources, the eco formulation
+# ---------------------------------------------------------------------------------------------------
+
+def _eco(formulation, speed_feedback: bool | None):  # noqa: ANN001, ANN202
+    from .eco import eco_formulation
+
+    return eco_formulation(formulation, speed_feedback)
+
+
+def _check_price_of_time(values: np.ndarray) -> None:
+    v = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise ValueError("the eco MPC's price of time lambda [kg/s] must be finite and > 0")
+
+
+class EcoLMPC(LMPC):
+    """Eco MPC (:mod:`ecocruise.eco`) with a fixed price of time, trimmed to hold the average speed.
+
+    Parameters
+    ----------
+    lambda_kg_s : price of time [kg/s]; None (default): the nominal lambda0(Vref) at which steady cruise is
+        optimal (:func:`ecocruise.eco.steady_cruise`)
+    params, config : vehicle and the shared MPC settings (:class:`ecocruise.mpc.MPCConfig`)
+    formulation : an :class:`ecocruise.eco.EcoFormulation` (default settings if None)
+    speed_feedback : switch the average-speed trim of lambda on or off (None: as the formulation says,
+        on by default)
+
+    The controller's ``coast_entries`` counts the coast phases of the run (also in each ``ControlOutput``).
+    """
+
+    def __init__(self, lambda_kg_s: float | None = None, params: VehicleParams = FORD_ESCAPE_2015,
+                 config=None, formulation=None, speed_feedback: bool | None = None) -> None:  # noqa: ANN001
+        if lambda_kg_s is not None:
+            _check_price_of_time(np.asarray(float(lambda_kg_s)))
+        super().__init__(1.0 if lambda_kg_s is None else lambda_kg_s, params, config,
+                         _eco(formulation, speed_feedback))
+        self.gamma = None if lambda_kg_s is None else float(lambda_kg_s)
+        self.name = "Eco-MPC" if lambda_kg_s is None else f"Eco-MPC(lambda={lambda_kg_s:g})"
+
+    @property
+    def lambda_kg_s(self) -> float | None:
+        """The fixed price of time [kg/s] (None: the nominal lambda0 of the set point)."""
+        return self.gamma
+
+
+class EcoPTMPC(PTMPC):
+    """Eco MPC with the price of time by road index, ``lambda_by_index`` [kg/s] (e.g. from inverse
+    optimization of the DP), trimmed to hold the average speed; arguments as :class:`EcoLMPC`."""
+
+    name = "PT-Eco-MPC"
+
+    def __init__(self, lambda_by_index: np.ndarray, params: VehicleParams = FORD_ESCAPE_2015, config=None,  # noqa: ANN001
+                 formulation=None, speed_feedback: bool | None = None) -> None:  # noqa: ANN001
+        super().__init__(lambda_by_index, params, config, _eco(formulation, speed_feedback))
+        _check_price_of_time(self.gamma_by_index)
+
+
+class EcoATMPC(ATMPC):
+    """Eco MPC with the price of time predicted each step, ``predictor.predict_one(grade_preview, v_ref_mps)``
+    [kg/s], trimmed to hold the average speed; arguments as :class:`EcoLMPC`."""
+
+    name = "AT-Eco-MPC"
+
+    def __init__(self, predictor: GammaPredictor, params: VehicleParams = FORD_ESCAPE_2015, config=None,  # noqa: ANN001
+                 formulation=None, speed_feedback: bool | None = None) -> None:  # noqa: ANN001
+        super().__init__(predictor, params, config, _eco(formulation, speed_feedback))
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -24,12 +24,23 @@ the hard-constrained problem is feasible with multipliers below that weight, the
 solution (no slack); otherwise the violation is the least the torque limits allow, traded against the
 objective. The exact QP (with the scaling ``u = dT / torque_scale_nm`` and a 1e-6 Tikhonov term on
 ``u``) and the multiplier conventions for the inverse optimization are in :mod:`ecocruise.qp`.
+
+Formulations
+------------
+What the MPC controllers solve is one strategy object, :class:`MPCFormulation`, that builds the control
+law of a set point: :class:`PaperFormulation` (this LMPC, unchanged) or the eco formulation of
+:mod:`ecocruise.eco` (fuel per distance with the cut-off plus a price of time). Both solve one
+:class:`~ecocruise.qp.SoftQP` per step through :class:`ValidatedQPSolver` (DAQP, validation, the counted
+fallback); :func:`make_formulation` resolves the names "paper" and "eco".
 """
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -37,7 +48,8 @@ from numpy.typing import ArrayLike
 from .qp import BACKEND_NAMES, CondensedLMPC, QPBackend, QPResult, SoftQP, checked_objective, condense, make_backend
 from .vehicle import FORD_ESCAPE_2015, LinearModel, VehicleParams, equilibrium_torque_nm, linearize
 
-__all__ = ["MPCConfig", "MPCSolution", "LinearMPC"]
+__all__ = ["MPCConfig", "MPCSolution", "ValidatedQPSolver", "LinearMPC", "MPCStep", "ControlLaw", "MPCFormulation",
+           "PaperFormulation", "FORMULATION_NAMES", "make_formulation"]
 
 
 @dataclass(frozen=True)
@@ -183,7 +195,128 @@ class MPCSolution:
 SOFT_VIOLATION_TOL_MPS = 1e-6
 
 
-class LinearMPC:
+class ValidatedQPSolver:
+    """Backends, validation, fallback and counters shared by every MPC that solves a :class:`SoftQP` per step.
+
+    Parameters
+    ----------
+    config : :class:`MPCConfig` (its ``solver``, ``fallback``, ``bound_tol`` and ``objective_rtol``)
+
+    Attributes
+    ----------
+    primary, fallback : the QP backends (fallback None when disabled)
+    n_solves, n_fallbacks, n_failures : solves, solves that used the fallback, solves where every
+        backend failed
+    last_qp : the :class:`~ecocruise.qp.SoftQP` of the last solve
+    last_primary_result, last_result : the primary backend's answer and the answer used
+
+    Notes
+    -----
+    The paper's LMPC (:class:`LinearMPC`) and the eco MPC (:class:`ecocruise.eco.EcoMPC`) differ only in the
+    QP they build and in how a plan is read back from ``x``; one solve goes through :meth:`_solve_qp`
+    (primary backend, :func:`~ecocruise.qp.checked_objective`, fallback on an unusable answer) and
+    :meth:`_accept` (clip a validated answer to the hard bounds, or take the caller's safe plan when every
+    backend failed).
+    """
+
+    def __init__(self, config: MPCConfig) -> None:
+        self.primary: QPBackend = make_backend(config.solver)
+        self.fallback: QPBackend | None = None if config.fallback == "none" else make_backend(config.fallback)
+        self.n_solves = 0
+        self.n_fallbacks = 0
+        self.n_failures = 0
+        self.last_qp: SoftQP | None = None
+        self.last_primary_result: QPResult | None = None
+        self.last_result: QPResult | None = None
+
+    def _solve_qp(self, qp: SoftQP, bound_tol: float, objective_rtol: float) -> tuple[QPResult, bool, float, bool]:
+        """Solve ``qp`` with the primary backend, validated; the fallback when that answer is unusable.
+
+        Returns ``(result, ok, objective, fallback_used)``; ``objective`` is the recomputed objective at
+        ``result.x`` (NaN when unusable). Counts the solve, the fallback and a failure of every backend.
+        """
+        self.n_solves += 1
+        self.last_qp = qp
+        result = self.primary.solve(qp)
+        self.last_primary_result = result
+        ok, _, objective = checked_objective(qp, result, bound_tol, objective_rtol)
+        fallback_used = False
+        if not ok and self.fallback is not None:
+            fallback_used = True
+            self.n_fallbacks += 1
+            result = self.fallback.solve(qp)
+            ok, _, objective = checked_objective(qp, result, bound_tol, objective_rtol)
+        self.last_result = result
+        if not ok:
+            self.n_failures += 1
+        return result, ok, objective, fallback_used
+
+    @staticmethod
+    def _accept(qp: SoftQP, result: QPResult, ok: bool, objective: float, hold_x: Callable[[], np.ndarray],
+                recompute: bool = True) -> tuple[np.ndarray, float, str, str, int]:
+        """``(x, objective, status, backend, iterations)`` of the plan to use.
+
+        A validated answer lies within ``bound_tol`` of the hard bounds; it is clipped so that the plan
+        never exceeds them, and its objective recomputed if the clip moved it (unless ``recompute`` is
+        False: the validated objective at the unclipped point then stands, off by at most the gradient
+        times ``bound_tol``). Without one, ``hold_x()`` is the safe plan (status "failed").
+        """
+        if ok:
+            x = np.clip(result.x, qp.x_lower, qp.x_upper)
+            if recompute and not np.array_equal(x, result.x):
+                objective = qp.objective(x)
+            return x, objective, result.status, result.backend, result.iterations
+        x = hold_x()
+        return x, qp.objective(x), "failed", "", 0
+
+    def reset_counters(self) -> None:
+        """Zero ``n_solves``, ``n_fallbacks`` and ``n_failures``."""
+        self.n_solves = self.n_fallbacks = self.n_failures = 0
+
+    # -- set point, band and step inputs (``self.config`` and ``self._v_ref`` are the subclass's) ------
+    def _check_reference(self, v_ref_mps: float) -> float:
+        """``v_ref_mps`` as a float, or ValueError if it is no set point the band allows."""
+        v = float(v_ref_mps)
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"v_ref_mps must be a finite positive speed, got {v_ref_mps!r}")
+        if v - self.config.band_below_mps <= 0:
+            raise ValueError(f"v_ref_mps = {v} leaves no positive lower speed bound with band "
+                             f"{self.config.band_below_mps} m/s")
+        return v
+
+    def _check_step(self, v_mps: float, grade_preview: ArrayLike) -> np.ndarray:
+        """The grade preview as an array, or ValueError for a bad measured speed or preview."""
+        if not math.isfinite(v_mps) or v_mps <= 0:
+            raise ValueError(f"v_mps must be a finite positive speed, got {v_mps!r}")
+        g = np.asarray(grade_preview, dtype=float)
+        if g.shape != (self.horizon,):
+            raise ValueError(f"grade_preview must have shape ({self.horizon},), got {g.shape}")
+        if not np.all(np.isfinite(g)):
+            raise ValueError("grade_preview contains NaN or infinite values")
+        return g
+
+    @property
+    def v_ref_mps(self) -> float:
+        """Current speed set point [m/s]."""
+        return self._v_ref
+
+    @property
+    def v_min_mps(self) -> float:
+        """Soft lower speed bound [m/s]."""
+        return self._v_ref - self.config.band_below_mps
+
+    @property
+    def v_max_mps(self) -> float:
+        """Soft upper speed bound [m/s]."""
+        return self._v_ref + self.config.band_above_mps
+
+    @property
+    def horizon(self) -> int:
+        """N."""
+        return self.config.horizon
+
+
+class LinearMPC(ValidatedQPSolver):
     """The paper's LMPC (eqs. 5-6): condensed QP, DAQP with a counted fallback, gamma per solve.
 
     Parameters
@@ -224,26 +357,14 @@ class LinearMPC:
         self._torque_bounds_u: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._hessian_key: tuple[float, float] | None = None
         self._hessian: np.ndarray | None = None
-        self.primary: QPBackend = make_backend(cfg.solver)
-        self.fallback: QPBackend | None = None if cfg.fallback == "none" else make_backend(cfg.fallback)
-        self.n_solves = 0
-        self.n_fallbacks = 0
-        self.n_failures = 0
-        self.last_qp: SoftQP | None = None
-        self.last_primary_result: QPResult | None = None
-        self.last_result: QPResult | None = None
+        super().__init__(cfg)
         self._v_ref = 0.0
         self.set_reference(v_ref_mps)
 
     # -- set point and model --------------------------------------------------------------------
     def set_reference(self, v_ref_mps: float) -> None:
         """Set the speed set point [m/s]; relinearizes (cached per set point) when it changes."""
-        v = float(v_ref_mps)
-        if not np.isfinite(v) or v <= 0:
-            raise ValueError(f"v_ref_mps must be a finite positive speed, got {v_ref_mps!r}")
-        if v - self.config.band_below_mps <= 0:
-            raise ValueError(f"v_ref_mps = {v} leaves no positive lower speed bound with band "
-                             f"{self.config.band_below_mps} m/s")
+        v = self._check_reference(v_ref_mps)
         if v not in self._condensed:
             cfg = self.config
             model = linearize(self.params, v, ds_m=cfg.ds_m,
@@ -257,20 +378,6 @@ class LinearMPC:
             self._torque_bounds_u[v] = bounds
         self._v_ref = v
 
-    @property
-    def v_ref_mps(self) -> float:
-        """Current speed set point [m/s]."""
-        return self._v_ref
-
-    @property
-    def v_min_mps(self) -> float:
-        """Soft lower speed bound [m/s]."""
-        return self._v_ref - self.config.band_below_mps
-
-    @property
-    def v_max_mps(self) -> float:
-        """Soft upper speed bound [m/s]."""
-        return self._v_ref + self.config.band_above_mps
 
     @property
     def linear_model(self) -> LinearModel:
@@ -282,10 +389,6 @@ class LinearMPC:
         """The condensed QP data at the current set point (prediction matrices, H_track, H_fuel, A)."""
         return self._condensed[self._v_ref]
 
-    @property
-    def horizon(self) -> int:
-        """N."""
-        return self.config.horizon
 
     def hessian(self, gamma: float) -> np.ndarray:
         """``H(gamma) = H_track + gamma H_fuel`` at the current set point (cached for the last gamma)."""
@@ -298,15 +401,9 @@ class LinearMPC:
 
     # -- the QP ---------------------------------------------------------------------------------
     def _check_inputs(self, v_mps: float, grade_preview: ArrayLike, gamma: float) -> np.ndarray:
-        if not np.isfinite(v_mps) or v_mps <= 0:
-            raise ValueError(f"v_mps must be a finite positive speed, got {v_mps!r}")
+        g = self._check_step(v_mps, grade_preview)
         if not np.isfinite(gamma) or gamma < 0:
             raise ValueError(f"gamma must be a finite number >= 0, got {gamma!r}")
-        g = np.asarray(grade_preview, dtype=float)
-        if g.shape != (self.horizon,):
-            raise ValueError(f"grade_preview must have shape ({self.horizon},), got {g.shape}")
-        if not np.all(np.isfinite(g)):
-            raise ValueError("grade_preview contains NaN or infinite values")
         return g
 
     def build_qp(self, v_mps: float, grade_preview: ArrayLike, gamma: float,
@@ -353,33 +450,16 @@ class LinearMPC:
         qp = self.build_qp(v_mps, grade_preview, gamma, v_ref_mps)
         t1 = time.perf_counter()
         cfg = self.config
-        self.n_solves += 1
-        self.last_qp = qp
-        result = self.primary.solve(qp)
-        self.last_primary_result = result
-        ok, _, objective = checked_objective(qp, result, cfg.bound_tol, cfg.objective_rtol)
-        fallback_used = False
-        if not ok and self.fallback is not None:
-            fallback_used = True
-            self.n_fallbacks += 1
-            result = self.fallback.solve(qp)
-            ok, _, objective = checked_objective(qp, result, cfg.bound_tol, cfg.objective_rtol)
+        result, ok, objective, fallback_used = self._solve_qp(qp, cfg.bound_tol, cfg.objective_rtol)
         t2 = time.perf_counter()
-        self.last_result = result
         cond = self.condensed
         g = np.asarray(grade_preview, dtype=float)
-        if ok:
-            # Within bound_tol of the bounds by validation; clip so that the plan never exceeds them.
-            u = np.clip(result.x, qp.x_lower, qp.x_upper)
-            if not np.array_equal(u, result.x):
-                objective = qp.objective(u)
-            status, backend, iterations = result.status, result.backend, result.iterations
-        else:
-            self.n_failures += 1
-            hold = equilibrium_torque_nm(float(v_mps), g, self.params)
-            u = np.clip((hold - cond.torque0_nm) / cond.torque_scale_nm, qp.x_lower, qp.x_upper)
-            objective = qp.objective(u)
-            status, backend, iterations = "failed", "", 0
+
+        def hold() -> np.ndarray:
+            torque = equilibrium_torque_nm(float(v_mps), g, self.params)
+            return np.clip((torque - cond.torque0_nm) / cond.torque_scale_nm, qp.x_lower, qp.x_upper)
+
+        u, objective, status, backend, iterations = self._accept(qp, result, ok, objective, hold)
         sl, su = qp.violations(u)
         slack_max = float(max(sl.max(initial=0.0), su.max(initial=0.0)))
         torque = cond.torques_nm(u)
@@ -392,6 +472,124 @@ class LinearMPC:
             solve_time_s=t2 - t1, build_time_s=t1 - t0, slack_max_mps=slack_max,
             soft_violation=slack_max > SOFT_VIOLATION_TOL_MPS, iterations=iterations, u=u)
 
-    def reset_counters(self) -> None:
-        """Zero ``n_solves``, ``n_fallbacks`` and ``n_failures``."""
-        self.n_solves = self.n_fallbacks = self.n_failures = 0
+
+# ---------------------------------------------------------------------------------------------------
+# The formulation axis: what QP a controller solves and how its plan becomes a torque request
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MPCStep:
+    """What a control law decided at one update.
+
+    Attributes
+    ----------
+    torque_nm : torque request [Nm] (6th-gear equivalent)
+    weight : the tuned weight actually used: gamma [1/(kg/h)^2] for the paper's LMPC, the price of time
+        lambda [kg/s] (after the speed-holding trim) for the eco MPC
+    solve_time_s : QP solve time, every backend tried [s]
+    fallback : the primary backend failed and the fallback answered
+    failed : every backend failed; the law applied its safe plan
+    coast_entries : coast phases entered since the law's last :meth:`ControlLaw.reset` (0 where the
+        formulation has no coast rule)
+    solution : the solver's full answer (:class:`MPCSolution` or :class:`ecocruise.eco.EcoSolution`)
+    """
+
+    torque_nm: float
+    weight: float
+    solve_time_s: float
+    fallback: bool
+    failed: bool
+    coast_entries: int
+    solution: Any
+
+
+@runtime_checkable
+class ControlLaw(Protocol):
+    """A formulation's receding-horizon law for one set point: one QP per update, one torque out.
+
+    ``obs`` is an :class:`ecocruise.controllers.Observation` (``v_mps``, ``v_avg_mps``, ``time_s``, ...).
+    """
+
+    solver: ValidatedQPSolver
+
+    def reset(self) -> None:
+        """Forget the per-run state (integrators, coast phase, counters of the run); keep the solver warm."""
+
+    def nominal_weight(self) -> float:
+        """The formulation's default weight at this set point (NaN where it has none)."""
+
+    def step(self, obs: Any, grade_preview: np.ndarray, weight: float) -> MPCStep:
+        """Solve the QP of this update with the weight ``weight`` and return the torque request."""
+
+
+@runtime_checkable
+class MPCFormulation(Protocol):
+    """The strategy object behind the MPC controllers: it builds the control law of a set point.
+
+    The controllers (:mod:`ecocruise.controllers`) choose *where the weight comes from* (fixed, per road
+    index, predicted); the formulation chooses *what problem that weight enters*. ``"paper"`` is the
+    LMPC of eqs. 5-6 (:class:`PaperFormulation`); ``"eco"`` is fuel per distance with the cut-off plus a
+    price of time (:class:`ecocruise.eco.EcoFormulation`).
+    """
+
+    name: str
+    weight_name: str
+
+    def make_law(self, params: VehicleParams, v_ref_mps: float, config: MPCConfig) -> ControlLaw:
+        """A fresh control law (own solver and warm start) for set point ``v_ref_mps`` [m/s]."""
+
+
+class _PaperLaw:
+    """The paper's law: solve the LMPC with gamma, apply the first planned torque."""
+
+    def __init__(self, mpc: LinearMPC) -> None:
+        self.solver = mpc
+
+    def reset(self) -> None:
+        """The LMPC keeps no per-run state besides DAQP's warm start."""
+
+    def nominal_weight(self) -> float:
+        return float("nan")
+
+    def step(self, obs: Any, grade_preview: np.ndarray, weight: float) -> MPCStep:
+        sol = self.solver.solve(obs.v_mps, grade_preview, weight)
+        # When every backend fails, LinearMPC plans to hold the current speed (equilibrium torque on the
+        # previewed grades, clipped): a safe request, and the failure is counted in the result.
+        return MPCStep(torque_nm=float(sol.first_torque_nm), weight=weight, solve_time_s=float(sol.solve_time_s),
+                       fallback=bool(sol.fallback_used), failed=not sol.success, coast_entries=0, solution=sol)
+
+
+@dataclass(frozen=True)
+class PaperFormulation:
+    """The paper's LMPC (eqs. 5-6, :class:`LinearMPC`): gamma weighs sum mf*^2 against the mean-speed error."""
+
+    name: str = "paper"
+    weight_name: str = "gamma"
+
+    def make_law(self, params: VehicleParams, v_ref_mps: float, config: MPCConfig) -> ControlLaw:
+        """A :class:`LinearMPC` at ``v_ref_mps`` [m/s] behind the paper's law."""
+        return _PaperLaw(LinearMPC(params, v_ref_mps, config))
+
+
+#: Names accepted by :func:`make_formulation`.
+FORMULATION_NAMES = ("paper", "eco")
+
+
+def make_formulation(formulation: str | MPCFormulation | None = None) -> MPCFormulation:
+    """The formulation named ``formulation`` ("paper" or "eco" with default settings), or the object itself.
+
+    None is the paper's LMPC.
+    """
+    if formulation is None or formulation == "paper":
+        return PaperFormulation()
+    if formulation == "eco":
+        from .eco import EcoFormulation  # the eco module builds on this one
+
+        return EcoFormulation()
+    if isinstance(formulation, str):
+        raise ValueError(f"unknown MPC formulation {formulation!r}; choose one of {FORMULATION_NAMES}")
+    if not isinstance(formulation, MPCFormulation):
+        raise ValueError(f"formulation must be a name in {FORMULATION_NAMES} or an MPCFormulation, "
+                         f"got {type(formulation).__name__}")
+    return formulation

@@ -336,8 +336,9 @@ class DAQPBackend:
         exitflag, _ = model.setup(b["H"], b["f"], b["A"], b["bupper"], b["blower"], b["sense"])
         if exitflag < 0:
             return int(exitflag)
-        for key, value in self._settings.items():
-            model.settings[key] = value
+        if self._settings:
+            # Model.settings is a property: item assignment would change a copy, assignment updates the keys given.
+            model.settings = dict(self._settings)
         self._model = model
         self._dims = (n, m)
         self._last_H, self._last_A = qp.H, qp.A

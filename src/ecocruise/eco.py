@@ -1,0 +1,1094 @@
+"""The eco formulation of the MPC: fuel per distance with the fuel cut-off, plus a price of time.
+
+The paper's LMPC (eqs. 5-6, :mod:`ecocruise.mpc`) trades ``gamma * sum mf*^2`` against the squared error of
+the mean predicted speed. Its fuel term is a least-squares plane through the fuel map, so it cannot see the
+two facts eco-driving lives on: an engine at zero (or negative) torque burns nothing (deceleration fuel
+cut-off), and below its best-efficiency torque the engine is cheaper per Newton metre in short bursts of
+that torque than at a steady low load. The eco formulation keeps the paper's linear dynamics (eq. 6a,
+:func:`ecocruise.vehicle.linearize` at the set point), horizon (N = 60 steps of 30 m), soft speed band,
+torque bounds and solver (DAQP with the counted fallback of :class:`ecocruise.mpc.ValidatedQPSolver`)
+and changes the objective:
+
+* **fuel per distance with the cut-off** as an epigraph over a convex piecewise-linear hull of the fuel map
+  (:class:`FuelHull`): the fuel ``z_k`` [g] of segment k is a variable with ``z_k >= 0`` and
+  ``z_k >= beta_j T_k + c_j(V_k^h)`` for each line j;
+* **a price of time** ``lambda`` [kg/s], the tuned weight, on the segment times ``ds / V(k)``, expanded to
+  second order around the linearization speed V0 = Vref (this is the QP's curvature);
+* **a terminal value of kinetic energy**, linear in V(N+1), so that the plan does not spend the vehicle's
+  kinetic energy at the end of the horizon.
+
+Around the QP, the control law (:class:`EcoFormulation`) adds a **coast rule** (:class:`CoastRule`: a first
+torque below a fraction of the best-efficiency torque is applied as 0 Nm, with hysteresis and a minimum
+dwell) and **speed holding** (:class:`SpeedFeedback`: the running average-speed error trims lambda around
+its nominal value ``lambda0(Vref)`` of :func:`steady_cruise`).
+
+The QP (what the KKT conditions of an inverse optimization will need)
+--------------------------------------------------------------------
+Variables ``x = [u, z]`` (n = 2N): ``u_k = (T_k - T0) / s`` (scaled torque deviation, ``s =
+MPCConfig.torque_scale_nm``, ``T0`` the flat-road equilibrium torque at V0) and ``z_k`` the fuel of segment
+k [g], k = 1..N. Speeds are eliminated (condensed) with the prediction matrices of
+:func:`ecocruise.qp.prediction_matrices`: ``V = V0 + o + S u`` with the free response
+``o = sx (V1 - V0) + sg phi`` and ``S = s su`` (V(1..N+1), m/s).
+
+The objective is divided by the price of time, so that it is measured in seconds and ``mu = 1 / (1000
+lambda)`` [s/g] multiplies the fuel side; the Hessian and the row matrix then do not depend on lambda and
+DAQP keeps its factorization when lambda changes every step::
+
+    J(x) = sum_{k=1..N} tau(V(k))                                   time of segment k at its start speed
+           + mu * [ sum_{k=1..N} z_k - K (V(N+1) - V0) ]              fuel, minus the terminal value
+           + rho_u |u|^2 + rho_z |z|^2                               regularization (H definite)
+           + soft penalties of the rows below
+
+    tau(V) = ds/V0 - ds/V0^2 (V - V0) + ds/V0^3 (V - V0)^2           second-order expansion of ds/V
+
+The rows ``A x in [lower, upper]`` (all soft in the :class:`~ecocruise.qp.SoftQP` sense), in this order:
+
+* rows ``0 .. N-1``, the speed band: ``A x = S[1:] u = V(2..N+1) - V0 - o[1:]`` in
+  ``[Vmin - V0 - o[1:], Vmax - V0 - o[1:]]``, weights ``EcoSettings.band_soft_*``;
+* row ``N + j N + k - 1`` for line ``j = 0..L-1`` (0 the secant) and stage ``k = 1..N``, the epigraph:
+  ``A x = z_k - beta_j s u_k >= c_j(V_k^h) + beta_j T0`` (the upper side is never active), with an
+  exact-penalty weight far above the row's multiplier (at most ``mu + 2 rho_z z_k``), so that the rows hold
+  exactly;
+
+and the hard simple bounds ``u in [(Tmin - T0)/s, (Tmax - T0)/s]``, ``z in [0, z_max]`` (``z >= 0`` is the
+cut-off line of the hull; ``z_max`` lies above any segment's fuel and is never active). With ``G = 2
+(ds/V0^3) S[:N]' S[:N]``, ``H = blockdiag(G + 2 rho_u I, 2 rho_z I)`` and
+``f = [S[:N]' (2 (ds/V0^3) o[:N] - ds/V0^2) - mu K S[N]',  mu 1]``. The inverse optimization of lambda
+from the DP therefore has one unknown ``mu`` entering the stationarity condition
+``H x + f + dual_bounds + A' dual_rows = 0`` linearly (``f = f_time + mu f_fuel``), as gamma does in the
+paper's eq. 10; by stationarity in ``z_k`` the epigraph multipliers of a fuelled stage (``z_k > 0``, active
+lower sides, negative in the module convention of :mod:`ecocruise.qp`) sum to ``-(mu + 2 rho_z z_k)``.
+
+Choices and why
+---------------
+* The hull lines have slopes fixed at V0 (the secant slope through the origin and the tangent slopes above
+  the best-efficiency torque, :func:`fuel_hull`), and at each step's speeds only their intercepts are
+  re-evaluated (the supporting line of the hull at that speed with that slope). The row matrix therefore
+  never changes (only bounds do), and the error is small because the secant slope per metre is nearly
+  speed-independent for this map (1.264, 1.255, 1.250 mg per Nm per metre at 27, 30 and 33 m/s).
+* The speed at which the intercepts are evaluated (``V_k^h``) is the measured speed, for every stage
+  (``EcoSettings.hull_speed = "current"``). ``"plan"`` takes the previous plan's speeds shifted by one
+  segment instead, the speed each segment was expected to be driven at; on the first 80 km of the training
+  road trp it saved less (3.27 % and 1.57 % against PI at 25 and 30 m/s, against 3.34 % and 1.63 %): the
+  coast rule makes the driven speeds depart from the plan's, and the intercepts barely change over the
+  band.
+* The segment time uses the speed at the segment start, as the explicit-Euler model (eq. 3a) and the DP do.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .mpc import SOFT_VIOLATION_TOL_MPS, MPCConfig, MPCStep, ValidatedQPSolver
+from .qp import DAQPBackend, PredictionMatrices, SoftQP, _soft_qp_unchecked, prediction_matrices
+from .units import S_PER_H
+from .vehicle import FORD_ESCAPE_2015, LinearModel, VehicleParams, equilibrium_torque_nm, linearize
+
+__all__ = [
+    "best_efficiency_torque_nm",
+    "FuelHull",
+    "fuel_hull",
+    "SteadyCruise",
+    "steady_cruise",
+    "nominal_lambda_kg_s",
+    "EcoSettings",
+    "CoastRule",
+    "CoastState",
+    "SpeedFeedback",
+    "FeedbackState",
+    "CondensedEco",
+    "condense_eco",
+    "EcoSolution",
+    "EcoMPC",
+    "EcoFormulation",
+    "eco_formulation",
+]
+
+#: Grams per kilogram: the QP measures fuel in grams (about 1.3 g per 30-m segment at 30 m/s).
+_G_PER_KG = 1000.0
+
+
+# ---------------------------------------------------------------------------------------------------
+# The fuel map over torque at a fixed speed, and its convex hull
+# ---------------------------------------------------------------------------------------------------
+
+def _map_in_torque(v_mps: ArrayLike, params: VehicleParams) -> tuple[np.ndarray, np.ndarray, float]:
+    """Eq. 2 at fixed speed as ``mdot = a + b T + c T^2`` [kg/h]: returns ``(a(V), b(V), c)``."""
+    v = np.asarray(v_mps, dtype=float)
+    p = params
+    return p.lambda0 + p.lambda1 * v + p.lambda5 * v * v, p.lambda2 + p.lambda4 * v, float(p.lambda3)
+
+
+def best_efficiency_torque_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """Torque [Nm] of least fuel per unit torque at speed ``v_mps`` [m/s] (6th gear): ``sqrt(a(V) / c)``.
+
+    Notes
+    -----
+    At fixed speed eq. 2 is ``mdot = a + b T + c T^2`` (a > 0: fuel at zero torque while fuelled). The ratio
+    ``mdot / T = a/T + b + c T`` is least at ``T* = sqrt(a/c)``, where the line through the origin touches
+    the map: with the fuel cut-off (zero fuel at T <= 0) that line, the secant from the origin, is the
+    convex hull of the map on ``[0, T*]``. 121 Nm at 30 m/s, 104 Nm at 25 m/s.
+    """
+    a, _, c = _map_in_torque(v_mps, params)
+    return np.sqrt(np.maximum(a, 0.0) / c)
+
+
+@dataclass(frozen=True, eq=False)
+class FuelHull:
+    """Convex piecewise-linear lower hull of the segment fuel [g] over torque, lines of fixed slope.
+
+    Build with :func:`fuel_hull`. Line j is ``beta_j T + c_j(V)`` [g] with the slope ``beta_j`` fixed and the
+    intercept ``c_j(V)`` that makes it the supporting line of the exact hull at speed V (:meth:`intercepts_g`);
+    the hull model is ``max(0, max_j beta_j T + c_j(V))``.
+
+    Attributes
+    ----------
+    params : vehicle
+    v_ref_mps : speed at which the slopes are chosen [m/s]
+    ds_m : segment length [m]
+    slopes_g_per_nm : (L,) ``beta_j`` [g per Nm per segment], increasing; line 0 is the secant through the
+        origin, lines 1.. tangents of the map above the best-efficiency torque
+    tangent_torques_nm : (L,) torque where line j touches the map at ``v_ref_mps`` [Nm] (line 0: T*)
+
+    Notes
+    -----
+    Why these lines: the exact hull of the map with the cut-off is 0 for T <= 0, the secant ``s(V) T`` on
+    ``[0, T*]`` and the map itself above T* (:func:`best_efficiency_torque_nm`). The zero line is the bound
+    ``z >= 0`` of the QP; the secant is kept exactly (it prices the torque of pulse-and-glide: a low
+    average torque is worth the secant's fuel when delivered as bursts at T* and coasts); above T* a few
+    tangents bound the convex map from below with a gap of at most ``c (d/2)^2`` for touch points ``d``
+    apart (:func:`fuel_hull`; 0.019 kg/h, 0.2 % of the fuel at those torques, for three tangents at
+    30 m/s). When the flat-road equilibrium
+    torque at ``v_ref_mps`` lies above T* one tangent touches there, so that the hull's slope at steady
+    cruise (which fixes lambda0 and the terminal value, :func:`steady_cruise`) is the map's.
+
+    The slopes are fixed at ``v_ref_mps`` so that the QP's row matrix never changes; at another speed the
+    lines stay supporting lines of that speed's hull (a lower bound, zero for T <= 0), but the secant's
+    slope is no longer that speed's. Against the exact hull, on torques >= 50 Nm, the model is at most
+    0.35, 0.59 and 0.93 % lower at the set point at 30, 25 and 20 m/s (the tangents' gap), 0.45, 0.84 and
+    1.5 % within 1 m/s of it, and 1.0, 1.8 and 4.2 % at the band's edges (3 m/s off), the most at low
+    speed, where the secant's slope per metre changes fastest with speed.
+    """
+
+    params: VehicleParams
+    v_ref_mps: float
+    ds_m: float
+    slopes_g_per_nm: np.ndarray
+    tangent_torques_nm: np.ndarray
+
+    @property
+    def n_lines(self) -> int:
+        """L, the number of sloped lines (the zero line is separate)."""
+        return int(self.slopes_g_per_nm.size)
+
+    def _scale(self, v: np.ndarray) -> np.ndarray:
+        """Grams per segment per (kg/h) at speed v: ``1000 ds / (3600 V)``."""
+        return _G_PER_KG * self.ds_m / (S_PER_H * v)
+
+    def intercepts_g(self, v_mps: ArrayLike) -> np.ndarray:
+        """Intercepts ``c_j(V)`` [g] of the lines at speeds ``v_mps`` [m/s]: shape ``v.shape + (L,)``.
+
+        Notes
+        -----
+        The supporting line of slope beta of the exact hull at speed V has the intercept
+        ``min(0, min_{T>0} f_V(T) - beta T)`` with ``f_V = scale(V) (a + b T + c T^2)``, i.e.
+        ``scale(V) * min(0, a - max(beta/scale(V) - b, 0)^2 / (4c))``; it is never positive, so every line
+        is below zero for T <= 0 and the hull model vanishes there.
+        """
+        v = np.asarray(v_mps, dtype=float)[..., None]
+        a, b, c = _map_in_torque(v, self.params)
+        scale = self._scale(v)
+        excess = np.maximum(self.slopes_g_per_nm / scale - b, 0.0)
+        return scale * np.minimum(a - excess * excess / (4.0 * c), 0.0)
+
+    def intercepts_by_line_g(self, v_mps: np.ndarray) -> np.ndarray:
+        """:meth:`intercepts_g` of a 1-D speed array laid out line by line, shape ``(L, v.size)``.
+
+        The same formula, arranged for the QP's row order with few array operations (it runs every step):
+        ``beta / scale(V) - b(V) = V (kappa - l4) - l2`` with ``kappa = 3600 beta / (1000 ds)``.
+        """
+        p = self.params
+        v = np.asarray(v_mps, dtype=float)
+        kappa = self.slopes_g_per_nm * (S_PER_H / (_G_PER_KG * self.ds_m)) - p.lambda4
+        excess = np.multiply.outer(kappa, v)
+        excess -= p.lambda2
+        np.maximum(excess, 0.0, out=excess)
+        excess *= excess
+        excess *= -0.25 / p.lambda3
+        excess += p.lambda0 + v * (p.lambda1 + p.lambda5 * v)
+        np.minimum(excess, 0.0, out=excess)
+        excess *= (_G_PER_KG * self.ds_m / S_PER_H) / v
+        return excess
+
+    def intercepts_at_g(self, v_mps: float) -> np.ndarray:
+        """:meth:`intercepts_g` at one speed [m/s], shape ``(L,)``, in scalar arithmetic (it runs every step)."""
+        p = self.params
+        v = float(v_mps)
+        scale = _G_PER_KG * self.ds_m / (S_PER_H * v)
+        a = p.lambda0 + v * (p.lambda1 + p.lambda5 * v)
+        b = p.lambda2 + p.lambda4 * v
+        out = []
+        for beta in self._slopes:
+            excess = max(beta / scale - b, 0.0)
+            out.append(scale * min(a - excess * excess / (4.0 * p.lambda3), 0.0))
+        return np.array(out)
+
+    @functools.cached_property
+    def _slopes(self) -> tuple[float, ...]:
+        return tuple(float(b) for b in self.slopes_g_per_nm)
+
+    def fuel_g(self, torque_nm: ArrayLike, v_mps: ArrayLike) -> np.ndarray:
+        """The hull model ``max(0, max_j beta_j T + c_j(V))`` [g] (what the QP's ``z`` equals at its optimum)."""
+        t = np.asarray(torque_nm, dtype=float)
+        lines = self.slopes_g_per_nm * t[..., None] + self.intercepts_g(np.broadcast_to(v_mps, t.shape))
+        return np.maximum(lines.max(axis=-1), 0.0)
+
+    def map_fuel_g(self, torque_nm: ArrayLike, v_mps: ArrayLike) -> np.ndarray:
+        """The segment fuel of the map with the cut-off [g]: ``1000 ds mdot(V, T) / (3600 V)`` (eq. 2)."""
+        t = np.asarray(torque_nm, dtype=float)
+        v = np.asarray(v_mps, dtype=float)
+        a, b, c = _map_in_torque(v, self.params)
+        return np.where(t > 0.0, self._scale(v) * np.maximum(a + b * t + c * t * t, 0.0), 0.0)
+
+    def exact_hull_g(self, torque_nm: ArrayLike, v_mps: ArrayLike) -> np.ndarray:
+        """The exact convex hull of :meth:`map_fuel_g` over torque at speed V [g] (0, secant, map)."""
+        t = np.asarray(torque_nm, dtype=float)
+        v = np.asarray(v_mps, dtype=float)
+        t_star = best_efficiency_torque_nm(v, self.params)
+        secant = self.map_fuel_g(t_star, v) / t_star
+        return np.where(t <= 0.0, 0.0, np.where(t <= t_star, secant * t, self.map_fuel_g(t, v)))
+
+    def slope_at_g_per_nm(self, torque_nm: float) -> float:
+        """Slope [g/Nm] of the hull model at speed ``v_ref_mps`` and torque ``torque_nm`` > 0 (the active line)."""
+        c = self.intercepts_g(self.v_ref_mps)
+        values = self.slopes_g_per_nm * float(torque_nm) + c
+        return float(self.slopes_g_per_nm[int(np.argmax(values))])
+
+
+def fuel_hull(params: VehicleParams, v_ref_mps: float, ds_m: float = 30.0, n_tangents: int = 3,
+              torque_max_nm: float = 249.5) -> FuelHull:
+    """The lines of the eco QP's fuel hull at ``v_ref_mps`` [m/s] (see :class:`FuelHull` for why these).
+
+    Parameters
+    ----------
+    params : vehicle (eq. 2 coefficients)
+    v_ref_mps : speed at which the slopes are chosen, the set point [m/s]
+    ds_m : segment length [m]
+    n_tangents : tangents above the best-efficiency torque T*, >= 1
+    torque_max_nm : largest torque the QP may plan [Nm] (the last tangent touches there)
+
+    Returns
+    -------
+    FuelHull
+        Line 0 the secant through the origin (slope ``f(T*)/T*``, touching at T*), lines 1..n_tangents tangents
+        touching at ``T* + j d``, j = 1..n_tangents, with ``d = (torque_max_nm - T*) / (n_tangents + 1/2)``;
+        when the flat-road equilibrium torque ``T_eq`` lies above T*, the first tangent touches at ``T_eq``
+        and the others at ``T_eq + j d`` with ``d = (torque_max_nm - T_eq) / (n_tangents - 1/2)``. The last
+        one touches ``d/2`` below ``torque_max_nm``, so that the largest gap below the map, ``c (d/2)^2``, is
+        the same between tangents and beyond the last one (the least maximum gap for that many lines).
+    """
+    if not isinstance(n_tangents, (int, np.integer)) or n_tangents < 1:
+        raise ValueError(f"n_tangents must be an integer >= 1, got {n_tangents!r}")
+    for name, value in (("v_ref_mps", v_ref_mps), ("ds_m", ds_m)):
+        if not np.isfinite(value) or value <= 0:
+            raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+    v = float(v_ref_mps)
+    t_star = float(best_efficiency_torque_nm(v, params))
+    if not torque_max_nm > t_star:
+        raise ValueError(f"torque_max_nm = {torque_max_nm} must exceed the best-efficiency torque {t_star:.1f} Nm")
+    t_eq = float(equilibrium_torque_nm(v, 0.0, params))
+    # Touch points a spacing d apart from the first one, the last d/2 below torque_max_nm: the gap is at most
+    # c (d/2)^2 both between two tangents and beyond the last one, the least for that many lines.
+    first, k = (t_eq, n_tangents - 1) if t_star < t_eq < torque_max_nm else (t_star, n_tangents)
+    spacing = (torque_max_nm - first) / (k + 0.5)
+    points = first + spacing * np.arange(1 if first == t_star else 0, k + 1)
+    _, b, c = _map_in_torque(v, params)
+    scale = _G_PER_KG * ds_m / (S_PER_H * v)
+    torques = np.concatenate([[t_star], points])
+    slopes = scale * (b + 2.0 * c * torques)  # the secant's slope equals the map's slope at T*
+    for arr in (slopes, torques):
+        arr.setflags(write=False)
+    return FuelHull(params=params, v_ref_mps=v, ds_m=float(ds_m), slopes_g_per_nm=slopes, tangent_torques_nm=torques)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Steady cruise: the nominal price of time and the value of kinetic energy
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SteadyCruise:
+    """Steady cruise at the set point in the eco QP's own model (:func:`steady_cruise`).
+
+    Attributes
+    ----------
+    v_ref_mps : set point [m/s]
+    torque_eq_nm : flat-road equilibrium torque [Nm]
+    hull_slope_g_per_nm : slope of the hull model there [g per Nm per segment]
+    lambda0_kg_s : price of time at which steady cruise is stationary [kg/s]
+    terminal_value_g_per_mps : K, fuel value of the terminal speed [g per m/s of V(N+1)]
+    ke_value_g_per_mj : the same per joule of kinetic energy, ``K / (m V0)`` [g/MJ]
+    map_lambda_kg_s : the price of time at which steady cruise is stationary for the exact map's fuel per
+        metre ``mdot(V, T_eq(V)) / V`` (reference; it includes the map's direct speed dependence, which the
+        QP's per-step hull does not)
+    """
+
+    v_ref_mps: float
+    torque_eq_nm: float
+    hull_slope_g_per_nm: float
+    lambda0_kg_s: float
+    terminal_value_g_per_mps: float
+    ke_value_g_per_mj: float
+    map_lambda_kg_s: float
+
+
+def steady_cruise(params: VehicleParams, model: LinearModel, hull: FuelHull) -> SteadyCruise:
+    """The nominal price of time lambda0 and the terminal value that make steady cruise at V0 the QP's optimum.
+
+    Parameters
+    ----------
+    params : vehicle
+    model : the linear model at V0 = Vref (eq. 6a)
+    hull : the fuel hull at V0
+
+    Notes
+    -----
+    On a level road the steady plan ``V(k) = V0``, ``T(k) = T0`` is stationary for fuel + lambda * time
+    exactly when the costate of the dynamics is constant. With ``h`` the hull's slope at T0 [g/Nm] and
+    ``dV(k+1) = a dV(k) + b1 dT(k)`` (eq. 6a), stationarity in ``T(k)`` gives the costate ``p = -h/b1``, in
+    ``V(k)`` (k = 2..N) ``lambda tau'(V0) = p (1 - a)`` with ``tau' = -ds/V0^2``, and in V(N+1) the terminal
+    value ``K = -p``::
+
+        lambda0 = h (1 - a) V0^2 / (b1 ds)  [g/s]  = V0 * hull slope [kg/h per Nm] * dT_eq/dV / 3600
+        K       = h / b1                    [g per m/s]
+
+    (``(1 - a)/b1 = dT_eq/dV = (a3 + 2 a4 V0)/a0``). This is the steady-cruise optimality of fuel/distance
+    + lambda * time/distance in the QP's fuel model, ``V^2 d/dV [hull(T_eq(V))/ds]`` at V0. ``K`` per
+    joule of kinetic energy, ``K / (m V0)``, is the marginal fuel per joule at the wheel in steady cruise
+    on the QP's hull: 55.3 g/MJ at 30 m/s and 56.2 g/MJ at 25 m/s, the secant's slope, since T0 lies below
+    T* there (120 < 121 Nm, 92 < 104 Nm; the map's own slope at T0 gives 55.2 and 53.8 g/MJ,
+    :func:`ecocruise.vehicle.marginal_fuel_kg_per_j`), and the map's at 32 m/s (T0 = 133 > 129 Nm).
+    lambda0 is 1.918e-3 kg/s at 30 m/s and 1.153e-3 kg/s at 25 m/s.
+    """
+    v0 = model.v0_mps
+    t0 = model.torque0_nm
+    h = hull.slope_at_g_per_nm(t0)
+    lam_g_s = h * (1.0 - model.a) * v0 * v0 / (model.b1 * model.ds_m)
+    k_val = h / model.b1
+    mass = params.powertrain.mass_kg
+    # Reference: stationarity of the exact map's fuel per metre (central difference, as the DP seeds it).
+    dv = 1e-3 * v0
+    vv = np.array([v0 - dv, v0 + dv])
+    f_per_m = hull.map_fuel_g(equilibrium_torque_nm(vv, 0.0, params), vv) / hull.ds_m
+    map_lam = float(v0 * v0 * (f_per_m[1] - f_per_m[0]) / (2.0 * dv)) / _G_PER_KG
+    return SteadyCruise(v_ref_mps=float(v0), torque_eq_nm=float(t0), hull_slope_g_per_nm=h,
+                        lambda0_kg_s=float(lam_g_s / _G_PER_KG), terminal_value_g_per_mps=float(k_val),
+                        ke_value_g_per_mj=float(1e6 * k_val / (mass * v0)), map_lambda_kg_s=map_lam)
+
+
+def nominal_lambda_kg_s(v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015, ds_m: float = 30.0,
+                        n_tangents: int = 3, torque_max_nm: float = 249.5) -> float:
+    """lambda0(Vref) [kg/s] of :func:`steady_cruise` for the default model at ``v_ref_mps`` [m/s]."""
+    model = linearize(params, v_ref_mps, ds_m=ds_m)
+    return steady_cruise(params, model, fuel_hull(params, v_ref_mps, ds_m, n_tangents, torque_max_nm)).lambda0_kg_s
+
+
+# ---------------------------------------------------------------------------------------------------
+# Settings: the QP's weights, the coast rule and the speed-holding feedback
+# ---------------------------------------------------------------------------------------------------
+
+def _check_positive(obj: object, names: tuple[str, ...], allow_zero: bool = False) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not isinstance(value, (int, float, np.floating, np.integer)) or not np.isfinite(value) \
+                or value < 0 or (value == 0 and not allow_zero):
+            bound = ">= 0" if allow_zero else "> 0"
+            raise ValueError(f"{type(obj).__name__}.{name} must be a finite number {bound}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class CoastRule:
+    """Turn a low first torque into a coast at 0 Nm (fuel cut-off), with hysteresis and a minimum dwell.
+
+    Parameters
+    ----------
+    enter_fraction : a fuelled law starts a coast when the planned first torque is below
+        ``enter_fraction * T*(V)`` [-] (T* the best-efficiency torque at the measured speed)
+    exit_fraction : a coast ends when the planned first torque reaches ``exit_fraction * T*(V)`` [-],
+        ``>= enter_fraction`` (the band in between is the hysteresis)
+    min_dwell_segments : a coast lasts at least this many updates (segments) [-]
+    enabled : False applies every planned torque as it is
+
+    Notes
+    -----
+    Why: the QP prices torque on ``[0, T*]`` with the secant, the fuel of bursts at T* and coasts; a low
+    steady torque on the plant costs the map's fuel instead: 0.5 %, 2.3 %, 9 % and 29 % above the secant
+    at 0.85, 0.7, 0.5 and 0.3 T* (the same within 0.6 points at 20, 25 and 30 m/s), and more towards zero,
+    where the fuelled engine still burns ``a(V)`` = 0.8 kg/h at 30 m/s. Coasting instead and letting the
+    next plans make up the speed with torques near T* delivers what the hull promised; without the rule
+    the eco MPC saved -0.2 to 0.5 % against PI on rp1, rp2 and arp, with it 1.2 to 2.2 %.
+
+    The defaults were chosen on the first 80 km of the training road trp (never on the evaluation roads),
+    as the equal-speed saving against PI at 25 and 30 m/s: entering below 0.3, 0.5, 0.6, 0.7, 0.8 and
+    0.9 T* saved 2.83, 3.19, 3.28, 3.34, 3.33 and 3.24 % at 25 m/s and 1.19, 1.51, 1.58, 1.63, 1.64 and
+    1.63 % at 30 m/s; 0.7 is at the top with fewer coasts than 0.8. The exit at 0.85 T* keeps a plan that
+    hovers near the entry threshold from alternating; a dwell of 1, 2 or 4 segments saved 3.36, 3.34 and
+    3.27 % at 25 m/s with 167, 122 and 79 coasts, and two segments (2-3 s) halve the chatter of one. A
+    planned torque <= 0 (engine braking, brakes: the plan wants to shed speed) is applied as planned.
+    A fuelled-to-non-fuelled transition of the request is a *coast entry* (counted by the law).
+    """
+
+    enter_fraction: float = 0.7
+    exit_fraction: float = 0.85
+    min_dwell_segments: int = 2
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ("enter_fraction", "exit_fraction"))
+        if self.exit_fraction < self.enter_fraction:
+            raise ValueError(f"CoastRule.exit_fraction ({self.exit_fraction}) must be >= enter_fraction "
+                             f"({self.enter_fraction})")
+        if not isinstance(self.min_dwell_segments, (int, np.integer)) or self.min_dwell_segments < 1:
+            raise ValueError(f"CoastRule.min_dwell_segments must be an integer >= 1, got {self.min_dwell_segments!r}")
+
+    def apply(self, state: CoastState, planned_nm: float, best_nm: float) -> tuple[float, CoastState]:
+        """The torque to request [Nm] for the planned first torque, and the next state.
+
+        Parameters
+        ----------
+        state : the state after the previous update (:class:`CoastState`)
+        planned_nm : the QP's first torque [Nm]
+        best_nm : best-efficiency torque at the measured speed [Nm]
+        """
+        planned = float(planned_nm)
+        if not self.enabled:
+            request = planned
+        elif state.coasting:
+            leave = planned >= self.exit_fraction * best_nm and state.dwell >= self.min_dwell_segments
+            request = planned if leave else min(planned, 0.0)
+        else:
+            request = min(planned, 0.0) if planned < self.enter_fraction * best_nm else planned
+        coasting = request <= 0.0
+        entered = coasting and not state.coasting
+        dwell = state.dwell + 1 if coasting and state.coasting else int(coasting)
+        return request, CoastState(coasting=coasting, dwell=dwell, entries=state.entries + int(entered))
+
+
+@dataclass(frozen=True)
+class CoastState:
+    """State of the coast rule.
+
+    Attributes
+    ----------
+    coasting : the last request was not fuelled (<= 0 Nm)
+    dwell : updates spent in the current coast
+    entries : coast entries so far
+    """
+
+    coasting: bool = False
+    dwell: int = 0
+    entries: int = 0
+
+
+@dataclass(frozen=True)
+class SpeedFeedback:
+    """Trim of the price of time by the running average-speed error, so that a run averages Vref.
+
+    ``lambda = lambda_in * exp(trim)``, where ``lambda_in`` is the controller's weight (fixed, per index or
+    predicted) and::
+
+        trim = avg_error_gain * e + gain * D + I,    dI/dt = integral_gain * D,    |trim| <= max_trim
+
+    with ``e = Vref - v_avg`` the running average-speed error (``Observation.v_avg_mps``) and
+    ``D = t e / Vref`` the time deficit (the time lost against driving Vref all along).
+
+    Parameters
+    ----------
+    avg_error_gain_per_mps : gain on the average-speed error ``e`` [1/(m/s)]
+    gain_per_s : gain on the time deficit ``D`` [1/s]
+    integral_gain_per_s2 : gain of the integral of ``D`` [1/s^2]
+    max_trim : bound of ``|trim|`` [-] (lambda stays within ``exp(+-max_trim)`` of its input); the
+        integrator holds while the trim is at the bound and ``D`` pushes it outwards (anti-windup)
+
+    Notes
+    -----
+    Why this form: a run averages Vref exactly when ``D`` ends at zero, since ``e = Vref D / t``. A gain on
+    ``D`` is an integral action on the speed; the integral of ``D`` removes the road's bias of the average
+    (at lambda0 the coasts and climbs of a hilly road average below Vref: -0.28, -0.15 and -0.28 m/s on rp1
+    and rp2 at 30 m/s and arp at 25 m/s, :func:`steady_cruise` being exact only on the flat) without a
+    standing deficit; the gain on ``e`` itself, ``Vref / t`` times a gain on ``D``, acts early in a run,
+    while a deficit is still a large share of the elapsed time, and fades later, where a constant lambda
+    saves the most fuel. The log form keeps lambda positive and makes the gains relative: the average
+    speed moves 12.3, 12.8 and 10.9 m/s per unit of ``log lambda`` on those three runs.
+
+    The gains trade the holding of short runs against the fuel a varying lambda costs. Without the gain
+    on ``e`` (0, 0.01, 5e-5) the full roads held Vref within 0.05 m/s but the first 10 km of rp1 at 30 m/s
+    averaged 0.73 m/s low and a 12-km rolling road (2 % sine, 2 km period) 0.14 m/s low; the defaults
+    hold those within 0.04 m/s, and on the full roads cost 0 to 0.07 points of saving against the same
+    feedback without the gain on ``e``. The trim itself costs about 0.1 point against a fixed lambda
+    that happens to average Vref (rp1 at 30 m/s: 1.92 % at 30.05 m/s with the feedback, 2.04 % at
+    30.09 m/s with 1.03 lambda0 and none).
+    """
+
+    avg_error_gain_per_mps: float = 0.6
+    gain_per_s: float = 0.01
+    integral_gain_per_s2: float = 5e-5
+    max_trim: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ("avg_error_gain_per_mps", "gain_per_s", "integral_gain_per_s2"), allow_zero=True)
+        _check_positive(self, ("max_trim",))
+
+    def update(self, state: FeedbackState, time_s: float, v_avg_mps: float,
+               v_ref_mps: float) -> tuple[float, FeedbackState]:
+        """The trim [-] at ``time_s`` [s] for the running average speed ``v_avg_mps`` [m/s], and the next state."""
+        err = v_ref_mps - v_avg_mps
+        deficit = time_s * err / v_ref_mps
+        dt = max(time_s - state.time_s, 0.0)
+        integral = state.integral + self.integral_gain_per_s2 * deficit * dt
+        direct = self.avg_error_gain_per_mps * err + self.gain_per_s * deficit
+        raw = direct + integral
+        if abs(raw) > self.max_trim and raw * deficit > 0:
+            integral = state.integral  # anti-windup: hold while clipped and pushed further out
+        trim = min(max(direct + integral, -self.max_trim), self.max_trim)
+        return trim, FeedbackState(time_s=float(time_s), integral=integral, trim=trim)
+
+
+@dataclass(frozen=True)
+class FeedbackState:
+    """State of :class:`SpeedFeedback`: time of the last update [s], the integral term and the last trim [-]."""
+
+    time_s: float = 0.0
+    integral: float = 0.0
+    trim: float = 0.0
+
+
+@dataclass(frozen=True)
+class EcoSettings:
+    """Settings of the eco formulation (the shared ones, horizon, band, torque bounds, solvers, are in
+    :class:`ecocruise.mpc.MPCConfig`; its paper-only weights do not apply).
+
+    Parameters
+    ----------
+    n_tangents : tangent lines of the fuel hull above the best-efficiency torque (:func:`fuel_hull`)
+    band_soft_linear : exact (L1) penalty of a speed-band violation [s per m/s]
+    band_soft_quadratic : quadratic penalty of a band violation [s per (m/s)^2], > 0
+    epigraph_soft_linear : exact penalty of an epigraph row [s per g]; far above the rows' multipliers
+        (at most ``mu = 1/(1000 lambda)``, 0.5 s/g at lambda = 2e-3 kg/s), so that ``z`` never drops below
+        the hull; the default holds for lambda >= 1e-5 kg/s
+    epigraph_soft_quadratic : its quadratic penalty [s per g^2], > 0
+    regularization_u : weight of ``|u|^2`` [s] (makes H definite in ``u``: the last torque only moves the
+        terminal speed, which is priced linearly)
+    regularization_z : weight of ``|z|^2`` [s per g^2] (H definite in ``z``; moves no fuel by more than
+        ``rho_z z / mu``, 1e-6 g)
+    hull_speed : "plan" (intercepts at the previous plan's speeds, shifted one segment) or "current"
+        (at the measured speed for every stage)
+    coast : :class:`CoastRule`
+    speed_feedback : trim lambda by the average-speed error (:class:`SpeedFeedback`); False keeps lambda
+    feedback : the feedback's gains
+    daqp_primal_tol : DAQP's primal tolerance for the eco QP (the epigraph rows' exact penalty turns a
+        violation within DAQP's default 1e-6 into an objective mismatch that the validation would reject)
+    """
+
+    n_tangents: int = 3
+    band_soft_linear: float = 20.0
+    band_soft_quadratic: float = 200.0
+    epigraph_soft_linear: float = 1.0e3
+    epigraph_soft_quadratic: float = 1.0e5
+    regularization_u: float = 1e-6
+    regularization_z: float = 1e-6
+    hull_speed: str = "current"
+    coast: CoastRule = field(default_factory=CoastRule)
+    speed_feedback: bool = True
+    feedback: SpeedFeedback = field(default_factory=SpeedFeedback)
+    daqp_primal_tol: float = 1e-9
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.n_tangents, (int, np.integer)) or self.n_tangents < 1:
+            raise ValueError(f"EcoSettings.n_tangents must be an integer >= 1, got {self.n_tangents!r}")
+        _check_positive(self, ("band_soft_quadratic", "epigraph_soft_linear", "epigraph_soft_quadratic",
+                               "daqp_primal_tol"))
+        _check_positive(self, ("band_soft_linear", "regularization_u"), allow_zero=True)
+        _check_positive(self, ("regularization_z",))
+        if self.hull_speed not in ("plan", "current"):
+            raise ValueError(f"EcoSettings.hull_speed must be 'plan' or 'current', got {self.hull_speed!r}")
+        if not isinstance(self.coast, CoastRule):
+            raise ValueError("EcoSettings.coast must be a CoastRule")
+        if not isinstance(self.feedback, SpeedFeedback):
+            raise ValueError("EcoSettings.feedback must be a SpeedFeedback")
+
+
+# ---------------------------------------------------------------------------------------------------
+# The condensed eco QP
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class CondensedEco:
+    """The eco QP of one set point, condensed (module docstring for the variables, rows and objective).
+
+    Build with :func:`condense_eco`; :meth:`build` assembles the :class:`~ecocruise.qp.SoftQP` of one step.
+
+    Attributes
+    ----------
+    model : the linear model at V0 (eq. 6a)
+    hull : the fuel hull (slopes fixed at V0)
+    steady : lambda0 and the terminal value K (:func:`steady_cruise`)
+    horizon : N
+    torque_scale_nm : s [Nm]
+    prediction : speed prediction matrices (V(1..N+1))
+    hessian : (2N, 2N) H, independent of lambda and of the step
+    row_matrix : (N + L N, 2N) A: band rows, then the epigraph rows line by line
+    soft_linear, soft_quadratic : (N + L N,) the rows' penalty weights
+    x_lower, x_upper : (2N,) hard simple bounds on ``[u, z]`` at the configured torque bounds
+    z_max_g : upper bound of ``z`` [g] (never active)
+    """
+
+    model: LinearModel
+    hull: FuelHull
+    steady: SteadyCruise
+    horizon: int
+    torque_scale_nm: float
+    prediction: PredictionMatrices
+    hessian: np.ndarray
+    row_matrix: np.ndarray
+    soft_linear: np.ndarray
+    soft_quadratic: np.ndarray
+    x_lower: np.ndarray
+    x_upper: np.ndarray
+    z_max_g: float
+    hull_speed_range_mps: tuple[float, float]
+    # Per-step terms. One matvec of [V1 - V0, phi] with _step_matrix, plus _step_offset, gives the free
+    # response dV(1..N+1) (rows 0..N) and the time part of f_u (rows N+1..2N); the terminal row S[N], the
+    # epigraph offsets beta_j T0 and the epigraph rows' (never active) upper bounds complete a step.
+    _step_matrix: np.ndarray = field(repr=False)
+    _step_offset: np.ndarray = field(repr=False)
+    _terminal_row: np.ndarray = field(repr=False)
+    _epi_offset: np.ndarray = field(repr=False)
+    _epi_upper: np.ndarray = field(repr=False)
+
+    @property
+    def v0_mps(self) -> float:
+        """Linearization speed V0 [m/s]."""
+        return self.model.v0_mps
+
+    @property
+    def torque0_nm(self) -> float:
+        """Linearization torque T0 [Nm]."""
+        return self.model.torque0_nm
+
+    @property
+    def n_band_rows(self) -> int:
+        """N: rows 0..N-1 are the speed band on V(2..N+1)."""
+        return self.horizon
+
+    def epigraph_row(self, line: int, stage: int) -> int:
+        """Row index of line ``line`` (0 = secant) at stage ``stage`` (1..N)."""
+        return self.horizon * (1 + line) + stage - 1
+
+    def free_response(self, v1_mps: float, grade: ArrayLike) -> np.ndarray:
+        """Speed deviations dV(1..N+1) [m/s] with ``dT = 0``: ``sx dV(1) + sg phi``."""
+        return self.prediction.sx * (v1_mps - self.v0_mps) + self.prediction.sg @ np.asarray(grade, dtype=float)
+
+    def build(self, v1_mps: float, grade: np.ndarray, lambda_kg_s: float, hull_speeds_mps: np.ndarray,
+              v_min_mps: float, v_max_mps: float) -> SoftQP:
+        """The :class:`~ecocruise.qp.SoftQP` of one step (inputs trusted; :class:`EcoMPC` checks them).
+
+        Parameters
+        ----------
+        v1_mps : measured speed V(1) [m/s]
+        grade : (N,) previewed grades [rise/run]
+        lambda_kg_s : price of time [kg/s], > 0
+        hull_speeds_mps : (N,) speeds at which segment k's hull intercepts are evaluated, or one speed for
+            every stage [m/s]
+        v_min_mps, v_max_mps : soft speed band [m/s]
+        """
+        n = self.horizon
+        v0 = self.v0_mps
+        ds = self.model.ds_m
+        mu = 1.0 / (_G_PER_KG * lambda_kg_s)
+        mu_k = mu * self.steady.terminal_value_g_per_mps
+        p = np.empty(n + 1)
+        p[0] = v1_mps - v0
+        p[1:] = grade
+        y = self._step_matrix @ p
+        y += self._step_offset
+        free = y[:n + 1]
+        f = np.empty(2 * n)
+        np.multiply(self._terminal_row, -mu_k, out=f[:n])
+        f[:n] += y[n + 1:]
+        f[n:] = mu
+        o = free[:n]
+        constant = float((ds / v0 ** 3) * (o @ o) - (ds / v0 ** 2) * o.sum()) + n * ds / v0 - mu_k * float(free[n])
+        m = self.row_matrix.shape[0]
+        lower = np.empty(m)
+        upper = np.empty(m)
+        np.subtract(v_min_mps - v0, free[1:], out=lower[:n])
+        np.subtract(v_max_mps - v0, free[1:], out=upper[:n])
+        v_lo, v_hi = self.hull_speed_range_mps
+        if not isinstance(hull_speeds_mps, np.ndarray):
+            # One speed for every stage: L intercepts, broadcast over the stages.
+            c = self.hull.intercepts_at_g(min(max(float(hull_speeds_mps), v_lo), v_hi))
+            lower[n:].reshape(-1, n)[:] = c[:, None]
+        else:
+            lower[n:] = self.hull.intercepts_by_line_g(np.clip(hull_speeds_mps, v_lo, v_hi)).ravel()
+        lower[n:] += self._epi_offset
+        upper[n:] = self._epi_upper
+        return _soft_qp_unchecked(H=self.hessian, f=f, A=self.row_matrix, lower=lower, upper=upper,
+                                  x_lower=self.x_lower, x_upper=self.x_upper, soft_linear=self.soft_linear,
+                                  soft_quadratic=self.soft_quadratic, constant=constant)
+
+    def torques_nm(self, x: ArrayLike) -> np.ndarray:
+        """Absolute torques ``T0 + s u`` [Nm] of ``x = [u, z]``."""
+        return self.torque0_nm + self.torque_scale_nm * np.asarray(x, dtype=float)[:self.horizon]
+
+    def speeds_mps(self, v1_mps: float, grade: ArrayLike, x: ArrayLike) -> np.ndarray:
+        """Predicted absolute speeds V(1..N+1) [m/s] of the linear model."""
+        p = self.prediction
+        du = self.torque_scale_nm * np.asarray(x, dtype=float)[:self.horizon]
+        return self.v0_mps + p.sx * (v1_mps - self.v0_mps) + p.su @ du + p.sg @ np.asarray(grade, dtype=float)
+
+    def hold_x(self, torque_nm: ArrayLike, hull_speeds_mps: ArrayLike) -> np.ndarray:
+        """``x = [u, z]`` of a given torque plan with ``z`` on the hull model (feasible for the epigraph)."""
+        t = np.asarray(torque_nm, dtype=float)
+        u = np.clip((t - self.torque0_nm) / self.torque_scale_nm, self.x_lower[:self.horizon],
+                    self.x_upper[:self.horizon])
+        z = self.hull.fuel_g(self.torques_nm(u), np.clip(hull_speeds_mps, *self.hull_speed_range_mps))
+        return np.concatenate([u, np.minimum(z, self.z_max_g)])
+
+
+def condense_eco(model: LinearModel, hull: FuelHull, horizon: int, config: MPCConfig,
+                 settings: EcoSettings) -> CondensedEco:
+    """Condense the eco QP around ``model``'s linearization point (module docstring for the structure).
+
+    Parameters
+    ----------
+    model : the linear model at V0 = Vref (:func:`ecocruise.vehicle.linearize`)
+    hull : :func:`fuel_hull` at V0
+    horizon : N
+    config : the shared MPC settings (torque scale and bounds, band)
+    settings : the eco settings (weights, regularization)
+    """
+    n = int(horizon)
+    if n < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    s = float(config.torque_scale_nm)
+    v0, t0, ds = model.v0_mps, model.torque0_nm, model.ds_m
+    pred = prediction_matrices(model.a, model.b1, model.b2, n)
+    steady = steady_cruise(hull.params, model, hull)
+    big_s = s * pred.su                                   # (N+1, N): speed per unit u
+    s_n = big_s[:n]
+    c2 = ds / v0 ** 3
+    h_u = 2.0 * c2 * (s_n.T @ s_n) + 2.0 * settings.regularization_u * np.eye(n)
+    h_u = 0.5 * (h_u + h_u.T)  # exact symmetry: DAQP factors H and the validation recomputes objectives
+    hessian = np.zeros((2 * n, 2 * n))
+    hessian[:n, :n] = h_u
+    hessian[n:, n:] = 2.0 * settings.regularization_z * np.eye(n)
+    n_lines = hull.n_lines
+    rows = np.zeros((n * (1 + n_lines), 2 * n))
+    rows[:n, :n] = big_s[1:]
+    eye = np.eye(n)
+    for j, beta in enumerate(hull.slopes_g_per_nm):
+        rows[n * (1 + j):n * (2 + j), :n] = -beta * s * eye
+        rows[n * (1 + j):n * (2 + j), n:] = eye
+    soft_linear = np.concatenate([np.full(n, settings.band_soft_linear),
+                                  np.full(n * n_lines, settings.epigraph_soft_linear)])
+    soft_quadratic = np.concatenate([np.full(n, settings.band_soft_quadratic),
+                                     np.full(n * n_lines, settings.epigraph_soft_quadratic)])
+    # Hull speeds are clipped to the band widened by its width, where the map is known to be well behaved.
+    band = max(config.band_below_mps, config.band_above_mps)
+    v_range = (max(v0 - 2.0 * band, 1.0), v0 + 2.0 * band)
+    grid = np.linspace(*v_range, 41)
+    z_max = 2.0 * float(hull.map_fuel_g(np.full_like(grid, config.torque_max_nm), grid).max()) + 1.0
+    x_lower = np.concatenate([np.full(n, (config.torque_min_nm - t0) / s), np.zeros(n)])
+    x_upper = np.concatenate([np.full(n, (config.torque_max_nm - t0) / s), np.full(n, z_max)])
+    # Largest value of z - beta (T - T0) over the box: the epigraph rows' upper side, one above it.
+    epi_upper = np.repeat(z_max + hull.slopes_g_per_nm * (t0 - config.torque_min_nm) + 1.0, n)
+    arrays = dict(hessian=hessian, row_matrix=rows, soft_linear=soft_linear, soft_quadratic=soft_quadratic,
+                  x_lower=x_lower, x_upper=x_upper,
+                  _step_matrix=np.vstack([np.column_stack([pred.sx, pred.sg]),
+                                          (2.0 * c2) * (s_n.T @ np.column_stack([pred.sx[:n], pred.sg[:n]]))]),
+                  _step_offset=np.concatenate([np.zeros(n + 1), -(ds / v0 ** 2) * s_n.sum(axis=0)]),
+                  _terminal_row=big_s[n].copy(),
+                  _epi_offset=np.repeat(hull.slopes_g_per_nm * t0, n), _epi_upper=epi_upper)
+    for arr in arrays.values():
+        arr.setflags(write=False)
+    return CondensedEco(model=model, hull=hull, steady=steady, horizon=n, torque_scale_nm=s, prediction=pred,
+                        z_max_g=z_max, hull_speed_range_mps=v_range, **arrays)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The solver of one set point
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class EcoSolution:
+    """One eco-QP solve.
+
+    Attributes
+    ----------
+    torque_nm : (N,) planned torques [Nm]
+    v_mps : (N+1,) predicted speeds of the linear model [m/s]
+    fuel_g_pred : (N,) planned segment fuel ``z`` on the hull model [g]
+    hull_speeds_mps : (N,) speeds at which the hull intercepts were evaluated [m/s]
+    objective : optimal objective [s] (time, fuel / lambda, terminal value, penalties, regularization)
+    lambda_kg_s : price of time used [kg/s]
+    v_ref_mps : set point [m/s]
+    status, backend, fallback_used, solve_time_s, build_time_s, iterations : as :class:`ecocruise.mpc.MPCSolution`
+    slack_max_mps : largest speed-band violation of the prediction [m/s]
+    soft_violation : ``slack_max_mps`` exceeds 1e-6 m/s
+    x : (2N,) the QP's variables ``[u, z]``
+    """
+
+    torque_nm: np.ndarray
+    v_mps: np.ndarray
+    fuel_g_pred: np.ndarray
+    hull_speeds_mps: np.ndarray
+    objective: float
+    lambda_kg_s: float
+    v_ref_mps: float
+    status: str
+    backend: str
+    fallback_used: bool
+    solve_time_s: float
+    build_time_s: float
+    slack_max_mps: float
+    soft_violation: bool
+    iterations: int
+    x: np.ndarray
+
+    @property
+    def first_torque_nm(self) -> float:
+        """T(1) [Nm], the torque the receding-horizon loop applies (before the coast rule)."""
+        return float(self.torque_nm[0])
+
+    @property
+    def success(self) -> bool:
+        """A backend returned a validated optimum."""
+        return self.status != "failed"
+
+    @property
+    def step_time_s(self) -> float:
+        """Build plus solve time [s]."""
+        return self.build_time_s + self.solve_time_s
+
+
+class EcoMPC(ValidatedQPSolver):
+    """The eco QP of one set point on DAQP, with the LMPC's validation, fallback and failure counting.
+
+    Parameters
+    ----------
+    params : vehicle
+    v_ref_mps : set point, also the linearization speed [m/s]
+    config : shared MPC settings (:class:`ecocruise.mpc.MPCConfig`: horizon, ds, band, torque bounds,
+        solver, fallback, torque scale, validation tolerances)
+    settings : :class:`EcoSettings`
+
+    Notes
+    -----
+    H and A depend only on the set point (cached per set point), so DAQP warm-starts from the previous
+    active set with new ``f`` and bounds at every step, whatever lambda does. When every backend fails
+    the plan holds the measured speed (equilibrium torque on each previewed grade, clipped), as the LMPC.
+    """
+
+    def __init__(self, params: VehicleParams = FORD_ESCAPE_2015, v_ref_mps: float = 30.0,
+                 config: MPCConfig | None = None, settings: EcoSettings | None = None) -> None:
+        self.params = params
+        self.config = MPCConfig() if config is None else config
+        self.settings = EcoSettings() if settings is None else settings
+        if not isinstance(self.config, MPCConfig):
+            raise ValueError(f"config must be an MPCConfig, got {type(self.config).__name__}")
+        if not isinstance(self.settings, EcoSettings):
+            raise ValueError(f"settings must be an EcoSettings, got {type(self.settings).__name__}")
+        super().__init__(self.config)
+        if self.config.solver == "daqp":
+            self.primary = DAQPBackend(primal_tol=self.settings.daqp_primal_tol)
+        self._condensed: dict[float, CondensedEco] = {}
+        self._v_ref = 0.0
+        self.set_reference(v_ref_mps)
+
+    def set_reference(self, v_ref_mps: float) -> None:
+        """Set the speed set point [m/s]; relinearizes and recondenses (cached per set point) when it changes."""
+        v = self._check_reference(v_ref_mps)
+        if v not in self._condensed:
+            cfg = self.config
+            model = linearize(self.params, v, ds_m=cfg.ds_m,
+                              fit_speed_halfwidth_mps=max(cfg.band_below_mps, cfg.band_above_mps))
+            hull = fuel_hull(self.params, v, cfg.ds_m, self.settings.n_tangents, cfg.torque_max_nm)
+            self._condensed[v] = condense_eco(model, hull, cfg.horizon, cfg, self.settings)
+        self._v_ref = v
+
+    @property
+    def condensed(self) -> CondensedEco:
+        """The condensed eco QP at the current set point."""
+        return self._condensed[self._v_ref]
+
+    @property
+    def steady(self) -> SteadyCruise:
+        """lambda0 and the terminal value at the current set point."""
+        return self.condensed.steady
+
+    def _checked(self, v_mps: float, grade_preview: ArrayLike, lambda_kg_s: float,
+                 hull_speeds_mps: ArrayLike | None) -> tuple[np.ndarray, float | np.ndarray]:
+        g = self._check_step(v_mps, grade_preview)
+        if not np.isfinite(lambda_kg_s) or lambda_kg_s <= 0:
+            raise ValueError(f"lambda_kg_s must be a finite positive price of time, got {lambda_kg_s!r}")
+        if hull_speeds_mps is None:
+            vh: float | np.ndarray = float(v_mps)
+        else:
+            vh = np.asarray(hull_speeds_mps, dtype=float)
+            if vh.shape != (self.horizon,) or not np.all(np.isfinite(vh)) or np.any(vh <= 0):
+                raise ValueError(f"hull_speeds_mps must be {self.horizon} finite positive speeds")
+        return g, vh
+
+    def build_qp(self, v_mps: float, grade_preview: ArrayLike, lambda_kg_s: float,
+                 v_ref_mps: float | None = None, hull_speeds_mps: ArrayLike | None = None) -> SoftQP:
+        """The :class:`~ecocruise.qp.SoftQP` of one step (what :meth:`solve` hands to the backend).
+
+        Parameters
+        ----------
+        v_mps : measured speed [m/s]
+        grade_preview : (N,) grades of the next N segments [rise/run]
+        lambda_kg_s : price of time [kg/s], > 0
+        v_ref_mps : set point [m/s]; None keeps the current one
+        hull_speeds_mps : (N,) speeds for the hull intercepts [m/s]; None: ``v_mps`` for every stage
+        """
+        return self._build(v_mps, grade_preview, lambda_kg_s, v_ref_mps, hull_speeds_mps)[0]
+
+    def _build(self, v_mps: float, grade_preview: ArrayLike, lambda_kg_s: float, v_ref_mps: float | None,
+               hull_speeds_mps: ArrayLike | None) -> tuple[SoftQP, np.ndarray, float | np.ndarray]:
+        if v_ref_mps is not None and float(v_ref_mps) != self._v_ref:
+            self.set_reference(v_ref_mps)
+        g, vh = self._checked(float(v_mps), grade_preview, float(lambda_kg_s), hull_speeds_mps)
+        qp = self.condensed.build(float(v_mps), g, float(lambda_kg_s), vh, self.v_min_mps, self.v_max_mps)
+        return qp, g, vh
+
+    def solve(self, v_mps: float, grade_preview: ArrayLike, lambda_kg_s: float, v_ref_mps: float | None = None,
+              hull_speeds_mps: ArrayLike | None = None) -> EcoSolution:
+        """Solve the eco QP of one step (arguments as :meth:`build_qp`); never raises for a solver failure."""
+        t0 = time.perf_counter()
+        qp, g, vh = self._build(v_mps, grade_preview, lambda_kg_s, v_ref_mps, hull_speeds_mps)
+        t1 = time.perf_counter()
+        cfg = self.config
+        result, ok, objective, fallback_used = self._solve_qp(qp, cfg.bound_tol, cfg.objective_rtol)
+        t2 = time.perf_counter()
+        cond = self.condensed
+        if not isinstance(vh, np.ndarray):
+            vh = np.full(self.horizon, vh)
+
+        def hold() -> np.ndarray:
+            return cond.hold_x(equilibrium_torque_nm(float(v_mps), g, self.params), vh)
+
+        # DAQP leaves z a rounding error below its bound 0 at most coasting stages; recomputing the objective
+        # after every such clip would cost a tenth of the step for a change of 1e-15.
+        x, objective, status, backend, iterations = self._accept(qp, result, ok, objective, hold, recompute=False)
+        n = self.horizon
+        speeds = cond.speeds_mps(float(v_mps), g, x)
+        slack_max = max(self.v_min_mps - float(speeds[1:].min()), float(speeds[1:].max()) - self.v_max_mps, 0.0)
+        return EcoSolution(
+            torque_nm=cond.torques_nm(x), v_mps=speeds, fuel_g_pred=x[n:],
+            hull_speeds_mps=vh, objective=objective, lambda_kg_s=float(lambda_kg_s), v_ref_mps=self._v_ref,
+            status=status, backend=backend, fallback_used=fallback_used, solve_time_s=t2 - t1,
+            build_time_s=t1 - t0, slack_max_mps=slack_max, soft_violation=slack_max > SOFT_VIOLATION_TOL_MPS,
+            iterations=iterations, x=x)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The formulation strategy and its control law
+# ---------------------------------------------------------------------------------------------------
+
+class _EcoLaw:
+    """Receding-horizon eco law of one set point: trim lambda, solve, apply the coast rule."""
+
+    def __init__(self, solver: EcoMPC) -> None:
+        self.solver = solver
+        self.settings = solver.settings
+        self.reset()
+
+    def reset(self) -> None:
+        self._coast = CoastState()
+        self._feedback = FeedbackState()
+        self._plan_speeds: np.ndarray | None = None
+
+    def nominal_weight(self) -> float:
+        return self.solver.steady.lambda0_kg_s
+
+    @property
+    def coast_entries(self) -> int:
+        """Coast entries since the last reset."""
+        return self._coast.entries
+
+    def _trimmed(self, obs: Any, weight: float) -> float:
+        if not self.settings.speed_feedback:
+            return weight
+        trim, self._feedback = self.settings.feedback.update(self._feedback, float(obs.time_s), float(obs.v_avg_mps),
+                                                             self.solver.v_ref_mps)
+        return weight * math.exp(trim)
+
+    @property
+    def trim(self) -> float:
+        """The last speed-holding trim, ``log(lambda / lambda_in)`` [-]."""
+        return self._feedback.trim
+
+    def step(self, obs: Any, grade_preview: np.ndarray, weight: float) -> MPCStep:
+        lam = self._trimmed(obs, float(weight))
+        v = float(obs.v_mps)
+        plan = self.settings.hull_speed == "plan"
+        sol = self.solver.solve(v, grade_preview, lam, hull_speeds_mps=self._plan_speeds if plan else None)
+        if plan:
+            # The next step's segment k is this plan's segment k+1; the last one repeats the terminal speed.
+            self._plan_speeds = np.concatenate([sol.v_mps[2:], sol.v_mps[-1:]])
+        p = self.solver.params
+        best = math.sqrt(max(p.lambda0 + v * (p.lambda1 + p.lambda5 * v), 0.0) / p.lambda3)  # T*(v), scalar
+        request, self._coast = self.settings.coast.apply(self._coast, sol.first_torque_nm, best)
+        return MPCStep(torque_nm=request, weight=lam, solve_time_s=float(sol.solve_time_s),
+                       fallback=bool(sol.fallback_used), failed=not sol.success, coast_entries=self._coast.entries,
+                       solution=sol)
+
+
+@dataclass(frozen=True)
+class EcoFormulation:
+    """The eco formulation as the MPC controllers' strategy (:class:`ecocruise.mpc.MPCFormulation`).
+
+    Parameters
+    ----------
+    settings : :class:`EcoSettings` (QP weights, coast rule, speed-holding feedback)
+
+    Notes
+    -----
+    The weight the controllers hand over is the price of time lambda [kg/s]; the law multiplies it by the
+    speed-holding trim (unless ``settings.speed_feedback`` is False) and applies the coast rule to the
+    first planned torque.
+    """
+
+    settings: EcoSettings = field(default_factory=EcoSettings)
+    name: str = "eco"
+    weight_name: str = "lambda_kg_s"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.settings, EcoSettings):
+            raise ValueError(f"settings must be an EcoSettings, got {type(self.settings).__name__}")
+
+    def make_law(self, params: VehicleParams, v_ref_mps: float, config: MPCConfig) -> _EcoLaw:
+        """An :class:`EcoMPC` at ``v_ref_mps`` [m/s] behind the eco law."""
+        return _EcoLaw(EcoMPC(params, v_ref_mps, config, self.settings))
+
+
+def eco_formulation(formulation: EcoFormulation | str | None = None,
+                    speed_feedback: bool | None = None) -> EcoFormulation:
+    """An :class:`EcoFormulation` from ``formulation`` (None or "eco": the defaults), with the speed-holding
+    feedback switched to ``speed_feedback`` unless that is None."""
+    if formulation is None or formulation == "eco":
+        form = EcoFormulation()
+    elif isinstance(formulation, EcoFormulation):
+        form = formulation
+    else:
+        raise ValueError(f"the eco controllers need formulation 'eco' or an EcoFormulation, got {formulation!r}")
+    if speed_feedback is not None and bool(speed_feedback) != form.settings.speed_feedback:
+        form = replace(form, settings=replace(form.settings, speed_feedback=bool(speed_feedback)))
+    return form
