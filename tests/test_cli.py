@@ -211,3 +211,15 @@ def test_an_unusable_cache_folder_is_one_line_and_leaves_nothing(capsys, tmp_pat
     monkeypatch.setenv("ECOCRUISE_CACHE", str(blocked / "cache"))
     code, out, err = run(capsys, "train", "--quick", "--json")
     _one_error_line(code, out, err, "is unusable")
+
+
+def test_simulate_eco_formulation_holds_the_set_speed_and_coasts(capsys):
+    code, out, err = run(capsys, "simulate", "--road", "arp", "--v-ref", "25", "--controller", "lmpc",
+                         "--formulation", "eco", "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["controller"] == "Eco-MPC" and d["solver_failures"] == 0
+    assert abs(d["avg_speed_mps"] - 25.0) < 0.1 and d["coast_entries"] > 0 and d["fuel_cut_time_s"] > 0
+    code, out, err = run(capsys, "simulate", "--road", "arp", "--v-ref", "25", "--controller", "atmpc",
+                         "--formulation", "eco", "--json")
+    _one_error_line(code, out, err, "lambda network")

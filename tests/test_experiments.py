@@ -173,6 +173,7 @@ def _tiny_config(model_dir: Path) -> ReproduceConfig:
     from ecocruise.tuner import TunerConfig
 
     return ReproduceConfig(n_gammas=2, n_frontier=5, road_length_m=6000.0, model_dir=str(model_dir),
+                           eco_lambda_factors=(0.985, 1.0, 1.03),
                            dataset_spec=DatasetSpec(length_m=12000.0, set_points_mps=(25.0, 30.0)),
                            tuner_config=TunerConfig(hidden_layers=(16,), max_epochs=3), dataset_executor="serial",
                            set_points_mps=(25.0,), pi_line_offsets_mps=(-1.0, -0.5, 0.0, 0.5, 1.0))
@@ -210,15 +211,18 @@ def test_results_json_schema(tiny):
     d = json.loads((tiny.out / "results.json").read_text())  # strict JSON: NaN would not parse as null
     assert set(d) == {"settings", "results", "roads", "network", "claims", "timings_s", "files"}
     rows = d["results"]
-    labels = ["PI", "DP", "LMPC", "LMPC", "PT-MPC", "AT-MPC"]
+    labels = ["PI", "DP", "LMPC", "LMPC", "PT-MPC", "AT-MPC", "Eco-MPC", "Eco-LMPC", "Eco-LMPC", "Eco-LMPC"]
     assert len(rows) == 3 * len(labels)  # rp1 at 30 and 25 m/s, arp at 25 m/s
     for row in rows:
         assert tuple(row) == RESULT_COLUMNS
         assert isinstance(row["road"], str) and isinstance(row["controller"], str)
         for k in ("gap_extrapolated", "pi_line_extrapolated", "below_plant_frontier"):
             assert isinstance(row[k], bool)
-        for k in ("gear_shifts", "solver_fallbacks", "solver_failures"):
+        for k in ("gear_shifts", "solver_fallbacks", "solver_failures", "coast_entries"):
             assert isinstance(row[k], int) and row[k] >= 0
+        assert row["formulation"] == {"pi": "", "dp": "", "lmpc": "paper", "ptmpc": "paper", "atmpc": "paper",
+                                      "eco": "eco", "eco_lmpc": "eco"}[row["kind"]]
+        assert (row["coast_entries"] > 0) <= (row["formulation"] == "eco")  # only the eco MPC has a coast rule
         for k in ("distance_m", "time_s", "avg_speed_mps", "fuel_kg", "fuel_l_per_100km", "mpg", "fuel_ke_kg",
                   "ke_correction_kg", "v_end_mps", "gap_to_dp_frontier_pct", "gap_to_plant_frontier_pct",
                   "saving_vs_pi_pct", "saving_vs_pi_equal_speed_pct", "avg_speed_diff_to_pi_mps"):
@@ -226,15 +230,17 @@ def test_results_json_schema(tiny):
         assert row["fuel_ke_kg"] == pytest.approx(row["fuel_kg"] + row["ke_correction_kg"], rel=1e-12)
         assert row["error"] is None
         assert (row["solve_ms_median"] is None) == (row["kind"] in ("pi", "dp"))
-    assert [r["controller"].split("(")[0] for r in rows[:6]] == labels
-    assert [(r["road"], r["v_ref_mps"]) for r in rows[::6]] == [("rp1", 30.0), ("rp1", 25.0), ("arp", 25.0)]
+    assert [r["controller"].split("(")[0] for r in rows[:10]] == labels
+    assert [(r["road"], r["v_ref_mps"]) for r in rows[::10]] == [("rp1", 30.0), ("rp1", 25.0), ("arp", 25.0)]
+    assert any(r["coast_entries"] > 0 for r in rows if r["controller"] == "Eco-MPC")
     assert all(r["distance_m"] == pytest.approx(3000.0) for r in rows)  # 6 km minus the 3-km margin
     assert all(r["saving_vs_pi_pct"] == 0.0 for r in rows if r["kind"] == "pi")
     net = d["network"]
     for k in ("test_mse", "test_mae", "test_mse_scaled", "test_mae_scaled"):
         assert isinstance(net[k], float) and net[k] >= 0
     assert net["source"] == "trained" and isinstance(net["n_test"], int) and net["n_test"] > 0
-    assert [c["key"] for c in d["claims"]] == ["dp_vs_pi", "atmpc_close", "no_single_gamma", "step_time"]
+    assert [c["key"] for c in d["claims"]] == ["dp_vs_pi", "atmpc_close", "no_single_gamma", "step_time",
+                                               "eco_holds_speed", "eco_vs_pi", "eco_captures_dp", "no_single_lambda"]
     for c in d["claims"]:
         assert c["held"] in (True, False, None) and isinstance(c["criterion"], str) and c["measured"]
     for k in ("network_s", "grid_s", "road_rp1@30_s", "road_rp1@25_s", "road_arp@25_s", "figures_s", "report_s",
@@ -248,8 +254,12 @@ def test_results_json_schema(tiny):
 
 
 def test_the_claims_use_the_roads_own_set_points(tiny):
-    measured = " ".join(c.measured for c in tiny.result.claims)
+    paper = {"dp_vs_pi", "atmpc_close", "no_single_gamma", "step_time"}
+    measured = " ".join(c.measured for c in tiny.result.claims if c.key in paper)
     assert "rp1@30" in measured and "arp@25" in measured and "rp1@25" not in measured
+    # The eco formulation's goals hold on every road and set point.
+    speed = next(c for c in tiny.result.claims if c.key == "no_single_lambda")
+    assert "(of 3)" in speed.measured
 
 
 def test_pi_is_on_its_own_line(tiny):
@@ -305,7 +315,7 @@ def test_report_html_is_self_contained_with_every_figure_and_the_claims(tiny):
     assert "The paper's claims" in page
     for c in tiny.result.claims:
         assert html.escape(c.criterion) in page and html.escape(c.paper) in page
-    assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 4
+    assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 8
     assert "LMPC(gamma=" in page and "AT-MPC" in page and "Settings" in page
     assert "Is the comparison fair?" in page and "PI line" in page and "plant frontier" in page
 
@@ -327,7 +337,7 @@ def test_a_road_file_flows_through_the_cli(tiny, tmp_path, monkeypatch, capsys):
     d = json.loads(stdout)
     assert d["network"]["source"] == "loaded"
     # The tiny configuration also evaluates every road at 25 m/s.
-    assert {r["road"] for r in d["results"]} == {"hills"} and len(d["results"]) == 12
+    assert {r["road"] for r in d["results"]} == {"hills"} and len(d["results"]) == 20
     assert d["roads"][0]["v_ref_mps"] == 27.0 and d["roads"][0]["length_m"] == pytest.approx(6000.0)
     assert json.loads((out / "results.json").read_text()) == d
     assert (out / "report.html").is_file()
@@ -446,3 +456,43 @@ def test_plant_frontier_matches_the_model_on_a_short_road():
 @pytest.mark.parametrize("name,v_ref", [("rp1", 30.0), ("rp2", 30.0), ("arp", 25.0)])
 def test_plant_frontier_matches_the_model(name, v_ref):
     _check_plant_frontier(_plant_frontier(builtin_road(name), v_ref, 7))
+
+
+def _eco_case(name: str, v_ref: float, eco_dv: float, eco_saving: float, dp_saving: float,
+              sweep: dict[float, float], primary: bool = True) -> RoadExperiment:
+    def run(label: str, kind: str, dv: float, saving: float, gamma: float = math.nan) -> ControllerRun:
+        m = SimpleNamespace(avg_speed_mps=v_ref + dv, step_ms_median=0.5, solve_ms_median=0.2)
+        return ControllerRun(road=name, label=label, kind=kind, gamma=gamma, sim=SimpleNamespace(metrics=m),
+                             gap=FrontierGap(0.0, 1.0, False), saving_vs_pi_pct=0.0,
+                             saving_vs_pi_equal_speed_pct=saving, v_ref_mps=v_ref)
+
+    runs = [run("PI", "pi", 0.0, 0.0), run("DP", "dp", 0.0, dp_saving), run("Eco-MPC", "eco", eco_dv, eco_saving)]
+    runs += [run(f"Eco-LMPC(lambda={f:g}*lambda0)", "eco_lmpc", dv, 1.0, gamma=f) for f, dv in sweep.items()]
+    road = Road(name=name, ds_m=30.0, grade=np.zeros(10))
+    return RoadExperiment(road=road, v_ref_mps=v_ref, evaluated=road, frontier=None, pretuned=None,
+                          gammas=np.zeros(0), predicted_gamma=np.zeros(10), runs=tuple(runs), timings_s={},
+                          primary=primary)
+
+
+def test_eco_claims_on_hand_made_results():
+    from ecocruise.claims import (
+        _claim_eco_captures_dp,
+        _claim_eco_holds_speed,
+        _claim_eco_vs_pi,
+        _claim_no_single_lambda,
+    )
+
+    c = ClaimCriteria()
+    good = (_eco_case("a", 30.0, 0.05, 1.5, 2.0, {1.0: -0.3, 1.03: 0.05}),
+            _eco_case("a", 25.0, -0.02, 3.0, 4.0, {1.0: -0.2, 1.03: 0.3}, primary=False))
+    assert _claim_eco_holds_speed(good, c).held and _claim_eco_holds_speed(good, c).value == pytest.approx(0.05)
+    assert _claim_eco_vs_pi(good, c).held and _claim_eco_vs_pi(good, c).value == pytest.approx(1.5)
+    share = _claim_eco_captures_dp(good, c)
+    assert share.held and share.value == pytest.approx(0.75)  # the primary case only: 1.5 / 2.0
+    no_single = _claim_no_single_lambda(good, c)
+    assert no_single.held and no_single.value == 1.0  # 1.03 holds 30 m/s but not 25 m/s
+    bad = (_eco_case("a", 30.0, 0.15, -0.2, 2.0, {1.0: 0.05}), _eco_case("b", 30.0, 0.0, 0.5, 2.0, {1.0: -0.05}))
+    assert not _claim_eco_holds_speed(bad, c).held and "a@30 Eco-MPC" in _claim_eco_holds_speed(bad, c).measured
+    assert not _claim_eco_vs_pi(bad, c).held
+    assert not _claim_eco_captures_dp(bad, c).held
+    assert _claim_no_single_lambda(bad, c).held is False  # lambda0 holds both cases with a positive saving

@@ -35,6 +35,9 @@ class ClaimCriteria:
     gamma_regret_pp : a fixed gamma is "good" on a road when its gap is within this of the road's best fixed
         gamma [percentage points]
     step_ms_max : AT-MPC's median controller step must stay below this [ms] (a tenth of the paper's 80 ms)
+    speed_tolerance_mps : a cruise control holds the set speed on average: an eco run may average at most this
+        far from Vref [m/s]
+    dp_share_min : the eco MPC should capture at least this share of the plant DP's equal-speed saving [-]
     """
 
     dp_vs_pi_pct: tuple[float, float] = (2.0, 6.0)
@@ -42,12 +45,15 @@ class ClaimCriteria:
     close_to_frontier_pct: float = 2.0
     gamma_regret_pp: float = 0.5
     step_ms_max: float = 8.0
+    speed_tolerance_mps: float = 0.1
+    dp_share_min: float = 0.7
 
     def __post_init__(self) -> None:
         lo, hi = self.dp_vs_pi_pct
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise ValueError(f"dp_vs_pi_pct must be an increasing finite pair, got {self.dp_vs_pi_pct}")
-        for name in ("close_to_ptmpc_pp", "close_to_frontier_pct", "gamma_regret_pp", "step_ms_max"):
+        for name in ("close_to_ptmpc_pp", "close_to_frontier_pct", "gamma_regret_pp", "step_ms_max",
+                     "speed_tolerance_mps", "dp_share_min"):
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be a positive number, got {value}")
@@ -187,8 +193,107 @@ def _claim_step_time(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Cla
     return Claim("step_time", paper, criterion, measured, worst, bool(worst < c.step_ms_max))
 
 
-def evaluate_claims(roads: tuple[RoadExperiment, ...], criteria: ClaimCriteria | None = None) -> tuple[Claim, ...]:
-    """The paper's four claims of section 7, each decided from the measured numbers by ``criteria``."""
+# -- the eco formulation's goals (ecocruise's, not the paper's), on every road and set point ----------------------
+
+#: Labels of the eco runs that hold the speed with the feedback (the controllers a user would embed).
+_ECO_HOLDING = ("Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC")
+_ECO_PAPER = "Not in the paper: ecocruise's eco formulation."
+
+
+def _eco_runs(cases: tuple[RoadExperiment, ...]) -> list[tuple[RoadExperiment, object]]:
+    return [(ex, r) for ex in cases for r in ex.runs if r.label in _ECO_HOLDING and r.metrics is not None]
+
+
+def _claim_eco_holds_speed(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
+    paper = _ECO_PAPER + " A cruise control holds the set speed on average."
+    criterion = (f"held if every eco run with the average-speed feedback ({', '.join(_ECO_HOLDING)}) averages within "
+                 f"{c.speed_tolerance_mps:g} m/s of Vref, on every road and set point")
+    runs = _eco_runs(cases)
+    if not runs:
+        return Claim("eco_holds_speed", paper, criterion, "no eco run finished", math.nan, None)
+    dev = {f"{ex.key} {r.label}": r.metrics.avg_speed_mps - ex.v_ref_mps for ex, r in runs}
+    worst_key = max(dev, key=lambda k: abs(dev[k]))
+    worst = abs(dev[worst_key])
+    off = [k for k, d in dev.items() if abs(d) > c.speed_tolerance_mps]
+    measured = (f"largest |avg - Vref| {worst:.3f} m/s ({worst_key}) over {len(dev)} runs"
+                + (f"; off by more than {c.speed_tolerance_mps:g} m/s: {', '.join(off)}" if off else ""))
+    return Claim("eco_holds_speed", paper, criterion, measured, worst, not off)
+
+
+def _claim_eco_vs_pi(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
+    paper = _ECO_PAPER + " At the set speed it burns less fuel than a PI cruise control."
+    criterion = ("held if every eco run with the feedback has a positive equal-speed saving against the PI line "
+                 "(kinetic-energy-corrected fuel, on the plant), on every road and set point; the value is the "
+                 "smallest saving [%]")
+    runs = _eco_runs(cases)
+    sav = {f"{ex.key} {r.label}": r.saving_vs_pi_equal_speed_pct for ex, r in runs
+           if math.isfinite(r.saving_vs_pi_equal_speed_pct)}
+    if not sav:
+        return Claim("eco_vs_pi", paper, criterion, "no eco run with a PI line finished", math.nan, None)
+    low = min(sav, key=sav.get)
+    primary = {f"{ex.key} {r.label}": r.saving_vs_pi_equal_speed_pct for ex, r in runs if ex.primary}
+    measured = (f"equal-speed saving at the roads' own set points: {_fmt_roads(primary)} %; smallest over all "
+                f"{len(sav)} runs {sav[low]:+.2f} % ({low})")
+    return Claim("eco_vs_pi", paper, criterion, measured, sav[low], bool(sav[low] > 0.0))
+
+
+def _claim_eco_captures_dp(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
+    paper = _ECO_PAPER + " It captures most of what the global optimum (DP) saves."
+    criterion = (f"held if, on every road at its own set point, the eco MPC's equal-speed saving against PI is at "
+                 f"least {100 * c.dp_share_min:g} % of the DP replay's (both on the plant); the value is the "
+                 f"smallest share")
+    share: dict[str, float] = {}
+    for ex in cases:
+        if not ex.primary:
+            continue
+        dp = ex.run("DP").saving_vs_pi_equal_speed_pct if any(r.label == "DP" for r in ex.runs) else math.nan
+        for r in ex.runs:
+            if r.label in _ECO_HOLDING and math.isfinite(r.saving_vs_pi_equal_speed_pct) and math.isfinite(dp) \
+                    and dp > 0:
+                share[f"{ex.key} {r.label}"] = r.saving_vs_pi_equal_speed_pct / dp
+    if not share:
+        return Claim("eco_captures_dp", paper, criterion, "no eco run and DP replay with a positive saving", math.nan,
+                     None)
+    low = min(share.values())
+    measured = "share of the DP replay's equal-speed saving: " + ", ".join(f"{k} {100 * v:.0f} %"
+                                                                          for k, v in share.items())
+    return Claim("eco_captures_dp", paper, criterion, measured, low, bool(low >= c.dp_share_min))
+
+
+def _claim_no_single_lambda(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
+    paper = ("A fixed value of the weight does not produce desirable results for all road profiles and set points "
+             "(the paper's claim, for the eco formulation's price of time).")
+    criterion = (f"held if no fixed price of time of the sweep (lambda = factor * lambda0(Vref), without the "
+                 f"speed feedback) averages within {c.speed_tolerance_mps:g} m/s of Vref with a positive "
+                 f"equal-speed saving on every road and set point; the value is the largest number of cases any "
+                 f"one factor passes")
+    by_factor: dict[str, list[bool]] = {}
+    for ex in cases:
+        for r in ex.eco_sweep_runs:
+            m = r.metrics
+            ok = (m is not None and abs(m.avg_speed_mps - ex.v_ref_mps) <= c.speed_tolerance_mps
+                  and math.isfinite(r.saving_vs_pi_equal_speed_pct) and r.saving_vs_pi_equal_speed_pct > 0)
+            factor = r.label.split("=", 1)[-1].split("*")[0]
+            by_factor.setdefault(factor, []).append(bool(ok))
+    if not by_factor:
+        return Claim("no_single_lambda", paper, criterion, "no fixed-lambda eco run", math.nan, None)
+    n_cases = max(len(v) for v in by_factor.values())
+    passes = {f: sum(v) for f, v in by_factor.items()}
+    best = max(passes.values())
+    measured = (f"cases held (of {n_cases}) per factor of lambda0: "
+                + ", ".join(f"{f} {n}" for f, n in passes.items()))
+    return Claim("no_single_lambda", paper, criterion, measured, float(best), bool(best < n_cases))
+
+
+def evaluate_claims(roads: tuple[RoadExperiment, ...], criteria: ClaimCriteria | None = None,
+                    all_cases: tuple[RoadExperiment, ...] | None = None) -> tuple[Claim, ...]:
+    """The paper's four claims of section 7 on ``roads`` (their own set points), then, when the eco formulation
+    ran, its goals on ``all_cases`` (every road and set point; default ``roads``), each decided by ``criteria``."""
     c = criteria if criteria is not None else ClaimCriteria()
-    return (_claim_dp_vs_pi(roads, c), _claim_atmpc_close(roads, c), _claim_no_single_gamma(roads, c),
-            _claim_step_time(roads, c))
+    cases = roads if all_cases is None else all_cases
+    claims = [_claim_dp_vs_pi(roads, c), _claim_atmpc_close(roads, c), _claim_no_single_gamma(roads, c),
+              _claim_step_time(roads, c)]
+    if any(r.label in _ECO_HOLDING or r.kind == "eco_lmpc" for ex in cases for r in ex.runs):
+        claims += [_claim_eco_holds_speed(cases, c), _claim_eco_vs_pi(cases, c), _claim_eco_captures_dp(cases, c),
+                   _claim_no_single_lambda(cases, c)]
+    return tuple(claims)

@@ -323,7 +323,17 @@ def _setup_simulate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", choices=CONTROLLER_KINDS, required=True,
                    help="pi: cruise control; lmpc: linear MPC with fixed --gamma; dp: DP torque open loop; "
                         "ptmpc: gamma from inverse optimization of the DP; atmpc: gamma from the neural tuner")
-    p.add_argument("--gamma", type=_finite_float, default=0.003, help="LMPC fuel weight (default 0.003)")
+    p.add_argument("--formulation", choices=("paper", "eco"), default="paper",
+                   help="MPC formulation: 'paper' (the paper's LMPC, default) or 'eco' (fuel per distance with the "
+                        "fuel cut-off, a price of time lambda, coasting, and average-speed holding); eco runs lmpc "
+                        "(fixed lambda) and ptmpc (lambda from inverse optimization of the DP)")
+    p.add_argument("--gamma", type=_finite_float, default=0.003,
+                   help="paper LMPC fuel weight (default 0.003)")
+    p.add_argument("--lambda", dest="lambda_kg_s", type=_finite_float, default=None, metavar="KG_S",
+                   help="eco lmpc: price of time [kg/s] (default: the nominal lambda0(Vref) at which steady cruise "
+                        "is optimal)")
+    p.add_argument("--no-speed-feedback", action="store_true",
+                   help="eco: do not trim lambda to hold the average speed (the run then drifts off Vref)")
     p.add_argument("--terminal-weight", type=_finite_float, default=0.0, metavar="W",
                    help="LMPC terminal-speed weight (0 = the paper's formulation)")
     p.add_argument("--model", metavar="DIR", help="AT-MPC tuner model directory (default: the user's trained model)")
@@ -336,7 +346,7 @@ def _setup_simulate(p: argparse.ArgumentParser) -> None:
 def _sim_payload(res) -> dict[str, Any]:  # noqa: ANN001
     keys = ("road", "controller", "v_ref_mps", "distance_m", "time_s", "avg_speed_mps", "fuel_kg",
             "fuel_l_per_100km", "mpg", "v_start_mps", "v_end_mps", "ke_correction_kg", "fuel_ke_kg",
-            "fuel_cut_time_s", "gear_shifts", "solve_ms_median", "solve_ms_p99", "solver_fallbacks",
+            "fuel_cut_time_s", "coast_entries", "gear_shifts", "solve_ms_median", "solve_ms_p99", "solver_fallbacks",
             "solver_failures", "step_ms_median", "step_ms_p99", "speed_violation_max_mps", "energy_residual_rel",
             "runtime_s")
     summary = res.summary()
@@ -348,6 +358,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .mpc import MPCConfig
     from .simulate import simulate
 
+    eco = args.formulation == "eco"
+    if eco and args.controller == "atmpc":
+        raise ValueError("AT-MPC in eco form needs a lambda network, which 'ecocruise train' does not build yet; use "
+                         "--formulation paper, or --controller lmpc/ptmpc with --formulation eco")
+    if eco and args.lambda_kg_s is not None and args.lambda_kg_s <= 0:
+        raise ValueError(f"--lambda must be a positive price of time [kg/s], got {args.lambda_kg_s:g}")
     road = _load_road(args, min_length_m=_closed_loop_length_m(args.ds))
     cfg = MPCConfig(terminal_weight=args.terminal_weight)
     tuner = None
@@ -360,7 +376,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             raise ValueError(f"--v-ref {args.v_ref:g} m/s is outside the {rng[0]:g}..{rng[1]:g} m/s its network was "
                              "trained on; retrain with 'ecocruise train --set-points ...' or pass "
                              "--allow-extrapolation")
-    ctrl = make_controller(args.controller, road, args.v_ref, gamma=args.gamma, mpc_config=cfg, tuner=tuner)
+    ctrl = make_controller(args.controller, road, args.v_ref, gamma=args.lambda_kg_s if eco else args.gamma,
+                           mpc_config=cfg, tuner=tuner, formulation=args.formulation,
+                           speed_feedback=False if args.no_speed_feedback else None)
     _log(args, f"ecocruise: {ctrl.name} on {road.name} ({road.length_m / 1000:.1f} km) at {args.v_ref:g} m/s")
     res = simulate(road, ctrl, args.v_ref, progress=not args.json)
     payload = _sim_payload(res)

@@ -36,7 +36,7 @@ from .road import Road
 from .units import mpg_us
 from .vehicle import FORD_ESCAPE_2015, VehicleParams
 
-__all__ = ["CONTROLLER_KINDS", "PretunedGamma", "pretuned_gamma", "make_controller",
+__all__ = ["CONTROLLER_KINDS", "FORMULATIONS", "PretunedGamma", "pretuned_gamma", "make_controller",
            "PAPER_CASES", "PAPER_STEP_MS", "FrontierGap", "frontier_gap", "saving_pct", "gamma_sweep",
            "ClaimCriteria", "ReproduceConfig", "ControllerRun", "RoadExperiment", "Claim",
            "RESULT_COLUMNS", "frontier_targets", "evaluation_stretch", "check_case", "EvalCase", "expand_cases",
@@ -44,38 +44,63 @@ __all__ = ["CONTROLLER_KINDS", "PretunedGamma", "pretuned_gamma", "make_controll
 
 #: Controller names accepted by :func:`make_controller` and the CLI.
 CONTROLLER_KINDS = ("pi", "lmpc", "dp", "ptmpc", "atmpc")
+#: MPC formulations: the paper's LMPC (eqs. 5-6) and the eco formulation (:mod:`ecocruise.eco`).
+FORMULATIONS = ("paper", "eco")
+#: The grid's run kinds in the eco formulation -> (controller kind, average-speed feedback).
+_ECO_KINDS = {"eco": ("lmpc", True), "eco_lmpc": ("lmpc", False), "eco_ptmpc": ("ptmpc", True),
+              "eco_atmpc": ("atmpc", True)}
 
 
 def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
-                    gamma: float = 0.003, mpc_config: MPCConfig | None = None,
+                    gamma: float | None = 0.003, mpc_config: MPCConfig | None = None,
                     pretuned: PretunedGamma | None = None, tuner=None,  # noqa: ANN001
-                    dp: DPSolution | None = None) -> Controller:
-    """Build a controller by name (see :data:`CONTROLLER_KINDS`).
+                    dp: DPSolution | None = None, formulation: str = "paper",
+                    speed_feedback: bool | None = None) -> Controller:
+    """Build a controller by name (see :data:`CONTROLLER_KINDS`) in an MPC formulation (:data:`FORMULATIONS`).
 
     Parameters
     ----------
-    kind : "pi", "lmpc" (fixed ``gamma``), "dp" (DP replay, compensating the engine's torque lag), "ptmpc"
-        (gamma from inverse optimization of the
-        DP of this road), "atmpc" (gamma from ``tuner``, a :class:`~ecocruise.tuner.GammaTuner`)
+    kind : "pi", "lmpc" (a fixed weight), "dp" (DP replay, compensating the engine's torque lag), "ptmpc" (the
+        weight from inverse optimization of the DP of this road), "atmpc" (the weight from ``tuner``)
     road, v_ref_mps : road and set point [m/s]
-    gamma : the LMPC's fixed weight
+    gamma : the fixed weight of "lmpc": the paper's gamma, or the eco formulation's price of time lambda
+        [kg/s] (None: the nominal lambda0(Vref) at which steady cruise is optimal)
     pretuned : DP + inverse result to reuse for "ptmpc" (computed if None), and for "dp" without ``dp``
     dp : the DP optimum that "dp" replays (default: ``pretuned``'s, else solved with the vehicle's own bounds)
+    formulation : "paper" (the paper's LMPC, reproducible as published) or "eco" (fuel per distance with the
+        cut-off, a price of time, the coast rule and the average-speed feedback)
+    speed_feedback : eco only: the average-speed trim of lambda on (default) or off
     """
     if kind not in CONTROLLER_KINDS:
         raise ValueError(f"unknown controller {kind!r}; choose from {', '.join(CONTROLLER_KINDS)}")
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"unknown MPC formulation {formulation!r}; choose from {', '.join(FORMULATIONS)}")
     if kind == "pi":
         return PI(params=params)
-    if kind == "lmpc":
-        return LMPC(gamma, params=params, config=mpc_config)
-    if kind == "atmpc":
-        if tuner is None:
-            raise ValueError("AT-MPC needs a trained tuner (see 'ecocruise train')")
-        return ATMPC(tuner, params=params, config=mpc_config)
     if kind == "dp":
         sol = dp if dp is not None else (pretuned.dp if pretuned is not None else solve_dp(road, v_ref_mps, params))
         # The replay compensates the engine's torque lag (a feed-forward), so that the plant drives the plan.
         return DPReplay(sol.torque_nm, lag_s=params.powertrain.torque_time_constant_s)
+    if formulation == "eco":
+        from .controllers import EcoATMPC, EcoLMPC, EcoPTMPC
+
+        if kind == "lmpc":
+            return EcoLMPC(gamma, params=params, config=mpc_config, speed_feedback=speed_feedback)
+        if kind == "atmpc":
+            if tuner is None:
+                raise ValueError("AT-MPC in eco form needs a trained lambda tuner")
+            return EcoATMPC(tuner, params=params, config=mpc_config, speed_feedback=speed_feedback)
+        from .inverse import pretuned_weight
+
+        pre = pretuned if pretuned is not None else pretuned_weight(road, v_ref_mps, params, mpc_config, "eco")
+        return EcoPTMPC(np.asarray(pre.inverse.gamma), params=params, config=mpc_config,
+                        speed_feedback=speed_feedback)
+    if kind == "lmpc":
+        return LMPC(0.003 if gamma is None else gamma, params=params, config=mpc_config)
+    if kind == "atmpc":
+        if tuner is None:
+            raise ValueError("AT-MPC needs a trained tuner (see 'ecocruise train')")
+        return ATMPC(tuner, params=params, config=mpc_config)
     pre = pretuned if pretuned is not None else pretuned_gamma(road, v_ref_mps, params, mpc_config)
     return PTMPC(np.asarray(pre.inverse.gamma), params=params, config=mpc_config)
 
@@ -143,6 +168,10 @@ class ReproduceConfig:
     executor : where the evaluation grid runs: "local" (a process pool), "serial" (this process); a Dask
         scheduler given to :func:`~ecocruise.reproduce.reproduce` takes precedence
     max_workers : size of the local pool (default: the CPU count)
+    formulations : the MPC formulations evaluated (:data:`FORMULATIONS`): "paper" runs the fixed-gamma LMPC
+        sweep, PT-MPC and AT-MPC of the paper; "eco" runs the eco MPC with its average-speed feedback
+        ("Eco-MPC", lambda trimmed around lambda0(Vref)) and a sweep of fixed prices of time without feedback
+    eco_lambda_factors : the fixed prices of time of that sweep, as factors of lambda0(Vref) [-]
     """
 
     n_gammas: int = 8
@@ -163,6 +192,8 @@ class ReproduceConfig:
     pi_line_degree: int = 2
     executor: str = "local"
     max_workers: int | None = None
+    formulations: tuple[str, ...] = ("paper", "eco")
+    eco_lambda_factors: tuple[float, ...] = (0.985, 1.0, 1.015, 1.03, 1.045)
 
     def __post_init__(self) -> None:
         for name, low in (("n_gammas", 1), ("n_frontier", 2)):
@@ -196,6 +227,10 @@ class ReproduceConfig:
         if self.max_workers is not None and (isinstance(self.max_workers, bool) or not isinstance(self.max_workers, int)
                                              or self.max_workers < 1):
             raise ValueError(f"max_workers must be a positive integer or None, got {self.max_workers!r}")
+        if not self.formulations or any(f not in FORMULATIONS for f in self.formulations):
+            raise ValueError(f"formulations must be some of {FORMULATIONS}, got {self.formulations}")
+        if not all(isinstance(f, int | float) and math.isfinite(f) and f > 0 for f in self.eco_lambda_factors):
+            raise ValueError(f"eco_lambda_factors must be positive finite numbers, got {self.eco_lambda_factors}")
 
     @classmethod
     def full(cls) -> ReproduceConfig:
@@ -214,7 +249,7 @@ class ReproduceConfig:
         from .tuner import TunerConfig
 
         return cls(n_gammas=4, road_length_m=QUICK_ROAD_LENGTH_M, quick=True, dataset_spec=DatasetSpec.quick(),
-                   set_points_mps=(), pi_line_offsets_mps=(-1.0, -0.5, 0.0, 0.5, 1.0),
+                   set_points_mps=(), pi_line_offsets_mps=(-1.0, -0.5, 0.0, 0.5, 1.0), eco_lambda_factors=(1.0, 1.03),
                    tuner_config=TunerConfig(max_epochs=QUICK_MAX_EPOCHS))
 
 
@@ -233,7 +268,7 @@ class ControllerRun:
     road, label, kind : road name, controller label ("PI", "DP", "LMPC(gamma=...)", "PT-MPC", "AT-MPC") and
         kind (:data:`CONTROLLER_KINDS`)
     v_ref_mps : the set point [m/s]
-    gamma : the fixed weight of an LMPC (nan otherwise)
+    gamma : the fixed weight of an LMPC: gamma (paper), lambda [kg/s] (eco sweep); nan otherwise
     sim : the :class:`~ecocruise.simulate.SimResult` (None if the run raised; see ``error``)
     gap : kinetic-energy-corrected fuel above the *plant* frontier at the run's own average speed
     model_gap : the same against the DP's model frontier
@@ -265,6 +300,13 @@ class ControllerRun:
         return None if self.sim is None else self.sim.metrics
 
     @property
+    def formulation(self) -> str:
+        """The MPC formulation of the run: "paper", "eco", or "" for PI and the DP replay."""
+        if self.kind in _ECO_KINDS:
+            return "eco"
+        return "paper" if self.kind in ("lmpc", "ptmpc", "atmpc") else ""
+
+    @property
     def below_plant_frontier(self) -> bool:
         """The run lands more than :data:`~ecocruise.accounting.PLANT_FRONTIER_TOLERANCE_PCT` below the plant
         frontier: a defect to investigate (the frontier is the optimum of the same plant's model), not a result."""
@@ -281,7 +323,8 @@ class ControllerRun:
         dist = get("distance_m")
         fke = get("fuel_ke_kg")
         return {"road": self.road, "v_ref_mps": self.v_ref_mps, "controller": self.label, "kind": self.kind,
-                "gamma": self.gamma, "distance_m": dist, "time_s": get("time_s"), "avg_speed_mps": get("avg_speed_mps"),
+                "formulation": self.formulation, "gamma": self.gamma, "distance_m": dist, "time_s": get("time_s"),
+                "avg_speed_mps": get("avg_speed_mps"),
                 "fuel_kg": get("fuel_kg"), "fuel_l_per_100km": get("fuel_l_per_100km"), "mpg": get("mpg"),
                 "v_end_mps": get("v_end_mps"), "ke_correction_kg": get("ke_correction_kg"), "fuel_ke_kg": fke,
                 "mpg_ke": nan if m is None else mpg_us(fke, dist),
@@ -292,7 +335,7 @@ class ControllerRun:
                 "below_plant_frontier": self.below_plant_frontier,
                 "gap_to_dp_frontier_pct": self.model_gap.gap_pct, "saving_vs_pi_pct": self.saving_vs_pi_pct,
                 "gear_shifts": -1 if m is None else int(m.gear_shifts),
-                "fuel_cut_time_s": get("fuel_cut_time_s"),
+                "fuel_cut_time_s": get("fuel_cut_time_s"), "coast_entries": -1 if m is None else int(m.coast_entries),
                 "solve_ms_median": get("solve_ms_median"), "solve_ms_p99": get("solve_ms_p99"),
                 "step_ms_median": get("step_ms_median"), "step_ms_p99": get("step_ms_p99"),
                 "solver_fallbacks": -1 if m is None else int(m.solver_fallbacks),
@@ -303,13 +346,13 @@ class ControllerRun:
 
 
 #: Columns of ``results.csv`` (the keys of :meth:`ControllerRun.row`).
-RESULT_COLUMNS = ("road", "v_ref_mps", "controller", "kind", "gamma", "distance_m", "time_s", "avg_speed_mps",
-                  "fuel_kg", "fuel_l_per_100km", "mpg", "v_end_mps", "ke_correction_kg", "fuel_ke_kg", "mpg_ke",
-                  "saving_vs_pi_equal_speed_pct", "pi_line_extrapolated", "avg_speed_diff_to_pi_mps",
-                  "gap_to_plant_frontier_pct", "gap_extrapolated", "below_plant_frontier", "gap_to_dp_frontier_pct",
-                  "saving_vs_pi_pct", "gear_shifts", "fuel_cut_time_s", "solve_ms_median", "solve_ms_p99",
-                  "step_ms_median", "step_ms_p99", "solver_fallbacks", "solver_failures", "speed_violation_max_mps",
-                  "runtime_s", "error")
+RESULT_COLUMNS = (
+    "road", "v_ref_mps", "controller", "kind", "formulation", "gamma", "distance_m", "time_s", "avg_speed_mps",
+    "fuel_kg", "fuel_l_per_100km", "mpg", "v_end_mps", "ke_correction_kg", "fuel_ke_kg", "mpg_ke",
+    "saving_vs_pi_equal_speed_pct", "pi_line_extrapolated", "avg_speed_diff_to_pi_mps", "gap_to_plant_frontier_pct",
+    "gap_extrapolated", "below_plant_frontier", "gap_to_dp_frontier_pct", "saving_vs_pi_pct", "gear_shifts",
+    "fuel_cut_time_s", "coast_entries", "solve_ms_median", "solve_ms_p99", "step_ms_median", "step_ms_p99",
+    "solver_fallbacks", "solver_failures", "speed_violation_max_mps", "runtime_s", "error")
 
 
 @dataclass(frozen=True, eq=False)
@@ -362,6 +405,11 @@ class RoadExperiment:
             if r.label == label:
                 return r
         raise KeyError(f"no run {label!r} on {self.key} (have {', '.join(r.label for r in self.runs)})")
+
+    @property
+    def eco_sweep_runs(self) -> tuple[ControllerRun, ...]:
+        """The eco MPC runs at a fixed price of time without the speed feedback, by increasing lambda."""
+        return tuple(sorted((r for r in self.runs if r.kind == "eco_lmpc"), key=lambda r: r.gamma))
 
     @property
     def lmpc_runs(self) -> tuple[ControllerRun, ...]:
@@ -571,8 +619,16 @@ def _grid_task(task: object) -> _TaskOutcome:
         elif isinstance(task, _FrontierTask):
             value = _frontier_on_plant(task)
         elif isinstance(task, _RunTask):
-            ctrl = make_controller(task.kind, task.road, task.set_point_mps, task.params, gamma=task.gamma,
-                                   mpc_config=task.mpc_config, pretuned=task.pretuned, tuner=task.tuner, dp=task.dp)
+            if task.kind in _ECO_KINDS:
+                kind, feedback = _ECO_KINDS[task.kind]
+                ctrl = make_controller(kind, task.road, task.set_point_mps, task.params,
+                                       gamma=task.gamma if math.isfinite(task.gamma) else None,
+                                       mpc_config=task.mpc_config, pretuned=task.pretuned, tuner=task.tuner,
+                                       formulation="eco", speed_feedback=feedback)
+            else:
+                ctrl = make_controller(task.kind, task.road, task.set_point_mps, task.params, gamma=task.gamma,
+                                       mpc_config=task.mpc_config, pretuned=task.pretuned, tuner=task.tuner,
+                                       dp=task.dp)
             value = simulate(task.road, ctrl, task.set_point_mps, eval_margin_m=task.eval_margin_m)
         else:
             raise TypeError(f"unknown grid task {type(task).__name__}")
@@ -622,7 +678,9 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     n_c = len(cases)
     evaluated = [evaluation_stretch(c.road, cfg.eval_margin_m) for c in cases]
     offsets = sorted(float(o) for o in cfg.pi_line_offsets_mps)
-    n_second = n_c * (cfg.n_gammas + 3)
+    eco = "eco" in cfg.formulations
+    paper = "paper" in cfg.formulations
+    n_second = n_c * (1 + (cfg.n_gammas + 2 if paper else 0) + (1 + len(cfg.eco_lambda_factors) if eco else 0))
     wave1: list[object] = []
     for i, c in enumerate(cases):
         wave1.append(_PretuneTask(i, c.road, c.v_ref_mps, params, mpc_cfg))
@@ -703,8 +761,15 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
         wave2: list[object] = []
         for i, c in enumerate(cases):
             plan: list[tuple[str, str, float]] = [("DP", "dp", 0.0)]
-            plan += [(f"LMPC(gamma={g:.3g})", "lmpc", float(g)) for g in gammas[i]]
-            plan += [("PT-MPC", "ptmpc", 0.0), ("AT-MPC", "atmpc", 0.0)]
+            if paper:
+                plan += [(f"LMPC(gamma={g:.3g})", "lmpc", float(g)) for g in gammas[i]]
+                plan += [("PT-MPC", "ptmpc", 0.0), ("AT-MPC", "atmpc", 0.0)]
+            if eco:
+                from .eco import nominal_lambda_kg_s
+
+                lam0 = float(nominal_lambda_kg_s(c.v_ref_mps, params))
+                plan += [("Eco-MPC", "eco", math.nan)]
+                plan += [(f"Eco-LMPC(lambda={f:g}*lambda0)", "eco_lmpc", f * lam0) for f in cfg.eco_lambda_factors]
             for label, kind, gamma in plan:
                 wave2.append(_RunTask(i, label, kind, c.road, c.v_ref_mps, c.v_ref_mps, gamma, params, mpc_cfg,
                                       cfg.eval_margin_m, pretuned=pre[i] if kind == "ptmpc" else None,
@@ -755,7 +820,7 @@ def _assemble_case(case: EvalCase, evaluated: Road, pre: PretunedGamma, frontier
         if not isinstance(outcome, _TaskOutcome):
             nan_gap = FrontierGap(math.nan, math.nan, False)
             return ControllerRun(road=case.road.name, label=task.label, kind=task.kind,
-                                 gamma=task.gamma if task.kind == "lmpc" else math.nan, sim=None,
+                                 gamma=task.gamma if task.kind in ("lmpc", "eco_lmpc") else math.nan, sim=None,
                                  gap=nan_gap, saving_vs_pi_pct=math.nan, v_ref_mps=v_ref,
                                  error=_error_text(outcome))  # type: ignore[arg-type]
         res = outcome.value
@@ -764,7 +829,7 @@ def _assemble_case(case: EvalCase, evaluated: Road, pre: PretunedGamma, frontier
         eq = math.nan if pi_line is None else pi_line.saving_pct(m.avg_speed_mps, 1000.0 * fke / m.distance_m)
         return ControllerRun(
             road=case.road.name, label=task.label, kind=task.kind,
-            gamma=task.gamma if task.kind == "lmpc" else math.nan, sim=res,
+            gamma=task.gamma if task.kind in ("lmpc", "eco_lmpc") else math.nan, sim=res,
             gap=frontier.plant_gap(m.avg_speed_mps, fke), model_gap=frontier.model_gap(m.avg_speed_mps, fke),
             saving_vs_pi_pct=math.nan if pi_sim is None else saving_pct(pi_sim.metrics.fuel_kg, m.fuel_kg),
             saving_vs_pi_equal_speed_pct=eq,

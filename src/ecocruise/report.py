@@ -127,7 +127,7 @@ def plot_dp(sol, road: Road, path: str | os.PathLike[str]) -> Path:  # noqa: ANN
     ax_va.axhline(sol.bounds.v_avg_target_mps, color="0.4", lw=0.6, ls="--")
     ax_va.set_ylabel("average speed [m/s]")
     ax_t.step(s[:-1], sol.torque_nm, where="post", color="tab:red", lw=0.8)
-    ax_t.set_ylabel("engine torque [Nm]")
+    ax_t.set_ylabel("torque request [Nm]\n(6th-gear eq.; 0: coast, fuel cut)")
     ax_t.set_xlabel("distance [km]")
     ax_h.set_title(f"DP ({sol.method}) on {sol.road_name}: {sol.fuel_kg:.4f} kg, avg {sol.avg_speed_mps:.3f} m/s")
     for ax in (ax_h, ax_v, ax_va, ax_t):
@@ -203,6 +203,11 @@ _STYLE = {
                "label": "AT-MPC (network gamma)"},
     "lmpc": {"marker": "o", "facecolors": "none", "edgecolors": "tab:blue", "s": 45, "linewidths": 1.1,
              "label": "LMPC, fixed gamma"},
+    "Eco-MPC": {"marker": "*", "color": "darkviolet", "s": 170, "label": "Eco-MPC (price of time, speed feedback)"},
+    "PT-Eco-MPC": {"marker": "P", "color": "violet", "s": 110, "label": "PT-Eco-MPC"},
+    "AT-Eco-MPC": {"marker": "X", "color": "purple", "s": 110, "label": "AT-Eco-MPC"},
+    "eco_lmpc": {"marker": "d", "facecolors": "none", "edgecolors": "darkviolet", "s": 40, "linewidths": 1.0,
+                 "label": "eco MPC, fixed lambda (no feedback)"},
 }
 
 
@@ -254,7 +259,13 @@ def plot_fuel_economy(roads, path: str | os.PathLike[str]) -> Path:  # noqa: ANN
             m = run.metrics
             if m is None:
                 continue
-            style = dict(_STYLE["lmpc" if run.kind == "lmpc" else run.label])
+            key = run.kind if run.kind in ("lmpc", "eco_lmpc") else run.label
+            if key not in _STYLE:
+                continue
+            style = dict(_STYLE[key])
+            if run.kind == "eco_lmpc":
+                if any(r.kind == "eco_lmpc" for r in ex.runs[:ex.runs.index(run)]):
+                    style.pop("label")
             if run.kind == "lmpc":
                 if lmpc_done:
                     style.pop("label")
@@ -284,7 +295,9 @@ def plot_fuel_economy(roads, path: str | os.PathLike[str]) -> Path:  # noqa: ANN
 
 
 _SAVING_SERIES = (("DP", "DP replay", "tab:red", "D"), ("best LMPC", "best fixed-gamma LMPC", "tab:blue", "o"),
-                  ("PT-MPC", "PT-MPC", "darkorange", "^"), ("AT-MPC", "AT-MPC", "limegreen", "s"))
+                  ("PT-MPC", "PT-MPC", "darkorange", "^"), ("AT-MPC", "AT-MPC", "limegreen", "s"),
+                  ("Eco-MPC", "Eco-MPC", "darkviolet", "*"), ("PT-Eco-MPC", "PT-Eco-MPC", "violet", "P"),
+                  ("AT-Eco-MPC", "AT-Eco-MPC", "purple", "X"))
 
 
 def plot_savings_vs_set_point(experiments, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001
@@ -324,10 +337,15 @@ def plot_savings_vs_set_point(experiments, path: str | os.PathLike[str]) -> Path
 
 
 def plot_trajectories(ex, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - a RoadExperiment
-    """Speed, average speed and engine torque over distance for AT-MPC, the best fixed-gamma LMPC and DP."""
+    """Speed, average speed and torque request over distance: DP, AT-MPC, the best fixed-gamma LMPC and the eco MPC.
+
+    The torque is the 6th-gear-equivalent request; a coast is a request of 0 Nm (the fuel is cut).
+    """
     fig = Figure(figsize=(10, 8), layout="constrained")
     ax_v, ax_va, ax_t = fig.subplots(3, 1, sharex=True)
-    chosen = [("DP", ex.run("DP"), "tab:red"), ("AT-MPC", ex.run("AT-MPC"), "limegreen")]
+    chosen = [(r.label, r, color) for label, color in (("DP", "tab:red"), ("AT-MPC", "limegreen"),
+                                                        ("Eco-MPC", "darkviolet"), ("AT-Eco-MPC", "purple"))
+              for r in ex.runs if r.label == label]
     best = ex.best_lmpc
     if best is not None:
         chosen.insert(1, (f"best fixed LMPC by equal-speed saving, gamma = {best.gamma:.3g}", best, "tab:blue"))
@@ -338,7 +356,7 @@ def plot_trajectories(ex, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001
         s = res.position_m / 1000.0
         ax_v.plot(s, res.v_mps, lw=1.0, color=color, label=label)
         ax_va.plot(s[1:], res.v_avg_mps[1:], lw=1.0, color=color)
-        ax_t.step(s[:-1], res.engine_torque_nm, where="post", lw=0.8, color=color)
+        ax_t.step(s[:-1], res.torque_request_nm, where="post", lw=0.8, color=color)
     end_km = ex.evaluated.length_m / 1000.0
     for ax in (ax_v, ax_va, ax_t):
         ax.axvline(end_km, color="0.5", lw=0.7, ls=":")
@@ -347,10 +365,10 @@ def plot_trajectories(ex, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001
         ax.axhline(ex.v_ref_mps, color="0.4", lw=0.6, ls="--")
     ax_v.set_ylabel("speed [m/s]")
     ax_va.set_ylabel("average speed [m/s]")
-    ax_t.set_ylabel("engine torque [Nm]")
+    ax_t.set_ylabel("torque request [Nm]\n(6th-gear eq.; 0: coast, fuel cut)")
     ax_t.set_xlabel("distance [km] (dotted: end of the evaluated stretch)")
     ax_v.legend(loc="best", fontsize=8)
-    ax_v.set_title(f"{ex.road.name}, Vref = {ex.v_ref_mps:g} m/s: AT-MPC, best fixed-gamma LMPC and DP")
+    ax_v.set_title(f"{ex.road.name}, Vref = {ex.v_ref_mps:g} m/s: " + ", ".join(label for label, _, _ in chosen))
     return save_figure(fig, path)
 
 
@@ -449,7 +467,8 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
                      f"<td class='l'>{e(c.measured)}</td><td class='{cls}'>{word}</td></tr>")
     parts.append("</table>")
     figs = [("fig_fuel_economy", "Fig. 1 &mdash; fuel economy versus average speed (paper Fig. 6)"),
-            ("fig_trajectories", "Fig. 2 &mdash; speed, average speed and engine torque (paper Fig. 5)"),
+            ("fig_trajectories", "Fig. 2 &mdash; speed, average speed and torque request, with the eco MPC's "
+                                 "coasts (paper Fig. 5)"),
             ("fig_gamma", "Fig. 3 &mdash; elevation and gamma: inverse optimization vs network (paper Fig. 4)"),
             ("fig_network", "Fig. 4 &mdash; network training and test predictions (paper Fig. 3)"),
             ("fig_savings", "Fig. 5 &mdash; equal-speed saving against PI versus set point")]

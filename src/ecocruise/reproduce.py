@@ -131,7 +131,10 @@ class ReproduceResult:
                              "close_to_ptmpc_pp": c.criteria.close_to_ptmpc_pp,
                              "close_to_frontier_pct": c.criteria.close_to_frontier_pct,
                              "gamma_regret_pp": c.criteria.gamma_regret_pp,
-                             "step_ms_max": c.criteria.step_ms_max}}
+                             "step_ms_max": c.criteria.step_ms_max,
+                             "speed_tolerance_mps": c.criteria.speed_tolerance_mps,
+                             "dp_share_min": c.criteria.dp_share_min},
+                "formulations": list(c.formulations), "eco_lambda_factors": list(c.eco_lambda_factors)}
 
     def to_json(self) -> dict[str, object]:
         """The whole result as one JSON-ready object (``results.json``; NaN stays NaN here)."""
@@ -325,7 +328,7 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         timings["grid_s"] = time.perf_counter() - t0
         for ex in roads_done:
             timings[f"road_{ex.key}_s"] = ex.timings_s["total_s"]
-        claims = evaluate_claims(tuple(ex for ex in roads_done if ex.primary), cfg.criteria)
+        claims = evaluate_claims(tuple(ex for ex in roads_done if ex.primary), cfg.criteria, all_cases=roads_done)
         for c in claims:
             say(f"claim {c.key}: {'held' if c.held else ('n/a' if c.held is None else 'NOT held')} -- {c.measured}")
         files = {k: str(out / v) for k, v in OUTPUT_FILES.items()}

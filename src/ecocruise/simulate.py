@@ -67,6 +67,7 @@ class SimMetrics:
     ke_correction_kg : ``-k * (E_kin(v_end) - E_kin(v_start))`` [kg] (negative for a run that ends faster)
     fuel_ke_kg : ``fuel_kg + ke_correction_kg``, the figure every comparison uses [kg]
     fuel_cut_time_s : time with the injection cut (deceleration fuel cut-off) over the stretch [s]
+    coast_entries : coast phases the controller's coast rule entered over the stretch (the eco MPC; 0 otherwise)
     """
 
     distance_m: float
@@ -92,6 +93,7 @@ class SimMetrics:
     ke_correction_kg: float
     fuel_ke_kg: float
     fuel_cut_time_s: float
+    coast_entries: int = 0
 
     @property
     def fuel_ke_kg_per_km(self) -> float:
@@ -153,7 +155,8 @@ class SimResult:
                 "speed_violation_integral_m": m.speed_violation_integral_m,
                 "speed_rms_error_mps": m.speed_rms_error_mps, "energy_residual_rel": m.energy_residual_rel,
                 "v_start_mps": m.v_start_mps, "v_end_mps": m.v_end_mps, "ke_correction_kg": m.ke_correction_kg,
-                "fuel_ke_kg": m.fuel_ke_kg, "fuel_cut_time_s": m.fuel_cut_time_s, "runtime_s": self.runtime_s}
+                "fuel_ke_kg": m.fuel_ke_kg, "fuel_cut_time_s": m.fuel_cut_time_s, "coast_entries": m.coast_entries,
+                "runtime_s": self.runtime_s}
 
 
 def ke_corrected_fuel_kg(fuel_kg: float, v_start_mps: float, v_end_mps: float, v_ref_mps: float,
@@ -229,6 +232,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     fallback = np.zeros(n, dtype=bool)
     failed = np.zeros(n, dtype=bool)
     shifts = np.zeros(n, dtype=int)
+    coasts = np.zeros(n + 1, dtype=int)  # the controller's running count of coast entries, at each grid point
     st = plant.state
     v[0], gear[0] = st.v_mps, st.gear
 
@@ -260,6 +264,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
                 solved = True
             if j == 0:
                 gam = out.gamma
+            coasts[k + 1] = out.coast_entries
             fallback[k] |= out.fallback
             failed[k] |= out.failed
             shifts[k] += log.n_shifts
@@ -299,7 +304,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
         speed_rms_error_mps=float(np.sqrt(np.mean((v[1:n_eval + 1] - v_ref_mps) ** 2))),
         energy_residual_rel=float(audit.relative_residual), v_start_mps=float(v[0]), v_end_mps=float(v[n_eval]),
         ke_factor_kg_per_j=ke_k, ke_correction_kg=ke_corr, fuel_ke_kg=fuel_ke,
-        fuel_cut_time_s=float(seg["cut"][e].sum()))
+        fuel_cut_time_s=float(seg["cut"][e].sum()), coast_entries=int(coasts[n_eval]))
     return SimResult(
         road_name=road.name, controller=controller.name, v_ref_mps=float(v_ref_mps), v_band_mps=float(v_band_mps),
         position_m=position, time_s=time_s, v_mps=v, v_avg_mps=v_avg, gear=gear, fuel_kg_cum=fuel_cum,
