@@ -92,6 +92,7 @@ __all__ = [
     "compute_unit",
     "build_dataset",
     "train_tuner",
+    "fit_tuner",
     "training_summary",
     "default_tuner",
 ]
@@ -843,9 +844,23 @@ def train_tuner(spec: DatasetSpec | None = None, tuner_config: TunerConfig | Non
     """
     t0 = time.perf_counter()
     spec = DatasetSpec() if spec is None else spec
-    cfg = TunerConfig() if tuner_config is None else tuner_config
     ds = build_dataset(spec, cache_dir=cache_dir, executor=executor, scheduler=scheduler, progress=progress,
                        max_workers=max_workers, log=log)
+    tuner, report = fit_tuner(ds, spec, tuner_config, out_dir=out_dir, log=log, started_s=t0)
+    return tuner, report, ds
+
+
+def fit_tuner(ds: GammaDataset, spec: DatasetSpec, tuner_config: TunerConfig | None = None,
+              out_dir: str | os.PathLike | None = None, log: Callable[[str], None] = _stderr_log,
+              started_s: float | None = None) -> tuple[GammaTuner, TrainingReport]:
+    """Fit a tuner on a built training set and (with ``out_dir``) save it: the second half of :func:`train_tuner`.
+
+    It runs in this process on one core, so a caller may run it beside other work (``reproduce`` fits the
+    network while the first wave of its evaluation grid runs on the process pool). ``started_s`` is the
+    ``time.perf_counter()`` at which the whole training began (for the runtime in ``metrics.json``).
+    """
+    t0 = time.perf_counter() if started_s is None else started_s
+    cfg = TunerConfig() if tuner_config is None else tuner_config
     log(f"ecocruise: fitting the gamma tuner on {ds.n_samples} samples ({ds.road_name}, "
         f"{len(spec.set_points_mps)} set points), at most {cfg.max_epochs} epochs")
     tuner = GammaTuner(spec=spec.feature_spec)
@@ -858,7 +873,7 @@ def train_tuner(spec: DatasetSpec | None = None, tuner_config: TunerConfig | Non
         summary = training_summary(tuner, report, ds, out, time.perf_counter() - t0)
         with atomic_path(out / "metrics.json") as tmp:
             tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    return tuner, report, ds
+    return tuner, report
 
 
 def _estimate_minutes(spec: DatasetSpec, cfg: TunerConfig) -> float:

@@ -642,13 +642,16 @@ def _error_text(exc: BaseException) -> str:
 
 def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None = None,  # noqa: ANN001
                   params: VehicleParams = FORD_ESCAPE_2015, executor: str | None = None,
-                  scheduler: str | None = None, progress: bool = False, log=_noop) -> tuple[RoadExperiment, ...]:  # noqa: ANN001
+                  scheduler: str | None = None, progress: bool = False, log=_noop,  # noqa: ANN001
+                  on_started=None) -> tuple[RoadExperiment, ...]:  # noqa: ANN001
     """Every controller on every case, compared on the plant: the evaluation grid of ``reproduce``.
 
     Parameters
     ----------
     cases : the roads and set points (:func:`expand_cases`)
-    tuner : the AT-MPC's :class:`~ecocruise.tuner.GammaTuner`
+    tuner : the AT-MPC's :class:`~ecocruise.tuner.GammaTuner`, or a zero-argument callable returning it (called
+        after the first wave, which does not need it)
+    on_started : called once the first wave's workers run (e.g. to start fitting the network beside them)
     config : settings (default :class:`ReproduceConfig`)
     params : vehicle model of the DP and the MPCs
     executor : "local" (process pool), "serial"; default ``config.executor``; a ``scheduler`` means Dask
@@ -707,6 +710,14 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
             return f"{c.key}: frontier"
         return f"{c.key}: {task.label}"  # type: ignore[attr-defined]
 
+    def started() -> None:
+        bar.start()
+        if on_started is not None and not hooked:
+            hooked.append(True)
+            on_started()
+
+    hooked: list[bool] = []
+
     def run_wave(tasks: list[object]) -> list[object]:
         def done(j: int, outcome: object) -> None:
             task = tasks[j]
@@ -727,7 +738,7 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
                 say(f"{describe(task)} failed: {_error_text(outcome)}")  # type: ignore[arg-type]
             bar.update(describe(task))
 
-        return run_tasks(_grid_task, tasks, executor=ex_name, scheduler=scheduler, on_done=done, started=bar.start,
+        return run_tasks(_grid_task, tasks, executor=ex_name, scheduler=scheduler, on_done=done, started=started,
                          max_workers=cfg.max_workers, key_prefix="ecocruise-grid")
 
     try:
@@ -749,6 +760,8 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
             else:
                 fronts.append(outcome.value)  # type: ignore[arg-type]
         gammas = [gamma_sweep(p.inverse, cfg.n_gammas, cfg.gamma_percentiles) for p in pre]
+        if callable(tuner) and not hasattr(tuner, "predict_one"):
+            tuner = tuner()
         for i, c in enumerate(cases):
             p, fr = pre[i], fronts[i]
             ok = fr.plant_ok

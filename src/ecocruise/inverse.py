@@ -67,7 +67,7 @@ from .road import Road
 from .vehicle import FORD_ESCAPE_2015, LinearModel, VehicleParams
 
 __all__ = ["InverseStatus", "InverseConfig", "KKTStructure", "WindowFit", "InverseResult", "fit_window",
-           "inverse_gamma", "kkt_structure", "PretunedGamma", "pretuned_gamma"]
+           "inverse_gamma", "kkt_structure", "PretunedGamma", "pretuned_gamma", "pretuned_weight"]
 
 
 class InverseStatus(enum.IntEnum):
@@ -81,6 +81,9 @@ class InverseStatus(enum.IntEnum):
     DEGENERATE = 2
     #: the window would run past the end of the trajectory: the last full window's gamma is held
     END_OF_ROAD = 3
+    #: the window's least squares gave no finite answer (used by the eco inverse, :mod:`ecocruise.inverse_eco`);
+    #: the weight is taken from the nearest valid windows
+    FAILED = 4
 
 
 @dataclass(frozen=True)
@@ -361,6 +364,14 @@ class InverseResult:
     road_name: str
     runtime_s: float
 
+    #: what :attr:`weight` holds (the paper formulation's ``weight_name``)
+    weight_name = "gamma"
+
+    @property
+    def weight(self) -> np.ndarray:
+        """The tuned weight per step, gamma [-] (the formulation-neutral name; the eco result holds lambda)."""
+        return self.gamma
+
     @property
     def valid(self) -> np.ndarray:
         """Steps with a full window (not END_OF_ROAD): the rows to train on."""
@@ -487,3 +498,41 @@ def pretuned_gamma(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ES
     kkt = kkt_structure(LinearMPC(params, v_ref_mps, cfg))
     inv = inverse_gamma(kkt, sol.v_mps, sol.torque_nm, ds_m=road.ds_m, road_name=road.name, config=inverse_config)
     return PretunedGamma(dp=sol, inverse=inv)
+
+
+def pretuned_weight(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
+                    mpc_config: MPCConfig | None = None, formulation: object = None, dp: DPSolution | None = None,
+                    dp_bounds: DPBounds | None = None, dp_grid: DPGrid | None = None, inverse_config: object = None,
+                    dp_method: str = "lagrange"):  # noqa: ANN201 - PretunedGamma | PretunedLambda
+    """The pre-tuned weight of ``formulation``'s MPC: :func:`pretuned_gamma` or the eco ``pretuned_lambda``.
+
+    Parameters
+    ----------
+    formulation : "paper" (None) or a :class:`~ecocruise.mpc.PaperFormulation`: gamma(k) of eq. 10-14;
+        "eco" or an :class:`~ecocruise.eco.EcoFormulation`: the price of time lambda(k) [kg/s] of the eco QP
+        (:func:`ecocruise.inverse_eco.pretuned_lambda`)
+    inverse_config : :class:`InverseConfig` (paper) or :class:`ecocruise.inverse_eco.EcoInverseConfig` (eco)
+    other parameters : as :func:`pretuned_gamma`
+
+    Returns
+    -------
+    PretunedGamma or PretunedLambda
+        Both carry ``dp`` and ``inverse``; ``inverse.weight`` is the weight per segment that the formulation's
+        PT-MPC takes and ``inverse.weight_name`` the formulation's ``weight_name``.
+    """
+    from .eco import EcoFormulation
+    from .mpc import PaperFormulation, make_formulation
+
+    form = make_formulation(formulation)
+    kwargs = dict(dp=dp, dp_bounds=dp_bounds, dp_grid=dp_grid, inverse_config=inverse_config, dp_method=dp_method)
+    if isinstance(form, PaperFormulation):
+        if inverse_config is not None and not isinstance(inverse_config, InverseConfig):
+            raise ValueError(f"the paper formulation needs an InverseConfig, got {type(inverse_config).__name__}")
+        return pretuned_gamma(road, v_ref_mps, params, mpc_config, **kwargs)
+    if isinstance(form, EcoFormulation):
+        from .inverse_eco import EcoInverseConfig, pretuned_lambda  # builds on this module
+
+        if inverse_config is not None and not isinstance(inverse_config, EcoInverseConfig):
+            raise ValueError(f"the eco formulation needs an EcoInverseConfig, got {type(inverse_config).__name__}")
+        return pretuned_lambda(road, v_ref_mps, params, mpc_config, form, **kwargs)
+    raise ValueError(f"no inverse optimization for the formulation {getattr(form, 'name', form)!r}")

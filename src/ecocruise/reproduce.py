@@ -33,7 +33,8 @@ from .experiments import (
 from .mpc import MPCConfig
 from .road import Road
 
-__all__ = ["NetworkOutcome", "ReproduceResult", "OUTPUT_FILES", "PARTIAL_DIRNAME", "obtain_network", "reproduce"]
+__all__ = ["NetworkOutcome", "PendingNetwork", "ReproduceResult", "OUTPUT_FILES", "PARTIAL_DIRNAME", "obtain_network",
+           "reproduce"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,8 +170,23 @@ def _dataset_info(dataset, spec) -> dict[str, object]:  # noqa: ANN001
             "build_runtime_s": None if b is None else b.runtime_s}
 
 
+class PendingNetwork:
+    """A network whose training set is built and whose fit is still to run (:meth:`finish`).
+
+    :func:`obtain_network` returns one with ``defer_fit=True``, so that the single-threaded fit can run beside
+    other work (the first wave of the evaluation grid) instead of leaving a core idle.
+    """
+
+    def __init__(self, finish) -> None:  # noqa: ANN001 - a zero-argument callable returning a NetworkOutcome
+        self._finish = finish
+
+    def finish(self) -> NetworkOutcome:
+        """Fit the network, save it and return its :class:`NetworkOutcome`."""
+        return self._finish()
+
+
 def obtain_network(config: ReproduceConfig, scheduler: str | None = None, progress: bool = True,
-                   log=_noop) -> NetworkOutcome:  # noqa: ANN001
+                   log=_noop, defer_fit: bool = False) -> NetworkOutcome | PendingNetwork:  # noqa: ANN001
     """The AT-MPC network of a :func:`reproduce` run: a stored model when it fits, else trained now.
 
     Full run (``config.quick`` False): the model in ``config.model_dir`` or the user's default model
@@ -180,8 +196,11 @@ def obtain_network(config: ReproduceConfig, scheduler: str | None = None, progre
     missing ones are computed, on ``scheduler`` if given). Quick run: the same in the quick model's own
     folder (``cache_dir()/quick-model``), reused only if it was trained with the same settings on the same
     dataset (same content hash), so it never stands in for, or replaces, the default model.
+
+    With ``defer_fit`` a network that has to be trained comes back as a :class:`PendingNetwork`: its training
+    set is built (on the process pool or ``scheduler``), its fit runs when :meth:`PendingNetwork.finish` is called.
     """
-    from .dataset import DatasetSpec, GammaDataset, cache_dir, default_model_dir, train_tuner
+    from .dataset import DatasetSpec, GammaDataset, build_dataset, cache_dir, default_model_dir, fit_tuner
     from .tuner import GammaTuner, TunerConfig
 
     t0 = time.perf_counter()
@@ -210,26 +229,65 @@ def obtain_network(config: ReproduceConfig, scheduler: str | None = None, progre
             elif not same:
                 log(f"network: note: the model in {model_dir} was trained on a dataset other than the current "
                     f"specification (settings or code changed); using it as it is ('ecocruise train' refreshes it)")
+    def outcome(tuner, report, dataset, source: str) -> NetworkOutcome:  # noqa: ANN001
+        actual, predicted = _test_set(tuner, report, dataset)
+        runtime = time.perf_counter() - t0
+        m = tuner.metrics
+        if m is not None:
+            log(f"network ({source}, {runtime:.1f} s): test MSE {m.mse_scaled:.3g} scaled / {m.mse:.3g}, MAE "
+                f"{m.mae_scaled:.3g} scaled / {m.mae:.3g} on {m.n_samples} samples")
+        return NetworkOutcome(tuner=tuner, report=report, test_actual=actual, test_predicted=predicted,
+                              model_dir=str(model_dir), source=source, dataset=_dataset_info(dataset, spec),
+                              runtime_s=runtime)
+
     if tuner is not None:
-        report = tuner.report
-        source = "loaded"
         log(f"network: loaded {model_dir}")
-    else:
-        km = "all" if spec.length_m is None else f"the first {spec.length_m / 1000:g} km"
-        log(f"network: training on {km} of {spec.road} at {len(spec.set_points_mps)} set points, at most "
-            f"{tcfg.max_epochs} epochs, into {model_dir}")
-        tuner, report, dataset = train_tuner(spec, tcfg, out_dir=model_dir, executor=config.dataset_executor,
-                                             scheduler=scheduler, progress=progress, log=log)
-        source = "trained"
-    actual, predicted = _test_set(tuner, report, dataset)
-    runtime = time.perf_counter() - t0
-    m = tuner.metrics
-    if m is not None:
-        log(f"network ({source}, {runtime:.1f} s): test MSE {m.mse_scaled:.3g} scaled / {m.mse:.3g}, MAE "
-            f"{m.mae_scaled:.3g} scaled / {m.mae:.3g} on {m.n_samples} samples")
-    return NetworkOutcome(tuner=tuner, report=report, test_actual=actual, test_predicted=predicted,
-                          model_dir=str(model_dir), source=source, dataset=_dataset_info(dataset, spec),
-                          runtime_s=runtime)
+        return outcome(tuner, tuner.report, dataset, "loaded")
+    km = "all" if spec.length_m is None else f"the first {spec.length_m / 1000:g} km"
+    log(f"network: training on {km} of {spec.road} at {len(spec.set_points_mps)} set points, at most "
+        f"{tcfg.max_epochs} epochs, into {model_dir}")
+    built = build_dataset(spec, executor=config.dataset_executor, scheduler=scheduler, progress=progress, log=log)
+
+    def finish() -> NetworkOutcome:
+        fitted, report = fit_tuner(built, spec, tcfg, out_dir=model_dir, log=log, started_s=t0)
+        return outcome(fitted, report, built, "trained")
+
+    return PendingNetwork(finish) if defer_fit else finish()
+
+
+class _BackgroundFit:
+    """Run a :class:`PendingNetwork`'s fit in a daemon thread (a Ctrl-C of the run does not wait for it)."""
+
+    def __init__(self, pending: PendingNetwork) -> None:
+        import threading
+
+        self._pending = pending
+        self._outcome: NetworkOutcome | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="ecocruise-network-fit", daemon=True)
+
+    def _run(self) -> None:
+        try:
+            self._outcome = self._pending.finish()
+        except BaseException as exc:  # noqa: BLE001 - handed to the thread that waits for the result
+            self._error = exc
+
+    def start(self) -> None:
+        if self._thread.ident is None:
+            self._thread.start()
+
+    def result(self) -> NetworkOutcome:
+        """Wait for the fit (starting it if it has not started) and return the network."""
+        self.start()
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        assert self._outcome is not None
+        return self._outcome
+
+    def tuner(self):  # noqa: ANN201 - a GammaTuner
+        """The fitted network's tuner (waits for the fit)."""
+        return self.result().tuner
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -321,10 +379,19 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         say(f"reproduce ({'quick' if cfg.quick else 'full'}) into {out}: "
             + ", ".join(f"{r.name} ({r.length_m / 1000:.1f} km, {v:g} m/s)" for r, v in cases)
             + (f"; also at {', '.join(f'{x:g}' for x in cfg.set_points_mps)} m/s" if cfg.set_points_mps else ""))
-        network = obtain_network(cfg, scheduler=scheduler, progress=progress, log=say)
-        timings["network_s"] = network.runtime_s
+        obtained = obtain_network(cfg, scheduler=scheduler, progress=progress, log=say, defer_fit=True)
         t0 = time.perf_counter()
-        roads_done = evaluate_grid(grid, network.tuner, cfg, scheduler=scheduler, progress=progress, log=say)
+        if isinstance(obtained, PendingNetwork):
+            # The fit is single-threaded: it runs beside the grid's first wave (which needs no network), on
+            # the core the fit would otherwise leave idle; the second wave waits for it.
+            fitted = _BackgroundFit(obtained)
+            roads_done = evaluate_grid(grid, fitted.tuner, cfg, scheduler=scheduler, progress=progress, log=say,
+                                       on_started=fitted.start)
+            network = fitted.result()
+        else:
+            network = obtained
+            roads_done = evaluate_grid(grid, network.tuner, cfg, scheduler=scheduler, progress=progress, log=say)
+        timings["network_s"] = network.runtime_s
         timings["grid_s"] = time.perf_counter() - t0
         for ex in roads_done:
             timings[f"road_{ex.key}_s"] = ex.timings_s["total_s"]
