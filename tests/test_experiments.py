@@ -211,7 +211,8 @@ def test_results_json_schema(tiny):
     d = json.loads((tiny.out / "results.json").read_text())  # strict JSON: NaN would not parse as null
     assert set(d) == {"settings", "results", "roads", "network", "claims", "timings_s", "files"}
     rows = d["results"]
-    labels = ["PI", "DP", "LMPC", "LMPC", "PT-MPC", "AT-MPC", "Eco-MPC", "Eco-LMPC", "Eco-LMPC", "Eco-LMPC"]
+    labels = ["PI", "DP", "LMPC", "LMPC", "PT-MPC", "AT-MPC", "Eco-MPC", "PT-Eco-MPC", "Eco-LMPC", "Eco-LMPC",
+              "Eco-LMPC"]
     assert len(rows) == 3 * len(labels)  # rp1 at 30 and 25 m/s, arp at 25 m/s
     for row in rows:
         assert tuple(row) == RESULT_COLUMNS
@@ -221,7 +222,7 @@ def test_results_json_schema(tiny):
         for k in ("gear_shifts", "solver_fallbacks", "solver_failures", "coast_entries"):
             assert isinstance(row[k], int) and row[k] >= 0
         assert row["formulation"] == {"pi": "", "dp": "", "lmpc": "paper", "ptmpc": "paper", "atmpc": "paper",
-                                      "eco": "eco", "eco_lmpc": "eco"}[row["kind"]]
+                                      "eco": "eco", "eco_lmpc": "eco", "eco_ptmpc": "eco"}[row["kind"]]
         assert (row["coast_entries"] > 0) <= (row["formulation"] == "eco")  # only the eco MPC has a coast rule
         for k in ("distance_m", "time_s", "avg_speed_mps", "fuel_kg", "fuel_l_per_100km", "mpg", "fuel_ke_kg",
                   "ke_correction_kg", "v_end_mps", "gap_to_dp_frontier_pct", "gap_to_plant_frontier_pct",
@@ -230,8 +231,8 @@ def test_results_json_schema(tiny):
         assert row["fuel_ke_kg"] == pytest.approx(row["fuel_kg"] + row["ke_correction_kg"], rel=1e-12)
         assert row["error"] is None
         assert (row["solve_ms_median"] is None) == (row["kind"] in ("pi", "dp"))
-    assert [r["controller"].split("(")[0] for r in rows[:10]] == labels
-    assert [(r["road"], r["v_ref_mps"]) for r in rows[::10]] == [("rp1", 30.0), ("rp1", 25.0), ("arp", 25.0)]
+    assert [r["controller"].split("(")[0] for r in rows[:11]] == labels
+    assert [(r["road"], r["v_ref_mps"]) for r in rows[::11]] == [("rp1", 30.0), ("rp1", 25.0), ("arp", 25.0)]
     assert any(r["coast_entries"] > 0 for r in rows if r["controller"] == "Eco-MPC")
     assert all(r["distance_m"] == pytest.approx(3000.0) for r in rows)  # 6 km minus the 3-km margin
     assert all(r["saving_vs_pi_pct"] == 0.0 for r in rows if r["kind"] == "pi")
@@ -337,7 +338,7 @@ def test_a_road_file_flows_through_the_cli(tiny, tmp_path, monkeypatch, capsys):
     d = json.loads(stdout)
     assert d["network"]["source"] == "loaded"
     # The tiny configuration also evaluates every road at 25 m/s.
-    assert {r["road"] for r in d["results"]} == {"hills"} and len(d["results"]) == 20
+    assert {r["road"] for r in d["results"]} == {"hills"} and len(d["results"]) == 22
     assert d["roads"][0]["v_ref_mps"] == 27.0 and d["roads"][0]["length_m"] == pytest.approx(6000.0)
     assert json.loads((out / "results.json").read_text()) == d
     assert (out / "report.html").is_file()

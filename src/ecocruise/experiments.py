@@ -93,7 +93,7 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
         from .inverse import pretuned_weight
 
         pre = pretuned if pretuned is not None else pretuned_weight(road, v_ref_mps, params, mpc_config, "eco")
-        return EcoPTMPC(np.asarray(pre.inverse.gamma), params=params, config=mpc_config,
+        return EcoPTMPC(np.asarray(pre.inverse.weight), params=params, config=mpc_config,
                         speed_feedback=speed_feedback)
     if kind == "lmpc":
         return LMPC(0.003 if gamma is None else gamma, params=params, config=mpc_config)
@@ -542,6 +542,7 @@ class _PretuneTask:
     v_ref_mps: float
     params: VehicleParams
     mpc_config: MPCConfig
+    eco: bool = False
 
 
 @dataclass(frozen=True)
@@ -614,8 +615,14 @@ def _grid_task(task: object) -> _TaskOutcome:
         if isinstance(task, _PretuneTask):
             # The DP the LMPC learns from is held to the LMPC's torque bounds; the DP that is replayed is the
             # vehicle's own optimum (it may climb with a kickdown's force).
-            value: object = (pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config),
-                             solve_dp(task.road, task.v_ref_mps, task.params))
+            pre = pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config)
+            pre_eco = None
+            if task.eco:
+                from .inverse_eco import pretuned_lambda
+
+                # The eco MPC's lambda(k) from the same DP (held to the MPC's torque bounds).
+                pre_eco = pretuned_lambda(task.road, task.v_ref_mps, task.params, task.mpc_config, dp=pre.dp)
+            value: object = (pre, solve_dp(task.road, task.v_ref_mps, task.params), pre_eco)
         elif isinstance(task, _FrontierTask):
             value = _frontier_on_plant(task)
         elif isinstance(task, _RunTask):
@@ -683,10 +690,10 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     offsets = sorted(float(o) for o in cfg.pi_line_offsets_mps)
     eco = "eco" in cfg.formulations
     paper = "paper" in cfg.formulations
-    n_second = n_c * (1 + (cfg.n_gammas + 2 if paper else 0) + (1 + len(cfg.eco_lambda_factors) if eco else 0))
+    n_second = n_c * (1 + (cfg.n_gammas + 2 if paper else 0) + (2 + len(cfg.eco_lambda_factors) if eco else 0))
     wave1: list[object] = []
     for i, c in enumerate(cases):
-        wave1.append(_PretuneTask(i, c.road, c.v_ref_mps, params, mpc_cfg))
+        wave1.append(_PretuneTask(i, c.road, c.v_ref_mps, params, mpc_cfg, eco="eco" in cfg.formulations))
         wave1.append(_FrontierTask(i, evaluated[i], c.v_ref_mps,
                                    tuple(float(x) for x in frontier_targets(c.v_ref_mps, cfg.n_frontier,
                                                                             cfg.frontier_halfwidth_mps)), params))
@@ -745,6 +752,7 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
         out1 = run_wave(wave1)
         pre: list[PretunedGamma] = []
         vehicle_dp: list[DPSolution] = []
+        pre_eco: list[object] = []
         fronts: list[Frontier] = []
         pi_runs: list[list[tuple[_RunTask, object]]] = [[] for _ in cases]
         for task, outcome in zip(wave1, out1, strict=True):
@@ -757,6 +765,7 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
             if isinstance(task, _PretuneTask):
                 pre.append(outcome.value[0])  # type: ignore[index]
                 vehicle_dp.append(outcome.value[1])  # type: ignore[index]
+                pre_eco.append(outcome.value[2])  # type: ignore[index]
             else:
                 fronts.append(outcome.value)  # type: ignore[arg-type]
         gammas = [gamma_sweep(p.inverse, cfg.n_gammas, cfg.gamma_percentiles) for p in pre]
@@ -781,11 +790,13 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
                 from .eco import nominal_lambda_kg_s
 
                 lam0 = float(nominal_lambda_kg_s(c.v_ref_mps, params))
-                plan += [("Eco-MPC", "eco", math.nan)]
+                plan += [("Eco-MPC", "eco", math.nan), ("PT-Eco-MPC", "eco_ptmpc", math.nan)]
                 plan += [(f"Eco-LMPC(lambda={f:g}*lambda0)", "eco_lmpc", f * lam0) for f in cfg.eco_lambda_factors]
             for label, kind, gamma in plan:
                 wave2.append(_RunTask(i, label, kind, c.road, c.v_ref_mps, c.v_ref_mps, gamma, params, mpc_cfg,
-                                      cfg.eval_margin_m, pretuned=pre[i] if kind == "ptmpc" else None,
+                                      cfg.eval_margin_m,
+                                      pretuned=pre[i] if kind == "ptmpc" else (pre_eco[i] if kind == "eco_ptmpc"
+                                                                               else None),
                                       tuner=tuner if kind == "atmpc" else None,
                                       dp=vehicle_dp[i] if kind == "dp" else None))
         out2 = run_wave(wave2)
