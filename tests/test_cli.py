@@ -223,3 +223,14 @@ def test_simulate_eco_formulation_holds_the_set_speed_and_coasts(capsys):
     code, out, err = run(capsys, "simulate", "--road", "arp", "--v-ref", "25", "--controller", "atmpc",
                          "--formulation", "eco", "--json")
     _one_error_line(code, out, err, "lambda network")
+
+
+def test_bench_without_casadi_says_why_ipopt_is_skipped(capsys, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "casadi" else real(name, *a))
+    code, out, err = run(capsys, "bench", "--steps", "10", "--lmpc-only", "--json")
+    assert code == 0, err
+    assert "IPOPT skipped: CasADi is not installed" in err
+    assert "bench" in json.loads(out)["ipopt_skipped"]

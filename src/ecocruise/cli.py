@@ -558,8 +558,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     if args.steps < 10:
         raise ValueError(f"--steps must be >= 10, got {args.steps}")
-    _log(args, f"ecocruise: LMPC benchmark, {args.steps} steps on rp1" + ("" if args.no_ipopt else " (+ IPOPT)"))
-    payload = bench_main(args.steps, ipopt=not args.no_ipopt, pipeline=not args.lmpc_only, model_dir=args.model)
+    import importlib.util
+
+    ipopt = not args.no_ipopt
+    note = ""
+    if ipopt and importlib.util.find_spec("casadi") is None:
+        ipopt = False
+        note = (" (IPOPT skipped: CasADi is not installed; pip install -e \".[bench]\" adds it)")
+    _log(args, f"ecocruise: LMPC benchmark, {args.steps} steps on rp1" + (" (+ IPOPT)" if ipopt else note))
+    payload = bench_main(args.steps, ipopt=ipopt, pipeline=not args.lmpc_only, model_dir=args.model)
+    if note:
+        payload["ipopt_skipped"] = "CasADi is not installed (the 'bench' extra)"
     text = "\n".join(f"{k:40s} {v:.4g}" if isinstance(v, float) else f"{k:40s} {v}" for k, v in payload.items())
     _emit(args, payload, text)
     return 0
