@@ -234,3 +234,14 @@ def test_bench_without_casadi_says_why_ipopt_is_skipped(capsys, monkeypatch):
     assert code == 0, err
     assert "IPOPT skipped: CasADi is not installed" in err
     assert "bench" in json.loads(out)["ipopt_skipped"]
+
+
+@pytest.mark.parametrize("argv", [
+    ["simulate", "--road", "rp1", "--v-ref", "100", "--controller", "pi"],
+    ["dp", "--road", "rp1", "--v-ref", "100"],
+    ["reproduce", "--quick", "--road", "rp1", "--v-ref", "60"],
+    ["simulate", "--road", "rp1", "--v-ref", "-3", "--controller", "pi"],
+])
+def test_impossible_set_points_are_refused_before_the_work(capsys, argv):
+    code, out, err = run(capsys, *argv, "--json")
+    _one_error_line(code, out, err, "--v-ref")

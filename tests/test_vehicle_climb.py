@@ -223,3 +223,13 @@ def test_gear_and_fuel_match_the_plant_on_a_climb(v, grade):
     assert rate == pytest.approx(float(engine_fuel_rate_in_gear_kg_h(v_mean, t6, gear, P)), rel=1e-4)
     assert rate == pytest.approx(float(scheduled_fuel_rate_kg_h(v, t6, P)), rel=2e-3)
     assert abs(v_mean - v) < 0.05
+
+
+def test_max_sustained_speed_is_where_the_force_runs_out():
+    from ecocruise.vehicle import equilibrium_torque_nm, max_sustained_speed_mps, max_tractive_torque_6th_nm
+
+    top = max_sustained_speed_mps()
+    assert 45.0 < top < 60.0  # 133 kW against the paper's road load
+    assert max_tractive_torque_6th_nm(top) >= equilibrium_torque_nm(top, 0.0)
+    assert max_tractive_torque_6th_nm(top + 0.02) < equilibrium_torque_nm(top + 0.02, 0.0)
+    assert max_sustained_speed_mps(grade=0.05) < top

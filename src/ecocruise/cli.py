@@ -87,6 +87,18 @@ def _check_output_path(path: str | None, flag: str, folder: bool) -> None:
         raise ValueError(f"{flag} {path}: {target} is not writable")
 
 
+def _check_set_point(v_ref_mps: float) -> None:
+    """A set point must be positive and one the vehicle can hold on the flat (else one error line, exit 2)."""
+    from .vehicle import FORD_ESCAPE_2015, max_sustained_speed_mps
+
+    if v_ref_mps <= 0:
+        raise ValueError(f"--v-ref must be a positive speed [m/s], got {v_ref_mps:g}")
+    top = max_sustained_speed_mps(FORD_ESCAPE_2015)
+    if v_ref_mps > top:
+        raise ValueError(f"--v-ref {v_ref_mps:g} m/s is above the {top:.1f} m/s the vehicle can sustain on the flat "
+                         "in any gear")
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
     sys.stderr.write(f"ecocruise: warning: {message}\n")
 
@@ -643,6 +655,10 @@ def _main(argv: Sequence[str] | None) -> int:
         # Output paths are checked before the work, so that a long computation never ends in "File exists".
         _check_output_path(getattr(args, "out", None), "--out", folder=True)
         _check_output_path(getattr(args, "plot", None), "--plot", folder=False)
+        if isinstance(getattr(args, "v_ref", None), float):
+            _check_set_point(args.v_ref)
+        for v in getattr(args, "v_refs", None) or []:
+            _check_set_point(v)
         return int(args.func(args))
     except (ValueError, OSError, RuntimeError) as exc:
         if os.environ.get("ECOCRUISE_DEBUG"):

@@ -824,3 +824,16 @@ def scheduled_fuel_rate_kg_h(v_mps: ArrayLike, t6_nm: ArrayLike, params: Vehicle
         rate = np.broadcast_to(rate, low.shape).copy()
         rate[low] = engine_fuel_rate_in_gear_kg_h(vb[low], tb[low], gear[low], params)
     return rate
+
+
+def max_sustained_speed_mps(params: VehicleParams = FORD_ESCAPE_2015, grade: float = 0.0,
+                            v_hi_mps: float = 120.0) -> float:
+    """Highest steady speed [m/s] the vehicle can hold on ``grade`` [rise/run] in any gear.
+
+    The largest ``V`` with ``T6_max(V) >= Te_eq(V, grade)`` (:func:`max_tractive_torque_6th_nm`,
+    :func:`equilibrium_torque_nm`), searched on a 0.01 m/s grid up to ``v_hi_mps``. A cruise set point above it
+    cannot be held: it is refused as bad input.
+    """
+    v = np.arange(0.5, v_hi_mps, 0.01)
+    ok = max_tractive_torque_6th_nm(v, params) >= equilibrium_torque_nm(v, grade, params)
+    return float(v[ok].max()) if ok.any() else 0.0
