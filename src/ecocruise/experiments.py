@@ -813,7 +813,11 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
         experiments.append(replace(ex, dp=vehicle_dp[i]))
     for ex in experiments:
         for message in ex.warnings:
-            log(f"{ex.key}: warning: {message}")
+            # The Lagrange DP's per-step average-speed report is about bounds it does not enforce by design (its
+            # advice names the API's method='exact', not an option of this command): it stays in the report's
+            # warnings, and only the others are logged.
+            if not message.startswith("DPBoundsViolationWarning"):
+                log(f"{ex.key}: warning: {message}")
     return tuple(experiments)
 
 
