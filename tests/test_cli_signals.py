@@ -16,9 +16,12 @@ pytestmark = pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs POSIX p
 
 def _start(tmp_path: Path, *argv: str) -> subprocess.Popen:
     env = dict(os.environ, ECOCRUISE_CACHE=str(tmp_path / "cache"), PYTHONUNBUFFERED="1")
-    # Its own process group, like a shell job: Ctrl-C reaches the command and every worker it forked.
+    # Its own process group, like a shell job: Ctrl-C reaches the command and every worker it forked. SIGINT
+    # is reset to its default in the child as in an interactive shell: a test runner started in the background
+    # (a CI job) inherits it ignored, and Python then never turns it into KeyboardInterrupt.
     return subprocess.Popen([sys.executable, "-m", "ecocruise.cli", *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=env, start_new_session=True)
+                            stderr=subprocess.PIPE, env=env, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _interrupt(proc: subprocess.Popen, times: int, after_s: float) -> tuple[float, str]:
