@@ -367,13 +367,11 @@ def test_invariants_for_any_held_request(t6: float, v0: float, grade: float) -> 
         # re-engagement speed). Locked and without a shift the engine speed only falls: it was above all along.
         assert logs[-1].fuel_kg == 0.0
     audit = plant.energy_audit()
-    if t6 > 0:
-        assert audit.relative_residual < 0.005
-    else:
-        # A closed pedal cuts the injection: at a request near 0 Nm the engine does (next to) no work and
-        # relative_residual loses its scale. The residual (round-off, the kinematic mismatch of a locked inertia
-        # phase) is then judged against the larger of the engine work and the kinetic energy given up.
-        assert abs(audit.residual_j) < 0.005 * max(audit.engine_work_abs_j, abs(audit.kinetic_change_j))
+    # At a request near 0 Nm (a closed pedal cuts the injection, and a request of 1e-50 Nm does no work either)
+    # the engine does next to no work and relative_residual loses its scale. The residual (round-off, the
+    # kinematic mismatch of a locked inertia phase) is judged against the larger of the engine work and the
+    # kinetic energy given up.
+    assert abs(audit.residual_j) < 0.005 * max(audit.engine_work_abs_j, abs(audit.kinetic_change_j))
 
 
 # ---------------------------------------------------------------------------------------------------

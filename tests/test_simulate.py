@@ -67,9 +67,10 @@ def test_pi_gains_and_limits_validated():
 
 
 def test_anti_windup_limits_integrator():
-    # A long steep climb saturates the PI: after the climb it must not overshoot far (integrator frozen).
+    # A long steep climb saturates a PI capped at 6th gear's full load: after the climb it must not overshoot far
+    # (integrator frozen).
     grade = np.concatenate([np.zeros(50), np.full(150, 0.07), np.zeros(250)])
-    res = simulate(Road("wall", 30.0, grade), PI(), 30.0, eval_margin_m=0.0)
+    res = simulate(Road("wall", 30.0, grade), PI(gains=PIGains(torque_max_nm=249.5)), 30.0, eval_margin_m=0.0)
     assert res.torque_request_nm.max() == pytest.approx(249.5, abs=0.5)
     after = res.v_mps[260:]
     assert after.max() < 30.0 + 1.5
@@ -207,3 +208,30 @@ def test_dp_replay_lag_compensation_is_a_feed_forward_on_tip_ins():
         Observation(index=2, position_m=60.0, time_s=2.0, v_mps=30.0, v_avg_mps=30.0, gear=6)).torque_nm == 120.0
     with pytest.raises(ValueError, match="lag_s"):
         DPReplay(np.array([1.0]), lag_s=-0.1)
+
+
+# --- climbing: PI asks for the force the powertrain has in any gear ---------------------------------------
+
+def _grade_road(grade: float, length_m: float = 13_000.0) -> Road:
+    return Road(name=f"grade{100 * grade:g}", ds_m=30.0, grade=np.full(int(length_m / 30.0), grade))
+
+
+@pytest.mark.parametrize("v_ref,grade", [(25.0, 0.06), (25.0, 0.07), (25.0, 0.08), (20.0, 0.10)])
+def test_pi_holds_the_set_speed_on_steep_constant_grades(v_ref, grade):
+    """The average over 10 km of constant grade within 0.5 m/s (with the 6th-gear cap: 19.6, 11.0 and 2.2 m/s
+    at 6, 7 and 8 % and 25 m/s, 1.4 m/s at 10 % and 20 m/s), and the set speed itself once the kickdown is done."""
+    res = simulate(_grade_road(grade), PI(), v_ref)
+    assert abs(res.metrics.avg_speed_mps - v_ref) < 0.5  # measured 0.03-0.04 m/s below
+    steady = res.v_mps[100: res.n_eval + 1]  # after the first 3 km: the start-up transient of the integrator
+    assert np.max(np.abs(steady - v_ref)) < 0.1
+    assert res.metrics.gear_shifts >= 1 and res.gear[-1] < 6  # it kicked down to deliver the force
+
+
+def test_pi_climbs_fourteen_percent_without_stalling():
+    res = simulate(_grade_road(0.14, 6_000.0), PI(), 20.0)
+    assert res.metrics.avg_speed_mps > 15.0 and res.gear[-1] <= 3
+
+
+def test_the_old_sixth_gear_cap_could_not_climb():
+    capped = simulate(_grade_road(0.07), PI(gains=PIGains(torque_max_nm=249.5)), 25.0)
+    assert capped.metrics.avg_speed_mps < 15.0  # measured 11.0 m/s: 6th gear's full-load force

@@ -107,7 +107,11 @@ class PIGains:
     ----------
     kp_nm_per_mps : proportional gain [Nm per m/s]
     ki_nm_per_m : integral gain [Nm per (m/s * s)] = [Nm/m]
-    torque_min_nm, torque_max_nm : output limits [Nm]; the integrator stops at them (anti-windup)
+    torque_min_nm : lower output limit [Nm]
+    torque_max_nm : upper output limit [Nm], or None (default): what the powertrain delivers at the current speed
+        in any gear, ``T6_max(V)`` (:func:`~ecocruise.vehicle.max_tractive_torque_6th_nm`), so that a climb gets
+        a kickdown's force, as a production cruise control that requests wheel torque does; the integrator
+        stops at the limits (anti-windup)
 
     Notes
     -----
@@ -121,12 +125,12 @@ class PIGains:
     kp_nm_per_mps: float = 100.0
     ki_nm_per_m: float = 15.0
     torque_min_nm: float = -250.0
-    torque_max_nm: float = 249.5
+    torque_max_nm: float | None = None
 
     def __post_init__(self) -> None:
         if self.kp_nm_per_mps <= 0 or self.ki_nm_per_m < 0:
             raise ValueError("PI gains must be kp > 0 and ki >= 0")
-        if not self.torque_min_nm < self.torque_max_nm:
+        if self.torque_max_nm is not None and not self.torque_min_nm < self.torque_max_nm:
             raise ValueError("torque_min_nm must be below torque_max_nm")
 
 
@@ -153,20 +157,25 @@ class PI:
         self._v_ref = float(v_ref_mps)
         self._feedforward = float(equilibrium_torque_nm(v_ref_mps, 0.0, self.params))
 
+    def _t_max(self, v_mps: float) -> float:
+        from .vehicle import max_tractive_torque_6th_nm
+
+        return float(max_tractive_torque_6th_nm(v_mps, self.params))
+
     def act(self, obs: Observation) -> ControlOutput:
         t0 = time.perf_counter()
         g = self.gains
         err = self._v_ref - obs.v_mps
         dt = max(obs.time_s - self._last_time, 0.0)
         self._last_time = obs.time_s
+        t_max = g.torque_max_nm if g.torque_max_nm is not None else self._t_max(obs.v_mps)
         candidate = self._integral + g.ki_nm_per_m * err * dt
         raw = self._feedforward + g.kp_nm_per_mps * err + candidate
         # Conditional integration: freeze the integrator while the output saturates in the error's direction.
-        if (raw > g.torque_max_nm and err > 0) or (raw < g.torque_min_nm and err < 0):
+        if (raw > t_max and err > 0) or (raw < g.torque_min_nm and err < 0):
             candidate = self._integral
         self._integral = candidate
-        torque = min(max(self._feedforward + g.kp_nm_per_mps * err + self._integral, g.torque_min_nm),
-                     g.torque_max_nm)
+        torque = min(max(self._feedforward + g.kp_nm_per_mps * err + self._integral, g.torque_min_nm), t_max)
         return ControlOutput(torque_nm=torque, compute_s=time.perf_counter() - t0)
 
 
