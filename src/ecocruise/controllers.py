@@ -16,6 +16,7 @@ and :meth:`Controller.act` at every update, ``substeps`` times per ``ds`` segmen
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -134,6 +135,24 @@ class PIGains:
             raise ValueError("torque_min_nm must be below torque_max_nm")
 
 
+#: Speeds [m/s] up to which :func:`_t_max_floor_nm` bounds T6_max(V) from below (far above any set point).
+_T_MAX_FLOOR_SPEED_MPS = 80.0
+
+
+@functools.lru_cache(maxsize=8)
+def _t_max_floor_nm(params: VehicleParams) -> float:
+    """A lower bound of ``T6_max(V)`` [Nm] over ``0 <= V <= 80 m/s``: below it PI's output can never be clipped.
+
+    T6_max evaluates every gear (about 75 us); PI acts at 10 Hz, so it only evaluates it when its output could
+    reach the bound. The minimum over a 1 mm/s grid, less 1 Nm (T6_max is piecewise linear in V with slopes of a
+    few Nm per m/s, so it cannot dip further between grid points).
+    """
+    from .vehicle import max_tractive_torque_6th_nm
+
+    v = np.arange(0.0, _T_MAX_FLOOR_SPEED_MPS + 1e-9, 1e-3)
+    return float(np.min(max_tractive_torque_6th_nm(v, params))) - 1.0
+
+
 @dataclass
 class PI:
     """Conventional PI cruise controller holding the set speed, with conditional-integration anti-windup.
@@ -168,9 +187,14 @@ class PI:
         err = self._v_ref - obs.v_mps
         dt = max(obs.time_s - self._last_time, 0.0)
         self._last_time = obs.time_s
-        t_max = g.torque_max_nm if g.torque_max_nm is not None else self._t_max(obs.v_mps)
         candidate = self._integral + g.ki_nm_per_m * err * dt
         raw = self._feedforward + g.kp_nm_per_mps * err + candidate
+        if g.torque_max_nm is not None:
+            t_max = g.torque_max_nm
+        elif raw <= _t_max_floor_nm(self.params) and obs.v_mps <= _T_MAX_FLOOR_SPEED_MPS:
+            t_max = math.inf  # the bound cannot act (see _t_max_floor_nm): no need to evaluate it
+        else:
+            t_max = self._t_max(obs.v_mps)
         # Conditional integration: freeze the integrator while the output saturates in the error's direction.
         if (raw > t_max and err > 0) or (raw < g.torque_min_nm and err < 0):
             candidate = self._integral
