@@ -95,7 +95,7 @@ from .fuel_hull import (  # the hull and steady cruise are part of the formulati
     steady_cruise,
 )
 from .mpc import SOFT_VIOLATION_TOL_MPS, MPCConfig, MPCStep, ValidatedQPSolver
-from .qp import DAQPBackend, PredictionMatrices, SoftQP, _soft_qp_unchecked, prediction_matrices
+from .qp import DAQPBackend, LinearizedAt, PredictionMatrices, SoftQP, _soft_qp_unchecked, prediction_matrices
 from .vehicle import FORD_ESCAPE_2015, LinearModel, VehicleParams, equilibrium_torque_nm, linearize
 
 __all__ = [
@@ -349,7 +349,7 @@ class EcoSettings:
 # ---------------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True, eq=False)
-class CondensedEco:
+class CondensedEco(LinearizedAt):
     """The eco QP of one set point, condensed (module docstring for the variables, rows and objective).
 
     Build with :func:`condense_eco`; :meth:`build` assembles the :class:`~ecocruise.qp.SoftQP` of one step.
@@ -391,16 +391,6 @@ class CondensedEco:
     _terminal_row: np.ndarray = field(repr=False)
     _epi_offset: np.ndarray = field(repr=False)
     _epi_upper: np.ndarray = field(repr=False)
-
-    @property
-    def v0_mps(self) -> float:
-        """Linearization speed V0 [m/s]."""
-        return self.model.v0_mps
-
-    @property
-    def torque0_nm(self) -> float:
-        """Linearization torque T0 [Nm]."""
-        return self.model.torque0_nm
 
     @property
     def n_band_rows(self) -> int:

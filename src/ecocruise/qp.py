@@ -769,8 +769,22 @@ def prediction_matrices(a: float, b1: float, b2: float, horizon: int) -> Predict
     return PredictionMatrices(sx=powers, su=b1 * impulse, sg=b2 * impulse)
 
 
+class LinearizedAt:
+    """The linearization point of a condensed MPC holding its ``model``, a :class:`~ecocruise.vehicle.LinearModel`."""
+
+    @property
+    def v0_mps(self) -> float:
+        """Linearization speed V0 [m/s]."""
+        return self.model.v0_mps  # type: ignore[attr-defined]
+
+    @property
+    def torque0_nm(self) -> float:
+        """Linearization torque T0 [Nm]."""
+        return self.model.torque0_nm  # type: ignore[attr-defined]
+
+
 @dataclass(frozen=True, eq=False)
-class CondensedLMPC:
+class CondensedLMPC(LinearizedAt):
     """The LMPC of paper eqs. 5-6 condensed to a QP in the scaled torque deviations.
 
     Build with :func:`condense`. Decision variables ``u = dT / s`` with ``s = torque_scale_nm``;
@@ -826,16 +840,6 @@ class CondensedLMPC:
     _grade_stack: np.ndarray = field(repr=False)
     _ft_ones: np.ndarray = field(repr=False)
     _ft_sx: np.ndarray = field(repr=False)
-
-    @property
-    def v0_mps(self) -> float:
-        """Linearization speed V0 [m/s]."""
-        return self.model.v0_mps
-
-    @property
-    def torque0_nm(self) -> float:
-        """Linearization torque T0 [Nm]."""
-        return self.model.torque0_nm
 
     def hessian(self, gamma: float) -> np.ndarray:
         """``H(gamma) = hessian_track + gamma * hessian_fuel`` (a new array)."""
