@@ -1,4 +1,4 @@
-"""AT-MPC in closed loop: a small tuner trained in the test drives the LMPC on rp1 and arp."""
+"""AT-MPC in closed loop: small tuners trained in the test drive the paper LMPC and the eco MPC on rp1 and arp."""
 
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ def test_atmpc_runs_and_uses_the_tuners_gamma(model: tuple[GammaTuner, Path], ro
 def test_cli_simulate_atmpc_with_model(model: tuple[GammaTuner, Path], capsys: pytest.CaptureFixture[str]) -> None:
     _, out = model
     code = main(["simulate", "--road", "arp", "--v-ref", str(V_REF_MPS), "--controller", "atmpc", "--model",
-                 str(out), "--json"])
+                 str(out), "--formulation", "paper", "--json"])
     stdout, stderr = capsys.readouterr()
     assert code == 0, stderr
     payload = json.loads(stdout)
@@ -70,10 +70,62 @@ def test_cli_simulate_atmpc_with_model(model: tuple[GammaTuner, Path], capsys: p
 def test_cli_atmpc_outside_the_trained_range_needs_allow_extrapolation(model: tuple[GammaTuner, Path],
                                                                        capsys: pytest.CaptureFixture[str]) -> None:
     _, out = model  # trained on 20..30 m/s
-    argv = ["simulate", "--road", "arp", "--v-ref", "33", "--controller", "atmpc", "--model", str(out), "--json"]
+    argv = ["simulate", "--road", "arp", "--v-ref", "33", "--controller", "atmpc", "--model", str(out),
+            "--formulation", "paper", "--json"]
     code = main(argv)
     stdout, stderr = capsys.readouterr()
     assert code == 2 and stdout == ""
     assert stderr.count("\n") == 1 and "outside the 20..30 m/s" in stderr and "--allow-extrapolation" in stderr
     assert main([*argv, "--allow-extrapolation"]) == 0
     assert json.loads(capsys.readouterr().out)["v_ref_mps"] == 33.0
+
+
+# ---------------------------------------------------------------------------------------------------
+# AT-Eco-MPC: the network predicts the relative price of time
+# ---------------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def eco_model(tmp_path_factory: pytest.TempPathFactory) -> tuple[GammaTuner, Path]:
+    spec = DatasetSpec(length_m=12_000.0, set_points_mps=(20.0, 25.0, 30.0), formulation="eco")
+    out = tmp_path_factory.mktemp("ateco_model")
+    tuner, _, _ = train_tuner(spec, TunerConfig(max_epochs=8), out_dir=out, executor="serial", progress=False,
+                              cache_dir=tmp_path_factory.mktemp("ateco_cache"), log=lambda m: None)
+    return tuner, out
+
+
+def test_at_eco_mpc_prices_time_by_the_network_and_holds_the_speed(eco_model: tuple[GammaTuner, Path]) -> None:
+    from ecocruise.controllers import TUNED_LAMBDA_RATIO_RANGE, EcoATMPC
+    from ecocruise.eco import nominal_lambda_kg_s
+
+    tuner, _ = eco_model
+    road = builtin_road("arp")
+    ctrl = EcoATMPC(tuner, speed_feedback=False)
+    res = simulate(road, ctrl, V_REF_MPS)
+    lam0 = nominal_lambda_kg_s(V_REF_MPS)
+    lo, hi = TUNED_LAMBDA_RATIO_RANGE
+    # Without the trim, lambda at segment k is lambda0 times the network's ratio there, held to the band.
+    for k in range(0, road.n_segments, 89):
+        ratio = tuner.predict_one(road.preview(k, tuner.n_preview).grade, V_REF_MPS)
+        assert res.gamma[k] == pytest.approx(lam0 * min(max(ratio, lo), hi), rel=1e-9)
+    assert res.metrics.solver_failures == 0 and ctrl.coast_entries > 0
+    held = simulate(road, EcoATMPC(tuner), V_REF_MPS)
+    assert held.metrics.avg_speed_mps == pytest.approx(V_REF_MPS, abs=0.1)
+    assert held.metrics.solver_failures == 0
+
+
+def test_cli_simulate_at_eco_mpc_is_the_default(eco_model: tuple[GammaTuner, Path],
+                                               model: tuple[GammaTuner, Path],
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    _, out = eco_model
+    code = main(["simulate", "--road", "arp", "--v-ref", str(V_REF_MPS), "--controller", "atmpc", "--model",
+                 str(out), "--json"])
+    stdout, stderr = capsys.readouterr()
+    assert code == 0, stderr
+    payload = json.loads(stdout)
+    assert payload["controller"] == "AT-Eco-MPC" and payload["coast_entries"] > 0
+    assert abs(payload["avg_speed_mps"] - V_REF_MPS) < 0.1
+    # A paper (gamma) network is refused by the eco controller, in one line.
+    code = main(["simulate", "--road", "arp", "--v-ref", str(V_REF_MPS), "--controller", "atmpc", "--model",
+                 str(model[1]), "--json"])
+    stdout, stderr = capsys.readouterr()
+    assert code == 2 and stdout == "" and stderr.count("\n") == 1 and "gamma" in stderr

@@ -133,12 +133,30 @@ def test_simulate_json_keys(capsys, short_road_csv, tmp_path):
     assert (tmp_path / "sim_hills_lmpc.csv").stat().st_size > 0
 
 
-def test_inverse_json(capsys, short_road_csv):
-    code, out, _ = run(capsys, "inverse", "--road", str(short_road_csv), "--v-ref", "30", "--json")
+def test_inverse_json(capsys, short_road_csv, tmp_path):
+    code, out, _ = run(capsys, "inverse", "--road", str(short_road_csv), "--v-ref", "30", "--formulation", "paper",
+                       "--json")
     assert code == 0
     payload = json.loads(out)
     assert payload["n_windows"] == 300 - 60 + 1
     assert 0 <= payload["gamma_zero_fraction"] <= 1 and payload["gamma_p95"] >= payload["gamma_median"] >= 0
+
+
+def test_inverse_eco_is_the_default(capsys, short_road_csv, tmp_path):
+    code, out, _ = run(capsys, "inverse", "--road", str(short_road_csv), "--v-ref", "30", "--out", str(tmp_path),
+                       "--json")
+    assert code == 0
+    payload = json.loads(out)
+    assert payload["formulation"] == "eco" and payload["n_windows"] == 300 - 60 + 1
+    lam0 = payload["lambda0_kg_s"]
+    # The recovered price of time sits near the steady-cruise price lambda0 (within the tuned band).
+    assert 0.8 * lam0 < payload["lambda_median_kg_s"] < 1.5 * lam0
+    assert payload["lambda_p05_kg_s"] <= payload["lambda_median_kg_s"] <= payload["lambda_p95_kg_s"]
+    rows = (tmp_path / "lambda_hills.csv").read_text().splitlines()
+    assert rows[0].startswith("position_m,lambda_kg_s,lambda_ratio") and len(rows) == 301
+    assert (tmp_path / "lambda_hills.png").stat().st_size > 0
+    code, _, err = run(capsys, "inverse", "--road", str(short_road_csv), "--v-ref", "30", "--terminal-weight", "1")
+    assert code == 2 and "paper" in err and err.count("\n") == 1
 
 
 def test_simulate_road_shorter_than_preview_exit_2(capsys, tmp_path):
@@ -203,7 +221,8 @@ def test_a_plot_path_that_is_a_folder_is_refused_without_a_temporary_name(capsys
 
 def test_an_unusable_cache_folder_is_one_line_and_leaves_nothing(capsys, tmp_path, monkeypatch):
     monkeypatch.setenv("ECOCRUISE_CACHE", "/proc/ecocruise-cache")
-    code, out, err = run(capsys, "simulate", "--road", "rp1", "--v-ref", "30", "--controller", "atmpc", "--json")
+    code, out, err = run(capsys, "simulate", "--road", "rp1", "--v-ref", "30", "--controller", "atmpc",
+                         "--formulation", "paper", "--json")
     _one_error_line(code, out, err, "cache folder /proc/ecocruise-cache (ECOCRUISE_CACHE) is unusable")
     assert not Path("/proc/ecocruise-cache").exists()
     blocked = tmp_path / "file"
@@ -220,9 +239,8 @@ def test_simulate_eco_formulation_holds_the_set_speed_and_coasts(capsys):
     d = json.loads(out)
     assert d["controller"] == "Eco-MPC" and d["solver_failures"] == 0
     assert abs(d["avg_speed_mps"] - 25.0) < 0.1 and d["coast_entries"] > 0 and d["fuel_cut_time_s"] > 0
-    code, out, err = run(capsys, "simulate", "--road", "arp", "--v-ref", "25", "--controller", "atmpc",
-                         "--formulation", "eco", "--json")
-    _one_error_line(code, out, err, "lambda network")
+    code, out, err = run(capsys, "simulate", "--road", "arp", "--v-ref", "25", "--controller", "lmpc", "--json")
+    assert code == 0 and json.loads(out)["controller"] == "Eco-MPC", "eco is the default formulation"
 
 
 def test_bench_without_casadi_says_why_ipopt_is_skipped(capsys, monkeypatch):

@@ -401,9 +401,17 @@ def test_cli_train_json(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys:
     assert payload["model_dir"] == str(out) and payload["epochs_run"] == 3
     assert payload["set_points_mps"] == [25.0, 30.0] and payload["units_computed"] == 2
     assert payload["n_samples"] > 0 and payload["test_mse"] >= 0
-    assert "fitting the gamma tuner" in stderr
-    GammaTuner.load(out)
+    # eco is the default formulation: the network learns the relative price of time.
+    assert "fitting the lambda_ratio tuner" in stderr and payload["formulation"] == "eco"
+    assert GammaTuner.load(out).target == "lambda_ratio"
     assert (tmp_path / "cache" / "units").is_dir()
+    code = main(["train", "--json", "--formulation", "paper", "--set-points", "25", "--length-km", "12", "--epochs",
+                 "3", "--workers", "1"])
+    stdout, stderr = capsys.readouterr()
+    assert code == 0, stderr
+    paper = json.loads(stdout)
+    assert paper["target"] == "gamma" and paper["model_dir"] == str(tmp_path / "cache" / "model")
+    assert GammaTuner.load(tmp_path / "cache" / "model", expected_target="gamma").formulation == "paper"
 
 
 def test_cli_train_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None:
@@ -411,3 +419,93 @@ def test_cli_train_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> No
     assert "length_m" in capsys.readouterr().err
     assert main(["train", "--json", "--epochs", "0", "--length-km", "12"]) == 2
     assert "max_epochs" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------------
+# The eco formulation: the relative price of time as the target
+# ---------------------------------------------------------------------------------------------------
+
+TINY_ECO = dataclasses.replace(TINY, formulation="eco", inverse_config=None)
+
+
+@pytest.fixture(scope="module")
+def built_eco(tmp_path_factory: pytest.TempPathFactory) -> tuple[GammaDataset, Path]:
+    cache = tmp_path_factory.mktemp("cache-eco")
+    return build_dataset(TINY_ECO, cache_dir=cache, executor="serial", progress=False), cache
+
+
+def test_eco_spec_takes_the_eco_inverse_settings_and_keys_apart() -> None:
+    from ecocruise.eco import EcoFormulation, EcoSettings
+    from ecocruise.inverse_eco import EcoInverseConfig
+
+    assert isinstance(TINY_ECO.formulation, EcoFormulation)
+    assert isinstance(TINY_ECO.inverse_config, EcoInverseConfig)
+    assert isinstance(TINY.inverse_config, InverseConfig) and TINY.formulation.name == "paper"
+    with pytest.raises(ValueError, match="EcoInverseConfig"):
+        DatasetSpec(formulation="eco", inverse_config=InverseConfig())
+    with pytest.raises(ValueError, match="unknown MPC formulation"):
+        DatasetSpec(formulation="fast")
+    road = TINY.load_road()
+    paper_key, eco_key = TINY.units(road)[0].key, TINY_ECO.units(road)[0].key
+    assert paper_key != eco_key and TINY.spec_hash(road) != TINY_ECO.spec_hash(road)
+    # The eco settings enter the key: another hull is another KKT system.
+    other = dataclasses.replace(TINY_ECO, formulation=EcoFormulation(EcoSettings(n_tangents=2)))
+    assert other.units(road)[0].key != eco_key
+
+
+def test_eco_targets_are_recovered_lambda_ratios(built_eco: tuple[GammaDataset, Path]) -> None:
+    from ecocruise.controllers import TUNED_LAMBDA_RATIO_RANGE
+    from ecocruise.inverse import pretuned_weight
+
+    ds, _ = built_eco
+    assert ds.target == "lambda_ratio"
+    road = TINY_ECO.load_road()
+    p = road.n_segments
+    lo, hi = TUNED_LAMBDA_RATIO_RANGE
+    for v, _count in ds.n_per_set_point:
+        rows = np.flatnonzero(ds.set_point_mps == v)
+        pre = pretuned_weight(road, v, formulation="eco", dp_bounds=TINY_ECO.dp_bounds(v))
+        inv = pre.inverse
+        lam0 = pre.formulation.make_law(TINY_ECO.params, v, TINY_ECO.mpc_config).nominal_weight()
+        expected_k = np.flatnonzero((inv.status == InverseStatus.OK) & ~inv.poor_fit & (np.arange(p) + N_PREVIEW <= p))
+        np.testing.assert_array_equal(ds.segment_index[rows], expected_k)
+        ratio = inv.weight[expected_k] / lam0
+        np.testing.assert_allclose(ds.y[rows], np.clip(ratio / np.exp(np.mean(np.log(ratio))), lo, hi), rtol=1e-12)
+        assert np.exp(np.mean(np.log(ds.y[rows]))) == pytest.approx(1.0, abs=0.02)  # the level is removed
+    assert np.all((ds.y >= lo) & (ds.y <= hi))
+    # The relative price does vary along the road.
+    assert float(np.std(ds.y)) > 1e-3
+
+
+def test_eco_dataset_roundtrip_keeps_the_target(built_eco: tuple[GammaDataset, Path], tmp_path: Path) -> None:
+    ds, _ = built_eco
+    path = ds.save(tmp_path / "eco.npz")
+    back = GammaDataset.load(path)
+    _arrays_equal(ds, back)
+    assert back.target == "lambda_ratio"
+
+
+def test_eco_tuner_is_kept_apart_and_refused_by_the_paper_controller(
+        built_eco: tuple[GammaDataset, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from types import SimpleNamespace
+
+    from ecocruise.controllers import ATMPC, EcoATMPC
+
+    ds, _ = built_eco
+    tuner, _ = dsm.fit_tuner(ds, TINY_ECO, TINY_FIT, out_dir=tmp_path / "m", log=lambda m: None)
+    assert tuner.target == "lambda_ratio" and tuner.formulation == "eco"
+    loaded = GammaTuner.load(tmp_path / "m", expected_target="lambda_ratio")
+    assert loaded.target == "lambda_ratio"
+    assert json.loads((tmp_path / "m" / "metrics.json").read_text())["formulation"] == "eco"
+    with pytest.raises(ValueError, match="lambda_ratio"):
+        GammaTuner.load(tmp_path / "m", expected_target="gamma")
+    with pytest.raises(ValueError, match="trained to predict"):
+        ATMPC(loaded)
+    with pytest.raises(ValueError, match="trained to predict"):
+        EcoATMPC(SimpleNamespace(n_preview=100, target="gamma", predict_one=lambda g, v: 1.0))
+    EcoATMPC(loaded)
+    monkeypatch.setenv("ECOCRUISE_CACHE", str(tmp_path / "cache"))
+    assert dsm.default_model_dir("eco") != dsm.default_model_dir("paper")
+    assert dsm.default_model_dir("eco").name == "model-eco"
+    with pytest.raises(ValueError, match="formulation"):
+        dsm.default_model_dir("fast")

@@ -323,8 +323,28 @@ def test_plan_is_consistent_with_the_linear_model_and_the_bounds() -> None:
         lm = mpc.condensed.model
         dv, dT = sol.v_mps - lm.v0_mps, sol.torque_nm - lm.torque0_nm
         np.testing.assert_allclose(dv[1:], lm.step(dv[:-1], dT, grade), atol=1e-9)
-        assert sol.torque_nm.min() >= mpc.config.torque_min_nm and sol.torque_nm.max() <= mpc.config.torque_max_nm
+        assert sol.torque_nm.min() >= mpc.config.torque_min_nm and sol.torque_nm.max() <= mpc.torque_max_nm + 1e-9
         assert np.all(sol.fuel_g_pred >= 0)
+
+
+def test_the_plan_may_climb_with_the_powertrains_force() -> None:
+    from ecocruise.vehicle import max_tractive_torque_6th_nm
+
+    mpc = EcoMPC(P, 30.0)
+    band = np.linspace(30.0 - mpc.config.band_below_mps, 30.0 + mpc.config.band_above_mps, 301)
+    # The bound is the smallest T6_max over the band (to the sampling of 31 speeds), far above 6th gear's 249.5 Nm.
+    assert mpc.torque_max_nm == pytest.approx(float(np.min(max_tractive_torque_6th_nm(band, P))), rel=0.01)
+    assert mpc.torque_max_nm > 1.5 * mpc.config.torque_max_nm
+    assert np.all(max_tractive_torque_6th_nm(band, P) >= mpc.torque_max_nm - 1e-9)  # deliverable at every speed
+    capped = EcoMPC(P, 30.0, settings=EcoSettings(climb_torque=False))
+    assert capped.torque_max_nm == mpc.config.torque_max_nm
+    # On a 7 % climb at 25 m/s the plan asks for more than 6th gear has, and the plant delivers it by a kickdown.
+    road = Road(name="climb7", ds_m=30.0, grade=np.concatenate([np.zeros(40), np.full(400, 0.07)]))
+    held = simulate(road, EcoLMPC(), 25.0, eval_margin_m=2000.0)
+    lost = simulate(road, EcoLMPC(formulation=EcoFormulation(EcoSettings(climb_torque=False))), 25.0,
+                    eval_margin_m=2000.0)
+    assert held.metrics.avg_speed_mps == pytest.approx(25.0, abs=0.5) and held.torque_request_nm.max() > 300.0
+    assert lost.metrics.avg_speed_mps < 23.0 and lost.torque_request_nm.max() <= 249.5 + 1e-9
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -487,7 +507,7 @@ def test_eco_controllers_share_the_weight_sources_and_count_coasts() -> None:
     runs = {
         "fixed": EcoLMPC(1.2 * lam0, speed_feedback=False),
         "pt": EcoPTMPC(np.full(road.n_segments, 1.2 * lam0), speed_feedback=False),
-        "at": EcoATMPC(SimpleNamespace(n_preview=100, predict_one=lambda g, v: 1.2 * lam0), speed_feedback=False),
+        "at": EcoATMPC(SimpleNamespace(n_preview=100, predict_one=lambda g, v: 1.2), speed_feedback=False),
     }
     results = {k: simulate(road, c, 30.0) for k, c in runs.items()}
     ref = results["fixed"]

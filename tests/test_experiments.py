@@ -203,16 +203,16 @@ def test_every_output_is_written(tiny):
         assert (tiny.out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(tiny.out.glob(".*.tmp*")), "temporary files left behind"
     log = (tiny.out / "run.log").read_text()
-    assert "reproduce done" in log and "network: training" in log
+    assert "reproduce done" in log and "network (paper): training" in log and "network (eco): training" in log
     assert any("reproduce done" in m for m in tiny.lines)
 
 
 def test_results_json_schema(tiny):
     d = json.loads((tiny.out / "results.json").read_text())  # strict JSON: NaN would not parse as null
-    assert set(d) == {"settings", "results", "roads", "network", "claims", "timings_s", "files"}
+    assert set(d) == {"settings", "results", "roads", "network", "networks", "claims", "timings_s", "files"}
     rows = d["results"]
-    labels = ["PI", "DP", "LMPC", "LMPC", "PT-MPC", "AT-MPC", "Eco-MPC", "PT-Eco-MPC", "Eco-LMPC", "Eco-LMPC",
-              "Eco-LMPC"]
+    labels = ["PI", "DP", "LMPC", "LMPC", "PT-MPC", "AT-MPC", "Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC", "Eco-LMPC",
+              "Eco-LMPC", "Eco-LMPC"]
     assert len(rows) == 3 * len(labels)  # rp1 at 30 and 25 m/s, arp at 25 m/s
     for row in rows:
         assert tuple(row) == RESULT_COLUMNS
@@ -222,7 +222,8 @@ def test_results_json_schema(tiny):
         for k in ("gear_shifts", "solver_fallbacks", "solver_failures", "coast_entries"):
             assert isinstance(row[k], int) and row[k] >= 0
         assert row["formulation"] == {"pi": "", "dp": "", "lmpc": "paper", "ptmpc": "paper", "atmpc": "paper",
-                                      "eco": "eco", "eco_lmpc": "eco", "eco_ptmpc": "eco"}[row["kind"]]
+                                      "eco": "eco", "eco_lmpc": "eco", "eco_ptmpc": "eco",
+                                      "eco_atmpc": "eco"}[row["kind"]]
         assert (row["coast_entries"] > 0) <= (row["formulation"] == "eco")  # only the eco MPC has a coast rule
         for k in ("distance_m", "time_s", "avg_speed_mps", "fuel_kg", "fuel_l_per_100km", "mpg", "fuel_ke_kg",
                   "ke_correction_kg", "v_end_mps", "gap_to_dp_frontier_pct", "gap_to_plant_frontier_pct",
@@ -231,8 +232,8 @@ def test_results_json_schema(tiny):
         assert row["fuel_ke_kg"] == pytest.approx(row["fuel_kg"] + row["ke_correction_kg"], rel=1e-12)
         assert row["error"] is None
         assert (row["solve_ms_median"] is None) == (row["kind"] in ("pi", "dp"))
-    assert [r["controller"].split("(")[0] for r in rows[:11]] == labels
-    assert [(r["road"], r["v_ref_mps"]) for r in rows[::11]] == [("rp1", 30.0), ("rp1", 25.0), ("arp", 25.0)]
+    assert [r["controller"].split("(")[0] for r in rows[:12]] == labels
+    assert [(r["road"], r["v_ref_mps"]) for r in rows[::12]] == [("rp1", 30.0), ("rp1", 25.0), ("arp", 25.0)]
     assert any(r["coast_entries"] > 0 for r in rows if r["controller"] == "Eco-MPC")
     assert all(r["distance_m"] == pytest.approx(3000.0) for r in rows)  # 6 km minus the 3-km margin
     assert all(r["saving_vs_pi_pct"] == 0.0 for r in rows if r["kind"] == "pi")
@@ -240,8 +241,14 @@ def test_results_json_schema(tiny):
     for k in ("test_mse", "test_mae", "test_mse_scaled", "test_mae_scaled"):
         assert isinstance(net[k], float) and net[k] >= 0
     assert net["source"] == "trained" and isinstance(net["n_test"], int) and net["n_test"] > 0
+    assert net["formulation"] == "paper" and net["target"] == "gamma"
+    assert set(d["networks"]) == {"paper", "eco"} and d["networks"]["paper"] == net
+    eco_net = d["networks"]["eco"]
+    assert eco_net["target"] == "lambda_ratio" and eco_net["source"] == "trained" and eco_net["n_test"] > 0
+    assert eco_net["model_dir"] == net["model_dir"] + "-eco"
     assert [c["key"] for c in d["claims"]] == ["dp_vs_pi", "atmpc_close", "no_single_gamma", "step_time",
-                                               "eco_holds_speed", "eco_vs_pi", "eco_captures_dp", "no_single_lambda"]
+                                               "eco_holds_speed", "eco_vs_pi", "eco_captures_dp", "no_single_lambda",
+                                               "eco_step_time"]
     for c in d["claims"]:
         assert c["held"] in (True, False, None) and isinstance(c["criterion"], str) and c["measured"]
     for k in ("network_s", "grid_s", "road_rp1@30_s", "road_rp1@25_s", "road_arp@25_s", "figures_s", "report_s",
@@ -316,7 +323,7 @@ def test_report_html_is_self_contained_with_every_figure_and_the_claims(tiny):
     assert "The paper's claims" in page
     for c in tiny.result.claims:
         assert html.escape(c.criterion) in page and html.escape(c.paper) in page
-    assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 8
+    assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 9
     assert "LMPC(gamma=" in page and "AT-MPC" in page and "Settings" in page
     assert "Is the comparison fair?" in page and "PI line" in page and "plant frontier" in page
 
@@ -338,7 +345,7 @@ def test_a_road_file_flows_through_the_cli(tiny, tmp_path, monkeypatch, capsys):
     d = json.loads(stdout)
     assert d["network"]["source"] == "loaded"
     # The tiny configuration also evaluates every road at 25 m/s.
-    assert {r["road"] for r in d["results"]} == {"hills"} and len(d["results"]) == 22
+    assert {r["road"] for r in d["results"]} == {"hills"} and len(d["results"]) == 24
     assert d["roads"][0]["v_ref_mps"] == 27.0 and d["roads"][0]["length_m"] == pytest.approx(6000.0)
     assert json.loads((out / "results.json").read_text()) == d
     assert (out / "report.html").is_file()
@@ -381,19 +388,19 @@ def _grid_numbers(experiments) -> list[tuple]:  # noqa: ANN001
 @pytest.fixture(scope="module")
 def grid_serial(tiny):
     cases = ex.expand_cases([(builtin_road("arp").segment(0.0, 6000.0, name="arp"), 25.0)])
-    return cases, ex.evaluate_grid(cases, tiny.result.network.tuner, tiny.config, executor="serial")
+    return cases, ex.evaluate_grid(cases, tiny.result.tuners, tiny.config, executor="serial")
 
 
 def test_grid_on_a_local_pool_equals_serial(tiny, grid_serial):
     cases, serial = grid_serial
-    pool = ex.evaluate_grid(cases, tiny.result.network.tuner, dataclasses.replace(tiny.config, max_workers=2),
+    pool = ex.evaluate_grid(cases, tiny.result.tuners, dataclasses.replace(tiny.config, max_workers=2),
                             executor="local")
     assert _grid_numbers(pool) == _grid_numbers(serial)
 
 
 def test_grid_on_a_dask_cluster_equals_serial(tiny, grid_serial, dask_scheduler):
     cases, serial = grid_serial
-    on_dask = ex.evaluate_grid(cases, tiny.result.network.tuner, tiny.config, scheduler=dask_scheduler)
+    on_dask = ex.evaluate_grid(cases, tiny.result.tuners, tiny.config, scheduler=dask_scheduler)
     assert _grid_numbers(on_dask) == _grid_numbers(serial)
 
 
@@ -460,14 +467,18 @@ def test_plant_frontier_matches_the_model(name, v_ref):
 
 
 def _eco_case(name: str, v_ref: float, eco_dv: float, eco_saving: float, dp_saving: float,
-              sweep: dict[float, float], primary: bool = True) -> RoadExperiment:
-    def run(label: str, kind: str, dv: float, saving: float, gamma: float = math.nan) -> ControllerRun:
-        m = SimpleNamespace(avg_speed_mps=v_ref + dv, step_ms_median=0.5, solve_ms_median=0.2)
+              sweep: dict[float, float], primary: bool = True, at_saving: float | None = None,
+              at_step_ms: float = 0.4) -> RoadExperiment:
+    def run(label: str, kind: str, dv: float, saving: float, gamma: float = math.nan,
+            step_ms: float = 0.5) -> ControllerRun:
+        m = SimpleNamespace(avg_speed_mps=v_ref + dv, step_ms_median=step_ms, solve_ms_median=0.2)
         return ControllerRun(road=name, label=label, kind=kind, gamma=gamma, sim=SimpleNamespace(metrics=m),
                              gap=FrontierGap(0.0, 1.0, False), saving_vs_pi_pct=0.0,
                              saving_vs_pi_equal_speed_pct=saving, v_ref_mps=v_ref)
 
-    runs = [run("PI", "pi", 0.0, 0.0), run("DP", "dp", 0.0, dp_saving), run("Eco-MPC", "eco", eco_dv, eco_saving)]
+    runs = [run("PI", "pi", 0.0, 0.0), run("DP", "dp", 0.0, dp_saving), run("Eco-MPC", "eco", eco_dv, eco_saving),
+            run("AT-Eco-MPC", "eco_atmpc", eco_dv, eco_saving if at_saving is None else at_saving,
+                step_ms=at_step_ms)]
     runs += [run(f"Eco-LMPC(lambda={f:g}*lambda0)", "eco_lmpc", dv, 1.0, gamma=f) for f, dv in sweep.items()]
     road = Road(name=name, ds_m=30.0, grade=np.zeros(10))
     return RoadExperiment(road=road, v_ref_mps=v_ref, evaluated=road, frontier=None, pretuned=None,
@@ -479,6 +490,7 @@ def test_eco_claims_on_hand_made_results():
     from ecocruise.claims import (
         _claim_eco_captures_dp,
         _claim_eco_holds_speed,
+        _claim_eco_step_time,
         _claim_eco_vs_pi,
         _claim_no_single_lambda,
     )
@@ -490,8 +502,18 @@ def test_eco_claims_on_hand_made_results():
     assert _claim_eco_vs_pi(good, c).held and _claim_eco_vs_pi(good, c).value == pytest.approx(1.5)
     share = _claim_eco_captures_dp(good, c)
     assert share.held and share.value == pytest.approx(0.75)  # the primary case only: 1.5 / 2.0
+    assert _claim_eco_step_time(good, c).held and _claim_eco_step_time(good, c).value == pytest.approx(0.4)
     no_single = _claim_no_single_lambda(good, c)
     assert no_single.held and no_single.value == 1.0  # 1.03 holds 30 m/s but not 25 m/s
+    # The savings and shares are decided on the AT-Eco-MPC, not on the other eco runs.
+    at_low = (_eco_case("a", 30.0, 0.05, 1.9, 2.0, {1.0: 0.0}, at_saving=1.0),)
+    assert not _claim_eco_captures_dp(at_low, c).held and _claim_eco_captures_dp(at_low, c).value == pytest.approx(0.5)
+    # A named road's goal: rp1 at its own set point needs 1.2 %, positive is not enough there.
+    rp1 = (_eco_case("rp1", 30.0, 0.0, 1.5, 1.6, {1.0: 0.0}, at_saving=1.1),)
+    assert not _claim_eco_vs_pi(rp1, c).held and "below its goal" in _claim_eco_vs_pi(rp1, c).measured
+    assert _claim_eco_vs_pi((_eco_case("rp1", 20.0, 0.0, 1.5, 1.6, {1.0: 0.0}, at_saving=1.1, primary=False),),
+                            c).held  # the goal is at the road's own set point
+    assert not _claim_eco_step_time((_eco_case("a", 30.0, 0.0, 1.0, 2.0, {}, at_step_ms=0.8),), c).held
     bad = (_eco_case("a", 30.0, 0.15, -0.2, 2.0, {1.0: 0.05}), _eco_case("b", 30.0, 0.0, 0.5, 2.0, {1.0: -0.05}))
     assert not _claim_eco_holds_speed(bad, c).held and "a@30 Eco-MPC" in _claim_eco_holds_speed(bad, c).measured
     assert not _claim_eco_vs_pi(bad, c).held

@@ -27,8 +27,10 @@ RP1 = synthetic_road("rp1")
 
 
 @functools.cache
-def eco_mpc(hull_speed: str = "current") -> EcoMPC:
-    return EcoMPC(v_ref_mps=30.0, settings=EcoSettings(hull_speed=hull_speed))
+def eco_mpc(hull_speed: str = "current", climb_torque: bool = False) -> EcoMPC:
+    # The named cases were found with the torque bound at 6th gear's 249.5 Nm, where rp1's scaled climbs reach it;
+    # the climbing bound (the default) has its own case below.
+    return EcoMPC(v_ref_mps=30.0, settings=EcoSettings(hull_speed=hull_speed, climb_torque=climb_torque))
 
 
 def solve(k: int, v1: float, gain: float, rel: float, hull_speed: str = "current"):  # noqa: ANN201
@@ -229,3 +231,17 @@ def test_input_checks() -> None:
         inverse_lambda(kkt, np.full(100, 30.0), np.zeros(100), np.zeros(100))
     with pytest.raises(ValueError, match="EcoMPC"):
         eco_kkt_structure(object())
+
+
+@pytest.mark.parametrize("speeds", ["trajectory", "model"])
+def test_recovers_known_lambda_at_the_climbing_torque_bound(speeds: str) -> None:
+    mpc = eco_mpc(climb_torque=True)
+    assert mpc.torque_max_nm > 500.0  # the powertrain's force in a lower gear, not 6th gear's 249.5 Nm
+    grade = RP1.preview(563, N).grade * 3.7
+    lam = 1.79 * mpc.steady.lambda0_kg_s
+    sol = mpc.solve(28.9, grade, lam)
+    assert np.sum(sol.torque_nm >= mpc.torque_max_nm - 1e-6) >= 1
+    fit = fit_eco_window(eco_kkt_structure(mpc), sol.v_mps, sol.torque_nm, grade, EcoInverseConfig(speeds=speeds))
+    assert fit.status == InverseStatus.OK and not fit.pinned_by_bounds and fit.n_active_torque >= 1
+    assert fit.lambda_kg_s == pytest.approx(lam, rel=1e-6)
+    assert fit.relative_residual < 1e-8

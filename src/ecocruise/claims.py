@@ -37,7 +37,10 @@ class ClaimCriteria:
     step_ms_max : AT-MPC's median controller step must stay below this [ms] (a tenth of the paper's 80 ms)
     speed_tolerance_mps : a cruise control holds the set speed on average: an eco run may average at most this
         far from Vref [m/s]
-    dp_share_min : the eco MPC should capture at least this share of the plant DP's equal-speed saving [-]
+    dp_share_min : the AT-Eco-MPC should capture at least this share of the plant DP's equal-speed saving [-]
+    at_eco_saving_goals_pct : (road, saving [%]) pairs: the AT-Eco-MPC's equal-speed saving against PI at the
+        road's own set point must reach these (the eco formulation's goals on rp1 and arp)
+    at_eco_step_ms_max : the AT-Eco-MPC's median controller step (features + network + QP) goal [ms]
     """
 
     dp_vs_pi_pct: tuple[float, float] = (2.0, 6.0)
@@ -47,13 +50,19 @@ class ClaimCriteria:
     step_ms_max: float = 8.0
     speed_tolerance_mps: float = 0.1
     dp_share_min: float = 0.7
+    at_eco_saving_goals_pct: tuple[tuple[str, float], ...] = (("rp1", 1.2), ("arp", 1.5))
+    at_eco_step_ms_max: float = 0.5
 
     def __post_init__(self) -> None:
+        for road, goal in self.at_eco_saving_goals_pct:
+            if not isinstance(road, str) or not math.isfinite(goal):
+                raise ValueError(f"at_eco_saving_goals_pct must be (road name, finite saving [%]) pairs, got "
+                                 f"{self.at_eco_saving_goals_pct}")
         lo, hi = self.dp_vs_pi_pct
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise ValueError(f"dp_vs_pi_pct must be an increasing finite pair, got {self.dp_vs_pi_pct}")
         for name in ("close_to_ptmpc_pp", "close_to_frontier_pct", "gamma_regret_pp", "step_ms_max",
-                     "speed_tolerance_mps", "dp_share_min"):
+                     "speed_tolerance_mps", "dp_share_min", "at_eco_step_ms_max"):
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be a positive number, got {value}")
@@ -220,27 +229,38 @@ def _claim_eco_holds_speed(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) 
     return Claim("eco_holds_speed", paper, criterion, measured, worst, not off)
 
 
+#: The eco controller the eco goals are decided on: the auto-tuned one (the paper's AT-MPC in eco form).
+_AT_ECO = "AT-Eco-MPC"
+
+
 def _claim_eco_vs_pi(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
-    paper = _ECO_PAPER + " At the set speed it burns less fuel than a PI cruise control."
-    criterion = ("held if every eco run with the feedback has a positive equal-speed saving against the PI line "
-                 "(kinetic-energy-corrected fuel, on the plant), on every road and set point; the value is the "
-                 "smallest saving [%]")
-    runs = _eco_runs(cases)
-    sav = {f"{ex.key} {r.label}": r.saving_vs_pi_equal_speed_pct for ex, r in runs
-           if math.isfinite(r.saving_vs_pi_equal_speed_pct)}
-    if not sav:
-        return Claim("eco_vs_pi", paper, criterion, "no eco run with a PI line finished", math.nan, None)
-    low = min(sav, key=sav.get)
-    primary = {f"{ex.key} {r.label}": r.saving_vs_pi_equal_speed_pct for ex, r in runs if ex.primary}
-    measured = (f"equal-speed saving at the roads' own set points: {_fmt_roads(primary)} %; smallest over all "
-                f"{len(sav)} runs {sav[low]:+.2f} % ({low})")
-    return Claim("eco_vs_pi", paper, criterion, measured, sav[low], bool(sav[low] > 0.0))
+    paper = _ECO_PAPER + " At the set speed the AT-Eco-MPC burns less fuel than a PI cruise control."
+    goals = ", ".join(f"{road} {goal:g} %" for road, goal in c.at_eco_saving_goals_pct)
+    criterion = (f"held if the {_AT_ECO}'s equal-speed saving against the PI line (kinetic-energy-corrected fuel, "
+                 f"on the plant) is positive on every road and set point, and at the roads' own set points at "
+                 f"least {goals}; the value is its smallest saving [%]")
+    at = {ex.key: r.saving_vs_pi_equal_speed_pct for ex, r in _eco_runs(cases)
+          if r.label == _AT_ECO and math.isfinite(r.saving_vs_pi_equal_speed_pct)}
+    others = {f"{ex.key} {r.label}": r.saving_vs_pi_equal_speed_pct for ex, r in _eco_runs(cases)
+              if r.label != _AT_ECO and ex.primary}
+    if not at:
+        return Claim("eco_vs_pi", paper, criterion, f"no {_AT_ECO} run with a PI line finished", math.nan, None)
+    low = min(at, key=at.get)
+    primary = {ex.key: at[ex.key] for ex in cases if ex.primary and ex.key in at}
+    goal_of = dict(c.at_eco_saving_goals_pct)
+    short = [k for k in primary if k.split("@")[0] in goal_of and primary[k] < goal_of[k.split("@")[0]]]
+    negative = [k for k, v in at.items() if v <= 0.0]
+    measured = (f"{_AT_ECO} equal-speed saving: {_fmt_roads(at)} %; smallest {at[low]:+.2f} % ({low})"
+                + (f"; not held: {', '.join(negative)} at or below 0" if negative else "")
+                + (f"; not held: {', '.join(short)} below its goal" if short else "")
+                + (f". The other eco runs at the roads' own set points: {_fmt_roads(others)} %" if others else ""))
+    return Claim("eco_vs_pi", paper, criterion, measured, at[low], not negative and not short)
 
 
 def _claim_eco_captures_dp(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
-    paper = _ECO_PAPER + " It captures most of what the global optimum (DP) saves."
-    criterion = (f"held if, on every road at its own set point, the eco MPC's equal-speed saving against PI is at "
-                 f"least {100 * c.dp_share_min:g} % of the DP replay's (both on the plant); the value is the "
+    paper = _ECO_PAPER + " The AT-Eco-MPC captures most of what the global optimum (DP) saves."
+    criterion = (f"held if, on every road at its own set point, the {_AT_ECO}'s equal-speed saving against PI is "
+                 f"at least {100 * c.dp_share_min:g} % of the DP replay's (both on the plant); the value is its "
                  f"smallest share")
     share: dict[str, float] = {}
     for ex in cases:
@@ -251,13 +271,34 @@ def _claim_eco_captures_dp(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) 
             if r.label in _ECO_HOLDING and math.isfinite(r.saving_vs_pi_equal_speed_pct) and math.isfinite(dp) \
                     and dp > 0:
                 share[f"{ex.key} {r.label}"] = r.saving_vs_pi_equal_speed_pct / dp
-    if not share:
-        return Claim("eco_captures_dp", paper, criterion, "no eco run and DP replay with a positive saving", math.nan,
-                     None)
-    low = min(share.values())
-    measured = "share of the DP replay's equal-speed saving: " + ", ".join(f"{k} {100 * v:.0f} %"
-                                                                          for k, v in share.items())
+    at = {k: v for k, v in share.items() if k.endswith(" " + _AT_ECO)}
+    if not at:
+        return Claim("eco_captures_dp", paper, criterion, f"no {_AT_ECO} run and DP replay with a positive saving",
+                     math.nan, None)
+    low_key = min(at, key=at.get)
+    low = at[low_key]
+    others = {k: v for k, v in share.items() if k not in at}
+    measured = (f"share of the DP replay's equal-speed saving, {_AT_ECO}: "
+                + ", ".join(f"{k.split(' ')[0]} {100 * v:.0f} %" for k, v in at.items())
+                + (f" (not held: {low_key.split(' ')[0]} below {100 * c.dp_share_min:g} %)" if low < c.dp_share_min
+                   else "")
+                + ("; the other eco runs: " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in others.items())
+                   if others else ""))
     return Claim("eco_captures_dp", paper, criterion, measured, low, bool(low >= c.dp_share_min))
+
+
+def _claim_eco_step_time(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
+    paper = _ECO_PAPER + " The auto-tuned eco MPC is fast enough to embed."
+    criterion = (f"held if the {_AT_ECO}'s median controller step (features + network + QP, measured in the run) is "
+                 f"at most {c.at_eco_step_ms_max:g} ms on every road and set point")
+    step = {ex.key: r.metrics.step_ms_median for ex, r in _eco_runs(cases) if r.label == _AT_ECO}
+    if not step:
+        return Claim("eco_step_time", paper, criterion, f"no {_AT_ECO} run finished", math.nan, None)
+    solve = {ex.key: r.metrics.solve_ms_median for ex, r in _eco_runs(cases) if r.label == _AT_ECO}
+    worst = max(step.values())
+    measured = (f"{_AT_ECO} step median {_fmt_roads(step, '{:.3f}')} ms (QP solve alone "
+                f"{_fmt_roads(solve, '{:.3f}')} ms)")
+    return Claim("eco_step_time", paper, criterion, measured, worst, bool(worst <= c.at_eco_step_ms_max))
 
 
 def _claim_no_single_lambda(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
@@ -295,5 +336,5 @@ def evaluate_claims(roads: tuple[RoadExperiment, ...], criteria: ClaimCriteria |
               _claim_step_time(roads, c)]
     if any(r.label in _ECO_HOLDING or r.kind == "eco_lmpc" for ex in cases for r in ex.runs):
         claims += [_claim_eco_holds_speed(cases, c), _claim_eco_vs_pi(cases, c), _claim_eco_captures_dp(cases, c),
-                   _claim_no_single_lambda(cases, c)]
+                   _claim_no_single_lambda(cases, c), _claim_eco_step_time(cases, c)]
     return tuple(claims)

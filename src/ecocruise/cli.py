@@ -294,17 +294,29 @@ def cmd_dp(args: argparse.Namespace) -> int:
 def _setup_inverse(p: argparse.ArgumentParser) -> None:
     _add_road_source(p)
     p.add_argument("--v-ref", type=_finite_float, required=True, metavar="MPS", help="set point Vref [m/s]")
+    _add_formulation(p, "the weight recovered: 'eco' (default), the price of time lambda(k) [kg/s] of the eco MPC; "
+                        "'paper', the paper LMPC's gamma(k)")
     p.add_argument("--terminal-weight", type=_finite_float, default=0.0, metavar="W",
-                   help="LMPC terminal-speed weight (0 = the paper's formulation)")
-    p.add_argument("--out", metavar="DIR", help="write gamma(k) (CSV) and a plot into DIR")
+                   help="paper LMPC terminal-speed weight (0 = the paper's formulation)")
+    p.add_argument("--out", metavar="DIR", help="write the weight per step (CSV) and a plot into DIR")
+
+
+def _add_formulation(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--formulation", choices=("eco", "paper"), default="eco", help="MPC formulation; " + what)
 
 
 def cmd_inverse(args: argparse.Namespace) -> int:
     from .experiments import pretuned_gamma
     from .mpc import MPCConfig
 
+    if args.formulation == "eco" and args.terminal_weight != 0.0:
+        raise ValueError("--terminal-weight is a paper LMPC setting; the eco MPC prices its terminal kinetic energy "
+                         "itself (use --formulation paper)")
     road = _load_road(args, min_length_m=MPCConfig().horizon * args.ds)
-    _log(args, f"ecocruise: DP and inverse optimization on {road.name} at Vref {args.v_ref:g} m/s")
+    _log(args, f"ecocruise: DP and inverse optimization ({args.formulation} formulation) on {road.name} at Vref "
+               f"{args.v_ref:g} m/s")
+    if args.formulation == "eco":
+        return _inverse_eco(args, road)
     pre = pretuned_gamma(road, args.v_ref, mpc_config=MPCConfig(terminal_weight=args.terminal_weight))
     inv = pre.inverse
     payload = {**inv.summary(), "dp_runtime_s": pre.dp.runtime_s}
@@ -323,6 +335,33 @@ def cmd_inverse(args: argparse.Namespace) -> int:
     return 0
 
 
+def _inverse_eco(args: argparse.Namespace, road) -> int:  # noqa: ANN001
+    from .inverse import pretuned_weight
+    from .mpc import MPCConfig
+    from .vehicle import FORD_ESCAPE_2015
+
+    pre = pretuned_weight(road, args.v_ref, formulation="eco")
+    inv = pre.inverse
+    lam0 = pre.formulation.make_law(FORD_ESCAPE_2015, args.v_ref, MPCConfig()).nominal_weight()
+    payload = {"formulation": "eco", **inv.summary(), "lambda0_kg_s": lam0, "dp_runtime_s": pre.dp.runtime_s}
+    text = (f"inverse optimization (eco) on {road.name} at {args.v_ref:g} m/s: {inv.n_windows} windows, lambda median "
+            f"{payload['lambda_median_kg_s']:.3e} kg/s = {payload['lambda_median_kg_s'] / lam0:.3f} lambda0 "
+            f"(p05 {payload['lambda_p05_kg_s'] / lam0:.3f}, p95 {payload['lambda_p95_kg_s'] / lam0:.3f}), "
+            f"degenerate {100 * payload['degenerate_fraction']:.1f} %, poor fits "
+            f"{100 * payload['poor_fit_fraction']:.1f} %, residual median {payload['residual_median']:.3f}, "
+            f"{inv.runtime_s:.2f} s (DP {pre.dp.runtime_s:.2f} s)")
+    if args.out:
+        from .report import plot_inverse
+
+        text = _write_outputs(args, payload, text, f"lambda_{road.name}", {
+            "position_m": inv.position_m, "lambda_kg_s": inv.lambda_kg_s, "lambda_ratio": inv.lambda_kg_s / lam0,
+            "relative_residual": inv.relative_residual, "status": inv.status, "poor_fit": inv.poor_fit.astype(int),
+            "n_active_torque": inv.n_active_torque, "n_active_speed": inv.n_active_speed, "n_coast": inv.n_coast},
+            lambda path: plot_inverse(inv, road, path))
+    _emit(args, payload, text)
+    return 0
+
+
 # ---------------------------------------------------------------------------------------------------
 # simulate
 # ---------------------------------------------------------------------------------------------------
@@ -333,12 +372,11 @@ def _setup_simulate(p: argparse.ArgumentParser) -> None:
     _add_road_source(p)
     p.add_argument("--v-ref", type=_finite_float, required=True, metavar="MPS", help="set point Vref [m/s]")
     p.add_argument("--controller", choices=CONTROLLER_KINDS, required=True,
-                   help="pi: cruise control; lmpc: linear MPC with fixed --gamma; dp: DP torque open loop; "
-                        "ptmpc: gamma from inverse optimization of the DP; atmpc: gamma from the neural tuner")
-    p.add_argument("--formulation", choices=("paper", "eco"), default="paper",
-                   help="MPC formulation: 'paper' (the paper's LMPC, default) or 'eco' (fuel per distance with the "
-                        "fuel cut-off, a price of time lambda, coasting, and average-speed holding); eco runs lmpc "
-                        "(fixed lambda) and ptmpc (lambda from inverse optimization of the DP)")
+                   help="pi: cruise control; lmpc: MPC with a fixed weight (--lambda, or --gamma with --formulation "
+                        "paper); dp: DP torque open loop; ptmpc: the weight from inverse optimization of the DP; "
+                        "atmpc: the weight from the neural tuner")
+    _add_formulation(p, "'eco' (default): fuel per distance with the fuel cut-off, a price of time lambda, coasting "
+                        "and average-speed holding; 'paper': the paper's LMPC with its weight gamma, as published")
     p.add_argument("--gamma", type=_finite_float, default=0.003,
                    help="paper LMPC fuel weight (default 0.003)")
     p.add_argument("--lambda", dest="lambda_kg_s", type=_finite_float, default=None, metavar="KG_S",
@@ -348,7 +386,8 @@ def _setup_simulate(p: argparse.ArgumentParser) -> None:
                    help="eco: do not trim lambda to hold the average speed (the run then drifts off Vref)")
     p.add_argument("--terminal-weight", type=_finite_float, default=0.0, metavar="W",
                    help="LMPC terminal-speed weight (0 = the paper's formulation)")
-    p.add_argument("--model", metavar="DIR", help="AT-MPC tuner model directory (default: the user's trained model)")
+    p.add_argument("--model", metavar="DIR", help="AT-MPC tuner model directory (default: the user's trained model "
+                                                  "of the formulation, trained on first use)")
     p.add_argument("--allow-extrapolation", action="store_true",
                    help="let AT-MPC run at a set point outside the range its network was trained on (otherwise an "
                         "error: the network's gamma there is a guess)")
@@ -371,9 +410,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .simulate import simulate
 
     eco = args.formulation == "eco"
-    if eco and args.controller == "atmpc":
-        raise ValueError("AT-MPC in eco form needs a lambda network, which 'ecocruise train' does not build yet; use "
-                         "--formulation paper, or --controller lmpc/ptmpc with --formulation eco")
     if eco and args.lambda_kg_s is not None and args.lambda_kg_s <= 0:
         raise ValueError(f"--lambda must be a positive price of time [kg/s], got {args.lambda_kg_s:g}")
     road = _load_road(args, min_length_m=_closed_loop_length_m(args.ds))
@@ -382,7 +418,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.controller == "atmpc":
         from .dataset import default_tuner
 
-        tuner = default_tuner(args.model, log=lambda m: _log(args, m), progress=not args.json)
+        tuner = default_tuner(args.model, log=lambda m: _log(args, m), progress=not args.json,
+                              formulation=args.formulation)
         rng = tuner.v_ref_range_mps
         if rng is not None and not rng[0] <= args.v_ref <= rng[1] and not args.allow_extrapolation:
             raise ValueError(f"--v-ref {args.v_ref:g} m/s is outside the {rng[0]:g}..{rng[1]:g} m/s its network was "
@@ -419,9 +456,11 @@ def _setup_train(p: argparse.ArgumentParser) -> None:
     from .dataset import DEFAULT_SET_POINTS_MPS, QUICK_LENGTH_M, QUICK_MAX_EPOCHS
     from .tuner import TunerConfig
 
+    _add_formulation(p, "the weight the network learns: 'eco' (default), the eco MPC's relative price of time "
+                        "lambda/lambda0; 'paper', the paper LMPC's gamma")
     p.add_argument("--out", metavar="DIR", default=None,
-                   help="model directory (default: the user's default model, which 'simulate --controller atmpc' "
-                        "uses without --model)")
+                   help="model directory (default: the user's default model of the formulation, which 'simulate "
+                        "--controller atmpc' uses without --model)")
     p.add_argument("--set-points", type=_float_list, default=None, metavar="V1,V2,...",
                    help="speed set points [m/s] (default " + ",".join(f"{v:g}" for v in DEFAULT_SET_POINTS_MPS) + ")")
     p.add_argument("--road", default="trp", metavar="NAME|FILE", help="training road (default trp, the paper's)")
@@ -446,23 +485,26 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     from .dataset import QUICK_LENGTH_M, QUICK_MAX_EPOCHS, DatasetSpec, default_model_dir, train_tuner, training_summary
     from .tuner import TunerConfig
+    from .tuner import target_of_formulation as tuner_target
 
     t0 = time.perf_counter()
     length_m = args.length_km * 1000.0 if args.length_km is not None else (QUICK_LENGTH_M if args.quick else None)
-    spec_kw: dict[str, Any] = {"road": args.road, "length_m": length_m}
+    spec_kw: dict[str, Any] = {"road": args.road, "length_m": length_m, "formulation": args.formulation}
     if args.set_points is not None:
         spec_kw["set_points_mps"] = tuple(args.set_points)
     spec = DatasetSpec(**spec_kw)
     epochs = args.epochs if args.epochs is not None else (QUICK_MAX_EPOCHS if args.quick else None)
     cfg = TunerConfig() if epochs is None else TunerConfig(max_epochs=epochs)
-    out = Path(args.out).expanduser() if args.out else default_model_dir()
+    out = Path(args.out).expanduser() if args.out else default_model_dir(args.formulation)
     where = "all of it" if length_m is None else f"first {length_m / 1000:g} km"
-    _log(args, f"ecocruise: training the gamma tuner on {spec.road} ({where}) at "
+    _log(args, f"ecocruise: training the {tuner_target(args.formulation)} tuner ({args.formulation} formulation) "
+               f"on {spec.road} ({where}) at "
                f"{','.join(f'{v:g}' for v in spec.set_points_mps)} m/s, at most {cfg.max_epochs} epochs, into {out}")
     tuner, report, ds = train_tuner(spec, cfg, out_dir=out, scheduler=args.scheduler, progress=not args.json,
                                     max_workers=args.workers, log=lambda m: _log(args, m))
     payload = training_summary(tuner, report, ds, out, time.perf_counter() - t0)
-    text = (f"trained the gamma tuner on {payload['n_samples']} samples ({ds.road_name}, "
+    text = (f"trained the {tuner.target} tuner ({args.formulation} formulation) on {payload['n_samples']} samples "
+            f"({ds.road_name}, "
             f"{len(spec.set_points_mps)} set points) in {payload['runtime_s']:.1f} s "
             f"(dataset {payload['dataset_runtime_s']:.1f} s, {payload['units_cached']} of "
             f"{payload['units_cached'] + payload['units_computed']} units cached; {payload['epochs_run']} epochs)\n"

@@ -28,7 +28,7 @@ from .road import Road
 from .vehicle import FORD_ESCAPE_2015, VehicleParams, equilibrium_torque_nm
 
 __all__ = ["Observation", "ControlOutput", "Controller", "PI", "PIGains", "LMPC", "PTMPC", "ATMPC", "EcoLMPC",
-           "EcoPTMPC", "EcoATMPC", "DPReplay", "GammaPredictor"]
+           "EcoPTMPC", "EcoATMPC", "DPReplay", "GammaPredictor", "TUNED_LAMBDA_RATIO_RANGE"]
 
 
 @dataclass(frozen=True)
@@ -208,12 +208,17 @@ class PI:
 # ---------------------------------------------------------------------------------------------------
 
 class GammaPredictor(Protocol):
-    """Anything that predicts gamma from a grade preview and the set point (the neural tuner)."""
+    """Anything that predicts the MPC weight from a grade preview and the set point (the neural tuner).
+
+    For the paper's AT-MPC the weight is gamma [-]; for AT-Eco-MPC it is the relative price of time
+    ``lambda / lambda0(Vref)`` [-]. A predictor may say which by a ``target`` attribute ("gamma" or
+    "lambda_ratio", as :class:`~ecocruise.tuner.GammaTuner` does); a controller refuses the other one.
+    """
 
     n_preview: int
 
     def predict_one(self, grade_preview: np.ndarray, v_ref_mps: float) -> float:
-        """gamma [-] for the preview grades [rise/run] and set point [m/s]."""
+        """The weight [-] for the preview grades [rise/run] and set point [m/s]."""
 
 
 class _MPCBase:
@@ -322,6 +327,14 @@ class PTMPC(_MPCBase):
         return float(self.gamma_by_index[min(obs.index, self.gamma_by_index.size - 1)])
 
 
+def _check_predictor_target(predictor: object, expected: str) -> None:
+    """Refuse a tuner trained for the other formulation (a predictor without ``target`` is taken on trust)."""
+    target = getattr(predictor, "target", None)
+    if target is not None and target != expected:
+        raise ValueError(f"the predictor was trained to predict {target!r}, but this controller needs {expected!r} "
+                         "(train it with the matching --formulation)")
+
+
 class ATMPC(_MPCBase):
     """Auto-tuned MPC: each step predicts gamma from the grade preview and set point, then solves the LMPC.
 
@@ -333,6 +346,8 @@ class ATMPC(_MPCBase):
     def __init__(self, predictor: GammaPredictor, params: VehicleParams = FORD_ESCAPE_2015,
                  config=None, formulation=None) -> None:  # noqa: ANN001
         super().__init__(params, config, formulation)
+        if self.formulation.name == "paper":
+            _check_predictor_target(predictor, "gamma")
         self.predictor = predictor
 
     def reset(self, road: Road, v_ref_mps: float) -> None:
@@ -390,27 +405,100 @@ class EcoLMPC(LMPC):
         return self.gamma
 
 
-class EcoPTMPC(PTMPC):
+#: Band of the *tuned* price of time around the nominal lambda0(Vref) [-]: PT- and AT-Eco-MPC hold
+#: ``lambda / lambda0`` within it before the speed-holding trim. The inverse optimization of the DP finds
+#: ``lambda / lambda0`` in 0.94-1.87 (2.5-97.5 %) over the first 80 km of the training road trp at 20-32 m/s;
+#: its tail beyond 1.5 (to 12 at 20 m/s) comes from windows where the DP rides its speed band downhill and the
+#: price of time is barely identified. Unbounded, those prices made PT-Eco-MPC average 0.114 m/s above Vref on
+#: rp1 at 20 m/s; within this band it holds the set speed (see the reproduce report).
+TUNED_LAMBDA_RATIO_RANGE = (2.0 / 3.0, 1.5)
+
+
+def _check_ratio_range(ratio_range: tuple[float, float] | None) -> tuple[float, float] | None:
+    if ratio_range is None:
+        return None
+    try:
+        lo, hi = (float(r) for r in ratio_range)
+    except (TypeError, ValueError):
+        raise ValueError(f"ratio_range must be (low, high) or None, got {ratio_range!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= 1.0 <= hi):
+        raise ValueError(f"ratio_range must satisfy 0 < low <= 1 <= high (finite), got {ratio_range!r}")
+    return lo, hi
+
+
+class _TunedPrice:
+    """The tuned-price part of PT- and AT-Eco-MPC: ``lambda`` held to ``ratio_range * lambda0(Vref)``.
+
+    ``weights_bounded`` counts the updates of the current run whose tuned price the band changed.
+    """
+
+    ratio_range: tuple[float, float] | None = TUNED_LAMBDA_RATIO_RANGE
+    weights_bounded = 0
+
+    def _reset_bound_count(self) -> None:
+        self.weights_bounded = 0
+
+    def _bounded(self, lambda_kg_s: float) -> float:
+        """The tuned price of time ``lambda_kg_s`` [kg/s] held to ``ratio_range * lambda0``."""
+        if self.ratio_range is None:
+            return lambda_kg_s
+        lam0 = self._law.nominal_weight()  # type: ignore[attr-defined]
+        held = min(max(lambda_kg_s, self.ratio_range[0] * lam0), self.ratio_range[1] * lam0)
+        if held != lambda_kg_s:
+            self.weights_bounded += 1
+        return held
+
+
+class EcoPTMPC(_TunedPrice, PTMPC):
     """Eco MPC with the price of time by road index, ``lambda_by_index`` [kg/s] (e.g. from inverse
-    optimization of the DP), trimmed to hold the average speed; arguments as :class:`EcoLMPC`."""
+    optimization of the DP), held to ``ratio_range`` times lambda0(Vref) (:data:`TUNED_LAMBDA_RATIO_RANGE`;
+    None: unbounded) and trimmed to hold the average speed; other arguments as :class:`EcoLMPC`."""
 
     name = "PT-Eco-MPC"
 
     def __init__(self, lambda_by_index: np.ndarray, params: VehicleParams = FORD_ESCAPE_2015, config=None,  # noqa: ANN001
-                 formulation=None, speed_feedback: bool | None = None) -> None:  # noqa: ANN001
+                 formulation=None, speed_feedback: bool | None = None,
+                 ratio_range: tuple[float, float] | None = TUNED_LAMBDA_RATIO_RANGE) -> None:
         super().__init__(lambda_by_index, params, config, _eco(formulation, speed_feedback))
         _check_price_of_time(self.gamma_by_index)
+        self.ratio_range = _check_ratio_range(ratio_range)
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        super().reset(road, v_ref_mps)
+        self._reset_bound_count()
+
+    def _gamma(self, obs: Observation) -> float:
+        return self._bounded(super()._gamma(obs))
 
 
-class EcoATMPC(ATMPC):
-    """Eco MPC with the price of time predicted each step, ``predictor.predict_one(grade_preview, v_ref_mps)``
-    [kg/s], trimmed to hold the average speed; arguments as :class:`EcoLMPC`."""
+class EcoATMPC(_TunedPrice, ATMPC):
+    """Eco MPC with the price of time predicted each step, trimmed to hold the average speed.
+
+    Parameters
+    ----------
+    predictor : predicts the *relative* price of time ``lambda / lambda0(Vref)`` [-] by
+        ``predictor.predict_one(grade_preview, v_ref_mps)`` (a :class:`~ecocruise.tuner.GammaTuner` trained
+        with ``formulation="eco"``, whose target is that ratio); the controller multiplies it by the nominal
+        lambda0 of its vehicle and set point
+    ratio_range : band of the ratio (:data:`TUNED_LAMBDA_RATIO_RANGE`; None: unbounded)
+    other parameters : as :class:`EcoLMPC`
+    """
 
     name = "AT-Eco-MPC"
 
     def __init__(self, predictor: GammaPredictor, params: VehicleParams = FORD_ESCAPE_2015, config=None,  # noqa: ANN001
-                 formulation=None, speed_feedback: bool | None = None) -> None:  # noqa: ANN001
+                 formulation=None, speed_feedback: bool | None = None,
+                 ratio_range: tuple[float, float] | None = TUNED_LAMBDA_RATIO_RANGE) -> None:
+        _check_predictor_target(predictor, "lambda_ratio")
         super().__init__(predictor, params, config, _eco(formulation, speed_feedback))
+        self.ratio_range = _check_ratio_range(ratio_range)
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        super().reset(road, v_ref_mps)
+        self._reset_bound_count()
+
+    def _gamma(self, obs: Observation) -> float:
+        return self._bounded(super()._gamma(obs) * self._law.nominal_weight())
 
 
 # ---------------------------------------------------------------------------------------------------

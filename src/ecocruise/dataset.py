@@ -1,8 +1,10 @@
-"""Training set of the gamma tuner: DP, inverse optimization and features per road and set point (paper sections 5-6).
+"""Training set of the weight tuner: DP, inverse optimization and features per road and set point (paper sections 5-6).
 
 A *work unit* is one (road, set point) pair: the global fuel optimum by dynamic programming
-(:func:`ecocruise.dp.solve_dp`, Lagrange method), then ``gamma(k)`` at every step by inverse optimization of
-that optimum against the LMPC that will use it (:func:`ecocruise.inverse.inverse_gamma`). A
+(:func:`ecocruise.dp.solve_dp`, Lagrange method), then the MPC weight at every step by inverse optimization
+of that optimum against the MPC that will use it (:func:`ecocruise.inverse.pretuned_weight`): ``gamma(k)``
+of the paper's LMPC (:func:`ecocruise.inverse.inverse_gamma`) or, with ``DatasetSpec(formulation="eco")``,
+the price of time ``lambda(k)`` of the eco MPC (:func:`ecocruise.inverse_eco.inverse_lambda`). A
 :class:`DatasetSpec` lists the units (by default the 270-km ``trp`` road at six set points, 20-32 m/s);
 :func:`build_dataset` computes the missing ones on an executor (serial, a local process pool, or a Dask
 distributed cluster), caches each under a content hash and assembles a :class:`GammaDataset` of features and
@@ -21,6 +23,23 @@ Row ``k`` of a unit (segment ``k``, position ``k*ds``) enters the dataset when
   with the last grade, a road that does not exist. On the full ``trp`` this drops 40 of 9000 steps.
 
 ``CLIPPED_NEGATIVE`` windows stay, with their target ``gamma = 0``: that is the recovered weight (eq. 12b).
+
+Eco targets
+-----------
+For the eco formulation the target is the *relative* price of time: ``lambda(k) / lambda0(Vref)`` [-]
+(:func:`ecocruise.fuel_hull.nominal_lambda_kg_s`: the price at which steady cruise at Vref is optimal),
+divided by its geometric mean over the unit's rows and held to
+:data:`ecocruise.controllers.TUNED_LAMBDA_RATIO_RANGE`, the band the AT-Eco-MPC applies online. The ratio
+puts all set points on one scale (lambda0 grows 3x from 20 to 32 m/s) and lets the controller use the
+lambda0 of its own vehicle. The unit's mean is removed because the level of the price of time is the
+multiplier of the average-speed constraint, which the controller's speed feedback sets online: the DP's
+prices sit 5-14 % above lambda0 on trp (the coasts of the closed loop are not the DP's), and a network that
+learnt that level made AT-Eco-MPC average 0.11 m/s above Vref on rp1 at 30 m/s, the feedback spending the
+road on undoing it; without it, +0.07 m/s, with the same saving. What the network learns is where along
+the road time is dearer or cheaper than on average. Only windows whose lambda was recovered (status ``OK``) and fits
+(not ``poor_fit``) are rows: the eco inverse fills the other windows from their neighbours, which is no
+training target, and at 20 m/s a quarter of the windows fit poorly (the DP rides its speed band downhill
+there and the price of time is barely identified).
 
 Features are computed at assembly by :func:`ecocruise.tuner.road_features`, the function the controller uses
 online, from the road the unit was solved on; the cache holds only what the DP and the inverse optimization
@@ -66,10 +85,19 @@ import numpy as np
 from ._atomic import atomic_path
 from .dp import DPBounds, DPBoundsViolationWarning, DPGrid
 from .executors import EXECUTORS, DaskUnavailableError, Progress, resolve_executor, run_tasks
-from .inverse import InverseConfig, InverseStatus, pretuned_gamma
-from .mpc import MPCConfig
+from .inverse import InverseConfig, InverseStatus, pretuned_weight
+from .mpc import MPCConfig, MPCFormulation, make_formulation
 from .road import Road
-from .tuner import DEFAULT_FEATURE_SPEC, FeatureSpec, GammaTuner, TrainingReport, TunerConfig, road_features
+from .tuner import (
+    DEFAULT_FEATURE_SPEC,
+    TARGETS,
+    FeatureSpec,
+    GammaTuner,
+    TrainingReport,
+    TunerConfig,
+    road_features,
+    target_of_formulation,
+)
 from .vehicle import FORD_ESCAPE_2015, VehicleParams
 
 __all__ = [
@@ -100,7 +128,7 @@ __all__ = [
 #: Version of the unit computation (:func:`compute_unit`, the row selection) and of the cache layout; bump it
 #: when their meaning changes. Changes of the DP, inverse-optimization, MPC, vehicle and road code are caught
 #: by :func:`code_fingerprint` without it.
-CODE_VERSION = 1
+CODE_VERSION = 2
 #: The paper's set points (section 6): six, spanning 20-32 m/s, including 25 and 30 [m/s].
 DEFAULT_SET_POINTS_MPS = (20.0, 22.0, 25.0, 28.0, 30.0, 32.0)
 #: Road length of the quick mode (``ecocruise train --quick``): the first 30 km of ``trp`` [m].
@@ -111,7 +139,7 @@ QUICK_MAX_EPOCHS = 40
 DP_METHOD = "lagrange"
 #: Source modules whose text enters :func:`code_fingerprint`: those a unit's result is computed by. The road
 #: profile itself is hashed, and features are computed at assembly, so roads_io and tuner are not among them.
-_SOURCE_MODULES = ("dp", "inverse", "mpc", "road", "vehicle")
+_SOURCE_MODULES = ("dp", "inverse", "inverse_eco", "eco", "fuel_hull", "mpc", "qp", "road", "vehicle")
 _UNIT_FORMAT = "ecocruise-gamma-unit"
 _DATASET_FORMAT = "ecocruise-gamma-dataset"
 _DATASET_FORMAT_VERSION = 1
@@ -207,10 +235,12 @@ class WorkUnit:
     road : the road the DP is solved on (the whole profile travels with the unit, so remote workers need no files)
     v_ref_mps : set point [m/s]
     params : vehicle model
-    mpc_config : the LMPC whose KKT system the inverse optimization uses
+    mpc_config : the MPC settings whose KKT system the inverse optimization uses
     dp_bounds : DP bounds
     dp_grid : DP discretization
-    inverse_config : inverse-optimization settings
+    inverse_config : inverse-optimization settings (:class:`~ecocruise.inverse.InverseConfig` for the paper
+        formulation, :class:`~ecocruise.inverse_eco.EcoInverseConfig` for eco)
+    formulation : the MPC formulation whose weight is recovered
     """
 
     road: Road
@@ -219,7 +249,8 @@ class WorkUnit:
     mpc_config: MPCConfig
     dp_bounds: DPBounds
     dp_grid: DPGrid
-    inverse_config: InverseConfig
+    inverse_config: object
+    formulation: MPCFormulation = field(default_factory=lambda: make_formulation("paper"))
 
     @functools.cached_property
     def key(self) -> str:
@@ -228,7 +259,8 @@ class WorkUnit:
                         "road": _road_fingerprint(self.road), "v_ref_mps": repr(float(self.v_ref_mps)),
                         "params": _canonical(self.params), "mpc_config": _canonical(self.mpc_config),
                         "dp_method": DP_METHOD, "dp_bounds": _canonical(self.dp_bounds),
-                        "dp_grid": _canonical(self.dp_grid), "inverse_config": _canonical(self.inverse_config)})
+                        "dp_grid": _canonical(self.dp_grid), "inverse_config": _canonical(self.inverse_config),
+                        "formulation": _canonical(self.formulation)})
 
 
 @dataclass(frozen=True)
@@ -241,13 +273,16 @@ class DatasetSpec:
     set_points_mps : speed set points [m/s] (the paper's six, 20-32 m/s with 25 and 30, by default)
     length_m : use only the first ``length_m`` metres of the road [m]; None: the whole road
     params : vehicle model
-    mpc_config : the LMPC that will use the gammas (its KKT system and speed band)
+    mpc_config : the MPC that will use the weights (its KKT system and speed band)
     dp_grid : DP discretization
-    inverse_config : inverse-optimization settings
+    inverse_config : inverse-optimization settings (None: the defaults of the formulation,
+        :class:`~ecocruise.inverse.InverseConfig` or :class:`~ecocruise.inverse_eco.EcoInverseConfig`)
     ds_m : position step of road, DP, MPC and features [m] (the tuner's features are defined at 30 m)
     feature_spec : tuner input definition
     dp_speed_halfwidth_mps : DP speed bounds ``Vref +- this`` [m/s] (:meth:`DPBounds.around`)
     dp_avg_speed_halfwidth_mps : DP average-speed bounds ``Vref +- this`` [m/s]
+    formulation : "paper" (the LMPC's gamma, default), "eco" (the eco MPC's relative price of time, see the
+        module notes) or an :class:`~ecocruise.mpc.MPCFormulation`; stored as the strategy object
     """
 
     road: str = "trp"
@@ -256,13 +291,27 @@ class DatasetSpec:
     params: VehicleParams = FORD_ESCAPE_2015
     mpc_config: MPCConfig = field(default_factory=MPCConfig)
     dp_grid: DPGrid = field(default_factory=DPGrid)
-    inverse_config: InverseConfig = field(default_factory=InverseConfig)
+    inverse_config: object = None
     ds_m: float = DEFAULT_FEATURE_SPEC.ds_m
     feature_spec: FeatureSpec = DEFAULT_FEATURE_SPEC
     dp_speed_halfwidth_mps: float = 3.0
     dp_avg_speed_halfwidth_mps: float = 1.5
+    formulation: str | MPCFormulation = "paper"
 
     def __post_init__(self) -> None:
+        form = make_formulation(self.formulation)
+        object.__setattr__(self, "formulation", form)
+        if form.name == "eco":
+            from .inverse_eco import EcoInverseConfig
+
+            config_type: type = EcoInverseConfig
+        else:
+            config_type = InverseConfig
+        if self.inverse_config is None:
+            object.__setattr__(self, "inverse_config", config_type())
+        elif not isinstance(self.inverse_config, config_type):
+            raise ValueError(f"the {form.name} formulation needs inverse_config to be a {config_type.__name__}, "
+                             f"got {type(self.inverse_config).__name__}")
         if not isinstance(self.road, str) or not self.road:
             raise ValueError(f"road must be a built-in road name or a file path, got {self.road!r}")
         try:
@@ -315,7 +364,15 @@ class DatasetSpec:
         return road
 
     def dp_bounds(self, v_ref_mps: float) -> DPBounds:
-        """The DP bounds of the unit at ``v_ref_mps`` [m/s]."""
+        """The DP bounds of the unit at ``v_ref_mps`` [m/s]: the MPC's torque bounds (for the eco formulation its
+        climbing bound, :func:`ecocruise.inverse_eco.eco_dp_bounds`) and the spec's speed widths."""
+        if self.formulation.name == "eco":
+            from .eco import EcoMPC
+            from .inverse_eco import eco_dp_bounds
+
+            mpc = EcoMPC(self.params, v_ref_mps, self.mpc_config, self.formulation.settings)  # type: ignore[attr-defined]
+            return eco_dp_bounds(mpc, speed_halfwidth_mps=self.dp_speed_halfwidth_mps,
+                                 avg_speed_halfwidth_mps=self.dp_avg_speed_halfwidth_mps)
         return DPBounds.around(v_ref_mps, speed_halfwidth_mps=self.dp_speed_halfwidth_mps,
                                avg_speed_halfwidth_mps=self.dp_avg_speed_halfwidth_mps,
                                torque_min_nm=self.mpc_config.torque_min_nm,
@@ -325,7 +382,8 @@ class DatasetSpec:
         """The work units, one per set point (``road`` defaults to :meth:`load_road`)."""
         r = self.load_road() if road is None else road
         return [WorkUnit(road=r, v_ref_mps=v, params=self.params, mpc_config=self.mpc_config,
-                         dp_bounds=self.dp_bounds(v), dp_grid=self.dp_grid, inverse_config=self.inverse_config)
+                         dp_bounds=self.dp_bounds(v), dp_grid=self.dp_grid, inverse_config=self.inverse_config,
+                         formulation=self.formulation)
                 for v in self.set_points_mps]
 
     def spec_hash(self, road: Road | None = None) -> str:
@@ -333,7 +391,7 @@ class DatasetSpec:
         units = self.units(road)
         return _digest({"format": _DATASET_FORMAT, "version": _DATASET_FORMAT_VERSION, "code_version": CODE_VERSION,
                         "units": [u.key for u in units], "feature_spec": _canonical(self.feature_spec),
-                        "rows": "valid, not degenerate, full preview"})
+                        "rows": _ROWS[self.formulation.name]})
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -348,9 +406,13 @@ class UnitResult:
     ----------
     key : the unit's content hash
     v_ref_mps : set point [m/s]
-    gamma : recovered weight per step [-], shape (P,)
+    formulation : name of the MPC formulation whose weight was recovered ("paper" or "eco")
+    weight : recovered weight per step, shape (P,): gamma [-] (paper) or lambda [kg/s] (eco)
     status : :class:`~ecocruise.inverse.InverseStatus` per step, shape (P,)
     relative_residual : inverse-optimization residual per step [-], shape (P,)
+    poor_fit : the window's relative residual exceeds the inverse's ``poor_fit_threshold``, shape (P,)
+    nominal_weight : the formulation's nominal weight at the set point, the eco lambda0(Vref) [kg/s] of the
+        very MPC the inverse used (nan for the paper's LMPC, which has none)
     dp_v_mps : DP speed at the P+1 grid points [m/s]
     dp_torque_nm : DP torque per step [Nm], shape (P,)
     dp_fuel_kg : DP fuel over the road [kg]
@@ -363,9 +425,12 @@ class UnitResult:
 
     key: str
     v_ref_mps: float
-    gamma: np.ndarray
+    formulation: str
+    weight: np.ndarray
     status: np.ndarray
     relative_residual: np.ndarray
+    poor_fit: np.ndarray
+    nominal_weight: float
     dp_v_mps: np.ndarray
     dp_torque_nm: np.ndarray
     dp_fuel_kg: float
@@ -376,14 +441,14 @@ class UnitResult:
     code: str
     package_version: str
 
-    _ARRAYS = ("gamma", "status", "relative_residual", "dp_v_mps", "dp_torque_nm")
-    _FLOATS = ("v_ref_mps", "dp_fuel_kg", "dp_avg_speed_mps", "dp_runtime_s", "inverse_runtime_s")
-    _STRINGS = ("key", "code", "package_version")
+    _ARRAYS = ("weight", "status", "relative_residual", "poor_fit", "dp_v_mps", "dp_torque_nm")
+    _FLOATS = ("v_ref_mps", "nominal_weight", "dp_fuel_kg", "dp_avg_speed_mps", "dp_runtime_s", "inverse_runtime_s")
+    _STRINGS = ("key", "formulation", "code", "package_version")
 
     @property
     def n_steps(self) -> int:
         """P, the number of road segments."""
-        return int(self.gamma.size)
+        return int(self.weight.size)
 
     def to_npz_bytes(self) -> bytes:
         """The result as npz bytes (plain arrays and 0-d strings; loadable with ``allow_pickle=False``)."""
@@ -411,14 +476,15 @@ class UnitResult:
             raise ValueError(f"{path}: unreadable unit file ({exc!r})") from exc
         res = cls(**kw)  # type: ignore[arg-type]
         p = res.n_steps
-        if (res.gamma.ndim != 1 or res.status.shape != (p,) or res.relative_residual.shape != (p,)
+        if (res.weight.ndim != 1 or res.status.shape != (p,) or res.relative_residual.shape != (p,)
+                or res.poor_fit.shape != (p,)
                 or res.dp_v_mps.shape != (p + 1,) or res.dp_torque_nm.shape != (p,)):
             raise ValueError(f"{path}: inconsistent array shapes")
         return res
 
 
 def compute_unit(unit: WorkUnit) -> UnitResult:
-    """DP (Lagrange) on the unit's road and set point, then gamma(k) by inverse optimization.
+    """DP (Lagrange) on the unit's road and set point, then the weight by inverse optimization of its formulation.
 
     This is the function executors run (in a worker process or on a Dask worker); it returns arrays and
     writes nothing. The Lagrange DP's per-step average-speed violations are counted in the result instead of
@@ -428,12 +494,16 @@ def compute_unit(unit: WorkUnit) -> UnitResult:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DPBoundsViolationWarning)
-        pre = pretuned_gamma(unit.road, unit.v_ref_mps, unit.params, unit.mpc_config, dp_bounds=unit.dp_bounds,
-                             dp_grid=unit.dp_grid, inverse_config=unit.inverse_config, dp_method=DP_METHOD)
+        pre = pretuned_weight(unit.road, unit.v_ref_mps, unit.params, unit.mpc_config, unit.formulation,
+                              dp_bounds=unit.dp_bounds, dp_grid=unit.dp_grid, inverse_config=unit.inverse_config,
+                              dp_method=DP_METHOD)
     dp, inv = pre.dp, pre.inverse
     return UnitResult(
-        key=unit.key, v_ref_mps=float(unit.v_ref_mps), gamma=np.asarray(inv.gamma, dtype=float),
-        status=np.asarray(inv.status, dtype=np.int8), relative_residual=np.asarray(inv.relative_residual, dtype=float),
+        key=unit.key, v_ref_mps=float(unit.v_ref_mps), formulation=unit.formulation.name,
+        weight=np.asarray(inv.weight, dtype=float), status=np.asarray(inv.status, dtype=np.int8),
+        relative_residual=np.asarray(inv.relative_residual, dtype=float),
+        poor_fit=np.asarray(inv.poor_fit, dtype=bool),
+        nominal_weight=unit.formulation.make_law(unit.params, unit.v_ref_mps, unit.mpc_config).nominal_weight(),
         dp_v_mps=np.asarray(dp.v_mps, dtype=float), dp_torque_nm=np.asarray(dp.torque_nm, dtype=float),
         dp_fuel_kg=float(dp.fuel_kg), dp_avg_speed_mps=float(dp.avg_speed_mps),
         n_v_avg_violations=int(dp.n_v_avg_violations), dp_runtime_s=float(dp.runtime_s),
@@ -483,6 +553,7 @@ class UnitSummary:
     n_steps : road segments P
     n_degenerate : full windows dropped as unidentifiable
     n_padded_preview : full, identifiable windows dropped because their preview runs past the road end
+    n_poor_fit : eco: recovered windows dropped because they fit poorly (always 0 for the paper's gamma)
     gamma_zero_fraction : share of its rows with target 0 [-]
     dp_fuel_kg, dp_avg_speed_mps : DP optimum [kg], [m/s]
     n_v_avg_violations : DP points outside the per-step average-speed bounds
@@ -495,6 +566,7 @@ class UnitSummary:
     n_steps: int
     n_degenerate: int
     n_padded_preview: int
+    n_poor_fit: int
     gamma_zero_fraction: float
     dp_fuel_kg: float
     dp_avg_speed_mps: float
@@ -525,12 +597,12 @@ class BuildStats:
 
 @dataclass(frozen=True, eq=False)
 class GammaDataset:
-    """Features and gamma targets of the tuner, with their provenance.
+    """Features and weight targets of the tuner, with their provenance.
 
     Attributes
     ----------
     X : features, shape (n, feature_spec.n_features): 100 grades [rise/run] then the set point [m/s]
-    y : gamma targets [-], shape (n,)
+    y : targets [-], shape (n,): gamma (``target == "gamma"``) or lambda / lambda0(Vref) ("lambda_ratio")
     set_point_mps : set point of each row [m/s]
     position_m : road position of each row, ``segment_index * ds`` [m]
     segment_index : road segment ``k`` of each row (``X[i]`` is the preview starting at segment ``k``)
@@ -544,6 +616,7 @@ class GammaDataset:
     package_version : ecocruise version that built it
     created_utc : ISO 8601 time of the build
     build : how it was built (None when loaded from a file written without it)
+    target : what ``y`` holds (:data:`ecocruise.tuner.TARGETS`)
     """
 
     X: np.ndarray
@@ -561,8 +634,11 @@ class GammaDataset:
     package_version: str = ""
     created_utc: str = ""
     build: BuildStats | None = None
+    target: str = "gamma"
 
     def __post_init__(self) -> None:
+        if self.target not in TARGETS:
+            raise ValueError(f"target must be one of {sorted(TARGETS)}, got {self.target!r}")
         n = self.y.shape[0] if np.ndim(self.y) == 1 else -1
         if n < 0:
             raise ValueError(f"y must be 1-D, got shape {np.shape(self.y)}")
@@ -585,7 +661,7 @@ class GammaDataset:
                 "spec_hash": self.spec_hash, "unit_hashes": list(self.unit_hashes),
                 "n_per_set_point": [[v, c] for v, c in self.n_per_set_point],
                 "units": [dataclasses.asdict(u) for u in self.units], "package_version": self.package_version,
-                "created_utc": self.created_utc,
+                "created_utc": self.created_utc, "target": self.target,
                 "build": None if self.build is None else dataclasses.asdict(self.build)}
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -638,10 +714,16 @@ class GammaDataset:
                        n_per_set_point=tuple((float(v), int(c)) for v, c in meta["n_per_set_point"]),
                        units=tuple(UnitSummary(**u) for u in meta.get("units", [])),
                        package_version=str(meta.get("package_version", "")),
-                       created_utc=str(meta.get("created_utc", "")),
+                       created_utc=str(meta.get("created_utc", "")), target=str(meta.get("target", "gamma")),
                        build=None if build is None else BuildStats(**build))
         except (KeyError, TypeError, zipfile.BadZipFile) as exc:
             raise ValueError(f"dataset {p}: malformed ({exc!r})") from exc
+
+
+#: The row selection of each formulation (part of the dataset's hash; see the module notes).
+_ROWS = {"paper": "valid, not degenerate, full preview",
+         "eco": "recovered (OK), not poor fit, full preview; target lambda/lambda0 over its geometric mean, held "
+                "to the tuned band"}
 
 
 def _unit_rows(road: Road, res: UnitResult, spec: FeatureSpec) -> tuple[np.ndarray, UnitSummary]:
@@ -650,16 +732,37 @@ def _unit_rows(road: Road, res: UnitResult, spec: FeatureSpec) -> tuple[np.ndarr
     k = np.arange(p)
     full = res.status != InverseStatus.END_OF_ROAD
     identifiable = full & (res.status != InverseStatus.DEGENERATE)
+    n_poor = 0
+    if res.formulation == "eco":
+        # Only recovered lambdas are targets: the eco inverse fills every other window from its neighbours.
+        recovered = res.status == InverseStatus.OK
+        n_poor = int(np.sum(recovered & res.poor_fit & (k + spec.n_preview <= p)))
+        identifiable = recovered & ~res.poor_fit
     keep = identifiable & (k + spec.n_preview <= p)
     idx = k[keep]
+    target = _targets(res, idx)
     summary = UnitSummary(
         v_ref_mps=res.v_ref_mps, key=res.key, n_rows=int(idx.size), n_steps=p,
-        n_degenerate=int(np.sum(full & ~identifiable)), n_padded_preview=int(np.sum(identifiable & ~keep)),
-        gamma_zero_fraction=float(np.mean(res.gamma[idx] <= 0.0)) if idx.size else math.nan,
+        n_degenerate=int(np.sum(full & (res.status == InverseStatus.DEGENERATE))),
+        n_padded_preview=int(np.sum(identifiable & ~keep)), n_poor_fit=n_poor,
+        gamma_zero_fraction=float(np.mean(target[idx] <= 0.0)) if idx.size else math.nan,
         dp_fuel_kg=res.dp_fuel_kg, dp_avg_speed_mps=res.dp_avg_speed_mps,
         n_v_avg_violations=res.n_v_avg_violations, dp_runtime_s=res.dp_runtime_s,
         inverse_runtime_s=res.inverse_runtime_s)
     return idx, summary
+
+
+def _targets(res: UnitResult, rows: np.ndarray) -> np.ndarray:
+    """The training target of every step of a unit: gamma, or lambda / lambda0(Vref) over its geometric mean on
+    ``rows`` (the unit's dataset rows), held to the tuned band (see the module notes)."""
+    if res.formulation != "eco":
+        return res.weight
+    from .controllers import TUNED_LAMBDA_RATIO_RANGE
+
+    lo, hi = TUNED_LAMBDA_RATIO_RANGE
+    ratio = res.weight / res.nominal_weight
+    level = float(np.exp(np.mean(np.log(ratio[rows])))) if rows.size else 1.0
+    return np.clip(ratio / level, lo, hi)
 
 
 def _assemble(spec: DatasetSpec, road: Road, results: Sequence[UnitResult], spec_hash: str,
@@ -672,14 +775,15 @@ def _assemble(spec: DatasetSpec, road: Road, results: Sequence[UnitResult], spec
         idx, summary = _unit_rows(road, res, fs)
         feats = road_features(road, v, fs.n_preview)[idx]
         xs.append(feats if fs.includes_v_ref else feats[:, :-1])
-        ys.append(res.gamma[idx])
+        ys.append(_targets(res, idx)[idx])
         vs.append(np.full(idx.size, v))
         ks.append(idx)
         counts.append((v, int(idx.size)))
         summaries.append(summary)
     k_all = np.concatenate(ks).astype(np.int64)
     return GammaDataset(
-        X=np.concatenate(xs), y=np.concatenate(ys), set_point_mps=np.concatenate(vs),
+        target=target_of_formulation(spec.formulation.name), X=np.concatenate(xs), y=np.concatenate(ys),
+        set_point_mps=np.concatenate(vs),
         position_m=k_all * road.ds_m, segment_index=k_all, road_name=road.name, ds_m=road.ds_m, feature_spec=fs,
         spec_hash=spec_hash, unit_hashes=tuple(r.key for r in results), n_per_set_point=tuple(counts),
         units=tuple(summaries), package_version=__version__,
@@ -713,9 +817,11 @@ def cache_dir() -> Path:
     return _user_cache_dir()
 
 
-def default_model_dir() -> Path:
-    """Where the default AT-MPC tuner lives: ``cache_dir()/model``."""
-    return _user_cache_dir() / "model"
+def default_model_dir(formulation: str = "paper") -> Path:
+    """Where the default AT-MPC tuner of ``formulation`` lives: ``cache_dir()/model`` for the paper's gamma,
+    ``cache_dir()/model-eco`` for the eco formulation's relative price of time."""
+    target_of_formulation(formulation)  # refuses an unknown formulation
+    return _user_cache_dir() / ("model" if formulation == "paper" else f"model-{formulation}")
 
 
 def build_dataset(spec: DatasetSpec | None = None, cache_dir: str | os.PathLike | None = None,
@@ -771,7 +877,7 @@ def build_dataset(spec: DatasetSpec | None = None, cache_dir: str | os.PathLike 
     failures: list[str] = []
     expected_code = code_fingerprint()
 
-    bar = Progress(len(units), n_cached, f"gamma dataset {road.name}", progress)
+    bar = Progress(len(units), n_cached, f"{spec.formulation.name} dataset {road.name}", progress)
 
     def on_done(i: int, outcome: UnitResult | BaseException) -> None:
         unit = todo[i]
@@ -808,6 +914,7 @@ def training_summary(tuner: GammaTuner, report: TrainingReport, dataset: GammaDa
     m = report.metrics
     b = dataset.build
     return {
+        "formulation": tuner.formulation, "target": tuner.target,
         "n_samples": dataset.n_samples, "test_mse_scaled": m.mse_scaled, "test_mae_scaled": m.mae_scaled,
         "test_mse": m.mse, "test_mae": m.mae, "n_test": m.n_samples, "runtime_s": runtime_s,
         "model_dir": None if model_dir is None else str(model_dir), "road": dataset.road_name,
@@ -861,9 +968,9 @@ def fit_tuner(ds: GammaDataset, spec: DatasetSpec, tuner_config: TunerConfig | N
     """
     t0 = time.perf_counter() if started_s is None else started_s
     cfg = TunerConfig() if tuner_config is None else tuner_config
-    log(f"ecocruise: fitting the gamma tuner on {ds.n_samples} samples ({ds.road_name}, "
+    log(f"ecocruise: fitting the {ds.target} tuner on {ds.n_samples} samples ({ds.road_name}, "
         f"{len(spec.set_points_mps)} set points), at most {cfg.max_epochs} epochs")
-    tuner = GammaTuner(spec=spec.feature_spec)
+    tuner = GammaTuner(spec=spec.feature_spec, target=ds.target)
     report = tuner.fit(ds.X, ds.y, cfg)
     if out_dir is not None:
         out = Path(out_dir).expanduser()
@@ -887,15 +994,20 @@ def _estimate_minutes(spec: DatasetSpec, cfg: TunerConfig) -> float:
 
 def default_tuner(model_dir: str | os.PathLike | None = None, log: Callable[[str], None] = _stderr_log, *,
                   spec: DatasetSpec | None = None, tuner_config: TunerConfig | None = None,
-                  executor: str = "local", progress: bool = True) -> GammaTuner:
-    """The AT-MPC tuner: ``model_dir`` if given, else the user's default model, trained on first use.
+                  executor: str = "local", progress: bool = True, formulation: str = "paper") -> GammaTuner:
+    """The AT-MPC tuner of ``formulation``: ``model_dir`` if given, else the user's default model, trained on
+    first use.
 
     Parameters
     ----------
-    model_dir : a model directory (:meth:`GammaTuner.save`); it must load, else ``ValueError``
+    model_dir : a model directory (:meth:`GammaTuner.save`); it must load and predict ``formulation``'s
+        weight, else ``ValueError``
     log : where messages go (default: stderr)
     spec, tuner_config : what the default model is trained on and how (default: all of ``trp`` at the six
-        set points, :class:`~ecocruise.tuner.TunerConfig` ``()``); only used when it has to be trained
+        set points in ``formulation``, :class:`~ecocruise.tuner.TunerConfig` ``()``); only used when it has
+        to be trained
+    formulation : "paper" (gamma) or "eco" (lambda / lambda0); the default models are kept apart
+        (:func:`default_model_dir`)
     executor, progress : as :func:`build_dataset`, for that training
 
     Returns
@@ -909,19 +1021,23 @@ def default_tuner(model_dir: str | os.PathLike | None = None, log: Callable[[str
     feature definition, an altered or truncated file) is retrained, with a message. ``ecocruise train``
     writes the same directory, so it also reproduces or refreshes the default model.
     """
+    wanted = target_of_formulation(formulation)
     if model_dir is not None:
-        return GammaTuner.load(model_dir)
-    target = default_model_dir()
+        return GammaTuner.load(model_dir, expected_target=wanted)
+    target = default_model_dir(formulation)
     if (target / "manifest.json").exists() or (target / "model.npz").exists():
         try:
-            return GammaTuner.load(target)
+            return GammaTuner.load(target, expected_target=wanted)
         except ValueError as exc:
             log(f"ecocruise: the default AT-MPC tuner in {target} is unusable ({exc}); retraining it")
-    s = DatasetSpec() if spec is None else spec
+    s = DatasetSpec(formulation=formulation) if spec is None else spec
+    if s.formulation.name != formulation:
+        raise ValueError(f"the training set is in the {s.formulation.name} formulation, not {formulation!r}")
     cfg = TunerConfig() if tuner_config is None else tuner_config
     km = (s.length_m / 1000.0) if s.length_m is not None else None
     where = f"the first {km:g} km of {s.road}" if km is not None else s.road
-    log(f"ecocruise: training the default AT-MPC tuner on {where} at {len(s.set_points_mps)} set points "
+    log(f"ecocruise: training the default AT-MPC tuner ({formulation} formulation) on {where} at "
+        f"{len(s.set_points_mps)} set points "
         f"into {target} (one-off, ~{max(1, math.ceil(_estimate_minutes(s, cfg)))} min; "
         f"'ecocruise train' does the same explicitly)")
     tuner, _, _ = train_tuner(s, cfg, out_dir=target, executor=executor, progress=progress, log=log)

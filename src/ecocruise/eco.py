@@ -314,6 +314,14 @@ class EcoSettings:
     feedback : the feedback's gains
     daqp_primal_tol : DAQP's primal tolerance for the eco QP (the epigraph rows' exact penalty turns a
         violation within DAQP's default 1e-6 into an objective mismatch that the validation would reject)
+    climb_torque : bound the plan's torque by the force the powertrain delivers in any gear: the smallest
+        ``T6_max(V)`` (:func:`ecocruise.vehicle.max_tractive_torque_6th_nm`) over the speed band, a
+        conservative constant per set point (any planned torque is deliverable at every speed the band
+        allows, in the gear the plant's schedule engages), never below ``MPCConfig.torque_max_nm``: 574 Nm at
+        30 m/s and 605 Nm at 25 m/s with the default band, where 6th gear alone gives 249.5 Nm. Above the
+        engine's 6th-gear range the hull's top tangent continues (the 6th-gear map, which overstates a
+        kickdown's fuel by about a tenth). False keeps ``MPCConfig.torque_max_nm`` (6th gear's force: a climb
+        the car could hold is then lost)
     """
 
     n_tangents: int = 3
@@ -328,6 +336,7 @@ class EcoSettings:
     speed_feedback: bool = True
     feedback: SpeedFeedback = field(default_factory=SpeedFeedback)
     daqp_primal_tol: float = 1e-9
+    climb_torque: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.n_tangents, (int, np.integer)) or self.n_tangents < 1:
@@ -365,8 +374,9 @@ class CondensedEco(LinearizedAt):
     hessian : (2N, 2N) H, independent of lambda and of the step
     row_matrix : (N + L N, 2N) A: band rows, then the epigraph rows line by line
     soft_linear, soft_quadratic : (N + L N,) the rows' penalty weights
-    x_lower, x_upper : (2N,) hard simple bounds on ``[u, z]`` at the configured torque bounds
+    x_lower, x_upper : (2N,) hard simple bounds on ``[u, z]`` at the torque bounds
     z_max_g : upper bound of ``z`` [g] (never active)
+    torque_max_nm : the upper torque bound of the plan [Nm] (:attr:`EcoSettings.climb_torque`)
     """
 
     model: LinearModel
@@ -383,6 +393,7 @@ class CondensedEco(LinearizedAt):
     x_upper: np.ndarray
     z_max_g: float
     hull_speed_range_mps: tuple[float, float]
+    torque_max_nm: float
     # Per-step terms. One matvec of [V1 - V0, phi] with _step_matrix, plus _step_offset, gives the free
     # response dV(1..N+1) (rows 0..N) and the time part of f_u (rows N+1..2N); the terminal row S[N], the
     # epigraph offsets beta_j T0 and the epigraph rows' (never active) upper bounds complete a step.
@@ -473,7 +484,7 @@ class CondensedEco(LinearizedAt):
 
 
 def condense_eco(model: LinearModel, hull: FuelHull, horizon: int, config: MPCConfig,
-                 settings: EcoSettings) -> CondensedEco:
+                 settings: EcoSettings, torque_max_nm: float | None = None) -> CondensedEco:
     """Condense the eco QP around ``model``'s linearization point (module docstring for the structure).
 
     Parameters
@@ -483,7 +494,12 @@ def condense_eco(model: LinearModel, hull: FuelHull, horizon: int, config: MPCCo
     horizon : N
     config : the shared MPC settings (torque scale and bounds, band)
     settings : the eco settings (weights, regularization)
+    torque_max_nm : the plan's upper torque bound [Nm] (default ``config.torque_max_nm``;
+        :class:`EcoMPC` passes its climbing bound, :attr:`EcoSettings.climb_torque`)
     """
+    t_max = float(config.torque_max_nm if torque_max_nm is None else torque_max_nm)
+    if not (math.isfinite(t_max) and t_max > config.torque_min_nm):
+        raise ValueError(f"torque_max_nm must be finite and above the lower bound, got {torque_max_nm!r}")
     n = int(horizon)
     if n < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
@@ -514,9 +530,9 @@ def condense_eco(model: LinearModel, hull: FuelHull, horizon: int, config: MPCCo
     band = max(config.band_below_mps, config.band_above_mps)
     v_range = (max(v0 - 2.0 * band, 1.0), v0 + 2.0 * band)
     grid = np.linspace(*v_range, 41)
-    z_max = 2.0 * float(hull.map_fuel_g(np.full_like(grid, config.torque_max_nm), grid).max()) + 1.0
+    z_max = 2.0 * float(hull.map_fuel_g(np.full_like(grid, t_max), grid).max()) + 1.0
     x_lower = np.concatenate([np.full(n, (config.torque_min_nm - t0) / s), np.zeros(n)])
-    x_upper = np.concatenate([np.full(n, (config.torque_max_nm - t0) / s), np.full(n, z_max)])
+    x_upper = np.concatenate([np.full(n, (t_max - t0) / s), np.full(n, z_max)])
     # Largest value of z - beta (T - T0) over the box: the epigraph rows' upper side, one above it.
     epi_upper = np.repeat(z_max + hull.slopes_g_per_nm * (t0 - config.torque_min_nm) + 1.0, n)
     arrays = dict(hessian=hessian, row_matrix=rows, soft_linear=soft_linear, soft_quadratic=soft_quadratic,
@@ -529,7 +545,7 @@ def condense_eco(model: LinearModel, hull: FuelHull, horizon: int, config: MPCCo
     for arr in arrays.values():
         arr.setflags(write=False)
     return CondensedEco(model=model, hull=hull, steady=steady, horizon=n, torque_scale_nm=s, prediction=pred,
-                        z_max_g=z_max, hull_speed_range_mps=v_range, **arrays)
+                        z_max_g=z_max, hull_speed_range_mps=v_range, torque_max_nm=t_max, **arrays)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -630,8 +646,24 @@ class EcoMPC(ValidatedQPSolver):
             model = linearize(self.params, v, ds_m=cfg.ds_m,
                               fit_speed_halfwidth_mps=max(cfg.band_below_mps, cfg.band_above_mps))
             hull = fuel_hull(self.params, v, cfg.ds_m, self.settings.n_tangents, cfg.torque_max_nm)
-            self._condensed[v] = condense_eco(model, hull, cfg.horizon, cfg, self.settings)
+            self._condensed[v] = condense_eco(model, hull, cfg.horizon, cfg, self.settings,
+                                              torque_max_nm=self._climb_bound_nm(v))
         self._v_ref = v
+
+    def _climb_bound_nm(self, v_ref_mps: float) -> float:
+        """The plan's torque bound at set point ``v_ref_mps`` [Nm] (see :attr:`EcoSettings.climb_torque`)."""
+        cfg = self.config
+        if not self.settings.climb_torque:
+            return float(cfg.torque_max_nm)
+        from .vehicle import max_tractive_torque_6th_nm
+
+        band = np.linspace(max(v_ref_mps - cfg.band_below_mps, 0.5), v_ref_mps + cfg.band_above_mps, 31)
+        return max(float(cfg.torque_max_nm), float(np.min(max_tractive_torque_6th_nm(band, self.params))))
+
+    @property
+    def torque_max_nm(self) -> float:
+        """The plan's upper torque bound at the current set point [Nm]."""
+        return self.condensed.torque_max_nm
 
     @property
     def condensed(self) -> CondensedEco:

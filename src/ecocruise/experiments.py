@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -372,8 +372,10 @@ class RoadExperiment:
         (PT-MPC)
     dp : the vehicle's DP optimum over the whole road (its own torque range), replayed open loop ("DP")
     gammas : the fixed LMPC weights swept [-]
-    predicted_gamma : the network's gamma at every segment of ``road`` [-]
-    runs : PI, DP replay, each LMPC, PT-MPC, AT-MPC
+    predicted_gamma : the paper network's gamma at every segment of ``road`` [-] (nan without it)
+    predicted_lambda_ratio : the eco network's ``lambda / lambda0`` at every segment of ``road`` [-] (nan
+        without it)
+    runs : PI, DP replay, each LMPC, PT-MPC, AT-MPC, and the eco runs
     pi_runs : PI at each of the PI line's set points (one of them is the "PI" run)
     timings_s : compute time of each stage on this road, summed over its tasks [s]
     warnings : warnings raised while computing (DP per-step bound reports, set-point extrapolation)
@@ -393,6 +395,7 @@ class RoadExperiment:
     pi_line: PILine | None = None
     pi_runs: tuple[ControllerRun, ...] = ()
     dp: DPSolution | None = None
+    predicted_lambda_ratio: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def key(self) -> str:
@@ -455,8 +458,8 @@ class RoadExperiment:
                 "dp_replay_source": None if self.dp is None else {"fuel_kg_model": self.dp.fuel_kg,
                                                                   "avg_speed_mps_model": self.dp.avg_speed_mps,
                                                                   "distance_m": self.dp.distance_m},
-                "predicted_gamma_median": float(np.median(self.predicted_gamma)) if self.predicted_gamma.size
-                else math.nan,
+                "predicted_gamma_median": _median(self.predicted_gamma),
+                "predicted_lambda_ratio_median": _median(self.predicted_lambda_ratio),
                 "timings_s": dict(self.timings_s), "warnings": list(self.warnings)}
 
 
@@ -466,6 +469,12 @@ class RoadExperiment:
 
 def _noop(message: str) -> None:
     pass
+
+
+def _median(values: np.ndarray) -> float:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else math.nan
 
 
 def frontier_targets(v_ref_mps: float, n: int, halfwidth_mps: float) -> np.ndarray:
@@ -616,13 +625,20 @@ def _grid_task(task: object) -> _TaskOutcome:
             # The DP the LMPC learns from is held to the LMPC's torque bounds; the DP that is replayed is the
             # vehicle's own optimum (it may climb with a kickdown's force).
             pre = pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config)
+            vehicle_dp = solve_dp(task.road, task.v_ref_mps, task.params)
             pre_eco = None
             if task.eco:
+                from .eco import EcoMPC
                 from .inverse_eco import pretuned_lambda
 
-                # The eco MPC's lambda(k) from the same DP (held to the MPC's torque bounds).
-                pre_eco = pretuned_lambda(task.road, task.v_ref_mps, task.params, task.mpc_config, dp=pre.dp)
-            value: object = (pre, solve_dp(task.road, task.v_ref_mps, task.params), pre_eco)
+                # The eco MPC climbs with the powertrain's force (its bound, a constant per set point, lies
+                # near T6_max), so its lambda(k) comes from the vehicle's own optimum whenever that stays within
+                # the bound (it does on every built-in road); otherwise from a DP held to the bound.
+                bound = EcoMPC(task.params, task.v_ref_mps, task.mpc_config).torque_max_nm
+                within = float(np.max(vehicle_dp.torque_nm)) <= bound
+                pre_eco = pretuned_lambda(task.road, task.v_ref_mps, task.params, task.mpc_config,
+                                          dp=vehicle_dp if within else None)
+            value: object = (pre, vehicle_dp, pre_eco)
         elif isinstance(task, _FrontierTask):
             value = _frontier_on_plant(task)
         elif isinstance(task, _RunTask):
@@ -643,6 +659,28 @@ def _grid_task(task: object) -> _TaskOutcome:
     return _TaskOutcome(value, caught, time.perf_counter() - t0)
 
 
+def _tuner_map(tuner) -> dict:  # noqa: ANN001
+    """The networks of :func:`evaluate_grid` by formulation name (see its ``tuner`` parameter)."""
+    if tuner is None:
+        return {}
+    if isinstance(tuner, dict):
+        unknown = [f for f in tuner if f not in FORMULATIONS]
+        if unknown:
+            raise ValueError(f"unknown formulation(s) {unknown} among the networks; choose from {FORMULATIONS}")
+        return dict(tuner)
+    from .tuner import TARGETS
+
+    return {TARGETS.get(getattr(tuner, "target", "gamma"), "paper"): tuner}
+
+
+def _check_tuner(tuner, formulation: str) -> None:  # noqa: ANN001
+    from .tuner import TARGETS
+
+    target = getattr(tuner, "target", None)
+    if target is not None and TARGETS.get(target) != formulation:
+        raise ValueError(f"the {formulation} AT-MPC got a network that predicts {target!r}")
+
+
 def _error_text(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
@@ -656,8 +694,11 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     Parameters
     ----------
     cases : the roads and set points (:func:`expand_cases`)
-    tuner : the AT-MPC's :class:`~ecocruise.tuner.GammaTuner`, or a zero-argument callable returning it (called
-        after the first wave, which does not need it)
+    tuner : the AT-MPC networks: a mapping of formulation name ("paper", "eco") to a
+        :class:`~ecocruise.tuner.GammaTuner`, or one tuner (the formulation its ``target`` says, else "paper");
+        each may be a zero-argument callable returning it (called after the first wave, which needs none). Every
+        formulation in ``config.formulations`` needs its network: AT-MPC (paper) predicts gamma, AT-Eco-MPC
+        the relative price of time
     on_started : called once the first wave's workers run (e.g. to start fitting the network beside them)
     config : settings (default :class:`ReproduceConfig`)
     params : vehicle model of the DP and the MPCs
@@ -690,7 +731,11 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     offsets = sorted(float(o) for o in cfg.pi_line_offsets_mps)
     eco = "eco" in cfg.formulations
     paper = "paper" in cfg.formulations
-    n_second = n_c * (1 + (cfg.n_gammas + 2 if paper else 0) + (2 + len(cfg.eco_lambda_factors) if eco else 0))
+    n_second = n_c * (1 + (cfg.n_gammas + 2 if paper else 0) + (3 + len(cfg.eco_lambda_factors) if eco else 0))
+    tuners = _tuner_map(tuner)
+    missing = [f for f in cfg.formulations if f not in tuners]
+    if missing:
+        raise ValueError(f"no AT-MPC network for the formulation(s) {', '.join(missing)}")
     wave1: list[object] = []
     for i, c in enumerate(cases):
         wave1.append(_PretuneTask(i, c.road, c.v_ref_mps, params, mpc_cfg, eco="eco" in cfg.formulations))
@@ -769,8 +814,9 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
             else:
                 fronts.append(outcome.value)  # type: ignore[arg-type]
         gammas = [gamma_sweep(p.inverse, cfg.n_gammas, cfg.gamma_percentiles) for p in pre]
-        if callable(tuner) and not hasattr(tuner, "predict_one"):
-            tuner = tuner()
+        tuners = {f: (t() if callable(t) and not hasattr(t, "predict_one") else t) for f, t in tuners.items()}
+        for f in cfg.formulations:
+            _check_tuner(tuners[f], f)
         for i, c in enumerate(cases):
             p, fr = pre[i], fronts[i]
             ok = fr.plant_ok
@@ -790,14 +836,16 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
                 from .eco import nominal_lambda_kg_s
 
                 lam0 = float(nominal_lambda_kg_s(c.v_ref_mps, params))
-                plan += [("Eco-MPC", "eco", math.nan), ("PT-Eco-MPC", "eco_ptmpc", math.nan)]
+                plan += [("Eco-MPC", "eco", math.nan), ("PT-Eco-MPC", "eco_ptmpc", math.nan),
+                         ("AT-Eco-MPC", "eco_atmpc", math.nan)]
                 plan += [(f"Eco-LMPC(lambda={f:g}*lambda0)", "eco_lmpc", f * lam0) for f in cfg.eco_lambda_factors]
             for label, kind, gamma in plan:
                 wave2.append(_RunTask(i, label, kind, c.road, c.v_ref_mps, c.v_ref_mps, gamma, params, mpc_cfg,
                                       cfg.eval_margin_m,
                                       pretuned=pre[i] if kind == "ptmpc" else (pre_eco[i] if kind == "eco_ptmpc"
                                                                                else None),
-                                      tuner=tuner if kind == "atmpc" else None,
+                                      tuner=tuners.get("paper") if kind == "atmpc" else (
+                                          tuners.get("eco") if kind == "eco_atmpc" else None),
                                       dp=vehicle_dp[i] if kind == "dp" else None))
         out2 = run_wave(wave2)
     finally:
@@ -808,7 +856,7 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
 
     experiments = []
     for i, c in enumerate(cases):
-        ex = _assemble_case(c, evaluated[i], pre[i], fronts[i], gammas[i], pi_runs[i], main_runs[i], tuner, cfg,
+        ex = _assemble_case(c, evaluated[i], pre[i], fronts[i], gammas[i], pi_runs[i], main_runs[i], tuners, cfg,
                             params, timings[i], tuple(sorted(caught[i])))
         experiments.append(replace(ex, dp=vehicle_dp[i]))
     for ex in experiments:
@@ -823,7 +871,7 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
 
 def _assemble_case(case: EvalCase, evaluated: Road, pre: PretunedGamma, frontier: Frontier, gammas: np.ndarray,
                    pi_outcomes: list[tuple[_RunTask, object]], outcomes: list[tuple[_RunTask, object]],
-                   tuner, cfg: ReproduceConfig, params: VehicleParams, timings: dict[str, float],  # noqa: ANN001
+                   tuners: dict, cfg: ReproduceConfig, params: VehicleParams, timings: dict[str, float],
                    caught: tuple[str, ...]) -> RoadExperiment:
     """One case's runs compared: the PI line, equal-speed savings and frontier gaps."""
     from .simulate import ke_corrected_fuel_kg
@@ -869,8 +917,12 @@ def _assemble_case(case: EvalCase, evaluated: Road, pre: PretunedGamma, frontier
     runs = tuple([next(r for r in pi_runs if r.label == "PI")] + [compare(t, o) for t, o in outcomes])
     timings = dict(timings)
     timings["total_s"] = float(sum(timings.values()))
+    nan_road = np.full(case.road.n_segments, math.nan)
+    predicted = {f: (np.asarray(t.predict_road(case.road, v_ref), dtype=float) if hasattr(t, "predict_road")
+                     else nan_road) for f, t in tuners.items()}
     return RoadExperiment(road=case.road, v_ref_mps=v_ref, evaluated=evaluated, frontier=frontier, pretuned=pre,
-                          gammas=gammas, predicted_gamma=np.asarray(tuner.predict_road(case.road, v_ref), dtype=float),
+                          gammas=gammas, predicted_gamma=predicted.get("paper", nan_road),
+                          predicted_lambda_ratio=predicted.get("eco", nan_road),
                           runs=runs, timings_s=timings, warnings=caught, primary=case.primary, pi_line=pi_line,
                           pi_runs=pi_runs)
 

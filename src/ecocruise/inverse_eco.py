@@ -85,7 +85,7 @@ from .road import Road
 from .vehicle import FORD_ESCAPE_2015, VehicleParams
 
 __all__ = ["EcoInverseConfig", "EcoKKTStructure", "eco_kkt_structure", "EcoWindowFit", "fit_eco_window",
-           "InverseLambdaResult", "inverse_lambda", "PretunedLambda", "pretuned_lambda"]
+           "InverseLambdaResult", "inverse_lambda", "PretunedLambda", "pretuned_lambda", "eco_dp_bounds"]
 
 #: Grams per kilogram (the eco QP measures fuel in grams).
 _G_PER_KG = 1000.0
@@ -167,7 +167,7 @@ def eco_kkt_structure(mpc: EcoMPC) -> EcoKKTStructure:
         raise ValueError(f"mpc must be an EcoMPC, got {type(mpc).__name__}")
     return EcoKKTStructure(condensed=mpc.condensed, settings=mpc.settings, v_min_mps=float(mpc.v_min_mps),
                            v_max_mps=float(mpc.v_max_mps), torque_min_nm=float(mpc.config.torque_min_nm),
-                           torque_max_nm=float(mpc.config.torque_max_nm))
+                           torque_max_nm=float(mpc.torque_max_nm))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -732,6 +732,14 @@ class PretunedLambda:
             raise ValueError(f"inverse must be an InverseLambdaResult, got {type(self.inverse).__name__}")
 
 
+def eco_dp_bounds(mpc: EcoMPC, **around: float) -> DPBounds:
+    """The DP bounds whose optimum the eco QP of ``mpc`` is inverted against: :meth:`DPBounds.around` its set
+    point, with the QP's torque bounds (the upper one its climbing bound, within the powertrain's force
+    ``T6_max(V)``), so that the DP may do what the QP may plan; ``around`` passes the other widths."""
+    return DPBounds.around(mpc.v_ref_mps, torque_min_nm=mpc.config.torque_min_nm, torque_max_nm=mpc.torque_max_nm,
+                           **around)
+
+
 def pretuned_lambda(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
                     mpc_config: MPCConfig | None = None, formulation: EcoFormulation | str | None = None,
                     dp: DPSolution | None = None, dp_bounds: DPBounds | None = None, dp_grid: DPGrid | None = None,
@@ -742,15 +750,17 @@ def pretuned_lambda(road: Road, v_ref_mps: float, params: VehicleParams = FORD_E
     :class:`~ecocruise.eco.EcoMPC` built with ``mpc_config`` and ``formulation``'s settings (None or "eco":
     the defaults), i.e. exactly the QP of the controller that will use the prices
     (:class:`~ecocruise.controllers.EcoPTMPC`). Without ``dp_bounds`` the DP is held to the MPC's torque
-    bounds (:meth:`DPBounds.around` with ``mpc_config``'s), as ``pretuned_gamma`` does.
+    bounds (:meth:`DPBounds.around` with ``mpc_config``'s lower bound and the QP's climbing bound
+    :attr:`~ecocruise.eco.EcoMPC.torque_max_nm`, within the powertrain's force), as ``pretuned_gamma`` does.
     """
     cfg = mpc_config if mpc_config is not None else MPCConfig()
     form = eco_formulation(formulation)
+    mpc = EcoMPC(params, v_ref_mps, cfg, form.settings)
     if dp_bounds is None:
-        dp_bounds = DPBounds.around(v_ref_mps, torque_min_nm=cfg.torque_min_nm, torque_max_nm=cfg.torque_max_nm)
+        dp_bounds = eco_dp_bounds(mpc)
     sol = dp if dp is not None else solve_dp(road, v_ref_mps, params, bounds=dp_bounds, method=dp_method,
                                              grid=dp_grid)
-    kkt = eco_kkt_structure(EcoMPC(params, v_ref_mps, cfg, form.settings))
+    kkt = eco_kkt_structure(mpc)
     inv = inverse_lambda(kkt, sol.v_mps, sol.torque_nm, road.grade, ds_m=road.ds_m, road_name=road.name,
                          config=inverse_config)
     return PretunedLambda(dp=sol, inverse=inv, formulation=form)

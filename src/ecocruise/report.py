@@ -136,17 +136,18 @@ def plot_dp(sol, road: Road, path: str | os.PathLike[str]) -> Path:  # noqa: ANN
 
 
 def plot_inverse(inv, road: Road, path: str | os.PathLike[str], predicted: np.ndarray | None = None) -> Path:  # noqa: ANN001
-    """Elevation and gamma(k) from inverse optimization (and optionally the tuner's prediction) over distance."""
+    """Elevation and the weight from inverse optimization (and optionally the tuner's prediction) over distance:
+    gamma(k) for the paper's LMPC, lambda(k) [kg/s] for the eco MPC (``inv.weight_name``)."""
     fig = Figure(figsize=(10, 6), layout="constrained")
     ax_h, ax_g = fig.subplots(2, 1, sharex=True)
     ax_h.plot(road.positions_m / 1000, road.elevation_m, color="tab:brown")
     ax_h.set_ylabel("elevation [m]")
     s = inv.position_m / 1000
     valid = inv.valid
-    ax_g.plot(s[valid], inv.gamma[valid], lw=0.9, color="tab:blue", label="inverse optimization (actual)")
+    ax_g.plot(s[valid], np.asarray(inv.weight)[valid], lw=0.9, color="tab:blue", label="inverse optimization (actual)")
     if predicted is not None:
         ax_g.plot(s, predicted, lw=0.9, color="tab:orange", label="neural network (predicted)")
-    ax_g.set_ylabel("gamma [-]")
+    ax_g.set_ylabel("lambda [kg/s]" if getattr(inv, "weight_name", "gamma") == "lambda_kg_s" else "gamma [-]")
     ax_g.set_xlabel("distance [km]")
     ax_g.legend(loc="best", fontsize=8)
     ax_h.set_title(f"{inv.road_name}, Vref = {inv.v_ref_mps:g} m/s")
@@ -372,10 +373,25 @@ def plot_trajectories(ex, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001
     return save_figure(fig, path)
 
 
-def plot_network(net, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - a NetworkOutcome
-    """Training and validation loss per epoch, and predicted vs actual gamma on the test set."""
-    fig = Figure(figsize=(11, 4.6), layout="constrained")
-    ax_l, ax_p = fig.subplots(1, 2)
+#: Axis label of each tuner target in fig. 4.
+_TARGET_LABELS = {"gamma": "gamma [-]", "lambda_ratio": "lambda / lambda0(Vref) [-]"}
+
+
+def plot_network(nets, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - NetworkOutcome(s)
+    """Per network (one row each: the paper's gamma, the eco formulation's relative price of time): training
+    and validation loss per epoch, and predicted vs actual target on the test set."""
+    nets = (nets,) if hasattr(nets, "tuner") else tuple(nets)
+    fig = Figure(figsize=(11, 4.2 * len(nets) + 0.4), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(nets), 2))
+    for (ax_l, ax_p), net in zip(axes, nets, strict=True):
+        _plot_one_network(ax_l, ax_p, net)
+    return save_figure(fig, path)
+
+
+def _plot_one_network(ax_l, ax_p, net) -> None:  # noqa: ANN001
+    target = str(getattr(net.tuner, "target", "gamma"))
+    what = _TARGET_LABELS.get(target, target)
+    name = f"{getattr(net, 'formulation', 'paper')} formulation"
     rep = net.report
     if rep is not None and rep.train_loss.size:
         ep = np.arange(1, rep.train_loss.size + 1)
@@ -388,27 +404,28 @@ def plot_network(net, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - a
                   transform=ax_l.transAxes)
     ax_l.set_xlabel("epoch")
     ax_l.set_ylabel("MSE (Min-Max scaled) [-]")
-    ax_l.set_title("loss per epoch")
+    ax_l.set_title(f"{name}: loss per epoch")
     ax_l.grid(alpha=0.3, which="both")
     if net.test_actual is not None and net.test_predicted is not None and net.test_actual.size:
         a, p = net.test_actual, net.test_predicted
         ax_p.scatter(a, p, s=4, alpha=0.35, color="tab:blue", lw=0)
-        hi = float(max(a.max(), p.max(), 1e-12)) * 1.05
-        ax_p.plot([0, hi], [0, hi], color="k", lw=0.8, label="predicted = actual")
-        ax_p.set_xlim(0, hi)
-        ax_p.set_ylim(0, hi)
+        # gamma starts at 0 (its bound is active in many windows); the price ratio lives around 1.
+        lo = 0.0 if target == "gamma" else float(min(a.min(), p.min())) * 0.98
+        hi = float(max(a.max(), p.max(), 1e-12)) * 1.02
+        ax_p.plot([lo, hi], [lo, hi], color="k", lw=0.8, label="predicted = actual")
+        ax_p.set_xlim(lo, hi)
+        ax_p.set_ylim(lo, hi)
         ax_p.legend(loc="upper left", fontsize=8)
         m = net.tuner.metrics
-        if m is not None:
-            ax_p.set_title(f"test set ({a.size} rows): MSE {m.mse_scaled:.3g} / MAE {m.mae_scaled:.3g} scaled")
+        title = f"{name}: test set ({a.size} rows)"
+        ax_p.set_title(title if m is None else f"{title}: MSE {m.mse_scaled:.3g} / MAE {m.mae_scaled:.3g} scaled")
     else:
         ax_p.text(0.5, 0.5, "test rows not available (model stored without its dataset)", ha="center",
                   va="center", transform=ax_p.transAxes)
-        ax_p.set_title("test set")
-    ax_p.set_xlabel("gamma from inverse optimization (actual) [-]")
-    ax_p.set_ylabel("gamma from the network (predicted) [-]")
+        ax_p.set_title(f"{name}: test set")
+    ax_p.set_xlabel(f"{what} from inverse optimization (actual)")
+    ax_p.set_ylabel(f"{what} from the network (predicted)")
     ax_p.grid(alpha=0.3)
-    return save_figure(fig, path)
 
 
 def _png_data_uri(path: str | os.PathLike[str]) -> str:
@@ -528,12 +545,14 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
     parts.append("</table>")
     for key, title in figs[1:4]:
         parts.append(f"<h2>{title}</h2><img alt='{e(key)}' src='{_png_data_uri(f[key])}'>")
-    parts.append("<h2>Network</h2><table>")
-    for k, v in result.network.summary().items():
-        if isinstance(v, dict):
-            v = ", ".join(f"{a}: {b}" for a, b in v.items())
-        parts.append(f"<tr><th class='l'>{e(k)}</th><td class='l'>{e(str(jsonable(v)))}</td></tr>")
-    parts.append("</table><h2>Settings</h2><table>")
+    for form, net in result.networks.items():
+        parts.append(f"<h2>Network ({e(form)} formulation)</h2><table>")
+        for k, v in net.summary().items():
+            if isinstance(v, dict):
+                v = ", ".join(f"{a}: {b}" for a, b in v.items())
+            parts.append(f"<tr><th class='l'>{e(k)}</th><td class='l'>{e(str(jsonable(v)))}</td></tr>")
+        parts.append("</table>")
+    parts.append("<h2>Settings</h2><table>")
     for k, v in settings.items():
         parts.append(f"<tr><th class='l'>{e(k)}</th><td class='l'>{e(json.dumps(jsonable(v)))}</td></tr>")
     for ex in result.roads:

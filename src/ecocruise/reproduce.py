@@ -1,6 +1,7 @@
 """``reproduce``: the paper's results section end to end, from the network to the report.
 
-It obtains the AT-MPC network (:func:`obtain_network`), runs the evaluation grid of
+It obtains the AT-MPC networks, one per formulation (:func:`obtain_network`: the paper's gamma, the eco
+formulation's relative price of time), runs the evaluation grid of
 :mod:`ecocruise.experiments` over the roads and set points, decides the paper's claims
 (:mod:`ecocruise.claims`), and writes the figures, tables and the HTML report (:mod:`ecocruise.report`) into a
 staging folder whose files are moved in together at the end.
@@ -39,13 +40,13 @@ __all__ = ["NetworkOutcome", "PendingNetwork", "ReproduceResult", "OUTPUT_FILES"
 
 @dataclass(frozen=True, eq=False)
 class NetworkOutcome:
-    """The gamma network used by AT-MPC and how it was obtained.
+    """A network used by AT-MPC (gamma, paper) or AT-Eco-MPC (lambda / lambda0, eco) and how it was obtained.
 
     Attributes
     ----------
-    tuner : the :class:`~ecocruise.tuner.GammaTuner`
+    tuner : the :class:`~ecocruise.tuner.GammaTuner` (its ``target`` and ``formulation`` say which weight)
     report : its :class:`~ecocruise.tuner.TrainingReport` (from the fit or the model manifest; may be None)
-    test_actual, test_predicted : gamma on the test set, inverse optimization vs network (None when the
+    test_actual, test_predicted : the target on the test set, inverse optimization vs network (None when the
         training set is not at hand)
     model_dir : where the model is stored
     source : "trained" (fitted in this run) or "loaded" (a stored model that matched the settings)
@@ -62,10 +63,16 @@ class NetworkOutcome:
     dataset: dict[str, object]
     runtime_s: float
 
+    @property
+    def formulation(self) -> str:
+        """"paper" or "eco": the formulation whose weight the network predicts."""
+        return str(getattr(self.tuner, "formulation", "paper"))
+
     def summary(self) -> dict[str, object]:
         """The network's test metrics and training figures, JSON-ready."""
         m = self.tuner.metrics
         out: dict[str, object] = {
+            "formulation": self.formulation, "target": str(getattr(self.tuner, "target", "gamma")),
             "model_dir": self.model_dir, "source": self.source, "runtime_s": self.runtime_s,
             "layer_sizes": list(self.tuner.layer_sizes),
             "v_ref_range_mps": None if self.tuner.v_ref_range_mps is None else list(self.tuner.v_ref_range_mps),
@@ -92,7 +99,7 @@ class ReproduceResult:
     out_dir : output folder
     config : the settings used
     roads : one :class:`RoadExperiment` per road, in order
-    network : the gamma network
+    networks : the AT-MPC networks by formulation ("paper", "eco"), those of ``config.formulations``
     claims : the paper's claims, each held or not
     timings_s : wall time per stage [s] (network, each road, figures, report, total)
     files : output name -> path
@@ -101,10 +108,20 @@ class ReproduceResult:
     out_dir: str
     config: ReproduceConfig
     roads: tuple[RoadExperiment, ...]
-    network: NetworkOutcome
+    networks: dict[str, NetworkOutcome]
     claims: tuple[Claim, ...]
     timings_s: dict[str, float]
     files: dict[str, str]
+
+    @property
+    def network(self) -> NetworkOutcome:
+        """The paper's gamma network (the eco one when the run evaluated only the eco formulation)."""
+        return self.networks.get("paper") or next(iter(self.networks.values()))
+
+    @property
+    def tuners(self) -> dict[str, object]:
+        """The networks' tuners by formulation (what :func:`~ecocruise.experiments.evaluate_grid` takes)."""
+        return {f: n.tuner for f, n in self.networks.items()}
 
     def rows(self) -> list[dict[str, object]]:
         """Every road's controller rows (``results.csv``)."""
@@ -134,13 +151,16 @@ class ReproduceResult:
                              "gamma_regret_pp": c.criteria.gamma_regret_pp,
                              "step_ms_max": c.criteria.step_ms_max,
                              "speed_tolerance_mps": c.criteria.speed_tolerance_mps,
-                             "dp_share_min": c.criteria.dp_share_min},
+                             "dp_share_min": c.criteria.dp_share_min,
+                             "at_eco_saving_goals_pct": [list(g) for g in c.criteria.at_eco_saving_goals_pct],
+                             "at_eco_step_ms_max": c.criteria.at_eco_step_ms_max},
                 "formulations": list(c.formulations), "eco_lambda_factors": list(c.eco_lambda_factors)}
 
     def to_json(self) -> dict[str, object]:
         """The whole result as one JSON-ready object (``results.json``; NaN stays NaN here)."""
         return {"settings": self.settings(), "results": self.rows(),
                 "roads": [ex.summary() for ex in self.roads], "network": self.network.summary(),
+                "networks": {f: n.summary() for f, n in self.networks.items()},
                 "claims": [asdict(c) for c in self.claims], "timings_s": dict(self.timings_s),
                 "files": dict(self.files)}
 
@@ -186,8 +206,14 @@ class PendingNetwork:
 
 
 def obtain_network(config: ReproduceConfig, scheduler: str | None = None, progress: bool = True,
-                   log=_noop, defer_fit: bool = False) -> NetworkOutcome | PendingNetwork:  # noqa: ANN001
-    """The AT-MPC network of a :func:`reproduce` run: a stored model when it fits, else trained now.
+                   log=_noop, defer_fit: bool = False,  # noqa: ANN001
+                   formulation: str = "paper") -> NetworkOutcome | PendingNetwork:
+    """The AT-MPC network of ``formulation`` for a :func:`reproduce` run: a stored model when it fits, else
+    trained now.
+
+    The training set is ``config.dataset_spec`` in ``formulation`` (the same road, set points and DP; the
+    weight recovered is that formulation's). The eco network's folder is the paper one's with ``-eco``
+    appended (``model-eco``, ``quick-model-eco``, or ``config.model_dir + "-eco"``).
 
     Full run (``config.quick`` False): the model in ``config.model_dir`` or the user's default model
     (:func:`~ecocruise.dataset.default_model_dir`) is loaded when it loads, as
@@ -200,20 +226,29 @@ def obtain_network(config: ReproduceConfig, scheduler: str | None = None, progre
     With ``defer_fit`` a network that has to be trained comes back as a :class:`PendingNetwork`: its training
     set is built (on the process pool or ``scheduler``), its fit runs when :meth:`PendingNetwork.finish` is called.
     """
+    import dataclasses
+
     from .dataset import DatasetSpec, GammaDataset, build_dataset, cache_dir, default_model_dir, fit_tuner
-    from .tuner import GammaTuner, TunerConfig
+    from .tuner import GammaTuner, TunerConfig, target_of_formulation
 
     t0 = time.perf_counter()
+    target = target_of_formulation(formulation)
     spec = config.dataset_spec if config.dataset_spec is not None else DatasetSpec()
+    if spec.formulation.name != formulation:
+        spec = dataclasses.replace(spec, formulation=formulation, inverse_config=None)
     tcfg = config.tuner_config if config.tuner_config is not None else TunerConfig()
+    suffix = "" if formulation == "paper" else f"-{formulation}"
     if config.model_dir is not None:
-        model_dir = Path(config.model_dir).expanduser()
+        base = Path(config.model_dir).expanduser()
+        model_dir = base.with_name(base.name + suffix)
+    elif config.quick:
+        model_dir = cache_dir() / (QUICK_MODEL_DIRNAME + suffix)
     else:
-        model_dir = (cache_dir() / QUICK_MODEL_DIRNAME) if config.quick else default_model_dir()
+        model_dir = default_model_dir(formulation)
     tuner = dataset = None
     if (model_dir / "manifest.json").exists():
         try:
-            tuner = GammaTuner.load(model_dir)
+            tuner = GammaTuner.load(model_dir, expected_target=target)
         except ValueError as exc:
             log(f"network: the model in {model_dir} is unusable ({exc}); retraining it")
         else:
@@ -234,17 +269,18 @@ def obtain_network(config: ReproduceConfig, scheduler: str | None = None, progre
         runtime = time.perf_counter() - t0
         m = tuner.metrics
         if m is not None:
-            log(f"network ({source}, {runtime:.1f} s): test MSE {m.mse_scaled:.3g} scaled / {m.mse:.3g}, MAE "
+            log(f"network ({formulation}, {source}, {runtime:.1f} s): test MSE {m.mse_scaled:.3g} scaled / "
+                f"{m.mse:.3g}, MAE "
                 f"{m.mae_scaled:.3g} scaled / {m.mae:.3g} on {m.n_samples} samples")
         return NetworkOutcome(tuner=tuner, report=report, test_actual=actual, test_predicted=predicted,
                               model_dir=str(model_dir), source=source, dataset=_dataset_info(dataset, spec),
                               runtime_s=runtime)
 
     if tuner is not None:
-        log(f"network: loaded {model_dir}")
+        log(f"network ({formulation}): loaded {model_dir}")
         return outcome(tuner, tuner.report, dataset, "loaded")
     km = "all" if spec.length_m is None else f"the first {spec.length_m / 1000:g} km"
-    log(f"network: training on {km} of {spec.road} at {len(spec.set_points_mps)} set points, at most "
+    log(f"network ({formulation}): training on {km} of {spec.road} at {len(spec.set_points_mps)} set points, at most "
         f"{tcfg.max_epochs} epochs, into {model_dir}")
     built = build_dataset(spec, executor=config.dataset_executor, scheduler=scheduler, progress=progress, log=log)
 
@@ -379,19 +415,22 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         say(f"reproduce ({'quick' if cfg.quick else 'full'}) into {out}: "
             + ", ".join(f"{r.name} ({r.length_m / 1000:.1f} km, {v:g} m/s)" for r, v in cases)
             + (f"; also at {', '.join(f'{x:g}' for x in cfg.set_points_mps)} m/s" if cfg.set_points_mps else ""))
-        obtained = obtain_network(cfg, scheduler=scheduler, progress=progress, log=say, defer_fit=True)
+        obtained = {f: obtain_network(cfg, scheduler=scheduler, progress=progress, log=say, defer_fit=True,
+                                      formulation=f) for f in cfg.formulations}
         t0 = time.perf_counter()
-        if isinstance(obtained, PendingNetwork):
-            # The fit is single-threaded: it runs beside the grid's first wave (which needs no network), on
-            # the core the fit would otherwise leave idle; the second wave waits for it.
-            fitted = _BackgroundFit(obtained)
-            roads_done = evaluate_grid(grid, fitted.tuner, cfg, scheduler=scheduler, progress=progress, log=say,
-                                       on_started=fitted.start)
-            network = fitted.result()
-        else:
-            network = obtained
-            roads_done = evaluate_grid(grid, network.tuner, cfg, scheduler=scheduler, progress=progress, log=say)
-        timings["network_s"] = network.runtime_s
+        # Each fit is single-threaded: it runs beside the grid's first wave (which needs no network), on the
+        # cores the fits would otherwise leave idle; the second wave waits for them.
+        fits = {f: _BackgroundFit(o) for f, o in obtained.items() if isinstance(o, PendingNetwork)}
+
+        def start_fits() -> None:
+            for fit in fits.values():
+                fit.start()
+
+        tuners = {f: (fits[f].tuner if f in fits else o.tuner) for f, o in obtained.items()}
+        roads_done = evaluate_grid(grid, tuners, cfg, scheduler=scheduler, progress=progress, log=say,
+                                   on_started=start_fits if fits else None)
+        networks = {f: (fits[f].result() if f in fits else o) for f, o in obtained.items()}
+        timings["network_s"] = sum(n.runtime_s for n in networks.values())
         timings["grid_s"] = time.perf_counter() - t0
         for ex in roads_done:
             timings[f"road_{ex.key}_s"] = ex.timings_s["total_s"]
@@ -406,10 +445,10 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         first = roads_done[0]
         rp.plot_trajectories(first, staged["fig_trajectories"])
         rp.plot_inverse(first.pretuned.inverse, first.road, staged["fig_gamma"], predicted=first.predicted_gamma)
-        rp.plot_network(network, staged["fig_network"])
+        rp.plot_network(tuple(networks.values()), staged["fig_network"])
         timings["figures_s"] = time.perf_counter() - t0
         timings["total_s"] = time.perf_counter() - t_start
-        result = ReproduceResult(out_dir=str(out), config=cfg, roads=roads_done, network=network, claims=claims,
+        result = ReproduceResult(out_dir=str(out), config=cfg, roads=roads_done, networks=networks, claims=claims,
                                  timings_s=timings, files=files)
         t0 = time.perf_counter()
         rp.write_table_csv(staged["results_csv"], result.rows(), RESULT_COLUMNS)
@@ -441,9 +480,10 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
 def _summary_rows(result: ReproduceResult) -> list[dict[str, object]]:
     """``run_summary.csv``: the network's test metrics, the claims and the timings as (section, name, value)."""
     rows: list[dict[str, object]] = []
-    for k, v in result.network.summary().items():
-        if not isinstance(v, dict | list):
-            rows.append({"section": "network", "name": k, "value": v})
+    for f, net in result.networks.items():
+        for k, v in net.summary().items():
+            if not isinstance(v, dict | list):
+                rows.append({"section": "network" if f == "paper" else f"network_{f}", "name": k, "value": v})
     for c in result.claims:
         rows.append({"section": "claim", "name": c.key, "value": "n/a" if c.held is None else ("held" if c.held
                                                                                              else "not held")})

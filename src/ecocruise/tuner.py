@@ -2,6 +2,10 @@
 
 The network maps a 3-km grade preview (100 segments of 30 m) and the speed set point to the MPC cost weight
 ``gamma`` of eq. 7, fitted to the ``gamma`` found by inverse optimization of the DP solution (eq. 12).
+The same network serves the eco formulation (:mod:`ecocruise.eco`), where its target is the relative price
+of time ``lambda / lambda0(Vref)`` recovered from the DP by :mod:`ecocruise.inverse_eco`: the tuner's
+:attr:`GammaTuner.target` ("gamma" or "lambda_ratio", :data:`TARGETS`) says which, is saved in the manifest,
+and the AT-MPC controllers refuse a tuner of the other formulation.
 Training uses scikit-learn's :class:`~sklearn.neural_network.MLPRegressor` (250-80-16 ReLU, SGD, L2
 ``1e-5``, MSE loss, Min-Max scaled inputs and target, 80/20 train/test split, 5 % validation part); the
 controller evaluates the fitted network with a plain numpy forward pass, and the model is stored without
@@ -46,6 +50,8 @@ __all__ = [
     "GammaTuner",
     "SetPointExtrapolationWarning",
     "tuner_metrics",
+    "TARGETS",
+    "target_of_formulation",
 ]
 
 #: Preview length of the tuner [segments]: 3 km at 30 m (paper section 5).
@@ -55,6 +61,20 @@ FEATURE_DS_M = 30.0
 #: Name and version of the on-disk model format (``model.npz`` + ``manifest.json``).
 MODEL_FORMAT = "ecocruise-gamma-tuner"
 MODEL_FORMAT_VERSION = 1
+#: What a tuner can predict: the paper's gamma [-] (eq. 7) or the eco formulation's relative price of time
+#: ``lambda / lambda0(Vref)`` [-]; and the formulation each belongs to.
+TARGETS = {"gamma": "paper", "lambda_ratio": "eco"}
+
+
+def target_of_formulation(formulation: str) -> str:
+    """The tuner target of an MPC formulation name ("paper" -> "gamma", "eco" -> "lambda_ratio")."""
+    for target, form in TARGETS.items():
+        if form == formulation:
+            return target
+    raise ValueError(f"no tuner target for the formulation {formulation!r}; choose one of "
+                     f"{sorted(set(TARGETS.values()))}")
+
+
 #: Feature-definition versions this code can compute.
 _SUPPORTED_FEATURE_VERSIONS = (1,)
 
@@ -413,6 +433,8 @@ class GammaTuner:
     Parameters
     ----------
     spec : feature definition of the inputs
+    target : what the network predicts (:data:`TARGETS`): "gamma", the paper LMPC's weight (default), or
+        "lambda_ratio", the eco MPC's ``lambda / lambda0(Vref)``; both are dimensionless and >= 0
 
     Notes
     -----
@@ -429,6 +451,7 @@ class GammaTuner:
     """
 
     spec: FeatureSpec = DEFAULT_FEATURE_SPEC
+    target: str = "gamma"
     coefs: list[np.ndarray] = field(default_factory=list, repr=False)
     intercepts: list[np.ndarray] = field(default_factory=list, repr=False)
     x_min: np.ndarray | None = field(default=None, repr=False)
@@ -442,7 +465,16 @@ class GammaTuner:
     #: The fitted scikit-learn estimator (only after :meth:`fit` in this process; ``None`` after load).
     estimator: object | None = field(default=None, repr=False)
 
+    def __post_init__(self) -> None:
+        if self.target not in TARGETS:
+            raise ValueError(f"GammaTuner.target must be one of {sorted(TARGETS)}, got {self.target!r}")
+
     # -- state ----------------------------------------------------------------------------------
+    @property
+    def formulation(self) -> str:
+        """The MPC formulation whose weight the tuner predicts ("paper" or "eco")."""
+        return TARGETS[self.target]
+
     @property
     def is_fitted(self) -> bool:
         """Whether the tuner has weights."""
@@ -609,7 +641,7 @@ class GammaTuner:
         if not (np.all(np.isfinite(X_arr)) and np.all(np.isfinite(y_arr))):
             raise ValueError("X or y contains NaN or infinite values")
         if np.any(y_arr < 0):
-            raise ValueError(f"gamma targets must be >= 0 (eq. 12b), got min {y_arr.min():.3g}")
+            raise ValueError(f"{self.target} targets must be >= 0 (eq. 12b), got min {y_arr.min():.3g}")
         return X_arr, y_arr
 
     # -- prediction -----------------------------------------------------------------------------
@@ -728,9 +760,11 @@ class GammaTuner:
             "trained_with_package_version": self.package_version,
             "npz_sha256": hashlib.sha256(payload).hexdigest(),
             "feature_spec": self.spec.to_json(),
+            "target": self.target,
+            "formulation": self.formulation,
             "layer_sizes": list(self.layer_sizes),
             "activation": "relu",
-            "output": "identity, clipped at gamma >= 0",
+            "output": f"identity, clipped at {self.target} >= 0",
             "v_ref_range_mps": None if self.v_ref_range_mps is None else list(self.v_ref_range_mps),
             "config": None if self.config is None else self.config.to_json(),
             "metrics": None if self.report is None else asdict(self.report.metrics),
@@ -743,8 +777,8 @@ class GammaTuner:
         return d
 
     @classmethod
-    def load(cls, directory: str | os.PathLike,
-             expected_spec: FeatureSpec | None = DEFAULT_FEATURE_SPEC) -> GammaTuner:
+    def load(cls, directory: str | os.PathLike, expected_spec: FeatureSpec | None = DEFAULT_FEATURE_SPEC,
+             expected_target: str | None = None) -> GammaTuner:
         """Read a tuner written by :meth:`save`.
 
         Parameters
@@ -752,6 +786,7 @@ class GammaTuner:
         directory : folder with ``model.npz`` and ``manifest.json``
         expected_spec : feature definition the caller computes; a model with another one is refused.
             ``None`` accepts any supported definition.
+        expected_target : "gamma" or "lambda_ratio": refuse a model of the other formulation (None: any)
 
         Raises
         ------
@@ -781,6 +816,12 @@ class GammaTuner:
             raise ValueError(f"tuner model {d}: model.npz checksum {digest} does not match the manifest's "
                              f"{manifest.get('npz_sha256')!r} (file changed or manifest edited)")
         spec = FeatureSpec.from_json(manifest.get("feature_spec"))
+        target = manifest.get("target", "gamma")  # models written before the eco formulation predict gamma
+        if target not in TARGETS:
+            raise ValueError(f"tuner model {d}: unknown target {target!r} (expected one of {sorted(TARGETS)})")
+        if expected_target is not None and target != expected_target:
+            raise ValueError(f"tuner model {d}: predicts {target!r} (the {TARGETS[target]} formulation), but "
+                             f"{expected_target!r} (the {TARGETS[expected_target]} formulation) is needed")
         if expected_spec is not None and spec != expected_spec:
             raise ValueError(f"tuner model {d}: trained on features {spec}, but the caller computes "
                              f"{expected_spec}")
@@ -815,7 +856,7 @@ class GammaTuner:
                 else cls._report_from_manifest(manifest, arrays)
         except (KeyError, TypeError, IndexError, ValueError) as exc:
             raise ValueError(f"tuner model {d}: malformed manifest entry ({exc!r})") from exc
-        return cls(spec=spec, coefs=coefs, intercepts=intercepts, x_min=np.asarray(x_min, dtype=float),
+        return cls(spec=spec, target=target, coefs=coefs, intercepts=intercepts, x_min=np.asarray(x_min, dtype=float),
                    x_scale=np.asarray(x_scale, dtype=float), y_min=y_min, y_scale=y_scale,
                    v_ref_range_mps=v_range, config=config, report=report,
                    package_version=str(manifest.get("trained_with_package_version", "")))
