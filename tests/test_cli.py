@@ -263,3 +263,42 @@ def test_bench_without_casadi_says_why_ipopt_is_skipped(capsys, monkeypatch):
 def test_impossible_set_points_are_refused_before_the_work(capsys, argv):
     code, out, err = run(capsys, *argv, "--json")
     _one_error_line(code, out, err, "--v-ref")
+
+
+def test_simulate_takes_the_dps_method_and_bounds(capsys, short_road_csv):
+    base = ["simulate", "--road", str(short_road_csv), "--v-ref", "25", "--json"]
+    code, out, err = run(capsys, *base, "--controller", "dp")
+    assert code == 0, err
+    lagrange = json.loads(out)
+    code, out, err = run(capsys, *base, "--controller", "dp", "--dp-method", "exact")
+    assert code == 0, err
+    exact = json.loads(out)
+    assert exact["controller"] == lagrange["controller"] == "DP"
+    assert exact["fuel_kg"] != lagrange["fuel_kg"] and abs(exact["avg_speed_mps"] - 25.0) < 1.0
+    # A narrower speed band reaches the DP that PT-Eco-MPC learns from.
+    code, out, err = run(capsys, *base, "--controller", "ptmpc", "--v-min", "24.5", "--v-max", "25.5")
+    assert code == 0, err
+    assert json.loads(out)["controller"] == "PT-Eco-MPC"
+    code, out, err = run(capsys, *base, "--controller", "dp", "--v-min", "26")
+    _one_error_line(code, out, err, "26")
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["roads", "--bogus"], "unrecognized arguments"),
+    (["road", "no-such-road"], "no-such-road"),
+    (["dp", "--road", "rp1", "--v-ref", "30", "--v-min", "31"], "31"),
+    (["inverse", "--road", "rp1", "--v-ref", "-5"], "-5"),
+    (["simulate", "--road", "rp1", "--v-ref", "30", "--controller", "lmpc", "--lambda", "-1"], "--lambda"),
+    (["simulate", "--road", "rp1", "--v-ref", "100", "--controller", "pi"], "sustain"),
+    (["train", "--epochs", "0", "--length-km", "12"], "max_epochs"),
+    (["bench", "--steps", "3"], "--steps"),
+    (["reproduce", "--road", "rp1"], "pairs"),
+])
+def test_every_command_reports_bad_input_in_one_line(capsys, tmp_path, monkeypatch, argv, fragment):
+    monkeypatch.setenv("ECOCRUISE_CACHE", str(tmp_path / "cache"))
+    try:
+        code = main([*argv, "--json"])
+    except SystemExit as exc:  # argparse's own errors
+        code = int(exc.code)
+    out, err = capsys.readouterr()
+    _one_error_line(code, out, err, fragment)

@@ -437,12 +437,14 @@ def run_eco_benchmark(n_steps: int = 500, lambda_schedule: str = "fixed", road_n
 
 def run_pipeline_benchmarks(model_dir: str | None = None) -> dict[str, float | int | str]:
     """The pipeline's figures, timed in the same run: DP (lagrange) and inverse optimization on trp at
-    30 m/s, a closed-loop LMPC run on rp1, and the AT-MPC step on rp1 when a trained tuner exists.
+    30 m/s, a closed-loop LMPC run on rp1, and the AT-MPC and AT-Eco-MPC steps (features + network + QP) on rp1
+    when trained tuners exist (``model_dir`` is the paper's; the eco one is ``model_dir + "-eco"``, by default
+    the user's default models).
 
     Targets: DP lagrange on trp <= 10 s; the whole trp inverse in seconds (<= 0.5 ms per window); closed-loop
-    LMPC on rp1 <= 15 s; AT-MPC step median <= 1 ms.
+    LMPC on rp1 <= 15 s; AT-MPC step median <= 1 ms; AT-Eco-MPC step median <= 0.5 ms.
     """
-    from .controllers import ATMPC, LMPC
+    from .controllers import ATMPC, LMPC, EcoATMPC
     from .dp import solve_dp
     from .inverse import inverse_gamma, kkt_structure
     from .simulate import simulate
@@ -458,18 +460,24 @@ def run_pipeline_benchmarks(model_dir: str | None = None) -> dict[str, float | i
     lmpc = simulate(rp1, LMPC(0.003), 30.0)
     out["lmpc_closed_loop_rp1_s"] = lmpc.runtime_s
     from .dataset import default_model_dir
-    from .tuner import GammaTuner
+    from .tuner import GammaTuner, target_of_formulation
 
-    path = model_dir if model_dir is not None else default_model_dir()
-    try:
-        tuner = GammaTuner.load(path)
-    except (OSError, ValueError) as exc:
-        reason = str(exc).splitlines()[0]
-        out["atmpc_step_ms_median"] = f"skipped: no trained tuner ({reason}); run 'ecocruise train'"
-    else:
-        at = simulate(rp1, ATMPC(tuner), 30.0).metrics
-        out["atmpc_step_ms_median"] = at.step_ms_median
-        out["atmpc_step_ms_p99"] = at.step_ms_p99
+    for prefix, formulation, controller in (("atmpc", "paper", ATMPC), ("at_eco", "eco", EcoATMPC)):
+        if model_dir is None:
+            path = default_model_dir(formulation)
+        else:
+            path = model_dir if formulation == "paper" else f"{model_dir}-{formulation}"
+        try:
+            tuner = GammaTuner.load(path, expected_target=target_of_formulation(formulation))
+        except (OSError, ValueError) as exc:
+            reason = str(exc).splitlines()[0]
+            out[f"{prefix}_step_ms_median"] = (f"skipped: no trained tuner ({reason}); run 'ecocruise train "
+                                               f"--formulation {formulation}'")
+            continue
+        run = simulate(rp1, controller(tuner), 30.0).metrics
+        out[f"{prefix}_step_ms_median"] = run.step_ms_median
+        out[f"{prefix}_step_ms_p99"] = run.step_ms_p99
+        out[f"{prefix}_solve_ms_median"] = run.solve_ms_median
     return out
 
 
@@ -496,7 +504,9 @@ def main(n_steps: int = 500, ipopt: bool = True, pipeline: bool = True,
     if pipeline:
         out.update(run_pipeline_benchmarks(model_dir))
         at = out.get("atmpc_step_ms_median")
+        at_eco = out.get("at_eco_step_ms_median")
         met = (met and float(out["dp_lagrange_trp_s"]) <= 10.0 and float(out["inverse_ms_per_window"]) <= 0.5
-               and float(out["lmpc_closed_loop_rp1_s"]) <= 15.0 and (not isinstance(at, float) or at <= 1.0))
+               and float(out["lmpc_closed_loop_rp1_s"]) <= 15.0 and (not isinstance(at, float) or at <= 1.0)
+               and (not isinstance(at_eco, float) or at_eco <= 0.5))
     out["targets_met"] = "yes" if met else "no"
     return out

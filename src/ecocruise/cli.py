@@ -209,25 +209,40 @@ def _float_list(text: str) -> list[float]:
     return values
 
 
+#: The DP's bound options (``dp`` and ``simulate``), flag -> help.
+_DP_BOUND_FLAGS = (
+    ("--v-min", "lowest speed [m/s] (default Vref-3)"),
+    ("--v-max", "highest speed [m/s] (default Vref+3)"),
+    ("--v-avg-min", "lowest average speed [m/s] (default Vref-1.5)"),
+    ("--v-avg-max", "highest average speed [m/s] (default Vref+1.5)"),
+    ("--torque-min", "lowest torque [Nm] (default -250)"),
+    ("--torque-max", "highest 6th-gear-equivalent torque [Nm] (default: what the powertrain delivers at each "
+                     "speed in any gear, T6_max(V))"),
+    ("--v-init", "initial speed [m/s] (default Vref)"),
+)
+_DP_METHOD_HELP = "1-D DP with a multiplier on time (default) or the exact 2-D DP over speed and lag"
+
+
+def _add_dp_bounds(p: argparse.ArgumentParser, prefix: str = "") -> None:
+    for flag, what in _DP_BOUND_FLAGS:
+        p.add_argument(flag, type=_finite_float, default=None, metavar="X", help=prefix + what)
+
+
 def _setup_dp(p: argparse.ArgumentParser) -> None:
     _add_road_source(p)
     p.add_argument("--v-ref", type=_finite_float, required=True, metavar="MPS", help="set point Vref [m/s]")
-    p.add_argument("--method", choices=("lagrange", "exact"), default="lagrange",
-                   help="1-D DP with a multiplier on time (default) or the exact 2-D DP over speed and lag")
-    for flag, what in (("--v-min", "lowest speed [m/s] (default Vref-3)"),
-                       ("--v-max", "highest speed [m/s] (default Vref+3)"),
-                       ("--v-avg-min", "lowest average speed [m/s] (default Vref-1.5)"),
-                       ("--v-avg-max", "highest average speed [m/s] (default Vref+1.5)"),
-                       ("--torque-min", "lowest torque [Nm] (default -250)"),
-                       ("--torque-max", "highest 6th-gear-equivalent torque [Nm] (default: what the powertrain "
-                                        "delivers at each speed in any gear, T6_max(V))"),
-                       ("--v-init", "initial speed [m/s] (default Vref)")):
-        p.add_argument(flag, type=_finite_float, default=None, metavar="X", help=what)
+    p.add_argument("--method", choices=("lagrange", "exact"), default="lagrange", help=_DP_METHOD_HELP)
+    _add_dp_bounds(p)
     p.add_argument("--v-step", type=_finite_float, default=None, metavar="MPS",
                    help="speed grid step [m/s] (default 0.1)")
     p.add_argument("--frontier", type=_float_list, default=None, metavar="V1,V2,...",
                    help="also solve at these target average speeds [m/s] (the DP frontier)")
     p.add_argument("--out", metavar="DIR", help="write the trajectory (CSV) and a plot into DIR")
+
+
+def _dp_bounds_given(args: argparse.Namespace) -> bool:
+    """Whether any DP bound option was given (else each path keeps its own default bounds)."""
+    return any(getattr(args, flag[2:].replace("-", "_")) is not None for flag, _ in _DP_BOUND_FLAGS)
 
 
 def _dp_bounds(args: argparse.Namespace):  # noqa: ANN202
@@ -386,6 +401,9 @@ def _setup_simulate(p: argparse.ArgumentParser) -> None:
                    help="eco: do not trim lambda to hold the average speed (the run then drifts off Vref)")
     p.add_argument("--terminal-weight", type=_finite_float, default=0.0, metavar="W",
                    help="LMPC terminal-speed weight (0 = the paper's formulation)")
+    p.add_argument("--dp-method", choices=("lagrange", "exact"), default="lagrange",
+                   help="dp and ptmpc: the DP's method; " + _DP_METHOD_HELP)
+    _add_dp_bounds(p, "dp and ptmpc: the DP's ")
     p.add_argument("--model", metavar="DIR", help="AT-MPC tuner model directory (default: the user's trained model "
                                                   "of the formulation, trained on first use)")
     p.add_argument("--allow-extrapolation", action="store_true",
@@ -425,8 +443,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             raise ValueError(f"--v-ref {args.v_ref:g} m/s is outside the {rng[0]:g}..{rng[1]:g} m/s its network was "
                              "trained on; retrain with 'ecocruise train --set-points ...' or pass "
                              "--allow-extrapolation")
+    dp = pretuned = None
+    if args.controller in ("dp", "ptmpc") and (args.dp_method != "lagrange" or _dp_bounds_given(args)):
+        from .dp import solve_dp
+        from .inverse import pretuned_weight
+
+        bounds = _dp_bounds(args) if _dp_bounds_given(args) else None
+        if args.controller == "dp":
+            dp = solve_dp(road, args.v_ref, bounds=bounds, method=args.dp_method)
+        else:
+            pretuned = pretuned_weight(road, args.v_ref, mpc_config=cfg, formulation=args.formulation,
+                                       dp_bounds=bounds, dp_method=args.dp_method)
     ctrl = make_controller(args.controller, road, args.v_ref, gamma=args.lambda_kg_s if eco else args.gamma,
-                           mpc_config=cfg, tuner=tuner, formulation=args.formulation,
+                           mpc_config=cfg, tuner=tuner, formulation=args.formulation, dp=dp, pretuned=pretuned,
                            speed_feedback=False if args.no_speed_feedback else None)
     _log(args, f"ecocruise: {ctrl.name} on {road.name} ({road.length_m / 1000:.1f} km) at {args.v_ref:g} m/s")
     res = simulate(road, ctrl, args.v_ref, progress=not args.json)
@@ -533,6 +562,9 @@ def _setup_reproduce(p: argparse.ArgumentParser) -> None:
                         "default none: each road at its own set point only)")
     p.add_argument("--serial", action="store_true",
                    help="run the evaluation grid in this process instead of a local process pool")
+    p.add_argument("--dp-method", choices=("lagrange", "exact"), default="lagrange",
+                   help="the evaluation grid's DP (pre-tuned weights, DP replay, frontier): " + _DP_METHOD_HELP
+                        + "; 'exact' enforces the per-step average-speed bounds that 'lagrange' only reports")
     p.add_argument("--road", dest="roads", action="append", default=None, metavar="NAME|FILE",
                    help="evaluate this road instead of the paper's rp1, rp2 and arp (repeatable; each needs a "
                         "--v-ref, paired in order)")
@@ -555,6 +587,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         changes["set_points_mps"] = tuple(args.set_points)
     if args.serial:
         changes["executor"] = "serial"
+    if args.dp_method != "lagrange":
+        changes["dp_method"] = args.dp_method
     if changes:
         cfg = dataclasses.replace(cfg, **changes)
     cases = None
@@ -604,7 +638,8 @@ def _setup_bench(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-ipopt", action="store_true", help="skip the CasADi + IPOPT comparison")
     p.add_argument("--lmpc-only", action="store_true",
                    help="only the LMPC step (skip DP and inverse on trp, closed-loop LMPC and AT-MPC on rp1)")
-    p.add_argument("--model", metavar="DIR", help="tuner for the AT-MPC step (default: the user's trained model)")
+    p.add_argument("--model", metavar="DIR", help="tuner for the AT-MPC step, DIR-eco that of the AT-Eco-MPC step "
+                                                  "(default: the user's trained models)")
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -632,6 +667,50 @@ def cmd_bench(args: argparse.Namespace) -> int:
 # entry point
 # ---------------------------------------------------------------------------------------------------
 
+# ---------------------------------------------------------------------------------------------------
+# export-model
+# ---------------------------------------------------------------------------------------------------
+
+def _setup_export(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--onnx", metavar="FILE.onnx", required=True, help="the ONNX file to write")
+    p.add_argument("--model", metavar="DIR", default=None,
+                   help="the model directory (default: the user's trained model of --formulation)")
+    _add_formulation(p, "the network exported: 'eco' (default), the relative price of time; 'paper', gamma "
+                        "(with --model, a model of the other formulation is refused)")
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from .dataset import default_model_dir
+    from .tuner import GammaTuner, target_of_formulation
+
+    target = Path(args.onnx).expanduser()
+    if target.is_dir():
+        raise ValueError(f"--onnx {target} is a folder")
+    if target.suffix != ".onnx":
+        raise ValueError(f"--onnx {target} must end in .onnx")
+    model_dir = Path(args.model).expanduser() if args.model else default_model_dir(args.formulation)
+    try:
+        tuner = GammaTuner.load(model_dir, expected_target=target_of_formulation(args.formulation))
+    except ValueError as exc:
+        hint = "" if args.model else f" (train it with 'ecocruise train --formulation {args.formulation}')"
+        raise ValueError(f"{exc}{hint}") from None
+    try:
+        from .export import export_onnx
+    except ImportError as exc:  # pragma: no cover - the module itself imports onnx lazily
+        raise ValueError(str(exc)) from None
+    try:
+        path = export_onnx(tuner, target)
+    except ImportError as exc:
+        raise ValueError(str(exc)) from None
+    payload = {"onnx": str(path), "model_dir": str(model_dir), "target": tuner.target,
+               "formulation": tuner.formulation, "n_features": tuner.spec.n_features,
+               "layer_sizes": list(tuner.layer_sizes), "bytes": path.stat().st_size}
+    text = (f"exported the {tuner.formulation} network ({tuner.target}; layers "
+            f"{'-'.join(str(n) for n in tuner.layer_sizes)}) from {model_dir} to {path}")
+    _emit(args, payload, text)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``ecocruise`` command."""
     parser = _ArgumentParser(prog="ecocruise", description="Ecological cruise control: DP optimum, inverse-"
@@ -642,13 +721,17 @@ def build_parser() -> argparse.ArgumentParser:
         ("roads", "list the built-in roads", lambda p: None, cmd_roads),
         ("road", "figures (and a plot) of one road", _setup_road, cmd_road),
         ("dp", "global fuel optimum by dynamic programming (and the DP frontier)", _setup_dp, cmd_dp),
-        ("inverse", "gamma along a road by inverse optimization of the DP optimum", _setup_inverse, cmd_inverse),
+        ("inverse", "the MPC weight along a road (the eco price of time, or the paper's gamma) by inverse "
+         "optimization of the DP optimum", _setup_inverse, cmd_inverse),
         ("simulate", "closed loop of a controller on the nonlinear plant", _setup_simulate, cmd_simulate),
-        ("train", "build the gamma training set (DP + inverse optimization) and train the AT-MPC tuner",
+        ("train", "build the training set (DP + inverse optimization) and train the AT-MPC tuner of a formulation",
          _setup_train, cmd_train),
-        ("bench", "LMPC step time against CasADi + IPOPT, and the pipeline's timings", _setup_bench, cmd_bench),
+        ("bench", "MPC step times (paper and eco) against CasADi + IPOPT, and the pipeline's timings", _setup_bench,
+         cmd_bench),
         ("reproduce", "the paper's results end to end: every controller on rp1, rp2, arp, figures, HTML report",
          _setup_reproduce, cmd_reproduce),
+        ("export-model", "export a trained AT-MPC network (with its input and output scaling) to ONNX",
+         _setup_export, cmd_export),
     ]
     for name, help_text, setup, func in commands:
         p = sub.add_parser(name, help=help_text, description=help_text)

@@ -172,6 +172,10 @@ class ReproduceConfig:
         sweep, PT-MPC and AT-MPC of the paper; "eco" runs the eco MPC with its average-speed feedback
         ("Eco-MPC", lambda trimmed around lambda0(Vref)) and a sweep of fixed prices of time without feedback
     eco_lambda_factors : the fixed prices of time of that sweep, as factors of lambda0(Vref) [-]
+    dp_method : the evaluation grid's DP (the pre-tuned weights, the replay and the frontier): "lagrange" (a
+        multiplier on time; its per-step average-speed bounds are reported, not enforced) or "exact" (the
+        2-D DP over speed and time lag, which enforces them; several times slower). The networks' training
+        sets always use "lagrange" (:data:`ecocruise.dataset.DP_METHOD`)
     """
 
     n_gammas: int = 8
@@ -194,8 +198,11 @@ class ReproduceConfig:
     max_workers: int | None = None
     formulations: tuple[str, ...] = ("paper", "eco")
     eco_lambda_factors: tuple[float, ...] = (0.985, 1.0, 1.015, 1.03, 1.045)
+    dp_method: str = "lagrange"
 
     def __post_init__(self) -> None:
+        if self.dp_method not in ("lagrange", "exact"):
+            raise ValueError(f"dp_method must be 'lagrange' or 'exact', got {self.dp_method!r}")
         for name, low in (("n_gammas", 1), ("n_frontier", 2)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
@@ -552,6 +559,7 @@ class _PretuneTask:
     params: VehicleParams
     mpc_config: MPCConfig
     eco: bool = False
+    dp_method: str = "lagrange"
 
 
 @dataclass(frozen=True)
@@ -561,6 +569,7 @@ class _FrontierTask:
     v_ref_mps: float
     targets_mps: tuple[float, ...]
     params: VehicleParams
+    dp_method: str = "lagrange"
 
 
 @dataclass(frozen=True)
@@ -593,7 +602,7 @@ def _frontier_on_plant(task: _FrontierTask) -> Frontier:
 
     v_ref, params = task.v_ref_mps, task.params
     fr = dp_frontier(task.evaluated, v_ref, np.asarray(task.targets_mps), params,
-                     bounds=DPBounds.around(v_ref, v_final_min_mps=v_ref))
+                     bounds=DPBounds.around(v_ref, v_final_min_mps=v_ref), method=task.dp_method)
     n = len(fr.solutions)
     model_ke = np.array([ke_corrected_fuel_kg(s.fuel_kg, float(s.v_mps[0]), float(s.v_mps[-1]), v_ref, params)[0]
                          for s in fr.solutions])
@@ -624,8 +633,8 @@ def _grid_task(task: object) -> _TaskOutcome:
         if isinstance(task, _PretuneTask):
             # The DP the LMPC learns from is held to the LMPC's torque bounds; the DP that is replayed is the
             # vehicle's own optimum (it may climb with a kickdown's force).
-            pre = pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config)
-            vehicle_dp = solve_dp(task.road, task.v_ref_mps, task.params)
+            pre = pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config, dp_method=task.dp_method)
+            vehicle_dp = solve_dp(task.road, task.v_ref_mps, task.params, method=task.dp_method)
             pre_eco = None
             if task.eco:
                 from .eco import EcoMPC
@@ -637,7 +646,7 @@ def _grid_task(task: object) -> _TaskOutcome:
                 bound = EcoMPC(task.params, task.v_ref_mps, task.mpc_config).torque_max_nm
                 within = float(np.max(vehicle_dp.torque_nm)) <= bound
                 pre_eco = pretuned_lambda(task.road, task.v_ref_mps, task.params, task.mpc_config,
-                                          dp=vehicle_dp if within else None)
+                                          dp=vehicle_dp if within else None, dp_method=task.dp_method)
             value: object = (pre, vehicle_dp, pre_eco)
         elif isinstance(task, _FrontierTask):
             value = _frontier_on_plant(task)
@@ -738,10 +747,12 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
         raise ValueError(f"no AT-MPC network for the formulation(s) {', '.join(missing)}")
     wave1: list[object] = []
     for i, c in enumerate(cases):
-        wave1.append(_PretuneTask(i, c.road, c.v_ref_mps, params, mpc_cfg, eco="eco" in cfg.formulations))
+        wave1.append(_PretuneTask(i, c.road, c.v_ref_mps, params, mpc_cfg, eco="eco" in cfg.formulations,
+                                  dp_method=cfg.dp_method))
         wave1.append(_FrontierTask(i, evaluated[i], c.v_ref_mps,
                                    tuple(float(x) for x in frontier_targets(c.v_ref_mps, cfg.n_frontier,
-                                                                            cfg.frontier_halfwidth_mps)), params))
+                                                                            cfg.frontier_halfwidth_mps)), params,
+                                   dp_method=cfg.dp_method))
         for o in offsets:
             label = "PI" if o == 0.0 else f"PI({c.v_ref_mps + o:g})"
             wave1.append(_RunTask(i, label, "pi", c.road, c.v_ref_mps, c.v_ref_mps + o, math.nan, params, mpc_cfg,
@@ -861,9 +872,9 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
         experiments.append(replace(ex, dp=vehicle_dp[i]))
     for ex in experiments:
         for message in ex.warnings:
-            # The Lagrange DP's per-step average-speed report is about bounds it does not enforce by design (its
-            # advice names the API's method='exact', not an option of this command): it stays in the report's
-            # warnings, and only the others are logged.
+            # The Lagrange DP's per-step average-speed report is about bounds it does not enforce by design
+            # ('reproduce --dp-method exact' enforces them): it stays in the report's warnings, and only the
+            # others are logged.
             if not message.startswith("DPBoundsViolationWarning"):
                 log(f"{ex.key}: warning: {message}")
     return tuple(experiments)

@@ -138,13 +138,14 @@ class ReproduceResult:
                 "frontier_halfwidth_mps": c.frontier_halfwidth_mps, "road_length_m": c.road_length_m,
                 "eval_margin_m": c.eval_margin_m, "mpc_horizon": mpc.horizon,
                 "mpc_terminal_weight": mpc.terminal_weight, "mpc_solver": mpc.solver,
-                "frontier_method": "lagrange DP on each road minus its last eval_margin_m, terminal speed >= Vref; "
-                                   "each optimum replayed open loop on the plant (the plant frontier)",
-                "dp_replay": "lagrange DP over the whole road at Vref, torque fed open loop to the plant",
+                "frontier_method": f"{c.dp_method} DP on each road minus its last eval_margin_m, terminal speed >= "
+                                   "Vref; each optimum replayed open loop on the plant (the plant frontier)",
+                "dp_replay": f"{c.dp_method} DP over the whole road at Vref, torque fed open loop to the plant "
+                             "(with the torque-lag feed-forward)",
                 "fuel_comparison": "kinetic-energy-corrected fuel (fuel_ke_kg); equal-speed saving against the PI "
                                    "line; gap to the plant frontier",
                 "set_points_mps": list(c.set_points_mps), "pi_line_offsets_mps": list(c.pi_line_offsets_mps),
-                "pi_line_degree": c.pi_line_degree, "executor": c.executor,
+                "pi_line_degree": c.pi_line_degree, "executor": c.executor, "dp_method": c.dp_method,
                 "criteria": {"dp_vs_pi_pct": list(c.criteria.dp_vs_pi_pct),
                              "close_to_ptmpc_pp": c.criteria.close_to_ptmpc_pp,
                              "close_to_frontier_pct": c.criteria.close_to_frontier_pct,
