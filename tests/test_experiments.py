@@ -519,3 +519,136 @@ def test_eco_claims_on_hand_made_results():
     assert not _claim_eco_vs_pi(bad, c).held
     assert not _claim_eco_captures_dp(bad, c).held
     assert _claim_no_single_lambda(bad, c).held is False  # lambda0 holds both cases with a positive saving
+
+
+# ---------------------------------------------------------------------------------------------------
+# The quick run's report.html in a real browser (headless Chromium; skipped where none is installed)
+# ---------------------------------------------------------------------------------------------------
+
+_BROWSER_WIDTH_PX = 1280
+
+# Injected first in <head> of a copy of the page: it records errors (script errors, resources that fail to load,
+# console.error) from the start, and on load writes what it measured as JSON into a hidden <pre id="probe">,
+# which --dump-dom prints.
+_BROWSER_PROBE = """<script>
+(() => {
+  const errors = [];
+  window.addEventListener("error", (ev) => {
+    const t = ev.target;
+    errors.push(t && t !== window && t.tagName ? `failed to load ${t.tagName} ${String(t.src || t.href).slice(0, 80)}`
+                                               : `${ev.message} (${ev.filename}:${ev.lineno})`);
+  }, true);
+  window.addEventListener("unhandledrejection", (ev) => errors.push(`unhandled rejection: ${ev.reason}`));
+  const consoleError = console.error;
+  console.error = (...args) => { errors.push("console.error: " + args.join(" ")); consoleError.apply(console, args); };
+  window.addEventListener("load", () => {
+    const root = document.documentElement;
+    const tables = [...document.querySelectorAll("table")];
+    const withHead = tables.filter((t) => t.tHead);
+    const number = /^[+-]?(\\d+\\.?\\d*|\\.\\d+)(e[+-]?\\d+)?\\*?( \\/ [+-]?(\\d+\\.?\\d*|\\.\\d+)(e[+-]?\\d+)?)?$/i;
+    const misaligned = [];
+    for (const td of withHead.flatMap((t) => [...t.querySelectorAll("tbody td")])) {
+      const text = td.textContent.trim(), align = getComputedStyle(td).textAlign;
+      if (number.test(text) && align !== "right") misaligned.push(`number ${text}: ${align}`);
+      if (td.classList.contains("l") && align !== "left") misaligned.push(`text ${text.slice(0, 40)}: ${align}`);
+    }
+    const headerRows = tables.map((t) => t.rows[0]).filter((r) => r && r.cells.length > 1
+      && [...r.cells].every((c) => c.tagName === "TH"));
+    // Does a header stick? Scroll the first table box that scrolls vertically and see where its header is.
+    let stuck = null;
+    const tall = withHead.find((t) => t.parentElement.scrollHeight > t.parentElement.clientHeight + 100);
+    if (tall) {
+      const box = tall.parentElement;
+      box.scrollTop = 100;
+      stuck = Math.abs(tall.tHead.rows[0].cells[0].getBoundingClientRect().top - box.getBoundingClientRect().top) < 2;
+      box.scrollTop = 0;
+    }
+    // The page's height with no table box capped (for a full-page screenshot).
+    const caps = tables.map((t) => [t.parentElement, t.parentElement.style.maxHeight]);
+    caps.forEach(([b]) => { b.style.maxHeight = "none"; });
+    const fullHeight = root.scrollHeight;
+    caps.forEach(([b, h]) => { b.style.maxHeight = h; });
+    const first = tables[0];
+    const pre = document.createElement("pre");
+    pre.id = "probe";
+    pre.hidden = true;
+    pre.textContent = JSON.stringify({
+      errors, inner_width: window.innerWidth, client_width: root.clientWidth, scroll_width: root.scrollWidth,
+      full_height: fullHeight,
+      images: [...document.images].map((i) => ({alt: i.alt, complete: i.complete, natural_width: i.naturalWidth})),
+      external: performance.getEntriesByType("resource").map((r) => r.name).filter((n) => !n.startsWith("data:")),
+      first_table: first ? {id: first.id, head: first.tHead ? first.tHead.textContent : null} : null,
+      n_tables: tables.length, n_head_tables: withHead.length,
+      header_rows_outside_thead: headerRows.filter((r) => r.parentElement.tagName !== "THEAD").length,
+      head_cells: document.querySelectorAll("thead th").length,
+      head_cells_not_sticky: [...document.querySelectorAll("thead th")]
+        .filter((th) => getComputedStyle(th).position !== "sticky").length,
+      stuck, misaligned,
+    });
+    document.body.appendChild(pre);
+  });
+})();
+</script>"""
+
+
+def _chromium_binary() -> str | None:
+    import os
+    import shutil
+
+    names = [os.environ["CHROME_BIN"]] if os.environ.get("CHROME_BIN") else []
+    for name in [*names, "chromium", "google-chrome", "google-chrome-stable", "chromium-browser"]:
+        if path := shutil.which(name):
+            return path
+    return None
+
+
+def _run_chromium(binary: str, profile: Path, *args: str):  # noqa: ANN202 - a CompletedProcess
+    import subprocess
+
+    cmd = [binary, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run",
+           "--no-default-browser-check", "--disable-extensions", "--force-device-scale-factor=1",
+           f"--user-data-dir={profile}", *args]
+    try:
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=False)
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"chromium did not finish in 60 s: {' '.join(cmd)}\n{str(exc.stderr)[-2000:]}")
+
+
+def test_report_html_in_a_headless_browser(request, tmp_path):
+    binary = _chromium_binary()
+    if binary is None:
+        pytest.skip("no chromium / google-chrome binary found (apt-get install chromium)")
+    report = request.getfixturevalue("tiny").out / "report.html"  # after the skip: no reproduce run for nothing
+    page = report.read_text(encoding="utf-8")
+    at = m.end() if (m := re.search(r"<meta charset=[^>]*>", page)) else page.index("<head>") + len("<head>")
+    probe_page = tmp_path / "report_probe.html"
+    probe_page.write_text(page[:at] + _BROWSER_PROBE + page[at:], encoding="utf-8")
+
+    # (b) what the page does in the browser, at a 1280 px wide window
+    dump = _run_chromium(binary, tmp_path / "profile-dom", f"--window-size={_BROWSER_WIDTH_PX},1000", "--dump-dom",
+                         probe_page.as_uri())
+    found = re.search(r'<pre id="probe"[^>]*>(.*?)</pre>', dump.stdout, re.S)
+    assert found, f"no probe in chromium's DOM (rc {dump.returncode}): {dump.stderr[-2000:]}"
+    probe = json.loads(html.unescape(found.group(1)))
+    assert probe["errors"] == []
+    assert probe["external"] == []  # self-contained: nothing loaded but data: URIs
+    assert len(probe["images"]) == 5
+    assert all(i["complete"] and i["natural_width"] > 0 for i in probe["images"]), probe["images"]
+    assert probe["inner_width"] == _BROWSER_WIDTH_PX
+    assert probe["scroll_width"] <= probe["client_width"] <= _BROWSER_WIDTH_PX  # no horizontal overflow
+    assert probe["first_table"] == {"id": "claims", "head": "claim (paper)criterionmeasuredverdict"}
+    assert probe["n_head_tables"] == 5 and probe["header_rows_outside_thead"] == 0
+    assert probe["head_cells"] > 0 and probe["head_cells_not_sticky"] == 0
+    assert probe["stuck"] is True  # the results table scrolls in its box (85vh), and its header stays on top
+    assert probe["misaligned"] == []  # numbers right, text left
+
+    # (a) a full-page screenshot, 1280 px wide
+    shot = tmp_path / "report.png"
+    height = min(int(probe["full_height"]), 16000)
+    done = _run_chromium(binary, tmp_path / "profile-shot", f"--window-size={_BROWSER_WIDTH_PX},{height}",
+                         "--hide-scrollbars", f"--screenshot={shot}", report.as_uri())
+    assert shot.is_file(), f"no screenshot (rc {done.returncode}): {done.stderr[-2000:]}"
+    png = shot.read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and png[12:16] == b"IHDR"
+    width, png_height = int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
+    assert (width, png_height) == (_BROWSER_WIDTH_PX, height)

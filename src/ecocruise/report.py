@@ -407,12 +407,19 @@ def _plot_one_network(ax_l, ax_p, net) -> None:  # noqa: ANN001
     ax_l.set_title(f"{name}: loss per epoch")
     ax_l.grid(alpha=0.3, which="both")
     if net.test_actual is not None and net.test_predicted is not None and net.test_actual.size:
-        a, p = net.test_actual, net.test_predicted
-        ax_p.scatter(a, p, s=4, alpha=0.35, color="tab:blue", lw=0)
-        # gamma starts at 0 (its bound is active in many windows); the price ratio lives around 1.
-        lo = 0.0 if target == "gamma" else float(min(a.min(), p.min())) * 0.98
-        hi = float(max(a.max(), p.max(), 1e-12)) * 1.02
+        a, p = np.asarray(net.test_actual, dtype=float), np.asarray(net.test_predicted, dtype=float)
+        # Log axes: gamma spans decades with its bulk near the bottom, the price ratio is a factor around 1.
+        # gamma = 0 (its bound is active in many windows) has no place on a log axis: it is drawn at the floor.
+        pos = np.concatenate([a[a > 0], p[p > 0]])
+        floor = float(pos.min()) / 2.0 if pos.size else 1e-6
+        hi = float(max(a.max(), p.max(), floor * 4.0)) * 1.1
+        lo = floor if target == "gamma" else float(min(a.min(), p.min())) / 1.05
+        n_zero = int(np.sum((a <= 0) | (p <= 0)))
+        ax_p.scatter(np.maximum(a, lo), np.maximum(p, lo), s=4, alpha=0.35, color="tab:blue", lw=0,
+                     label=f"test rows ({n_zero} with a zero drawn at the floor)" if n_zero else "test rows")
         ax_p.plot([lo, hi], [lo, hi], color="k", lw=0.8, label="predicted = actual")
+        ax_p.set_xscale("log")
+        ax_p.set_yscale("log")
         ax_p.set_xlim(lo, hi)
         ax_p.set_ylim(lo, hi)
         ax_p.legend(loc="upper left", fontsize=8)
@@ -425,7 +432,7 @@ def _plot_one_network(ax_l, ax_p, net) -> None:  # noqa: ANN001
         ax_p.set_title(f"{name}: test set")
     ax_p.set_xlabel(f"{what} from inverse optimization (actual)")
     ax_p.set_ylabel(f"{what} from the network (predicted)")
-    ax_p.grid(alpha=0.3)
+    ax_p.grid(alpha=0.3, which="both")
 
 
 def _png_data_uri(path: str | os.PathLike[str]) -> str:
@@ -442,15 +449,28 @@ def _num(value: object, fmt: str) -> str:
 
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:1.5em auto;max-width:1400px;
-padding:0 1em;color:#222}
-table{border-collapse:collapse;margin:0.6em 0 1.4em;font-size:0.88em}
-th,td{border:1px solid #ccc;padding:0.25em 0.55em;text-align:right;vertical-align:top}
-th{background:#f2f2f2} td.l,th.l{text-align:left}
+padding:0 1em;color:#222;overflow-wrap:break-word}
+.tw{overflow-x:auto;max-width:100%;max-height:85vh;margin:0.6em 0 1.4em}
+table{border-collapse:separate;border-spacing:0;font-size:0.82em;border-top:1px solid #ccc;border-left:1px solid #ccc}
+th,td{border-right:1px solid #ccc;border-bottom:1px solid #ccc;padding:0.25em 0.45em;text-align:right;
+vertical-align:top;font-variant-numeric:tabular-nums}
+th{background:#f2f2f2}
+thead th{position:sticky;top:0;z-index:1;background:#e6e6e6;vertical-align:bottom;box-shadow:0 1px 0 #bbb}
+td.l,th.l{text-align:left} td:not(.l){white-space:nowrap}
 .held{background:#d9f2d9;font-weight:600;text-align:center} .not{background:#f8d7d7;font-weight:600;text-align:center}
 .na{background:#eee;text-align:center} .flag{background:#fde2c8;font-weight:600;text-align:left}
-img{max-width:100%;border:1px solid #ddd;margin:0.3em 0 1.2em}
+img{max-width:100%;height:auto;border:1px solid #ddd;margin:0.3em 0 1.2em}
 code{background:#f4f4f4;padding:0 0.2em} .small{font-size:0.85em;color:#555}
 """
+# A table goes inside a scroll box of its own (overflow-x, so the page never scrolls sideways; max-height, so the
+# sticky header also sticks in a long table); its header row in <thead>, its rows in <tbody>.
+_TABLE_OPEN = "<div class='tw' style='overflow-x:auto'><table{attrs}>"
+_TABLE_CLOSE = "</tbody></table></div>"
+
+
+def _table_open(head: str = "", attrs: str = "") -> str:
+    """Open a table: ``head`` is its header row's cells (``<th>``...), put in a sticky ``<thead>``."""
+    return _TABLE_OPEN.format(attrs=attrs) + (f"<thead><tr>{head}</tr></thead>" if head else "") + "<tbody>"
 
 
 def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noqa: ANN001 - a ReproduceResult
@@ -476,13 +496,14 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
              "gaps are to the <em>plant frontier</em> (the DP optima of the stretch, terminal speed at least "
              "Vref, replayed on the plant) at the run's own average speed (extrapolated linearly from the two "
              "nearest points and marked *). The claims use each road's own set point.</p>"]
-    parts.append("<h2>The paper's claims</h2><table><tr><th class='l'>claim (paper)</th>"
-                 "<th class='l'>criterion</th><th class='l'>measured</th><th>verdict</th></tr>")
+    parts.append("<h2>The paper's claims</h2>" + _table_open(
+        "<th class='l'>claim (paper)</th><th class='l'>criterion</th><th class='l'>measured</th><th>verdict</th>",
+        " id='claims'"))
     for c in result.claims:
         cls, word = ("na", "n/a") if c.held is None else (("held", "held") if c.held else ("not", "not held"))
         parts.append(f"<tr><td class='l'>{e(c.paper)}</td><td class='l'>{e(c.criterion)}</td>"
                      f"<td class='l'>{e(c.measured)}</td><td class='{cls}'>{word}</td></tr>")
-    parts.append("</table>")
+    parts.append(_TABLE_CLOSE)
     figs = [("fig_fuel_economy", "Fig. 1 &mdash; fuel economy versus average speed (paper Fig. 6)"),
             ("fig_trajectories", "Fig. 2 &mdash; speed, average speed and torque request, with the eco MPC's "
                                  "coasts (paper Fig. 5)"),
@@ -490,12 +511,13 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
             ("fig_network", "Fig. 4 &mdash; network training and test predictions (paper Fig. 3)"),
             ("fig_savings", "Fig. 5 &mdash; equal-speed saving against PI versus set point")]
     parts.append(f"<h2>{figs[0][1]}</h2><img alt='fuel economy' src='{_png_data_uri(f[figs[0][0]])}'>")
-    parts.append("<h2>Results</h2><table><tr><th class='l'>road</th><th>Vref [m/s]</th><th class='l'>controller</th>"
-                 "<th>avg speed [m/s]</th><th>fuel [kg]</th><th>fuel, KE-corrected [kg]</th><th>mpg (KE)</th>"
+    parts.append("<h2>Results</h2>" + _table_open(
+                 "<th class='l'>road</th><th>Vref [m/s]</th><th class='l'>controller</th><th>avg speed [m/s]</th>"
+                 "<th>fuel [kg]</th><th>fuel, KE-corrected [kg]</th><th>mpg (KE)</th>"
                  "<th>saving vs PI at equal speed [%]</th><th>gap to plant frontier [%]</th>"
                  "<th>gap to model frontier [%]</th><th>saving vs PI as run, raw [%]</th>"
                  "<th>gear shifts</th><th>fuel cut [s]</th><th>QP solve median / p99 [ms]</th>"
-                 "<th>step median [ms]</th><th>solver fallbacks</th></tr>")
+                 "<th>step median [ms]</th><th>solver fallbacks</th>"))
     for row in result.rows():
         star = "*" if row["gap_extrapolated"] else ""
         pstar = "*" if row["pi_line_extrapolated"] else ""
@@ -512,13 +534,14 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
             f"<td>{_num(row['fuel_cut_time_s'], '.0f')}</td>"
             f"<td>{_num(row['solve_ms_median'], '.3f')} / {_num(row['solve_ms_p99'], '.3f')}</td>"
             f"<td>{_num(row['step_ms_median'], '.3f')}</td><td>{_num(row['solver_fallbacks'], 'd')}</td></tr>")
-    parts.append("</table>")
+    parts.append(_TABLE_CLOSE)
     parts.append(f"<h2>{figs[4][1]}</h2><img alt='savings' src='{_png_data_uri(f[figs[4][0]])}'>")
     parts.append(_fairness_html(result))
-    parts.append("<h3>DP frontier per road (model and plant, KE-corrected)</h3><table><tr><th class='l'>road</th>"
-                 "<th>Vref</th><th>target [m/s]</th><th>model avg speed [m/s]</th><th>model fuel_ke [kg]</th>"
+    parts.append("<h3>DP frontier per road (model and plant, KE-corrected)</h3>" + _table_open(
+                 "<th class='l'>road</th><th>Vref</th>"
+                 "<th>target [m/s]</th><th>model avg speed [m/s]</th><th>model fuel_ke [kg]</th>"
                  "<th>plant avg speed [m/s]</th><th>plant fuel_ke [kg]</th><th>plant vs model [%]</th>"
-                 "<th>plant end speed [m/s]</th></tr>")
+                 "<th>plant end speed [m/s]</th>"))
     for ex in result.roads:
         for p in ex.frontier_points():
             parts.append(f"<tr><td class='l'>{e(ex.road.name)}</td><td>{ex.v_ref_mps:g}</td>"
@@ -527,10 +550,10 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
                          f"<td>{_num(p['plant_fuel_ke_kg'], '.4f')}</td>"
                          f"<td>{_num(p['plant_vs_model_pct'], '+.3f')}</td>"
                          f"<td>{_num(p['plant_v_end_mps'], '.2f')}</td></tr>")
-    parts.append("</table>")
-    parts.append("<h3>PI line per road</h3><table><tr><th class='l'>road</th><th>Vref</th>"
-                 "<th class='l'>PI set points [m/s]</th><th class='l'>fit</th><th>residual RMS / max [%]</th>"
-                 "<th>monotone</th></tr>")
+    parts.append(_TABLE_CLOSE)
+    parts.append("<h3>PI line per road</h3>" + _table_open(
+                 "<th class='l'>road</th><th>Vref</th><th class='l'>PI set points [m/s]</th><th class='l'>fit</th>"
+                 "<th>residual RMS / max [%]</th><th class='l'>monotone</th>"))
     for ex in result.roads:
         line = ex.pi_line
         if line is None:
@@ -541,31 +564,31 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
                      f"<td class='l'>{', '.join(f'{x:g}' for x in line.set_points_mps)}</td>"
                      f"<td class='l'>degree {line.coefficients.size - 1} in average speed</td>"
                      f"<td>{line.residual_rms_pct:.3f} / {line.residual_max_pct:.3f}</td>"
-                     f"<td>{'yes' if line.is_monotone() else 'NO'}</td></tr>")
-    parts.append("</table>")
+                     f"<td class='l'>{'yes' if line.is_monotone() else 'NO'}</td></tr>")
+    parts.append(_TABLE_CLOSE)
     for key, title in figs[1:4]:
         parts.append(f"<h2>{title}</h2><img alt='{e(key)}' src='{_png_data_uri(f[key])}'>")
     for form, net in result.networks.items():
-        parts.append(f"<h2>Network ({e(form)} formulation)</h2><table>")
+        parts.append(f"<h2>Network ({e(form)} formulation)</h2>" + _table_open())
         for k, v in net.summary().items():
             if isinstance(v, dict):
                 v = ", ".join(f"{a}: {b}" for a, b in v.items())
             parts.append(f"<tr><th class='l'>{e(k)}</th><td class='l'>{e(str(jsonable(v)))}</td></tr>")
-        parts.append("</table>")
-    parts.append("<h2>Settings</h2><table>")
+        parts.append(_TABLE_CLOSE)
+    parts.append("<h2>Settings</h2>" + _table_open())
     for k, v in settings.items():
         parts.append(f"<tr><th class='l'>{e(k)}</th><td class='l'>{e(json.dumps(jsonable(v)))}</td></tr>")
     for ex in result.roads:
         parts.append(f"<tr><th class='l'>road {e(ex.key)}</th><td class='l'>{e(ex.road.source)}; "
                      f"{ex.road.length_m / 1000:.2f} km driven, {ex.evaluated.length_m / 1000:.2f} km evaluated, "
                      f"Vref {ex.v_ref_mps:g} m/s; gammas {', '.join(f'{g:.3g}' for g in ex.gammas)}</td></tr>")
-    parts.append("</table><h2>Timings [s]</h2><table>")
+    parts.append(_TABLE_CLOSE + "<h2>Timings [s]</h2>" + _table_open())
     for k, v in result.timings_s.items():
         parts.append(f"<tr><th class='l'>{e(k)}</th><td>{v:.1f}</td></tr>")
     for ex in result.roads:
         parts.append(f"<tr><th class='l'>{e(ex.key)}</th><td class='l'>"
                      + ", ".join(f"{e(k)} {v:.1f}" for k, v in ex.timings_s.items()) + "</td></tr>")
-    parts.append("</table>")
+    parts.append(_TABLE_CLOSE)
     warned = [(ex.key, w) for ex in result.roads for w in ex.warnings]
     if warned:
         parts.append("<h2>Warnings</h2><ul>" + "".join(f"<li>{e(n)}: {e(w)}</li>" for n, w in warned) + "</ul>")
@@ -585,9 +608,9 @@ def _fairness_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
              "an extrapolation) and its gap to the plant frontier. A run more than "
              f"{PLANT_FRONTIER_TOLERANCE_PCT:g} % below the plant frontier cannot be right (the frontier is the "
              "optimum of the same vehicle) and is flagged for investigation.</p>",
-             "<table><tr><th class='l'>road</th><th>Vref</th><th class='l'>controller</th><th>end speed [m/s]</th>"
-             "<th>KE correction [g]</th><th>KE correction [%]</th><th>avg speed &minus; PI's [m/s]</th>"
-             "<th>gap to plant frontier [%]</th><th class='l'>flag</th></tr>"]
+             _table_open("<th class='l'>road</th><th>Vref</th><th class='l'>controller</th><th>end speed [m/s]</th>"
+                         "<th>KE correction [g]</th><th>KE correction [%]</th><th>avg speed &minus; PI's [m/s]</th>"
+                         "<th>gap to plant frontier [%]</th><th class='l'>flag</th>")]
     flagged = []
     for row in result.rows():
         fuel, corr = row["fuel_kg"], row["ke_correction_kg"]
@@ -603,7 +626,7 @@ def _fairness_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
                      f"<td>{_num(pct, '+.2f')}</td><td>{_num(row['avg_speed_diff_to_pi_mps'], '+.3f')}{pstar}</td>"
                      f"<td>{_num(row['gap_to_plant_frontier_pct'], '+.2f')}</td>"
                      f"<td class='{'flag' if below else 'l'}'>{flag}</td></tr>")
-    parts.append("</table>")
+    parts.append(_TABLE_CLOSE)
     if flagged:
         parts.insert(1, "<p class='flag'>Runs below the plant frontier (to investigate): " + e(", ".join(flagged))
                      + "</p>")
