@@ -168,11 +168,20 @@ def test_no_single_gamma_without_overlapping_sweeps_compares_the_best_gammas():
 # A tiny end-to-end run (two 6-km roads, rp1 also at 25 m/s, two gammas, a 16-unit network on 12 km of trp)
 # ---------------------------------------------------------------------------------------------------
 
+def _fastsim_available() -> bool:
+    import importlib.util
+
+    from ecocruise.crosscheck import default_vehicle_path
+
+    return importlib.util.find_spec("fastsim") is not None and default_vehicle_path() is not None
+
+
 def _tiny_config(model_dir: Path) -> ReproduceConfig:
     from ecocruise.dataset import DatasetSpec
     from ecocruise.tuner import TunerConfig
 
     return ReproduceConfig(n_gammas=2, n_frontier=5, road_length_m=6000.0, model_dir=str(model_dir),
+                           crosscheck="fastsim" if _fastsim_available() else None,
                            eco_lambda_factors=(0.985, 1.0, 1.03),
                            dataset_spec=DatasetSpec(length_m=12000.0, set_points_mps=(25.0, 30.0)),
                            tuner_config=TunerConfig(hidden_layers=(16,), max_epochs=3), dataset_executor="serial",
@@ -209,7 +218,8 @@ def test_every_output_is_written(tiny):
 
 def test_results_json_schema(tiny):
     d = json.loads((tiny.out / "results.json").read_text())  # strict JSON: NaN would not parse as null
-    assert set(d) == {"settings", "results", "roads", "network", "networks", "claims", "timings_s", "files"}
+    assert set(d) == {"settings", "results", "roads", "network", "networks", "crosscheck", "claims", "timings_s",
+                      "files"}
     rows = d["results"]
     labels = ["PI", "DP", "LMPC", "LMPC", "PT-MPC", "AT-MPC", "Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC", "Eco-LMPC",
               "Eco-LMPC", "Eco-LMPC"]
@@ -637,7 +647,9 @@ def test_report_html_in_a_headless_browser(request, tmp_path):
     assert probe["inner_width"] == _BROWSER_WIDTH_PX
     assert probe["scroll_width"] <= probe["client_width"] <= _BROWSER_WIDTH_PX  # no horizontal overflow
     assert probe["first_table"] == {"id": "claims", "head": "claim (paper)criterionmeasuredverdict"}
-    assert probe["n_head_tables"] == 5 and probe["header_rows_outside_thead"] == 0
+    # claims, results, fairness, DP frontier, PI line; and the FASTSim cross-check when it ran
+    n_tables = 5 + bool(request.getfixturevalue("tiny").result.crosschecks)
+    assert probe["n_head_tables"] == n_tables and probe["header_rows_outside_thead"] == 0
     assert probe["head_cells"] > 0 and probe["head_cells_not_sticky"] == 0
     assert probe["stuck"] is True  # the results table scrolls in its box (85vh), and its header stays on top
     assert probe["misaligned"] == []  # numbers right, text left
@@ -652,3 +664,25 @@ def test_report_html_in_a_headless_browser(request, tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and png[12:16] == b"IHDR"
     width, png_height = int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
     assert (width, png_height) == (_BROWSER_WIDTH_PX, height)
+
+
+def test_the_fastsim_crosscheck_covers_every_case(tiny):
+    if not _fastsim_available():
+        pytest.skip("FASTSim or its vehicle file is not available")
+    d = json.loads((tiny.out / "results.json").read_text())
+    assert set(d["crosscheck"]) == {"rp1@30", "rp1@25", "arp@25"}
+    for key, check in d["crosscheck"].items():
+        assert "error" not in check, (key, check)
+        assert 1.0 < check["fuel_ratio_min"] <= check["fuel_ratio_max"] < 1.7
+        assert -1.0 <= check["kendall_tau_fuel"] <= 1.0
+    rows = [r for r in d["results"] if r["kind"] != "pi"]
+    assert all(isinstance(r["fastsim_saving_vs_pi_equal_speed_pct"], float) for r in rows)
+    assert "Cross-check with NREL FASTSim" in (tiny.out / "report.html").read_text()
+
+
+def test_every_claim_says_what_decided_it(tiny):
+    for c in tiny.result.claims:
+        if c.held is not None:
+            assert c.decided_by, c.key
+    rows = (tiny.out / "run_summary.csv").read_text()
+    assert rows.count("claim_decided_by,") == len(tiny.result.claims)

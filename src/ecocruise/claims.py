@@ -82,6 +82,8 @@ class Claim:
     measured : the measured figures, in words
     value : the headline figure the criterion tests (units in ``criterion``)
     held : whether the criterion is met (None when it could not be evaluated)
+    decided_by : which part of the criterion decided the verdict, with the case and figure (for a claim of
+        several parts or cases: the first part that failed, or the closest one when all hold)
     """
 
     key: str
@@ -90,6 +92,7 @@ class Claim:
     measured: str
     value: float
     held: bool | None
+    decided_by: str = ""
 
 
 
@@ -121,7 +124,8 @@ def _claim_dp_vs_pi(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Clai
     measured = (f"DP replay, equal-speed saving vs PI: {_fmt_roads(replay)} %, mean {mean:+.2f} %. The plant "
                 f"frontier at PI's own average speed saves {_fmt_roads(bound)} %"
                 + (f", mean {np.mean(list(bound.values())):+.2f} %" if bound else ""))
-    return Claim("dp_vs_pi", paper, criterion, measured, mean, bool(lo <= mean <= hi))
+    return Claim("dp_vs_pi", paper, criterion, measured, mean, bool(lo <= mean <= hi),
+                 f"the mean DP saving {mean:+.2f} % against the range {lo:g}..{hi:g} %")
 
 
 def _claim_atmpc_close(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
@@ -149,7 +153,12 @@ def _claim_atmpc_close(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> C
                    if far_pt else "")
                 + (f"; not held on {', '.join(far_fr)} because |gap_AT| > {c.close_to_frontier_pct:g} %"
                    if far_fr else ""))
-    return Claim("atmpc_close", paper, criterion, measured, worst, bool(held))
+    worst_fr = max(at, key=lambda k: abs(at[k]))
+    decided = (f"|gap_AT| {abs(at[far_fr[0]]):.2f} % > {c.close_to_frontier_pct:g} % on {far_fr[0]}" if far_fr else
+               f"|AT - PT| {diff[far_pt[0]]:.2f} pp > {c.close_to_ptmpc_pp:g} pp on {far_pt[0]}" if far_pt else
+               f"both parts hold; closest: |gap_AT| {abs(at[worst_fr]):.2f} % on {worst_fr} "
+               f"(limit {c.close_to_frontier_pct:g} %), |AT - PT| {worst:.2f} pp (limit {c.close_to_ptmpc_pp:g} pp)")
+    return Claim("atmpc_close", paper, criterion, measured, worst, bool(held), decided)
 
 
 def _claim_no_single_gamma(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
@@ -183,7 +192,8 @@ def _claim_no_single_gamma(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) 
     measured = (f"best fixed gamma per road: {_fmt_roads(best, '{:.3g}')}; the most universal gamma, "
                 f"{math.exp(cand[i]):.3g}, is {value:.2f} pp above the best on its worst road"
                 + (f" (on {', '.join(edge)} the best gamma is at the edge of the sweep)" if edge else ""))
-    return Claim("no_single_gamma", paper, criterion, measured, value, bool(value > c.gamma_regret_pp))
+    return Claim("no_single_gamma", paper, criterion, measured, value, bool(value > c.gamma_regret_pp),
+                 f"the most universal gamma's regret {value:.2f} pp against {c.gamma_regret_pp:g} pp")
 
 
 def _claim_step_time(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
@@ -199,7 +209,9 @@ def _claim_step_time(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Cla
     worst = max(step.values())
     measured = (f"AT-MPC step median {_fmt_roads(step, '{:.3f}')} ms (QP solve alone {_fmt_roads(solve, '{:.3f}')} ms)"
                 f"; {PAPER_STEP_MS / worst:.0f}x below the paper's 80 ms")
-    return Claim("step_time", paper, criterion, measured, worst, bool(worst < c.step_ms_max))
+    worst_key = max(step, key=step.get)
+    return Claim("step_time", paper, criterion, measured, worst, bool(worst < c.step_ms_max),
+                 f"the slowest median step {worst:.3f} ms ({worst_key}) against {c.step_ms_max:g} ms")
 
 
 # -- the eco formulation's goals (ecocruise's, not the paper's), on every road and set point ----------------------
@@ -226,7 +238,8 @@ def _claim_eco_holds_speed(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) 
     off = [k for k, d in dev.items() if abs(d) > c.speed_tolerance_mps]
     measured = (f"largest |avg - Vref| {worst:.3f} m/s ({worst_key}) over {len(dev)} runs"
                 + (f"; off by more than {c.speed_tolerance_mps:g} m/s: {', '.join(off)}" if off else ""))
-    return Claim("eco_holds_speed", paper, criterion, measured, worst, not off)
+    return Claim("eco_holds_speed", paper, criterion, measured, worst, not off,
+                 f"the largest deviation {worst:.3f} m/s ({worst_key}) against {c.speed_tolerance_mps:g} m/s")
 
 
 #: The eco controller the eco goals are decided on: the auto-tuned one (the paper's AT-MPC in eco form).
@@ -254,7 +267,10 @@ def _claim_eco_vs_pi(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Cla
                 + (f"; not held: {', '.join(negative)} at or below 0" if negative else "")
                 + (f"; not held: {', '.join(short)} below its goal" if short else "")
                 + (f". The other eco runs at the roads' own set points: {_fmt_roads(others)} %" if others else ""))
-    return Claim("eco_vs_pi", paper, criterion, measured, at[low], not negative and not short)
+    decided = (f"{negative[0]} at or below 0 ({at[negative[0]]:+.2f} %)" if negative else
+               f"{short[0]} below its goal ({primary[short[0]]:+.2f} % < {goal_of[short[0].split('@')[0]]:g} %)"
+               if short else f"all positive (smallest {at[low]:+.2f} %, {low}) and every goal reached")
+    return Claim("eco_vs_pi", paper, criterion, measured, at[low], not negative and not short, decided)
 
 
 def _claim_eco_captures_dp(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
@@ -284,7 +300,8 @@ def _claim_eco_captures_dp(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) 
                    else "")
                 + ("; the other eco runs: " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in others.items())
                    if others else ""))
-    return Claim("eco_captures_dp", paper, criterion, measured, low, bool(low >= c.dp_share_min))
+    return Claim("eco_captures_dp", paper, criterion, measured, low, bool(low >= c.dp_share_min),
+                 f"the smallest share {100 * low:.0f} % ({low_key.split(' ')[0]}) against {100 * c.dp_share_min:g} %")
 
 
 def _claim_eco_step_time(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
@@ -298,7 +315,9 @@ def _claim_eco_step_time(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) ->
     worst = max(step.values())
     measured = (f"{_AT_ECO} step median {_fmt_roads(step, '{:.3f}')} ms (QP solve alone "
                 f"{_fmt_roads(solve, '{:.3f}')} ms)")
-    return Claim("eco_step_time", paper, criterion, measured, worst, bool(worst <= c.at_eco_step_ms_max))
+    worst_key = max(step, key=step.get)
+    return Claim("eco_step_time", paper, criterion, measured, worst, bool(worst <= c.at_eco_step_ms_max),
+                 f"the slowest median step {worst:.3f} ms ({worst_key}) against {c.at_eco_step_ms_max:g} ms")
 
 
 def _claim_no_single_lambda(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
@@ -323,7 +342,9 @@ def _claim_no_single_lambda(cases: tuple[RoadExperiment, ...], c: ClaimCriteria)
     best = max(passes.values())
     measured = (f"cases held (of {n_cases}) per factor of lambda0: "
                 + ", ".join(f"{f} {n}" for f, n in passes.items()))
-    return Claim("no_single_lambda", paper, criterion, measured, float(best), bool(best < n_cases))
+    best_factor = max(passes, key=passes.get)
+    return Claim("no_single_lambda", paper, criterion, measured, float(best), bool(best < n_cases),
+                 f"the best factor {best_factor} holds {best} of {n_cases} cases")
 
 
 def evaluate_claims(roads: tuple[RoadExperiment, ...], criteria: ClaimCriteria | None = None,

@@ -119,6 +119,12 @@ def _add_road_source(p: argparse.ArgumentParser, flag: str | None = "--road") ->
                         "documented in roads_io)")
 
 
+def _road_input(road_arg: str) -> str:
+    """The ``--road`` argument as it can be loaded again from elsewhere: a built-in name, or an absolute path."""
+    path = Path(road_arg).expanduser()
+    return str(path.resolve()) if path.exists() else road_arg
+
+
 def _load_road(args: argparse.Namespace, min_length_m: float = 0.0):  # noqa: ANN202
     """Load the road of ``--road``; a road shorter than ``min_length_m`` (e.g. a preview) is an input error."""
     from .roads_io import check_preview, load_road
@@ -425,7 +431,7 @@ def _sim_payload(res) -> dict[str, Any]:  # noqa: ANN001
 def cmd_simulate(args: argparse.Namespace) -> int:
     from .experiments import make_controller
     from .mpc import MPCConfig
-    from .simulate import simulate
+    from .simulate import DEFAULT_EVAL_MARGIN_M, simulate
 
     eco = args.formulation == "eco"
     if eco and args.lambda_kg_s is not None and args.lambda_kg_s <= 0:
@@ -471,8 +477,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.out:
         from .report import plot_simulation, simulation_columns
 
-        text = _write_outputs(args, payload, text, f"sim_{road.name}_{args.controller}", simulation_columns(res),
+        stem = f"sim_{road.name}_{args.controller}"
+        text = _write_outputs(args, payload, text, stem, simulation_columns(res),
                               lambda path: plot_simulation([res], path, road))
+        from .report import write_json
+
+        # The run's description beside its trajectory: what 'ecocruise crosscheck' needs to drive it again
+        # (the set point, the road's source, the evaluated stretch).
+        side = write_json(Path(args.out) / f"{stem}.json",
+                          {**payload, "kind": args.controller, "formulation": args.formulation,
+                           "road_source": road.source, "road_input": _road_input(args.road), "ds_m": road.ds_m,
+                           "smooth_window_m": args.smooth_window, "eval_margin_m": DEFAULT_EVAL_MARGIN_M})
+        payload["files"].append(str(side))
     _emit(args, payload, text)
     return 0
 
@@ -565,6 +581,9 @@ def _setup_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dp-method", choices=("lagrange", "exact"), default="lagrange",
                    help="the evaluation grid's DP (pre-tuned weights, DP replay, frontier): " + _DP_METHOD_HELP
                         + "; 'exact' enforces the per-step average-speed bounds that 'lagrange' only reports")
+    p.add_argument("--crosscheck", choices=("fastsim",), default=None,
+                   help="also drive every run through NREL FASTSim (the matched vehicle; needs the fastsim extra) and "
+                        "report both models' savings")
     p.add_argument("--road", dest="roads", action="append", default=None, metavar="NAME|FILE",
                    help="evaluate this road instead of the paper's rp1, rp2 and arp (repeatable; each needs a "
                         "--v-ref, paired in order)")
@@ -589,6 +608,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         changes["executor"] = "serial"
     if args.dp_method != "lagrange":
         changes["dp_method"] = args.dp_method
+    if args.crosscheck is not None:
+        from . import crosscheck as cc
+
+        try:
+            cc.import_fastsim()  # fail before the long work
+        except ImportError as exc:
+            raise ValueError(str(exc).splitlines()[0]) from None
+        changes["crosscheck"] = args.crosscheck
     if changes:
         cfg = dataclasses.replace(cfg, **changes)
     cases = None
@@ -711,6 +738,94 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------------------------
+# crosscheck
+# ---------------------------------------------------------------------------------------------------
+
+def _setup_crosscheck(p: argparse.ArgumentParser) -> None:
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR",
+                   help="folders written by 'simulate --out' (each sim_*.csv with its sim_*.json), or such CSV files; "
+                        "runs on the same road are compared together, PI at three or more set points makes the PI "
+                        "line")
+    p.add_argument("--vehicle", choices=("matched", "shipped"), default="matched",
+                   help="FASTSim's vehicle: 'matched' (its Escape engine on ecocruise's mass and road load, with the "
+                        "fuel cut; only the fuel model differs, default) or 'shipped' (FASTSim's Escape as it is)")
+    p.add_argument("--fastsim-vehicle", metavar="FILE", default=None,
+                   help="the FASTSim 3 vehicle file (default: shared/fastsim/2016_FORD_Escape_4cyl_2WD_f3.yaml, or "
+                        "$ECOCRUISE_FASTSIM_VEHICLE)")
+
+
+def _crosscheck_runs(items: list[str]) -> list[tuple[Path, dict[str, Any]]]:
+    """(CSV, its JSON description) for every run named by the arguments (folders or CSV files)."""
+    found: list[tuple[Path, dict[str, Any]]] = []
+    for item in items:
+        path = Path(item).expanduser()
+        csvs = sorted(path.glob("sim_*.csv")) if path.is_dir() else [path]
+        if not csvs or not csvs[0].exists():
+            raise ValueError(f"{path}: no 'simulate --out' run (sim_*.csv) there")
+        for csv in csvs:
+            side = csv.with_suffix(".json")
+            if not side.is_file():
+                raise ValueError(f"{csv}: its description {side.name} is missing (written by 'simulate --out')")
+            try:
+                meta = json.loads(side.read_text(encoding="utf-8"))
+                float(meta["v_ref_mps"]), str(meta["road_input"])
+            except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"{side}: not a 'simulate --out' description ({exc})") from None
+            found.append((csv, meta))
+    return found
+
+
+def cmd_crosscheck(args: argparse.Namespace) -> int:
+    try:
+        from . import crosscheck as cc
+
+        cc.import_fastsim()
+    except ImportError as exc:
+        raise ValueError(str(exc).splitlines()[0]) from None
+    from .report import jsonable
+    from .roads_io import load_road
+
+    runs = _crosscheck_runs(args.runs)
+    vehicle_path = args.fastsim_vehicle or cc.default_vehicle_path()
+    if vehicle_path is None or not Path(vehicle_path).is_file():
+        raise ValueError(f"FASTSim vehicle file {vehicle_path or cc.VEHICLE_FILE_NAME} not found (give "
+                         "--fastsim-vehicle FILE)")
+    base = cc.shipped_vehicle(vehicle_path)
+    vehicle = cc.matched_vehicle(base) if args.vehicle == "matched" else base
+    by_road: dict[tuple[str, float, float | None], list[tuple[Path, dict[str, Any]]]] = {}
+    for csv, meta in runs:
+        key = (str(meta["road_input"]), float(meta.get("ds_m", 30.0)), meta.get("smooth_window_m"))
+        by_road.setdefault(key, []).append((csv, meta))
+    results = []
+    for (source, ds, window), group in by_road.items():
+        try:
+            road = load_road(source, ds_m=ds, smooth_window_m=window)
+        except ValueError as exc:
+            raise ValueError(f"{group[0][0]}: its road {source!r} cannot be loaded again ({exc})") from None
+        traces = [cc.SpeedTrace.from_csv(csv, float(meta["v_ref_mps"]), controller=str(meta.get("controller")),
+                                         road_name=road.name, eval_margin_m=float(meta.get("eval_margin_m", 3000.0)))
+                  for csv, meta in group]
+        _log(args, f"ecocruise: FASTSim ({args.vehicle} vehicle) on {road.name}: {len(traces)} runs")
+        try:
+            results.append(cc.crosscheck(traces, road, vehicle))
+        except (cc.TraceMissError, cc.AscentMismatchError) as exc:
+            raise ValueError(f"{road.name}: {exc}") from None
+    payload = {"fastsim_version": cc.fastsim_version(), "vehicle": vehicle.summary(),
+               "roads": [jsonable(r.summary()) for r in results]}
+    lines = [f"FASTSim {payload['fastsim_version']} cross-check ({args.vehicle} vehicle); fuel kinetic-energy "
+             "corrected in both models; savings against PI as run / at equal speed [%]"]
+    for r in results:
+        s = r.summary()
+        lines.append(f"  {s['road']}: FASTSim/ecocruise fuel {s['fuel_ratio_min']:.3f}-{s['fuel_ratio_max']:.3f}, "
+                     f"Kendall tau {s['kendall_tau_fuel']:.2f} (fuel order)")
+        for row in s["runs"]:
+            lines.append("    " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                                            for k, v in row.items() if not isinstance(v, (dict, list))))
+    _emit(args, payload, "\n".join(lines))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``ecocruise`` command."""
     parser = _ArgumentParser(prog="ecocruise", description="Ecological cruise control: DP optimum, inverse-"
@@ -732,6 +847,8 @@ def build_parser() -> argparse.ArgumentParser:
          _setup_reproduce, cmd_reproduce),
         ("export-model", "export a trained AT-MPC network (with its input and output scaling) to ONNX",
          _setup_export, cmd_export),
+        ("crosscheck", "the fuel of 'simulate --out' runs under NREL FASTSim, an independent model, beside ecocruise's",
+         _setup_crosscheck, cmd_crosscheck),
     ]
     for name, help_text, setup, func in commands:
         p = sub.add_parser(name, help=help_text, description=help_text)

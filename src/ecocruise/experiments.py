@@ -176,6 +176,8 @@ class ReproduceConfig:
         multiplier on time; its per-step average-speed bounds are reported, not enforced) or "exact" (the
         2-D DP over speed and time lag, which enforces them; several times slower). The networks' training
         sets always use "lagrange" (:data:`ecocruise.dataset.DP_METHOD`)
+    crosscheck : "fastsim" drives every run of the grid through NREL FASTSim as well
+        (:mod:`ecocruise.crosscheck`, the matched vehicle) and reports both models' savings; None (default) skips it
     """
 
     n_gammas: int = 8
@@ -199,8 +201,11 @@ class ReproduceConfig:
     formulations: tuple[str, ...] = ("paper", "eco")
     eco_lambda_factors: tuple[float, ...] = (0.985, 1.0, 1.015, 1.03, 1.045)
     dp_method: str = "lagrange"
+    crosscheck: str | None = None
 
     def __post_init__(self) -> None:
+        if self.crosscheck not in (None, "fastsim"):
+            raise ValueError(f"crosscheck must be 'fastsim' or None, got {self.crosscheck!r}")
         if self.dp_method not in ("lagrange", "exact"):
             raise ValueError(f"dp_method must be 'lagrange' or 'exact', got {self.dp_method!r}")
         for name, low in (("n_gammas", 1), ("n_frontier", 2)):
@@ -349,6 +354,8 @@ class ControllerRun:
                 "solver_failures": -1 if m is None else int(m.solver_failures),
                 "speed_violation_max_mps": get("speed_violation_max_mps"),
                 "runtime_s": nan if self.sim is None else float(self.sim.runtime_s),
+                # Filled by reproduce --crosscheck fastsim (ReproduceResult.rows); nan without it.
+                "fastsim_fuel_ke_kg": nan, "fastsim_saving_vs_pi_equal_speed_pct": nan,
                 "error": self.error}
 
 
@@ -359,7 +366,8 @@ RESULT_COLUMNS = (
     "saving_vs_pi_equal_speed_pct", "pi_line_extrapolated", "avg_speed_diff_to_pi_mps", "gap_to_plant_frontier_pct",
     "gap_extrapolated", "below_plant_frontier", "gap_to_dp_frontier_pct", "saving_vs_pi_pct", "gear_shifts",
     "fuel_cut_time_s", "coast_entries", "solve_ms_median", "solve_ms_p99", "step_ms_median", "step_ms_p99",
-    "solver_fallbacks", "solver_failures", "speed_violation_max_mps", "runtime_s", "error")
+    "solver_fallbacks", "solver_failures", "speed_violation_max_mps", "runtime_s", "fastsim_fuel_ke_kg",
+    "fastsim_saving_vs_pi_equal_speed_pct", "error")
 
 
 @dataclass(frozen=True, eq=False)

@@ -502,7 +502,9 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
     for c in result.claims:
         cls, word = ("na", "n/a") if c.held is None else (("held", "held") if c.held else ("not", "not held"))
         parts.append(f"<tr><td class='l'>{e(c.paper)}</td><td class='l'>{e(c.criterion)}</td>"
-                     f"<td class='l'>{e(c.measured)}</td><td class='{cls}'>{word}</td></tr>")
+                     f"<td class='l'>{e(c.measured)}"
+                     + (f"<br><b>Decided by:</b> {e(c.decided_by)}" if getattr(c, "decided_by", "") else "")
+                     + f"</td><td class='{cls}'>{word}</td></tr>")
     parts.append(_TABLE_CLOSE)
     figs = [("fig_fuel_economy", "Fig. 1 &mdash; fuel economy versus average speed (paper Fig. 6)"),
             ("fig_trajectories", "Fig. 2 &mdash; speed, average speed and torque request, with the eco MPC's "
@@ -537,6 +539,8 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
     parts.append(_TABLE_CLOSE)
     parts.append(f"<h2>{figs[4][1]}</h2><img alt='savings' src='{_png_data_uri(f[figs[4][0]])}'>")
     parts.append(_fairness_html(result))
+    if getattr(result, "crosschecks", None):
+        parts.append(_crosscheck_html(result))
     parts.append("<h3>DP frontier per road (model and plant, KE-corrected)</h3>" + _table_open(
                  "<th class='l'>road</th><th>Vref</th>"
                  "<th>target [m/s]</th><th>model avg speed [m/s]</th><th>model fuel_ke [kg]</th>"
@@ -630,6 +634,39 @@ def _fairness_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
     if flagged:
         parts.insert(1, "<p class='flag'>Runs below the plant frontier (to investigate): " + e(", ".join(flagged))
                      + "</p>")
+    return "\n".join(parts)
+
+
+def _crosscheck_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
+    """The FASTSim cross-check section: each run's saving under both fuel models, and their rank agreement."""
+    e = html.escape
+    parts = ["<h2>Cross-check with NREL FASTSim</h2><p class='small'>Every run's speed trace driven through "
+             "FASTSim 3's conventional vehicle on the same road grade (its Escape engine on ecocruise's mass and "
+             "road load, with the fuel cut: only the fuel model differs; <code>ecocruise.crosscheck</code>). Fuel is "
+             "kinetic-energy corrected in both models, and each model has its own PI line. Kendall's tau compares "
+             "the two models' orderings.</p>",
+             _table_open("<th class='l'>case</th><th class='l'>run</th><th>FASTSim / ecocruise fuel</th>"
+                         "<th>saving at equal speed, ecocruise [%]</th><th>the same, FASTSim [%]</th>"
+                         "<th>saving as run, ecocruise [%]</th><th>the same, FASTSim [%]</th>")]
+    taus = []
+    for key, check in result.crosschecks.items():
+        if "error" in check:
+            parts.append(f"<tr><td class='l'>{e(key)}</td><td class='l' colspan='6'>{e(str(check['error']))}</td></tr>")
+            continue
+        taus.append(f"{key}: {check['kendall_tau_fuel']:.2f} (fuel), {_num(check['kendall_tau_saving'], '.2f')} "
+                    "(saving)")
+        for row in check["runs"]:
+            if row["is_reference"]:
+                continue
+            parts.append(f"<tr><td class='l'>{e(key)}</td><td class='l'>{e(str(row['label']))}</td>"
+                         f"<td>{_num(row['fuel_ratio'], '.3f')}</td>"
+                         f"<td>{_num(row['saving_equal_speed_pct_ecocruise'], '+.2f')}</td>"
+                         f"<td>{_num(row['saving_equal_speed_pct_fastsim'], '+.2f')}</td>"
+                         f"<td>{_num(row['saving_as_run_pct_ecocruise'], '+.2f')}</td>"
+                         f"<td>{_num(row['saving_as_run_pct_fastsim'], '+.2f')}</td></tr>")
+    parts.append(_TABLE_CLOSE)
+    if taus:
+        parts.append("<p class='small'>Kendall's tau between the models' orderings: " + e("; ".join(taus)) + "</p>")
     return "\n".join(parts)
 
 

@@ -13,7 +13,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +103,8 @@ class ReproduceResult:
     claims : the paper's claims, each held or not
     timings_s : wall time per stage [s] (network, each road, figures, report, total)
     files : output name -> path
+    crosschecks : with ``config.crosscheck == "fastsim"``, per case key (``rp1@30``) the
+        :meth:`ecocruise.crosscheck.CrossCheck.summary` of its runs under FASTSim, or ``{"error": ...}``
     """
 
     out_dir: str
@@ -112,6 +114,7 @@ class ReproduceResult:
     claims: tuple[Claim, ...]
     timings_s: dict[str, float]
     files: dict[str, str]
+    crosschecks: dict[str, dict[str, object]] = field(default_factory=dict)
 
     @property
     def network(self) -> NetworkOutcome:
@@ -124,8 +127,18 @@ class ReproduceResult:
         return {f: n.tuner for f, n in self.networks.items()}
 
     def rows(self) -> list[dict[str, object]]:
-        """Every road's controller rows (``results.csv``)."""
-        return [r.row() for ex in self.roads for r in ex.runs]
+        """Every road's controller rows (``results.csv``), with FASTSim's figures where the cross-check ran."""
+        rows = []
+        for ex in self.roads:
+            fs = {r["label"]: r for r in self.crosschecks.get(ex.key, {}).get("runs", [])}  # type: ignore[union-attr]
+            for run in ex.runs:
+                row = run.row()
+                hit = fs.get(f"{run.sim.controller} @ {ex.v_ref_mps:g} m/s") if run.sim is not None else None
+                if hit is not None:
+                    row["fastsim_fuel_ke_kg"] = float(hit["fastsim_fuel_ke_kg"])
+                    row["fastsim_saving_vs_pi_equal_speed_pct"] = float(hit["saving_equal_speed_pct_fastsim"])
+                rows.append(row)
+        return rows
 
     def settings(self) -> dict[str, object]:
         """The settings that shaped the numbers, JSON-ready."""
@@ -146,6 +159,7 @@ class ReproduceResult:
                                    "line; gap to the plant frontier",
                 "set_points_mps": list(c.set_points_mps), "pi_line_offsets_mps": list(c.pi_line_offsets_mps),
                 "pi_line_degree": c.pi_line_degree, "executor": c.executor, "dp_method": c.dp_method,
+                "crosscheck": c.crosscheck,
                 "criteria": {"dp_vs_pi_pct": list(c.criteria.dp_vs_pi_pct),
                              "close_to_ptmpc_pp": c.criteria.close_to_ptmpc_pp,
                              "close_to_frontier_pct": c.criteria.close_to_frontier_pct,
@@ -161,6 +175,7 @@ class ReproduceResult:
         """The whole result as one JSON-ready object (``results.json``; NaN stays NaN here)."""
         return {"settings": self.settings(), "results": self.rows(),
                 "roads": [ex.summary() for ex in self.roads], "network": self.network.summary(),
+                "crosscheck": dict(self.crosschecks),
                 "networks": {f: n.summary() for f, n in self.networks.items()},
                 "claims": [asdict(c) for c in self.claims], "timings_s": dict(self.timings_s),
                 "files": dict(self.files)}
@@ -435,6 +450,11 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         timings["grid_s"] = time.perf_counter() - t0
         for ex in roads_done:
             timings[f"road_{ex.key}_s"] = ex.timings_s["total_s"]
+        crosschecks: dict[str, dict[str, object]] = {}
+        if cfg.crosscheck == "fastsim":
+            t0 = time.perf_counter()
+            crosschecks = _fastsim_crosschecks(roads_done, say)
+            timings["crosscheck_s"] = time.perf_counter() - t0
         claims = evaluate_claims(tuple(ex for ex in roads_done if ex.primary), cfg.criteria, all_cases=roads_done)
         for c in claims:
             say(f"claim {c.key}: {'held' if c.held else ('n/a' if c.held is None else 'NOT held')} -- {c.measured}")
@@ -450,7 +470,7 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         timings["figures_s"] = time.perf_counter() - t0
         timings["total_s"] = time.perf_counter() - t_start
         result = ReproduceResult(out_dir=str(out), config=cfg, roads=roads_done, networks=networks, claims=claims,
-                                 timings_s=timings, files=files)
+                                 timings_s=timings, files=files, crosschecks=crosschecks)
         t0 = time.perf_counter()
         rp.write_table_csv(staged["results_csv"], result.rows(), RESULT_COLUMNS)
         rp.write_table_csv(staged["summary_csv"], _summary_rows(result), ("section", "name", "value"))
@@ -478,6 +498,35 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
             shutil.rmtree(stage, ignore_errors=True)
 
 
+def _fastsim_crosschecks(roads: tuple[RoadExperiment, ...], say) -> dict[str, dict[str, object]]:  # noqa: ANN001
+    """Every case's runs (the PI line's and the controllers') under FASTSim's matched vehicle; a case that
+    FASTSim cannot drive (a trace miss, a missing vehicle file) reports its error instead of ending the run."""
+    from . import crosscheck as cc
+    from ._json import jsonable
+
+    cc.import_fastsim()  # the extra is missing: one error line, before any FASTSim work
+    path = cc.default_vehicle_path()
+    if path is None:
+        raise ValueError(f"--crosscheck fastsim: the FASTSim vehicle {cc.VEHICLE_FILE_NAME} was not found (set "
+                         f"${cc.VEHICLE_PATH_ENV})")
+    vehicle = cc.matched_vehicle(cc.shipped_vehicle(path))
+    out: dict[str, dict[str, object]] = {}
+    for ex in roads:
+        sims = [r.sim for r in ex.pi_runs if r.sim is not None]
+        sims += [r.sim for r in ex.runs if r.sim is not None and r.kind != "pi"]
+        try:
+            check = cc.crosscheck(sims, ex.road, vehicle)
+        except (cc.TraceMissError, cc.AscentMismatchError, ValueError) as exc:
+            out[ex.key] = {"error": f"{type(exc).__name__}: {exc}"}
+            say(f"{ex.key}: FASTSim cross-check failed: {exc}")
+            continue
+        out[ex.key] = jsonable(check.summary())
+        lo, hi = check.fuel_ratio_range
+        say(f"{ex.key}: FASTSim cross-check of {len(sims)} runs: fuel ratio {lo:.3f}-{hi:.3f}, Kendall tau "
+            f"{check.kendall_tau_fuel:.2f} (fuel) / {check.kendall_tau_saving:.2f} (equal-speed saving)")
+    return out
+
+
 def _summary_rows(result: ReproduceResult) -> list[dict[str, object]]:
     """``run_summary.csv``: the network's test metrics, the claims and the timings as (section, name, value)."""
     rows: list[dict[str, object]] = []
@@ -489,6 +538,7 @@ def _summary_rows(result: ReproduceResult) -> list[dict[str, object]]:
         rows.append({"section": "claim", "name": c.key, "value": "n/a" if c.held is None else ("held" if c.held
                                                                                              else "not held")})
         rows.append({"section": "claim_value", "name": c.key, "value": c.value})
+        rows.append({"section": "claim_decided_by", "name": c.key, "value": c.decided_by})
     for k, v in result.timings_s.items():
         rows.append({"section": "timing_s", "name": k, "value": v})
     for ex in result.roads:

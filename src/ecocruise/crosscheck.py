@@ -1,0 +1,1047 @@
+"""Independent fuel cross-check of ecocruise's runs with NREL FASTSim 3 (a second, unrelated fuel model).
+
+ecocruise books fuel with one map (:func:`~ecocruise.vehicle.fuel_rate_kg_h`, inside the gear-shifting plant).
+A saving measured on that map may be a property of the map. This module drives the *same speed traces*
+(time, speed, position of a :class:`~ecocruise.simulate.SimResult` or of the trajectory CSV that
+``ecocruise simulate --out DIR`` writes) through FASTSim 3's conventional vehicle on the same road grade and
+compares the fuel, the savings against PI and the ranking of the controllers under both models.
+
+FASTSim is an optional dependency, imported lazily: ``pip install -e ".[fastsim]"`` (``fastsim>=3.1``,
+Apache-2.0, runs offline). The vehicle is FASTSim's "2016 FORD Escape 4cyl 2WD", read by path from
+``shared/fastsim/2016_FORD_Escape_4cyl_2WD_f3.yaml`` (see :func:`default_vehicle_path`); it is not shipped
+with the package.
+
+How a trace is driven (:func:`fastsim_fuel`)
+--------------------------------------------
+* **Lead-in.** FASTSim starts at rest. A flat lead-in accelerates at ``lead_in_accel_mps2`` (1 m/s^2, in
+  1-s steps) to the trace's first speed and holds it ``lead_in_hold_s`` (10 s) so that the engine's power
+  ramp settles; its fuel, distance and time are subtracted (and reported).
+* **Time steps.** Then FASTSim steps from trace point to trace point (about 1.2 s per 30-m segment at
+  25 m/s): it sees the speed at every segment boundary, piecewise linear in time between them.
+* **Grade.** FASTSim 3.1 books the ascent power as ``m g_F grade v_mean`` over a step of ``dt`` (``v_mean``
+  the mean of the step's start and end speeds, ``g_F = 9.8`` m/s^2, no ``sin(atan(.))``), so the distance
+  it covers in step ``i`` is ``d_i = v_mean_i dt_i``. The grade of step ``i`` is the road's elevation change
+  between the trace's positions, ``dh_i = h(s_i) - h(s_{i-1})``, over that distance: ``grade_i = dh_i / d_i``.
+  FASTSim then climbs exactly the road's net elevation change (the segment's own grade would not: ``d_i``
+  differs from 30 m wherever the speed is not linear in time). :class:`AscentCheck` compares FASTSim's
+  ascent energy with ``m g_F (h_end - h_start)``; a mismatch beyond ``ascent_tol_j`` raises.
+* **Power ramp and trace misses.** FASTSim limits the rise of the engine power by ``pwr_ramp_lag_seconds``;
+  the database's 6 s made FASTSim miss a DP trace by 0.035 m/s and mis-book the climb (ascent -0.16 MJ
+  instead of -1.91 MJ on rp1), so the vehicle is used with a 1 s ramp (the shared file has 1 s;
+  :func:`shipped_vehicle` sets and records it). FASTSim runs with its ``AllowChecked`` trace-miss option
+  and a speed tolerance of ``trace_miss_tol_mps`` (0.01 m/s); a larger miss raises :class:`TraceMissError`,
+  and the achieved speeds are checked again afterwards.
+* **Fuel.** FASTSim's fuel energy [J] divided by :data:`FASTSIM_LHV_J_PER_KG` = 43.2 MJ/kg, the lower heating
+  value of FASTSim's own gasoline (the vehicle file's ``specific_energy_joules_per_kilogram``; ecocruise's
+  plant uses 43.0 MJ/kg only for its energy audit, its fuel map is in kg). With it and ecocruise's
+  0.745 kg/L the shipped Escape gives 48.9 / 44.0 / 35.2 mpg in steady cruise at 21.6 / 25 / 30 m/s.
+
+The matched vehicle (:func:`matched_vehicle`)
+---------------------------------------------
+The shipped Escape is lighter than ecocruise's (1894 kg with 0.815 kg m^2 per wheel vs an effective
+2000 kg), has its own road load and no fuel cut. The matched variant keeps FASTSim's engine (efficiency
+over output power fraction, 125 kW, 700 W auxiliary load) and transmission (0.92) and takes ecocruise's
+body: mass ``Powertrain.mass_kg`` (the effective mass, so no wheel inertia), rolling and drag coefficients
+fitted by least squares to :func:`ecocruise.plant.road_load_forces_n` over 20-34 m/s (FASTSim has no
+linear term: the fit is within 0.7 %), and FASTSim's deceleration fuel cut on, like ecocruise's
+``T <= 0`` cut. Only the fuel model then differs; it gives 44.7 / 39.9 / 32.2 mpg at 21.6 / 25 / 30 m/s.
+
+Comparison (:func:`crosscheck`)
+-------------------------------
+Both models' fuel is kinetic-energy corrected (:mod:`ecocruise.simulate`): ecocruise's with its own
+``k``; FASTSim's with its own marginal fuel per wheel joule in steady cruise at the set point, measured in
+FASTSim (a +-0.5 % grade probe), and its kinetic mass. Savings are against PI at the same set point ("as
+run") and against a PI line fitted in each model's fuel (:func:`ecocruise.accounting.fit_pi_line`, "at
+equal speed"); the two models' orderings are compared with Kendall's tau.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .accounting import PILine, fit_pi_line, saving_pct
+from .road import Road
+from .simulate import DEFAULT_EVAL_MARGIN_M, SimResult, ke_corrected_fuel_kg
+from .vehicle import FORD_ESCAPE_2015, VehicleParams
+
+__all__ = [
+    "FASTSIM_LHV_J_PER_KG", "FASTSIM_GRAVITY_MPS2", "VEHICLE_FILE_NAME", "VEHICLE_PATH_ENV",
+    "TraceMissError", "AscentMismatchError",
+    "default_vehicle_path", "import_fastsim", "fastsim_version",
+    "RoadLoadFit", "FastsimVehicle", "shipped_vehicle", "matched_vehicle", "fit_road_load",
+    "SpeedTrace", "as_trace", "AscentCheck", "FastsimRun", "fastsim_fuel", "fastsim_marginal_fuel_kg_per_j",
+    "CrossCheckRow", "CrossCheck", "crosscheck",
+]
+
+#: Lower heating value used to turn FASTSim's fuel energy into fuel mass [J/kg]: FASTSim's own gasoline
+#: (``fs.specific_energy_joules_per_kilogram`` of the Escape file).
+FASTSIM_LHV_J_PER_KG = 43.2e6
+#: Gravitational acceleration of FASTSim 3.1's ascent and rolling forces [m/s^2] (measured: 0.196 W per kg,
+#: per m/s and per 2 % grade).
+FASTSIM_GRAVITY_MPS2 = 9.8
+#: The FASTSim vehicle file under ``shared/fastsim/``.
+VEHICLE_FILE_NAME = "2016_FORD_Escape_4cyl_2WD_f3.yaml"
+#: Environment variable that names the vehicle file explicitly.
+VEHICLE_PATH_ENV = "ECOCRUISE_FASTSIM_VEHICLE"
+#: The installation hint of the lazy import.
+_INSTALL_HINT = 'pip install -e ".[fastsim]"'
+#: Grade of the +-grade probe of FASTSim's marginal fuel per wheel joule [rise/run].
+_PROBE_GRADE = 0.005
+#: Length of the probe's steady hold [s].
+_PROBE_HOLD_S = 30
+
+
+class TraceMissError(RuntimeError):
+    """FASTSim did not follow the speed trace within the tolerance (the fuel would be of another drive)."""
+
+
+class AscentMismatchError(RuntimeError):
+    """FASTSim's ascent energy disagrees with ``m g dh`` of the road (the grade was mis-booked)."""
+
+
+# ---------------------------------------------------------------------------------------------------
+# FASTSim and its vehicle file
+# ---------------------------------------------------------------------------------------------------
+
+def import_fastsim() -> Any:
+    """Import and return the ``fastsim`` module (3.x).
+
+    Raises
+    ------
+    ImportError
+        When FASTSim is not installed, naming the extra: ``pip install -e ".[fastsim]"``.
+    """
+    try:
+        import fastsim
+    except ImportError as exc:
+        raise ImportError(f"the FASTSim cross-check needs NREL FASTSim 3 (fastsim>=3.1): {_INSTALL_HINT} "
+                          "(or pip install fastsim)") from exc
+    return fastsim
+
+
+def fastsim_version() -> str:
+    """Installed FASTSim version (``importlib.metadata``), or ``""`` when it is not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("fastsim")
+    except PackageNotFoundError:
+        return ""
+
+
+def default_vehicle_path() -> Path | None:
+    """Where the FASTSim Escape file is, or None when it is nowhere to be found.
+
+    Looked up in order: the file named by ``$ECOCRUISE_FASTSIM_VEHICLE``; ``shared/fastsim/`` in the repository
+    root of this checkout; ``shared/fastsim/`` beside it (where CI and the work tree keep ``shared/``).
+    """
+    env = os.environ.get(VEHICLE_PATH_ENV)
+    if env:
+        p = Path(env)
+        return p if p.is_file() else None
+    root = Path(__file__).resolve().parents[2]
+    for base in (root / "shared", root.parent / "shared"):
+        p = base / "fastsim" / VEHICLE_FILE_NAME
+        if p.is_file():
+            return p
+    return None
+
+
+@dataclass(frozen=True)
+class RoadLoadFit:
+    """FASTSim road-load coefficients fitted to ecocruise's road load on the flat.
+
+    Attributes
+    ----------
+    mass_kg : vehicle mass the rolling resistance is computed with [kg]
+    wheel_rr_coef : rolling-resistance coefficient [-]
+    drag_coef : drag coefficient [-] (with ``frontal_area_m2``)
+    frontal_area_m2 : frontal area, kept from the FASTSim vehicle [m^2]
+    air_density_kg_m3, gravity_mps2 : FASTSim's effective air density [kg/m^3] and gravity [m/s^2], measured in
+        a steady FASTSim cruise so that the fit is in FASTSim's own forces
+    fit_range_mps : the speeds fitted over [m/s]
+    residual_rms_n, residual_max_rel : RMS [N] and largest relative residual [-] of the fit over the range
+    """
+
+    mass_kg: float
+    wheel_rr_coef: float
+    drag_coef: float
+    frontal_area_m2: float
+    air_density_kg_m3: float
+    gravity_mps2: float
+    fit_range_mps: tuple[float, float]
+    residual_rms_n: float
+    residual_max_rel: float
+
+    def force_n(self, v_mps: np.ndarray | float) -> np.ndarray:
+        """FASTSim's road load on the flat at ``v_mps`` [N]: ``m g Crr + rho Cd A V^2 / 2``."""
+        v = np.asarray(v_mps, dtype=float)
+        return (self.mass_kg * self.gravity_mps2 * self.wheel_rr_coef
+                + 0.5 * self.air_density_kg_m3 * self.drag_coef * self.frontal_area_m2 * v * v)
+
+    def summary(self) -> dict[str, object]:
+        """JSON-ready description."""
+        return {"mass_kg": self.mass_kg, "wheel_rr_coef": self.wheel_rr_coef, "drag_coef": self.drag_coef,
+                "frontal_area_m2": self.frontal_area_m2, "air_density_kg_m3": self.air_density_kg_m3,
+                "gravity_mps2": self.gravity_mps2, "fit_range_mps": list(self.fit_range_mps),
+                "residual_rms_n": self.residual_rms_n, "residual_max_rel": self.residual_max_rel}
+
+
+@dataclass(frozen=True)
+class FastsimVehicle:
+    """A FASTSim 3 conventional vehicle, held as its JSON text so that every run starts from a fresh copy.
+
+    Attributes
+    ----------
+    name : FASTSim's vehicle name
+    variant : "shipped" (the file as read, power ramp set to ``pwr_ramp_lag_s``) or "matched"
+        (:func:`matched_vehicle`)
+    data_json : the vehicle as FASTSim's ``to_dict()``, serialised as JSON
+    source : the file it was read from
+    file_pwr_ramp_lag_s : the engine power ramp the file itself had [s]
+    road_load : the fit of a matched vehicle (None for the shipped one)
+    """
+
+    name: str
+    variant: str
+    data_json: str
+    source: str
+    file_pwr_ramp_lag_s: float
+    road_load: RoadLoadFit | None = None
+
+    @property
+    def data(self) -> dict[str, Any]:
+        """A fresh copy of the vehicle as a dict."""
+        return json.loads(self.data_json)
+
+    @property
+    def fingerprint(self) -> str:
+        """A hash of the vehicle data (cache key)."""
+        return hashlib.sha1(self.data_json.encode()).hexdigest()
+
+    def _conv(self) -> dict[str, Any]:
+        return self.data["pt_type"]["Conv"]
+
+    @property
+    def mass_kg(self) -> float:
+        """Vehicle mass [kg]."""
+        return float(self.data["mass_kilograms"])
+
+    @property
+    def kinetic_mass_kg(self) -> float:
+        """Mass whose ``m V^2 / 2`` is the stored kinetic energy: the mass plus the wheels' inertia [kg]."""
+        d = self.data
+        ch = d["chassis"]
+        return float(d["mass_kilograms"]) + ch["num_wheels"] * ch["wheel_inertia_kilogram_square_meters"] / (
+            ch["wheel_radius_meters"] ** 2)
+
+    @property
+    def pwr_ramp_lag_s(self) -> float:
+        """Engine power ramp of the vehicle as used [s]."""
+        return float(self._conv()["fc"]["pwr_ramp_lag_seconds"])
+
+    @property
+    def dfco_enabled(self) -> bool:
+        """Whether FASTSim's deceleration fuel cut-off is on."""
+        return bool(self._conv()["dfco_cntrl"]["dfco_enabled"])
+
+    @property
+    def fuel_specific_energy_j_per_kg(self) -> float:
+        """The fuel storage's specific energy in the vehicle file [J/kg] (43.2 MJ/kg for gasoline)."""
+        return float(self._conv()["fs"]["specific_energy_joules_per_kilogram"])
+
+    def build(self) -> Any:
+        """A new ``fastsim.Vehicle``."""
+        return import_fastsim().Vehicle.from_dict(self.data)
+
+    def with_data(self, data: dict[str, Any], **changes: Any) -> FastsimVehicle:
+        """A copy with other vehicle data (validated by FASTSim) and other attributes."""
+        import_fastsim().Vehicle.from_dict(data)
+        return replace(self, data_json=json.dumps(data), **changes)
+
+    def with_pwr_ramp(self, seconds: float) -> FastsimVehicle:
+        """A copy with the engine power ramp ``seconds`` [s] (6 s is the database's; 1 s is the one to use)."""
+        if not math.isfinite(seconds) or seconds <= 0:
+            raise ValueError(f"the power ramp must be a positive number of seconds, got {seconds!r}")
+        d = self.data
+        d["pt_type"]["Conv"]["fc"]["pwr_ramp_lag_seconds"] = float(seconds)
+        return self.with_data(d)
+
+    def summary(self) -> dict[str, object]:
+        """JSON-ready description."""
+        return {"name": self.name, "variant": self.variant, "source": self.source, "mass_kg": self.mass_kg,
+                "kinetic_mass_kg": self.kinetic_mass_kg, "pwr_ramp_lag_s": self.pwr_ramp_lag_s,
+                "file_pwr_ramp_lag_s": self.file_pwr_ramp_lag_s, "dfco_enabled": self.dfco_enabled,
+                "road_load": None if self.road_load is None else self.road_load.summary()}
+
+
+def shipped_vehicle(path: str | os.PathLike[str] | None = None, pwr_ramp_lag_s: float = 1.0) -> FastsimVehicle:
+    """FASTSim's 2016 Ford Escape as in the file, with a ``pwr_ramp_lag_s`` engine power ramp.
+
+    Parameters
+    ----------
+    path : the FASTSim 3 vehicle YAML; None: :func:`default_vehicle_path`
+    pwr_ramp_lag_s : engine power ramp to use [s]; the file's own value is kept in ``file_pwr_ramp_lag_s``
+        (1 s in the shared file, changed there from the database's 6 s)
+
+    Raises
+    ------
+    FileNotFoundError
+        When no path is given and none of the default places has the file.
+    """
+    fsim = import_fastsim()
+    if path is None:
+        path = default_vehicle_path()
+        if path is None:
+            raise FileNotFoundError(f"FASTSim vehicle {VEHICLE_FILE_NAME} not found: set ${VEHICLE_PATH_ENV} or "
+                                    "put it under shared/fastsim/ in or beside the repository")
+    path = Path(path)
+    veh = fsim.Vehicle.from_file(str(path))
+    if veh.veh_type() != "Conv":
+        raise ValueError(f"{path}: the cross-check needs a conventional (Conv) FASTSim vehicle, got "
+                         f"{veh.veh_type()!r}")
+    data = veh.to_dict()
+    file_ramp = float(data["pt_type"]["Conv"]["fc"]["pwr_ramp_lag_seconds"])
+    out = FastsimVehicle(name=str(data.get("name") or path.stem), variant="shipped", data_json=json.dumps(data),
+                         source=str(path), file_pwr_ramp_lag_s=file_ramp)
+    return out if file_ramp == pwr_ramp_lag_s else out.with_pwr_ramp(pwr_ramp_lag_s)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Running FASTSim
+# ---------------------------------------------------------------------------------------------------
+
+def _sim_params(tol_mps: float) -> Any:
+    fsim = import_fastsim()
+    d = fsim.SimParams.default().to_dict()
+    d["trace_miss_opts"] = "AllowChecked"
+    # FASTSim errs when either the absolute or the fractional speed tolerance is exceeded: the fractional one is
+    # the absolute one per m/s, so that above 1 m/s the absolute tolerance governs.
+    d["trace_miss_tol"] = {"tol_dist": 1.0, "tol_dist_frac": 1e-3, "tol_speed": float(tol_mps),
+                           "tol_speed_frac": float(tol_mps)}
+    return fsim.SimParams.from_dict(d)
+
+
+def _run_cycle(vehicle: FastsimVehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade: np.ndarray,
+               tol_mps: float, elevation0_m: float = 0.0) -> dict[str, np.ndarray]:
+    """Run one FASTSim cycle; the histories that matter, one value per cycle point (index 0: the start)."""
+    fsim = import_fastsim()
+    cyc = fsim.Cycle.from_dict({"time_seconds": [float(x) for x in time_s],
+                                "speed_meters_per_second": [float(x) for x in speed_mps],
+                                "grade": [float(x) for x in grade], "init_elev_meters": float(elevation0_m)})
+    sd = fsim.SimDrive(vehicle.build(), cyc, _sim_params(tol_mps))
+    try:
+        sd.run()
+    except RuntimeError as exc:
+        text = str(exc).split("Stack backtrace")[0].strip()
+        if "trace miss" in text or "failed to meet speed trace" in text:
+            raise TraceMissError(f"FASTSim missed the speed trace by more than {tol_mps:g} m/s:\n{text}") from None
+        raise RuntimeError(f"FASTSim failed: {text}") from None
+    out = sd.to_dict()
+    vh = out["veh"]["history"]
+    fc = out["veh"]["pt_type"]["Conv"]["fc"]["history"]
+    hist = {"time_s": vh["time_seconds"], "speed_mps": vh["speed_ach_meters_per_second"],
+            "dist_m": vh["dist_meters"], "energy_ascent_j": vh["energy_ascent_joules"],
+            "energy_tractive_j": vh["energy_tractive_joules"], "pwr_ascent_w": vh["pwr_ascent_watts"],
+            "pwr_drag_w": vh["pwr_drag_watts"], "pwr_rr_w": vh["pwr_rr_watts"],
+            "energy_fuel_j": fc["energy_fuel_joules"], "fc_on": fc["fc_on"]}
+    hist = {k: np.asarray(v, dtype=float) for k, v in hist.items()}
+    if any(v.size != len(time_s) for v in hist.values()):
+        raise RuntimeError("FASTSim's history does not have one entry per cycle point (save_interval must be 1)")
+    miss = np.abs(hist["speed_mps"] - np.asarray(speed_mps, dtype=float))
+    if miss.size and float(miss.max()) > tol_mps:
+        i = int(np.argmax(miss))
+        raise TraceMissError(f"FASTSim missed the speed trace by {miss[i]:.4f} m/s (> {tol_mps:g} m/s) at "
+                             f"t = {time_s[i]:.1f} s: achieved {hist['speed_mps'][i]:.3f}, prescribed "
+                             f"{speed_mps[i]:.3f} m/s")
+    hist["max_miss_mps"] = np.array(float(miss.max()) if miss.size else 0.0)
+    return hist
+
+
+def _lead_in(v0_mps: float, accel_mps2: float, hold_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Times [s] and speeds [m/s] of a flat lead-in from rest to ``v0`` in 1-s steps, then a hold."""
+    if not (math.isfinite(accel_mps2) and accel_mps2 > 0):
+        raise ValueError(f"lead_in_accel_mps2 must be positive, got {accel_mps2!r}")
+    if not (math.isfinite(hold_s) and hold_s >= 0):
+        raise ValueError(f"lead_in_hold_s must be >= 0, got {hold_s!r}")
+    n_ramp = max(int(math.ceil(v0_mps / accel_mps2 - 1e-9)), 1)
+    n_hold = int(math.ceil(hold_s - 1e-9))
+    v = np.concatenate([v0_mps * np.arange(n_ramp + 1) / n_ramp, np.full(n_hold, v0_mps)])
+    return np.arange(v.size, dtype=float), v
+
+
+_MARGINAL_CACHE: dict[tuple[str, float, float], float] = {}
+
+
+def fastsim_marginal_fuel_kg_per_j(vehicle: FastsimVehicle, v_ref_mps: float,
+                                   lhv_j_per_kg: float = FASTSIM_LHV_J_PER_KG) -> float:
+    """FASTSim's marginal fuel per joule of wheel work in steady cruise on the flat at ``v_ref_mps`` [kg/J].
+
+    The price at which a run's kinetic-energy change is booked in FASTSim's fuel (ecocruise's twin is
+    :func:`~ecocruise.vehicle.marginal_fuel_kg_per_j`). Measured in FASTSim: two steady cruises at
+    ``v_ref_mps`` on grades of +-0.5 %, ``k = (fuel(+) - fuel(-)) / (tractive work(+) - tractive work(-))``.
+    """
+    key = (vehicle.fingerprint, round(float(v_ref_mps), 9), float(lhv_j_per_kg))
+    if key not in _MARGINAL_CACHE:
+        t_lead, v_lead = _lead_in(float(v_ref_mps), 1.0, 10.0)
+        n = _PROBE_HOLD_S
+        t = np.concatenate([t_lead, t_lead[-1] + np.arange(1, n + 1)])
+        v = np.concatenate([v_lead, np.full(n, float(v_ref_mps))])
+        res = []
+        for g in (_PROBE_GRADE, -_PROBE_GRADE):
+            grade = np.concatenate([np.zeros(t_lead.size), np.full(n, g)])
+            h = _run_cycle(vehicle, t, v, grade, 0.01)
+            i0 = t_lead.size - 1
+            res.append((h["energy_fuel_j"][-1] - h["energy_fuel_j"][i0],
+                        h["energy_tractive_j"][-1] - h["energy_tractive_j"][i0]))
+        (f_up, w_up), (f_dn, w_dn) = res
+        _MARGINAL_CACHE[key] = float((f_up - f_dn) / lhv_j_per_kg / (w_up - w_dn))
+    return _MARGINAL_CACHE[key]
+
+
+_CONSTANTS_CACHE: dict[str, tuple[float, float]] = {}
+
+
+def _fastsim_constants(vehicle: FastsimVehicle, v_mps: float = 25.0) -> tuple[float, float]:
+    """FASTSim's effective air density [kg/m^3] and gravity [m/s^2] from a steady cruise of ``vehicle``."""
+    if vehicle.fingerprint not in _CONSTANTS_CACHE:
+        t, v = _lead_in(v_mps, 1.0, 5.0)
+        h = _run_cycle(vehicle, t, v, np.zeros(t.size), 0.01)
+        ch = vehicle.data["chassis"]
+        rho = h["pwr_drag_w"][-1] / (0.5 * ch["drag_coef"] * ch["frontal_area_square_meters"] * v_mps ** 3)
+        g = h["pwr_rr_w"][-1] / (vehicle.mass_kg * ch["wheel_rr_coef"] * v_mps)
+        _CONSTANTS_CACHE[vehicle.fingerprint] = (float(rho), float(g))
+    return _CONSTANTS_CACHE[vehicle.fingerprint]
+
+
+def fit_road_load(base: FastsimVehicle, params: VehicleParams = FORD_ESCAPE_2015,
+                  fit_range_mps: tuple[float, float] = (20.0, 34.0), n_points: int = 57) -> RoadLoadFit:
+    """Least-squares FASTSim ``(Crr, Cd)`` that reproduce ecocruise's road load on the flat.
+
+    Parameters
+    ----------
+    base : the FASTSim vehicle whose frontal area, air density and gravity are used
+    params : ecocruise's vehicle; its road load is :func:`ecocruise.plant.road_load_forces_n` (rolling,
+        linear and aerodynamic terms at zero grade) with ``Powertrain.mass_kg``
+    fit_range_mps : speeds to fit over [m/s] (the cruise band)
+    n_points : speeds in the range (evenly spaced)
+
+    Returns
+    -------
+    RoadLoadFit
+        ``m g Crr + rho Cd A V^2 / 2`` closest to ``m (alpha2 + alpha3 V + alpha4 V^2)`` in least squares.
+    """
+    from .plant import road_load_forces_n
+
+    lo, hi = (float(x) for x in fit_range_mps)
+    if not (0 < lo < hi):
+        raise ValueError(f"fit_range_mps must be (low, high) with 0 < low < high, got {fit_range_mps!r}")
+    rho, g = _fastsim_constants(base)
+    m = float(params.powertrain.mass_kg)
+    area = float(base.data["chassis"]["frontal_area_square_meters"])
+    v = np.linspace(lo, hi, n_points)
+    _, rolling, linear, aero = road_load_forces_n(v, 0.0, params)
+    target = rolling + linear + aero
+    a = np.column_stack([np.full_like(v, m * g), 0.5 * rho * area * v * v])
+    (crr, cd), *_ = np.linalg.lstsq(a, target, rcond=None)
+    resid = a @ np.array([crr, cd]) - target
+    return RoadLoadFit(mass_kg=m, wheel_rr_coef=float(crr), drag_coef=float(cd), frontal_area_m2=area,
+                       air_density_kg_m3=rho, gravity_mps2=g, fit_range_mps=(lo, hi),
+                       residual_rms_n=float(np.sqrt(np.mean(resid ** 2))),
+                       residual_max_rel=float(np.max(np.abs(resid / target))))
+
+
+def matched_vehicle(base: FastsimVehicle | None = None, params: VehicleParams = FORD_ESCAPE_2015,
+                    fit_range_mps: tuple[float, float] = (20.0, 34.0)) -> FastsimVehicle:
+    """FASTSim's Escape engine on ecocruise's vehicle body, with FASTSim's deceleration fuel cut on.
+
+    Parameters
+    ----------
+    base : the FASTSim vehicle whose engine, transmission and auxiliary load are kept (default
+        :func:`shipped_vehicle`)
+    params : ecocruise's vehicle: its effective mass ``Powertrain.mass_kg`` (rotating inertia included, so
+        the wheels' inertia is set to 0) and its road load (:func:`fit_road_load` over ``fit_range_mps``)
+    fit_range_mps : speeds of the road-load fit [m/s]
+
+    Returns
+    -------
+    FastsimVehicle
+        ``variant="matched"``, with the fit in ``road_load``. The fuel cut applies whenever the vehicle
+        decelerates without needing tractive power (``minimum_dfco_speed`` and ``minimum_dfco_deceleration``
+        0), as ecocruise's fuel map burns nothing at ``T <= 0``.
+    """
+    base = shipped_vehicle() if base is None else base
+    fit = fit_road_load(base, params, fit_range_mps)
+    d = base.data
+    d["mass_kilograms"] = fit.mass_kg
+    ch = d["chassis"]
+    ch["wheel_rr_coef"] = fit.wheel_rr_coef
+    ch["drag_coef"] = fit.drag_coef
+    ch["wheel_inertia_kilogram_square_meters"] = 0.0
+    dfco = d["pt_type"]["Conv"]["dfco_cntrl"]
+    dfco["dfco_enabled"] = True
+    dfco["minimum_dfco_speed_meters_per_second"] = 0.0
+    dfco["minimum_dfco_deceleration_meters_per_second_squared"] = 0.0
+    d["name"] = f"{base.name} (engine) on {params.name} body"
+    return base.with_data(d, name=d["name"], variant="matched", road_load=fit)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Speed traces
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class SpeedTrace:
+    """A run's speed trace over its evaluated stretch, with ecocruise's fuel for it.
+
+    Attributes
+    ----------
+    controller : the controller's name (``SimResult.controller``, or the CLI kind of a CSV, e.g. "pi")
+    road_name : the road's name
+    v_ref_mps : the set point [m/s]
+    position_m, time_s, v_mps : position [m], time [s] and speed [m/s] at the grid points of the evaluated
+        stretch (``n_eval + 1`` of them, from the start of the road)
+    ecocruise_fuel_kg, ecocruise_fuel_ke_kg : ecocruise's fuel and kinetic-energy-corrected fuel over it [kg]
+    source : "SimResult" or the CSV path
+    """
+
+    controller: str
+    road_name: str
+    v_ref_mps: float
+    position_m: np.ndarray
+    time_s: np.ndarray
+    v_mps: np.ndarray
+    ecocruise_fuel_kg: float
+    ecocruise_fuel_ke_kg: float
+    source: str = "SimResult"
+
+    def __post_init__(self) -> None:
+        arrays = {}
+        for name in ("position_m", "time_s", "v_mps"):
+            a = np.array(getattr(self, name), dtype=float).ravel()
+            a.setflags(write=False)
+            arrays[name] = a
+            object.__setattr__(self, name, a)
+        n = arrays["time_s"].size
+        if n < 2 or any(a.size != n for a in arrays.values()):
+            raise ValueError("a speed trace needs at least two points of equal-length position, time and speed")
+        if not all(np.all(np.isfinite(a)) for a in arrays.values()):
+            raise ValueError("the speed trace contains NaN or infinite values")
+        if np.any(np.diff(arrays["time_s"]) <= 0) or np.any(np.diff(arrays["position_m"]) <= 0):
+            raise ValueError("the speed trace's time and position must increase")
+        if np.any(arrays["v_mps"] <= 0):
+            raise ValueError("the speed trace must stay above 0 m/s (a cruise)")
+        if not (math.isfinite(self.v_ref_mps) and self.v_ref_mps > 0):
+            raise ValueError(f"v_ref_mps must be positive, got {self.v_ref_mps!r}")
+
+    @property
+    def label(self) -> str:
+        """``"controller @ v_ref m/s"``."""
+        return f"{self.controller} @ {self.v_ref_mps:g} m/s"
+
+    @property
+    def distance_m(self) -> float:
+        """Length of the stretch [m]."""
+        return float(self.position_m[-1] - self.position_m[0])
+
+    @property
+    def duration_s(self) -> float:
+        """Time over the stretch [s]."""
+        return float(self.time_s[-1] - self.time_s[0])
+
+    @property
+    def avg_speed_mps(self) -> float:
+        """Average speed over the stretch [m/s]."""
+        return self.distance_m / self.duration_s
+
+    @classmethod
+    def from_sim_result(cls, res: SimResult) -> SpeedTrace:
+        """The evaluated stretch of a :class:`~ecocruise.simulate.SimResult` (``n_eval`` segments)."""
+        e = slice(0, res.n_eval + 1)
+        return cls(controller=res.controller, road_name=res.road_name, v_ref_mps=res.v_ref_mps,
+                   position_m=res.position_m[e], time_s=res.time_s[e], v_mps=res.v_mps[e],
+                   ecocruise_fuel_kg=res.metrics.fuel_kg, ecocruise_fuel_ke_kg=res.metrics.fuel_ke_kg)
+
+    @classmethod
+    def from_csv(cls, path: str | os.PathLike[str], v_ref_mps: float, controller: str | None = None,
+                 road_name: str | None = None, eval_margin_m: float = DEFAULT_EVAL_MARGIN_M,
+                 params: VehicleParams = FORD_ESCAPE_2015) -> SpeedTrace:
+        """Read the trajectory CSV of ``ecocruise simulate --out DIR`` (:func:`ecocruise.report.simulation_columns`).
+
+        Parameters
+        ----------
+        path : the CSV (columns ``position_m``, ``time_s``, ``v_mps``, ``fuel_kg_cum`` at least)
+        v_ref_mps : the run's set point [m/s] (the CSV does not carry it; the kinetic-energy correction needs it)
+        controller, road_name : default from the file name ``sim_<road>_<controller>.csv``, else the stem
+        eval_margin_m : the run's evaluation margin [m] (``simulate``'s default, 3 km): the stretch is the
+            first ``n - round(margin / ds)`` segments, as in :func:`~ecocruise.simulate.simulate`
+        params : ecocruise's vehicle, for the kinetic-energy correction (the default plant's)
+        """
+        path = Path(path)
+        with path.open() as fh:
+            header = fh.readline().strip().split(",")
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        cols = {name: data[:, j] for j, name in enumerate(header)}
+        missing = {"position_m", "time_s", "v_mps", "fuel_kg_cum"} - set(cols)
+        if missing:
+            raise ValueError(f"{path}: not an ecocruise trajectory CSV, missing column(s) {sorted(missing)}")
+        pos = cols["position_m"]
+        n = pos.size - 1
+        if n < 1:
+            raise ValueError(f"{path}: needs at least two rows")
+        ds = float(pos[1] - pos[0])
+        n_eval = n - int(round(eval_margin_m / ds))
+        if n_eval < 1:
+            raise ValueError(f"{path}: {n * ds:.0f} m is shorter than the evaluation margin of {eval_margin_m:.0f} m")
+        stem = path.stem
+        parts = stem.split("_")
+        if parts[0] == "sim" and len(parts) >= 3:
+            ctrl_default, road_default = parts[-1], "_".join(parts[1:-1])
+        else:
+            ctrl_default, road_default = stem, stem
+        e = slice(0, n_eval + 1)
+        v = cols["v_mps"][e]
+        fuel = float(cols["fuel_kg_cum"][n_eval])
+        fuel_ke, _, _ = ke_corrected_fuel_kg(fuel, float(v[0]), float(v[-1]), float(v_ref_mps), params)
+        return cls(controller=controller or ctrl_default, road_name=road_name or road_default,
+                   v_ref_mps=float(v_ref_mps), position_m=pos[e], time_s=cols["time_s"][e], v_mps=v,
+                   ecocruise_fuel_kg=fuel, ecocruise_fuel_ke_kg=float(fuel_ke), source=str(path))
+
+
+def as_trace(run: SimResult | SpeedTrace) -> SpeedTrace:
+    """A :class:`SpeedTrace` of ``run`` (a SimResult or a SpeedTrace; read CSVs with :meth:`SpeedTrace.from_csv`)."""
+    if isinstance(run, SpeedTrace):
+        return run
+    if isinstance(run, SimResult):
+        return SpeedTrace.from_sim_result(run)
+    raise TypeError(f"expected a SimResult or a SpeedTrace, got {type(run).__name__} "
+                    "(read a trajectory CSV with SpeedTrace.from_csv(path, v_ref_mps))")
+
+
+# ---------------------------------------------------------------------------------------------------
+# One run through FASTSim
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class AscentCheck:
+    """FASTSim's ascent energy against the road's potential energy change.
+
+    Attributes
+    ----------
+    energy_j : FASTSim's ascent energy over the trace (``energy_ascent_joules``, lead-in excluded) [J]
+    expected_j : ``m g_F (h_end - h_start)`` [J]
+    elevation_change_m : ``h_end - h_start`` of the road between the trace's first and last positions [m]
+    mass_kg, gravity_mps2 : the vehicle mass [kg] and FASTSim's gravity [m/s^2]
+    tolerance_j : largest accepted ``|energy_j - expected_j|`` [J] (inf: not enforced)
+    """
+
+    energy_j: float
+    expected_j: float
+    elevation_change_m: float
+    mass_kg: float
+    gravity_mps2: float
+    tolerance_j: float
+
+    @property
+    def error_j(self) -> float:
+        """``energy_j - expected_j`` [J]."""
+        return self.energy_j - self.expected_j
+
+    @property
+    def ok(self) -> bool:
+        """Whether the error is within the tolerance."""
+        return abs(self.error_j) <= self.tolerance_j
+
+    def summary(self) -> dict[str, object]:
+        """JSON-ready description."""
+        return {"energy_j": self.energy_j, "expected_j": self.expected_j, "error_j": self.error_j,
+                "elevation_change_m": self.elevation_change_m, "mass_kg": self.mass_kg,
+                "gravity_mps2": self.gravity_mps2, "tolerance_j": self.tolerance_j, "ok": self.ok}
+
+
+@dataclass(frozen=True)
+class FastsimRun:
+    """A speed trace driven through FASTSim (lead-in subtracted).
+
+    Attributes
+    ----------
+    controller, road_name, v_ref_mps : the run's
+    vehicle : name and variant of the FASTSim vehicle
+    fuel_kg : FASTSim's fuel over the trace, ``fuel_energy_j / lhv_j_per_kg`` [kg]
+    fuel_energy_j : FASTSim's fuel energy over the trace [J]
+    lhv_j_per_kg : the lower heating value used [J/kg] (:data:`FASTSIM_LHV_J_PER_KG`)
+    ke_factor_kg_per_j : FASTSim's marginal fuel per wheel joule at ``v_ref_mps``
+        (:func:`fastsim_marginal_fuel_kg_per_j`) [kg/J]
+    kinetic_mass_kg : mass of FASTSim's kinetic energy (mass plus the wheels' inertia) [kg]
+    ke_correction_kg : ``-k (E_kin(v_end) - E_kin(v_start))`` [kg]
+    fuel_ke_kg : ``fuel_kg + ke_correction_kg`` [kg]
+    distance_m : distance FASTSim covered over the trace (its ``dist_meters``) [m]
+    trace_distance_m : the trace's own distance [m] (per-km figures use it, as both models drove it)
+    time_s : FASTSim's time over the trace [s]
+    v_start_mps, v_end_mps : the trace's first and last speeds [m/s]
+    lead_in_fuel_kg, lead_in_distance_m, lead_in_time_s : what the subtracted lead-in burnt [kg], covered [m]
+        and took [s]
+    max_trace_miss_mps : largest ``|achieved - prescribed|`` speed, lead-in included [m/s]
+    trace_miss_tol_mps : the tolerance it was held to [m/s]
+    ascent : :class:`AscentCheck`
+    fuel_cut_time_s : time with FASTSim's engine off (its fuel cut) over the trace [s]
+    n_steps : FASTSim time steps over the trace
+    runtime_s : wall time of the FASTSim run [s]
+    """
+
+    controller: str
+    road_name: str
+    v_ref_mps: float
+    vehicle: str
+    fuel_kg: float
+    fuel_energy_j: float
+    lhv_j_per_kg: float
+    ke_factor_kg_per_j: float
+    kinetic_mass_kg: float
+    ke_correction_kg: float
+    fuel_ke_kg: float
+    distance_m: float
+    trace_distance_m: float
+    time_s: float
+    v_start_mps: float
+    v_end_mps: float
+    lead_in_fuel_kg: float
+    lead_in_distance_m: float
+    lead_in_time_s: float
+    max_trace_miss_mps: float
+    trace_miss_tol_mps: float
+    ascent: AscentCheck
+    fuel_cut_time_s: float
+    n_steps: int
+    runtime_s: float
+
+    @property
+    def label(self) -> str:
+        """``"controller @ v_ref m/s"``."""
+        return f"{self.controller} @ {self.v_ref_mps:g} m/s"
+
+    @property
+    def fuel_ke_kg_per_km(self) -> float:
+        """Kinetic-energy-corrected fuel per km of the trace [kg/km]."""
+        return 1000.0 * self.fuel_ke_kg / self.trace_distance_m
+
+    @property
+    def distance_rel_error(self) -> float:
+        """``(distance_m - trace_distance_m) / trace_distance_m`` [-] (FASTSim books ``v_end dt`` per step)."""
+        return (self.distance_m - self.trace_distance_m) / self.trace_distance_m
+
+    def summary(self) -> dict[str, object]:
+        """JSON-ready description."""
+        from .units import mpg_us
+
+        return {"controller": self.controller, "road": self.road_name, "v_ref_mps": self.v_ref_mps,
+                "vehicle": self.vehicle, "fuel_kg": self.fuel_kg, "fuel_energy_j": self.fuel_energy_j,
+                "lhv_j_per_kg": self.lhv_j_per_kg, "mpg": mpg_us(self.fuel_kg, self.trace_distance_m),
+                "ke_factor_kg_per_j": self.ke_factor_kg_per_j, "kinetic_mass_kg": self.kinetic_mass_kg,
+                "ke_correction_kg": self.ke_correction_kg, "fuel_ke_kg": self.fuel_ke_kg,
+                "fuel_ke_kg_per_km": self.fuel_ke_kg_per_km, "distance_m": self.distance_m,
+                "trace_distance_m": self.trace_distance_m, "distance_rel_error": self.distance_rel_error,
+                "time_s": self.time_s, "v_start_mps": self.v_start_mps, "v_end_mps": self.v_end_mps,
+                "lead_in_fuel_kg": self.lead_in_fuel_kg, "lead_in_distance_m": self.lead_in_distance_m,
+                "lead_in_time_s": self.lead_in_time_s, "max_trace_miss_mps": self.max_trace_miss_mps,
+                "trace_miss_tol_mps": self.trace_miss_tol_mps, "ascent": self.ascent.summary(),
+                "fuel_cut_time_s": self.fuel_cut_time_s, "n_steps": self.n_steps, "runtime_s": self.runtime_s}
+
+
+def fastsim_fuel(trace: SimResult | SpeedTrace, road: Road, vehicle: FastsimVehicle | None = None, *,
+                 lead_in_accel_mps2: float = 1.0, lead_in_hold_s: float = 10.0, trace_miss_tol_mps: float = 0.01,
+                 ascent_tol_j: float | None = 1000.0,
+                 lhv_j_per_kg: float = FASTSIM_LHV_J_PER_KG) -> FastsimRun:
+    """FASTSim's fuel for a speed trace on ``road`` (see the module notes for the method).
+
+    Parameters
+    ----------
+    trace : a :class:`~ecocruise.simulate.SimResult` (its evaluated stretch) or a :class:`SpeedTrace`
+    road : the road the trace was driven on; the grade comes from its elevation between the trace's positions
+    vehicle : the FASTSim vehicle (default :func:`matched_vehicle`; :func:`shipped_vehicle` for FASTSim's own
+        Escape)
+    lead_in_accel_mps2 : acceleration of the flat lead-in from rest [m/s^2] (in 1-s steps)
+    lead_in_hold_s : hold at the trace's first speed before it starts [s]
+    trace_miss_tol_mps : largest accepted miss of the speed trace [m/s]
+    ascent_tol_j : largest accepted ``|ascent energy - m g dh|`` [J]; None: report only
+    lhv_j_per_kg : lower heating value that turns FASTSim's fuel energy into fuel mass [J/kg]
+
+    Returns
+    -------
+    FastsimRun
+
+    Raises
+    ------
+    TraceMissError
+        FASTSim missed the speed trace by more than ``trace_miss_tol_mps`` (lead-in included).
+    AscentMismatchError
+        FASTSim's ascent energy is more than ``ascent_tol_j`` off ``m g_F dh``.
+    ValueError
+        The trace leaves the road.
+    """
+    t0 = time.perf_counter()
+    tr = as_trace(trace)
+    veh = matched_vehicle() if vehicle is None else vehicle
+    if not (math.isfinite(trace_miss_tol_mps) and trace_miss_tol_mps > 0):
+        raise ValueError(f"trace_miss_tol_mps must be positive, got {trace_miss_tol_mps!r}")
+    if tr.position_m[0] < -1e-9 or tr.position_m[-1] > road.length_m + 1e-6:
+        raise ValueError(f"the trace ({tr.position_m[0]:.0f}..{tr.position_m[-1]:.0f} m) leaves road {road.name!r} "
+                         f"(0..{road.length_m:.0f} m)")
+    v0 = float(tr.v_mps[0])
+    t_lead, v_lead = _lead_in(v0, lead_in_accel_mps2, lead_in_hold_s)
+    lead = t_lead.size - 1  # index of the last lead-in point = the trace's first point
+    dt = np.diff(tr.time_s)
+    v_mean = 0.5 * (tr.v_mps[:-1] + tr.v_mps[1:])
+    h = road.elevation_at(tr.position_m)
+    grade_trace = np.diff(h) / (v_mean * dt)
+    time_all = np.concatenate([t_lead, t_lead[-1] + (tr.time_s[1:] - tr.time_s[0])])
+    speed_all = np.concatenate([v_lead, tr.v_mps[1:]])
+    grade_all = np.concatenate([np.zeros(t_lead.size), grade_trace])
+    hist = _run_cycle(veh, time_all, speed_all, grade_all, trace_miss_tol_mps, elevation0_m=float(h[0]))
+
+    e_fuel = hist["energy_fuel_j"]
+    fuel_j = float(e_fuel[-1] - e_fuel[lead])
+    fuel = fuel_j / lhv_j_per_kg
+    k = fastsim_marginal_fuel_kg_per_j(veh, tr.v_ref_mps, lhv_j_per_kg)
+    m_kin = veh.kinetic_mass_kg
+    ke_corr = -k * 0.5 * m_kin * (float(tr.v_mps[-1]) ** 2 - v0 ** 2)
+    dh = float(h[-1] - h[0])
+    ascent = AscentCheck(energy_j=float(hist["energy_ascent_j"][-1] - hist["energy_ascent_j"][lead]),
+                         expected_j=veh.mass_kg * FASTSIM_GRAVITY_MPS2 * dh, elevation_change_m=dh,
+                         mass_kg=veh.mass_kg, gravity_mps2=FASTSIM_GRAVITY_MPS2,
+                         tolerance_j=math.inf if ascent_tol_j is None else float(ascent_tol_j))
+    if not ascent.ok:
+        raise AscentMismatchError(f"FASTSim's ascent energy {ascent.energy_j / 1e6:.4f} MJ is "
+                                  f"{ascent.error_j / 1e3:.2f} kJ off m g dh = {ascent.expected_j / 1e6:.4f} MJ "
+                                  f"(tolerance {ascent.tolerance_j / 1e3:g} kJ) for {tr.label} on {road.name}")
+    steps = np.diff(hist["time_s"])[lead:]
+    off = hist["fc_on"][lead + 1:] < 0.5
+    return FastsimRun(
+        controller=tr.controller, road_name=road.name, v_ref_mps=tr.v_ref_mps, vehicle=f"{veh.name} [{veh.variant}]",
+        fuel_kg=fuel, fuel_energy_j=fuel_j, lhv_j_per_kg=float(lhv_j_per_kg), ke_factor_kg_per_j=float(k),
+        kinetic_mass_kg=m_kin, ke_correction_kg=float(ke_corr), fuel_ke_kg=float(fuel + ke_corr),
+        distance_m=float(hist["dist_m"][-1] - hist["dist_m"][lead]), trace_distance_m=tr.distance_m,
+        time_s=float(hist["time_s"][-1] - hist["time_s"][lead]), v_start_mps=v0, v_end_mps=float(tr.v_mps[-1]),
+        lead_in_fuel_kg=float(e_fuel[lead]) / lhv_j_per_kg, lead_in_distance_m=float(hist["dist_m"][lead]),
+        lead_in_time_s=float(hist["time_s"][lead]), max_trace_miss_mps=float(hist["max_miss_mps"]),
+        trace_miss_tol_mps=float(trace_miss_tol_mps), ascent=ascent, fuel_cut_time_s=float(np.sum(steps[off])),
+        n_steps=int(tr.time_s.size - 1), runtime_s=time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Cross-check of a set of runs
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class CrossCheckRow:
+    """One run under both fuel models.
+
+    Attributes
+    ----------
+    label, controller, v_ref_mps : the run
+    is_reference : whether it is a PI run (the reference of the savings)
+    avg_speed_mps, distance_m : the trace's average speed [m/s] and distance [m] (the same for both models)
+    ecocruise_fuel_kg, ecocruise_fuel_ke_kg : ecocruise's fuel and kinetic-energy-corrected fuel [kg]
+    fastsim_fuel_kg, fastsim_fuel_ke_kg : FASTSim's [kg]
+    fuel_ratio : ``fastsim_fuel_ke_kg / ecocruise_fuel_ke_kg`` [-]
+    saving_as_run_pct_ecocruise, saving_as_run_pct_fastsim : saving against PI at the same set point, in each
+        model's corrected fuel per km [%] (nan without such a PI run; 0 for that PI run)
+    saving_equal_speed_pct_ecocruise, saving_equal_speed_pct_fastsim : saving against each model's PI line at
+        the run's own average speed [%] (nan without a PI line)
+    extrapolated : the average speed lies outside the PI line's range
+    fastsim : the full :class:`FastsimRun`
+    """
+
+    label: str
+    controller: str
+    v_ref_mps: float
+    is_reference: bool
+    avg_speed_mps: float
+    distance_m: float
+    ecocruise_fuel_kg: float
+    ecocruise_fuel_ke_kg: float
+    fastsim_fuel_kg: float
+    fastsim_fuel_ke_kg: float
+    fuel_ratio: float
+    saving_as_run_pct_ecocruise: float
+    saving_as_run_pct_fastsim: float
+    saving_equal_speed_pct_ecocruise: float
+    saving_equal_speed_pct_fastsim: float
+    extrapolated: bool
+    fastsim: FastsimRun = field(repr=False)
+
+    @property
+    def ecocruise_fuel_ke_kg_per_km(self) -> float:
+        """ecocruise's corrected fuel per km [kg/km]."""
+        return 1000.0 * self.ecocruise_fuel_ke_kg / self.distance_m
+
+    @property
+    def fastsim_fuel_ke_kg_per_km(self) -> float:
+        """FASTSim's corrected fuel per km [kg/km]."""
+        return 1000.0 * self.fastsim_fuel_ke_kg / self.distance_m
+
+    def summary(self) -> dict[str, object]:
+        """JSON-ready description (FASTSim's details under ``"fastsim"``)."""
+        return {"label": self.label, "controller": self.controller, "v_ref_mps": self.v_ref_mps,
+                "is_reference": self.is_reference, "avg_speed_mps": self.avg_speed_mps,
+                "distance_m": self.distance_m, "ecocruise_fuel_kg": self.ecocruise_fuel_kg,
+                "ecocruise_fuel_ke_kg": self.ecocruise_fuel_ke_kg,
+                "ecocruise_fuel_ke_kg_per_km": self.ecocruise_fuel_ke_kg_per_km,
+                "fastsim_fuel_kg": self.fastsim_fuel_kg, "fastsim_fuel_ke_kg": self.fastsim_fuel_ke_kg,
+                "fastsim_fuel_ke_kg_per_km": self.fastsim_fuel_ke_kg_per_km, "fuel_ratio": self.fuel_ratio,
+                "saving_as_run_pct_ecocruise": self.saving_as_run_pct_ecocruise,
+                "saving_as_run_pct_fastsim": self.saving_as_run_pct_fastsim,
+                "saving_equal_speed_pct_ecocruise": self.saving_equal_speed_pct_ecocruise,
+                "saving_equal_speed_pct_fastsim": self.saving_equal_speed_pct_fastsim,
+                "extrapolated": self.extrapolated, "fastsim": self.fastsim.summary()}
+
+
+@dataclass(frozen=True)
+class CrossCheck:
+    """A set of runs on one road under ecocruise's and FASTSim's fuel models.
+
+    Attributes
+    ----------
+    road_name : the road
+    vehicle : the FASTSim vehicle's :meth:`FastsimVehicle.summary`
+    fastsim_version : the installed FASTSim version
+    lhv_j_per_kg : the lower heating value of FASTSim's fuel mass [J/kg]
+    rows : one :class:`CrossCheckRow` per run, in the order given
+    pi_line_ecocruise, pi_line_fastsim : the PI lines in each model's fuel (None with fewer than 3 PI runs)
+    kendall_tau_fuel, kendall_tau_fuel_pvalue : Kendall's tau (and its p-value) between the two models'
+        orderings of all runs by corrected fuel per km
+    kendall_tau_saving, kendall_tau_saving_pvalue : the same for the non-PI runs' equal-speed savings (nan
+        with fewer than two such runs or no PI line)
+    """
+
+    road_name: str
+    vehicle: dict[str, object]
+    fastsim_version: str
+    lhv_j_per_kg: float
+    rows: tuple[CrossCheckRow, ...]
+    pi_line_ecocruise: PILine | None
+    pi_line_fastsim: PILine | None
+    kendall_tau_fuel: float
+    kendall_tau_fuel_pvalue: float
+    kendall_tau_saving: float
+    kendall_tau_saving_pvalue: float
+
+    def row(self, label: str) -> CrossCheckRow:
+        """The row of ``label`` (``"controller @ v_ref m/s"``)."""
+        for r in self.rows:
+            if r.label == label:
+                return r
+        raise KeyError(f"no run {label!r}; runs: {', '.join(r.label for r in self.rows)}")
+
+    @property
+    def fuel_ratio_range(self) -> tuple[float, float]:
+        """Smallest and largest FASTSim / ecocruise corrected-fuel ratio over the runs [-]."""
+        ratios = [r.fuel_ratio for r in self.rows]
+        return float(min(ratios)), float(max(ratios))
+
+    def summary(self) -> dict[str, object]:
+        """JSON-ready description."""
+        lo, hi = self.fuel_ratio_range
+        return {"road": self.road_name, "vehicle": self.vehicle, "fastsim_version": self.fastsim_version,
+                "lhv_j_per_kg": self.lhv_j_per_kg, "runs": [r.summary() for r in self.rows],
+                "pi_line_ecocruise": None if self.pi_line_ecocruise is None else self.pi_line_ecocruise.summary(),
+                "pi_line_fastsim": None if self.pi_line_fastsim is None else self.pi_line_fastsim.summary(),
+                "fuel_ratio_min": lo, "fuel_ratio_max": hi,
+                "kendall_tau_fuel": self.kendall_tau_fuel, "kendall_tau_fuel_pvalue": self.kendall_tau_fuel_pvalue,
+                "kendall_tau_saving": self.kendall_tau_saving,
+                "kendall_tau_saving_pvalue": self.kendall_tau_saving_pvalue}
+
+
+def _kendall(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
+    if len(a) < 2:
+        return math.nan, math.nan
+    from scipy.stats import kendalltau
+
+    res = kendalltau(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    return float(res.statistic), float(res.pvalue)
+
+
+def crosscheck(runs: Iterable[SimResult | SpeedTrace], road: Road, vehicle: FastsimVehicle | None = None, *,
+               reference: str = "PI", degree: int | None = None, **fastsim_options: Any) -> CrossCheck:
+    """Each run's fuel under ecocruise's and FASTSim's models, the savings against PI and the rank agreement.
+
+    Parameters
+    ----------
+    runs : SimResults or :class:`SpeedTrace` s on ``road``: PI at several set points (for the PI line, at least
+        3) and the controllers to compare
+    road : the road they were driven on
+    vehicle : the FASTSim vehicle (default :func:`matched_vehicle`)
+    reference : the controller name of the PI runs (compared case-insensitively, so a CSV's "pi" counts)
+    degree : degree of the PI lines (default 2 with at least 4 PI runs, else 1)
+    **fastsim_options : passed to :func:`fastsim_fuel` (``lead_in_accel_mps2``, ``trace_miss_tol_mps``, ...)
+
+    Returns
+    -------
+    CrossCheck
+    """
+    traces = [as_trace(r) for r in runs]
+    if not traces:
+        raise ValueError("crosscheck needs at least one run")
+    labels = [t.label for t in traces]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"runs must be distinct (controller, set point) pairs, got {labels}")
+    veh = matched_vehicle() if vehicle is None else vehicle
+    fs_runs = [fastsim_fuel(t, road, veh, **fastsim_options) for t in traces]
+    is_ref = [t.controller.lower() == reference.lower() for t in traces]
+    ref_idx = [i for i, r in enumerate(is_ref) if r]
+    dist = np.array([t.distance_m for t in traces])
+    eco_pk = np.array([1000.0 * t.ecocruise_fuel_ke_kg for t in traces]) / dist
+    fs_pk = np.array([1000.0 * f.fuel_ke_kg for f in fs_runs]) / dist
+    avg = np.array([t.avg_speed_mps for t in traces])
+
+    line_e = line_f = None
+    if len(ref_idx) >= 3:
+        deg = (2 if len(ref_idx) >= 4 else 1) if degree is None else degree
+        sp = np.array([traces[i].v_ref_mps for i in ref_idx])
+        line_e = fit_pi_line(sp, avg[ref_idx], eco_pk[ref_idx], degree=deg)
+        line_f = fit_pi_line(sp, avg[ref_idx], fs_pk[ref_idx], degree=deg)
+
+    rows = []
+    for i, (t, f) in enumerate(zip(traces, fs_runs, strict=True)):
+        same = [j for j in ref_idx if abs(traces[j].v_ref_mps - t.v_ref_mps) < 1e-9]
+        if same:
+            j = same[0]
+            as_run_e, as_run_f = saving_pct(eco_pk[j], eco_pk[i]), saving_pct(fs_pk[j], fs_pk[i])
+        else:
+            as_run_e = as_run_f = math.nan
+        if line_e is not None and line_f is not None:
+            eq_e = line_e.saving_pct(avg[i], eco_pk[i])
+            eq_f = line_f.saving_pct(avg[i], fs_pk[i])
+            extrap = line_e.extrapolated(avg[i])
+        else:
+            eq_e = eq_f = math.nan
+            extrap = False
+        rows.append(CrossCheckRow(
+            label=t.label, controller=t.controller, v_ref_mps=t.v_ref_mps, is_reference=is_ref[i],
+            avg_speed_mps=float(avg[i]), distance_m=float(dist[i]), ecocruise_fuel_kg=t.ecocruise_fuel_kg,
+            ecocruise_fuel_ke_kg=t.ecocruise_fuel_ke_kg, fastsim_fuel_kg=f.fuel_kg, fastsim_fuel_ke_kg=f.fuel_ke_kg,
+            fuel_ratio=f.fuel_ke_kg / t.ecocruise_fuel_ke_kg, saving_as_run_pct_ecocruise=float(as_run_e),
+            saving_as_run_pct_fastsim=float(as_run_f), saving_equal_speed_pct_ecocruise=float(eq_e),
+            saving_equal_speed_pct_fastsim=float(eq_f), extrapolated=bool(extrap), fastsim=f))
+
+    tau_f, p_f = _kendall(eco_pk, fs_pk)
+    others = [r for r in rows if not r.is_reference]
+    if line_e is not None and len(others) >= 2:
+        tau_s, p_s = _kendall([r.saving_equal_speed_pct_ecocruise for r in others],
+                              [r.saving_equal_speed_pct_fastsim for r in others])
+    else:
+        tau_s = p_s = math.nan
+    return CrossCheck(road_name=road.name, vehicle=veh.summary(), fastsim_version=fastsim_version(),
+                      lhv_j_per_kg=fs_runs[0].lhv_j_per_kg, rows=tuple(rows), pi_line_ecocruise=line_e,
+                      pi_line_fastsim=line_f, kendall_tau_fuel=tau_f, kendall_tau_fuel_pvalue=p_f,
+                      kendall_tau_saving=tau_s, kendall_tau_saving_pvalue=p_s)
