@@ -1,19 +1,21 @@
-"""Score PI cruise control and the eco MPC as policies of the Gymnasium environment ecocruise/EcoCruise-v0.
+"""Score PI cruise control, the eco MPC and AT-Eco-MPC as policies of the Gymnasium environment ecocruise/EcoCruise-v0.
 
 Needs the optional extra: pip install "gymnasium>=0.29".
-Run: python examples/gym_policy.py   (about 5 s; the numbers equal simulate's on the same road and set point)
+Run: python examples/gym_policy.py   (about 5 s, plus a few minutes the first time, when the eco network is trained;
+the numbers equal simulate's on the same road and set point)
 """
 
 import gymnasium
 
 import ecocruise.env  # noqa: F401  (registers ecocruise/EcoCruise-v0)
-from ecocruise.controllers import PI, EcoLMPC
+from ecocruise.controllers import PI, EcoATMPC, EcoLMPC
+from ecocruise.dataset import default_tuner
 from ecocruise.env import run_policy
 from ecocruise.roads_io import load_road
 
 road = load_road("rp1").segment(0, 15_000)  # 15 km of rp1; the episode covers the first 12 km (3-km preview)
 env = gymnasium.make("ecocruise/EcoCruise-v0", roads=road, v_ref_mps=30.0)
-for controller in (PI(), EcoLMPC()):
+for controller in (PI(), EcoLMPC(), EcoATMPC(default_tuner(formulation="eco"))):
     run = run_policy(env, controller, seed=0)  # the controller acts on the env's state, substeps as in simulate
     print(f"{run.policy:8s} {run.distance_m / 1000:5.1f} km  fuel {1000 * run.fuel_kg:6.1f} g "
           f"(KE-corrected {1000 * run.fuel_ke_kg:6.1f} g)  avg speed {run.avg_speed_mps:5.2f} m/s  "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import subprocess
 import sys
@@ -104,8 +105,38 @@ def test_synthetic_draws_depend_on_seed():
     np.testing.assert_array_equal(g1, g2)
 
 
-@pytest.mark.parametrize("make", [PI, EcoLMPC], ids=["PI", "Eco-MPC"])
-def test_controller_through_env_matches_simulate(road6, make):
+@pytest.fixture(scope="module")
+def tiny_tuners(tmp_path_factory):
+    """Small networks of both formulations (12 km of trp at one set point), for AT-MPC through the env."""
+    from ecocruise.dataset import DatasetSpec, train_tuner
+    from ecocruise.tuner import TunerConfig
+
+    out = {}
+    for formulation in ("paper", "eco"):
+        spec = DatasetSpec(length_m=12_000.0, set_points_mps=(30.0,), formulation=formulation)
+        out[formulation], _, _ = train_tuner(spec, TunerConfig(hidden_layers=(8,), max_epochs=3), executor="serial",
+                                             progress=False, cache_dir=tmp_path_factory.mktemp("env-cache"),
+                                             log=lambda m: None)
+    return out
+
+
+def _at_mpc(tuners):  # noqa: ANN202
+    from ecocruise.controllers import ATMPC
+
+    return ATMPC(tuners["paper"])
+
+
+def _at_eco_mpc(tuners):  # noqa: ANN202
+    from ecocruise.controllers import EcoATMPC
+
+    return EcoATMPC(tuners["eco"])
+
+
+@pytest.mark.parametrize("make", [PI, EcoLMPC, _at_mpc, _at_eco_mpc], ids=["PI", "Eco-MPC", "AT-MPC", "AT-Eco-MPC"])
+def test_controller_through_env_matches_simulate(road6, make, request):
+    if make in (_at_mpc, _at_eco_mpc):
+        tuners = request.getfixturevalue("tiny_tuners")
+        make = functools.partial(make, tuners)
     ref = simulate(road6, make(), 30.0)
     m = ref.metrics
     env = EcoCruiseEnv(roads=road6, v_ref_mps=30.0)

@@ -686,3 +686,25 @@ def test_every_claim_says_what_decided_it(tiny):
             assert c.decided_by, c.key
     rows = (tiny.out / "run_summary.csv").read_text()
     assert rows.count("claim_decided_by,") == len(tiny.result.claims)
+
+
+@pytest.mark.parametrize("kwargs", [{"dp_method": "fast"}, {"dp_speed_halfwidth_mps": 0.0},
+                                    {"dp_speed_halfwidth_mps": math.nan}, {"crosscheck": "advisor"}])
+def test_grid_dp_options_are_validated(kwargs):
+    with pytest.raises(ValueError):
+        ReproduceConfig(**kwargs)
+
+
+def test_the_grids_dps_take_the_speed_band_and_method():
+    from ecocruise.mpc import MPCConfig
+    from ecocruise.vehicle import FORD_ESCAPE_2015
+
+    road = builtin_road("rp1").segment(0.0, 6000.0, name="rp1")
+    task = ex._PretuneTask(0, road, 30.0, FORD_ESCAPE_2015, MPCConfig(), eco=True, dp_speed_halfwidth_mps=1.0)
+    pre, vehicle_dp, pre_eco = ex._grid_task(task).value
+    for sol in (pre.dp, vehicle_dp, pre_eco.dp):
+        assert np.all(np.abs(sol.v_mps - 30.0) <= 1.0 + 1e-9)
+    wide = ex._grid_task(dataclasses.replace(task, eco=False, dp_speed_halfwidth_mps=3.0)).value[1]
+    assert np.max(np.abs(wide.v_mps - 30.0)) > 1.0 + 1e-9  # the default band is used on these hills
+    exact = ex._grid_task(dataclasses.replace(task, eco=False, dp_method="exact")).value[1]
+    assert exact.method == "exact" and vehicle_dp.method == "lagrange"

@@ -581,6 +581,8 @@ def _setup_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dp-method", choices=("lagrange", "exact"), default="lagrange",
                    help="the evaluation grid's DP (pre-tuned weights, DP replay, frontier): " + _DP_METHOD_HELP
                         + "; 'exact' enforces the per-step average-speed bounds that 'lagrange' only reports")
+    p.add_argument("--dp-speed-halfwidth", type=_finite_float, default=None, metavar="MPS",
+                   help="speed band of the grid's DPs, Vref +- MPS (default 3; soft where a road cannot keep it)")
     p.add_argument("--crosscheck", choices=("fastsim",), default=None,
                    help="also drive every run through NREL FASTSim (the matched vehicle; needs the fastsim extra) and "
                         "report both models' savings")
@@ -608,6 +610,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         changes["executor"] = "serial"
     if args.dp_method != "lagrange":
         changes["dp_method"] = args.dp_method
+    if args.dp_speed_halfwidth is not None:
+        changes["dp_speed_halfwidth_mps"] = args.dp_speed_halfwidth
     if args.crosscheck is not None:
         from . import crosscheck as cc
 

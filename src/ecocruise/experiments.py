@@ -176,6 +176,9 @@ class ReproduceConfig:
         multiplier on time; its per-step average-speed bounds are reported, not enforced) or "exact" (the
         2-D DP over speed and time lag, which enforces them; several times slower). The networks' training
         sets always use "lagrange" (:data:`ecocruise.dataset.DP_METHOD`)
+    dp_speed_halfwidth_mps : the speed band of every DP of the grid, ``Vref +- this`` [m/s] (the pre-tuned weights'
+        DPs, the replay's and the frontier's; :meth:`~ecocruise.dp.DPBounds.around`); the DP makes it soft only
+        where a road cannot be driven inside it
     crosscheck : "fastsim" drives every run of the grid through NREL FASTSim as well
         (:mod:`ecocruise.crosscheck`, the matched vehicle) and reports both models' savings; None (default) skips it
     """
@@ -202,8 +205,13 @@ class ReproduceConfig:
     eco_lambda_factors: tuple[float, ...] = (0.985, 1.0, 1.015, 1.03, 1.045)
     dp_method: str = "lagrange"
     crosscheck: str | None = None
+    dp_speed_halfwidth_mps: float = 3.0
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.dp_speed_halfwidth_mps, int | float) and math.isfinite(self.dp_speed_halfwidth_mps)
+                and self.dp_speed_halfwidth_mps > 0):
+            raise ValueError(f"dp_speed_halfwidth_mps must be a positive speed [m/s], got "
+                             f"{self.dp_speed_halfwidth_mps!r}")
         if self.crosscheck not in (None, "fastsim"):
             raise ValueError(f"crosscheck must be 'fastsim' or None, got {self.crosscheck!r}")
         if self.dp_method not in ("lagrange", "exact"):
@@ -568,6 +576,7 @@ class _PretuneTask:
     mpc_config: MPCConfig
     eco: bool = False
     dp_method: str = "lagrange"
+    dp_speed_halfwidth_mps: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -578,6 +587,7 @@ class _FrontierTask:
     targets_mps: tuple[float, ...]
     params: VehicleParams
     dp_method: str = "lagrange"
+    dp_speed_halfwidth_mps: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -610,7 +620,8 @@ def _frontier_on_plant(task: _FrontierTask) -> Frontier:
 
     v_ref, params = task.v_ref_mps, task.params
     fr = dp_frontier(task.evaluated, v_ref, np.asarray(task.targets_mps), params,
-                     bounds=DPBounds.around(v_ref, v_final_min_mps=v_ref), method=task.dp_method)
+                     bounds=DPBounds.around(v_ref, speed_halfwidth_mps=task.dp_speed_halfwidth_mps,
+                                            v_final_min_mps=v_ref), method=task.dp_method)
     n = len(fr.solutions)
     model_ke = np.array([ke_corrected_fuel_kg(s.fuel_kg, float(s.v_mps[0]), float(s.v_mps[-1]), v_ref, params)[0]
                          for s in fr.solutions])
@@ -641,20 +652,27 @@ def _grid_task(task: object) -> _TaskOutcome:
         if isinstance(task, _PretuneTask):
             # The DP the LMPC learns from is held to the LMPC's torque bounds; the DP that is replayed is the
             # vehicle's own optimum (it may climb with a kickdown's force).
-            pre = pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config, dp_method=task.dp_method)
-            vehicle_dp = solve_dp(task.road, task.v_ref_mps, task.params, method=task.dp_method)
+            cfg = task.mpc_config if task.mpc_config is not None else MPCConfig()
+            half = task.dp_speed_halfwidth_mps
+            pre = pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config, dp_method=task.dp_method,
+                                 dp_bounds=DPBounds.around(task.v_ref_mps, speed_halfwidth_mps=half,
+                                                           torque_min_nm=cfg.torque_min_nm,
+                                                           torque_max_nm=cfg.torque_max_nm))
+            vehicle_dp = solve_dp(task.road, task.v_ref_mps, task.params, method=task.dp_method,
+                                  bounds=DPBounds.around(task.v_ref_mps, speed_halfwidth_mps=half))
             pre_eco = None
             if task.eco:
                 from .eco import EcoMPC
-                from .inverse_eco import pretuned_lambda
+                from .inverse_eco import eco_dp_bounds, pretuned_lambda
 
                 # The eco MPC climbs with the powertrain's force (its bound, a constant per set point, lies
                 # near T6_max), so its lambda(k) comes from the vehicle's own optimum whenever that stays within
                 # the bound (it does on every built-in road); otherwise from a DP held to the bound.
-                bound = EcoMPC(task.params, task.v_ref_mps, task.mpc_config).torque_max_nm
-                within = float(np.max(vehicle_dp.torque_nm)) <= bound
+                eco_mpc = EcoMPC(task.params, task.v_ref_mps, task.mpc_config)
+                within = float(np.max(vehicle_dp.torque_nm)) <= eco_mpc.torque_max_nm
                 pre_eco = pretuned_lambda(task.road, task.v_ref_mps, task.params, task.mpc_config,
-                                          dp=vehicle_dp if within else None, dp_method=task.dp_method)
+                                          dp=vehicle_dp if within else None, dp_method=task.dp_method,
+                                          dp_bounds=eco_dp_bounds(eco_mpc, speed_halfwidth_mps=half))
             value: object = (pre, vehicle_dp, pre_eco)
         elif isinstance(task, _FrontierTask):
             value = _frontier_on_plant(task)
@@ -756,11 +774,11 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     wave1: list[object] = []
     for i, c in enumerate(cases):
         wave1.append(_PretuneTask(i, c.road, c.v_ref_mps, params, mpc_cfg, eco="eco" in cfg.formulations,
-                                  dp_method=cfg.dp_method))
+                                  dp_method=cfg.dp_method, dp_speed_halfwidth_mps=cfg.dp_speed_halfwidth_mps))
         wave1.append(_FrontierTask(i, evaluated[i], c.v_ref_mps,
                                    tuple(float(x) for x in frontier_targets(c.v_ref_mps, cfg.n_frontier,
                                                                             cfg.frontier_halfwidth_mps)), params,
-                                   dp_method=cfg.dp_method))
+                                   dp_method=cfg.dp_method, dp_speed_halfwidth_mps=cfg.dp_speed_halfwidth_mps))
         for o in offsets:
             label = "PI" if o == 0.0 else f"PI({c.v_ref_mps + o:g})"
             wave1.append(_RunTask(i, label, "pi", c.road, c.v_ref_mps, c.v_ref_mps + o, math.nan, params, mpc_cfg,

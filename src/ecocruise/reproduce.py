@@ -159,6 +159,7 @@ class ReproduceResult:
                                    "line; gap to the plant frontier",
                 "set_points_mps": list(c.set_points_mps), "pi_line_offsets_mps": list(c.pi_line_offsets_mps),
                 "pi_line_degree": c.pi_line_degree, "executor": c.executor, "dp_method": c.dp_method,
+                "dp_speed_halfwidth_mps": c.dp_speed_halfwidth_mps,
                 "crosscheck": c.crosscheck,
                 "criteria": {"dp_vs_pi_pct": list(c.criteria.dp_vs_pi_pct),
                              "close_to_ptmpc_pp": c.criteria.close_to_ptmpc_pp,
