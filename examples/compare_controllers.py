@@ -1,17 +1,23 @@
-"""Compare PI cruise control, a fixed-gamma LMPC and the DP optimum on the built-in real road (arp).
+"""Compare PI cruise control, the eco MPC, the paper's fixed-gamma LMPC and the DP optimum on the real road arp.
 
-Run: python examples/compare_controllers.py   (about 10 s)
+Run: python examples/compare_controllers.py   (about 15 s)
+
+Fuel is kinetic-energy corrected (``fuel_ke_kg``: a run that ends faster has not yet burnt that energy); for
+savings at exactly equal average speed, fit a PI line (``ecocruise.accounting.fit_pi_line``) as ``reproduce``
+does.
 """
 
-from ecocruise.controllers import LMPC, PI, DPReplay
+from ecocruise.controllers import LMPC, PI, DPReplay, EcoLMPC
 from ecocruise.dp import solve_dp
 from ecocruise.roads_io import load_road
 from ecocruise.simulate import simulate
+from ecocruise.vehicle import FORD_ESCAPE_2015
 
 road = load_road("arp")  # or any .gpx / .csv road
 v_ref = 25.0  # set point [m/s]
 dp = solve_dp(road, v_ref)  # global fuel optimum (paper section 4)
-for controller in (PI(), LMPC(gamma=0.003), DPReplay(dp.torque_nm)):
+lag = FORD_ESCAPE_2015.powertrain.torque_time_constant_s  # the replay compensates the engine's torque lag
+for controller in (PI(), EcoLMPC(), LMPC(gamma=0.003), DPReplay(dp.torque_nm, lag_s=lag)):
     m = simulate(road, controller, v_ref).metrics  # closed loop on the nonlinear plant
-    print(f"{controller.name:18s} {m.avg_speed_mps:6.2f} m/s  {m.fuel_l_per_100km:5.2f} L/100 km  {m.mpg:5.1f} mpg"
-          f"  step {m.step_ms_median:.3f} ms")
+    print(f"{controller.name:18s} {m.avg_speed_mps:6.2f} m/s  {1000 * m.fuel_ke_kg:6.1f} g KE-corrected  "
+          f"{m.mpg:5.1f} mpg  {m.coast_entries:3d} coasts  step {m.step_ms_median:.3f} ms")
