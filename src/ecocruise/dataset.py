@@ -367,11 +367,10 @@ class DatasetSpec:
         """The DP bounds of the unit at ``v_ref_mps`` [m/s]: the MPC's torque bounds (for the eco formulation its
         climbing bound, :func:`ecocruise.inverse_eco.eco_dp_bounds`) and the spec's speed widths."""
         if self.formulation.name == "eco":
-            from .eco import EcoMPC
             from .inverse_eco import eco_dp_bounds
 
-            mpc = EcoMPC(self.params, v_ref_mps, self.mpc_config, self.formulation.settings)  # type: ignore[attr-defined]
-            return eco_dp_bounds(mpc, speed_halfwidth_mps=self.dp_speed_halfwidth_mps,
+            return eco_dp_bounds(v_ref_mps, self.params, self.mpc_config, self.formulation,  # type: ignore[arg-type]
+                                 speed_halfwidth_mps=self.dp_speed_halfwidth_mps,
                                  avg_speed_halfwidth_mps=self.dp_avg_speed_halfwidth_mps)
         return DPBounds.around(v_ref_mps, speed_halfwidth_mps=self.dp_speed_halfwidth_mps,
                                avg_speed_halfwidth_mps=self.dp_avg_speed_halfwidth_mps,
@@ -726,8 +725,8 @@ _ROWS = {"paper": "valid, not degenerate, full preview",
                 "to the tuned band"}
 
 
-def _unit_rows(road: Road, res: UnitResult, spec: FeatureSpec) -> tuple[np.ndarray, UnitSummary]:
-    """Segment indices of the rows a unit contributes (see the module notes) and its summary."""
+def _unit_rows(road: Road, res: UnitResult, spec: FeatureSpec) -> tuple[np.ndarray, np.ndarray, UnitSummary]:
+    """Segment indices of the rows a unit contributes (see the module notes), their targets and its summary."""
     p = road.n_segments
     k = np.arange(p)
     full = res.status != InverseStatus.END_OF_ROAD
@@ -740,16 +739,16 @@ def _unit_rows(road: Road, res: UnitResult, spec: FeatureSpec) -> tuple[np.ndarr
         identifiable = recovered & ~res.poor_fit
     keep = identifiable & (k + spec.n_preview <= p)
     idx = k[keep]
-    target = _targets(res, idx)
+    target = _targets(res, idx)[idx]
     summary = UnitSummary(
         v_ref_mps=res.v_ref_mps, key=res.key, n_rows=int(idx.size), n_steps=p,
         n_degenerate=int(np.sum(full & (res.status == InverseStatus.DEGENERATE))),
         n_padded_preview=int(np.sum(identifiable & ~keep)), n_poor_fit=n_poor,
-        gamma_zero_fraction=float(np.mean(target[idx] <= 0.0)) if idx.size else math.nan,
+        gamma_zero_fraction=float(np.mean(target <= 0.0)) if idx.size else math.nan,
         dp_fuel_kg=res.dp_fuel_kg, dp_avg_speed_mps=res.dp_avg_speed_mps,
         n_v_avg_violations=res.n_v_avg_violations, dp_runtime_s=res.dp_runtime_s,
         inverse_runtime_s=res.inverse_runtime_s)
-    return idx, summary
+    return idx, target, summary
 
 
 def _targets(res: UnitResult, rows: np.ndarray) -> np.ndarray:
@@ -772,10 +771,10 @@ def _assemble(spec: DatasetSpec, road: Road, results: Sequence[UnitResult], spec
     fs = spec.feature_spec
     xs, ys, vs, ks, counts, summaries = [], [], [], [], [], []
     for v, res in zip(spec.set_points_mps, results, strict=True):
-        idx, summary = _unit_rows(road, res, fs)
+        idx, target, summary = _unit_rows(road, res, fs)
         feats = road_features(road, v, fs.n_preview)[idx]
         xs.append(feats if fs.includes_v_ref else feats[:, :-1])
-        ys.append(_targets(res, idx)[idx])
+        ys.append(target)
         vs.append(np.full(idx.size, v))
         ks.append(idx)
         counts.append((v, int(idx.size)))

@@ -94,7 +94,7 @@ from .fuel_hull import (  # the hull and steady cruise are part of the formulati
     nominal_lambda_kg_s,
     steady_cruise,
 )
-from .mpc import SOFT_VIOLATION_TOL_MPS, MPCConfig, MPCStep, ValidatedQPSolver
+from .mpc import SOFT_VIOLATION_TOL_MPS, MPCConfig, MPCStep, PlanProperties, ValidatedQPSolver
 from .qp import DAQPBackend, LinearizedAt, PredictionMatrices, SoftQP, _soft_qp_unchecked, prediction_matrices
 from .vehicle import FORD_ESCAPE_2015, LinearModel, VehicleParams, equilibrium_torque_nm, linearize
 
@@ -112,6 +112,7 @@ __all__ = [
     "FeedbackState",
     "CondensedEco",
     "condense_eco",
+    "plan_torque_max_nm",
     "EcoSolution",
     "EcoMPC",
     "EcoFormulation",
@@ -483,6 +484,22 @@ class CondensedEco(LinearizedAt):
         return np.concatenate([u, np.minimum(z, self.z_max_g)])
 
 
+def plan_torque_max_nm(params: VehicleParams, v_ref_mps: float, config: MPCConfig, settings: EcoSettings) -> float:
+    """The upper torque bound of the eco plan at set point ``v_ref_mps`` [Nm] (:attr:`EcoSettings.climb_torque`).
+
+    With the climbing bound: the smallest ``T6_max(V)`` over the speed band ``[Vref - band_below, Vref +
+    band_above]`` (31 speeds), never below ``config.torque_max_nm``; without it, ``config.torque_max_nm``. A pure
+    function of the vehicle and the settings, so that the DP the QP is inverted against can take the same bound
+    without building the QP.
+    """
+    if not settings.climb_torque:
+        return float(config.torque_max_nm)
+    from .vehicle import max_tractive_torque_6th_nm
+
+    band = np.linspace(max(v_ref_mps - config.band_below_mps, 0.5), v_ref_mps + config.band_above_mps, 31)
+    return max(float(config.torque_max_nm), float(np.min(max_tractive_torque_6th_nm(band, params))))
+
+
 def condense_eco(model: LinearModel, hull: FuelHull, horizon: int, config: MPCConfig,
                  settings: EcoSettings, torque_max_nm: float | None = None) -> CondensedEco:
     """Condense the eco QP around ``model``'s linearization point (module docstring for the structure).
@@ -553,7 +570,7 @@ def condense_eco(model: LinearModel, hull: FuelHull, horizon: int, config: MPCCo
 # ---------------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
-class EcoSolution:
+class EcoSolution(PlanProperties):
     """One eco-QP solve.
 
     Attributes
@@ -587,21 +604,6 @@ class EcoSolution:
     soft_violation: bool
     iterations: int
     x: np.ndarray
-
-    @property
-    def first_torque_nm(self) -> float:
-        """T(1) [Nm], the torque the receding-horizon loop applies (before the coast rule)."""
-        return float(self.torque_nm[0])
-
-    @property
-    def success(self) -> bool:
-        """A backend returned a validated optimum."""
-        return self.status != "failed"
-
-    @property
-    def step_time_s(self) -> float:
-        """Build plus solve time [s]."""
-        return self.build_time_s + self.solve_time_s
 
 
 class EcoMPC(ValidatedQPSolver):
@@ -647,18 +649,9 @@ class EcoMPC(ValidatedQPSolver):
                               fit_speed_halfwidth_mps=max(cfg.band_below_mps, cfg.band_above_mps))
             hull = fuel_hull(self.params, v, cfg.ds_m, self.settings.n_tangents, cfg.torque_max_nm)
             self._condensed[v] = condense_eco(model, hull, cfg.horizon, cfg, self.settings,
-                                              torque_max_nm=self._climb_bound_nm(v))
+                                              torque_max_nm=plan_torque_max_nm(self.params, v, cfg,
+                                                                               self.settings))
         self._v_ref = v
-
-    def _climb_bound_nm(self, v_ref_mps: float) -> float:
-        """The plan's torque bound at set point ``v_ref_mps`` [Nm] (see :attr:`EcoSettings.climb_torque`)."""
-        cfg = self.config
-        if not self.settings.climb_torque:
-            return float(cfg.torque_max_nm)
-        from .vehicle import max_tractive_torque_6th_nm
-
-        band = np.linspace(max(v_ref_mps - cfg.band_below_mps, 0.5), v_ref_mps + cfg.band_above_mps, 31)
-        return max(float(cfg.torque_max_nm), float(np.min(max_tractive_torque_6th_nm(band, self.params))))
 
     @property
     def torque_max_nm(self) -> float:

@@ -652,7 +652,7 @@ def _grid_task(task: object) -> _TaskOutcome:
         if isinstance(task, _PretuneTask):
             # The DP the LMPC learns from is held to the LMPC's torque bounds; the DP that is replayed is the
             # vehicle's own optimum (it may climb with a kickdown's force).
-            cfg = task.mpc_config if task.mpc_config is not None else MPCConfig()
+            cfg = task.mpc_config
             half = task.dp_speed_halfwidth_mps
             pre = pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config, dp_method=task.dp_method,
                                  dp_bounds=DPBounds.around(task.v_ref_mps, speed_halfwidth_mps=half,
@@ -662,17 +662,16 @@ def _grid_task(task: object) -> _TaskOutcome:
                                   bounds=DPBounds.around(task.v_ref_mps, speed_halfwidth_mps=half))
             pre_eco = None
             if task.eco:
-                from .eco import EcoMPC
                 from .inverse_eco import eco_dp_bounds, pretuned_lambda
 
                 # The eco MPC climbs with the powertrain's force (its bound, a constant per set point, lies
                 # near T6_max), so its lambda(k) comes from the vehicle's own optimum whenever that stays within
                 # the bound (it does on every built-in road); otherwise from a DP held to the bound.
-                eco_mpc = EcoMPC(task.params, task.v_ref_mps, task.mpc_config)
-                within = float(np.max(vehicle_dp.torque_nm)) <= eco_mpc.torque_max_nm
+                eco_bounds = eco_dp_bounds(task.v_ref_mps, task.params, task.mpc_config, speed_halfwidth_mps=half)
+                within = float(np.max(vehicle_dp.torque_nm)) <= eco_bounds.torque_max_nm
                 pre_eco = pretuned_lambda(task.road, task.v_ref_mps, task.params, task.mpc_config,
                                           dp=vehicle_dp if within else None, dp_method=task.dp_method,
-                                          dp_bounds=eco_dp_bounds(eco_mpc, speed_halfwidth_mps=half))
+                                          dp_bounds=eco_bounds)
             value: object = (pre, vehicle_dp, pre_eco)
         elif isinstance(task, _FrontierTask):
             value = _frontier_on_plant(task)

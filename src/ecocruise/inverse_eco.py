@@ -78,7 +78,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.optimize import lsq_linear
 
 from .dp import DPBounds, DPGrid, DPSolution, solve_dp
-from .eco import CondensedEco, EcoFormulation, EcoMPC, EcoSettings, eco_formulation
+from .eco import CondensedEco, EcoFormulation, EcoMPC, EcoSettings, eco_formulation, plan_torque_max_nm
 from .inverse import InverseStatus
 from .mpc import MPCConfig
 from .road import Road
@@ -732,12 +732,16 @@ class PretunedLambda:
             raise ValueError(f"inverse must be an InverseLambdaResult, got {type(self.inverse).__name__}")
 
 
-def eco_dp_bounds(mpc: EcoMPC, **around: float) -> DPBounds:
-    """The DP bounds whose optimum the eco QP of ``mpc`` is inverted against: :meth:`DPBounds.around` its set
-    point, with the QP's torque bounds (the upper one its climbing bound, within the powertrain's force
-    ``T6_max(V)``), so that the DP may do what the QP may plan; ``around`` passes the other widths."""
-    return DPBounds.around(mpc.v_ref_mps, torque_min_nm=mpc.config.torque_min_nm, torque_max_nm=mpc.torque_max_nm,
-                           **around)
+def eco_dp_bounds(v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015, config: MPCConfig | None = None,
+                  formulation: EcoFormulation | str | None = None, **around: float) -> DPBounds:
+    """The DP bounds whose optimum the eco QP at ``v_ref_mps`` [m/s] is inverted against: :meth:`DPBounds.around`
+    the set point, with the QP's torque bounds (the upper one its climbing bound,
+    :func:`~ecocruise.eco.plan_torque_max_nm`, within the powertrain's force ``T6_max(V)``), so that the DP may do
+    what the QP may plan; ``around`` passes the other widths."""
+    cfg = config if config is not None else MPCConfig()
+    settings = eco_formulation(formulation).settings
+    return DPBounds.around(v_ref_mps, torque_min_nm=cfg.torque_min_nm,
+                           torque_max_nm=plan_torque_max_nm(params, v_ref_mps, cfg, settings), **around)
 
 
 def pretuned_lambda(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
@@ -757,7 +761,7 @@ def pretuned_lambda(road: Road, v_ref_mps: float, params: VehicleParams = FORD_E
     form = eco_formulation(formulation)
     mpc = EcoMPC(params, v_ref_mps, cfg, form.settings)
     if dp_bounds is None:
-        dp_bounds = eco_dp_bounds(mpc)
+        dp_bounds = eco_dp_bounds(v_ref_mps, params, cfg, form)
     sol = dp if dp is not None else solve_dp(road, v_ref_mps, params, bounds=dp_bounds, method=dp_method,
                                              grid=dp_grid)
     kkt = eco_kkt_structure(mpc)

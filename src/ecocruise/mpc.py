@@ -131,8 +131,33 @@ class MPCConfig:
         return float(self.v_band_mps if self.v_band_upper_mps is None else self.v_band_upper_mps)
 
 
+class PlanProperties:
+    """What every MPC's solution record derives from its fields ``torque_nm``, ``status``, ``build_time_s`` and
+    ``solve_time_s`` (:class:`MPCSolution`, :class:`ecocruise.eco.EcoSolution`)."""
+
+    torque_nm: np.ndarray
+    status: str
+    build_time_s: float
+    solve_time_s: float
+
+    @property
+    def first_torque_nm(self) -> float:
+        """The torque applied in a receding-horizon loop, T(1) [Nm] (the eco law applies its coast rule to it)."""
+        return float(self.torque_nm[0])
+
+    @property
+    def success(self) -> bool:
+        """A backend returned a validated optimum."""
+        return self.status != "failed"
+
+    @property
+    def step_time_s(self) -> float:
+        """Build plus solve time [s]."""
+        return self.build_time_s + self.solve_time_s
+
+
 @dataclass(frozen=True)
-class MPCSolution:
+class MPCSolution(PlanProperties):
     """One LMPC solve.
 
     Attributes
@@ -171,24 +196,9 @@ class MPCSolution:
     u: np.ndarray
 
     @property
-    def first_torque_nm(self) -> float:
-        """The torque applied in a receding-horizon loop, T(1) [Nm]."""
-        return float(self.torque_nm[0])
-
-    @property
     def mean_speed_mps(self) -> float:
         """Mean of the N+1 predicted speeds [m/s] (the tracked quantity of eq. 5)."""
         return float(self.v_mps.mean())
-
-    @property
-    def success(self) -> bool:
-        """A backend returned a validated optimum."""
-        return self.status != "failed"
-
-    @property
-    def step_time_s(self) -> float:
-        """Build plus solve time [s]."""
-        return self.build_time_s + self.solve_time_s
 
 
 #: Speed-bound violation above which a solution counts as violating the soft band [m/s].
