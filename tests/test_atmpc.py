@@ -18,14 +18,19 @@ from ecocruise.tuner import GammaTuner, TunerConfig
 V_REF_MPS = 25.0
 
 
+def _train_small(tmp_path_factory: pytest.TempPathFactory, formulation: str) -> tuple[GammaTuner, Path]:
+    """The paper's architecture, trained briefly on 12 km of trp at three set points around V_REF_MPS."""
+    spec = DatasetSpec(length_m=12_000.0, set_points_mps=(20.0, 25.0, 30.0), formulation=formulation)
+    out = tmp_path_factory.mktemp(f"{formulation}_model")
+    tuner, _, _ = train_tuner(spec, TunerConfig(max_epochs=8), out_dir=out, executor="serial", progress=False,
+                              cache_dir=tmp_path_factory.mktemp(f"{formulation}_cache"), log=lambda m: None)
+    return tuner, out
+
+
 @pytest.fixture(scope="module")
 def model(tmp_path_factory: pytest.TempPathFactory) -> tuple[GammaTuner, Path]:
-    """The paper's architecture, trained briefly on 12 km of trp at three set points around V_REF_MPS."""
-    spec = DatasetSpec(length_m=12_000.0, set_points_mps=(20.0, 25.0, 30.0))
-    out = tmp_path_factory.mktemp("atmpc_model")
-    tuner, _, _ = train_tuner(spec, TunerConfig(max_epochs=8), out_dir=out, executor="serial", progress=False,
-                              cache_dir=tmp_path_factory.mktemp("atmpc_cache"), log=lambda m: None)
-    return tuner, out
+    """The paper formulation's gamma network."""
+    return _train_small(tmp_path_factory, "paper")
 
 
 def test_tuner_is_a_gamma_predictor(model: tuple[GammaTuner, Path]) -> None:
@@ -86,11 +91,8 @@ def test_cli_atmpc_outside_the_trained_range_needs_allow_extrapolation(model: tu
 
 @pytest.fixture(scope="module")
 def eco_model(tmp_path_factory: pytest.TempPathFactory) -> tuple[GammaTuner, Path]:
-    spec = DatasetSpec(length_m=12_000.0, set_points_mps=(20.0, 25.0, 30.0), formulation="eco")
-    out = tmp_path_factory.mktemp("ateco_model")
-    tuner, _, _ = train_tuner(spec, TunerConfig(max_epochs=8), out_dir=out, executor="serial", progress=False,
-                              cache_dir=tmp_path_factory.mktemp("ateco_cache"), log=lambda m: None)
-    return tuner, out
+    """The eco formulation's network of the relative price of time."""
+    return _train_small(tmp_path_factory, "eco")
 
 
 def test_at_eco_mpc_prices_time_by_the_network_and_holds_the_speed(eco_model: tuple[GammaTuner, Path]) -> None:

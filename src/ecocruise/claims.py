@@ -196,22 +196,27 @@ def _claim_no_single_gamma(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) 
                  f"the most universal gamma's regret {value:.2f} pp against {c.gamma_regret_pp:g} pp")
 
 
+def _step_medians(label: str, runs: dict[str, object], limit_ms: float) -> tuple[float, str, str]:
+    """The slowest median step of ``runs`` (case key -> finished run of ``label``) [ms], the measured text
+    (step and QP-solve medians per case) and the ``decided_by`` text against ``limit_ms``."""
+    step = {k: r.metrics.step_ms_median for k, r in runs.items()}  # type: ignore[attr-defined]
+    solve = {k: r.metrics.solve_ms_median for k, r in runs.items()}  # type: ignore[attr-defined]
+    worst_key = max(step, key=step.get)
+    measured = f"{label} step median {_fmt_roads(step, '{:.3f}')} ms (QP solve alone {_fmt_roads(solve, '{:.3f}')} ms)"
+    return step[worst_key], measured, f"the slowest median step {step[worst_key]:.3f} ms ({worst_key}) against " \
+        f"{limit_ms:g} ms"
+
+
 def _claim_step_time(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
     paper = f"The median run time of each MPC step was {PAPER_STEP_MS / 1000:g} s (IPOPT, MATLAB)."
     criterion = (f"held if AT-MPC's median controller step (network + QP) is below {c.step_ms_max:g} ms on every "
                  f"road, i.e. at least {PAPER_STEP_MS / c.step_ms_max:g} times faster than the paper's")
-    step = {ex.key: ex.run("AT-MPC").metrics.step_ms_median for ex in roads
-            if ex.run("AT-MPC").metrics is not None}
-    solve = {ex.key: ex.run("AT-MPC").metrics.solve_ms_median for ex in roads
-             if ex.run("AT-MPC").metrics is not None}
-    if len(step) < len(roads) or not step:
+    runs = {ex.key: ex.run("AT-MPC") for ex in roads if ex.run("AT-MPC").metrics is not None}
+    if len(runs) < len(roads) or not runs:
         return Claim("step_time", paper, criterion, "AT-MPC did not finish on every road", math.nan, False)
-    worst = max(step.values())
-    measured = (f"AT-MPC step median {_fmt_roads(step, '{:.3f}')} ms (QP solve alone {_fmt_roads(solve, '{:.3f}')} ms)"
-                f"; {PAPER_STEP_MS / worst:.0f}x below the paper's 80 ms")
-    worst_key = max(step, key=step.get)
-    return Claim("step_time", paper, criterion, measured, worst, bool(worst < c.step_ms_max),
-                 f"the slowest median step {worst:.3f} ms ({worst_key}) against {c.step_ms_max:g} ms")
+    worst, measured, decided = _step_medians("AT-MPC", runs, c.step_ms_max)
+    measured += f"; {PAPER_STEP_MS / worst:.0f}x below the paper's 80 ms"
+    return Claim("step_time", paper, criterion, measured, worst, bool(worst < c.step_ms_max), decided)
 
 
 # -- the eco formulation's goals (ecocruise's, not the paper's), on every road and set point ----------------------
@@ -252,9 +257,10 @@ def _claim_eco_vs_pi(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Cla
     criterion = (f"held if the {_AT_ECO}'s equal-speed saving against the PI line (kinetic-energy-corrected fuel, "
                  f"on the plant) is positive on every road and set point, and at the roads' own set points at "
                  f"least {goals}; the value is its smallest saving [%]")
-    at = {ex.key: r.saving_vs_pi_equal_speed_pct for ex, r in _eco_runs(cases)
+    eco_runs = _eco_runs(cases)
+    at = {ex.key: r.saving_vs_pi_equal_speed_pct for ex, r in eco_runs
           if r.label == _AT_ECO and math.isfinite(r.saving_vs_pi_equal_speed_pct)}
-    others = {f"{ex.key} {r.label}": r.saving_vs_pi_equal_speed_pct for ex, r in _eco_runs(cases)
+    others = {f"{ex.key} {r.label}": r.saving_vs_pi_equal_speed_pct for ex, r in eco_runs
               if r.label != _AT_ECO and ex.primary}
     if not at:
         return Claim("eco_vs_pi", paper, criterion, f"no {_AT_ECO} run with a PI line finished", math.nan, None)
@@ -308,16 +314,11 @@ def _claim_eco_step_time(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) ->
     paper = _ECO_PAPER + " The auto-tuned eco MPC is fast enough to embed."
     criterion = (f"held if the {_AT_ECO}'s median controller step (features + network + QP, measured in the run) is "
                  f"at most {c.at_eco_step_ms_max:g} ms on every road and set point")
-    step = {ex.key: r.metrics.step_ms_median for ex, r in _eco_runs(cases) if r.label == _AT_ECO}
-    if not step:
+    runs = {ex.key: r for ex, r in _eco_runs(cases) if r.label == _AT_ECO}
+    if not runs:
         return Claim("eco_step_time", paper, criterion, f"no {_AT_ECO} run finished", math.nan, None)
-    solve = {ex.key: r.metrics.solve_ms_median for ex, r in _eco_runs(cases) if r.label == _AT_ECO}
-    worst = max(step.values())
-    measured = (f"{_AT_ECO} step median {_fmt_roads(step, '{:.3f}')} ms (QP solve alone "
-                f"{_fmt_roads(solve, '{:.3f}')} ms)")
-    worst_key = max(step, key=step.get)
-    return Claim("eco_step_time", paper, criterion, measured, worst, bool(worst <= c.at_eco_step_ms_max),
-                 f"the slowest median step {worst:.3f} ms ({worst_key}) against {c.at_eco_step_ms_max:g} ms")
+    worst, measured, decided = _step_medians(_AT_ECO, runs, c.at_eco_step_ms_max)
+    return Claim("eco_step_time", paper, criterion, measured, worst, bool(worst <= c.at_eco_step_ms_max), decided)
 
 
 def _claim_no_single_lambda(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:

@@ -475,13 +475,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         text += (f", QP solve {payload['solve_ms_median']:.3f} ms median / {payload['solve_ms_p99']:.3f} ms p99, "
                  f"{payload['solver_fallbacks']} fallbacks")
     if args.out:
-        from .report import plot_simulation, simulation_columns
+        from .report import plot_simulation, simulation_columns, write_json
 
         stem = f"sim_{road.name}_{args.controller}"
         text = _write_outputs(args, payload, text, stem, simulation_columns(res),
                               lambda path: plot_simulation([res], path, road))
-        from .report import write_json
-
         # The run's description beside its trajectory: what 'ecocruise crosscheck' needs to drive it again
         # (the set point, the road's source, the evaluated stretch).
         side = write_json(Path(args.out) / f"{stem}.json",
@@ -725,10 +723,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     except ValueError as exc:
         hint = "" if args.model else f" (train it with 'ecocruise train --formulation {args.formulation}')"
         raise ValueError(f"{exc}{hint}") from None
-    try:
-        from .export import export_onnx
-    except ImportError as exc:  # pragma: no cover - the module itself imports onnx lazily
-        raise ValueError(str(exc)) from None
+    from .export import export_onnx  # imports onnx itself, lazily: a missing extra raises ImportError below
+
     try:
         path = export_onnx(tuner, target)
     except ImportError as exc:
@@ -773,7 +769,8 @@ def _crosscheck_runs(items: list[str]) -> list[tuple[Path, dict[str, Any]]]:
                 raise ValueError(f"{csv}: its description {side.name} is missing (written by 'simulate --out')")
             try:
                 meta = json.loads(side.read_text(encoding="utf-8"))
-                float(meta["v_ref_mps"]), str(meta["road_input"])
+                if not isinstance(meta["road_input"], str) or not math.isfinite(float(meta["v_ref_mps"])):
+                    raise ValueError("road_input or v_ref_mps is malformed")
             except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as exc:
                 raise ValueError(f"{side}: not a 'simulate --out' description ({exc})") from None
             found.append((csv, meta))

@@ -503,7 +503,7 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
         cls, word = ("na", "n/a") if c.held is None else (("held", "held") if c.held else ("not", "not held"))
         parts.append(f"<tr><td class='l'>{e(c.paper)}</td><td class='l'>{e(c.criterion)}</td>"
                      f"<td class='l'>{e(c.measured)}"
-                     + (f"<br><b>Decided by:</b> {e(c.decided_by)}" if getattr(c, "decided_by", "") else "")
+                     + (f"<br><b>Decided by:</b> {e(c.decided_by)}" if c.decided_by else "")
                      + f"</td><td class='{cls}'>{word}</td></tr>")
     parts.append(_TABLE_CLOSE)
     figs = [("fig_fuel_economy", "Fig. 1 &mdash; fuel economy versus average speed (paper Fig. 6)"),
@@ -539,7 +539,7 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
     parts.append(_TABLE_CLOSE)
     parts.append(f"<h2>{figs[4][1]}</h2><img alt='savings' src='{_png_data_uri(f[figs[4][0]])}'>")
     parts.append(_fairness_html(result))
-    if getattr(result, "crosschecks", None):
+    if result.crosschecks:
         parts.append(_crosscheck_html(result))
     parts.append("<h3>DP frontier per road (model and plant, KE-corrected)</h3>" + _table_open(
                  "<th class='l'>road</th><th>Vref</th>"
