@@ -135,11 +135,15 @@ def test_linear_fuel_fit_quality():
     assert float(lm.fuel_kg_h(0.0, 0.0)) == pytest.approx(4.52, abs=0.5)
 
 
-@pytest.mark.parametrize("field,value", [("alpha0", -1.0), ("alpha2", -0.1), ("lambda3", 0.0),
-                                         ("alpha1", float("nan"))])
+@pytest.mark.parametrize("field,value", [("alpha0", -1.0), ("alpha2", -0.1), ("alpha1", float("nan"))])
 def test_invalid_vehicle_params(field, value):
     with pytest.raises(ValueError, match=field):
         dataclasses.replace(P, **{field: value})
+
+
+def test_polynomial_map_must_be_convex():
+    with pytest.raises(ValueError, match="lambda3"):
+        dataclasses.replace(P, fuel_map=dataclasses.replace(P.fuel_map, lambda3=0.0))
 
 
 def test_inconsistent_powertrain_rejected():

@@ -89,6 +89,7 @@ from .fuel_hull import (  # the hull and steady cruise are part of the formulati
     _G_PER_KG,
     FuelHull,
     SteadyCruise,
+    best_efficiency_torque_at_nm,
     best_efficiency_torque_nm,
     fuel_hull,
     nominal_lambda_kg_s,
@@ -627,7 +628,7 @@ class EcoMPC(ValidatedQPSolver):
     def __init__(self, params: VehicleParams = FORD_ESCAPE_2015, v_ref_mps: float = 30.0,
                  config: MPCConfig | None = None, settings: EcoSettings | None = None) -> None:
         self.params = params
-        self.config = MPCConfig() if config is None else config
+        self.config = MPCConfig.for_vehicle(params) if config is None else config
         self.settings = EcoSettings() if settings is None else settings
         if not isinstance(self.config, MPCConfig):
             raise ValueError(f"config must be an MPCConfig, got {type(self.config).__name__}")
@@ -778,8 +779,7 @@ class _EcoLaw:
         if plan:
             # The next step's segment k is this plan's segment k+1; the last one repeats the terminal speed.
             self._plan_speeds = np.concatenate([sol.v_mps[2:], sol.v_mps[-1:]])
-        p = self.solver.params
-        best = math.sqrt(max(p.lambda0 + v * (p.lambda1 + p.lambda5 * v), 0.0) / p.lambda3)  # T*(v), scalar
+        best = best_efficiency_torque_at_nm(v, self.solver.params, self.solver.config.torque_max_nm)  # T*(v)
         request, self._coast = self.settings.coast.apply(self._coast, sol.first_torque_nm, best)
         return MPCStep(torque_nm=request, weight=lam, solve_time_s=float(sol.solve_time_s),
                        fallback=bool(sol.fallback_used), failed=not sol.success, coast_entries=self._coast.entries,

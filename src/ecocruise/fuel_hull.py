@@ -15,11 +15,20 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .fuel_map import PolynomialFuelMap
 from .units import S_PER_H
-from .vehicle import FORD_ESCAPE_2015, LinearModel, VehicleParams, equilibrium_torque_nm, linearize
+from .vehicle import (
+    FORD_ESCAPE_2015,
+    LinearModel,
+    VehicleParams,
+    equilibrium_torque_nm,
+    fuel_map_speed,
+    fuel_rate_kg_h,
+    linearize,
+)
 
-__all__ = ["best_efficiency_torque_nm", "FuelHull", "fuel_hull", "SteadyCruise", "steady_cruise",
-           "nominal_lambda_kg_s"]
+__all__ = ["best_efficiency_torque_nm", "best_efficiency_torque_at_nm", "FuelHull", "fuel_hull", "SteadyCruise",
+           "steady_cruise", "nominal_lambda_kg_s"]
 
 #: Grams per kilogram: the QP measures fuel in grams (about 1.3 g per 30-m segment at 30 m/s).
 _G_PER_KG = 1000.0
@@ -29,25 +38,35 @@ _G_PER_KG = 1000.0
 # The fuel map over torque at a fixed speed, and its convex hull
 # ---------------------------------------------------------------------------------------------------
 
-def _map_in_torque(v_mps: ArrayLike, params: VehicleParams) -> tuple[np.ndarray, np.ndarray, float]:
-    """Eq. 2 at fixed speed as ``mdot = a + b T + c T^2`` [kg/h]: returns ``(a(V), b(V), c)``."""
-    v = np.asarray(v_mps, dtype=float)
-    p = params
-    return p.lambda0 + p.lambda1 * v + p.lambda5 * v * v, p.lambda2 + p.lambda4 * v, float(p.lambda3)
+def _polynomial(params: VehicleParams) -> PolynomialFuelMap | None:
+    """The paper's polynomial when the vehicle has it: its hull has closed forms (and fast paths)."""
+    fm = params.fuel_map
+    return fm if isinstance(fm, PolynomialFuelMap) else None
 
 
-def best_efficiency_torque_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
-    """Torque [Nm] of least fuel per unit torque at speed ``v_mps`` [m/s] (6th gear): ``sqrt(a(V) / c)``.
+def best_efficiency_torque_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+                              torque_cap_nm: float | None = None) -> np.ndarray:
+    """Torque [Nm] of least fuel per unit torque at speed ``v_mps`` [m/s] (6th gear).
 
     Notes
     -----
-    At fixed speed eq. 2 is ``mdot = a + b T + c T^2`` (a > 0: fuel at zero torque while fuelled). The ratio
-    ``mdot / T = a/T + b + c T`` is least at ``T* = sqrt(a/c)``, where the line through the origin touches
-    the map: with the fuel cut-off (zero fuel at T <= 0) that line, the secant from the origin, is the
-    convex hull of the map on ``[0, T*]``. 121 Nm at 30 m/s, 104 Nm at 25 m/s.
+    For the paper's map, at fixed speed eq. 2 is ``mdot = a + b T + c T^2`` (a > 0: fuel at zero torque while
+    fuelled). The ratio ``mdot / T = a/T + b + c T`` is least at ``T* = sqrt(a/c)``, where the line through
+    the origin touches the map: with the fuel cut-off (zero fuel at T <= 0) that line, the secant from the
+    origin, is the convex hull of the map on ``[0, T*]``. 121 Nm at 30 m/s, 104 Nm at 25 m/s. A measured map
+    gives the grid torque of least ``mdot / T`` at the top-gear engine speed, up to ``torque_cap_nm`` (the plan's
+    torque bound; default the map's working grid): a Willans-like map burns least per unit torque at its largest.
     """
-    a, _, c = _map_in_torque(v_mps, params)
-    return np.sqrt(np.maximum(a, 0.0) / c)
+    return params.fuel_map.best_efficiency_torque_nm(fuel_map_speed(v_mps, params), torque_cap_nm)
+
+
+def best_efficiency_torque_at_nm(v_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
+                                 torque_cap_nm: float | None = None) -> float:
+    """:func:`best_efficiency_torque_nm` at one speed [m/s], in scalar arithmetic where the map allows (every step)."""
+    fm = params.fuel_map
+    if isinstance(fm, PolynomialFuelMap):
+        return fm.best_efficiency_torque_at_nm(float(v_mps))
+    return fm.best_efficiency_torque_at_nm(float(fuel_map_speed(float(v_mps), params)), torque_cap_nm)
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,6 +85,7 @@ class FuelHull:
     slopes_g_per_nm : (L,) ``beta_j`` [g per Nm per segment], increasing; line 0 is the secant through the
         origin, lines 1.. tangents of the map above the best-efficiency torque
     tangent_torques_nm : (L,) torque where line j touches the map at ``v_ref_mps`` [Nm] (line 0: T*)
+    torque_max_nm : the largest torque the QP plans [Nm]; a measured map's lines support its hull up to there
 
     Notes
     -----
@@ -92,6 +112,7 @@ class FuelHull:
     ds_m: float
     slopes_g_per_nm: np.ndarray
     tangent_torques_nm: np.ndarray
+    torque_max_nm: float = 249.5
 
     @property
     def n_lines(self) -> int:
@@ -108,15 +129,17 @@ class FuelHull:
         Notes
         -----
         The supporting line of slope beta of the exact hull at speed V has the intercept
-        ``min(0, min_{T>0} f_V(T) - beta T)`` with ``f_V = scale(V) (a + b T + c T^2)``, i.e.
-        ``scale(V) * min(0, a - max(beta/scale(V) - b, 0)^2 / (4c))``; it is never positive, so every line
-        is below zero for T <= 0 and the hull model vanishes there.
+        ``min(0, min_{T>0} f_V(T) - beta T)`` with ``f_V = scale(V) mdot(V, T)``: for the paper's map
+        (``mdot = a + b T + c T^2``) ``scale(V) * min(0, a - max(beta/scale(V) - b, 0)^2 / (4c))``, for a
+        measured map the minimum over its grid up to the plan's torque bound
+        (:meth:`~ecocruise.fuel_map.TabulatedFuelMap.conjugate_kg_h`). It is never positive, so every line is
+        below zero for T <= 0 and the hull model vanishes there.
         """
         v = np.asarray(v_mps, dtype=float)[..., None]
-        a, b, c = _map_in_torque(v, self.params)
         scale = self._scale(v)
-        excess = np.maximum(self.slopes_g_per_nm / scale - b, 0.0)
-        return scale * np.minimum(a - excess * excess / (4.0 * c), 0.0)
+        conj = self.params.fuel_map.conjugate_kg_h(fuel_map_speed(v, self.params), self.slopes_g_per_nm / scale,
+                                                   self.torque_max_nm)
+        return scale * np.minimum(conj, 0.0)
 
     def intercepts_by_line_g(self, v_mps: np.ndarray) -> np.ndarray:
         """:meth:`intercepts_g` of a 1-D speed array laid out line by line, shape ``(L, v.size)``.
@@ -124,8 +147,10 @@ class FuelHull:
         The same formula, arranged for the QP's row order with few array operations (it runs every step):
         ``beta / scale(V) - b(V) = V (kappa - l4) - l2`` with ``kappa = 3600 beta / (1000 ds)``.
         """
-        p = self.params
+        p = _polynomial(self.params)
         v = np.asarray(v_mps, dtype=float)
+        if p is None:
+            return np.ascontiguousarray(self.intercepts_g(v).T)
         kappa = self.slopes_g_per_nm * (S_PER_H / (_G_PER_KG * self.ds_m)) - p.lambda4
         excess = np.multiply.outer(kappa, v)
         excess -= p.lambda2
@@ -139,8 +164,10 @@ class FuelHull:
 
     def intercepts_at_g(self, v_mps: float) -> np.ndarray:
         """:meth:`intercepts_g` at one speed [m/s], shape ``(L,)``, in scalar arithmetic (it runs every step)."""
-        p = self.params
+        p = _polynomial(self.params)
         v = float(v_mps)
+        if p is None:
+            return self.intercepts_g(v)
         scale = _G_PER_KG * self.ds_m / (S_PER_H * v)
         a = p.lambda0 + v * (p.lambda1 + p.lambda5 * v)
         b = p.lambda2 + p.lambda4 * v
@@ -164,16 +191,23 @@ class FuelHull:
         """The segment fuel of the map with the cut-off [g]: ``1000 ds mdot(V, T) / (3600 V)`` (eq. 2)."""
         t = np.asarray(torque_nm, dtype=float)
         v = np.asarray(v_mps, dtype=float)
-        a, b, c = _map_in_torque(v, self.params)
+        p = _polynomial(self.params)
+        if p is None:
+            return self._scale(v) * fuel_rate_kg_h(v, t, self.params)
+        a, b, c = p.in_torque(v)
         return np.where(t > 0.0, self._scale(v) * np.maximum(a + b * t + c * t * t, 0.0), 0.0)
 
     def exact_hull_g(self, torque_nm: ArrayLike, v_mps: ArrayLike) -> np.ndarray:
         """The exact convex hull of :meth:`map_fuel_g` over torque at speed V [g] (0, secant, map)."""
         t = np.asarray(torque_nm, dtype=float)
         v = np.asarray(v_mps, dtype=float)
-        t_star = best_efficiency_torque_nm(v, self.params)
+        t_star = best_efficiency_torque_nm(v, self.params, self.torque_max_nm)
         secant = self.map_fuel_g(t_star, v) / t_star
-        return np.where(t <= 0.0, 0.0, np.where(t <= t_star, secant * t, self.map_fuel_g(t, v)))
+        if _polynomial(self.params) is not None:
+            above = self.map_fuel_g(t, v)
+        else:  # a measured map: its lower convex envelope in torque (it may bend down at part load)
+            above = self._scale(v) * self.params.fuel_map.convex_rate_kg_h(fuel_map_speed(v, self.params), t)
+        return np.where(t <= 0.0, 0.0, np.where(t <= t_star, secant * t, above))
 
     def slope_at_g_per_nm(self, torque_nm: float) -> float:
         """Slope [g/Nm] of the hull model at speed ``v_ref_mps`` and torque ``torque_nm`` > 0 (the active line)."""
@@ -210,7 +244,7 @@ def fuel_hull(params: VehicleParams, v_ref_mps: float, ds_m: float = 30.0, n_tan
         if not np.isfinite(value) or value <= 0:
             raise ValueError(f"{name} must be a finite positive number, got {value!r}")
     v = float(v_ref_mps)
-    t_star = float(best_efficiency_torque_nm(v, params))
+    t_star = float(best_efficiency_torque_nm(v, params, torque_max_nm))
     if not torque_max_nm > t_star:
         raise ValueError(f"torque_max_nm = {torque_max_nm} must exceed the best-efficiency torque {t_star:.1f} Nm")
     t_eq = float(equilibrium_torque_nm(v, 0.0, params))
@@ -219,13 +253,23 @@ def fuel_hull(params: VehicleParams, v_ref_mps: float, ds_m: float = 30.0, n_tan
     first, k = (t_eq, n_tangents - 1) if t_star < t_eq < torque_max_nm else (t_star, n_tangents)
     spacing = (torque_max_nm - first) / (k + 0.5)
     points = first + spacing * np.arange(1 if first == t_star else 0, k + 1)
-    _, b, c = _map_in_torque(v, params)
     scale = _G_PER_KG * ds_m / (S_PER_H * v)
     torques = np.concatenate([[t_star], points])
-    slopes = scale * (b + 2.0 * c * torques)  # the secant's slope equals the map's slope at T*
+    poly = _polynomial(params)
+    if poly is not None:
+        _, b, c = poly.in_torque(v)
+        slopes = scale * (b + 2.0 * c * torques)  # the secant's slope equals the map's slope at T*
+    else:
+        # A measured map is piecewise linear between grid samples: the secant's slope is f(T*)/T* (a subgradient
+        # at the sample T*), the tangents' the slope of the cell they touch.
+        f_star = float(fuel_rate_kg_h(v, t_star, params))
+        slopes = scale * np.concatenate([[f_star / t_star], np.asarray(
+            params.fuel_map.torque_slope_kg_h_per_nm(fuel_map_speed(v, params), points), dtype=float)])
+        slopes = np.maximum.accumulate(slopes)  # convex map: nondecreasing slopes (guards rounding at a kink)
     for arr in (slopes, torques):
         arr.setflags(write=False)
-    return FuelHull(params=params, v_ref_mps=v, ds_m=float(ds_m), slopes_g_per_nm=slopes, tangent_torques_nm=torques)
+    return FuelHull(params=params, v_ref_mps=v, ds_m=float(ds_m), slopes_g_per_nm=slopes, tangent_torques_nm=torques,
+                    torque_max_nm=float(torque_max_nm))
 
 
 # ---------------------------------------------------------------------------------------------------

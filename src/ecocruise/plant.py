@@ -89,11 +89,12 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .driveline import ShiftSchedule, TorqueConverter
 from .road import Road
 from .units import S_PER_H
 from .vehicle import FORD_ESCAPE_2015, VehicleParams, engine_fuel_rate_kg_h
@@ -145,156 +146,6 @@ def _positive(name: str, value: float) -> None:
 # ---------------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
-class ShiftSchedule:
-    """Gear-shift schedule of the transmission control unit and shift-transient timing.
-
-    The lines are indexed by the lower gear of a pair: ``upshift_*[j]`` is the ``j+1 -> j+2`` upshift
-    speed and ``downshift_*[j]`` the ``j+2 -> j+1`` downshift speed (``j = 0..n_gears-2``). A line is linear
-    in pedal between its light-pedal value (pedal <= ``pedal_light``) and its heavy-pedal value (pedal >=
-    ``pedal_heavy``), where pedal = requested engine torque / full-load torque at the current gear's engine
-    speed.
-
-    Parameters
-    ----------
-    upshift_light_mps, upshift_heavy_mps
-        Upshift speeds [m/s] at light and heavy pedal.
-    downshift_light_mps, downshift_heavy_mps
-        Downshift speeds [m/s] at light and heavy pedal; each must lie below the upshift speed of the same
-        pair by at least ``min_hysteresis_mps`` (the speed hysteresis that prevents hunting).
-    pedal_light, pedal_heavy
-        Pedal breakpoints of the lines [-].
-    kickdown_pedal
-        Kickdown when the pedal exceeds this value, i.e. the request exceeds what the gear can deliver [-].
-    upshift_max_pedal
-        An upshift happens only if the pedal in the next gear would stay below this value [-]; it must be
-        below ``kickdown_pedal`` (pedal hysteresis between kickdown and upshift).
-    min_time_in_gear_s
-        Minimum time between the end of a shift and the start of the next [s] (rev protection excepted).
-    torque_phase_s, inertia_phase_s
-        Durations of the torque handover and of the speed synchronisation of a shift [s].
-    max_engine_speed_fraction
-        Forced upshift above this fraction of the rev limit; a downshift never targets a gear whose engine
-        speed would exceed it [-].
-    min_hysteresis_mps
-        Smallest allowed gap between the up- and downshift lines of a pair [m/s].
-
-    Notes
-    -----
-    The defaults keep 6th gear at steady cruise from 20 to 33 m/s on grades within +-3 % (at 33 m/s and
-    +3 % the pedal is 0.965, at 20 m/s and +3 % the 6->5 line sits at 18.3 m/s) and kick down on a +5 %
-    climb at 30 m/s (275.9 Nm in 6th gear against a 235 Nm full load at 2005 rpm). Note that any request
-    above 235 Nm at 30 m/s (the 6th-gear full load there, below the 249.5 Nm peak) kicks down. After a kickdown the
-    vehicle returns to 6th once the request drops enough for 6th to carry it below ``upshift_max_pedal``.
-    """
-
-    upshift_light_mps: tuple[float, ...] = (4.5, 7.5, 11.0, 14.5, 18.0)
-    upshift_heavy_mps: tuple[float, ...] = (13.0, 20.0, 30.0, 38.0, 45.0)
-    downshift_light_mps: tuple[float, ...] = (2.5, 5.0, 8.0, 10.5, 13.0)
-    downshift_heavy_mps: tuple[float, ...] = (6.0, 11.0, 17.0, 20.0, 18.5)
-    pedal_light: float = 0.2
-    pedal_heavy: float = 0.9
-    kickdown_pedal: float = 1.0
-    upshift_max_pedal: float = 0.9
-    min_time_in_gear_s: float = 2.0
-    torque_phase_s: float = 0.15
-    inertia_phase_s: float = 0.25
-    max_engine_speed_fraction: float = 0.95
-    min_hysteresis_mps: float = 1.0
-
-    def __post_init__(self) -> None:
-        lines = (self.upshift_light_mps, self.upshift_heavy_mps, self.downshift_light_mps,
-                 self.downshift_heavy_mps)
-        n = len(self.upshift_light_mps)
-        if n < 1 or any(len(line) != n for line in lines):
-            raise ValueError("the four shift lines must have the same length n_gears - 1 (>= 1)")
-        for line in lines:
-            for x in line:
-                _finite("shift line speed", x)
-                if x <= 0:
-                    raise ValueError(f"shift line speeds must be positive, got {line}")
-        for name in ("pedal_light", "pedal_heavy", "kickdown_pedal", "upshift_max_pedal",
-                     "min_time_in_gear_s", "max_engine_speed_fraction", "min_hysteresis_mps"):
-            _finite(name, getattr(self, name))
-        if not 0 <= self.pedal_light < self.pedal_heavy:
-            raise ValueError(
-                f"need 0 <= pedal_light < pedal_heavy, got {self.pedal_light}, {self.pedal_heavy}")
-        if self.kickdown_pedal <= 0:
-            raise ValueError("kickdown_pedal must be positive")
-        if not 0 < self.upshift_max_pedal < self.kickdown_pedal:
-            raise ValueError("need 0 < upshift_max_pedal < kickdown_pedal (pedal hysteresis)")
-        if self.min_time_in_gear_s < 0:
-            raise ValueError("min_time_in_gear_s must be >= 0")
-        _positive("torque_phase_s", self.torque_phase_s)
-        _positive("inertia_phase_s", self.inertia_phase_s)
-        if not 0 < self.max_engine_speed_fraction <= 1:
-            raise ValueError("max_engine_speed_fraction must be in (0, 1]")
-        if self.min_hysteresis_mps < 0:
-            raise ValueError("min_hysteresis_mps must be >= 0")
-        for j in range(n):
-            for up, dn, which in ((self.upshift_light_mps[j], self.downshift_light_mps[j], "light"),
-                                  (self.upshift_heavy_mps[j], self.downshift_heavy_mps[j], "heavy")):
-                if up - dn < self.min_hysteresis_mps:
-                    raise ValueError(
-                        f"{which}-pedal downshift {j + 2}->{j + 1} at {dn} m/s must lie at least "
-                        f"{self.min_hysteresis_mps} m/s below the upshift {j + 1}->{j + 2} at {up} m/s")
-
-    @property
-    def shift_duration_s(self) -> float:
-        """Total duration of a shift transient [s]."""
-        return self.torque_phase_s + self.inertia_phase_s
-
-
-@dataclass(frozen=True)
-class TorqueConverter:
-    """Torque converter with lock-up clutch.
-
-    Parameters
-    ----------
-    k_factor
-        Capacity factor K [rad/s per sqrt(Nm)]: pump torque ``(omega_e / K)^2`` below the coupling point.
-        The default 15.5 (148 rpm/sqrt(Nm)) gives a stall speed of about 2300 rpm at full load.
-    stall_torque_ratio
-        Turbine/pump torque ratio at stall (speed ratio 0) [-], >= 1.
-    coupling_speed_ratio
-        Speed ratio (turbine/pump) of the coupling point, in (0, 1) [-].
-    lockup_speed_mps
-        Vehicle speed above which the lock-up clutch engages, per gear 1..n [m/s]; ``inf`` never locks.
-    unlock_hysteresis_mps
-        The clutch opens below the lock-up speed minus this [m/s].
-
-    Notes
-    -----
-    With speed ratio ``SR = omega_t / omega_e``: for ``SR <= SR_c`` the pump torque is ``(omega_e/K)^2`` and
-    the torque ratio ``TR = TR_s + (1 - TR_s) SR / SR_c``; for ``SR_c < SR <= 1`` the unit is a fluid
-    coupling (``TR = 1``) whose capacity falls linearly to zero, ``(omega_e/K)^2 (1 - SR)/(1 - SR_c)``;
-    on overrun (``SR > 1``) the same law applies with pump and turbine exchanged and the torque negative.
-    """
-
-    k_factor: float = 15.5
-    stall_torque_ratio: float = 2.0
-    coupling_speed_ratio: float = 0.85
-    lockup_speed_mps: tuple[float, ...] = (_INF, _INF, 8.0, 10.0, 13.0, 16.0)
-    unlock_hysteresis_mps: float = 1.5
-
-    def __post_init__(self) -> None:
-        _positive("k_factor", self.k_factor)
-        _finite("stall_torque_ratio", self.stall_torque_ratio)
-        if self.stall_torque_ratio < 1:
-            raise ValueError(f"stall_torque_ratio must be >= 1, got {self.stall_torque_ratio}")
-        _finite("coupling_speed_ratio", self.coupling_speed_ratio)
-        if not 0 < self.coupling_speed_ratio < 1:
-            raise ValueError(f"coupling_speed_ratio must be in (0, 1), got {self.coupling_speed_ratio}")
-        if len(self.lockup_speed_mps) < 1:
-            raise ValueError("lockup_speed_mps needs one speed per gear")
-        for x in self.lockup_speed_mps:
-            if not isinstance(x, (int, float)) or math.isnan(x) or x <= 0:
-                raise ValueError(f"lock-up speeds must be positive (inf: never), got {self.lockup_speed_mps}")
-        _finite("unlock_hysteresis_mps", self.unlock_hysteresis_mps)
-        if self.unlock_hysteresis_mps < 0:
-            raise ValueError("unlock_hysteresis_mps must be >= 0")
-
-
-@dataclass(frozen=True)
 class PlantParams:
     """Parameters of the nonlinear plant.
 
@@ -305,9 +156,10 @@ class PlantParams:
     dt_s
         Integration step [s], in (0, 0.05].
     shift
-        Shift schedule and transient timing.
+        Shift schedule and transient timing; None (the default): the vehicle's, ``vehicle.powertrain.shift``.
     converter
-        Torque converter and lock-up schedule.
+        Torque converter and lock-up schedule; None (the default): the vehicle's,
+        ``vehicle.powertrain.converter``.
     brake_max_n
         Largest friction-brake force [N].
     idle_governor_gain_nm_s_per_rad
@@ -334,8 +186,8 @@ class PlantParams:
 
     vehicle: VehicleParams = FORD_ESCAPE_2015
     dt_s: float = 0.01
-    shift: ShiftSchedule = field(default_factory=ShiftSchedule)
-    converter: TorqueConverter = field(default_factory=TorqueConverter)
+    shift: ShiftSchedule | None = None
+    converter: TorqueConverter | None = None
     brake_max_n: float = 15_000.0
     idle_governor_gain_nm_s_per_rad: float = 5.0
     dfco_entry_delay_s: float = 0.0
@@ -344,6 +196,13 @@ class PlantParams:
     def __post_init__(self) -> None:
         if not isinstance(self.vehicle, VehicleParams):
             raise ValueError("vehicle must be a VehicleParams")
+        # The schedules belong to the vehicle; an explicit one here overrides it (a calibration study).
+        if self.shift is None:
+            object.__setattr__(self, "shift", self.vehicle.powertrain.shift)
+        if self.converter is None:
+            object.__setattr__(self, "converter", self.vehicle.powertrain.converter)
+        if not isinstance(self.shift, ShiftSchedule) or not isinstance(self.converter, TorqueConverter):
+            raise ValueError("shift must be a ShiftSchedule and converter a TorqueConverter")
         _positive("dt_s", self.dt_s)
         if self.dt_s > 0.05:
             raise ValueError(f"dt_s must be <= 0.05 s for the shift and engine transients, got {self.dt_s}")
@@ -538,14 +397,14 @@ def road_load_forces_n(v_mps: ArrayLike, grade: ArrayLike,
 
 
 def converter_torques_nm(omega_pump_rad_s: ArrayLike, omega_turbine_rad_s: ArrayLike,
-                         converter: TorqueConverter = TorqueConverter()) -> tuple[np.ndarray, np.ndarray]:
+                         converter: TorqueConverter | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Pump and turbine torques [Nm] of the open torque converter.
 
     Parameters
     ----------
     omega_pump_rad_s : pump (engine) speed [rad/s], > 0
     omega_turbine_rad_s : turbine (transmission input) speed [rad/s], >= 0
-    converter : converter parameters
+    converter : converter parameters; default the paper vehicle's
 
     Returns
     -------
@@ -555,6 +414,8 @@ def converter_torques_nm(omega_pump_rad_s: ArrayLike, omega_turbine_rad_s: Array
     -----
     See :class:`TorqueConverter` for the K-factor, torque-ratio and fluid-coupling laws.
     """
+    if converter is None:
+        converter = FORD_ESCAPE_2015.powertrain.converter
     wp = np.asarray(omega_pump_rad_s, dtype=float)
     wt = np.asarray(omega_turbine_rad_s, dtype=float)
     k2 = converter.k_factor ** 2
@@ -726,7 +587,8 @@ class Plant:
 
     def _t_mot(self, w: float) -> float:
         pt = self._params.vehicle.powertrain
-        return -(pt.motoring_nm_at_idle + pt.motoring_nm_per_rad_s * max(w, 0.0))
+        w = max(w, 0.0)
+        return -(pt.motoring_nm_at_idle + pt.motoring_nm_per_rad_s * w + pt.motoring_nm_per_rad_s2 * w * w)
 
     def _t_req(self, t6: float, i_k: float) -> float:
         """Engine torque request [Nm] for the 6th-gear-equivalent request ``t6`` at input ratio ``i_k``."""
@@ -945,7 +807,7 @@ class Plant:
         m_rot = m_r - m_v
         inv_eta = 1.0 / eta
         a1, a2, a3, a4 = m_r * veh.alpha1, m_r * veh.alpha2, m_r * veh.alpha3, m_r * veh.alpha4
-        mot0, mot1 = pt.motoring_nm_at_idle, pt.motoring_nm_per_rad_s
+        mot0, mot1, mot2 = pt.motoring_nm_at_idle, pt.motoring_nm_per_rad_s, pt.motoring_nm_per_rad_s2
         w_idle, w_max = self._w_idle, self._w_max
         fl_w, fl_t, fl_s = self._fl_w, self._fl_t, self._fl_s
         n_fl = len(fl_w)
@@ -1021,7 +883,7 @@ class Plant:
                 t_full = fl_t[-1]
             else:
                 t_full = fl_t[j - 1] + fl_s[j - 1] * (we - fl_w[j - 1])
-            t_mot = -(mot0 + mot1 * we)
+            t_mot = -(mot0 + mot1 * we + mot2 * we * we)
             if t_req > t_full:
                 t_cmd = t_full
             elif t_req < t_mot:

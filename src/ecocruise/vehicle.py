@@ -5,8 +5,10 @@ Ecological Cruise Control* (section 2, Table 1): a 2015 Ford Escape with the 1.6
 the 6F35 six-speed automatic, cruising in 6th gear.
 
 Every physics function is a pure, vectorized numpy function of arrays in SI units; `VehicleParams`
-bundles the coefficients and offers the same functions as methods. One fuel map,
-:func:`fuel_rate_kg_h`, serves every module (DP, MPC fit, plant).
+bundles the coefficients and offers the same functions as methods. One fuel map per vehicle,
+``VehicleParams.fuel_map`` (the paper's polynomial or a measured table, :mod:`ecocruise.fuel_map`), read
+through :func:`fuel_rate_kg_h` and :func:`engine_fuel_rate_kg_h`, serves every module (DP, MPC fit, plant).
+Vehicles other than the paper's come from vehicle files (:mod:`ecocruise.vehicle_io`).
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .driveline import ShiftSchedule, TorqueConverter
+from .fuel_map import PolynomialFuelMap, TabulatedFuelMap
 from .units import S_PER_H, rpm_to_rad_s
 
 __all__ = [
@@ -38,6 +42,8 @@ __all__ = [
     "full_load_torque_nm",
     "motoring_torque_nm",
     "linearize",
+    "fuel_map_speed",
+    "peak_brake_efficiency",
 ]
 
 
@@ -77,14 +83,19 @@ class Powertrain:
         Transmission plus final-drive efficiency eta [-].
     full_load_rpm, full_load_nm
         Full-load engine torque curve: engine speeds [rpm] (increasing) and torques [Nm].
-    motoring_nm_at_idle, motoring_nm_per_rad_s
-        Motoring (engine-braking, fuel cut) torque magnitude, ``T_mot(w) = -(c0 + c1*w)`` [Nm], [Nm s/rad].
+    motoring_nm_at_idle, motoring_nm_per_rad_s, motoring_nm_per_rad_s2
+        Motoring (engine-braking, fuel cut) torque magnitude, ``T_mot(w) = -(c0 + c1*w + c2*w^2)`` [Nm],
+        [Nm s/rad], [Nm s^2/rad^2].
     idle_speed_rad_s, max_speed_rad_s
         Idle and rev-limit engine speeds [rad/s].
     engine_inertia_kgm2
         Crankshaft, flywheel and converter-impeller inertia [kg m^2].
     torque_time_constant_s
         First-order lag of the delivered engine torque behind the request [s].
+    shift
+        The transmission's shift schedule (:class:`~ecocruise.driveline.ShiftSchedule`), one line per upshift.
+    converter
+        The torque converter and its lock-up schedule (:class:`~ecocruise.driveline.TorqueConverter`).
 
     Notes
     -----
@@ -110,6 +121,9 @@ class Powertrain:
     max_speed_rad_s: float = float(rpm_to_rad_s(6500.0))
     engine_inertia_kgm2: float = 0.16
     torque_time_constant_s: float = 0.10
+    motoring_nm_per_rad_s2: float = 0.0
+    shift: ShiftSchedule = field(default_factory=ShiftSchedule)
+    converter: TorqueConverter = field(default_factory=TorqueConverter)
 
     def __post_init__(self) -> None:
         for name in ("mass_kg", "wheel_radius_m", "final_drive", "idle_speed_rad_s", "max_speed_rad_s",
@@ -127,10 +141,26 @@ class Powertrain:
             raise ValueError("full_load_rpm must be strictly increasing")
         if min(self.full_load_nm) <= 0:
             raise ValueError("full_load_nm must be positive")
-        if self.motoring_nm_at_idle < 0 or self.motoring_nm_per_rad_s < 0:
-            raise ValueError("motoring torque coefficients must be >= 0 (they are magnitudes)")
+        for name in ("motoring_nm_at_idle", "motoring_nm_per_rad_s", "motoring_nm_per_rad_s2"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite number >= 0 (motoring torques are magnitudes), "
+                                 f"got {value!r}")
         if self.max_speed_rad_s <= self.idle_speed_rad_s:
             raise ValueError("max_speed_rad_s must exceed idle_speed_rad_s")
+        if not isinstance(self.shift, ShiftSchedule) or not isinstance(self.converter, TorqueConverter):
+            raise ValueError("shift must be a ShiftSchedule and converter a TorqueConverter")
+        if len(self.shift.upshift_light_mps) != self.n_gears - 1:
+            raise ValueError(f"the shift schedule has {len(self.shift.upshift_light_mps) + 1} gears, "
+                             f"gear_ratios {self.n_gears}")
+        if len(self.converter.lockup_speed_mps) != self.n_gears:
+            raise ValueError(f"converter.lockup_speed_mps needs {self.n_gears} speeds (one per gear), "
+                             f"got {len(self.converter.lockup_speed_mps)}")
+        # Full load must stay above the motoring curve, or the engine could not be fuelled at all there.
+        w = rpm_to_rad_s(np.asarray(self.full_load_rpm))
+        mot = self.motoring_nm_at_idle + self.motoring_nm_per_rad_s * w + self.motoring_nm_per_rad_s2 * w * w
+        if np.any(np.asarray(self.full_load_nm) <= -mot):
+            raise ValueError("full_load_nm must lie above the motoring torque at every speed")
 
     @property
     def n_gears(self) -> int:
@@ -163,9 +193,10 @@ class VehicleParams:
         Eq. 1, ``a = alpha0*Te - alpha1*phi - alpha2 - alpha3*V - alpha4*V^2`` with a [m/s^2], Te [Nm],
         phi the grade [rise/run], V [m/s]. Units: alpha0 [1/(kg m)], alpha1 [m/s^2], alpha2 [m/s^2],
         alpha3 [1/s], alpha4 [1/m].
-    lambda0 .. lambda5
-        Eq. 2 fuel-rate polynomial, ``mdot = l0 + l1*V + l2*Te + l3*Te^2 + l4*Te*V + l5*V^2`` in [kg/h]
-        with V [m/s] and Te [Nm].
+    fuel_map
+        The engine's fuel map: the paper's eq. 2 polynomial (:class:`~ecocruise.fuel_map.PolynomialFuelMap`,
+        Table 1's coefficients by default) or a measured table (:class:`~ecocruise.fuel_map.TabulatedFuelMap`).
+        ``lambda0 .. lambda5`` read the polynomial's coefficients.
     powertrain
         Driveline and engine of the plant; its implied alpha0 must equal ``alpha0`` (0.1 %).
     name
@@ -177,33 +208,45 @@ class VehicleParams:
     alpha2: float = 0.05536
     alpha3: float = 0.00229
     alpha4: float = 2.8272e-4
-    lambda0: float = 0.5352
-    lambda1: float = -0.03021
-    lambda2: float = 0.00062
-    lambda3: float = 5.503e-5
-    lambda4: float = 0.00079
-    lambda5: float = 0.00131
+    fuel_map: PolynomialFuelMap | TabulatedFuelMap = field(default_factory=PolynomialFuelMap)
     powertrain: Powertrain = field(default_factory=Powertrain)
     name: str = "2015 Ford Escape 1.6 L EcoBoost"
 
     def __post_init__(self) -> None:
-        for name in ("alpha0", "alpha1", "alpha2", "alpha3", "alpha4", "lambda0", "lambda1", "lambda2",
-                     "lambda3", "lambda4", "lambda5"):
+        for name in ("alpha0", "alpha1", "alpha2", "alpha3", "alpha4"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not np.isfinite(value):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
                 raise ValueError(f"{name} must be a finite number, got {value!r}")
+        if not isinstance(self.fuel_map, PolynomialFuelMap | TabulatedFuelMap):
+            raise ValueError(f"fuel_map must be a PolynomialFuelMap or a TabulatedFuelMap, got "
+                             f"{type(self.fuel_map).__name__}")
+        if not isinstance(self.powertrain, Powertrain):
+            raise ValueError("powertrain must be a Powertrain")
         _finite_positive("alpha0", self.alpha0)
         _finite_positive("alpha1", self.alpha1)
         for name in ("alpha2", "alpha3", "alpha4"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} is a resistance coefficient and must be >= 0")
-        if self.lambda3 <= 0:
-            raise ValueError("lambda3 must be > 0 so that the fuel map is convex in torque")
         implied = self.powertrain.alpha0
         if abs(implied - self.alpha0) > 1e-3 * self.alpha0:
             raise ValueError(
                 f"powertrain implies alpha0 = i6*i_fd*eta/(r*m) = {implied:.6g} but alpha0 = {self.alpha0:.6g}; "
                 "change final_drive, mass_kg, wheel_radius_m or driveline_efficiency to match")
+
+    def _poly(self, name: str) -> float:
+        fm = self.fuel_map
+        if not isinstance(fm, PolynomialFuelMap):
+            raise AttributeError(f"{name}: the vehicle {self.name!r} has a tabulated fuel map, not the paper's "
+                                 "polynomial")
+        return getattr(fm, name)
+
+    # The paper's eq. 2 coefficients, for a vehicle with the polynomial map.
+    lambda0 = property(lambda self: self._poly("lambda0"), doc="Eq. 2 coefficient [kg/h].")
+    lambda1 = property(lambda self: self._poly("lambda1"), doc="Eq. 2 coefficient [kg/h per m/s].")
+    lambda2 = property(lambda self: self._poly("lambda2"), doc="Eq. 2 coefficient [kg/h per Nm].")
+    lambda3 = property(lambda self: self._poly("lambda3"), doc="Eq. 2 coefficient [kg/h per Nm^2].")
+    lambda4 = property(lambda self: self._poly("lambda4"), doc="Eq. 2 coefficient [kg/h per Nm m/s].")
+    lambda5 = property(lambda self: self._poly("lambda5"), doc="Eq. 2 coefficient [kg/h per (m/s)^2].")
 
     @classmethod
     def ford_escape_2015(cls) -> VehicleParams:
@@ -315,15 +358,49 @@ def fuel_rate_kg_h(v_mps: ArrayLike, torque_nm: ArrayLike,
 
     Notes
     -----
-    Paper eq. 2, ``mdot = l0 + l1*V + l2*Te + l3*Te^2 + l4*Te*V + l5*V^2``, clamped at >= 0 and set to
-    zero for ``Te <= 0``: on overrun the engine control cuts fuel, so a negative (motoring or braking)
-    torque request burns nothing.
+    The vehicle's fuel map (``params.fuel_map``) at the top-gear engine speed: for the paper's vehicle eq. 2,
+    ``mdot = l0 + l1*V + l2*Te + l3*Te^2 + l4*Te*V + l5*V^2``, clamped at >= 0; for a measured map the table at
+    ``omega = V i6 i_fd / r``. Every map is zero for ``Te <= 0``: on overrun the engine control cuts fuel, so a
+    negative (motoring or braking) torque request burns nothing.
     """
-    v = np.asarray(v_mps, dtype=float)
-    t = np.asarray(torque_nm, dtype=float)
-    p = params
-    mdot = p.lambda0 + p.lambda1 * v + p.lambda2 * t + p.lambda3 * t * t + p.lambda4 * t * v + p.lambda5 * v * v
-    return np.where(t > 0.0, np.maximum(mdot, 0.0), 0.0)
+    return params.fuel_map.rate_kg_h(fuel_map_speed(v_mps, params), torque_nm)
+
+
+def fuel_map_speed(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """The speed coordinate of the vehicle's fuel map at top-gear vehicle speed ``v_mps`` [m/s].
+
+    The paper's polynomial is written over the vehicle speed itself (returned unchanged); a measured map over
+    the engine speed in top gear [rad/s] (:func:`engine_speed_rad_s`).
+    """
+    if params.fuel_map.speed_coordinate == PolynomialFuelMap.speed_coordinate:
+        return np.asarray(v_mps, dtype=float)
+    return engine_speed_rad_s(v_mps, params)
+
+
+def peak_brake_efficiency(params: VehicleParams = FORD_ESCAPE_2015, lhv_j_per_kg: float | None = None) -> float:
+    """Highest brake efficiency ``T omega / (mdot LHV)`` [-] of the fuel map below the full-load curve.
+
+    Searched on a grid of engine speeds from idle to the rev limit (within a measured map's speed axis) and torques
+    up to full load. ``lhv_j_per_kg``:
+    the fuel's lower heating value [J/kg]; default the tabulated map's own, or 43.0 MJ/kg (gasoline, the plant's
+    audit) for the polynomial.
+    """
+    fm = params.fuel_map
+    pt = params.powertrain
+    if lhv_j_per_kg is None:
+        lhv_j_per_kg = fm.lower_heating_value_mj_per_kg * 1e6 if isinstance(fm, TabulatedFuelMap) else 43.0e6
+    w_lo, w_hi = pt.idle_speed_rad_s, pt.max_speed_rad_s
+    if isinstance(fm, TabulatedFuelMap):  # only where the map has data: beyond it the rates are extrapolations
+        m_lo, m_hi = fm.speed_range_rad_s()
+        w_lo, w_hi = max(w_lo, m_lo), min(w_hi, m_hi)
+    w = np.linspace(w_lo, w_hi, 241)
+    frac = np.linspace(0.01, 1.0, 200)
+    ww = np.repeat(w[:, None], frac.size, axis=1)
+    tt = full_load_torque_nm(w, params)[:, None] * frac[None, :]
+    rate_kg_s = engine_fuel_rate_kg_h(ww, tt, params) / S_PER_H
+    with np.errstate(divide="ignore", invalid="ignore"):
+        eff = np.where(rate_kg_s > 0, ww * tt / (rate_kg_s * lhv_j_per_kg), 0.0)
+    return float(np.max(eff))
 
 
 def stage_fuel_kg(v_mps: ArrayLike, torque_nm: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
@@ -401,9 +478,12 @@ def engine_fuel_rate_kg_h(omega_e_rad_s: ArrayLike, torque_nm: ArrayLike,
     -----
     The paper's eq. 2 is written over vehicle speed in 6th gear; the engine map follows by substituting
     ``V = omega_e * r / (i6 * i_fd)``, so every gear uses the same engine map and a downshift changes the
-    fuel rate only through the engine's operating point.
+    fuel rate only through the engine's operating point. A measured map is written over engine speed already.
     """
-    return fuel_rate_kg_h(vehicle_speed_from_engine_mps(omega_e_rad_s, params), torque_nm, params)
+    fm = params.fuel_map
+    if fm.speed_coordinate == PolynomialFuelMap.speed_coordinate:
+        return fm.rate_kg_h(vehicle_speed_from_engine_mps(omega_e_rad_s, params), torque_nm)
+    return fm.rate_kg_h(np.asarray(omega_e_rad_s, dtype=float), torque_nm)
 
 
 def full_load_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
@@ -414,10 +494,10 @@ def full_load_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_E
 
 
 def motoring_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
-    """Motoring (fuel cut, closed throttle) engine torque [Nm], negative: ``-(c0 + c1*omega)``."""
+    """Motoring (fuel cut, closed throttle) engine torque [Nm], negative: ``-(c0 + c1*omega + c2*omega^2)``."""
     pt = params.powertrain
     w = np.maximum(np.asarray(omega_e_rad_s, dtype=float), 0.0)
-    return -(pt.motoring_nm_at_idle + pt.motoring_nm_per_rad_s * w)
+    return -(pt.motoring_nm_at_idle + pt.motoring_nm_per_rad_s * w + pt.motoring_nm_per_rad_s2 * w * w)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -629,13 +709,6 @@ def max_tractive_torque_6th_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ES
     return np.where(np.isfinite(best), best, force[-1])
 
 
-def _default_schedule():  # noqa: ANN202
-    # Imported here: the plant imports this module.
-    from .plant import ShiftSchedule
-
-    return ShiftSchedule()
-
-
 def _request_limits_one_gear(v: np.ndarray, g: int, params: VehicleParams, sh) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
     """Requests ``lo <= T6 <= hi`` [Nm] for which the schedule keeps gear ``g`` (1-based) at speed ``v``."""
     pt = params.powertrain
@@ -699,7 +772,7 @@ def gear_request_limits_6th_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ES
       linear in pedal between ``pedal_light`` and ``pedal_heavy``, so this is one more bound on ``T6``;
     * rev limit: ``omega_g <= max_engine_speed_fraction * omega_max``.
     """
-    sh = _default_schedule() if schedule is None else schedule
+    sh = params.powertrain.shift if schedule is None else schedule
     v = np.asarray(v_mps, dtype=float)
     if gear is not None:
         if not 1 <= gear <= params.powertrain.n_gears:
@@ -737,7 +810,7 @@ def gear_for_force(v_mps: ArrayLike, t6_nm: ArrayLike, params: VehicleParams = F
     request below ``upshift_max_pedal`` (0.9) and above its upshift line, so between the two it keeps the
     lower gear; this function gives the gear reached from above.
     """
-    sh = _default_schedule() if schedule is None else schedule
+    sh = params.powertrain.shift if schedule is None else schedule
     v = np.asarray(v_mps, dtype=float)
     t = np.asarray(t6_nm, dtype=float)
     v, t = np.broadcast_arrays(v, t)
@@ -837,3 +910,216 @@ def max_sustained_speed_mps(params: VehicleParams = FORD_ESCAPE_2015, grade: flo
     v = np.arange(0.5, v_hi_mps, 0.01)
     ok = max_tractive_torque_6th_nm(v, params) >= equilibrium_torque_nm(v, grade, params)
     return float(v[ok].max()) if ok.any() else 0.0
+
+
+# ---------------------------------------------------------------------------------------------------
+# Steady cruise and a vehicle's summary
+# ---------------------------------------------------------------------------------------------------
+#
+# What a vehicle burns holding a constant speed, in the gear the plant's schedule keeps there, and the few
+# figures that identify a vehicle (its coefficients, driveline, fuel map and economy) in one record.
+
+# Imported here rather than with the module's other imports so that this section stands on its own; units
+# imports nothing from the package, so the late import cannot cycle.
+from .units import GASOLINE_DENSITY_KG_PER_L, MILE_M, US_GALLON_L  # noqa: E402
+
+__all__ += [
+    "steady_cruise_fuel_rate_kg_h",
+    "CruiseEconomy",
+    "steady_cruise_economy",
+    "VehicleSummary",
+    "summarize_vehicle",
+]
+
+#: Cruise speeds of the default economy figures [m/s].
+_CRUISE_SPEEDS_MPS = (20.0, 25.0, 30.0)
+
+
+def steady_cruise_fuel_rate_kg_h(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+                                 grade: ArrayLike = 0.0) -> np.ndarray:
+    """Fuel rate [kg/h] of holding speed ``v_mps`` [m/s] on the constant ``grade`` [rise/run].
+
+    Parameters
+    ----------
+    v_mps : vehicle speed [m/s]
+    params : vehicle coefficients and powertrain
+    grade : road grade [rise/run], broadcast against ``v_mps``
+
+    Returns
+    -------
+    numpy.ndarray
+        :func:`scheduled_fuel_rate_kg_h` at the equilibrium torque :func:`equilibrium_torque_nm` [kg/h]: the
+        wheel force that holds the speed, delivered in the gear the plant's shift schedule holds for it. Where
+        that is top gear this is eq. 2 exactly (the paper's cruise in 6th).
+    """
+    v = np.asarray(v_mps, dtype=float)
+    return scheduled_fuel_rate_kg_h(v, equilibrium_torque_nm(v, grade, params), params)
+
+
+@dataclass(frozen=True)
+class CruiseEconomy:
+    """Steady cruise at one speed on a constant grade.
+
+    Attributes
+    ----------
+    speed_mps : vehicle speed [m/s]
+    torque_nm : equilibrium 6th-gear-equivalent torque ``T6`` [Nm] (eq. 1 with a = 0)
+    gear : the gear the shift schedule holds (1-based)
+    engine_speed_rpm : locked engine speed in that gear [rpm] (the converter taken as locked)
+    fuel_rate_kg_h : fuel mass flow [kg/h]
+    fuel_kg_per_100km : fuel mass per distance [kg/100 km]
+    l_per_100km : fuel volume per distance [L/100 km]
+    mpg : fuel economy [US miles per gallon]
+    engine_torque_nm : engine torque in that gear, ``T6 i6 / i_g`` [Nm]
+    grade : road grade [rise/run]
+    """
+
+    speed_mps: float
+    torque_nm: float
+    gear: int
+    engine_speed_rpm: float
+    fuel_rate_kg_h: float
+    fuel_kg_per_100km: float
+    l_per_100km: float
+    mpg: float
+    engine_torque_nm: float
+    grade: float = 0.0
+
+    def to_json(self) -> dict[str, float | int]:
+        """The record as a JSON-ready dict (plain floats and an int)."""
+        return {"speed_mps": self.speed_mps, "torque_nm": self.torque_nm, "gear": self.gear,
+                "engine_speed_rpm": self.engine_speed_rpm, "fuel_rate_kg_h": self.fuel_rate_kg_h,
+                "fuel_kg_per_100km": self.fuel_kg_per_100km, "l_per_100km": self.l_per_100km, "mpg": self.mpg,
+                "engine_torque_nm": self.engine_torque_nm, "grade": self.grade}
+
+
+def _fuel_density_kg_per_l(params: VehicleParams, density_kg_per_l: float | None) -> float:
+    """The fuel density [kg/L] for volume figures: the override, the tabulated map's own, or the package's."""
+    if density_kg_per_l is not None:
+        _finite_positive("density_kg_per_l", density_kg_per_l)
+        return float(density_kg_per_l)
+    fm = params.fuel_map
+    if isinstance(fm, TabulatedFuelMap):
+        return float(fm.fuel_density_kg_per_l)
+    # The density of units.mpg_us and units.l_per_100km, so that these figures agree with the rest of the package.
+    return GASOLINE_DENSITY_KG_PER_L
+
+
+def steady_cruise_economy(params: VehicleParams = FORD_ESCAPE_2015,
+                          speeds_mps: ArrayLike = _CRUISE_SPEEDS_MPS,
+                          density_kg_per_l: float | None = None, grade: float = 0.0) -> list[CruiseEconomy]:
+    """Steady-cruise fuel economy at each of ``speeds_mps`` [m/s] on the constant ``grade`` [rise/run].
+
+    Parameters
+    ----------
+    params : vehicle coefficients and powertrain
+    speeds_mps : cruise speeds [m/s], each finite and positive
+    density_kg_per_l : fuel density for the volume figures [kg/L]; None: the tabulated map's
+        ``fuel_density_kg_per_l``, or for the paper's polynomial the package's gasoline density
+        (:data:`ecocruise.units.GASOLINE_DENSITY_KG_PER_L`, that of :func:`ecocruise.units.mpg_us`)
+    grade : road grade [rise/run]
+
+    Returns
+    -------
+    list of CruiseEconomy
+        One per speed, in the order given.
+
+    Notes
+    -----
+    The fuel rate is :func:`steady_cruise_fuel_rate_kg_h`; fuel per distance ``mdot / V``. The paper's vehicle
+    gives 63.9, 53.8 and 41.8 mpg at 21.6, 25 and 30 m/s on the flat, all in 6th gear. A speed the vehicle
+    cannot hold on the grade (:func:`max_sustained_speed_mps`) gets the figures of the gear
+    :func:`gear_for_force` falls back to, which no steady cruise reaches.
+    """
+    v = np.atleast_1d(np.asarray(speeds_mps, dtype=float))
+    if v.ndim != 1 or v.size == 0 or np.any(~np.isfinite(v)) or np.any(v <= 0):
+        raise ValueError(f"speeds_mps must be finite positive speeds, got {speeds_mps!r}")
+    if not np.isfinite(grade):
+        raise ValueError(f"grade must be finite, got {grade!r}")
+    density = _fuel_density_kg_per_l(params, density_kg_per_l)
+    pt = params.powertrain
+    t6 = equilibrium_torque_nm(v, grade, params)
+    gear = gear_for_force(v, t6, params)
+    rate = scheduled_fuel_rate_kg_h(v, t6, params)
+    ratio = np.asarray(pt.gear_ratios, dtype=float)[gear - 1]
+    w = v * ratio * pt.final_drive / pt.wheel_radius_m
+    kg_per_100km = rate / (S_PER_H * v) * 1e5
+    l_100 = kg_per_100km / density
+    with np.errstate(divide="ignore"):
+        mpg = np.where(l_100 > 0, (1e5 / MILE_M) / (l_100 / US_GALLON_L), np.inf)
+    return [CruiseEconomy(speed_mps=float(v[i]), torque_nm=float(t6[i]), gear=int(gear[i]),
+                          engine_speed_rpm=float(w[i] * 30.0 / np.pi), fuel_rate_kg_h=float(rate[i]),
+                          fuel_kg_per_100km=float(kg_per_100km[i]), l_per_100km=float(l_100[i]),
+                          mpg=float(mpg[i]), engine_torque_nm=float(t6[i] * pt.gear_ratios[-1] / ratio[i]),
+                          grade=float(grade))
+            for i in range(v.size)]
+
+
+@dataclass(frozen=True)
+class VehicleSummary:
+    """The figures that identify a vehicle: coefficients, driveline, fuel map and steady-cruise economy.
+
+    Attributes
+    ----------
+    name : the vehicle's name
+    mass_kg : effective mass in top gear [kg] (``Powertrain.mass_kg``)
+    alphas : eq. 1 coefficients ``(alpha0, .., alpha4)`` [1/(kg m), m/s^2, m/s^2, 1/s, 1/m]
+    gear_ratios : transmission ratios, 1st to top [-]
+    final_drive : final-drive ratio [-]
+    wheel_radius_m : rolling radius [m]
+    fuel_map_kind : ``"polynomial"`` (the paper's eq. 2) or ``"tabulated"`` (a measured map)
+    fuel_map_source : the tabulated map's attribution; None for the polynomial
+    peak_torque_nm : maximum of the full-load curve [Nm]
+    peak_brake_efficiency : :func:`peak_brake_efficiency` [-]
+    fuel_density_kg_per_l : the density behind the volume figures [kg/L]
+    cruise : steady-cruise economy on the flat (:func:`steady_cruise_economy`)
+    """
+
+    name: str
+    mass_kg: float
+    alphas: tuple[float, float, float, float, float]
+    gear_ratios: tuple[float, ...]
+    final_drive: float
+    wheel_radius_m: float
+    fuel_map_kind: str
+    fuel_map_source: str | None
+    peak_torque_nm: float
+    peak_brake_efficiency: float
+    fuel_density_kg_per_l: float
+    cruise: tuple[CruiseEconomy, ...]
+
+    def to_json(self) -> dict[str, object]:
+        """The summary as a JSON-ready dict: plain floats, ints, strings, lists and None."""
+        return {"name": self.name, "mass_kg": self.mass_kg, "alphas": list(self.alphas),
+                "gear_ratios": list(self.gear_ratios), "final_drive": self.final_drive,
+                "wheel_radius_m": self.wheel_radius_m, "fuel_map_kind": self.fuel_map_kind,
+                "fuel_map_source": self.fuel_map_source, "peak_torque_nm": self.peak_torque_nm,
+                "peak_brake_efficiency": self.peak_brake_efficiency,
+                "fuel_density_kg_per_l": self.fuel_density_kg_per_l,
+                "cruise": [c.to_json() for c in self.cruise]}
+
+
+def summarize_vehicle(params: VehicleParams = FORD_ESCAPE_2015,
+                      speeds_mps: ArrayLike = _CRUISE_SPEEDS_MPS) -> VehicleSummary:
+    """Summarize ``params``: its coefficients, driveline, fuel map and flat-road cruise economy at ``speeds_mps``.
+
+    Parameters
+    ----------
+    params : vehicle coefficients and powertrain
+    speeds_mps : cruise speeds of the economy figures [m/s]
+
+    Returns
+    -------
+    VehicleSummary
+    """
+    pt = params.powertrain
+    fm = params.fuel_map
+    return VehicleSummary(
+        name=params.name, mass_kg=float(pt.mass_kg),
+        alphas=tuple(float(getattr(params, f"alpha{i}")) for i in range(5)),
+        gear_ratios=tuple(float(g) for g in pt.gear_ratios), final_drive=float(pt.final_drive),
+        wheel_radius_m=float(pt.wheel_radius_m), fuel_map_kind=str(fm.kind),
+        fuel_map_source=fm.source if isinstance(fm, TabulatedFuelMap) else None,
+        peak_torque_nm=pt.peak_torque_nm, peak_brake_efficiency=peak_brake_efficiency(params),
+        fuel_density_kg_per_l=_fuel_density_kg_per_l(params, None),
+        cruise=tuple(steady_cruise_economy(params, speeds_mps)))
