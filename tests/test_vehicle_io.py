@@ -1,0 +1,388 @@
+"""Vehicle files: the format's round trip, the built-in vehicles and one-line errors for bad files."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from ecocruise.driveline import ShiftSchedule, TorqueConverter
+from ecocruise.fuel_map import PolynomialFuelMap, TabulatedFuelMap
+from ecocruise.units import rpm_to_rad_s
+from ecocruise.vehicle import FORD_ESCAPE_2015, Powertrain, VehicleParams
+from ecocruise.vehicle_io import (
+    BUILTIN_VEHICLES,
+    VehicleFileError,
+    builtin_vehicle,
+    load_vehicle,
+    parse_vehicle,
+    read_vehicle,
+    vehicle_key,
+    vehicle_to_toml,
+    write_vehicle,
+)
+
+ENGINES = Path(__file__).resolve().parents[1].parent / "shared" / "engines"
+
+PAPER_TEXT = vehicle_to_toml(FORD_ESCAPE_2015)
+
+
+def _suv_text() -> str:
+    return vehicle_to_toml(builtin_vehicle("suv-1p9l-map"))
+
+
+# ---------------------------------------------------------------------------------------------------
+# Round trip
+# ---------------------------------------------------------------------------------------------------
+
+def test_builtin_paper_escape_is_the_paper_vehicle() -> None:
+    assert builtin_vehicle("paper-escape") == FORD_ESCAPE_2015
+    assert load_vehicle("paper-escape") is builtin_vehicle("paper-escape")  # cached
+
+
+def test_paper_vehicle_round_trips() -> None:
+    assert parse_vehicle(PAPER_TEXT) == FORD_ESCAPE_2015
+    assert parse_vehicle(vehicle_to_toml(FORD_ESCAPE_2015, description='a "quoted"\nmulti-line text""')) \
+        == FORD_ESCAPE_2015
+
+
+def test_file_covers_every_dataclass_field() -> None:
+    # A field added to a dataclass must get a key, or the file would silently load its default.
+    data = tomllib.loads(_suv_text())
+    pt = data["powertrain"]
+    keys = {k for k in pt if k not in ("full_load", "motoring")}
+    keys |= {{"speed_rpm": "full_load_rpm", "torque_nm": "full_load_nm"}[k] for k in pt["full_load"]}
+    keys |= {f"motoring_{k}" for k in pt["motoring"]}
+    assert keys | {"shift", "converter"} == {f.name for f in dataclasses.fields(Powertrain)}
+    assert set(data["shift_schedule"]) == {f.name for f in dataclasses.fields(ShiftSchedule)}
+    assert set(data["torque_converter"]) == {f.name for f in dataclasses.fields(TorqueConverter)}
+    assert set(data["fuel_map"]) - {"kind"} == {f.name for f in dataclasses.fields(TabulatedFuelMap)}
+    poly = tomllib.loads(PAPER_TEXT)["fuel_map"]
+    assert set(poly) - {"kind"} == {f.name for f in dataclasses.fields(PolynomialFuelMap)}
+    top = {k for k in tomllib.loads(PAPER_TEXT)["road_load"]} | {"fuel_map", "powertrain", "name"}
+    assert top == {f.name for f in dataclasses.fields(VehicleParams)}
+
+
+_text = st.text(max_size=40)
+
+
+@st.composite
+def _tabulated(draw: st.DrawFn) -> TabulatedFuelMap:
+    n = draw(st.integers(2, 5))
+    m = draw(st.integers(2, 5))
+    w0 = draw(st.floats(300.0, 1000.0))
+    speeds = [w0]
+    for _ in range(n - 1):
+        speeds.append(speeds[-1] + draw(st.floats(100.0, 1500.0)))
+    t0 = draw(st.floats(5.0, 40.0))
+    torques = [t0]
+    for _ in range(m - 1):
+        torques.append(torques[-1] + draw(st.floats(5.0, 60.0)))
+    quantity = draw(st.sampled_from(["bsfc_g_per_kwh", "fuel_rate_g_per_s"]))
+    rows = []
+    for w in speeds:
+        # BSFC = a/T + b: the fuel rate (a + b T) w is a Willans line, positive at zero torque; the loads above the
+        # two lowest, which the zero-torque extrapolation does not use, get some noise.
+        a = draw(st.floats(500.0, 20000.0))
+        b = draw(st.floats(150.0, 400.0))
+        row = []
+        for j, t in enumerate(torques):
+            bsfc = (a / t + b) * (draw(st.floats(0.8, 1.25)) if j >= 2 else 1.0)
+            row.append(bsfc if quantity == "bsfc_g_per_kwh" else bsfc * t * w * math.pi / 30.0 / 3.6e6)
+        rows.append(tuple(row))
+    return TabulatedFuelMap(speed_rpm=tuple(speeds), torque_nm=tuple(torques), values=tuple(rows), quantity=quantity,
+                            torque_scale=draw(st.floats(0.3, 3.0)),
+                            lower_heating_value_mj_per_kg=draw(st.floats(38.0, 46.0)),
+                            fuel_density_kg_per_l=draw(st.floats(0.7, 0.85)), source=draw(_text))
+
+
+@st.composite
+def _polynomial(draw: st.DrawFn) -> PolynomialFuelMap:
+    coef = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+    return PolynomialFuelMap(lambda0=draw(coef), lambda1=draw(coef), lambda2=draw(coef),
+                             lambda3=draw(st.floats(1e-300, 1.0)), lambda4=draw(coef), lambda5=draw(coef))
+
+
+@st.composite
+def _vehicles(draw: st.DrawFn) -> VehicleParams:
+    base = FORD_ESCAPE_2015.powertrain
+    mass = draw(st.floats(800.0, 4000.0))
+    radius = draw(st.floats(0.25, 0.45))
+    eta = draw(st.floats(0.7, 1.0))
+    alpha0 = draw(st.floats(0.001, 0.01))
+    # final_drive so that the driveline implies alpha0 (the vehicle checks it to 0.1 %).
+    final_drive = alpha0 * radius * mass / (base.gear_ratios[-1] * eta)
+    load_scale = draw(st.floats(1.0, 2.0))
+    pt = dataclasses.replace(
+        base, mass_kg=mass, wheel_radius_m=radius, driveline_efficiency=eta, final_drive=final_drive,
+        full_load_nm=tuple(x * load_scale for x in base.full_load_nm),
+        motoring_nm_at_idle=draw(st.floats(0.0, 20.0)), motoring_nm_per_rad_s=draw(st.floats(0.0, 0.1)),
+        motoring_nm_per_rad_s2=draw(st.floats(0.0, 1e-4)), engine_inertia_kgm2=draw(st.floats(0.05, 0.5)),
+        torque_time_constant_s=draw(st.floats(0.01, 0.5)),
+        converter=dataclasses.replace(base.converter, k_factor=draw(st.floats(8.0, 25.0))),
+        shift=dataclasses.replace(base.shift, min_time_in_gear_s=draw(st.floats(0.0, 5.0))))
+    resist = st.floats(0.0, 1.0)
+    return VehicleParams(alpha0=alpha0, alpha1=draw(st.floats(1.0, 20.0)), alpha2=draw(resist), alpha3=draw(resist),
+                         alpha4=draw(st.floats(0.0, 1e-2)), fuel_map=draw(st.one_of(_polynomial(), _tabulated())),
+                         powertrain=pt, name=draw(_text))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(vehicle=_vehicles(), description=st.text(max_size=60))
+def test_random_vehicles_round_trip(vehicle: VehicleParams, description: str) -> None:
+    text = vehicle_to_toml(vehicle, description=description)
+    assert parse_vehicle(text) == vehicle
+    assert vehicle_key(vehicle).startswith("custom-")
+
+
+def test_write_and_read_vehicle(tmp_path: Path) -> None:
+    suv = builtin_vehicle("suv-1p9l-map")
+    path = write_vehicle(suv, tmp_path / "sub" / "suv.toml", description="copy")
+    assert read_vehicle(path) == suv
+    assert load_vehicle(path) == suv
+    assert load_vehicle(str(path)) == suv
+    assert load_vehicle(suv) is suv
+    assert [p.name for p in path.parent.iterdir()] == ["suv.toml"]  # no temporary file left behind
+
+
+# ---------------------------------------------------------------------------------------------------
+# Built-ins
+# ---------------------------------------------------------------------------------------------------
+
+def test_builtin_names_and_keys() -> None:
+    assert set(BUILTIN_VEHICLES) == {"paper-escape", "suv-1p9l-map"}
+    for name in BUILTIN_VEHICLES:
+        assert vehicle_key(builtin_vehicle(name)) == name
+        assert vehicle_key(load_vehicle(name)) == name
+    assert vehicle_key(FORD_ESCAPE_2015) == "paper-escape"
+    custom = dataclasses.replace(FORD_ESCAPE_2015, alpha2=0.06)
+    key = vehicle_key(custom)
+    assert key.startswith("custom-") and len(key) == len("custom-") + 8
+    int(key.removeprefix("custom-"), 16)
+    assert vehicle_key(dataclasses.replace(FORD_ESCAPE_2015, alpha2=0.06)) == key  # stable
+    assert vehicle_key(dataclasses.replace(FORD_ESCAPE_2015, alpha2=0.061)) != key
+
+
+def test_suv_vehicle_loads() -> None:
+    suv = builtin_vehicle("suv-1p9l-map")
+    paper = FORD_ESCAPE_2015
+    assert isinstance(suv.fuel_map, TabulatedFuelMap)
+    assert suv.name == "SUV with a scaled 1.9 L engine map"
+    assert suv.fuel_map.quantity == "bsfc_g_per_kwh"
+    assert suv.fuel_map.torque_scale == 249.5 / 165.36
+    assert "ADVISOR" not in suv.name and "FC_SI95" in suv.fuel_map.source
+    # Everything but the engine is the paper's.
+    assert [getattr(suv, f"alpha{i}") for i in range(5)] == [getattr(paper, f"alpha{i}") for i in range(5)]
+    engine = ("full_load_rpm", "full_load_nm", "max_speed_rad_s", "motoring_nm_at_idle", "motoring_nm_per_rad_s",
+              "motoring_nm_per_rad_s2")
+    assert dataclasses.replace(suv.powertrain, **{k: getattr(paper.powertrain, k) for k in engine}) \
+        == paper.powertrain
+    assert suv.powertrain.peak_torque_nm == pytest.approx(249.5, rel=1e-12)
+    assert suv.powertrain.max_speed_rad_s == pytest.approx(float(rpm_to_rad_s(6000.0)), rel=1e-15)
+    # The vehicle works: a sane fuel rate at 25 m/s on the level.
+    rate = suv.fuel_rate_kg_h(25.0, suv.equilibrium_torque_nm(25.0))
+    assert 2.0 < float(rate) < 10.0
+
+
+@pytest.mark.skipif(not ENGINES.is_dir(), reason="shared/engines (the measured 1.9 L map) is not present")
+def test_suv_map_is_the_measured_csv() -> None:
+    with (ENGINES / "saturn_1p9l_dohc_bsfc.csv").open(newline="") as f:
+        bsfc = list(csv.DictReader(f))
+    with (ENGINES / "saturn_1p9l_dohc_full_load.csv").open(newline="") as f:
+        full = list(csv.DictReader(f))
+    speeds = sorted({float(r["speed_rpm"]) for r in bsfc})
+    torques = sorted({float(r["torque_nm"]) for r in bsfc})
+    assert torques[-1] == 171.6  # the padding row, above the full-load curve
+    torques = torques[:-1]
+    grid = {(float(r["speed_rpm"]), float(r["torque_nm"])): float(r["bsfc_g_per_kwh"]) for r in bsfc}
+    fm = builtin_vehicle("suv-1p9l-map").fuel_map
+    assert fm.speed_rpm == tuple(speeds) and len(speeds) == 12
+    assert fm.torque_nm == tuple(torques) and len(torques) == 10
+    assert fm.values == tuple(tuple(grid[(w, t)] for t in torques) for w in speeds)
+    fl_nm = [float(r["torque_nm"]) for r in full]
+    scale = 249.5 / max(fl_nm)
+    assert fm.torque_scale == scale
+    pt = builtin_vehicle("suv-1p9l-map").powertrain
+    assert pt.full_load_rpm == tuple(float(r["speed_rpm"]) for r in full)
+    assert pt.full_load_nm == tuple(x * scale for x in fl_nm)
+    w_max = 6000.0 * math.pi / 30.0
+    k = 4.448 / 3.281 * 1.9 * 61.02 / 24.0 * scale
+    assert pt.motoring_nm_at_idle == 0.0
+    assert pt.motoring_nm_per_rad_s == pytest.approx(k * 14.0 / w_max, rel=1e-15)
+    assert pt.motoring_nm_per_rad_s2 == pytest.approx(k * 9.0 / w_max ** 2, rel=1e-15)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The physical road-load form
+# ---------------------------------------------------------------------------------------------------
+
+def test_physical_road_load_form() -> None:
+    p = FORD_ESCAPE_2015
+    m = p.powertrain.mass_kg
+    g = p.alpha1
+    physical = (f"gravity_mps2 = {g!r}\nrolling_resistance = {p.alpha2 / g!r}\n"
+                f"linear_loss_n_per_mps = {p.alpha3 * m!r}\nrho_cd_a_kg_per_m = {2 * m * p.alpha4!r}\n")
+    head, rest = PAPER_TEXT.split("[road_load]\n")
+    rest = rest[rest.index("\n[powertrain]"):]
+    v = parse_vehicle(head + "[road_load]\n" + physical + rest)
+    for i in range(5):
+        assert getattr(v, f"alpha{i}") == pytest.approx(getattr(p, f"alpha{i}"), rel=1e-12, abs=0.0)
+    assert v.powertrain == p.powertrain and v.fuel_map == p.fuel_map
+
+
+# ---------------------------------------------------------------------------------------------------
+# Bad files
+# ---------------------------------------------------------------------------------------------------
+
+def _edit(text: str, old: str, new: str, after: str = "") -> str:
+    """``text`` with the first ``old`` after ``after`` replaced by ``new`` (which must be there)."""
+    start = text.index(after) if after else 0
+    i = text.index(old, start)
+    return text[:i] + new + text[i + len(old):]
+
+
+_SHIFT_LINES = ("upshift_light_mps = [4.5, 7.5, 11.0, 14.5, 18.0]",
+                "upshift_heavy_mps = [13.0, 20.0, 30.0, 38.0, 45.0]",
+                "downshift_light_mps = [2.5, 5.0, 8.0, 10.5, 13.0]",
+                "downshift_heavy_mps = [6.0, 11.0, 17.0, 20.0, 18.5]")
+
+
+def _five_gear_shift_schedule(text: str) -> str:
+    for line in _SHIFT_LINES:
+        text = _edit(text, line, line[: line.rindex(",")] + "]")
+    return text
+
+
+def _no_alphas(text: str) -> str:
+    head, rest = text.split("[road_load]\n")
+    return head + "[road_load]\n" + rest[rest.index("\n[powertrain]"):]
+
+
+def _full_load_not_a_table(text: str) -> str:
+    i = text.index("[powertrain.full_load]")
+    j = text.index("\n\n", i)
+    text = text[:i] + text[j + 2:]
+    return _edit(text, "mass_kg = 2000.0\n", "mass_kg = 2000.0\nfull_load = [1.0, 2.0]\n")
+
+
+# (id, base: "paper"/"suv", edit, field path expected in the message, a word of the problem)
+BAD_FILES = [
+    ("missing-field", "paper", lambda t: _edit(t, "mass_kg = 2000.0\n", ""), "powertrain.mass_kg", "missing"),
+    ("unknown-key", "paper", lambda t: _edit(t, "mass_kg = 2000.0\n", "mass_kg = 2000.0\nmas_kg = 1.0\n"),
+     "powertrain.mas_kg", "unknown key"),
+    ("unknown-section", "paper", lambda t: _edit(t, "[torque_converter]", "[torque_convertor]"),
+     "torque_convertor", "did you mean"),
+    ("negative-mass", "paper", lambda t: _edit(t, "mass_kg = 2000.0", "mass_kg = -5.0"), "powertrain.mass_kg",
+     "must be a finite positive number, got -5.0"),
+    ("infinite-mass", "paper", lambda t: _edit(t, "mass_kg = 2000.0", "mass_kg = inf"), "powertrain.mass_kg",
+     "finite"),
+    ("speed-axis-not-increasing", "suv", lambda t: _edit(t, "[500.0, 1000.0, 1500.0", "[500.0, 1500.0, 1000.0",
+                                                         after="[fuel_map]"), "fuel_map.speed_rpm", "increasing"),
+    ("nan-in-map", "suv", lambda t: _edit(t, "[594.0, 396.0, 334.8", "[594.0, 396.0, nan"), "fuel_map.values[3][2]",
+     "finite"),
+    ("negative-value-in-map", "suv", lambda t: _edit(t, "[594.0, 396.0, 334.8", "[594.0, 396.0, -334.8"),
+     "fuel_map.values[3][2]", "must be a finite positive number, got -334.8 (at 2000 rpm, 46.8 Nm)"),
+    ("non-positive-full-load", "paper", lambda t: _edit(t, "torque_nm = [125.0", "torque_nm = [-125.0"),
+     "powertrain.full_load.torque_nm", "positive"),
+    ("full-load-length", "paper", lambda t: _edit(t, "torque_nm = [125.0, ", "torque_nm = ["),
+     "powertrain.full_load.torque_nm", "one torque per speed"),
+    ("unknown-version", "paper", lambda t: _edit(t, "version = 1", "version = 2"), "version", "unsupported"),
+    ("version-not-integer", "paper", lambda t: _edit(t, "version = 1", 'version = "1"'), "version", "integer"),
+    ("wrong-format", "paper", lambda t: _edit(t, 'format = "ecocruise-vehicle"', 'format = "ecocruise-road"'),
+     "format", "not an ecocruise vehicle file"),
+    ("string-for-number", "paper", lambda t: _edit(t, "mass_kg = 2000.0", 'mass_kg = "2000"'),
+     "powertrain.mass_kg", "must be a number, got a string"),
+    ("boolean-for-number", "paper", lambda t: _edit(t, "pedal_light = 0.2", "pedal_light = true"),
+     "shift_schedule.pedal_light", "boolean"),
+    ("string-in-array", "paper", lambda t: _edit(t, "[4.584, 2.964", '[4.584, "2.964"'),
+     "powertrain.gear_ratios[1]", "must be a number"),
+    ("values-row-length", "suv", lambda t: _edit(t, "324.0, 288.0, 288.0],", "324.0, 288.0],"),
+     "fuel_map.values[0]", "one column per torque"),
+    ("values-row-count", "suv", lambda t: _edit(t, "    [756.0, 529.2, 432.0, 374.4, 334.8, 313.2, 298.8, 295.2, "
+                                                   "291.6, 288.0],\n", ""), "fuel_map.values", "one row per speed"),
+    ("unknown-fuel-map-kind", "paper", lambda t: _edit(t, 'kind = "polynomial"', 'kind = "cubic"'), "fuel_map.kind",
+     "unknown fuel map kind"),
+    ("unknown-quantity", "suv", lambda t: _edit(t, 'quantity = "bsfc_g_per_kwh"', 'quantity = "bsfc"'),
+     "fuel_map.quantity", "must be one of"),
+    ("polynomial-key-in-tabulated", "suv", lambda t: _edit(t, 'kind = "tabulated"', 'kind = "tabulated"\nlambda0 = 1'),
+     "fuel_map.lambda0", "unknown key"),
+    ("non-convex-polynomial", "paper", lambda t: _edit(t, "lambda3 = 5.503e-05", "lambda3 = 0"), "fuel_map.lambda3",
+     "convex"),
+    ("both-road-load-forms", "paper",
+     lambda t: _edit(t, "alpha4 = 0.00028272", "alpha4 = 0.00028272\ngravity_mps2 = 9.81"), "road_load", "not both"),
+    ("neither-road-load-form", "paper", _no_alphas, "road_load", "found neither"),
+    ("missing-alpha", "paper", lambda t: _edit(t, "alpha3 = 0.00229  # 1/s\n", ""), "road_load.alpha3", "missing"),
+    ("negative-rolling-resistance", "paper",
+     lambda t: _no_alphas(t).replace("[road_load]\n", "[road_load]\ngravity_mps2 = 9.81\nrolling_resistance = -0.01\n"
+                                     "linear_loss_n_per_mps = 4.58\nrho_cd_a_kg_per_m = 1.131\n"),
+     "road_load.rolling_resistance", ">= 0"),
+    ("gears-not-decreasing", "paper", lambda t: _edit(t, "[4.584, 2.964, 1.912, 1.446", "[4.584, 2.964, 1.446, 1.912"),
+     "powertrain.gear_ratios", "must decrease"),
+    ("alpha0-inconsistent", "paper", lambda t: _edit(t, "alpha0 = 0.00315", "alpha0 = 0.004"), "road_load.alpha0",
+     "final_drive"),
+    ("toml-syntax", "paper", lambda t: _edit(t, "mass_kg = 2000.0", "mass_kg = = 2000.0"), "line ", "TOML syntax"),
+    ("non-positive-torque-scale", "suv", lambda t: _edit(t, "torque_scale = 1.5088292210933718", "torque_scale = 0"),
+     "fuel_map.torque_scale", "positive"),
+    ("shift-schedule-gear-count", "paper", _five_gear_shift_schedule, "shift_schedule.upshift_light_mps",
+     "6 gears"),
+    ("shift-lines-differ", "paper", lambda t: _edit(t, _SHIFT_LINES[0], "upshift_light_mps = [4.5, 7.5, 11.0, 14.5]"),
+     "shift_schedule", "same length"),
+    ("lockup-speed-count", "paper", lambda t: _edit(t, "[inf, inf, 8.0", "[inf, 8.0"),
+     "torque_converter.lockup_speed_mps", "one lock-up speed per gear"),
+    ("nan-lockup-speed", "paper", lambda t: _edit(t, "[inf, inf, 8.0", "[inf, nan, 8.0"),
+     "torque_converter.lockup_speed_mps[1]", "must be a number or inf, got nan"),
+    ("section-not-a-table", "paper", _full_load_not_a_table, "powertrain.full_load", "must be a table"),
+    ("missing-name", "paper", lambda t: _edit(t, 'name = "2015 Ford Escape 1.6 L EcoBoost"\n', ""), "name", "missing"),
+]
+
+
+@pytest.mark.parametrize("base, edit, field, problem", [b[1:] for b in BAD_FILES], ids=[b[0] for b in BAD_FILES])
+def test_bad_file(tmp_path: Path, base: str, edit, field: str, problem: str) -> None:  # noqa: ANN001
+    text = edit(PAPER_TEXT if base == "paper" else _suv_text())
+    path = tmp_path / "bad-vehicle.toml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(VehicleFileError) as info:
+        read_vehicle(path)
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith(f"{path}: ")
+    assert field in msg
+    assert problem in msg
+    with pytest.raises(VehicleFileError):
+        load_vehicle(path)
+
+
+def test_bad_file_message_format(tmp_path: Path) -> None:
+    path = tmp_path / "my.toml"
+    path.write_text(_edit(PAPER_TEXT, "mass_kg = 2000.0", "mass_kg = -5.0"), encoding="utf-8")
+    with pytest.raises(VehicleFileError) as info:
+        read_vehicle(path)
+    assert str(info.value) == f"{path}: powertrain.mass_kg: must be a finite positive number, got -5.0"
+    with pytest.raises(VehicleFileError, match=r"^<string>: powertrain\.gear_ratios: must decrease"):
+        parse_vehicle(_edit(PAPER_TEXT, "[4.584, 2.964", "[2.964, 4.584"))
+
+
+def test_missing_file_and_unknown_name(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.toml"
+    with pytest.raises(VehicleFileError) as info:
+        read_vehicle(missing)
+    assert "nope.toml" in str(info.value) and "\n" not in str(info.value)
+    with pytest.raises(VehicleFileError) as info:
+        load_vehicle(str(missing))
+    assert "nope.toml" in str(info.value) and "paper-escape" in str(info.value)
+    with pytest.raises(VehicleFileError, match="paper-escape, suv-1p9l-map"):
+        load_vehicle("no-such-vehicle")
+    with pytest.raises(VehicleFileError, match="unknown built-in vehicle"):
+        builtin_vehicle("no-such-vehicle")
+    with pytest.raises(VehicleFileError, match="directory"):
+        read_vehicle(tmp_path)
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes(PAPER_TEXT.replace("2015 Ford", "2015 F\xf6rd").encode("latin-1"))
+    with pytest.raises(VehicleFileError, match="UTF-8"):
+        read_vehicle(bad)
