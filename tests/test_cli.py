@@ -302,3 +302,63 @@ def test_every_command_reports_bad_input_in_one_line(capsys, tmp_path, monkeypat
         code = int(exc.code)
     out, err = capsys.readouterr()
     _one_error_line(code, out, err, fragment)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Vehicles: the built-ins, a vehicle's figures, --vehicle on the commands
+# ---------------------------------------------------------------------------------------------------
+
+def test_vehicles_lists_the_builtins(capsys):
+    code, out, _ = run(capsys, "vehicles", "--json")
+    assert code == 0 and out.count("\n") == 1
+    rows = {r["key"]: r for r in json.loads(out)["vehicles"]}
+    assert {"paper-escape", "suv-1p9l-map"} <= rows.keys()
+    assert rows["paper-escape"]["fuel_map_kind"] == "polynomial"
+    assert rows["suv-1p9l-map"]["fuel_map_kind"] == "tabulated"
+
+
+def test_vehicle_figures_plot_and_template(capsys, tmp_path):
+    png, toml = tmp_path / "map.png", tmp_path / "mine.toml"
+    code, out, err = run(capsys, "vehicle", "suv-1p9l-map", "--plot", str(png), "--write", str(toml), "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["key"] == "suv-1p9l-map" and d["peak_brake_efficiency"] < 0.38
+    assert [c["speed_mps"] for c in d["cruise"]] == [20.0, 25.0, 30.0]
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    # The written file is a vehicle file of the same vehicle: read back, it is the built-in.
+    code, out, _ = run(capsys, "vehicle", str(toml), "--json")
+    assert code == 0 and json.loads(out)["key"] == "suv-1p9l-map"
+
+
+def test_a_bad_vehicle_file_is_one_line_naming_file_and_field(capsys, tmp_path, short_road_csv):
+    from ecocruise.vehicle_io import builtin_vehicle, vehicle_to_toml
+
+    bad = tmp_path / "heavy.toml"
+    bad.write_text(vehicle_to_toml(builtin_vehicle("paper-escape")).replace("mass_kg = 2000.0", "mass_kg = -5.0"))
+    for argv in (("vehicle", str(bad)),
+                 ("simulate", "--road", str(short_road_csv), "--v-ref", "30", "--controller", "pi", "--vehicle",
+                  str(bad)),
+                 ("dp", "--road", str(short_road_csv), "--v-ref", "30", "--vehicle", str(bad)),
+                 ("reproduce", "--quick", "--out", str(tmp_path / "out"), "--vehicle", str(bad))):
+        code, out, err = run(capsys, *argv, "--json")
+        assert code == 2 and out == "" and err.count("\n") == 1, argv
+        assert "heavy.toml" in err and "mass_kg" in err
+    code, out, err = run(capsys, "simulate", "--road", str(short_road_csv), "--v-ref", "30", "--controller", "pi",
+                         "--vehicle", "no-such-car", "--json")
+    assert code == 2 and "paper-escape" in err
+
+
+def test_simulate_and_dp_run_the_vehicle_given(capsys, short_road_csv):
+    fuel = {}
+    for veh in ("paper-escape", "suv-1p9l-map"):
+        code, out, err = run(capsys, "simulate", "--road", str(short_road_csv), "--v-ref", "25", "--controller",
+                             "lmpc", "--vehicle", veh, "--json")
+        assert code == 0, err
+        d = json.loads(out)
+        assert abs(d["avg_speed_mps"] - 25.0) < 0.1 and d["solver_failures"] == 0
+        fuel[veh] = d["fuel_ke_kg"]
+        code, out, err = run(capsys, "dp", "--road", str(short_road_csv), "--v-ref", "25", "--vehicle", veh, "--json")
+        assert code == 0, err
+        assert json.loads(out)["vehicle"].startswith("2015" if veh == "paper-escape" else "SUV")
+    # The measured engine burns more than the paper's polynomial at the same wheel work (44.6-46.7 % efficient).
+    assert fuel["suv-1p9l-map"] > 1.2 * fuel["paper-escape"]

@@ -348,7 +348,9 @@ def test_a_road_file_flows_through_the_cli(tiny, tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("ECOCRUISE_CACHE", str(tiny.root / "cache"))
     monkeypatch.setattr(ReproduceConfig, "full", classmethod(lambda cls: tiny.config))
     out = tmp_path / "repro"
-    code = main(["reproduce", "--road", str(road_csv), "--v-ref", "27", "--out", str(out), "--json"])
+    # One vehicle (a full run without --vehicle runs every built-in one).
+    code = main(["reproduce", "--road", str(road_csv), "--v-ref", "27", "--out", str(out), "--vehicle", "paper-escape",
+                 "--json"])
     stdout, _ = capsys.readouterr()
     assert code == 0
     assert stdout.count("\n") == 1
@@ -708,3 +710,40 @@ def test_the_grids_dps_take_the_speed_band_and_method():
     assert np.max(np.abs(wide.v_mps - 30.0)) > 1.0 + 1e-9  # the default band is used on these hills
     exact = ex._grid_task(dataclasses.replace(task, eco=False, dp_method="exact")).value[1]
     assert exact.method == "exact" and vehicle_dp.method == "lagrange"
+
+
+# ---------------------------------------------------------------------------------------------------
+# Several vehicles
+# ---------------------------------------------------------------------------------------------------
+
+def test_reproduce_vehicles_runs_each_and_compares_them(tmp_path, monkeypatch):
+    from ecocruise.reproduce import COMPARISON_FILES, VEHICLES_DIRNAME, reproduce_vehicles
+    from ecocruise.vehicle_io import builtin_vehicle
+
+    monkeypatch.setenv("ECOCRUISE_CACHE", str(tmp_path / "cache"))
+    cfg = dataclasses.replace(_tiny_config(tmp_path / "model"), crosscheck=None, set_points_mps=())
+    out = tmp_path / "out"
+    comp = reproduce_vehicles(out, ["paper-escape", "suv-1p9l-map"], config=cfg,
+                              roads=[(builtin_road("rp1"), 30.0)], progress=False)
+    assert list(comp.results) == ["paper-escape", "suv-1p9l-map"]
+    suv = comp.results["suv-1p9l-map"]
+    assert suv.config.vehicle == builtin_vehicle("suv-1p9l-map")
+    # Each vehicle trains its own networks, in its own model folders.
+    dirs = {n.model_dir for r in comp.results.values() for n in r.networks.values()}
+    assert len(dirs) == 4 and any("suv-1p9l-map" in d for d in dirs)
+    # The first vehicle's run is the output folder's; the other's in vehicles/<key>; the comparison beside them.
+    for name in OUTPUT_FILES.values():
+        assert (out / name).is_file() and (out / VEHICLES_DIRNAME / "suv-1p9l-map" / name).is_file()
+    page = (out / COMPARISON_FILES["comparison_html"]).read_text()
+    assert "SUV with a scaled 1.9 L engine map" in page and "id='comparison'" in page
+    with open(out / COMPARISON_FILES["comparison_csv"], newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["vehicle_key"] for r in rows} == {"paper-escape", "suv-1p9l-map"}
+    assert {r["controller"] for r in rows} >= {"DP", "PT-MPC", "AT-MPC", "Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC"}
+    # The savings differ between the vehicles: the fuel map is part of the result.
+    by = {(r["vehicle_key"], r["controller"]): float(r["saving_vs_pi_equal_speed_pct"]) for r in rows}
+    assert by[("paper-escape", "DP")] != by[("suv-1p9l-map", "DP")]
+    # Each report names its vehicle and its steady-cruise economy.
+    report = (out / VEHICLES_DIRNAME / "suv-1p9l-map" / OUTPUT_FILES["report_html"]).read_text()
+    assert "<b>Vehicle:</b> SUV with a scaled 1.9 L engine map" in report and "mpg" in report
+    assert not (out / ".partial-vehicles").exists()

@@ -237,7 +237,7 @@ def run_lmpc_benchmark(n_steps: int = 500, gamma_schedule: str = "fixed", road_n
     ipopt_tol : IPOPT's ``tol``; None keeps its default (1e-8), which bounds the objective agreement
     """
     road = synthetic_road(road_name)
-    cfg = MPCConfig() if config is None else config
+    cfg = MPCConfig.for_vehicle(params) if config is None else config
     n = cfg.horizon
     if n_steps < 1 or n_steps + n > road.n_segments:
         raise ValueError(f"n_steps must be in 1..{road.n_segments - n} for road {road_name!r}")
@@ -391,7 +391,7 @@ def run_eco_benchmark(n_steps: int = 500, lambda_schedule: str = "fixed", road_n
     from .eco import CoastState, EcoMPC, best_efficiency_torque_nm
 
     road = synthetic_road(road_name)
-    cfg = MPCConfig() if config is None else config
+    cfg = MPCConfig.for_vehicle(params) if config is None else config
     n = cfg.horizon
     if n_steps < 1 or n_steps + n > road.n_segments:
         raise ValueError(f"n_steps must be in 1..{road.n_segments - n} for road {road_name!r}")
@@ -435,36 +435,40 @@ def run_eco_benchmark(n_steps: int = 500, lambda_schedule: str = "fixed", road_n
         lmpc_step_ms_median=lmpc.lmpc_step_ms_median, **cmp)
 
 
-def run_pipeline_benchmarks(model_dir: str | None = None) -> dict[str, float | int | str]:
+def run_pipeline_benchmarks(model_dir: str | None = None,
+                            params: VehicleParams = FORD_ESCAPE_2015) -> dict[str, float | int | str]:
     """The pipeline's figures, timed in the same run: DP (lagrange) and inverse optimization on trp at
     30 m/s, a closed-loop LMPC run on rp1, and the AT-MPC and AT-Eco-MPC steps (features + network + QP) on rp1
     when trained tuners exist (``model_dir`` is the paper's; the eco one is ``model_dir + "-eco"``, by default
     the user's default models).
 
     Targets: DP lagrange on trp <= 10 s; the whole trp inverse in seconds (<= 0.5 ms per window); closed-loop
-    LMPC on rp1 <= 15 s; AT-MPC step median <= 1 ms; AT-Eco-MPC step median <= 0.5 ms.
+    LMPC on rp1 <= 15 s; AT-MPC step median <= 1 ms; AT-Eco-MPC step median <= 0.5 ms. ``params``: the vehicle
+    (its own default models when ``model_dir`` is None).
     """
     from .controllers import ATMPC, LMPC, EcoATMPC
     from .dp import solve_dp
     from .inverse import inverse_gamma, kkt_structure
+    from .plant import PlantParams
     from .simulate import simulate
 
     out: dict[str, float | int | str] = {}
     trp = synthetic_road("trp")
-    dp = solve_dp(trp, 30.0)
+    dp = solve_dp(trp, 30.0, params)
     out["dp_lagrange_trp_s"] = dp.runtime_s
-    inv = inverse_gamma(kkt_structure(LinearMPC(FORD_ESCAPE_2015, 30.0)), dp.v_mps, dp.torque_nm, ds_m=trp.ds_m)
+    inv = inverse_gamma(kkt_structure(LinearMPC(params, 30.0)), dp.v_mps, dp.torque_nm, ds_m=trp.ds_m)
     out["inverse_trp_s"] = inv.runtime_s
     out["inverse_ms_per_window"] = 1e3 * inv.runtime_s / inv.n_windows
     rp1 = synthetic_road("rp1")
-    lmpc = simulate(rp1, LMPC(0.003), 30.0)
+    plant = PlantParams(vehicle=params)
+    lmpc = simulate(rp1, LMPC(0.003, params=params), 30.0, plant_params=plant)
     out["lmpc_closed_loop_rp1_s"] = lmpc.runtime_s
     from .dataset import default_model_dir
     from .tuner import GammaTuner, target_of_formulation
 
     for prefix, formulation, controller in (("atmpc", "paper", ATMPC), ("at_eco", "eco", EcoATMPC)):
         if model_dir is None:
-            path = default_model_dir(formulation)
+            path = default_model_dir(formulation, params)
         else:
             path = model_dir if formulation == "paper" else f"{model_dir}-{formulation}"
         try:
@@ -474,7 +478,7 @@ def run_pipeline_benchmarks(model_dir: str | None = None) -> dict[str, float | i
             out[f"{prefix}_step_ms_median"] = (f"skipped: no trained tuner ({reason}); run 'ecocruise train "
                                                f"--formulation {formulation}'")
             continue
-        run = simulate(rp1, controller(tuner), 30.0).metrics
+        run = simulate(rp1, controller(tuner, params=params), 30.0, plant_params=plant).metrics
         out[f"{prefix}_step_ms_median"] = run.step_ms_median
         out[f"{prefix}_step_ms_p99"] = run.step_ms_p99
         out[f"{prefix}_solve_ms_median"] = run.solve_ms_median
@@ -482,12 +486,13 @@ def run_pipeline_benchmarks(model_dir: str | None = None) -> dict[str, float | i
 
 
 def main(n_steps: int = 500, ipopt: bool = True, pipeline: bool = True,
-         model_dir: str | None = None, eco: bool = True) -> dict[str, float | int | str]:
+         model_dir: str | None = None, eco: bool = True,
+         params: VehicleParams = FORD_ESCAPE_2015) -> dict[str, float | int | str]:
     """Both gamma schedules of the LMPC step (the headline figures are the fixed-gamma LMPC's), both lambda
     schedules of the eco MPC step (keys ``eco_...`` and ``eco_varying_...``) unless ``eco`` is False, then
-    the pipeline figures of :func:`run_pipeline_benchmarks` unless ``pipeline`` is False."""
-    fixed = run_lmpc_benchmark(n_steps, "fixed", ipopt=ipopt)
-    varying = run_lmpc_benchmark(n_steps, "varying", ipopt=ipopt)
+    the pipeline figures of :func:`run_pipeline_benchmarks` unless ``pipeline`` is False; all on ``params``."""
+    fixed = run_lmpc_benchmark(n_steps, "fixed", params=params, ipopt=ipopt)
+    varying = run_lmpc_benchmark(n_steps, "varying", params=params, ipopt=ipopt)
     out: dict[str, float | int | str] = fixed.as_dict()
     for key, value in varying.as_dict().items():
         if key not in ("road", "n_steps", "gamma_schedule"):
@@ -495,14 +500,14 @@ def main(n_steps: int = 500, ipopt: bool = True, pipeline: bool = True,
     met = fixed.lmpc_step_ms_median <= 0.5 and fixed.lmpc_step_ms_p99 <= 2.0 and not fixed.speedup_vs_ipopt < 30.0
     if eco:
         for schedule, prefix in (("fixed", "eco_"), ("varying", "eco_varying_")):
-            res = run_eco_benchmark(n_steps, schedule, ipopt=ipopt)
+            res = run_eco_benchmark(n_steps, schedule, params=params, ipopt=ipopt)
             for key, value in res.as_dict().items():
                 if key not in ("road", "n_steps"):
                     out[prefix + key.removeprefix("eco_")] = value
             if schedule == "fixed":
                 met = met and res.eco_step_ms_median <= 0.5 and not res.speedup_vs_ipopt < 30.0
     if pipeline:
-        out.update(run_pipeline_benchmarks(model_dir))
+        out.update(run_pipeline_benchmarks(model_dir, params))
         at = out.get("atmpc_step_ms_median")
         at_eco = out.get("at_eco_step_ms_median")
         met = (met and float(out["dp_lagrange_trp_s"]) <= 10.0 and float(out["inverse_ms_per_window"]) <= 0.5

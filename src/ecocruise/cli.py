@@ -87,16 +87,33 @@ def _check_output_path(path: str | None, flag: str, folder: bool) -> None:
         raise ValueError(f"{flag} {path}: {target} is not writable")
 
 
-def _check_set_point(v_ref_mps: float) -> None:
+def _check_set_point(v_ref_mps: float, vehicle=None) -> None:  # noqa: ANN001
     """A set point must be positive and one the vehicle can hold on the flat (else one error line, exit 2)."""
     from .vehicle import FORD_ESCAPE_2015, max_sustained_speed_mps
 
     if v_ref_mps <= 0:
         raise ValueError(f"--v-ref must be a positive speed [m/s], got {v_ref_mps:g}")
-    top = max_sustained_speed_mps(FORD_ESCAPE_2015)
+    top = max_sustained_speed_mps(FORD_ESCAPE_2015 if vehicle is None else vehicle)
     if v_ref_mps > top:
         raise ValueError(f"--v-ref {v_ref_mps:g} m/s is above the {top:.1f} m/s the vehicle can sustain on the flat "
                          "in any gear")
+
+
+def _add_vehicle(p: argparse.ArgumentParser, repeat: bool = False) -> None:
+    """``--vehicle NAME|FILE``: a built-in vehicle or a vehicle file (``args.vehicle_params`` once loaded)."""
+    what = ("vehicle: a built-in name (see 'ecocruise vehicles') or a vehicle file (.toml, see 'ecocruise vehicle'); "
+            "default paper-escape, the paper's")
+    if repeat:
+        p.add_argument("--vehicle", dest="vehicle_specs", action="append", default=None, metavar="NAME|FILE",
+                       help=what + " (repeatable: each vehicle is run and compared; a full run without it runs every "
+                                   "built-in vehicle)")
+    else:
+        p.add_argument("--vehicle", dest="vehicle_spec", default=None, metavar="NAME|FILE", help=what)
+
+
+def _vehicle(args: argparse.Namespace):  # noqa: ANN202 - a VehicleParams
+    """The vehicle of ``--vehicle`` (loaded once, before the work; a bad file is one error line, exit 2)."""
+    return args.vehicle_params
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
@@ -117,6 +134,13 @@ def _add_road_source(p: argparse.ArgumentParser, flag: str | None = "--road") ->
     p.add_argument("--smooth-window", type=_finite_float, default=None, metavar="M",
                    help="smoothing window [m] for the profile (elevation input is always smoothed; default window "
                         "documented in roads_io)")
+
+
+def _vehicle_input(args: argparse.Namespace) -> str:
+    """The ``--vehicle`` argument as it can be loaded again from elsewhere: a built-in name, or an absolute path."""
+    spec = getattr(args, "vehicle_spec", None) or "paper-escape"
+    path = Path(spec).expanduser()
+    return str(path.resolve()) if path.exists() else spec
 
 
 def _road_input(road_arg: str) -> str:
@@ -275,16 +299,88 @@ def _economy(fuel_kg: float, distance_m: float) -> dict[str, float]:
     return {"fuel_l_per_100km": l_per_100km(fuel_kg, distance_m), "mpg": mpg_us(fuel_kg, distance_m)}
 
 
+# ---------------------------------------------------------------------------------------------------
+# vehicles / vehicle
+# ---------------------------------------------------------------------------------------------------
+
+def cmd_vehicles(args: argparse.Namespace) -> int:
+    from .vehicle import summarize_vehicle
+    from .vehicle_io import BUILTIN_VEHICLES, builtin_vehicle
+
+    rows = []
+    for name, description in BUILTIN_VEHICLES.items():
+        summary = summarize_vehicle(builtin_vehicle(name)).to_json()
+        rows.append({"key": name, "description": description, **summary})
+    lines = [f"{'name':16s} {'mass kg':>8s} {'fuel map':10s} {'peak eff':>8s}  steady-cruise economy  description"]
+    for r in rows:
+        economy = ", ".join(f"{c['mpg']:.1f}" for c in r["cruise"])
+        speeds = "/".join(f"{c['speed_mps']:g}" for c in r["cruise"])
+        lines.append(f"{r['key']:16s} {r['mass_kg']:8.0f} {r['fuel_map_kind']:10s} "
+                     f"{100 * r['peak_brake_efficiency']:7.1f}%  {economy} mpg @ {speeds} m/s  {r['description']}")
+    _emit(args, {"vehicles": rows}, "\n".join(lines))
+    return 0
+
+
+def _setup_vehicle(p: argparse.ArgumentParser) -> None:
+    p.add_argument("vehicle_input", metavar="NAME|FILE", help="built-in vehicle name (see 'ecocruise vehicles') or a "
+                                                              "vehicle file (.toml)")
+    p.add_argument("--plot", metavar="FILE.png", help="write the engine's BSFC map with the full-load curve and the "
+                                                      "top-gear cruise line to a PNG")
+    p.add_argument("--write", metavar="FILE.toml", help="write the vehicle as a vehicle file (a template to edit)")
+
+
+def cmd_vehicle(args: argparse.Namespace) -> int:
+    from .vehicle import summarize_vehicle
+    from .vehicle_io import load_vehicle, vehicle_key, write_vehicle
+
+    veh = load_vehicle(args.vehicle_input)
+    summary = summarize_vehicle(veh).to_json()
+    payload: dict[str, Any] = {"key": vehicle_key(veh), **summary}
+    lines = [f"{veh.name} ({payload['key']})",
+             f"  mass {summary['mass_kg']:.0f} kg; road load alpha0..4 = "
+             + ", ".join(f"{a:.5g}" for a in summary["alphas"]),
+             f"  gears {', '.join(f'{g:g}' for g in summary['gear_ratios'])}; final drive "
+             f"{summary['final_drive']:.4f}; wheel radius {summary['wheel_radius_m']:.3f} m",
+             f"  fuel map: {summary['fuel_map_kind']}; peak full-load torque {summary['peak_torque_nm']:.1f} Nm; "
+             f"peak brake efficiency {100 * summary['peak_brake_efficiency']:.1f} %",
+             "  steady cruise on the flat:"]
+    for c in summary["cruise"]:
+        lines.append(f"    {c['speed_mps']:5.1f} m/s: gear {c['gear']}, {c['engine_speed_rpm']:.0f} rpm, "
+                     f"{c['torque_nm']:.1f} Nm, {c['fuel_rate_kg_h']:.3f} kg/h = {c['l_per_100km']:.2f} L/100 km "
+                     f"= {c['mpg']:.1f} mpg")
+    if summary.get("fuel_map_source"):
+        lines.append(f"  source: {summary['fuel_map_source']}")
+    files = []
+    if args.plot:
+        from .report import plot_vehicle_map
+
+        files.append(str(plot_vehicle_map(veh, args.plot)))
+    if args.write:
+        target = Path(args.write).expanduser()
+        if target.is_dir():
+            raise ValueError(f"--write {target} is a folder")
+        write_vehicle(veh, target)
+        files.append(str(target))
+    if files:
+        payload["files"] = files
+        lines.append("wrote " + " and ".join(files))
+    _emit(args, payload, "\n".join(lines))
+    return 0
+
+
 def cmd_dp(args: argparse.Namespace) -> int:
     from .dp import DPGrid, dp_frontier, solve_dp
 
     road = _load_road(args)
     bounds = _dp_bounds(args)
     grid = DPGrid() if args.v_step is None else DPGrid(v_step_mps=args.v_step)
-    _log(args, f"ecocruise: DP ({args.method}) on {road.name}, {road.length_m / 1000:.1f} km, Vref {args.v_ref:g} m/s")
-    sol = solve_dp(road, args.v_ref, bounds=bounds, method=args.method, grid=grid)
+    veh = _vehicle(args)
+    _log(args, f"ecocruise: DP ({args.method}) on {road.name}, {road.length_m / 1000:.1f} km, Vref {args.v_ref:g} m/s "
+               f"({veh.name})")
+    sol = solve_dp(road, args.v_ref, veh, bounds=bounds, method=args.method, grid=grid)
     payload: dict[str, Any] = {
-        "road": road.name, "v_ref_mps": args.v_ref, "method": sol.method, "distance_m": sol.distance_m,
+        "road": road.name, "v_ref_mps": args.v_ref, "vehicle": veh.name, "method": sol.method,
+        "distance_m": sol.distance_m,
         "time_s": sol.total_time_s, "avg_speed_mps": sol.avg_speed_mps, "fuel_kg": sol.fuel_kg,
         **_economy(sol.fuel_kg, sol.distance_m), "runtime_s": sol.runtime_s, "lambda_kg_per_s": sol.lambda_,
         "n_v_nodes": sol.n_v_nodes, "n_tau_nodes_max": sol.n_tau_nodes_max,
@@ -293,7 +389,7 @@ def cmd_dp(args: argparse.Namespace) -> int:
             f"(avg {sol.avg_speed_mps:.3f} m/s), fuel {sol.fuel_kg:.4f} kg = {payload['fuel_l_per_100km']:.3f} "
             f"L/100 km = {payload['mpg']:.2f} mpg; {sol.runtime_s:.2f} s")
     if args.frontier:
-        fr = dp_frontier(road, args.v_ref, args.frontier, bounds=bounds, method=args.method, grid=grid)
+        fr = dp_frontier(road, args.v_ref, args.frontier, veh, bounds=bounds, method=args.method, grid=grid)
         payload["frontier"] = [{"avg_speed_mps": float(v), "fuel_kg": float(f)}
                                for v, f in zip(fr.avg_speed_mps, fr.fuel_kg, strict=True)]
         text += "\nfrontier:" + "".join(f"\n  {p['avg_speed_mps']:.3f} m/s  {p['fuel_kg']:.4f} kg"
@@ -338,7 +434,9 @@ def cmd_inverse(args: argparse.Namespace) -> int:
                f"{args.v_ref:g} m/s")
     if args.formulation == "eco":
         return _inverse_eco(args, road)
-    pre = pretuned_gamma(road, args.v_ref, mpc_config=MPCConfig(terminal_weight=args.terminal_weight))
+    veh = _vehicle(args)
+    pre = pretuned_gamma(road, args.v_ref, veh, mpc_config=MPCConfig.for_vehicle(veh,
+                                                                            terminal_weight=args.terminal_weight))
     inv = pre.inverse
     payload = {**inv.summary(), "dp_runtime_s": pre.dp.runtime_s}
     text = (f"inverse optimization on {road.name} at {args.v_ref:g} m/s: {inv.n_windows} windows, gamma median "
@@ -359,11 +457,11 @@ def cmd_inverse(args: argparse.Namespace) -> int:
 def _inverse_eco(args: argparse.Namespace, road) -> int:  # noqa: ANN001
     from .inverse import pretuned_weight
     from .mpc import MPCConfig
-    from .vehicle import FORD_ESCAPE_2015
 
-    pre = pretuned_weight(road, args.v_ref, formulation="eco")
+    veh = _vehicle(args)
+    pre = pretuned_weight(road, args.v_ref, veh, formulation="eco")
     inv = pre.inverse
-    lam0 = pre.formulation.make_law(FORD_ESCAPE_2015, args.v_ref, MPCConfig()).nominal_weight()
+    lam0 = pre.formulation.make_law(veh, args.v_ref, MPCConfig.for_vehicle(veh)).nominal_weight()
     payload = {"formulation": "eco", **inv.summary(), "lambda0_kg_s": lam0, "dp_runtime_s": pre.dp.runtime_s}
     text = (f"inverse optimization (eco) on {road.name} at {args.v_ref:g} m/s: {inv.n_windows} windows, lambda median "
             f"{payload['lambda_median_kg_s']:.3e} kg/s = {payload['lambda_median_kg_s'] / lam0:.3f} lambda0 "
@@ -437,13 +535,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if eco and args.lambda_kg_s is not None and args.lambda_kg_s <= 0:
         raise ValueError(f"--lambda must be a positive price of time [kg/s], got {args.lambda_kg_s:g}")
     road = _load_road(args, min_length_m=_closed_loop_length_m(args.ds))
-    cfg = MPCConfig(terminal_weight=args.terminal_weight)
+    veh = _vehicle(args)
+    cfg = MPCConfig.for_vehicle(veh, terminal_weight=args.terminal_weight)
     tuner = None
     if args.controller == "atmpc":
         from .dataset import default_tuner
 
         tuner = default_tuner(args.model, log=lambda m: _log(args, m), progress=not args.json,
-                              formulation=args.formulation)
+                              formulation=args.formulation, vehicle=veh)
         rng = tuner.v_ref_range_mps
         if rng is not None and not rng[0] <= args.v_ref <= rng[1] and not args.allow_extrapolation:
             raise ValueError(f"--v-ref {args.v_ref:g} m/s is outside the {rng[0]:g}..{rng[1]:g} m/s its network was "
@@ -456,16 +555,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         bounds = _dp_bounds(args) if _dp_bounds_given(args) else None
         if args.controller == "dp":
-            dp = solve_dp(road, args.v_ref, bounds=bounds, method=args.dp_method)
+            dp = solve_dp(road, args.v_ref, veh, bounds=bounds, method=args.dp_method)
         else:
-            pretuned = pretuned_weight(road, args.v_ref, mpc_config=cfg, formulation=args.formulation,
+            pretuned = pretuned_weight(road, args.v_ref, veh, mpc_config=cfg, formulation=args.formulation,
                                        dp_bounds=bounds, dp_method=args.dp_method)
-    ctrl = make_controller(args.controller, road, args.v_ref, gamma=args.lambda_kg_s if eco else args.gamma,
+    ctrl = make_controller(args.controller, road, args.v_ref, veh, gamma=args.lambda_kg_s if eco else args.gamma,
                            mpc_config=cfg, tuner=tuner, formulation=args.formulation, dp=dp, pretuned=pretuned,
                            speed_feedback=False if args.no_speed_feedback else None)
-    _log(args, f"ecocruise: {ctrl.name} on {road.name} ({road.length_m / 1000:.1f} km) at {args.v_ref:g} m/s")
-    res = simulate(road, ctrl, args.v_ref, progress=not args.json)
+    _log(args, f"ecocruise: {ctrl.name} on {road.name} ({road.length_m / 1000:.1f} km) at {args.v_ref:g} m/s, "
+               f"{veh.name}")
+    from .plant import PlantParams
+
+    res = simulate(road, ctrl, args.v_ref, plant_params=PlantParams(vehicle=veh), progress=not args.json)
     payload = _sim_payload(res)
+    payload["vehicle"] = veh.name
     text = (f"{res.controller} on {res.road_name} (first {payload['distance_m'] / 1000:.2f} km): avg "
             f"{payload['avg_speed_mps']:.3f} m/s (ends at {payload['v_end_mps']:.2f}), "
             f"fuel {payload['fuel_kg']:.4f} kg "
@@ -484,6 +587,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         # (the set point, the road's source, the evaluated stretch).
         side = write_json(Path(args.out) / f"{stem}.json",
                           {**payload, "kind": args.controller, "formulation": args.formulation,
+                           "vehicle_input": _vehicle_input(args),
                            "road_source": road.source, "road_input": _road_input(args.road), "ds_m": road.ds_m,
                            "smooth_window_m": args.smooth_window, "eval_margin_m": DEFAULT_EVAL_MARGIN_M})
         payload["files"].append(str(side))
@@ -532,16 +636,18 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     length_m = args.length_km * 1000.0 if args.length_km is not None else (QUICK_LENGTH_M if args.quick else None)
-    spec_kw: dict[str, Any] = {"road": args.road, "length_m": length_m, "formulation": args.formulation}
+    veh = _vehicle(args)
+    spec_kw: dict[str, Any] = {"road": args.road, "length_m": length_m, "formulation": args.formulation,
+                               "params": veh}
     if args.set_points is not None:
         spec_kw["set_points_mps"] = tuple(args.set_points)
     spec = DatasetSpec(**spec_kw)
     epochs = args.epochs if args.epochs is not None else (QUICK_MAX_EPOCHS if args.quick else None)
     cfg = TunerConfig() if epochs is None else TunerConfig(max_epochs=epochs)
-    out = Path(args.out).expanduser() if args.out else default_model_dir(args.formulation)
+    out = Path(args.out).expanduser() if args.out else default_model_dir(args.formulation, veh)
     where = "all of it" if length_m is None else f"first {length_m / 1000:g} km"
     _log(args, f"ecocruise: training the {tuner_target(args.formulation)} tuner ({args.formulation} formulation) "
-               f"on {spec.road} ({where}) at "
+               f"for {veh.name} on {spec.road} ({where}) at "
                f"{','.join(f'{v:g}' for v in spec.set_points_mps)} m/s, at most {cfg.max_epochs} epochs, into {out}")
     tuner, report, ds = train_tuner(spec, cfg, out_dir=out, scheduler=args.scheduler, progress=not args.json,
                                     max_workers=args.workers, log=lambda m: _log(args, m))
@@ -632,11 +738,53 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     def log(message: str) -> None:
         _log(args, message if message.startswith("ecocruise:") else f"ecocruise: {message}")
 
+    from .vehicle_io import BUILTIN_VEHICLES, builtin_vehicle
+
+    vehicles = list(args.vehicles_params)
+    if not vehicles:
+        # The full run compares every built-in vehicle (does a conclusion depend on the fuel map?); the quick one
+        # is the smoke test of the paper's.
+        vehicles = [builtin_vehicle(n) for n in (BUILTIN_VEHICLES if not args.quick else ("paper-escape",))]
+    if len(vehicles) > 1:
+        return _reproduce_vehicles(args, vehicles, cfg, cases, log)
+    cfg = dataclasses.replace(cfg, vehicle=vehicles[0])
     res = reproduce(args.out, scheduler=args.scheduler, roads=cases, progress=not quiet, log=None if quiet else log,
                     config=cfg)
     payload = res.to_json()
+    _emit(args, payload, "\n".join(_reproduce_lines(args, res)))
+    return 0
+
+
+def _reproduce_vehicles(args: argparse.Namespace, vehicles: list, cfg, cases, log) -> int:  # noqa: ANN001
+    """``reproduce`` with several vehicles: each one's run, then the table of their equal-speed savings."""
+    from .reproduce import reproduce_vehicles
+
+    quiet = bool(args.json)
+    comp = reproduce_vehicles(args.out, vehicles, config=cfg, scheduler=args.scheduler, roads=cases,
+                              progress=not quiet, log=None if quiet else log)
+    lines: list[str] = []
+    for res in comp.results.values():
+        lines += [f"== {res.config.vehicle.name}"] + _reproduce_lines(args, res)
+    lines.append("equal-speed savings against each vehicle's own PI line [%]:")
+    keys = list(comp.results)
+    lines.append(f"  {'case':9s} {'controller':12s} " + " ".join(f"{k:>16s}" for k in keys))
+    table: dict[tuple[str, str], dict[str, float]] = {}
+    for r in comp.rows:
+        table.setdefault((f"{r['road']}@{r['v_ref_mps']:g}", str(r["controller"])), {})[str(r["vehicle_key"])] = \
+            float(r["saving_vs_pi_equal_speed_pct"])
+    for (case, ctrl), by_vehicle in table.items():
+        cells = " ".join(f"{by_vehicle.get(k, math.nan):+16.2f}" for k in keys)
+        lines.append(f"  {case:9s} {ctrl:12s} {cells}")
+    lines.append(f"  comparison: {comp.files['comparison_html']}")
+    _emit(args, comp.to_json(), "\n".join(lines))
+    return 0
+
+
+def _reproduce_lines(args: argparse.Namespace, res) -> list[str]:  # noqa: ANN001
+    """The text summary of one vehicle's ``reproduce``: every row, the claims, the report's path."""
     lines = [f"reproduce{' (quick)' if args.quick else ''}: {len(res.roads)} road and set-point cases in "
-             f"{res.timings_s['total_s']:.0f} s (network {res.network.source}, {res.network.runtime_s:.0f} s)",
+             f"{res.timings_s['total_s']:.0f} s (network {res.network.source}, {res.network.runtime_s:.0f} s), "
+             f"{res.config.vehicle.name}",
              "  fuel_ke: kinetic-energy-corrected; 'eq-speed %': saving vs the PI line at the run's own speed; "
              "'gap %': to the plant frontier",
              f"  {'road':9s} {'controller':20s} {'avg m/s':>8s} {'fuel_ke kg':>10s} {'eq-speed %':>10s} "
@@ -654,8 +802,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         verdict = "n/a" if c.held is None else ("held" if c.held else "NOT held")
         lines.append(f"  claim {c.key}: {verdict} -- {c.measured}")
     lines.append(f"  report: {res.files['report_html']}")
-    _emit(args, payload, "\n".join(lines))
-    return 0
+    return lines
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -684,7 +831,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         ipopt = False
         note = (" (IPOPT skipped: CasADi is not installed; pip install -e \".[bench]\" adds it)")
     _log(args, f"ecocruise: LMPC benchmark, {args.steps} steps on rp1" + (" (+ IPOPT)" if ipopt else note))
-    payload = bench_main(args.steps, ipopt=ipopt, pipeline=not args.lmpc_only, model_dir=args.model)
+    payload = bench_main(args.steps, ipopt=ipopt, pipeline=not args.lmpc_only, model_dir=args.model,
+                         params=_vehicle(args))
     if note:
         payload["ipopt_skipped"] = "CasADi is not installed (the 'bench' extra)"
     text = "\n".join(f"{k:40s} {v:.4g}" if isinstance(v, float) else f"{k:40s} {v}" for k, v in payload.items())
@@ -717,7 +865,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         raise ValueError(f"--onnx {target} is a folder")
     if target.suffix != ".onnx":
         raise ValueError(f"--onnx {target} must end in .onnx")
-    model_dir = Path(args.model).expanduser() if args.model else default_model_dir(args.formulation)
+    model_dir = Path(args.model).expanduser() if args.model else default_model_dir(args.formulation, _vehicle(args))
     try:
         tuner = GammaTuner.load(model_dir, expected_target=target_of_formulation(args.formulation))
     except ValueError as exc:
@@ -835,6 +983,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_ArgumentParser)
     commands: list[tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[..., int]]] = [
         ("roads", "list the built-in roads", lambda p: None, cmd_roads),
+        ("vehicles", "list the built-in vehicles", lambda p: None, cmd_vehicles),
+        ("vehicle", "figures of one vehicle (mass, road load, gears, cruise economy, peak efficiency) and a plot "
+         "of its engine map", _setup_vehicle, cmd_vehicle),
         ("road", "figures (and a plot) of one road", _setup_road, cmd_road),
         ("dp", "global fuel optimum by dynamic programming (and the DP frontier)", _setup_dp, cmd_dp),
         ("inverse", "the MPC weight along a road (the eco price of time, or the paper's gamma) by inverse "
@@ -851,9 +1002,15 @@ def build_parser() -> argparse.ArgumentParser:
         ("crosscheck", "the fuel of 'simulate --out' runs under NREL FASTSim, an independent model, beside ecocruise's",
          _setup_crosscheck, cmd_crosscheck),
     ]
+    # Every command that computes with a vehicle takes --vehicle (crosscheck reads it from the runs' descriptions).
+    with_vehicle = {"dp", "inverse", "simulate", "train", "bench", "export-model"}
     for name, help_text, setup, func in commands:
         p = sub.add_parser(name, help=help_text, description=help_text)
         setup(p)
+        if name in with_vehicle:
+            _add_vehicle(p)
+        elif name == "reproduce":
+            _add_vehicle(p, repeat=True)
         p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
         p.set_defaults(func=func)
     return parser
@@ -898,10 +1055,23 @@ def _main(argv: Sequence[str] | None) -> int:
         # Output paths are checked before the work, so that a long computation never ends in "File exists".
         _check_output_path(getattr(args, "out", None), "--out", folder=True)
         _check_output_path(getattr(args, "plot", None), "--plot", folder=False)
-        if isinstance(getattr(args, "v_ref", None), float):
-            _check_set_point(args.v_ref)
-        for v in getattr(args, "v_refs", None) or []:
-            _check_set_point(v)
+        # Vehicles are loaded before the work: a bad vehicle file is one error line naming the file and field.
+        vehicles = []
+        if hasattr(args, "vehicle_spec"):
+            from .vehicle_io import load_vehicle
+
+            args.vehicle_params = load_vehicle(args.vehicle_spec or "paper-escape")
+            vehicles = [args.vehicle_params]
+        elif hasattr(args, "vehicle_specs"):
+            from .vehicle_io import load_vehicle
+
+            args.vehicles_params = [load_vehicle(v) for v in args.vehicle_specs or []]
+            vehicles = args.vehicles_params
+        for veh in vehicles or [None]:
+            if isinstance(getattr(args, "v_ref", None), float):
+                _check_set_point(args.v_ref, veh)
+            for v in getattr(args, "v_refs", None) or []:
+                _check_set_point(v, veh)
         return int(args.func(args))
     except (ValueError, OSError, RuntimeError) as exc:
         if os.environ.get("ECOCRUISE_DEBUG"):

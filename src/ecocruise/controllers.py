@@ -238,7 +238,7 @@ class _MPCBase:
         from .mpc import MPCConfig, make_formulation
 
         self.params = params
-        self.config = config if config is not None else MPCConfig()
+        self.config = config if config is not None else MPCConfig.for_vehicle(params)
         self.formulation = make_formulation(formulation)
         self._law = None
         self._v_ref = math.nan

@@ -139,7 +139,8 @@ QUICK_MAX_EPOCHS = 40
 DP_METHOD = "lagrange"
 #: Source modules whose text enters :func:`code_fingerprint`: those a unit's result is computed by. The road
 #: profile itself is hashed, and features are computed at assembly, so roads_io and tuner are not among them.
-_SOURCE_MODULES = ("dp", "inverse", "inverse_eco", "eco", "fuel_hull", "mpc", "qp", "road", "vehicle")
+_SOURCE_MODULES = ("dp", "inverse", "inverse_eco", "eco", "fuel_hull", "fuel_map", "driveline", "mpc", "qp", "road",
+                   "vehicle")
 _UNIT_FORMAT = "ecocruise-gamma-unit"
 _DATASET_FORMAT = "ecocruise-gamma-dataset"
 _DATASET_FORMAT_VERSION = 1
@@ -816,11 +817,26 @@ def cache_dir() -> Path:
     return _user_cache_dir()
 
 
-def default_model_dir(formulation: str = "paper") -> Path:
-    """Where the default AT-MPC tuner of ``formulation`` lives: ``cache_dir()/model`` for the paper's gamma,
-    ``cache_dir()/model-eco`` for the eco formulation's relative price of time."""
+def default_model_dir(formulation: str = "paper", vehicle: VehicleParams | None = None) -> Path:
+    """Where the default AT-MPC tuner of ``formulation`` for ``vehicle`` lives.
+
+    For the paper's vehicle (the default) ``cache_dir()/model`` for the paper's gamma and ``cache_dir()/model-eco``
+    for the eco formulation's relative price of time; for another vehicle ``model-<key>`` and ``model-<key>-eco``
+    with its :func:`~ecocruise.vehicle_io.vehicle_key` (a built-in's name, or ``custom-`` and a content hash), so
+    that each vehicle has its own networks.
+    """
     target_of_formulation(formulation)  # refuses an unknown formulation
-    return _user_cache_dir() / ("model" if formulation == "paper" else f"model-{formulation}")
+    return _user_cache_dir() / model_dirname(formulation, vehicle)
+
+
+def model_dirname(formulation: str = "paper", vehicle: VehicleParams | None = None, base: str = "model") -> str:
+    """``base``, ``-<vehicle key>`` unless the vehicle is the paper's, ``-<formulation>`` unless it is "paper"."""
+    from .vehicle_io import vehicle_key
+
+    name = base
+    if vehicle is not None and vehicle != FORD_ESCAPE_2015:
+        name += f"-{vehicle_key(vehicle)}"
+    return name if formulation == "paper" else f"{name}-{formulation}"
 
 
 def build_dataset(spec: DatasetSpec | None = None, cache_dir: str | os.PathLike | None = None,
@@ -993,7 +1009,8 @@ def _estimate_minutes(spec: DatasetSpec, cfg: TunerConfig) -> float:
 
 def default_tuner(model_dir: str | os.PathLike | None = None, log: Callable[[str], None] = _stderr_log, *,
                   spec: DatasetSpec | None = None, tuner_config: TunerConfig | None = None,
-                  executor: str = "local", progress: bool = True, formulation: str = "paper") -> GammaTuner:
+                  executor: str = "local", progress: bool = True, formulation: str = "paper",
+                  vehicle: VehicleParams | None = None) -> GammaTuner:
     """The AT-MPC tuner of ``formulation``: ``model_dir`` if given, else the user's default model, trained on
     first use.
 
@@ -1007,6 +1024,7 @@ def default_tuner(model_dir: str | os.PathLike | None = None, log: Callable[[str
         to be trained
     formulation : "paper" (gamma) or "eco" (lambda / lambda0); the default models are kept apart
         (:func:`default_model_dir`)
+    vehicle : whose default model (default the paper's vehicle); its training set is that vehicle's
     executor, progress : as :func:`build_dataset`, for that training
 
     Returns
@@ -1023,13 +1041,16 @@ def default_tuner(model_dir: str | os.PathLike | None = None, log: Callable[[str
     wanted = target_of_formulation(formulation)
     if model_dir is not None:
         return GammaTuner.load(model_dir, expected_target=wanted)
-    target = default_model_dir(formulation)
+    target = default_model_dir(formulation, vehicle)
     if (target / "manifest.json").exists() or (target / "model.npz").exists():
         try:
             return GammaTuner.load(target, expected_target=wanted)
         except ValueError as exc:
             log(f"ecocruise: the default AT-MPC tuner in {target} is unusable ({exc}); retraining it")
-    s = DatasetSpec(formulation=formulation) if spec is None else spec
+    veh = FORD_ESCAPE_2015 if vehicle is None else vehicle
+    s = DatasetSpec(formulation=formulation, params=veh) if spec is None else spec
+    if s.params != veh:
+        raise ValueError(f"the training set is for the vehicle {s.params.name!r}, not {veh.name!r}")
     if s.formulation.name != formulation:
         raise ValueError(f"the training set is in the {s.formulation.name} formulation, not {formulation!r}")
     cfg = TunerConfig() if tuner_config is None else tuner_config

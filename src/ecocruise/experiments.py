@@ -32,6 +32,7 @@ from .dp import DPBounds, DPSolution, dp_frontier, solve_dp
 from .executors import Progress, run_tasks
 from .inverse import InverseResult, PretunedGamma, pretuned_gamma
 from .mpc import MPCConfig
+from .plant import PlantParams
 from .road import Road
 from .units import mpg_us
 from .vehicle import FORD_ESCAPE_2015, VehicleParams
@@ -181,6 +182,8 @@ class ReproduceConfig:
         where a road cannot be driven inside it
     crosscheck : "fastsim" drives every run of the grid through NREL FASTSim as well
         (:mod:`ecocruise.crosscheck`, the matched vehicle) and reports both models' savings; None (default) skips it
+    vehicle : the vehicle of the whole run (DP, MPCs, plant, the networks' training sets); default the paper's
+        (:mod:`ecocruise.vehicle_io` loads others from vehicle files)
     """
 
     n_gammas: int = 8
@@ -206,8 +209,11 @@ class ReproduceConfig:
     dp_method: str = "lagrange"
     crosscheck: str | None = None
     dp_speed_halfwidth_mps: float = 3.0
+    vehicle: VehicleParams = FORD_ESCAPE_2015
 
     def __post_init__(self) -> None:
+        if not isinstance(self.vehicle, VehicleParams):
+            raise ValueError(f"vehicle must be a VehicleParams, got {type(self.vehicle).__name__}")
         if not (isinstance(self.dp_speed_halfwidth_mps, int | float) and math.isfinite(self.dp_speed_halfwidth_mps)
                 and self.dp_speed_halfwidth_mps > 0):
             raise ValueError(f"dp_speed_halfwidth_mps must be a positive speed [m/s], got "
@@ -519,7 +525,7 @@ def check_case(road: Road, v_ref_mps: float, config: ReproduceConfig | None = No
     cfg = config if config is not None else ReproduceConfig()
     if not math.isfinite(v_ref_mps) or not 5.0 <= v_ref_mps <= 50.0:
         raise ValueError(f"v_ref for road {road.name!r} must be within 5..50 m/s, got {v_ref_mps}")
-    mpc = cfg.mpc_config if cfg.mpc_config is not None else MPCConfig()
+    mpc = cfg.mpc_config if cfg.mpc_config is not None else MPCConfig.for_vehicle(cfg.vehicle)
     if abs(road.ds_m - mpc.ds_m) > 1e-9 * mpc.ds_m:
         raise ValueError(f"road {road.name!r} has {road.ds_m:g} m segments; the MPC and the tuner use "
                          f"{mpc.ds_m:g} m")
@@ -629,7 +635,7 @@ def _frontier_on_plant(task: _FrontierTask) -> Frontier:
     for i, sol in enumerate(fr.solutions):
         try:
             res = simulate(task.evaluated, DPReplay(sol.torque_nm, lag_s=params.powertrain.torque_time_constant_s),
-                           v_ref, eval_margin_m=0.0)
+                           v_ref, plant_params=PlantParams(vehicle=params), eval_margin_m=0.0)
         except Exception:  # noqa: BLE001 - a failed replay leaves a hole in the plant frontier (nan), not a crash
             continue
         m = res.metrics
@@ -686,7 +692,8 @@ def _grid_task(task: object) -> _TaskOutcome:
                 ctrl = make_controller(task.kind, task.road, task.set_point_mps, task.params, gamma=task.gamma,
                                        mpc_config=task.mpc_config, pretuned=task.pretuned, tuner=task.tuner,
                                        dp=task.dp)
-            value = simulate(task.road, ctrl, task.set_point_mps, eval_margin_m=task.eval_margin_m)
+            value = simulate(task.road, ctrl, task.set_point_mps, plant_params=PlantParams(vehicle=task.params),
+                             eval_margin_m=task.eval_margin_m)
         else:
             raise TypeError(f"unknown grid task {type(task).__name__}")
     caught = tuple(sorted({f"{w.category.__name__}: {w.message}" for w in wlist}))
@@ -720,7 +727,7 @@ def _error_text(exc: BaseException) -> str:
 
 
 def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None = None,  # noqa: ANN001
-                  params: VehicleParams = FORD_ESCAPE_2015, executor: str | None = None,
+                  params: VehicleParams | None = None, executor: str | None = None,
                   scheduler: str | None = None, progress: bool = False, log=_noop,  # noqa: ANN001
                   on_started=None) -> tuple[RoadExperiment, ...]:  # noqa: ANN001
     """Every controller on every case, compared on the plant: the evaluation grid of ``reproduce``.
@@ -735,7 +742,7 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
         the relative price of time
     on_started : called once the first wave's workers run (e.g. to start fitting the network beside them)
     config : settings (default :class:`ReproduceConfig`)
-    params : vehicle model of the DP and the MPCs
+    params : vehicle model of the DP, the MPCs and the plant (default ``config.vehicle``)
     executor : "local" (process pool), "serial"; default ``config.executor``; a ``scheduler`` means Dask
     scheduler : Dask scheduler address
     progress : one tqdm bar over all tasks on stderr
@@ -756,7 +763,8 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     plant frontier (:mod:`ecocruise.accounting`). The result does not depend on the executor.
     """
     cfg = config if config is not None else ReproduceConfig()
-    mpc_cfg = cfg.mpc_config if cfg.mpc_config is not None else MPCConfig()
+    params = cfg.vehicle if params is None else params
+    mpc_cfg = cfg.mpc_config if cfg.mpc_config is not None else MPCConfig.for_vehicle(params)
     ex_name = executor if executor is not None else cfg.executor
     for c in cases:
         check_case(c.road, c.v_ref_mps, cfg)

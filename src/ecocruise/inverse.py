@@ -490,7 +490,7 @@ def pretuned_gamma(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ES
     bounds (:meth:`DPBounds.around` with ``mpc_config``'s), so that the optimum it learns from is one the LMPC
     can reproduce; the DP of the vehicle itself may go above them on a climb (a kickdown's force).
     """
-    cfg = mpc_config if mpc_config is not None else MPCConfig()
+    cfg = mpc_config if mpc_config is not None else MPCConfig.for_vehicle(params)
     if dp_bounds is None:
         dp_bounds = DPBounds.around(v_ref_mps, torque_min_nm=cfg.torque_min_nm, torque_max_nm=cfg.torque_max_nm)
     sol = dp if dp is not None else solve_dp(road, v_ref_mps, params, bounds=dp_bounds, method=dp_method,

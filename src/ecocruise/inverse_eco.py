@@ -738,7 +738,7 @@ def eco_dp_bounds(v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015, co
     the set point, with the QP's torque bounds (the upper one its climbing bound,
     :func:`~ecocruise.eco.plan_torque_max_nm`, within the powertrain's force ``T6_max(V)``), so that the DP may do
     what the QP may plan; ``around`` passes the other widths."""
-    cfg = config if config is not None else MPCConfig()
+    cfg = config if config is not None else MPCConfig.for_vehicle(params)
     settings = eco_formulation(formulation).settings
     return DPBounds.around(v_ref_mps, torque_min_nm=cfg.torque_min_nm,
                            torque_max_nm=plan_torque_max_nm(params, v_ref_mps, cfg, settings), **around)
@@ -757,7 +757,7 @@ def pretuned_lambda(road: Road, v_ref_mps: float, params: VehicleParams = FORD_E
     bounds (:meth:`DPBounds.around` with ``mpc_config``'s lower bound and the QP's climbing bound
     :attr:`~ecocruise.eco.EcoMPC.torque_max_nm`, within the powertrain's force), as ``pretuned_gamma`` does.
     """
-    cfg = mpc_config if mpc_config is not None else MPCConfig()
+    cfg = mpc_config if mpc_config is not None else MPCConfig.for_vehicle(params)
     form = eco_formulation(formulation)
     mpc = EcoMPC(params, v_ref_mps, cfg, form.settings)
     if dp_bounds is None:

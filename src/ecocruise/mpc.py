@@ -96,6 +96,14 @@ class MPCConfig:
     bound_tol: float = 1e-6
     objective_rtol: float = 1e-6
 
+    @classmethod
+    def for_vehicle(cls, params: VehicleParams, **changes: object) -> MPCConfig:
+        """The default settings for the vehicle ``params``: the upper torque bound is its engine's peak torque
+        (249.5 Nm for the paper's vehicle, so ``MPCConfig.for_vehicle(FORD_ESCAPE_2015) == MPCConfig()``)."""
+        kw: dict[str, object] = {"torque_max_nm": float(params.powertrain.peak_torque_nm)}
+        kw.update(changes)
+        return cls(**kw)
+
     def __post_init__(self) -> None:
         if not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
             raise ValueError(f"horizon must be an integer >= 1, got {self.horizon!r}")
@@ -354,7 +362,7 @@ class LinearMPC(ValidatedQPSolver):
     def __init__(self, params: VehicleParams = FORD_ESCAPE_2015, v_ref_mps: float = 30.0,
                  config: MPCConfig | None = None) -> None:
         self.params = params
-        self.config = MPCConfig() if config is None else config
+        self.config = MPCConfig.for_vehicle(params) if config is None else config
         if not isinstance(self.config, MPCConfig):
             raise ValueError(f"config must be an MPCConfig, got {type(self.config).__name__}")
         cfg = self.config

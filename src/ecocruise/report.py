@@ -27,7 +27,7 @@ from .units import l_per_100km, mpg_us
 
 __all__ = ["save_figure", "plot_road", "write_csv", "simulation_columns", "plot_simulation", "plot_dp", "plot_inverse",
            "jsonable", "write_json", "write_table_csv", "plot_fuel_economy", "plot_trajectories", "plot_network",
-           "reproduce_html", "write_reproduce_html"]
+           "reproduce_html", "write_reproduce_html", "vehicles_html", "write_vehicles_html"]
 
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 120) -> Path:
@@ -435,6 +435,119 @@ def _plot_one_network(ax_l, ax_p, net) -> None:  # noqa: ANN001
     ax_p.grid(alpha=0.3, which="both")
 
 
+__all__ += ["plot_vehicle_map"]
+
+#: BSFC contour levels of :func:`plot_vehicle_map` [g/kWh]: the filled bands stop here, higher values are clipped
+#: into the top band (near zero load the BSFC diverges and would swamp the scale).
+_BSFC_MAX_G_PER_KWH = 600.0
+
+
+def plot_vehicle_map(params, path: str | os.PathLike[str],  # noqa: ANN001 - a VehicleParams
+                     speeds_mps: Sequence[float] = (20.0, 25.0, 30.0)) -> Path:
+    """The engine map of a vehicle: BSFC contours, full-load and motoring curves, the cruise line, as PNG.
+
+    Parameters
+    ----------
+    params : the vehicle (:class:`~ecocruise.vehicle.VehicleParams`), with either fuel map
+    path : the PNG to write (atomically)
+    speeds_mps : cruise speeds [m/s] marked and labelled on the top-gear cruise line
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+
+    Notes
+    -----
+    Over engine speed [rpm] (idle to the rev limit) and engine torque [Nm] (5 % of peak to full load):
+    filled contours of the brake-specific fuel consumption ``BSFC = mdot / (T omega)`` [g/kWh] of
+    :func:`~ecocruise.vehicle.engine_fuel_rate_kg_h`, from the map's best value up to 600 g/kWh (above it
+    clipped); the full-load curve and, below zero, the motoring curve (fuel cut, no BSFC; the axis stops at half
+    the peak torque below zero); the best-efficiency line (the torque of least BSFC at each speed, dashed); and
+    the top-gear cruise on the flat from 15 to 35 m/s (equilibrium torque at the locked top-gear engine speed),
+    its ``speeds_mps`` labelled with the steady-cruise economy (:func:`~ecocruise.vehicle.steady_cruise_economy`,
+    in the scheduled gear, which is noted where it is not top gear).
+    """
+    # Imported here: the rest of the module reads result objects only, this one figure evaluates the model.
+    from .vehicle import (
+        engine_fuel_rate_kg_h,
+        engine_speed_rad_s,
+        equilibrium_torque_nm,
+        full_load_torque_nm,
+        motoring_torque_nm,
+        peak_brake_efficiency,
+        steady_cruise_economy,
+    )
+
+    pt = params.powertrain
+    rad_to_rpm = 30.0 / math.pi
+    w = np.linspace(pt.idle_speed_rad_s, pt.max_speed_rad_s, 161)
+    t_full = full_load_torque_nm(w, params)
+    # Each speed's torques run from 5 % of peak to its own full load, so the filled map ends on the full-load
+    # curve rather than in a ragged edge of a masked rectangle. Fine in torque: the best-efficiency line is the
+    # grid's argmin, and a coarse grid draws it as steps.
+    t_min = 0.05 * pt.peak_torque_nm
+    frac = np.linspace(0.0, 1.0, 321)
+    ww = np.repeat(w[:, None], frac.size, axis=1)
+    tt = t_min + np.maximum(t_full - t_min, 0.0)[:, None] * frac[None, :]
+    rate_kg_h = engine_fuel_rate_kg_h(ww, tt, params)
+    feasible = (tt <= t_full[:, None]) & (rate_kg_h > 0)
+    # BSFC [g/kWh] = mdot [g/s] / P [kW] = 1e6 mdot [kg/h] / (T omega [W]).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bsfc = np.where(feasible, 1e6 * rate_kg_h / (tt * ww), np.nan)
+    best = float(np.nanmin(bsfc))
+    step = 10.0 if _BSFC_MAX_G_PER_KWH - 10.0 * math.floor(best / 10.0) <= 250.0 else 20.0
+    lo = step * math.floor(best / step)
+    levels = lo + step * np.arange(max(5, math.ceil((_BSFC_MAX_G_PER_KWH - lo) / step)) + 1)
+    hi = float(levels[-1])
+
+    fig = Figure(figsize=(9.5, 6.2), layout="constrained")
+    ax = fig.subplots()
+    rpm = w * rad_to_rpm
+    # Above the top level the colour of extend="max", so the band next to the zero-load edge stays filled.
+    shown = np.ma.masked_invalid(bsfc)
+    cs = ax.contourf(ww * rad_to_rpm, tt, shown, levels=levels, cmap="viridis_r", extend="max")
+    lines = ax.contour(ww * rad_to_rpm, tt, shown, levels=levels[::2 if levels.size <= 30 else 4], colors="k",
+                       linewidths=0.4, alpha=0.6)
+    ax.clabel(lines, fmt="%.0f", fontsize=6.5)
+    fig.colorbar(cs, ax=ax, label=f"BSFC [g/kWh] (clipped at {hi:.0f})")
+    t_mot = motoring_torque_nm(w, params)
+    ax.plot(rpm, t_full, color="k", lw=1.8, label="full load")
+    ax.plot(rpm, t_mot, color="tab:gray", lw=1.5, label="motoring (fuel cut)")
+    ax.axhline(0.0, color="0.4", lw=0.6)
+    # The torque of least BSFC at each speed, within full load (the grid's argmin; NaN is never the least).
+    has = np.any(np.isfinite(bsfc), axis=1)
+    j_best = np.argmin(np.where(np.isfinite(bsfc), bsfc, np.inf), axis=1)
+    ax.plot(rpm[has], tt[has, j_best[has]], "--", color="tab:red", lw=1.4, label="best efficiency (least BSFC)")
+    v_line = np.linspace(15.0, 35.0, 81)
+    w_line = engine_speed_rad_s(v_line, params)
+    t_line = equilibrium_torque_nm(v_line, 0.0, params)
+    ok = (w_line >= pt.idle_speed_rad_s) & (w_line <= pt.max_speed_rad_s)
+    ax.plot(w_line[ok] * rad_to_rpm, t_line[ok], color="tab:orange", lw=2.0,
+            label="top-gear cruise on the flat, 15-35 m/s")
+    if len(speeds_mps):
+        top = pt.n_gears
+        for c in steady_cruise_economy(params, speeds_mps):
+            x = float(engine_speed_rad_s(c.speed_mps, params)) * rad_to_rpm
+            y = float(equilibrium_torque_nm(c.speed_mps, 0.0, params))
+            ax.plot([x], [y], "o", color="tab:orange", mec="k", ms=6, zorder=4)
+            text = f"{c.speed_mps:g} m/s: {c.mpg:.1f} mpg" + ("" if c.gear == top else f" (in gear {c.gear})")
+            ax.annotate(text, (x, y), textcoords="offset points", xytext=(6, -12), fontsize=8,
+                        bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.75})
+    # Down to the motoring curve, but at most half the peak torque below zero: a strong motoring curve at high
+    # speed would otherwise squash the fuelled map, which is what the figure is about.
+    y_lo = max(1.15 * float(np.min(t_mot)), -0.5 * pt.peak_torque_nm)
+    ax.set_ylim(min(y_lo, -10.0), 1.08 * pt.peak_torque_nm)
+    ax.set_xlim(rpm[0], rpm[-1])
+    ax.set_xlabel("engine speed [rpm]")
+    ax.set_ylabel("engine torque [Nm]")
+    ax.grid(alpha=0.25)
+    fig.legend(loc="outside lower center", ncol=4, fontsize=8, frameon=False)
+    ax.set_title(f"{params.name}: {params.fuel_map.kind} fuel map, peak brake efficiency "
+                 f"{100.0 * peak_brake_efficiency(params):.1f} %")
+    return save_figure(fig, path)
+
+
 def _png_data_uri(path: str | os.PathLike[str]) -> str:
     return "data:image/png;base64," + base64.b64encode(Path(path).read_bytes()).decode("ascii")
 
@@ -486,6 +599,7 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
              f"<title>ecocruise reproduce{' (quick)' if result.config.quick else ''}</title>",
              f"<style>{_CSS}</style></head><body>",
              f"<h1>AT-MPC paper, reproduced{' &mdash; quick run' if result.config.quick else ''}</h1>",
+             _vehicle_line_html(result.config.vehicle),
              f"<p class='small'>ecocruise {e(str(settings['ecocruise_version']))}; "
              f"{len(result.roads)} road and set-point cases; total {result.timings_s.get('total_s', math.nan):.0f} s. "
              "Metrics cover each road up to its end minus "
@@ -668,6 +782,68 @@ def _crosscheck_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
     if taus:
         parts.append("<p class='small'>Kendall's tau between the models' orderings: " + e("; ".join(taus)) + "</p>")
     return "\n".join(parts)
+
+
+def _vehicle_line_html(vehicle) -> str:  # noqa: ANN001 - a VehicleParams
+    """The report's vehicle line: its name, fuel map, peak brake efficiency and steady-cruise economy."""
+    from .vehicle import summarize_vehicle  # the report reads vehicles only here
+
+    s = summarize_vehicle(vehicle)
+    cruise = ", ".join(f"{c.mpg:.1f} mpg ({c.l_per_100km:.2f} L/100 km) at {c.speed_mps:g} m/s" for c in s.cruise)
+    return (f"<p><b>Vehicle:</b> {html.escape(s.name)} &mdash; {html.escape(s.fuel_map_kind)} fuel map, peak brake "
+            f"efficiency {100 * s.peak_brake_efficiency:.1f} %; steady cruise on the flat: {cruise}.</p>")
+
+
+def vehicles_html(results: dict, summaries: dict, rows: list[dict[str, object]],  # noqa: ANN001
+                  links: dict[str, str] | None = None) -> str:
+    """One HTML page comparing vehicles: each one's economy and efficiency, then the equal-speed savings of every
+    controller per road and set point side by side (``rows``: :func:`ecocruise.reproduce.comparison_rows`)."""
+    e = html.escape
+    keys = list(results)
+    links = links or {}
+    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+             "<title>ecocruise reproduce: vehicles compared</title>", f"<style>{_CSS}</style></head><body>",
+             "<h1>The same experiments on each vehicle</h1>",
+             "<p class='small'>Every saving is kinetic-energy corrected and at equal average speed against that "
+             "vehicle's own PI line (its PI at several set points on the same road). Each vehicle's networks are "
+             "trained on its own DP optimum. Where the columns differ, a conclusion depends on the fuel map.</p>",
+             "<h2>Vehicles</h2>" + _table_open("<th class='l'>vehicle</th><th class='l'>fuel map</th>"
+                                               "<th>peak brake efficiency [%]</th><th class='l'>steady cruise</th>"
+                                               "<th class='l'>report</th>")]
+    for k in keys:
+        sm = summaries[k]
+        cruise = "; ".join(f"{c['speed_mps']:g} m/s: {c['mpg']:.1f} mpg" for c in sm["cruise"])
+        link = f"<a href='{e(links[k])}'>{e(links[k])}</a>" if k in links else ""
+        parts.append(f"<tr><td class='l'>{e(str(sm['name']))} (<code>{e(k)}</code>)</td>"
+                     f"<td class='l'>{e(str(sm['fuel_map_kind']))}</td>"
+                     f"<td>{_num(100 * float(sm['peak_brake_efficiency']), '.1f')}</td><td class='l'>{e(cruise)}</td>"
+                     f"<td class='l'>{link}</td></tr>")
+    parts.append(_TABLE_CLOSE)
+    head = "<th class='l'>road</th><th>Vref [m/s]</th><th class='l'>controller</th>" + "".join(
+        f"<th>{e(k)}: saving [%]</th><th>{e(k)}: avg speed [m/s]</th>" for k in keys)
+    parts.append("<h2>Equal-speed savings against PI</h2>" + _table_open(head, " id='comparison'"))
+    table: dict[tuple[object, object, object], dict[str, dict[str, object]]] = {}
+    for r in rows:
+        table.setdefault((r["road"], r["v_ref_mps"], r["controller"]), {})[str(r["vehicle_key"])] = r
+    for (road, v_ref, ctrl), by in table.items():
+        cells = ""
+        for k in keys:
+            r = by.get(k)
+            star = "*" if r is not None and r["pi_line_extrapolated"] else ""
+            cells += (f"<td>{_num(r['saving_vs_pi_equal_speed_pct'] if r else None, '+.2f')}{star}</td>"
+                      f"<td>{_num(r['avg_speed_mps'] if r else None, '.3f')}</td>")
+        parts.append(f"<tr><td class='l'>{e(str(road))}</td><td>{_num(v_ref, 'g')}</td><td class='l'>{e(str(ctrl))}"
+                     f"</td>{cells}</tr>")
+    parts.append(_TABLE_CLOSE)
+    parts.append("<p class='small'>* the run's average speed lies outside the PI line's set points (extrapolated)."
+                 "</p></body></html>")
+    return "\n".join(parts)
+
+
+def write_vehicles_html(results: dict, summaries: dict, rows: list[dict[str, object]],  # noqa: ANN001
+                        path: str | os.PathLike[str], links: dict[str, str] | None = None) -> Path:
+    """Write :func:`vehicles_html` to ``path`` atomically."""
+    return write_text_atomic(path, vehicles_html(results, summaries, rows, links))
 
 
 def write_reproduce_html(result, path: str | os.PathLike[str],  # noqa: ANN001 - a ReproduceResult

@@ -9,6 +9,7 @@ staging folder whose files are moved in together at the end.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import sys
@@ -35,7 +36,8 @@ from .mpc import MPCConfig
 from .road import Road
 
 __all__ = ["NetworkOutcome", "PendingNetwork", "ReproduceResult", "OUTPUT_FILES", "PARTIAL_DIRNAME", "obtain_network",
-           "reproduce"]
+           "reproduce", "reproduce_vehicles", "VehicleComparison", "comparison_rows", "COMPARISON_CONTROLLERS",
+           "COMPARISON_FILES", "VEHICLES_DIRNAME"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,8 +147,11 @@ class ReproduceResult:
         c = self.config
         from . import __version__
 
-        mpc = c.mpc_config if c.mpc_config is not None else MPCConfig()
-        return {"ecocruise_version": __version__, "quick": c.quick, "n_gammas": c.n_gammas,
+        mpc = c.mpc_config if c.mpc_config is not None else MPCConfig.for_vehicle(c.vehicle)
+        from .vehicle_io import vehicle_key
+
+        return {"ecocruise_version": __version__, "quick": c.quick, "vehicle": c.vehicle.name,
+                "vehicle_key": vehicle_key(c.vehicle), "n_gammas": c.n_gammas,
                 "gamma_percentiles": list(c.gamma_percentiles), "n_frontier": c.n_frontier,
                 "frontier_halfwidth_mps": c.frontier_halfwidth_mps, "road_length_m": c.road_length_m,
                 "eval_margin_m": c.eval_margin_m, "mpc_horizon": mpc.horizon,
@@ -245,7 +250,15 @@ def obtain_network(config: ReproduceConfig, scheduler: str | None = None, progre
     """
     import dataclasses
 
-    from .dataset import DatasetSpec, GammaDataset, build_dataset, cache_dir, default_model_dir, fit_tuner
+    from .dataset import (
+        DatasetSpec,
+        GammaDataset,
+        build_dataset,
+        cache_dir,
+        default_model_dir,
+        fit_tuner,
+        model_dirname,
+    )
     from .tuner import GammaTuner, TunerConfig, target_of_formulation
 
     t0 = time.perf_counter()
@@ -253,15 +266,16 @@ def obtain_network(config: ReproduceConfig, scheduler: str | None = None, progre
     spec = config.dataset_spec if config.dataset_spec is not None else DatasetSpec()
     if spec.formulation.name != formulation:
         spec = dataclasses.replace(spec, formulation=formulation, inverse_config=None)
+    if spec.params != config.vehicle:  # the network learns the weights of the run's own vehicle
+        spec = dataclasses.replace(spec, params=config.vehicle)
     tcfg = config.tuner_config if config.tuner_config is not None else TunerConfig()
-    suffix = "" if formulation == "paper" else f"-{formulation}"
     if config.model_dir is not None:
         base = Path(config.model_dir).expanduser()
-        model_dir = base.with_name(base.name + suffix)
+        model_dir = base.with_name(model_dirname(formulation, config.vehicle, base=base.name))
     elif config.quick:
-        model_dir = cache_dir() / (QUICK_MODEL_DIRNAME + suffix)
+        model_dir = cache_dir() / model_dirname(formulation, config.vehicle, base=QUICK_MODEL_DIRNAME)
     else:
-        model_dir = default_model_dir(formulation)
+        model_dir = default_model_dir(formulation, config.vehicle)
     tuner = dataset = None
     if (model_dir / "manifest.json").exists():
         try:
@@ -546,3 +560,136 @@ def _summary_rows(result: ReproduceResult) -> list[dict[str, object]]:
         for k, v in ex.timings_s.items():
             rows.append({"section": f"timing_s_{ex.road.name}", "name": k, "value": v})
     return rows
+
+
+# ---------------------------------------------------------------------------------------------------
+# Several vehicles: the same run on each, and one table of their savings
+# ---------------------------------------------------------------------------------------------------
+
+#: The controllers of the vehicles' comparison table (each saving is against that vehicle's own PI line).
+COMPARISON_CONTROLLERS = ("DP", "PT-MPC", "AT-MPC", "Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC")
+#: Where the second and further vehicles' runs go inside the output folder.
+VEHICLES_DIRNAME = "vehicles"
+#: The comparison's files in the output folder.
+COMPARISON_FILES = {"comparison_csv": "vehicle_comparison.csv", "comparison_html": "vehicles.html"}
+#: Columns of ``vehicle_comparison.csv``.
+COMPARISON_COLUMNS = ("vehicle", "vehicle_key", "road", "v_ref_mps", "controller", "formulation", "avg_speed_mps",
+                      "fuel_ke_kg", "saving_vs_pi_equal_speed_pct", "pi_line_extrapolated")
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleComparison:
+    """Outcome of :func:`reproduce_vehicles`: one :class:`ReproduceResult` per vehicle and their savings side by side.
+
+    Attributes
+    ----------
+    out_dir : output folder (the first vehicle's run; the others in ``vehicles/<key>/``)
+    results : vehicle key -> that vehicle's run, in the order run
+    summaries : vehicle key -> :meth:`ecocruise.vehicle.VehicleSummary.to_json` (economy, peak efficiency)
+    rows : the comparison table, one row per vehicle, case and controller (:data:`COMPARISON_COLUMNS`)
+    files : output name -> path (each run's files are in its result)
+    """
+
+    out_dir: str
+    results: dict[str, ReproduceResult]
+    summaries: dict[str, dict[str, object]]
+    rows: list[dict[str, object]]
+    files: dict[str, str]
+
+    def to_json(self) -> dict[str, object]:
+        """JSON-ready: every vehicle's run, the vehicles' summaries and the comparison table."""
+        return {"out_dir": self.out_dir, "vehicles": {k: r.to_json() for k, r in self.results.items()},
+                "summaries": self.summaries, "comparison": self.rows, "files": self.files}
+
+
+def comparison_rows(results: dict[str, ReproduceResult]) -> list[dict[str, object]]:
+    """The equal-speed savings of :data:`COMPARISON_CONTROLLERS` per vehicle, road and set point."""
+    rows: list[dict[str, object]] = []
+    for key, res in results.items():
+        for r in res.rows():
+            if r["controller"] not in COMPARISON_CONTROLLERS:
+                continue
+            rows.append({"vehicle": res.config.vehicle.name, "vehicle_key": key, "road": r["road"],
+                         "v_ref_mps": r["v_ref_mps"], "controller": r["controller"], "formulation": r["formulation"],
+                         "avg_speed_mps": r["avg_speed_mps"], "fuel_ke_kg": r["fuel_ke_kg"],
+                         "saving_vs_pi_equal_speed_pct": r["saving_vs_pi_equal_speed_pct"],
+                         "pi_line_extrapolated": r["pi_line_extrapolated"]})
+    return rows
+
+
+def reproduce_vehicles(out_dir: str | os.PathLike[str], vehicles, config: ReproduceConfig | None = None,  # noqa: ANN001
+                       quick: bool = False, log=None, **kwargs) -> VehicleComparison:  # noqa: ANN001, ANN003
+    """:func:`reproduce` on each of ``vehicles``, then a table of their equal-speed savings side by side.
+
+    Parameters
+    ----------
+    out_dir : output folder. The first vehicle's run is written there as by :func:`reproduce`, each further one
+        into ``out_dir/vehicles/<key>/`` (:func:`~ecocruise.vehicle_io.vehicle_key`); ``vehicle_comparison.csv`` and
+        ``vehicles.html`` compare them. Everything is computed in a staging folder (``out_dir/.partial-vehicles``)
+        and moved in at the end, so an interrupted run leaves the earlier complete one as it was.
+    vehicles : :class:`~ecocruise.vehicle.VehicleParams`, built-in names or vehicle files, distinct
+    config : settings shared by every vehicle (its ``vehicle`` is replaced); default as :func:`reproduce`
+    quick, log, kwargs : as :func:`reproduce` (``scheduler``, ``roads``, ``progress``)
+
+    Returns
+    -------
+    VehicleComparison
+
+    Notes
+    -----
+    Each vehicle trains its own networks (the weights of the paper's formulation and the eco one are recovered
+    from that vehicle's DP on trp) and is compared with its own PI line, so a saving is always at equal speed on
+    the same vehicle. Whether a conclusion depends on the fuel map shows as a difference between its columns.
+    """
+    import shutil
+
+    from . import report as rp
+    from .vehicle import summarize_vehicle
+    from .vehicle_io import load_vehicle, vehicle_key
+
+    cfg = config if config is not None else (ReproduceConfig.quick_run() if quick else ReproduceConfig.full())
+    loaded = [load_vehicle(v) for v in vehicles]
+    keys = [vehicle_key(v) for v in loaded]
+    if not loaded:
+        raise ValueError("no vehicles to reproduce")
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"the vehicles must be distinct, got {keys}")
+    out = Path(out_dir).expanduser()
+    out.mkdir(parents=True, exist_ok=True)
+    stage = out / ".partial-vehicles"
+    if stage.exists():
+        shutil.rmtree(stage)
+    stage.mkdir()
+    results: dict[str, ReproduceResult] = {}
+    for i, (veh, key) in enumerate(zip(loaded, keys, strict=True)):
+        sub = stage if i == 0 else stage / VEHICLES_DIRNAME / key
+        if log is not None:
+            log(f"vehicle {i + 1} of {len(loaded)}: {veh.name} ({key})")
+        results[key] = reproduce(sub, config=dataclasses.replace(cfg, vehicle=veh), log=log, **kwargs)
+    summaries = {k: summarize_vehicle(r.config.vehicle).to_json() for k, r in results.items()}
+    rows = comparison_rows(results)
+    rp.write_table_csv(str(stage / COMPARISON_FILES["comparison_csv"]), rows, COMPARISON_COLUMNS)
+    rp.write_vehicles_html(results, summaries, rows, str(stage / COMPARISON_FILES["comparison_html"]),
+                           links={k: (OUTPUT_FILES["report_html"] if i == 0 else
+                                      f"{VEHICLES_DIRNAME}/{k}/{OUTPUT_FILES['report_html']}")
+                                  for i, k in enumerate(results)})
+    # Move in: the first vehicle's files and the comparison by atomic renames, the other vehicles' folder whole.
+    for name in (*OUTPUT_FILES.values(), *COMPARISON_FILES.values()):
+        if (stage / name).exists():
+            os.replace(stage / name, out / name)
+    if (stage / VEHICLES_DIRNAME).exists():
+        old = out / VEHICLES_DIRNAME
+        if old.exists():
+            trash = out / ".old-vehicles"
+            shutil.rmtree(trash, ignore_errors=True)
+            os.replace(old, trash)
+            shutil.rmtree(trash, ignore_errors=True)
+        os.replace(stage / VEHICLES_DIRNAME, old)
+    shutil.rmtree(stage, ignore_errors=True)
+    final = {}
+    for i, (k, r) in enumerate(results.items()):
+        where = out if i == 0 else out / VEHICLES_DIRNAME / k
+        final[k] = dataclasses.replace(r, out_dir=str(where),
+                                       files={n: str(where / Path(p).name) for n, p in r.files.items()})
+    files = {n: str(out / v) for n, v in COMPARISON_FILES.items()}
+    return VehicleComparison(out_dir=str(out), results=final, summaries=summaries, rows=rows, files=files)

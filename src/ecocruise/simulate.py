@@ -197,7 +197,8 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     road : the road; must be longer than ``eval_margin_m``
     controller : any :class:`~ecocruise.controllers.Controller`
     v_ref_mps : speed set point [m/s]
-    plant_params : plant parameters (default :class:`~ecocruise.plant.PlantParams`)
+    plant_params : plant parameters (default :class:`~ecocruise.plant.PlantParams` of the controller's vehicle, its
+        ``params`` attribute, or of the paper's vehicle for a controller without one)
     v0_mps : initial speed [m/s] (default ``v_ref_mps``, the paper's ``Vi = Vref``)
     v_band_mps : half-width of the speed band used for the violation metrics [m/s]
     eval_margin_m : metrics stop this far before the end of the road [m]
@@ -217,7 +218,10 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
         raise ValueError(f"road {road.name!r} is {road.length_m:.0f} m long, shorter than the evaluation margin "
                          f"of {eval_margin_m:.0f} m (the longest preview)")
     t_start = time.perf_counter()
-    params = plant_params if plant_params is not None else PlantParams()
+    if plant_params is None:
+        vehicle = getattr(controller, "params", None)
+        plant_params = PlantParams(vehicle=vehicle) if isinstance(vehicle, VehicleParams) else PlantParams()
+    params = plant_params
     v0 = float(v_ref_mps if v0_mps is None else v0_mps)
     plant = Plant(road, params, v0_mps=v0)
     controller.reset(road, v_ref_mps)

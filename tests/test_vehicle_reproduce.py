@@ -1,0 +1,37 @@
+"""The second built-in vehicle through the whole paper pipeline (heavy: behind the ``slow`` marker)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import pytest
+
+from ecocruise.experiments import ReproduceConfig, paper_cases
+from ecocruise.reproduce import reproduce
+from ecocruise.roads_io import load_road
+from ecocruise.vehicle_io import builtin_vehicle
+
+I70 = Path(__file__).resolve().parents[2] / "shared" / "roads" / "i70_golden_to_vail.csv"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not I70.is_file(), reason="../shared/roads is absent (a user's clone)")
+def test_second_vehicle_completes_the_full_reproduce(tmp_path, monkeypatch):
+    """rp1, rp2, arp and the I-70 climb (its first 40 km, up the Front Range) on the measured-map SUV."""
+    monkeypatch.setenv("ECOCRUISE_CACHE", str(tmp_path / "cache"))
+    suv = builtin_vehicle("suv-1p9l-map")
+    cfg = dataclasses.replace(ReproduceConfig.full(), vehicle=suv)
+    climb = load_road(I70).segment(0.0, 40_000.0, name="i70_climb")
+    res = reproduce(tmp_path / "out", roads=[*paper_cases(), (climb, 25.0)], config=cfg, progress=False)
+    assert res.config.vehicle == suv
+    assert {ex.road.name for ex in res.roads} == {"rp1", "rp2", "arp", "i70_climb"}
+    rows = res.rows()
+    assert not [r for r in rows if r["error"]], "every run completes"
+    for r in rows:
+        assert math.isfinite(r["fuel_ke_kg"]) and r["fuel_ke_kg"] > 0
+        if r["formulation"] == "eco" and "LMPC(" not in str(r["controller"]):
+            # A cruise control holds the set speed on average (the fixed-price sweep runs without feedback).
+            assert abs(r["avg_speed_mps"] - r["v_ref_mps"]) <= 0.1, r
+    assert (tmp_path / "out" / "report.html").read_text().count("SUV with a scaled 1.9 L engine map") >= 1

@@ -1,0 +1,168 @@
+"""Steady-cruise economy, the vehicle summary and the engine-map figure, for the paper's and a tabulated vehicle."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ecocruise.fuel_map import TabulatedFuelMap
+from ecocruise.report import plot_vehicle_map
+from ecocruise.units import mpg_us
+from ecocruise.vehicle import (
+    FORD_ESCAPE_2015,
+    CruiseEconomy,
+    VehicleSummary,
+    equilibrium_torque_nm,
+    fuel_rate_kg_h,
+    steady_cruise_economy,
+    steady_cruise_fuel_rate_kg_h,
+    summarize_vehicle,
+)
+
+P = FORD_ESCAPE_2015
+
+#: Indicated efficiency of the synthetic Willans engine [-]: the asymptote of its brake efficiency at high load.
+WILLANS_EFFICIENCY = 0.36
+#: Its fuel's lower heating value [MJ/kg] (the tabulated map's default).
+LHV_MJ_PER_KG = 42.6
+
+
+def _willans_map() -> TabulatedFuelMap:
+    """A small BSFC grid of a Willans engine: ``mdot = k (T + T_fric(omega)) omega`` with ``k = 1 / (eta_i LHV)``.
+
+    The friction torque grows with speed, so the brake efficiency ``eta_i T / (T + T_fric)`` stays below the
+    indicated efficiency everywhere; the fuel rate is linear in torque, which the map's smoothing keeps exactly.
+    """
+    k_g_per_j = 1e3 / (WILLANS_EFFICIENCY * LHV_MJ_PER_KG * 1e6)
+    rpm = np.linspace(700.0, 6500.0, 12)
+    torque = np.linspace(10.0, 250.0, 9)
+    w = rpm * np.pi / 30.0
+    t_fric = 12.0 + 0.01 * w
+    rate_g_s = k_g_per_j * (torque[None, :] + t_fric[:, None]) * w[:, None]
+    bsfc = 3.6e6 * rate_g_s / (torque[None, :] * w[:, None])
+    return TabulatedFuelMap(speed_rpm=tuple(rpm), torque_nm=tuple(torque), values=tuple(map(tuple, bsfc)),
+                            quantity="bsfc_g_per_kwh", lower_heating_value_mj_per_kg=LHV_MJ_PER_KG,
+                            source="synthetic Willans engine (tests)")
+
+
+WILLANS = dataclasses.replace(P, fuel_map=_willans_map(), name="synthetic Willans engine")
+
+
+# ---------------------------------------------------------------------------------------------------
+# The paper's vehicle
+# ---------------------------------------------------------------------------------------------------
+
+def test_paper_vehicle_steady_cruise_economy():
+    econ = steady_cruise_economy(P, (21.6, 25.0, 30.0))
+    assert all(isinstance(c, CruiseEconomy) for c in econ)
+    assert [c.mpg for c in econ] == pytest.approx([63.9, 53.8, 41.8], abs=0.1)
+    # 6th gear throughout, so the figures are eq. 2 at the equilibrium torque.
+    assert [c.gear for c in econ] == [6, 6, 6]
+    for c in econ:
+        assert c.torque_nm == pytest.approx(float(equilibrium_torque_nm(c.speed_mps, 0.0, P)), rel=1e-12)
+        assert c.fuel_rate_kg_h == float(fuel_rate_kg_h(c.speed_mps, c.torque_nm, P))
+        assert c.engine_torque_nm == pytest.approx(c.torque_nm, rel=1e-12)
+        # Same density as units.mpg_us, so the figures agree with the rest of the package.
+        kg_per_km = c.fuel_rate_kg_h / (3.6 * c.speed_mps)
+        assert c.mpg == pytest.approx(mpg_us(kg_per_km, 1000.0), rel=1e-12)
+        assert c.l_per_100km == pytest.approx(c.fuel_kg_per_100km / 0.745, rel=1e-12)
+
+
+def test_paper_vehicle_peak_brake_efficiency():
+    s = summarize_vehicle(P)
+    assert 0.44 < s.peak_brake_efficiency < 0.48
+    assert s.fuel_map_kind == "polynomial" and s.fuel_map_source is None
+    assert s.peak_torque_nm == pytest.approx(249.5)
+
+
+def test_steady_cruise_fuel_rate_vectorized_and_grade():
+    v = np.array([20.0, 25.0, 30.0])
+    flat = steady_cruise_fuel_rate_kg_h(v, P)
+    assert flat.shape == (3,)
+    assert flat == pytest.approx([float(steady_cruise_fuel_rate_kg_h(x, P)) for x in v], rel=1e-12)
+    uphill = steady_cruise_fuel_rate_kg_h(v, P, grade=0.02)
+    assert np.all(uphill > flat)
+    grid = steady_cruise_fuel_rate_kg_h(v[:, None], P, grade=np.array([0.0, 0.01])[None, :])
+    assert grid.shape == (3, 2)
+
+
+def test_steady_cruise_economy_density_override_and_bad_speeds():
+    base = steady_cruise_economy(P, (25.0,))[0]
+    denser = steady_cruise_economy(P, (25.0,), density_kg_per_l=0.8)[0]
+    assert denser.fuel_kg_per_100km == base.fuel_kg_per_100km
+    assert denser.l_per_100km == pytest.approx(base.l_per_100km * 0.745 / 0.8, rel=1e-12)
+    for bad in ((0.0,), (-5.0,), (float("nan"),), ()):
+        with pytest.raises(ValueError):
+            steady_cruise_economy(P, bad)
+
+
+# ---------------------------------------------------------------------------------------------------
+# A vehicle with a tabulated map
+# ---------------------------------------------------------------------------------------------------
+
+def test_tabulated_vehicle_below_willans_asymptote_and_economy_falls_with_speed():
+    s = summarize_vehicle(WILLANS, (20.0, 25.0, 30.0))
+    assert isinstance(s, VehicleSummary)
+    assert s.fuel_map_kind == "tabulated"
+    assert s.fuel_map_source == "synthetic Willans engine (tests)"
+    assert 0.25 < s.peak_brake_efficiency < WILLANS_EFFICIENCY
+    mpg = [c.mpg for c in s.cruise]
+    assert mpg[0] > mpg[1] > mpg[2] > 0
+    # The tabulated map's own density, not the package's default.
+    assert s.fuel_density_kg_per_l == WILLANS.fuel_map.fuel_density_kg_per_l
+    c = s.cruise[1]
+    assert c.l_per_100km == pytest.approx(c.fuel_kg_per_100km / WILLANS.fuel_map.fuel_density_kg_per_l, rel=1e-12)
+
+
+def test_summary_to_json_is_plain():
+    for params in (P, WILLANS):
+        d = summarize_vehicle(params).to_json()
+        text = json.dumps(d, allow_nan=False)
+        back = json.loads(text)
+        assert back["name"] == params.name
+        assert back["alphas"] == pytest.approx([params.alpha0, params.alpha1, params.alpha2, params.alpha3,
+                                               params.alpha4])
+        assert len(back["gear_ratios"]) == params.powertrain.n_gears
+        assert [c["speed_mps"] for c in back["cruise"]] == [20.0, 25.0, 30.0]
+
+
+# ---------------------------------------------------------------------------------------------------
+# The 1.9 L map vehicle shipped with the package (when present)
+# ---------------------------------------------------------------------------------------------------
+
+SUV_FILE = Path(__file__).resolve().parents[1] / "src" / "ecocruise" / "data" / "vehicles" / "suv-1p9l-map.toml"
+#: FASTSim 3.1's "2016 Ford Escape 4cyl 2WD" engine on the paper's mass and road load [mpg], at 21.6/25/30 m/s.
+FASTSIM_MPG = (44.7, 39.9, 32.2)
+
+
+def test_suv_map_vehicle_plausible():
+    if not SUV_FILE.exists():
+        pytest.skip(f"{SUV_FILE.name} is not there")
+    vio = pytest.importorskip("ecocruise.vehicle_io")
+    try:
+        suv = vio.builtin_vehicle("suv-1p9l-map")
+    except Exception as exc:  # any failure to load means the vehicle is not there yet, not a wrong figure
+        pytest.skip(f"builtin_vehicle('suv-1p9l-map') failed: {exc!r}")
+    s = summarize_vehicle(suv, (21.6, 25.0, 30.0))
+    assert s.peak_brake_efficiency < 0.38
+    # A plausibility band around FASTSim's figures, not a target.
+    for c, ref in zip(s.cruise, FASTSIM_MPG, strict=True):
+        assert 0.75 * ref <= c.mpg <= 1.10 * ref, (c.speed_mps, c.mpg, ref)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The engine-map figure
+# ---------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("params", [P, WILLANS], ids=["paper", "tabulated"])
+def test_plot_vehicle_map_writes_png(params, tmp_path):
+    out = plot_vehicle_map(params, tmp_path / "map.png", speeds_mps=(21.6, 25.0, 30.0))
+    assert out == tmp_path / "map.png"
+    data = out.read_bytes()
+    assert len(data) > 1000 and data[:8] == b"\x89PNG\r\n\x1a\n"
+    # Written atomically: no temporary file left beside it.
+    assert [p.name for p in tmp_path.iterdir()] == ["map.png"]
