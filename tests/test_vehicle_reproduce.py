@@ -18,9 +18,12 @@ I70 = Path(__file__).resolve().parents[2] / "shared" / "roads" / "i70_golden_to_
 
 @pytest.mark.slow
 @pytest.mark.skipif(not I70.is_file(), reason="../shared/roads is absent (a user's clone)")
-def test_second_vehicle_completes_the_full_reproduce(tmp_path, monkeypatch):
-    """rp1, rp2, arp and the I-70 climb (its first 40 km, up the Front Range) on the measured-map SUV."""
-    monkeypatch.setenv("ECOCRUISE_CACHE", str(tmp_path / "cache"))
+def test_second_vehicle_completes_the_full_reproduce(tmp_path):
+    """rp1, rp2, arp and the I-70 climb (its first 40 km, up the Front Range) on the measured-map SUV.
+
+    As ``ecocruise reproduce --vehicle suv-1p9l-map`` does: the vehicle's networks come from the user's cache
+    (``$ECOCRUISE_CACHE``), trained there on first use.
+    """
     suv = builtin_vehicle("suv-1p9l-map")
     cfg = dataclasses.replace(ReproduceConfig.full(), vehicle=suv)
     climb = load_road(I70).segment(0.0, 40_000.0, name="i70_climb")
