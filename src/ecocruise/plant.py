@@ -94,7 +94,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .driveline import ShiftSchedule, TorqueConverter
+from .driveline import ShiftSchedule, TorqueConverter, _finite, _positive
 from .road import Road
 from .units import S_PER_H
 from .vehicle import FORD_ESCAPE_2015, VehicleParams, engine_fuel_rate_kg_h
@@ -128,17 +128,6 @@ _INF = math.inf
 
 class PlantStalled(RuntimeError):
     """The vehicle slowed below :data:`STALL_SPEED_MPS`; a cruise simulation cannot continue."""
-
-
-def _finite(name: str, value: float) -> None:
-    if not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-
-
-def _positive(name: str, value: float) -> None:
-    _finite(name, value)
-    if value <= 0:
-        raise ValueError(f"{name} must be positive, got {value!r}")
 
 
 # ---------------------------------------------------------------------------------------------------
