@@ -242,8 +242,11 @@ def test_hull_bounds_the_map_from_below_and_touches_it(tab_vehicle):
         np.testing.assert_allclose(hull.fuel_g(touch, v_ref), hull.exact_hull_g(touch, v_ref), rtol=2e-3)
         # The fast row layout the QP uses is the same numbers.
         vs = np.linspace(v_ref - 3, v_ref + 3, 11)
-        np.testing.assert_allclose(hull.intercepts_by_line_g(vs), hull.intercepts_g(vs).T)
-        np.testing.assert_allclose(hull.intercepts_at_g(v_ref), hull.intercepts_g(v_ref))
+        # The QP's fast path reads a measured map's intercepts from a table of the exact ones (0.02 m/s apart).
+        np.testing.assert_allclose(hull.intercepts_by_line_g(vs), hull.intercepts_g(vs).T, atol=5e-4)
+        np.testing.assert_allclose(hull.intercepts_at_g(v_ref), hull.intercepts_g(v_ref), atol=5e-4)
+        far = np.array([v_ref + 20.0])  # outside the table: exact
+        np.testing.assert_array_equal(hull.intercepts_by_line_g(far), hull.intercepts_g(far).T)
         t_star = float(best_efficiency_torque_nm(v_ref, tab_vehicle))
         assert 0 < t_star < 249.5
 

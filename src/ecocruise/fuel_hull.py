@@ -32,6 +32,8 @@ __all__ = ["best_efficiency_torque_nm", "best_efficiency_torque_at_nm", "FuelHul
 
 #: Grams per kilogram: the QP measures fuel in grams (about 1.3 g per 30-m segment at 30 m/s).
 _G_PER_KG = 1000.0
+#: Speed step of a measured map's intercept table [m/s] (:attr:`FuelHull._intercept_table`).
+_TABLE_STEP_MPS = 0.02
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -150,7 +152,7 @@ class FuelHull:
         p = _polynomial(self.params)
         v = np.asarray(v_mps, dtype=float)
         if p is None:
-            return np.ascontiguousarray(self.intercepts_g(v).T)
+            return self._tabled_by_line_g(v)
         kappa = self.slopes_g_per_nm * (S_PER_H / (_G_PER_KG * self.ds_m)) - p.lambda4
         excess = np.multiply.outer(kappa, v)
         excess -= p.lambda2
@@ -167,7 +169,7 @@ class FuelHull:
         p = _polynomial(self.params)
         v = float(v_mps)
         if p is None:
-            return self.intercepts_g(v)
+            return self._tabled_by_line_g(np.array([v]))[:, 0]
         scale = _G_PER_KG * self.ds_m / (S_PER_H * v)
         a = p.lambda0 + v * (p.lambda1 + p.lambda5 * v)
         b = p.lambda2 + p.lambda4 * v
@@ -176,6 +178,31 @@ class FuelHull:
             excess = max(beta / scale - b, 0.0)
             out.append(scale * min(a - excess * excess / (4.0 * p.lambda3), 0.0))
         return np.array(out)
+
+    @functools.cached_property
+    def _intercept_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """For a measured map: :meth:`intercepts_g` on a fine speed grid around the set point, line by line.
+
+        The exact intercepts take a minimum over the map's torque grid at every speed, several times the cost of
+        the rest of a step; they are continuous and piecewise smooth in the speed, so the QP reads them from this
+        table (linear interpolation, speeds 0.02 m/s apart over ``v_ref -+ 15`` m/s; on the shipped 1.9 L map
+        the error is below 2.4e-4 g per segment, 0.03 % of a segment's fuel, within 5 m/s of set points of 20, 25
+        and 30 m/s) and computes them exactly outside it.
+        """
+        grid = np.arange(max(1.0, self.v_ref_mps - 15.0), self.v_ref_mps + 15.0 + 1e-9, _TABLE_STEP_MPS)
+        table = np.ascontiguousarray(self.intercepts_g(grid).T)
+        for a in (grid, table):
+            a.setflags(write=False)
+        return grid, table
+
+    def _tabled_by_line_g(self, v: np.ndarray) -> np.ndarray:
+        grid, table = self._intercept_table
+        if v.size == 0 or v.min() < grid[0] or v.max() > grid[-1]:
+            return np.ascontiguousarray(self.intercepts_g(v).T)
+        x = (v - grid[0]) / _TABLE_STEP_MPS
+        i = np.minimum(x.astype(np.intp), grid.size - 2)
+        r = x - i
+        return table[:, i] * (1.0 - r) + table[:, i + 1] * r
 
     @functools.cached_property
     def _slopes(self) -> tuple[float, ...]:
