@@ -7,7 +7,8 @@ installed ``ecocruise`` command in a subprocess with ``ECOCRUISE_CACHE`` pointin
 The seconds depend on the machine (its cores and what else runs on it: the load average is reported); the
 ratio ``warm_over_cold`` and the stage shares (network, grid, figures) from each run's own ``timings_s`` do
 much less, and are what to compare across machines. ``--full`` adds the full run (about 10 minutes cold on two
-cores), ``--repeat`` the number of warm runs whose median is reported.
+cores), ``--repeat`` the number of warm runs whose median is reported. Both time the paper's vehicle
+(``--vehicle paper-escape``), so that the figures compare with earlier ones.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ def _run(args: list[str], cache: Path, out: Path) -> dict[str, object]:
 
 def bench(mode: str, repeat: int) -> dict[str, object]:
     """Cold then ``repeat`` warm runs of ``reproduce`` in ``mode`` ("quick" or "full")."""
-    flags = ["--quick"] if mode == "quick" else []
+    # The paper's vehicle only: a full run without --vehicle runs every built-in vehicle (about twice as long).
+    flags = (["--quick"] if mode == "quick" else []) + ["--vehicle", "paper-escape"]
     with tempfile.TemporaryDirectory(prefix="ecocruise-bench-") as tmp:
         root = Path(tmp)
         cold = _run(flags, root / "cache", root / "cold")
