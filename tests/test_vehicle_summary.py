@@ -12,12 +12,10 @@ import pytest
 from ecocruise.fuel_map import TabulatedFuelMap
 from ecocruise.report import plot_vehicle_map
 from ecocruise.units import mpg_us
-from ecocruise.vehicle import (
-    FORD_ESCAPE_2015,
+from ecocruise.vehicle import FORD_ESCAPE_2015, equilibrium_torque_nm, fuel_rate_kg_h
+from ecocruise.vehicle_summary import (
     CruiseEconomy,
     VehicleSummary,
-    equilibrium_torque_nm,
-    fuel_rate_kg_h,
     steady_cruise_economy,
     steady_cruise_fuel_rate_kg_h,
     summarize_vehicle,

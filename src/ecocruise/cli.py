@@ -304,8 +304,8 @@ def _economy(fuel_kg: float, distance_m: float) -> dict[str, float]:
 # ---------------------------------------------------------------------------------------------------
 
 def cmd_vehicles(args: argparse.Namespace) -> int:
-    from .vehicle import summarize_vehicle
     from .vehicle_io import BUILTIN_VEHICLES, builtin_vehicle
+    from .vehicle_summary import summarize_vehicle
 
     rows = []
     for name, description in BUILTIN_VEHICLES.items():
@@ -330,8 +330,8 @@ def _setup_vehicle(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_vehicle(args: argparse.Namespace) -> int:
-    from .vehicle import summarize_vehicle
     from .vehicle_io import load_vehicle, vehicle_key, write_vehicle
+    from .vehicle_summary import summarize_vehicle
 
     veh = load_vehicle(args.vehicle_input)
     summary = summarize_vehicle(veh).to_json()

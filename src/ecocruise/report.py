@@ -465,8 +465,9 @@ def plot_vehicle_map(params, path: str | os.PathLike[str],  # noqa: ANN001 - a V
     clipped); the full-load curve and, below zero, the motoring curve (fuel cut, no BSFC; the axis stops at half
     the peak torque below zero); the best-efficiency line (the torque of least BSFC at each speed, dashed); and
     the top-gear cruise on the flat from 15 to 35 m/s (equilibrium torque at the locked top-gear engine speed),
-    its ``speeds_mps`` labelled with the steady-cruise economy (:func:`~ecocruise.vehicle.steady_cruise_economy`,
-    in the scheduled gear, which is noted where it is not top gear).
+    its ``speeds_mps`` labelled with the steady-cruise economy
+    (:func:`~ecocruise.vehicle_summary.steady_cruise_economy`, in the scheduled gear, which is noted where it is not
+    top gear).
     """
     # Imported here: the rest of the module reads result objects only, this one figure evaluates the model.
     from .vehicle import (
@@ -476,8 +477,8 @@ def plot_vehicle_map(params, path: str | os.PathLike[str],  # noqa: ANN001 - a V
         full_load_torque_nm,
         motoring_torque_nm,
         peak_brake_efficiency,
-        steady_cruise_economy,
     )
+    from .vehicle_summary import steady_cruise_economy
 
     pt = params.powertrain
     rad_to_rpm = 30.0 / math.pi
@@ -786,7 +787,7 @@ def _crosscheck_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
 
 def _vehicle_line_html(vehicle) -> str:  # noqa: ANN001 - a VehicleParams
     """The report's vehicle line: its name, fuel map, peak brake efficiency and steady-cruise economy."""
-    from .vehicle import summarize_vehicle  # the report reads vehicles only here
+    from .vehicle_summary import summarize_vehicle  # the report reads vehicles only here
 
     s = summarize_vehicle(vehicle)
     cruise = ", ".join(f"{c.mpg:.1f} mpg ({c.l_per_100km:.2f} L/100 km) at {c.speed_mps:g} m/s" for c in s.cruise)

@@ -585,7 +585,7 @@ class VehicleComparison:
     ----------
     out_dir : output folder (the first vehicle's run; the others in ``vehicles/<key>/``)
     results : vehicle key -> that vehicle's run, in the order run
-    summaries : vehicle key -> :meth:`ecocruise.vehicle.VehicleSummary.to_json` (economy, peak efficiency)
+    summaries : vehicle key -> :meth:`ecocruise.vehicle_summary.VehicleSummary.to_json` (economy, peak efficiency)
     rows : the comparison table, one row per vehicle, case and controller (:data:`COMPARISON_COLUMNS`)
     files : output name -> path (each run's files are in its result)
     """
@@ -644,8 +644,8 @@ def reproduce_vehicles(out_dir: str | os.PathLike[str], vehicles, config: Reprod
     import shutil
 
     from . import report as rp
-    from .vehicle import summarize_vehicle
     from .vehicle_io import load_vehicle, vehicle_key
+    from .vehicle_summary import summarize_vehicle
 
     cfg = config if config is not None else (ReproduceConfig.quick_run() if quick else ReproduceConfig.full())
     loaded = [load_vehicle(v) for v in vehicles]

@@ -1,0 +1,222 @@
+"""Steady cruise and a vehicle's summary: what it burns holding a constant speed, and the figures that identify it.
+
+The fuel of steady cruise is taken in the gear the plant's shift schedule keeps at that speed and load
+(:func:`~ecocruise.vehicle.scheduled_fuel_rate_kg_h`); :func:`summarize_vehicle` gathers a vehicle's
+coefficients, driveline, fuel map, peak brake efficiency and steady-cruise economy in one record (what
+``ecocruise vehicle`` prints and the report's header names).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .fuel_map import TabulatedFuelMap
+from .units import GASOLINE_DENSITY_KG_PER_L, MILE_M, S_PER_H, US_GALLON_L
+from .vehicle import (
+    FORD_ESCAPE_2015,
+    VehicleParams,
+    _finite_positive,
+    equilibrium_torque_nm,
+    gear_for_force,
+    peak_brake_efficiency,
+    scheduled_fuel_rate_kg_h,
+)
+
+__all__ = ["steady_cruise_fuel_rate_kg_h", "CruiseEconomy", "steady_cruise_economy", "VehicleSummary",
+           "summarize_vehicle"]
+
+#: Cruise speeds of the default economy figures [m/s].
+_CRUISE_SPEEDS_MPS = (20.0, 25.0, 30.0)
+
+
+def steady_cruise_fuel_rate_kg_h(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+                                 grade: ArrayLike = 0.0) -> np.ndarray:
+    """Fuel rate [kg/h] of holding speed ``v_mps`` [m/s] on the constant ``grade`` [rise/run].
+
+    Parameters
+    ----------
+    v_mps : vehicle speed [m/s]
+    params : vehicle coefficients and powertrain
+    grade : road grade [rise/run], broadcast against ``v_mps``
+
+    Returns
+    -------
+    numpy.ndarray
+        :func:`scheduled_fuel_rate_kg_h` at the equilibrium torque :func:`equilibrium_torque_nm` [kg/h]: the
+        wheel force that holds the speed, delivered in the gear the plant's shift schedule holds for it. Where
+        that is top gear this is eq. 2 exactly (the paper's cruise in 6th).
+    """
+    v = np.asarray(v_mps, dtype=float)
+    return scheduled_fuel_rate_kg_h(v, equilibrium_torque_nm(v, grade, params), params)
+
+
+@dataclass(frozen=True)
+class CruiseEconomy:
+    """Steady cruise at one speed on a constant grade.
+
+    Attributes
+    ----------
+    speed_mps : vehicle speed [m/s]
+    torque_nm : equilibrium 6th-gear-equivalent torque ``T6`` [Nm] (eq. 1 with a = 0)
+    gear : the gear the shift schedule holds (1-based)
+    engine_speed_rpm : locked engine speed in that gear [rpm] (the converter taken as locked)
+    fuel_rate_kg_h : fuel mass flow [kg/h]
+    fuel_kg_per_100km : fuel mass per distance [kg/100 km]
+    l_per_100km : fuel volume per distance [L/100 km]
+    mpg : fuel economy [US miles per gallon]
+    engine_torque_nm : engine torque in that gear, ``T6 i6 / i_g`` [Nm]
+    grade : road grade [rise/run]
+    """
+
+    speed_mps: float
+    torque_nm: float
+    gear: int
+    engine_speed_rpm: float
+    fuel_rate_kg_h: float
+    fuel_kg_per_100km: float
+    l_per_100km: float
+    mpg: float
+    engine_torque_nm: float
+    grade: float = 0.0
+
+    def to_json(self) -> dict[str, float | int]:
+        """The record as a JSON-ready dict (plain floats and an int)."""
+        return {"speed_mps": self.speed_mps, "torque_nm": self.torque_nm, "gear": self.gear,
+                "engine_speed_rpm": self.engine_speed_rpm, "fuel_rate_kg_h": self.fuel_rate_kg_h,
+                "fuel_kg_per_100km": self.fuel_kg_per_100km, "l_per_100km": self.l_per_100km, "mpg": self.mpg,
+                "engine_torque_nm": self.engine_torque_nm, "grade": self.grade}
+
+
+def _fuel_density_kg_per_l(params: VehicleParams, density_kg_per_l: float | None) -> float:
+    """The fuel density [kg/L] for volume figures: the override, the tabulated map's own, or the package's."""
+    if density_kg_per_l is not None:
+        _finite_positive("density_kg_per_l", density_kg_per_l)
+        return float(density_kg_per_l)
+    fm = params.fuel_map
+    if isinstance(fm, TabulatedFuelMap):
+        return float(fm.fuel_density_kg_per_l)
+    # The density of units.mpg_us and units.l_per_100km, so that these figures agree with the rest of the package.
+    return GASOLINE_DENSITY_KG_PER_L
+
+
+def steady_cruise_economy(params: VehicleParams = FORD_ESCAPE_2015,
+                          speeds_mps: ArrayLike = _CRUISE_SPEEDS_MPS,
+                          density_kg_per_l: float | None = None, grade: float = 0.0) -> list[CruiseEconomy]:
+    """Steady-cruise fuel economy at each of ``speeds_mps`` [m/s] on the constant ``grade`` [rise/run].
+
+    Parameters
+    ----------
+    params : vehicle coefficients and powertrain
+    speeds_mps : cruise speeds [m/s], each finite and positive
+    density_kg_per_l : fuel density for the volume figures [kg/L]; None: the tabulated map's
+        ``fuel_density_kg_per_l``, or for the paper's polynomial the package's gasoline density
+        (:data:`ecocruise.units.GASOLINE_DENSITY_KG_PER_L`, that of :func:`ecocruise.units.mpg_us`)
+    grade : road grade [rise/run]
+
+    Returns
+    -------
+    list of CruiseEconomy
+        One per speed, in the order given.
+
+    Notes
+    -----
+    The fuel rate is :func:`steady_cruise_fuel_rate_kg_h`; fuel per distance ``mdot / V``. The paper's vehicle
+    gives 63.9, 53.8 and 41.8 mpg at 21.6, 25 and 30 m/s on the flat, all in 6th gear. A speed the vehicle
+    cannot hold on the grade (:func:`max_sustained_speed_mps`) gets the figures of the gear
+    :func:`gear_for_force` falls back to, which no steady cruise reaches.
+    """
+    v = np.atleast_1d(np.asarray(speeds_mps, dtype=float))
+    if v.ndim != 1 or v.size == 0 or np.any(~np.isfinite(v)) or np.any(v <= 0):
+        raise ValueError(f"speeds_mps must be finite positive speeds, got {speeds_mps!r}")
+    if not np.isfinite(grade):
+        raise ValueError(f"grade must be finite, got {grade!r}")
+    density = _fuel_density_kg_per_l(params, density_kg_per_l)
+    pt = params.powertrain
+    t6 = equilibrium_torque_nm(v, grade, params)
+    gear = gear_for_force(v, t6, params)
+    rate = scheduled_fuel_rate_kg_h(v, t6, params)
+    ratio = np.asarray(pt.gear_ratios, dtype=float)[gear - 1]
+    w = v * ratio * pt.final_drive / pt.wheel_radius_m
+    kg_per_100km = rate / (S_PER_H * v) * 1e5
+    l_100 = kg_per_100km / density
+    with np.errstate(divide="ignore"):
+        mpg = np.where(l_100 > 0, (1e5 / MILE_M) / (l_100 / US_GALLON_L), np.inf)
+    return [CruiseEconomy(speed_mps=float(v[i]), torque_nm=float(t6[i]), gear=int(gear[i]),
+                          engine_speed_rpm=float(w[i] * 30.0 / np.pi), fuel_rate_kg_h=float(rate[i]),
+                          fuel_kg_per_100km=float(kg_per_100km[i]), l_per_100km=float(l_100[i]),
+                          mpg=float(mpg[i]), engine_torque_nm=float(t6[i] * pt.gear_ratios[-1] / ratio[i]),
+                          grade=float(grade))
+            for i in range(v.size)]
+
+
+@dataclass(frozen=True)
+class VehicleSummary:
+    """The figures that identify a vehicle: coefficients, driveline, fuel map and steady-cruise economy.
+
+    Attributes
+    ----------
+    name : the vehicle's name
+    mass_kg : effective mass in top gear [kg] (``Powertrain.mass_kg``)
+    alphas : eq. 1 coefficients ``(alpha0, .., alpha4)`` [1/(kg m), m/s^2, m/s^2, 1/s, 1/m]
+    gear_ratios : transmission ratios, 1st to top [-]
+    final_drive : final-drive ratio [-]
+    wheel_radius_m : rolling radius [m]
+    fuel_map_kind : ``"polynomial"`` (the paper's eq. 2) or ``"tabulated"`` (a measured map)
+    fuel_map_source : the tabulated map's attribution; None for the polynomial
+    peak_torque_nm : maximum of the full-load curve [Nm]
+    peak_brake_efficiency : :func:`peak_brake_efficiency` [-]
+    fuel_density_kg_per_l : the density behind the volume figures [kg/L]
+    cruise : steady-cruise economy on the flat (:func:`steady_cruise_economy`)
+    """
+
+    name: str
+    mass_kg: float
+    alphas: tuple[float, float, float, float, float]
+    gear_ratios: tuple[float, ...]
+    final_drive: float
+    wheel_radius_m: float
+    fuel_map_kind: str
+    fuel_map_source: str | None
+    peak_torque_nm: float
+    peak_brake_efficiency: float
+    fuel_density_kg_per_l: float
+    cruise: tuple[CruiseEconomy, ...]
+
+    def to_json(self) -> dict[str, object]:
+        """The summary as a JSON-ready dict: plain floats, ints, strings, lists and None."""
+        return {"name": self.name, "mass_kg": self.mass_kg, "alphas": list(self.alphas),
+                "gear_ratios": list(self.gear_ratios), "final_drive": self.final_drive,
+                "wheel_radius_m": self.wheel_radius_m, "fuel_map_kind": self.fuel_map_kind,
+                "fuel_map_source": self.fuel_map_source, "peak_torque_nm": self.peak_torque_nm,
+                "peak_brake_efficiency": self.peak_brake_efficiency,
+                "fuel_density_kg_per_l": self.fuel_density_kg_per_l,
+                "cruise": [c.to_json() for c in self.cruise]}
+
+
+def summarize_vehicle(params: VehicleParams = FORD_ESCAPE_2015,
+                      speeds_mps: ArrayLike = _CRUISE_SPEEDS_MPS) -> VehicleSummary:
+    """Summarize ``params``: its coefficients, driveline, fuel map and flat-road cruise economy at ``speeds_mps``.
+
+    Parameters
+    ----------
+    params : vehicle coefficients and powertrain
+    speeds_mps : cruise speeds of the economy figures [m/s]
+
+    Returns
+    -------
+    VehicleSummary
+    """
+    pt = params.powertrain
+    fm = params.fuel_map
+    return VehicleSummary(
+        name=params.name, mass_kg=float(pt.mass_kg),
+        alphas=tuple(float(getattr(params, f"alpha{i}")) for i in range(5)),
+        gear_ratios=tuple(float(g) for g in pt.gear_ratios), final_drive=float(pt.final_drive),
+        wheel_radius_m=float(pt.wheel_radius_m), fuel_map_kind=str(fm.kind),
+        fuel_map_source=fm.source if isinstance(fm, TabulatedFuelMap) else None,
+        peak_torque_nm=pt.peak_torque_nm, peak_brake_efficiency=peak_brake_efficiency(params),
+        fuel_density_kg_per_l=_fuel_density_kg_per_l(params, None),
+        cruise=tuple(steady_cruise_economy(params, speeds_mps)))
