@@ -100,7 +100,8 @@ def _check_set_point(v_ref_mps: float, vehicle=None) -> None:  # noqa: ANN001
 
 
 def _add_vehicle(p: argparse.ArgumentParser, repeat: bool = False) -> None:
-    """``--vehicle NAME|FILE``: a built-in vehicle or a vehicle file (``args.vehicle_params`` once loaded)."""
+    """``--vehicle NAME|FILE``: a built-in vehicle or a vehicle file; ``_main`` loads it into ``args.vehicle_params``
+    (or, repeatable, ``args.vehicles_params``) before the work, so that a bad file is one error line, exit 2."""
     what = ("vehicle: a built-in name (see 'ecocruise vehicles') or a vehicle file (.toml, see 'ecocruise vehicle'); "
             "default paper-escape, the paper's")
     if repeat:
@@ -109,11 +110,6 @@ def _add_vehicle(p: argparse.ArgumentParser, repeat: bool = False) -> None:
                                    "built-in vehicle)")
     else:
         p.add_argument("--vehicle", dest="vehicle_spec", default=None, metavar="NAME|FILE", help=what)
-
-
-def _vehicle(args: argparse.Namespace):  # noqa: ANN202 - a VehicleParams
-    """The vehicle of ``--vehicle`` (loaded once, before the work; a bad file is one error line, exit 2)."""
-    return args.vehicle_params
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
@@ -136,17 +132,11 @@ def _add_road_source(p: argparse.ArgumentParser, flag: str | None = "--road") ->
                         "documented in roads_io)")
 
 
-def _vehicle_input(args: argparse.Namespace) -> str:
-    """The ``--vehicle`` argument as it can be loaded again from elsewhere: a built-in name, or an absolute path."""
-    spec = getattr(args, "vehicle_spec", None) or "paper-escape"
-    path = Path(spec).expanduser()
-    return str(path.resolve()) if path.exists() else spec
-
-
-def _road_input(road_arg: str) -> str:
-    """The ``--road`` argument as it can be loaded again from elsewhere: a built-in name, or an absolute path."""
-    path = Path(road_arg).expanduser()
-    return str(path.resolve()) if path.exists() else road_arg
+def _reloadable_input(arg: str) -> str:
+    """A ``--road`` or ``--vehicle`` argument as it can be loaded again from elsewhere: a built-in name, or an
+    absolute path."""
+    path = Path(arg).expanduser()
+    return str(path.resolve()) if path.exists() else arg
 
 
 def _load_road(args: argparse.Namespace, min_length_m: float = 0.0):  # noqa: ANN202
@@ -374,7 +364,7 @@ def cmd_dp(args: argparse.Namespace) -> int:
     road = _load_road(args)
     bounds = _dp_bounds(args)
     grid = DPGrid() if args.v_step is None else DPGrid(v_step_mps=args.v_step)
-    veh = _vehicle(args)
+    veh = args.vehicle_params
     _log(args, f"ecocruise: DP ({args.method}) on {road.name}, {road.length_m / 1000:.1f} km, Vref {args.v_ref:g} m/s "
                f"({veh.name})")
     sol = solve_dp(road, args.v_ref, veh, bounds=bounds, method=args.method, grid=grid)
@@ -434,7 +424,7 @@ def cmd_inverse(args: argparse.Namespace) -> int:
                f"{args.v_ref:g} m/s")
     if args.formulation == "eco":
         return _inverse_eco(args, road)
-    veh = _vehicle(args)
+    veh = args.vehicle_params
     pre = pretuned_gamma(road, args.v_ref, veh, mpc_config=MPCConfig.for_vehicle(veh,
                                                                             terminal_weight=args.terminal_weight))
     inv = pre.inverse
@@ -458,7 +448,7 @@ def _inverse_eco(args: argparse.Namespace, road) -> int:  # noqa: ANN001
     from .inverse import pretuned_weight
     from .mpc import MPCConfig
 
-    veh = _vehicle(args)
+    veh = args.vehicle_params
     pre = pretuned_weight(road, args.v_ref, veh, formulation="eco")
     inv = pre.inverse
     lam0 = pre.formulation.make_law(veh, args.v_ref, MPCConfig.for_vehicle(veh)).nominal_weight()
@@ -535,7 +525,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if eco and args.lambda_kg_s is not None and args.lambda_kg_s <= 0:
         raise ValueError(f"--lambda must be a positive price of time [kg/s], got {args.lambda_kg_s:g}")
     road = _load_road(args, min_length_m=_closed_loop_length_m(args.ds))
-    veh = _vehicle(args)
+    veh = args.vehicle_params
     cfg = MPCConfig.for_vehicle(veh, terminal_weight=args.terminal_weight)
     tuner = None
     if args.controller == "atmpc":
@@ -587,8 +577,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         # (the set point, the road's source, the evaluated stretch).
         side = write_json(Path(args.out) / f"{stem}.json",
                           {**payload, "kind": args.controller, "formulation": args.formulation,
-                           "vehicle_input": _vehicle_input(args),
-                           "road_source": road.source, "road_input": _road_input(args.road), "ds_m": road.ds_m,
+                           "vehicle_input": _reloadable_input(args.vehicle_spec or "paper-escape"),
+                           "road_source": road.source, "road_input": _reloadable_input(args.road), "ds_m": road.ds_m,
                            "smooth_window_m": args.smooth_window, "eval_margin_m": DEFAULT_EVAL_MARGIN_M})
         payload["files"].append(str(side))
     _emit(args, payload, text)
@@ -636,7 +626,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     length_m = args.length_km * 1000.0 if args.length_km is not None else (QUICK_LENGTH_M if args.quick else None)
-    veh = _vehicle(args)
+    veh = args.vehicle_params
     spec_kw: dict[str, Any] = {"road": args.road, "length_m": length_m, "formulation": args.formulation,
                                "params": veh}
     if args.set_points is not None:
@@ -832,7 +822,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         note = (" (IPOPT skipped: CasADi is not installed; pip install -e \".[bench]\" adds it)")
     _log(args, f"ecocruise: LMPC benchmark, {args.steps} steps on rp1" + (" (+ IPOPT)" if ipopt else note))
     payload = bench_main(args.steps, ipopt=ipopt, pipeline=not args.lmpc_only, model_dir=args.model,
-                         params=_vehicle(args))
+                         params=args.vehicle_params)
     if note:
         payload["ipopt_skipped"] = "CasADi is not installed (the 'bench' extra)"
     text = "\n".join(f"{k:40s} {v:.4g}" if isinstance(v, float) else f"{k:40s} {v}" for k, v in payload.items())
@@ -865,7 +855,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         raise ValueError(f"--onnx {target} is a folder")
     if target.suffix != ".onnx":
         raise ValueError(f"--onnx {target} must end in .onnx")
-    model_dir = Path(args.model).expanduser() if args.model else default_model_dir(args.formulation, _vehicle(args))
+    model_dir = (Path(args.model).expanduser() if args.model
+                 else default_model_dir(args.formulation, args.vehicle_params))
     try:
         tuner = GammaTuner.load(model_dir, expected_target=target_of_formulation(args.formulation))
     except ValueError as exc:

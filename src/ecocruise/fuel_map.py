@@ -327,6 +327,11 @@ class TabulatedFuelMap:
         i = np.minimum(x.astype(np.intp), wf.size - 2)
         return i, x - i
 
+    def _end_slope(self, i: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """The slope in torque beyond the last load [g/s per Nm], interpolated in speed like the map."""
+        end = self._grid[3]
+        return end[i] * (1.0 - s) + end[i + 1] * s
+
     def rows_g_s(self, omega_rad_s: ArrayLike) -> np.ndarray:
         """Fuel rate [g/s] at every grid torque at engine speeds ``omega_rad_s``: shape ``omega.shape + (n_t,)``."""
         fine = self._grid[2]
@@ -337,7 +342,7 @@ class TabulatedFuelMap:
     def rate_g_s_fuelled(self, omega_rad_s: ArrayLike, torque_nm: ArrayLike) -> np.ndarray:
         """The fuelled map [g/s] (no cut-off): ``T <= 0`` gives the zero-torque rate, beyond the last load the
         last slope."""
-        wf, tf, fine, end = self._grid
+        wf, tf, fine, _ = self._grid
         w, t = np.broadcast_arrays(np.asarray(omega_rad_s, dtype=float), np.asarray(torque_nm, dtype=float))
         i, s = self._speed_weights(w)
         dt = tf[1] - tf[0]
@@ -346,8 +351,7 @@ class TabulatedFuelMap:
         r = y - j
         lo = fine[i, j] * (1.0 - r) + fine[i, j + 1] * r
         hi = fine[i + 1, j] * (1.0 - r) + fine[i + 1, j + 1] * r
-        beyond = np.maximum(t - tf[-1], 0.0) * (end[i] * (1.0 - s) + end[i + 1] * s)
-        return lo * (1.0 - s) + hi * s + beyond
+        return lo * (1.0 - s) + hi * s + np.maximum(t - tf[-1], 0.0) * self._end_slope(i, s)
 
     def rate_kg_h(self, omega_rad_s: ArrayLike, torque_nm: ArrayLike) -> np.ndarray:
         """Fuel mass flow [kg/h] at engine speed [rad/s] and torque [Nm]; zero at and below zero torque."""
@@ -369,7 +373,7 @@ class TabulatedFuelMap:
         Piecewise linear between the working grid's torques (the map's own samples at that speed), beyond its end
         along the map's last slope. Not on the QP's hot path (the hull's lines come from :meth:`conjugate_kg_h`).
         """
-        tf, end = self._grid[1], self._grid[3]
+        tf = self._grid[1]
         w, t = np.broadcast_arrays(np.asarray(omega_rad_s, dtype=float), np.asarray(torque_nm, dtype=float))
         inverse, env = self._envelope_rows(w)
         tt = t.ravel()
@@ -378,13 +382,13 @@ class TabulatedFuelMap:
             sel = inverse == k
             out[sel] = np.interp(np.clip(tt[sel], 0.0, tf[-1]), tf, env[k])
         i, s = self._speed_weights(w.ravel())
-        out += np.maximum(tt - tf[-1], 0.0) * (end[i] * (1.0 - s) + end[i + 1] * s)
+        out += np.maximum(tt - tf[-1], 0.0) * self._end_slope(i, s)
         return _KG_H_PER_G_S * out.reshape(w.shape)
 
     def torque_slope_kg_h_per_nm(self, omega_rad_s: ArrayLike, torque_nm: ArrayLike) -> np.ndarray:
         """Slope in torque [kg/h per Nm] of the map's lower convex envelope at ``T`` (a subgradient: the slope of
         its grid cell, the right derivative at a sample), what a supporting line of the hull needs."""
-        tf, end = self._grid[1], self._grid[3]
+        tf = self._grid[1]
         w, t = np.broadcast_arrays(np.asarray(omega_rad_s, dtype=float), np.asarray(torque_nm, dtype=float))
         inverse, env = self._envelope_rows(w)
         dt = tf[1] - tf[0]
@@ -392,7 +396,7 @@ class TabulatedFuelMap:
         j = np.clip((np.maximum(tt, 0.0) / dt).astype(np.intp), 0, tf.size - 2)
         cell = (env[inverse, j + 1] - env[inverse, j]) / dt
         i, s = self._speed_weights(w.ravel())
-        slope = np.where(tt >= tf[-1], end[i] * (1.0 - s) + end[i + 1] * s, cell)
+        slope = np.where(tt >= tf[-1], self._end_slope(i, s), cell)
         return _KG_H_PER_G_S * slope.reshape(w.shape)
 
     def conjugate_kg_h(self, omega_rad_s: ArrayLike, slope_kg_h_per_nm: ArrayLike,
@@ -429,12 +433,6 @@ class TabulatedFuelMap:
     def speed_range_rad_s(self) -> tuple[float, float]:
         """The engine speeds the map covers [rad/s]."""
         return float(self.speed_rpm[0]) * math.pi / 30.0, float(self.speed_rpm[-1]) * math.pi / 30.0
-
-    def peak_brake_efficiency(self) -> float:
-        """Highest brake efficiency of the smoothed map, ``T omega / (mdot LHV)`` [-], over its grid."""
-        wf, tf, fine, _ = self._grid
-        power_w = wf[:, None] * tf[None, 1:]
-        return float(np.max(power_w / (fine[:, 1:] * 1e-3 * self.lower_heating_value_mj_per_kg * 1e6)))
 
 
 #: Either fuel map (what :class:`ecocruise.vehicle.VehicleParams` accepts).
