@@ -860,7 +860,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     try:
         tuner = GammaTuner.load(model_dir, expected_target=target_of_formulation(args.formulation))
     except ValueError as exc:
-        hint = "" if args.model else f" (train it with 'ecocruise train --formulation {args.formulation}')"
+        veh = f" --vehicle {args.vehicle_spec}" if args.vehicle_spec else ""
+        hint = "" if args.model else f" (train it with 'ecocruise train --formulation {args.formulation}{veh}')"
         raise ValueError(f"{exc}{hint}") from None
     from .export import export_onnx  # imports onnx itself, lazily: a missing extra raises ImportError below
 
