@@ -12,6 +12,7 @@ import pytest
 
 import ecocruise.experiments as experiments
 from ecocruise import dataset as dsm
+from ecocruise import dataset_units
 from ecocruise import inverse as inverse_module
 from ecocruise.cli import main
 from ecocruise.dataset import (
@@ -116,7 +117,7 @@ def test_unit_key_changes_with_every_input(monkeypatch: pytest.MonkeyPatch) -> N
     renamed = dataclasses.replace(base, road=dataclasses.replace(road, name="other"))
     assert renamed.key == key
     # Neither is a changed code version silently reused.
-    monkeypatch.setattr(dsm, "CODE_VERSION", dsm.CODE_VERSION + 1)
+    monkeypatch.setattr(dataset_units, "CODE_VERSION", dataset_units.CODE_VERSION + 1)  # where the keys read it
     dsm.code_fingerprint.cache_clear()
     try:
         assert dataclasses.replace(base).key != key

@@ -1,0 +1,366 @@
+"""The DP's Lagrange method: a 1-D DP over speed with stage cost ``fuel + lambda * ds/V``.
+
+A batched bracketing search on the multiplier ``lambda`` [kg/s] meets the terminal average-speed target;
+the jump of ``T(lambda)`` left at the root is filled by splicing the paths of neighbouring multipliers
+(``method="lagrange"`` of :func:`~ecocruise.dp.solve_dp`, described in :mod:`ecocruise.dp`). It is separate
+from the exact method (:mod:`ecocruise.dp_exact`): the two share the transitions
+(:mod:`ecocruise.dp_transitions`) and the result assembly of :mod:`ecocruise.dp`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from .dp_transitions import _Transitions
+from .dp_types import _BIG, _EPS_NM, DPBounds, DPGrid, DPInfeasibleError, _BandInfeasible, _BandMissed
+from .vehicle import VehicleParams, stage_fuel_kg, torque_for_step_nm
+
+#: Lagrange paths (nearest the root multiplier) spliced pairwise at the end of the search.
+_N_SPLICE_PATHS = 10
+#: Absolute width [kg/s] below which a multiplier bracket is closed (T(lambda) may jump right at 0).
+_LAMBDA_ATOL = 1e-9
+#: Most sweeps of the multiplier search.
+_MAX_SWEEPS = 40
+
+
+@dataclass(frozen=True, eq=False)
+class _LagrangePoint:
+    """One evaluated multiplier: |lambda| [kg/s], speeds (P+1), stage fuel and coasting flags (P), trip
+    time [s] and, with a soft band, the penalty of each stage's arrival point (P) [kg] (None: hard band)."""
+
+    lam: float
+    v: np.ndarray
+    fuel: np.ndarray
+    coast: np.ndarray
+    time_s: float
+    pen: np.ndarray | None = None
+
+    @property
+    def score(self) -> np.ndarray:
+        """Per-stage objective [kg]: fuel, plus the soft-band penalty."""
+        return self.fuel if self.pen is None else self.fuel + self.pen
+
+
+def _lagrange_values(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Backward DP for a batch of multipliers.
+
+    Returns the values ``(P+1, L, n_v)`` [kg] of fuel + lambda * time and the policy of the grid states
+    ``(P, L, n_v)`` (band column of the next node, or ``n_band`` for the coast). Infeasible nodes hold
+    values >= ``_BIG / 2`` (finite, so that interpolating a coasting successor never forms ``0 * inf``).
+    """
+    n_l, nv, nb, p = lams.size, tr.n_v, tr.n_band, tr.n_stages
+    pad = nv + nb
+    jp = np.full((n_l, nv + 2 * pad), np.inf)
+    win = sliding_window_view(jp, nb, axis=1)
+    time_cost = lams[:, None] * tr.dt_s[None, :]
+    values = np.empty((p + 1, n_l, nv))
+    policy = np.empty((p, n_l, nv), dtype=np.int16 if nb < 32000 else np.int32)
+    values[p] = tr.pen_final if tr.soft else np.where(tr.final_ok, 0.0, _BIG)
+    jp[:, pad:pad + nv] = values[p]
+    tot = np.empty((n_l, nv, nb))
+    flat = tot.reshape(n_l * nv, nb)
+    rows = np.arange(n_l * nv)
+    # Per-stage constants hoisted out of the loop (it runs P times per sweep).
+    d_lo = tr.d_lo.tolist()
+    c_ok = tr.coast_j >= 0
+    c_any = c_ok.any(axis=1).tolist() if tr.coast else [False] * p
+    c_jl = np.where(c_ok, tr.coast_j, 0)
+    for k in range(p - 1, -1, -1):
+        s0 = pad + d_lo[k]
+        np.add(tr.cost[k][None, :, :], win[:, s0:s0 + nv, :], out=tot)
+        b = flat.argmin(axis=1)
+        jk = flat[rows, b].reshape(n_l, nv)
+        b = b.reshape(n_l, nv)
+        if c_any[k]:
+            ok = c_ok[k]
+            jl = c_jl[k]
+            jn = values[k + 1]
+            j0 = jn[:, jl]
+            cv = j0 + tr.coast_w[k][None, :] * (jn[:, jl + 1] - j0)
+            use = ok[None, :] & (cv < jk)
+            jk = np.where(use, cv, jk)
+            b = np.where(use, nb, b)
+        policy[k] = b
+        jk += time_cost
+        if tr.soft:
+            jk += tr.pen  # the penalty of point k, paid on leaving it (the same for every move)
+        np.minimum(jk, _BIG, out=jk)
+        values[k] = jk
+        # The window view aliases jp, so the new stage is written only after the gather above.
+        jp[:, pad:pad + nv] = jk
+    return values, policy
+
+
+def _lagrange_step(tr: _Transitions, k: int, v_mps: np.ndarray, j_next: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Best move over stage ``k`` from any speeds ``v_mps`` ``(K,)`` against values ``j_next`` ``(K, n_v)``.
+
+    Returns the next speeds [m/s], the stage fuel [kg], whether the move is the coast and the next node
+    (-1 after a coast).
+    """
+    ar = np.arange(v_mps.size)
+    j, fuel = tr.candidates(k, v_mps)
+    tot = fuel + j_next[ar[:, None], j]
+    m = tot.argmin(axis=1)
+    best = tot[ar, m]
+    node = j[ar, m]
+    v_next = tr.v[node]
+    f = fuel[ar, m]
+    use = np.zeros(v_mps.size, dtype=bool)
+    if tr.coast:
+        vc, jl, a, ok = tr.coast_landing(k, v_mps)
+        cv = j_next[ar, jl] + a * (j_next[ar, jl + 1] - j_next[ar, jl])
+        use = ok & (cv < best)
+        if use.any():
+            v_next = np.where(use, vc, v_next)
+            f = np.where(use, 0.0, f)
+            node = np.where(use, -1, node)
+    return v_next, f, use, node
+
+
+def _node_index(tr: _Transitions, v_mps: np.ndarray | float) -> np.ndarray:
+    """Speed node of each speed, -1 where it lies between nodes (after a coast)."""
+    x = (np.asarray(v_mps, dtype=float) - tr.v[0]) / tr.v_step
+    n = np.rint(x)
+    return np.where(np.abs(x - n) < 1e-9, n, -1).astype(np.int64)
+
+
+def _rollout(tr: _Transitions, values: np.ndarray, policy: np.ndarray, v_start: np.ndarray, k_start: int,
+             lanes: np.ndarray, head: _LagrangePoint | None = None, switch: np.ndarray | None = None,
+             merge: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Forward pass of ``K`` states from stage ``k_start``; lane ``q`` uses multiplier ``lanes[q]``.
+
+    Grid states follow the stored policy; states between nodes (after a coast) re-optimize against the
+    stored values. With ``head`` and ``switch``, lane ``q`` copies ``head`` until stage ``switch[q]``.
+    With ``merge`` (the speeds of a path that follows the same policy), a lane that reaches the same
+    state stops there, since it would follow that path from then on. Returns speeds ``(K, P+1)``, stage
+    fuel and coasting flags ``(K, P)`` (filled from ``k_start``) and the stage where each lane stopped.
+    """
+    p, nb, nv = tr.n_stages, tr.n_band, tr.n_v
+    n_k = v_start.size
+    v = np.zeros((n_k, p + 1))
+    fuel = np.zeros((n_k, p))
+    coast = np.zeros((n_k, p), dtype=bool)
+    v[:, k_start] = v_start
+    node = _node_index(tr, v_start)
+    head_node = _node_index(tr, head.v) if head is not None else None
+    end = np.full(n_k, p)
+    live = np.ones(n_k, dtype=bool)
+    # Speeds padded so that the (discarded) grid move of a lane between nodes never indexes off the grid.
+    pad = nv + nb
+    v_pad = np.concatenate([np.full(pad, tr.v[0]), tr.v, np.full(pad, tr.v[-1])])
+    for k in range(k_start, p):
+        nd = np.maximum(node, 0)
+        b = policy[k][lanes, nd]
+        nxt = nd + (int(tr.d_lo[k]) + b)
+        vk = v_pad[nxt + pad]
+        is_c = b == nb
+        if is_c.any():
+            vk = np.where(is_c, tr.coast_v[k, nd], vk)
+            fk = np.where(is_c, 0.0, tr.cost[k][nd, np.minimum(b, nb - 1)])
+            nxt = np.where(is_c, -1, nxt)
+        else:
+            fk = tr.cost[k][nd, b]
+        ck = is_c
+        off = np.flatnonzero((node < 0) & live)
+        if off.size:
+            vo, fo, co, no = _lagrange_step(tr, k, v[off, k], values[k + 1][lanes[off]])
+            vk[off], fk[off], ck[off], nxt[off] = vo, fo, co, no
+        if head is not None:
+            copy = k < switch
+            if copy.any():
+                vk = np.where(copy, head.v[k + 1], vk)
+                fk = np.where(copy, head.fuel[k], fk)
+                ck = np.where(copy, head.coast[k], ck)
+                nxt = np.where(copy, head_node[k + 1], nxt)
+        v[:, k + 1], fuel[:, k], coast[:, k] = vk, fk, ck
+        node = nxt
+        if merge is not None:
+            done = live & (vk == merge[k + 1]) & (switch <= k + 1)
+            if done.any():
+                end[done] = k + 1
+                live &= ~done
+                if not live.any():
+                    break
+    return v, fuel, coast, end
+
+
+def _steady_lambda(params: VehicleParams, v_mps: float) -> float:
+    """Multiplier [kg/s] that makes steady cruise at ``v_mps`` on a level road stationary.
+
+    Notes
+    -----
+    With fuel per metre ``f(V) = mdot(V, T_eq(V)) / V`` the Lagrangian per metre ``f(V) + lambda/V`` is
+    stationary at ``lambda = V^2 f'(V)``; it seeds the multiplier search.
+    """
+    h = 1e-3 * v_mps
+    v = np.array([v_mps - h, v_mps + h])
+    f = stage_fuel_kg(v, torque_for_step_nm(v, v, 0.0, params, 1.0), params, 1.0)
+    return float(v_mps**2 * (f[1] - f[0]) / (2 * h))
+
+
+def _path_splices(tr: _Transitions, paths: list[_LagrangePoint], meets
+                  ) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """Least-fuel path meeting the target among the evaluated paths and their single switches.
+
+    Returns (speeds, coasting flags, objective [kg]: fuel plus a soft band's penalty), or None if none meets it.
+
+    Notes
+    -----
+    ``T(lambda)`` jumps where a whole stretch (a long flat, say) switches speed node at once; neighbouring
+    multipliers then bracket the target with paths that are both (nearly) optimal for the Lagrangian at
+    the root. Following path ``A`` up to node ``k`` and path ``B`` from node ``k + 1`` on, joined by the
+    one stage ``A[k] -> B[k+1]`` (kept only if its torque is within bounds), gives trip times that fill
+    the jump in steps of about one stage's time difference. Every ordered pair and every ``k`` is scored
+    at once from prefix and suffix sums.
+    """
+    ds = tr.ds_m
+    best_f, best = np.inf, None
+    scores = [q.score for q in paths]
+    for q, sc in zip(paths, scores, strict=True):
+        if meets(q.time_s) and sc.sum() < best_f:
+            best_f, best = float(sc.sum()), (q.v, q.coast)
+    pre = [(np.concatenate([[0.0], np.cumsum(ds / q.v[:-1])]), np.concatenate([[0.0], np.cumsum(sc)]))
+           for q, sc in zip(paths, scores, strict=True)]
+    suf = [(np.concatenate([np.cumsum((ds / q.v[:-1])[::-1])[::-1], [0.0]]),
+            np.concatenate([np.cumsum(sc[::-1])[::-1], [0.0]])) for q, sc in zip(paths, scores, strict=True)]
+    for ia, qa in enumerate(paths):
+        for ib, qb in enumerate(paths):
+            if ia == ib:
+                continue
+            t = pre[ia][0][1:] + suf[ib][0][1:]
+            ok = meets(t)
+            if not ok.any():
+                continue
+            torque = torque_for_step_nm(qa.v[:-1], qb.v[1:], tr.grade, tr.params, ds)
+            ok &= (torque >= tr.torque_min_nm - _EPS_NM) & (torque <= tr.torque_max_at(qa.v[:-1]) + _EPS_NM)
+            junction = tr.stage_fuel(qa.v[:-1], torque, tr.grade)
+            if qb.pen is not None:
+                junction = junction + qb.pen  # the junction arrives at B's point k + 1
+            f = pre[ia][1][:-1] + junction + suf[ib][1][1:]
+            f = np.where(ok, f, np.inf)
+            k = int(np.argmin(f))
+            if f[k] < best_f:
+                best_f = float(f[k])
+                v = np.concatenate([qa.v[:k + 1], qb.v[k + 1:]])
+                coast = np.concatenate([qa.coast[:k], [False], qb.coast[k + 1:]])
+                best = (v, coast)
+    if best is None:
+        return None
+    return best[0], best[1], best_f
+
+
+def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m: float
+                    ) -> tuple[np.ndarray, np.ndarray, float, int, float]:
+    """Multiplier search. Returns speeds (P+1) [m/s], coasting flags (P), lambda [kg/s], DP passes and the
+    dual value [kg].
+
+    Notes
+    -----
+    The trip time ``T(lambda)`` is non-increasing. Each sweep evaluates ``lambda_batch`` multipliers in
+    one vectorized backward pass: first 0 and a geometric ladder around the steady-cruise multiplier, then
+    (after expanding if needed) points clustered around the secant root inside the bracket ``[lo, hi]``
+    (``lo`` misses the target, ``hi`` meets it) until ``hi - lo <= lambda_rtol * hi`` or ``T(hi)`` is
+    within 1e-6 of the target time. The jump of ``T`` left inside the
+    bracket (whole flat stretches switch speed node at once) is filled by :func:`_path_splices`.
+    Weak duality bounds what is left: a path with ``T <= T_target`` burns at least
+    ``F(hi) - lambda_hi * (T_target - T(hi))`` when ``hi`` minimizes the Lagrangian exactly (grid
+    transitions only); with coasting the interpolated successor values make it an estimate. With a soft band
+    ``F`` includes the speed penalty, and the multipliers stop at ``soft_lambda_max_kg_per_s``: if the target
+    is still missed there, the path of that multiplier is returned (it minimizes fuel, penalty and
+    ``lambda_max * max(0, T - T_target)``), with a nan dual value.
+    """
+    t_max = distance_m / bounds.v_avg_target_mps
+    t_min = distance_m / bounds.v_avg_max_mps
+    n_l = grid.lambda_batch
+    passes = 0
+    evaluated: list[_LagrangePoint] = []
+
+    def sweep(lams: np.ndarray) -> list[_LagrangePoint]:
+        nonlocal passes
+        passes += 1
+        values, policy = _lagrange_values(tr, lams)
+        if values[0, 0, tr.i0] >= _BIG / 2:
+            raise (DPInfeasibleError if tr.soft else _BandInfeasible)(
+                "no feasible speed profile: the torque and speed bounds cannot be met over the whole road")
+        n_l = lams.size
+        v, fuel, coast, _ = _rollout(tr, values, policy, np.full(n_l, tr.v[tr.i0]), 0, np.arange(n_l))
+        times = tr.ds_m * np.sum(1.0 / v[:, :-1], axis=1)
+        pen = tr.arrival_penalty(v) if tr.soft else [None] * n_l
+        new = [_LagrangePoint(abs(float(lam)), v[n], fuel[n], coast[n], float(times[n]), pen[n])
+               for n, lam in enumerate(lams)]
+        evaluated.extend(new)
+        return new
+
+    # A soft band makes the terminal target soft too: the multiplier stops at a price of time.
+    lam_cap = grid.soft_lambda_max_kg_per_s if tr.soft else grid.lambda_max_kg_per_s
+    lam0 = max(abs(_steady_lambda(tr.params, bounds.v_avg_target_mps)), 1e-6)
+    ladder = np.concatenate([[0.0], lam0 * np.geomspace(1.0 / 3.0, 3.0, n_l - 1)])
+    if tr.soft:
+        ladder = np.unique(np.minimum(ladder, lam_cap))
+    pts = sweep(ladder)
+    t0 = pts[0].time_s
+    if t_min - 1e-9 <= t0 <= t_max + 1e-9:
+        return pts[0].v, pts[0].coast, 0.0, passes, float(pts[0].score.sum())
+    # Too slow: search lambda > 0; too fast: lambda < 0 (a reward on time).
+    sign = 1.0 if t0 > t_max else -1.0
+    if sign < 0:
+        pts = sweep(-ladder)
+
+    def meets(t: np.ndarray | float) -> np.ndarray:
+        t = np.asarray(t)
+        return t <= t_max + 1e-9 if sign > 0 else t >= t_min - 1e-9
+
+    def bracket(points: list[_LagrangePoint], fail: _LagrangePoint) -> tuple[_LagrangePoint, _LagrangePoint | None]:
+        ok = [bool(meets(q.time_s)) for q in points]
+        if not any(ok):
+            return points[-1], None
+        first = ok.index(True)
+        return (points[first - 1] if first > 0 else fail), points[first]
+
+    fail, meet = bracket(pts, pts[0])
+    while meet is None:
+        if tr.soft and fail.lam >= lam_cap * (1.0 - 1e-12):
+            return fail.v, fail.coast, sign * fail.lam, passes, float("nan")
+        if fail.lam >= lam_cap:
+            side = "target" if sign > 0 else "maximum"
+            v_best = distance_m / fail.time_s
+            raise DPInfeasibleError(
+                f"terminal average speed {side} cannot be met: with lambda = {sign * fail.lam:.3g} kg/s the "
+                f"average speed is {v_best:.3f} m/s, needed "
+                + (f">= {bounds.v_avg_target_mps}" if sign > 0 else f"<= {bounds.v_avg_max_mps}")
+                + " m/s (widen the speed or torque bounds)")
+        lams = fail.lam * np.geomspace(4.0, 4.0**n_l, n_l)
+        if tr.soft:
+            lams = np.unique(np.minimum(lams, lam_cap))
+        fail, meet = bracket(sweep(sign * lams), fail)
+    t_goal = t_max if sign > 0 else t_min
+    while (meet.lam - fail.lam > grid.lambda_rtol * meet.lam + _LAMBDA_ATOL
+           and abs(meet.time_s - t_goal) > 1e-6 * t_goal and passes < _MAX_SWEEPS):
+        # Cluster the next multipliers around the secant root of T(lambda) inside the bracket.
+        width = meet.lam - fail.lam
+        span = abs(fail.time_s - meet.time_s)
+        frac = abs(fail.time_s - t_goal) / span if span > 0 else 0.5
+        lams = fail.lam + width * (frac + 0.125 * np.linspace(-1.0, 1.0, n_l))
+        lams = np.unique(np.clip(lams, fail.lam + 1e-3 * width, meet.lam - 1e-3 * width))
+        new_fail, new_meet = bracket(sweep(sign * lams), fail)
+        fail, meet = new_fail, (new_meet if new_meet is not None else meet)
+    meet_time = meet.time_s
+    slack = t_max - meet_time if sign > 0 else meet_time - t_min
+    dual = float(meet.score.sum()) - meet.lam * max(slack, 0.0)
+    # The paths of the multipliers nearest the root, spliced pairwise (fill the jump of T at the root).
+    near = sorted(evaluated, key=lambda q: abs(q.lam - 0.5 * (fail.lam + meet.lam)))[:_N_SPLICE_PATHS]
+    def in_band(t: np.ndarray | float) -> np.ndarray:
+        # Both terminal average-speed bounds (8g): a splice must not overshoot the other side.
+        t = np.asarray(t)
+        return (t <= t_max + 1e-9) & (t >= t_min - 1e-9)
+
+    found = _path_splices(tr, near, in_band)
+    if found is None:
+        raise _BandMissed(f"no Lagrange path (or splice) has its terminal average speed in "
+                          f"[{bounds.v_avg_target_mps}, {bounds.v_avg_max_mps}] m/s")
+    v, coast, _ = found
+    return v, coast, sign * meet.lam, passes, dual
