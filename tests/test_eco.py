@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from types import SimpleNamespace
@@ -25,6 +26,7 @@ from ecocruise.eco import (
     steady_cruise,
 )
 from ecocruise.mpc import MPCConfig, PaperFormulation, make_formulation
+from ecocruise.qp import checked_objective
 from ecocruise.road import Road, synthetic_road
 from ecocruise.simulate import simulate
 from ecocruise.vehicle import FORD_ESCAPE_2015, equilibrium_torque_nm, linearize, marginal_fuel_kg_per_j
@@ -297,6 +299,27 @@ def test_qp_structure_and_stationarity_of_the_multipliers() -> None:
     fuelled = z > 1e-9
     np.testing.assert_allclose(epi[fuelled], mu + 2 * mpc.settings.regularization_z * z[fuelled], atol=1e-8)
     assert np.abs(res.dual_rows[N:]).max() < mpc.settings.epigraph_soft_linear / 100
+
+
+def test_the_qp_products_from_its_blocks_match_the_dense_ones_and_keep_the_validation_strict() -> None:
+    """A x, H x and the objective of the step QP come from the blocks; they equal the dense products, and the
+    validation built on them still rejects a plan below the hull and a wrong reported objective."""
+    mpc = EcoMPC(P, 30.0)
+    grade = np.concatenate([np.full(20, 0.04), np.full(20, -0.04), np.zeros(20)])
+    sol = mpc.solve(29.0, grade, 1.9e-3)
+    qp, res = mpc.last_qp, mpc.last_result
+    dense = dataclasses.replace(qp)  # made by the constructor: no structure, the dense products
+    assert qp._structure is mpc.condensed and dense._structure is None
+    rng = np.random.default_rng(3)
+    for x in (sol.x, rng.normal(size=2 * N) * 5.0, np.where(rng.random(2 * N) < 0.5, 1e3, -1e3)):
+        np.testing.assert_allclose(qp.row_values(x), qp.A @ x, rtol=1e-13, atol=1e-10)
+        np.testing.assert_allclose(qp.hessian_product(x), qp.H @ x, rtol=1e-13, atol=1e-13)
+        assert qp.objective(x) == pytest.approx(dense.objective(x), rel=1e-12, abs=1e-12)
+    assert checked_objective(qp, res)[0]
+    below = res.x.copy()
+    below[N + int(np.argmax(below[N:]))] -= 1e-3  # a fuelled segment's fuel under its hull line
+    assert not checked_objective(qp, dataclasses.replace(res, x=below))[0]
+    assert not checked_objective(qp, dataclasses.replace(res, objective=res.objective * (1 + 1e-4) + 1e-4))[0]
 
 
 def test_warm_started_price_changes_match_cold_solves() -> None:

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from ._blas import single_threaded_blas
 from .mpc import LinearMPC, MPCConfig
 from .qp import SoftQP
 from .road import Road, synthetic_road
@@ -173,19 +174,21 @@ def _receding_horizon(solve: Callable[[float, np.ndarray, float], tuple[Any, flo
     """
     rec = _Steps([], [], [], [], [], [], [], 0)
     v = V_REF_MPS
-    for k, weight in enumerate(weights):
-        preview = road.grade[k:k + horizon]
-        t0 = time.perf_counter()
-        sol, applied = solve(v, preview, float(weight))
-        rec.step_s.append(time.perf_counter() - t0)
-        rec.build_s.append(sol.build_time_s)
-        rec.solve_s.append(sol.solve_time_s)
-        rec.iterations.append(sol.iterations)
-        rec.objectives.append(sol.objective)
-        rec.torques.append(sol.torque_nm)
-        rec.problems.append((v, preview, float(weight), last_qp()))
-        rec.n_soft += int(sol.soft_violation)
-        v = float(step_speed(v, applied, road.grade[k], params, ds_m))
+    # One BLAS thread, as in the closed-loop simulation (ecocruise.simulate): the step's products are small.
+    with single_threaded_blas():
+        for k, weight in enumerate(weights):
+            preview = road.grade[k:k + horizon]
+            t0 = time.perf_counter()
+            sol, applied = solve(v, preview, float(weight))
+            rec.step_s.append(time.perf_counter() - t0)
+            rec.build_s.append(sol.build_time_s)
+            rec.solve_s.append(sol.solve_time_s)
+            rec.iterations.append(sol.iterations)
+            rec.objectives.append(sol.objective)
+            rec.torques.append(sol.torque_nm)
+            rec.problems.append((v, preview, float(weight), last_qp()))
+            rec.n_soft += int(sol.soft_violation)
+            v = float(step_speed(v, applied, road.grade[k], params, ds_m))
     return rec
 
 

@@ -398,12 +398,22 @@ class CondensedEco(LinearizedAt):
     torque_max_nm: float
     # Per-step terms. One matvec of [V1 - V0, phi] with _step_matrix, plus _step_offset, gives the free
     # response dV(1..N+1) (rows 0..N) and the time part of f_u (rows N+1..2N); the terminal row S[N], the
-    # epigraph offsets beta_j T0 and the epigraph rows' (never active) upper bounds complete a step.
+    # epigraph offsets beta_j T0 (L, N) and the row upper bounds with the epigraph rows' (never active, so
+    # constant) upper sides filled in complete a step; s S turns u into the speeds V(1..N+1).
     _step_matrix: np.ndarray = field(repr=False)
     _step_offset: np.ndarray = field(repr=False)
     _terminal_row: np.ndarray = field(repr=False)
     _epi_offset: np.ndarray = field(repr=False)
-    _epi_upper: np.ndarray = field(repr=False)
+    _upper_template: np.ndarray = field(repr=False)
+    _speed_matrix: np.ndarray = field(repr=False)
+    # The blocks of H and A that are not zero or identity (row_values, hessian_product): the band rows' u
+    # block S[1:], the epigraph rows' u coefficients beta_j s per line, H's u block and its z diagonal.
+    _band_matrix: np.ndarray = field(repr=False)
+    _epi_slopes: np.ndarray = field(repr=False)
+    _hessian_u: np.ndarray = field(repr=False)
+    _hessian_z: float = field(repr=False)
+    # ds/V0^3, ds/V0^2 and N ds/V0: the segment times' expansion in the objective's constant.
+    _time_coefficients: tuple[float, float, float] = field(repr=False)
 
     @property
     def n_band_rows(self) -> int:
@@ -418,6 +428,46 @@ class CondensedEco(LinearizedAt):
         """Speed deviations dV(1..N+1) [m/s] with ``dT = 0``: ``sx dV(1) + sg phi``."""
         return self.prediction.sx * (v1_mps - self.v0_mps) + self.prediction.sg @ np.asarray(grade, dtype=float)
 
+    def row_values(self, x: np.ndarray) -> np.ndarray:
+        """``A x`` (N + L N,) of ``x = [u, z]`` from the blocks of :attr:`row_matrix`.
+
+        The band rows are ``S[1:] u`` and the epigraph rows ``z_k - beta_j s u_k``: a 60 x 60 product and one
+        outer product instead of the dense (N + L N) x 2N one, which would stream 288 kB through the cache at
+        every step's validation (and evict DAQP's workspace). Equal to ``row_matrix @ x`` up to rounding.
+        """
+        n = self.horizon
+        u = x[:n]
+        out = np.empty(self.row_matrix.shape[0])
+        np.matmul(self._band_matrix, u, out=out[:n])
+        epi = out[n:].reshape(-1, n)
+        np.multiply.outer(self._epi_slopes, u, out=epi)
+        np.subtract(x[n:], epi, out=epi)
+        return out
+
+    def objective(self, qp: SoftQP, x: np.ndarray) -> float:
+        """:meth:`SoftQP.objective` of a QP this object assembled (its ``H`` and ``A``), from the blocks.
+
+        The same sum as the dense one (quadratic part, then the penalty of each row's violation), in fewer
+        array operations: the validation evaluates it at every step. Equal to it up to rounding.
+        """
+        n = self.horizon
+        u, z = x[:n], x[n:]
+        quad = 0.5 * float(u @ (self._hessian_u @ u)) + 0.5 * self._hessian_z * float(z @ z) + float(qp.f @ x)
+        ax = self.row_values(x)
+        # At most one side of a row is violated (lower <= upper): the violation is the larger excess, if > 0.
+        viol = np.maximum(qp.lower - ax, ax - qp.upper)
+        np.maximum(viol, 0.0, out=viol)
+        penalty = float(viol @ qp.soft_linear) + 0.5 * float((viol * viol) @ qp.soft_quadratic)
+        return quad + qp.constant + penalty
+
+    def hessian_product(self, x: np.ndarray) -> np.ndarray:
+        """``H x`` (2N,) from H's blocks (the u block and the z diagonal ``2 rho_z``), as :meth:`row_values`."""
+        n = self.horizon
+        out = np.empty(2 * n)
+        np.matmul(self._hessian_u, x[:n], out=out[:n])
+        np.multiply(x[n:], self._hessian_z, out=out[n:])
+        return out
+
     def build(self, v1_mps: float, grade: np.ndarray, lambda_kg_s: float, hull_speeds_mps: np.ndarray,
               v_min_mps: float, v_max_mps: float) -> SoftQP:
         """The :class:`~ecocruise.qp.SoftQP` of one step (inputs trusted; :class:`EcoMPC` checks them).
@@ -431,9 +481,13 @@ class CondensedEco(LinearizedAt):
             every stage [m/s]
         v_min_mps, v_max_mps : soft speed band [m/s]
         """
+        return self._assemble(v1_mps, grade, lambda_kg_s, hull_speeds_mps, v_min_mps, v_max_mps)[0]
+
+    def _assemble(self, v1_mps: float, grade: np.ndarray, lambda_kg_s: float, hull_speeds_mps: np.ndarray | float,
+                  v_min_mps: float, v_max_mps: float) -> tuple[SoftQP, np.ndarray]:
+        """:meth:`build`, and the free response dV(1..N+1) [m/s] it computed (the predicted speeds reuse it)."""
         n = self.horizon
         v0 = self.v0_mps
-        ds = self.model.ds_m
         mu = 1.0 / (_G_PER_KG * lambda_kg_s)
         mu_k = mu * self.steady.terminal_value_g_per_mps
         p = np.empty(n + 1)
@@ -447,24 +501,24 @@ class CondensedEco(LinearizedAt):
         f[:n] += y[n + 1:]
         f[n:] = mu
         o = free[:n]
-        constant = float((ds / v0 ** 3) * (o @ o) - (ds / v0 ** 2) * o.sum()) + n * ds / v0 - mu_k * float(free[n])
-        m = self.row_matrix.shape[0]
-        lower = np.empty(m)
-        upper = np.empty(m)
+        c3, c2, c1 = self._time_coefficients
+        constant = (c3 * float(o @ o) - c2 * float(np.add.reduce(o))) + c1 - mu_k * float(free[n])
+        lower = np.empty(self.row_matrix.shape[0])
+        upper = self._upper_template.copy()  # the epigraph rows' upper sides are constant
         np.subtract(v_min_mps - v0, free[1:], out=lower[:n])
         np.subtract(v_max_mps - v0, free[1:], out=upper[:n])
         v_lo, v_hi = self.hull_speed_range_mps
+        epi = lower[n:].reshape(-1, n)
         if not isinstance(hull_speeds_mps, np.ndarray):
             # One speed for every stage: L intercepts, broadcast over the stages.
             c = self.hull.intercepts_at_g(min(max(float(hull_speeds_mps), v_lo), v_hi))
-            lower[n:].reshape(-1, n)[:] = c[:, None]
+            np.add(c[:, None], self._epi_offset, out=epi)
         else:
-            lower[n:] = self.hull.intercepts_by_line_g(np.clip(hull_speeds_mps, v_lo, v_hi)).ravel()
-        lower[n:] += self._epi_offset
-        upper[n:] = self._epi_upper
-        return _soft_qp_unchecked(H=self.hessian, f=f, A=self.row_matrix, lower=lower, upper=upper,
-                                  x_lower=self.x_lower, x_upper=self.x_upper, soft_linear=self.soft_linear,
-                                  soft_quadratic=self.soft_quadratic, constant=constant)
+            np.add(self.hull.intercepts_by_line_g(np.clip(hull_speeds_mps, v_lo, v_hi)), self._epi_offset, out=epi)
+        qp = _soft_qp_unchecked(H=self.hessian, f=f, A=self.row_matrix, lower=lower, upper=upper,
+                                x_lower=self.x_lower, x_upper=self.x_upper, soft_linear=self.soft_linear,
+                                soft_quadratic=self.soft_quadratic, constant=constant, _structure=self)
+        return qp, free
 
     def torques_nm(self, x: ArrayLike) -> np.ndarray:
         """Absolute torques ``T0 + s u`` [Nm] of ``x = [u, z]``."""
@@ -475,6 +529,13 @@ class CondensedEco(LinearizedAt):
         p = self.prediction
         du = self.torque_scale_nm * np.asarray(x, dtype=float)[:self.horizon]
         return self.v0_mps + p.sx * (v1_mps - self.v0_mps) + p.su @ du + p.sg @ np.asarray(grade, dtype=float)
+
+    def _speeds_from_free(self, free: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """:meth:`speeds_mps` from the free response of :meth:`_assemble` (``V0 + free + s S u``)."""
+        v = self._speed_matrix @ x[:self.horizon]
+        v += free
+        v += self.v0_mps
+        return v
 
     def hold_x(self, torque_nm: ArrayLike, hull_speeds_mps: ArrayLike) -> np.ndarray:
         """``x = [u, z]`` of a given torque plan with ``z`` on the hull model (feasible for the epigraph)."""
@@ -559,11 +620,16 @@ def condense_eco(model: LinearModel, hull: FuelHull, horizon: int, config: MPCCo
                                           (2.0 * c2) * (s_n.T @ np.column_stack([pred.sx[:n], pred.sg[:n]]))]),
                   _step_offset=np.concatenate([np.zeros(n + 1), -(ds / v0 ** 2) * s_n.sum(axis=0)]),
                   _terminal_row=big_s[n].copy(),
-                  _epi_offset=np.repeat(hull.slopes_g_per_nm * t0, n), _epi_upper=epi_upper)
+                  _epi_offset=np.repeat(hull.slopes_g_per_nm * t0, n).reshape(-1, n),
+                  _upper_template=np.concatenate([np.zeros(n), epi_upper]), _speed_matrix=big_s.copy(),
+                  _band_matrix=np.ascontiguousarray(rows[:n, :n]), _epi_slopes=hull.slopes_g_per_nm * s,
+                  _hessian_u=np.ascontiguousarray(hessian[:n, :n]))
     for arr in arrays.values():
         arr.setflags(write=False)
     return CondensedEco(model=model, hull=hull, steady=steady, horizon=n, torque_scale_nm=s, prediction=pred,
-                        z_max_g=z_max, hull_speed_range_mps=v_range, torque_max_nm=t_max, **arrays)
+                        z_max_g=z_max, hull_speed_range_mps=v_range, torque_max_nm=t_max,
+                        _hessian_z=float(hessian[n, n]),
+                        _time_coefficients=(ds / v0 ** 3, ds / v0 ** 2, n * ds / v0), **arrays)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -672,7 +738,7 @@ class EcoMPC(ValidatedQPSolver):
     def _checked(self, v_mps: float, grade_preview: ArrayLike, lambda_kg_s: float,
                  hull_speeds_mps: ArrayLike | None) -> tuple[np.ndarray, float | np.ndarray]:
         g = self._check_step(v_mps, grade_preview)
-        if not np.isfinite(lambda_kg_s) or lambda_kg_s <= 0:
+        if not math.isfinite(lambda_kg_s) or lambda_kg_s <= 0:
             raise ValueError(f"lambda_kg_s must be a finite positive price of time, got {lambda_kg_s!r}")
         if hull_speeds_mps is None:
             vh: float | np.ndarray = float(v_mps)
@@ -697,18 +763,20 @@ class EcoMPC(ValidatedQPSolver):
         return self._build(v_mps, grade_preview, lambda_kg_s, v_ref_mps, hull_speeds_mps)[0]
 
     def _build(self, v_mps: float, grade_preview: ArrayLike, lambda_kg_s: float, v_ref_mps: float | None,
-               hull_speeds_mps: ArrayLike | None) -> tuple[SoftQP, np.ndarray, float | np.ndarray]:
+               hull_speeds_mps: ArrayLike | None) -> tuple[SoftQP, np.ndarray, float | np.ndarray, np.ndarray]:
+        """The step's QP, the checked grades and hull speeds, and the free response dV(1..N+1) [m/s]."""
         if v_ref_mps is not None and float(v_ref_mps) != self._v_ref:
             self.set_reference(v_ref_mps)
         g, vh = self._checked(float(v_mps), grade_preview, float(lambda_kg_s), hull_speeds_mps)
-        qp = self.condensed.build(float(v_mps), g, float(lambda_kg_s), vh, self.v_min_mps, self.v_max_mps)
-        return qp, g, vh
+        qp, free = self.condensed._assemble(float(v_mps), g, float(lambda_kg_s), vh, self.v_min_mps,
+                                            self.v_max_mps)
+        return qp, g, vh, free
 
     def solve(self, v_mps: float, grade_preview: ArrayLike, lambda_kg_s: float, v_ref_mps: float | None = None,
               hull_speeds_mps: ArrayLike | None = None) -> EcoSolution:
         """Solve the eco QP of one step (arguments as :meth:`build_qp`); never raises for a solver failure."""
         t0 = time.perf_counter()
-        qp, g, vh = self._build(v_mps, grade_preview, lambda_kg_s, v_ref_mps, hull_speeds_mps)
+        qp, g, vh, free = self._build(v_mps, grade_preview, lambda_kg_s, v_ref_mps, hull_speeds_mps)
         t1 = time.perf_counter()
         cfg = self.config
         result, ok, objective, fallback_used = self._solve_qp(qp, cfg.bound_tol, cfg.objective_rtol)
@@ -724,8 +792,10 @@ class EcoMPC(ValidatedQPSolver):
         # after every such clip would cost a tenth of the step for a change of 1e-15.
         x, objective, status, backend, iterations = self._accept(qp, result, ok, objective, hold, recompute=False)
         n = self.horizon
-        speeds = cond.speeds_mps(float(v_mps), g, x)
-        slack_max = max(self.v_min_mps - float(speeds[1:].min()), float(speeds[1:].max()) - self.v_max_mps, 0.0)
+        speeds = cond._speeds_from_free(free, x)
+        ahead = speeds[1:]
+        slack_max = max(self.v_min_mps - float(np.minimum.reduce(ahead)),
+                        float(np.maximum.reduce(ahead)) - self.v_max_mps, 0.0)
         return EcoSolution(
             torque_nm=cond.torques_nm(x), v_mps=speeds, fuel_g_pred=x[n:],
             hull_speeds_mps=vh, objective=objective, lambda_kg_s=float(lambda_kg_s), v_ref_mps=self._v_ref,

@@ -173,10 +173,11 @@ class FuelHull:
         scale = _G_PER_KG * self.ds_m / (S_PER_H * v)
         a = p.lambda0 + v * (p.lambda1 + p.lambda5 * v)
         b = p.lambda2 + p.lambda4 * v
+        c4 = 4.0 * p.lambda3
         out = []
         for beta in self._slopes:
             excess = max(beta / scale - b, 0.0)
-            out.append(scale * min(a - excess * excess / (4.0 * p.lambda3), 0.0))
+            out.append(scale * min(a - excess * excess / c4, 0.0))
         return np.array(out)
 
     @functools.cached_property

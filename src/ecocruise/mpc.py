@@ -280,7 +280,8 @@ class ValidatedQPSolver:
         times ``bound_tol``). Without one, ``hold_x()`` is the safe plan (status "failed").
         """
         if ok:
-            x = np.clip(result.x, qp.x_lower, qp.x_upper)
+            # np.minimum(np.maximum(.)) is np.clip without the Python-level wrapper (a few us every step).
+            x = np.minimum(np.maximum(result.x, qp.x_lower), qp.x_upper)
             if recompute and not np.array_equal(x, result.x):
                 objective = qp.objective(x)
             return x, objective, result.status, result.backend, result.iterations
@@ -309,7 +310,7 @@ class ValidatedQPSolver:
         g = np.asarray(grade_preview, dtype=float)
         if g.shape != (self.horizon,):
             raise ValueError(f"grade_preview must have shape ({self.horizon},), got {g.shape}")
-        if not np.all(np.isfinite(g)):
+        if not np.isfinite(g).all():
             raise ValueError("grade_preview contains NaN or infinite values")
         return g
 

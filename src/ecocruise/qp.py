@@ -46,6 +46,7 @@ the penalty above; the equality multipliers ``p_i`` of eq. 10 are eliminated by 
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
@@ -98,7 +99,15 @@ class SoftQP:
     Notes
     -----
     The arrays are used as given (no copies): the LMPC hands over read-only cached arrays, and the DAQP
-    backend skips re-sending ``H`` and the weights when it receives the very same array objects again.
+    backend skips re-sending ``H``, the simple bounds and the weights when it receives the very same array
+    objects again.
+
+    A QP assembled by a condensed MPC may carry that MPC's structure (an object with ``row_values(x)``,
+    ``hessian_product(x)`` and ``objective(qp, x)``: ``A x``, ``H x`` and :meth:`objective` from the block
+    structure of its own ``A`` and ``H``, equal to the dense ones up to rounding), so that the validation of
+    every step neither streams the dense matrices through the cache nor spends dozens of array operations.
+    Only the assembling code attaches it (:func:`_soft_qp_unchecked`); a QP made by the constructor or by
+    ``dataclasses.replace`` has none and uses the dense products.
     """
 
     H: np.ndarray
@@ -136,6 +145,9 @@ class SoftQP:
         if np.any(self.soft_quadratic <= 0) or np.any(self.soft_linear < 0):
             raise ValueError("soft_quadratic must be > 0 and soft_linear >= 0")
 
+    #: The assembling MPC's structure (class Notes); None: the dense products. Not a dataclass field.
+    _structure = None
+
     @property
     def n(self) -> int:
         """Number of variables."""
@@ -146,9 +158,19 @@ class SoftQP:
         """Number of soft rows."""
         return int(self.A.shape[0])
 
+    def row_values(self, x: ArrayLike) -> np.ndarray:
+        """``A x`` (m,)."""
+        x = np.asarray(x, dtype=float)
+        return self.A @ x if self._structure is None else self._structure.row_values(x)
+
+    def hessian_product(self, x: ArrayLike) -> np.ndarray:
+        """``H x`` (n,)."""
+        x = np.asarray(x, dtype=float)
+        return self.H @ x if self._structure is None else self._structure.hessian_product(x)
+
     def violations(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Row violations ``(sl, su) = (max(0, lower - A x), max(0, A x - upper))``: the optimal slacks."""
-        ax = self.A @ np.asarray(x, dtype=float)
+        ax = self.row_values(x)
         return np.maximum(self.lower - ax, 0.0), np.maximum(ax - self.upper, 0.0)
 
     def penalty(self, x: ArrayLike) -> float:
@@ -160,19 +182,24 @@ class SoftQP:
     def quadratic_objective(self, x: ArrayLike) -> float:
         """``1/2 x'Hx + f'x + c``, the objective without the soft penalty."""
         x = np.asarray(x, dtype=float)
-        return float(x @ (0.5 * (self.H @ x) + self.f)) + self.constant
+        return float(x @ (0.5 * self.hessian_product(x) + self.f)) + self.constant
 
     def objective(self, x: ArrayLike) -> float:
         """Full objective (quadratic part plus soft penalty) at ``x``, slacks at their optimum."""
         x = np.asarray(x, dtype=float)
+        if self._structure is not None:
+            return self._structure.objective(self, x)
         return self.quadratic_objective(x) + self.penalty(x)
 
 
 def _soft_qp_unchecked(**fields: object) -> SoftQP:
-    """A :class:`SoftQP` without the ``__post_init__`` checks (for data that is valid by construction)."""
+    """A :class:`SoftQP` without the ``__post_init__`` checks (for data that is valid by construction).
+
+    ``_structure`` may be among ``fields``: the assembling MPC's products ``A x`` and ``H x`` (class Notes).
+    """
     qp = object.__new__(SoftQP)
-    for name, value in fields.items():
-        object.__setattr__(qp, name, value)
+    # A frozen dataclass keeps its fields in the instance __dict__; one update instead of a __setattr__ each.
+    qp.__dict__.update(fields)
     return qp
 
 
@@ -239,13 +266,17 @@ def checked_objective(qp: SoftQP, result: QPResult, bound_tol: float = 1e-6,
     nan = float("nan")
     if not result.success:
         return False, f"backend reported {result.status} (exitflag {result.exitflag})", nan
-    if x.shape != (qp.n,) or not np.isfinite(x).all():
+    if x.shape != (qp.n,):
         return False, "solution is not a finite vector of the right size", nan
-    worst = max(float((qp.x_lower - x).max()), float((x - qp.x_upper).max()))
-    if worst > bound_tol:
+    # One pass for finiteness and the bounds (it runs every step): NaN propagates through np.maximum and an
+    # infinite entry exceeds a bound, so "not worst <= bound_tol" is exactly "not finite or out of bounds".
+    worst = float(np.maximum.reduce(np.maximum(qp.x_lower - x, x - qp.x_upper)))
+    if not worst <= bound_tol:
+        if not np.isfinite(x).all():
+            return False, "solution is not a finite vector of the right size", nan
         return False, f"solution violates the hard bounds by {worst:.3g}", nan
     obj = qp.objective(x)
-    if not np.isfinite(result.objective) or abs(result.objective - obj) > objective_rtol * (1.0 + abs(obj)):
+    if not math.isfinite(result.objective) or abs(result.objective - obj) > objective_rtol * (1.0 + abs(obj)):
         return False, f"reported objective {result.objective!r} differs from the recomputed {obj!r}", obj
     return True, "", obj
 
@@ -305,6 +336,7 @@ class DAQPBackend:
         self._last_H: np.ndarray | None = None
         self._last_A: np.ndarray | None = None
         self._weights: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_bounds: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
         # Owned, writable buffers handed to DAQP (it needs writable memory and may keep pointers to it).
         self._buf: dict[str, np.ndarray] = {}
 
@@ -315,21 +347,26 @@ class DAQPBackend:
         self._last_H = None
         self._last_A = None
         self._weights = None
+        self._last_bounds = (None, None)
 
     def _fill(self, qp: SoftQP) -> None:
         n = qp.n
         b = self._buf
         np.copyto(b["f"], qp.f)
-        np.copyto(b["bupper"][:n], qp.x_upper)
         np.copyto(b["bupper"][n:], qp.upper)
-        np.copyto(b["blower"][:n], qp.x_lower)
         np.copyto(b["blower"][n:], qp.lower)
+        # The MPCs hand over the same cached arrays of simple bounds at every step of a set point.
+        if qp.x_lower is not self._last_bounds[0] or qp.x_upper is not self._last_bounds[1]:
+            np.copyto(b["bupper"][:n], qp.x_upper)
+            np.copyto(b["blower"][:n], qp.x_lower)
+            self._last_bounds = (qp.x_lower, qp.x_upper)
 
     def _setup(self, qp: SoftQP) -> int:
         n, m = qp.n, qp.m
         self._buf = {"H": np.array(qp.H, dtype=float, order="C"), "A": np.array(qp.A, dtype=float, order="C"),
                      "f": np.empty(n), "bupper": np.empty(n + m), "blower": np.empty(n + m),
                      "sense": np.concatenate([np.zeros(n, dtype=np.intc), np.full(m, DAQP_SOFT, dtype=np.intc)])}
+        self._last_bounds = (None, None)
         self._fill(qp)
         b = self._buf
         model = self._daqp.Model()
@@ -394,11 +431,12 @@ class DAQPBackend:
         success = exitflag in (1, 2)
         if not success:
             self.reset()
-        lam = np.asarray(info.get("lam", np.full(qp.n + qp.m, np.nan)), dtype=float)
-        return QPResult(x=np.array(x, dtype=float), objective=float(fval) + qp.constant, status=status,
+        lam = info.get("lam")
+        lam = np.full(qp.n + qp.m, np.nan) if lam is None else np.asarray(lam, dtype=float)
+        # Model.solve returns fresh copies of x and lam (not views of its workspace): no copies needed here.
+        return QPResult(x=np.asarray(x, dtype=float), objective=float(fval) + qp.constant, status=status,
                         iterations=int(info.get("iterations", 0)), solve_time_s=elapsed, backend=self.name,
-                        success=success, exitflag=exitflag, dual_bounds=lam[:qp.n].copy(),
-                        dual_rows=lam[qp.n:].copy())
+                        success=success, exitflag=exitflag, dual_bounds=lam[:qp.n], dual_rows=lam[qp.n:])
 
 
 @dataclass(frozen=True)

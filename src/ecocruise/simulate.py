@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._blas import single_threaded_blas
 from .controllers import Controller, Observation
 from .plant import EnergyAudit, Plant, PlantParams
 from .road import Road
@@ -245,42 +246,47 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
         from tqdm import tqdm
 
         iterator = tqdm(iterator, desc=f"{controller.name} on {road.name}", unit="seg", leave=False)
-    for k in iterator:
-        acc = dict.fromkeys(("treq", "tdel", "teng", "weng", "brake", "compute", "solve", "cut"), 0.0)
-        gam = math.nan
-        solved = False
-        for j in range(sub):
+    # The controllers' kernels are small (matrix-vector products of a few hundred rows): a multi-threaded
+    # OpenBLAS only adds its hand-off to every product, and on a shared machine its threads spin (the
+    # AT-Eco-MPC step on rp1 took 0.99 instead of 0.84 ms with two threads on the 2-core machine, one run
+    # each). One thread for the loop.
+    with single_threaded_blas():
+        for k in iterator:
+            acc = dict.fromkeys(("treq", "tdel", "teng", "weng", "brake", "compute", "solve", "cut"), 0.0)
+            gam = math.nan
+            solved = False
+            for j in range(sub):
+                st = plant.state
+                obs = Observation(index=k, position_m=st.position_m, time_s=st.time_s, v_mps=st.v_mps,
+                                  v_avg_mps=st.position_m / st.time_s if st.time_s > 0 else v0, gear=st.gear)
+                out = controller.act(obs)
+                log = plant.advance(out.torque_nm, ds_sub)
+                dt = log.t_end_s - log.t_start_s
+                acc["treq"] += out.torque_nm * dt
+                acc["tdel"] += log.torque_delivered_nm * dt
+                acc["teng"] += log.engine_torque_mean_nm * dt
+                acc["weng"] += log.omega_e_mean_rad_s * dt
+                acc["brake"] += log.brake_force_mean_n * dt
+                acc["cut"] += log.fuel_cut_time_s
+                acc["compute"] += out.compute_s
+                if math.isfinite(out.solve_s):
+                    acc["solve"] += out.solve_s
+                    solved = True
+                if j == 0:
+                    gam = out.gamma
+                coasts[k + 1] = out.coast_entries
+                fallback[k] |= out.fallback
+                failed[k] |= out.failed
+                shifts[k] += log.n_shifts
             st = plant.state
-            obs = Observation(index=k, position_m=st.position_m, time_s=st.time_s, v_mps=st.v_mps,
-                              v_avg_mps=st.position_m / st.time_s if st.time_s > 0 else v0, gear=st.gear)
-            out = controller.act(obs)
-            log = plant.advance(out.torque_nm, ds_sub)
-            dt = log.t_end_s - log.t_start_s
-            acc["treq"] += out.torque_nm * dt
-            acc["tdel"] += log.torque_delivered_nm * dt
-            acc["teng"] += log.engine_torque_mean_nm * dt
-            acc["weng"] += log.omega_e_mean_rad_s * dt
-            acc["brake"] += log.brake_force_mean_n * dt
-            acc["cut"] += log.fuel_cut_time_s
-            acc["compute"] += out.compute_s
-            if math.isfinite(out.solve_s):
-                acc["solve"] += out.solve_s
-                solved = True
-            if j == 0:
-                gam = out.gamma
-            coasts[k + 1] = out.coast_entries
-            fallback[k] |= out.fallback
-            failed[k] |= out.failed
-            shifts[k] += log.n_shifts
-        st = plant.state
-        time_s[k + 1], v[k + 1], gear[k + 1], fuel_cum[k + 1] = st.time_s, st.v_mps, st.gear, st.fuel_kg
-        seg_t = time_s[k + 1] - time_s[k]
-        for key in ("treq", "tdel", "teng", "weng", "brake"):
-            seg[key][k] = acc[key] / seg_t
-        seg["compute"][k] = acc["compute"] * 1e3
-        seg["solve"][k] = acc["solve"] * 1e3 if solved else math.nan
-        seg["gamma"][k] = gam
-        seg["cut"][k] = acc["cut"]
+            time_s[k + 1], v[k + 1], gear[k + 1], fuel_cum[k + 1] = st.time_s, st.v_mps, st.gear, st.fuel_kg
+            seg_t = time_s[k + 1] - time_s[k]
+            for key in ("treq", "tdel", "teng", "weng", "brake"):
+                seg[key][k] = acc[key] / seg_t
+            seg["compute"][k] = acc["compute"] * 1e3
+            seg["solve"][k] = acc["solve"] * 1e3 if solved else math.nan
+            seg["gamma"][k] = gam
+            seg["cut"][k] = acc["cut"]
 
     position = road.positions_m.copy()
     with np.errstate(invalid="ignore", divide="ignore"):

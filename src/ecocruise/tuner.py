@@ -22,6 +22,7 @@ import copy
 import hashlib
 import io
 import json
+import math
 import os
 import time
 import warnings
@@ -175,7 +176,7 @@ DEFAULT_FEATURE_SPEC = FeatureSpec()
 
 def _check_v_ref(v_ref_mps: float) -> float:
     v = float(v_ref_mps)
-    if not np.isfinite(v) or v <= 0:
+    if not math.isfinite(v) or v <= 0:
         raise ValueError(f"set point v_ref_mps must be a finite positive speed [m/s], got {v_ref_mps!r}")
     return v
 
