@@ -18,6 +18,7 @@ from ecocruise.eco import (
     EcoFormulation,
     EcoMPC,
     EcoSettings,
+    FeedbackState,
     SpeedFeedback,
     best_efficiency_torque_nm,
     eco_formulation,
@@ -501,6 +502,43 @@ def test_coast_rule_does_not_chatter_on_a_hovering_plan() -> None:
 def _rolling_road(length_m: float = 12000.0, amplitude: float = 0.02, period_m: float = 2000.0) -> Road:
     s = (np.arange(int(length_m / 30.0)) + 0.5) * 30.0
     return Road("rolling", 30.0, amplitude * np.sin(2 * np.pi * s / period_m))
+
+
+def test_speed_feedback_terms_add_as_documented() -> None:
+    """Each term of the trim on its own, against the formula of :class:`SpeedFeedback` (exact arithmetic)."""
+    only = dict(avg_error_gain_per_mps=0.0, gain_per_s=0.0, integral_gain_per_s2=0.0, plan_gain_per_mps=0.0)
+    start = FeedbackState(time_s=100.0)
+    # The plan's average-speed error: 0.06 per m/s of a plan averaging 1 m/s low; none before a first plan.
+    plan = SpeedFeedback(**{**only, "plan_gain_per_mps": 0.06})
+    assert plan.update(start, 101.0, 25.0, 25.0, plan_avg_speed_mps=24.0)[0] == pytest.approx(0.06, abs=1e-15)
+    assert plan.update(start, 101.0, 25.0, 25.0)[0] == 0.0
+    # The deficit D = t e / Vref = 200 s * 0.5 / 25 = 4 s, its gain, and its integral over the 100 s step.
+    assert SpeedFeedback(**{**only, "gain_per_s": 0.015}).update(start, 200.0, 24.5, 25.0)[0] == pytest.approx(0.06)
+    trim, state = SpeedFeedback(**{**only, "integral_gain_per_s2": 1e-5}).update(start, 200.0, 24.5, 25.0)
+    assert trim == pytest.approx(1e-5 * 4.0 * 100.0) and state.integral == pytest.approx(trim)
+    assert SpeedFeedback(**{**only, "avg_error_gain_per_mps": 0.6}).update(start, 200.0, 24.5, 25.0)[0] == \
+        pytest.approx(0.3)
+    # Clipped at max_trim, with the integral held while it pushes outwards.
+    big = SpeedFeedback(**{**only, "plan_gain_per_mps": 10.0, "integral_gain_per_s2": 1e-5})
+    trim, state = big.update(start, 200.0, 24.5, 25.0, plan_avg_speed_mps=20.0)
+    assert trim == big.max_trim and state.integral == 0.0
+    with pytest.raises(ValueError):
+        SpeedFeedback(plan_gain_per_mps=-0.1)
+
+
+def test_the_plans_term_raises_the_price_of_time_before_a_climb() -> None:
+    """A climb ahead lowers the plan's average speed a horizon before it: the trim rises before the climb
+    (where the deficit, the average and the integral have not moved yet), and the run still averages Vref."""
+    s = (np.arange(800) + 0.5) * 30.0
+    road = Road("climb-ahead", 30.0, np.where((s > 6000.0) & (s < 9000.0), 0.04, 0.0))
+    runs = {}
+    for name, gain in (("with", SpeedFeedback().plan_gain_per_mps), ("without", 0.0)):
+        fb = dataclasses.replace(SpeedFeedback(), plan_gain_per_mps=gain)
+        runs[name] = simulate(road, EcoLMPC(formulation=EcoFormulation(EcoSettings(feedback=fb))), 25.0)
+    before = int(5900.0 / 30.0)  # the last segments before the climb, within the plan's 1.8 km preview
+    trim = {k: np.log(r.gamma[before] / nominal_lambda_kg_s(25.0)) for k, r in runs.items()}
+    assert trim["with"] > trim["without"] + 0.02, trim
+    assert runs["with"].metrics.avg_speed_mps == pytest.approx(25.0, abs=0.1)
 
 
 @pytest.mark.parametrize("v_ref", [20.0, 30.0, 32.0])

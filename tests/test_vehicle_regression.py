@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 from ecocruise import fuel_hull
+from ecocruise.controllers import EcoLMPC
 from ecocruise.dp import solve_dp
+from ecocruise.eco import EcoFormulation, EcoSettings, SpeedFeedback
 from ecocruise.experiments import make_controller
 from ecocruise.plant import PlantParams
 from ecocruise.roads_io import load_road
@@ -29,6 +31,9 @@ from ecocruise.vehicle import (
 )
 from ecocruise.vehicle_io import builtin_vehicle
 
+#: The speed-holding feedback the stored figures were computed with (its defaults have changed since; this
+#: test is about the vehicle, so it keeps the feedback of the stored figures).
+STORED_FEEDBACK = SpeedFeedback(gain_per_s=0.01, integral_gain_per_s2=5e-5, plan_gain_per_mps=0.0)
 STORED = json.loads((Path(__file__).parent / "data" / "paper_vehicle_regression.json").read_text())
 
 
@@ -40,8 +45,11 @@ def _figures(params) -> dict:  # noqa: ANN001
     out["dp_time_s"] = float(dp.total_time_s)
     out["dp_torque_nm_first10"] = [float(x) for x in dp.torque_nm[:10]]
     for kind, form in (("pi", "paper"), ("lmpc", "paper"), ("lmpc", "eco")):
-        r = simulate(road, make_controller(kind, road, 30.0, params, formulation=form), 30.0,
-                     plant_params=PlantParams(vehicle=params))
+        if form == "eco":
+            ctrl = EcoLMPC(0.003, params=params, formulation=EcoFormulation(EcoSettings(feedback=STORED_FEEDBACK)))
+        else:
+            ctrl = make_controller(kind, road, 30.0, params, formulation=form)
+        r = simulate(road, ctrl, 30.0, plant_params=PlantParams(vehicle=params))
         out[f"{kind}_{form}"] = {"fuel_kg": float(r.fuel_kg_cum[-1]), "v_end_mps": float(r.v_mps[-1]),
                                  "fuel_ke_kg": float(r.metrics.fuel_ke_kg),
                                  "avg_speed_mps": float(r.metrics.avg_speed_mps)}

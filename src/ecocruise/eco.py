@@ -225,10 +225,13 @@ class SpeedFeedback:
     ``lambda = lambda_in * exp(trim)``, where ``lambda_in`` is the controller's weight (fixed, per index or
     predicted) and::
 
-        trim = avg_error_gain * e + gain * D + I,    dI/dt = integral_gain * D,    |trim| <= max_trim
+        trim = avg_error_gain * e + gain * D + plan_gain * e_plan + I,    dI/dt = integral_gain * D,
+        |trim| <= max_trim
 
-    with ``e = Vref - v_avg`` the running average-speed error (``Observation.v_avg_mps``) and
-    ``D = t e / Vref`` the time deficit (the time lost against driving Vref all along).
+    with ``e = Vref - v_avg`` the running average-speed error (``Observation.v_avg_mps``),
+    ``D = t e / Vref`` the time deficit (the time lost against driving Vref all along) and
+    ``e_plan = Vref - N ds / sum_k (ds / V_k)`` the average-speed error of the previous step's plan over its
+    horizon (its predicted speeds ``V(1..N)``, time-averaged; zero at the first step).
 
     Parameters
     ----------
@@ -237,44 +240,58 @@ class SpeedFeedback:
     integral_gain_per_s2 : gain of the integral of ``D`` [1/s^2]
     max_trim : bound of ``|trim|`` [-] (lambda stays within ``exp(+-max_trim)`` of its input); the
         integrator holds while the trim is at the bound and ``D`` pushes it outwards (anti-windup)
+    plan_gain_per_mps : gain on the plan's average-speed error ``e_plan`` [1/(m/s)]
 
     Notes
     -----
     Why this form: a run averages Vref exactly when ``D`` ends at zero, since ``e = Vref D / t``. A gain on
     ``D`` is an integral action on the speed; the integral of ``D`` removes the road's bias of the average
     (at lambda0 the coasts and climbs of a hilly road average below Vref: -0.28, -0.15 and -0.28 m/s on rp1
-    and rp2 at 30 m/s and arp at 25 m/s, :func:`steady_cruise` being exact only on the flat) without a
-    standing deficit; the gain on ``e`` itself, ``Vref / t`` times a gain on ``D``, acts early in a run,
-    while a deficit is still a large share of the elapsed time, and fades later, where a constant lambda
-    saves the most fuel. The log form keeps lambda positive and makes the gains relative: the average
-    speed moves 12.3, 12.8 and 10.9 m/s per unit of ``log lambda`` on those three runs.
+    and rp2 at 30 m/s and arp at 25 m/s, :func:`steady_cruise` being exact only on the flat); the gain on
+    ``e`` itself, ``Vref / t`` times a gain on ``D``, acts early in a run, while a deficit is still a large
+    share of the elapsed time, and fades later, where a constant lambda saves the most fuel. The log form
+    keeps lambda positive and makes the gains relative: the average speed moves ``G`` = 12.3, 12.8 and
+    10.9 m/s per unit of ``log lambda`` on those three runs.
 
-    The gains trade the holding of short runs against the fuel a varying lambda costs. Without the gain
-    on ``e`` (0, 0.01, 5e-5) the full roads held Vref within 0.05 m/s but the first 10 km of rp1 at 30 m/s
-    averaged 0.73 m/s low and a 12-km rolling road (2 % sine, 2 km period) 0.14 m/s low; the defaults
-    hold those within 0.04 m/s, and on the full roads cost 0 to 0.07 points of saving against the same
-    feedback without the gain on ``e``. The trim itself costs about 0.1 point against a fixed lambda
-    that happens to average Vref (rp1 at 30 m/s: 1.92 % at 30.05 m/s with the feedback, 2.04 % at
-    30.09 m/s with 1.03 lambda0 and none).
+    **The plan's term** looks ahead. The deficit a climb will force (the plan rides the low side of its
+    band where speed is dear) or a descent will give back is in the plan a horizon (1.8 km) before it
+    happens; fed forward, it raises lambda before the climb, where speed is cheaper to add, instead of
+    after it. Its loop runs through the next plan with one step of delay and gain ``plan_gain * G``, so it
+    is stable only below about 1: 0.06 gives 0.7. It is the plan's average *speed* error, not its time
+    deficit, so that this gain does not grow as ``1/Vref^2``: a deficit gain as strong at 25 m/s let the
+    SUV's running average on rp2 at 20 m/s stray up to 0.22 m/s from Vref after the first third of the road
+    (0.08 with this term), and 0.09 (loop gain 1.1) up to 0.31 m/s on rp1 at 30 m/s (0.13; trial runs with
+    the former deficit gains).
+    **The deficit loop** is overdamped: with ``dD/dt = -G trim / Vref + road``, the gains 0.015 and 1e-5
+    give a damping ratio of 1.6 at 25 m/s, so that the integral does not wind up on a long forced
+    excursion (a climb at the band's floor) and overshoot after it, which the former gains (0.01, 5e-5,
+    damping 0.5, no plan term) did: the SUV on the first 40 km of I-70 at 25 m/s averaged +0.125 m/s, and
+    the paper's vehicle with the AT-Eco-MPC -0.125 m/s. Both terms also save fuel: the constant-lambda
+    Eco-MPC on rp1 at 25 and 30 m/s saved 4.67 % and 2.02 % against PI at equal speed with them, 4.60 %
+    and 1.93 % with the former feedback (trial runs on the plant).
     """
 
     avg_error_gain_per_mps: float = 0.6
-    gain_per_s: float = 0.01
-    integral_gain_per_s2: float = 5e-5
+    gain_per_s: float = 0.015
+    integral_gain_per_s2: float = 1e-5
     max_trim: float = 1.0
+    plan_gain_per_mps: float = 0.06
 
     def __post_init__(self) -> None:
-        _check_positive(self, ("avg_error_gain_per_mps", "gain_per_s", "integral_gain_per_s2"), allow_zero=True)
+        _check_positive(self, ("avg_error_gain_per_mps", "gain_per_s", "integral_gain_per_s2", "plan_gain_per_mps"),
+                        allow_zero=True)
         _check_positive(self, ("max_trim",))
 
     def update(self, state: FeedbackState, time_s: float, v_avg_mps: float,
-               v_ref_mps: float) -> tuple[float, FeedbackState]:
+               v_ref_mps: float, plan_avg_speed_mps: float | None = None) -> tuple[float, FeedbackState]:
         """The trim [-] at ``time_s`` [s] for the running average speed ``v_avg_mps`` [m/s], and the next state."""
         err = v_ref_mps - v_avg_mps
         deficit = time_s * err / v_ref_mps
         dt = max(time_s - state.time_s, 0.0)
         integral = state.integral + self.integral_gain_per_s2 * deficit * dt
         direct = self.avg_error_gain_per_mps * err + self.gain_per_s * deficit
+        if plan_avg_speed_mps is not None:
+            direct += self.plan_gain_per_mps * (v_ref_mps - plan_avg_speed_mps)
         raw = direct + integral
         if abs(raw) > self.max_trim and raw * deficit > 0:
             integral = state.integral  # anti-windup: hold while clipped and pushed further out
@@ -820,6 +837,7 @@ class _EcoLaw:
         self._coast = CoastState()
         self._feedback = FeedbackState()
         self._plan_speeds: np.ndarray | None = None
+        self._plan_avg_speed_mps: float | None = None
 
     def nominal_weight(self) -> float:
         return self.solver.steady.lambda0_kg_s
@@ -833,7 +851,7 @@ class _EcoLaw:
         if not self.settings.speed_feedback:
             return weight
         trim, self._feedback = self.settings.feedback.update(self._feedback, float(obs.time_s), float(obs.v_avg_mps),
-                                                             self.solver.v_ref_mps)
+                                                             self.solver.v_ref_mps, self._plan_avg_speed_mps)
         return weight * math.exp(trim)
 
     @property
@@ -849,6 +867,9 @@ class _EcoLaw:
         if plan:
             # The next step's segment k is this plan's segment k+1; the last one repeats the terminal speed.
             self._plan_speeds = np.concatenate([sol.v_mps[2:], sol.v_mps[-1:]])
+        if self.settings.feedback.plan_gain_per_mps:
+            n = sol.v_mps.size - 1
+            self._plan_avg_speed_mps = float(n / np.sum(1.0 / sol.v_mps[:n]))
         best = best_efficiency_torque_at_nm(v, self.solver.params, self.solver.config.torque_max_nm)  # T*(v)
         request, self._coast = self.settings.coast.apply(self._coast, sol.first_torque_nm, best)
         return MPCStep(torque_nm=request, weight=lam, solve_time_s=float(sol.solve_time_s),
