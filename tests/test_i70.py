@@ -57,3 +57,18 @@ def test_controllers_complete_whole_i70(kind):
     road = load_road(I70)
     ctrl = {"pi": PI(), "lmpc": LMPC(0.003)}.get(kind) or DPReplay(solve_dp(road, V_REF, bounds=_bounds()).torque_nm)
     _check(simulate(road, ctrl, V_REF))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("vehicle", ["paper-escape", "suv-1p9l-map"])
+def test_the_eco_mpc_holds_the_set_speed_on_the_climb(climb, vehicle):
+    """A cruise control holds the set speed on average, on a mountain road too: the Eco-MPC with its speed
+    feedback averages within 0.1 m/s of Vref on the climb at every set point from 20 to 32 m/s."""
+    from ecocruise.controllers import EcoLMPC
+    from ecocruise.vehicle_io import builtin_vehicle
+
+    params = builtin_vehicle(vehicle)
+    for v_ref in (20.0, 22.0, 24.0, 26.0, 28.0, 30.0, 32.0):
+        res = simulate(climb, EcoLMPC(params=params), v_ref)
+        assert res.metrics.avg_speed_mps == pytest.approx(v_ref, abs=0.1), v_ref
+        assert res.metrics.solver_failures == 0

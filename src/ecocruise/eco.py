@@ -19,8 +19,9 @@ and changes the objective:
 
 Around the QP, the control law (:class:`EcoFormulation`) adds a **coast rule** (:class:`CoastRule`: a first
 torque below a fraction of the best-efficiency torque is applied as 0 Nm, with hysteresis and a minimum
-dwell) and **speed holding** (:class:`SpeedFeedback`: the running average-speed error trims lambda around
-its nominal value ``lambda0(Vref)`` of :func:`steady_cruise`).
+dwell) and **speed holding** (:class:`SpeedFeedback`: the running average-speed error, the time deficit and
+the previous plan's average speed trim lambda around its nominal value ``lambda0(Vref)`` of
+:func:`steady_cruise`).
 
 The QP (what the KKT conditions of an inverse optimization will need)
 --------------------------------------------------------------------
