@@ -58,7 +58,7 @@ DP_METHOD = "lagrange"
 #: Source modules whose text enters :func:`code_fingerprint`: those a unit's result is computed by. The road
 #: profile itself is hashed, and features are computed at assembly, so roads_io and tuner are not among them.
 _SOURCE_MODULES = ("dp", "dp_types", "dp_transitions", "dp_lagrange", "dp_exact", "inverse", "inverse_eco", "eco",
-                   "fuel_hull", "fuel_map", "driveline", "mpc", "qp", "road", "vehicle")
+                   "fuel_hull", "fuel_map", "driveline", "mpc", "qp", "qp_fallback", "road", "vehicle")
 _UNIT_FORMAT = "ecocruise-gamma-unit"
 _DATASET_FORMAT = "ecocruise-gamma-dataset"
 _DATASET_FORMAT_VERSION = 1
