@@ -415,18 +415,16 @@ class CondensedEco(LinearizedAt):
     hull_speed_range_mps: tuple[float, float]
     torque_max_nm: float
     # Per-step terms. One matvec of [V1 - V0, phi] with _step_matrix, plus _step_offset, gives the free
-    # response dV(1..N+1) (rows 0..N) and the time part of f_u (rows N+1..2N); the terminal row S[N], the
-    # epigraph offsets beta_j T0 (L, N) and the row upper bounds with the epigraph rows' (never active, so
-    # constant) upper sides filled in complete a step; s S turns u into the speeds V(1..N+1).
+    # response dV(1..N+1) (rows 0..N) and the time part of f_u (rows N+1..2N); the terminal row S[N] of the
+    # speed matrix S, the epigraph offsets beta_j T0 (L, N) and the row upper bounds with the epigraph rows'
+    # (never active, so constant) upper sides filled in complete a step; S turns u into the speeds V(1..N+1).
     _step_matrix: np.ndarray = field(repr=False)
     _step_offset: np.ndarray = field(repr=False)
-    _terminal_row: np.ndarray = field(repr=False)
     _epi_offset: np.ndarray = field(repr=False)
     _upper_template: np.ndarray = field(repr=False)
     _speed_matrix: np.ndarray = field(repr=False)
     # The blocks of H and A that are not zero or identity (row_values, hessian_product): the band rows' u
-    # block S[1:], the epigraph rows' u coefficients beta_j s per line, H's u block and its z diagonal.
-    _band_matrix: np.ndarray = field(repr=False)
+    # block is S[1:], then the epigraph rows' u coefficients beta_j s per line, H's u block and its z diagonal.
     _epi_slopes: np.ndarray = field(repr=False)
     _hessian_u: np.ndarray = field(repr=False)
     _hessian_z: float = field(repr=False)
@@ -456,27 +454,11 @@ class CondensedEco(LinearizedAt):
         n = self.horizon
         u = x[:n]
         out = np.empty(self.row_matrix.shape[0])
-        np.matmul(self._band_matrix, u, out=out[:n])
+        np.matmul(self._speed_matrix[1:], u, out=out[:n])
         epi = out[n:].reshape(-1, n)
         np.multiply.outer(self._epi_slopes, u, out=epi)
         np.subtract(x[n:], epi, out=epi)
         return out
-
-    def objective(self, qp: SoftQP, x: np.ndarray) -> float:
-        """:meth:`SoftQP.objective` of a QP this object assembled (its ``H`` and ``A``), from the blocks.
-
-        The same sum as the dense one (quadratic part, then the penalty of each row's violation), in fewer
-        array operations: the validation evaluates it at every step. Equal to it up to rounding.
-        """
-        n = self.horizon
-        u, z = x[:n], x[n:]
-        quad = 0.5 * float(u @ (self._hessian_u @ u)) + 0.5 * self._hessian_z * float(z @ z) + float(qp.f @ x)
-        ax = self.row_values(x)
-        # At most one side of a row is violated (lower <= upper): the violation is the larger excess, if > 0.
-        viol = np.maximum(qp.lower - ax, ax - qp.upper)
-        np.maximum(viol, 0.0, out=viol)
-        penalty = float(viol @ qp.soft_linear) + 0.5 * float((viol * viol) @ qp.soft_quadratic)
-        return quad + qp.constant + penalty
 
     def hessian_product(self, x: np.ndarray) -> np.ndarray:
         """``H x`` (2N,) from H's blocks (the u block and the z diagonal ``2 rho_z``), as :meth:`row_values`."""
@@ -515,7 +497,7 @@ class CondensedEco(LinearizedAt):
         y += self._step_offset
         free = y[:n + 1]
         f = np.empty(2 * n)
-        np.multiply(self._terminal_row, -mu_k, out=f[:n])
+        np.multiply(self._speed_matrix[n], -mu_k, out=f[:n])
         f[:n] += y[n + 1:]
         f[n:] = mu
         o = free[:n]
@@ -637,10 +619,9 @@ def condense_eco(model: LinearModel, hull: FuelHull, horizon: int, config: MPCCo
                   _step_matrix=np.vstack([np.column_stack([pred.sx, pred.sg]),
                                           (2.0 * c2) * (s_n.T @ np.column_stack([pred.sx[:n], pred.sg[:n]]))]),
                   _step_offset=np.concatenate([np.zeros(n + 1), -(ds / v0 ** 2) * s_n.sum(axis=0)]),
-                  _terminal_row=big_s[n].copy(),
                   _epi_offset=np.repeat(hull.slopes_g_per_nm * t0, n).reshape(-1, n),
                   _upper_template=np.concatenate([np.zeros(n), epi_upper]), _speed_matrix=big_s.copy(),
-                  _band_matrix=np.ascontiguousarray(rows[:n, :n]), _epi_slopes=hull.slopes_g_per_nm * s,
+                  _epi_slopes=hull.slopes_g_per_nm * s,
                   _hessian_u=np.ascontiguousarray(hessian[:n, :n]))
     for arr in arrays.values():
         arr.setflags(write=False)

@@ -98,10 +98,10 @@ class SoftQP:
     backend skips re-sending ``H``, the simple bounds and the weights when it receives the very same array
     objects again.
 
-    A QP assembled by a condensed MPC may carry that MPC's structure (an object with ``row_values(x)``,
-    ``hessian_product(x)`` and ``objective(qp, x)``: ``A x``, ``H x`` and :meth:`objective` from the block
-    structure of its own ``A`` and ``H``, equal to the dense ones up to rounding), so that the validation of
-    every step neither streams the dense matrices through the cache nor spends dozens of array operations.
+    A QP assembled by a condensed MPC may carry that MPC's structure (an object with ``row_values(x)`` and
+    ``hessian_product(x)``: ``A x`` and ``H x`` from the block structure of its own ``A`` and ``H``, equal to
+    the dense products up to rounding), so that the validation of every step does not stream the dense
+    matrices through the cache; :meth:`objective`, :meth:`penalty` and :meth:`violations` use them.
     Only the assembling code attaches it (:func:`_soft_qp_unchecked`); a QP made by the constructor or by
     ``dataclasses.replace`` has none and uses the dense products.
     """
@@ -171,8 +171,11 @@ class SoftQP:
 
     def penalty(self, x: ArrayLike) -> float:
         """Soft-constraint penalty ``sum w*(sl+su) + q/2*(sl^2+su^2)`` at ``x``."""
-        sl, su = self.violations(x)
-        s = sl + su  # at most one side is violated per row (lower <= upper)
+        ax = self.row_values(x)
+        # At most one side of a row is violated (lower <= upper), so sl + su is the larger excess if positive:
+        # one array instead of the two of violations() (the validation evaluates this at every step).
+        s = np.maximum(self.lower - ax, ax - self.upper)
+        np.maximum(s, 0.0, out=s)
         return float(self.soft_linear @ s + 0.5 * (self.soft_quadratic @ (s * s)))
 
     def quadratic_objective(self, x: ArrayLike) -> float:
@@ -183,8 +186,6 @@ class SoftQP:
     def objective(self, x: ArrayLike) -> float:
         """Full objective (quadratic part plus soft penalty) at ``x``, slacks at their optimum."""
         x = np.asarray(x, dtype=float)
-        if self._structure is not None:
-            return self._structure.objective(self, x)
         return self.quadratic_objective(x) + self.penalty(x)
 
 
