@@ -251,6 +251,21 @@ def test_hull_bounds_the_map_from_below_and_touches_it(tab_vehicle):
         assert 0 < t_star < 249.5
 
 
+def test_the_one_speed_paths_are_the_vectorized_ones_bit_for_bit(tab_vehicle):
+    """The controller's per-step scalar paths (the coast rule's T*, the QP's intercepts) repeat the vectorized
+    arithmetic, so a closed loop does not depend on which one ran."""
+    fm = tab_vehicle.fuel_map
+    wf, tf, _ = fm.grid_g_s()
+    rng = np.random.default_rng(3)
+    omegas = np.concatenate([rng.uniform(wf[0] - 30.0, wf[-1] + 30.0, 3000), wf, wf[:-1] + 1e-9])
+    for cap in (None, 120.0, 249.5, float(tf[3]), float(tf[-1]) + 15.0):
+        fast = np.array([fm.best_efficiency_torque_at_nm(w, cap) for w in omegas])
+        np.testing.assert_array_equal(fast, fm.best_efficiency_torque_nm(omegas, cap), err_msg=f"cap {cap}")
+    hull = fuel_hull(tab_vehicle, 25.0)
+    for v in np.concatenate([rng.uniform(5.0, 45.0, 500), [10.0, 40.0]]):  # inside the table and beyond it
+        np.testing.assert_array_equal(hull.intercepts_at_g(v), hull.intercepts_by_line_g(np.array([v]))[:, 0])
+
+
 def test_steady_cruise_and_linear_fit_work_on_a_tabulated_map(tab_vehicle):
     lam0 = nominal_lambda_kg_s(25.0, tab_vehicle)
     assert lam0 > 0 and math.isfinite(lam0)

@@ -169,7 +169,14 @@ class FuelHull:
         p = _polynomial(self.params)
         v = float(v_mps)
         if p is None:
-            return self._tabled_by_line_g(np.array([v]))[:, 0]
+            grid, table = self._intercept_table
+            if not grid[0] <= v <= grid[-1]:
+                return self._tabled_by_line_g(np.array([v]))[:, 0]
+            # _tabled_by_line_g's interpolation, in the same operations, on one column pair.
+            x = (v - grid[0]) / _TABLE_STEP_MPS
+            i = min(int(x), grid.size - 2)
+            r = x - i
+            return table[:, i] * (1.0 - r) + table[:, i + 1] * r
         scale = _G_PER_KG * self.ds_m / (S_PER_H * v)
         a = p.lambda0 + v * (p.lambda1 + p.lambda5 * v)
         b = p.lambda2 + p.lambda4 * v

@@ -427,8 +427,44 @@ class TabulatedFuelMap:
         return t_nodes[1:][np.argmin(rows[..., 1:] / t_nodes[1:], axis=-1)]
 
     def best_efficiency_torque_at_nm(self, omega_rad_s: float, torque_cap_nm: float | None = None) -> float:
-        """:meth:`best_efficiency_torque_nm` at one engine speed [Nm]."""
-        return float(self.best_efficiency_torque_nm(float(omega_rad_s), torque_cap_nm))
+        """:meth:`best_efficiency_torque_nm` at one engine speed [Nm], bit for bit, in the arithmetic of one speed.
+
+        The coast rule asks for it at every controller step. The candidates' torques, the map's rows below the
+        cap and the interpolation of the cap's column are fixed per cap and kept (:meth:`_best_candidates`);
+        what is left per call is the speed interpolation of one row, in the same operations as
+        :meth:`rows_g_s` and :meth:`rate_g_s_fuelled`, so that the argmin sees the same numbers.
+        """
+        t_pos, rows, j, r, beyond = self._best_candidates(torque_cap_nm)
+        wf, _, fine, end = self._grid
+        x = (max(float(omega_rad_s), float(wf[0])) - wf[0]) / (wf[1] - wf[0])
+        i = min(int(x), wf.size - 2)
+        s = x - i
+        fuel = rows[i] * (1.0 - s) + rows[i + 1] * s
+        lo = fine[i, j] * (1.0 - r) + fine[i, j + 1] * r
+        hi = fine[i + 1, j] * (1.0 - r) + fine[i + 1, j + 1] * r
+        fuel[-1] = lo * (1.0 - s) + hi * s + beyond * (end[i] * (1.0 - s) + end[i + 1] * s)
+        return float(t_pos[np.argmin(fuel[1:] / t_pos)])
+
+    @functools.cached_property
+    def _best_candidate_cache(self) -> dict:
+        return {}
+
+    def _best_candidates(self, torque_cap_nm: float | None) -> tuple[np.ndarray, np.ndarray, int, float, float]:
+        """For one cap: the candidate torques above 0 [Nm], the map's rows at the grid torques below the cap with a
+        slot for the cap [g/s], and the cap's torque cell, weight and excess over the grid's end (as in
+        :meth:`rate_g_s_fuelled`)."""
+        _, tf, fine, _ = self._grid
+        cap = float(tf[-1]) if torque_cap_nm is None else float(torque_cap_nm)
+        cached = self._best_candidate_cache.get(cap)
+        if cached is None:
+            below = tf < cap
+            t_pos = np.append(tf[below], cap)[1:]
+            rows = np.hstack([fine[:, below], np.zeros((fine.shape[0], 1))])
+            y = min(max(cap, 0.0), float(tf[-1])) / (tf[1] - tf[0])
+            j = min(int(y), tf.size - 2)
+            cached = (t_pos, rows, j, y - j, max(cap - float(tf[-1]), 0.0))
+            self._best_candidate_cache[cap] = cached
+        return cached
 
     def speed_range_rad_s(self) -> tuple[float, float]:
         """The engine speeds the map covers [rad/s]."""
