@@ -98,4 +98,8 @@ def test_results_match_the_code_before_vehicles_were_data(from_file):
     for key, value in stored.items():
         if key == "v_ref_mps":
             continue
-        assert now[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
+        # The eco MPC's closed loop runs a QP per step, whose last bits depend on the CPU's BLAS kernels: its
+        # figures differ from the stored ones by up to 2.4e-11 (relative) on another machine. Everything else
+        # is the vehicle's arithmetic, reproduced to the last bits.
+        rel = 1e-9 if key.startswith("lmpc_eco.") else 1e-12
+        assert now[key] == pytest.approx(value, rel=rel, abs=1e-15), key
