@@ -263,18 +263,21 @@ class SpeedFeedback:
     SUV's running average on rp2 at 20 m/s stray up to 0.22 m/s from Vref after the first third of the road
     (0.08 with this term), and 0.09 (loop gain 1.1) up to 0.31 m/s on rp1 at 30 m/s (0.13; trial runs with
     the former deficit gains).
-    **The deficit loop** is overdamped: with ``dD/dt = -G trim / Vref + road``, the gains 0.015 and 1e-5
-    give a damping ratio of 1.6 at 25 m/s, so that the integral does not wind up on a long forced
-    excursion (a climb at the band's floor) and overshoot after it, which the former gains (0.01, 5e-5,
-    damping 0.5, no plan term) did: the SUV on the first 40 km of I-70 at 25 m/s averaged +0.125 m/s, and
-    the paper's vehicle with the AT-Eco-MPC -0.125 m/s. Both terms also save fuel: the constant-lambda
-    Eco-MPC on rp1 at 25 and 30 m/s saved 4.67 % and 2.02 % against PI at equal speed with them, 4.60 %
-    and 1.93 % with the former feedback (trial runs on the plant).
+    **The deficit loop** is overdamped: with ``dD/dt = -G trim / Vref + road``, the gains 0.03 and 5e-5 give
+    damping ratios of 1.64, 1.47 and 1.30 at 20, 25 and 32 m/s, so that the integral does not wind up on a
+    long forced excursion (a climb at the band's floor) and overshoot after it, which gains of 0.01 and 5e-5
+    (damping 0.5, no plan term) did: the SUV on the first 40 km of I-70 at 25 m/s averaged +0.125 m/s, and
+    the paper's vehicle with the AT-Eco-MPC -0.125 m/s. Its slow pole sets how fast a standing bias of the
+    weight is removed, a tuned price of time whose level is not the one that holds Vref on the plant: the
+    time constant is 520 s at 25 m/s. A slower loop (0.015 and 1e-5: damping 1.64, 1350 s) left the SUV's
+    PT-Eco-MPC on that climb 0.132 and 0.113 m/s fast at 20 and 30 m/s, where the DP's prices sit at the
+    tuned band's bound of 1.5 lambda0 nearly all along, a bias of log 1.5 (trial runs on the plant: +0.024
+    and +0.058 m/s with these gains).
     """
 
     avg_error_gain_per_mps: float = 0.6
-    gain_per_s: float = 0.015
-    integral_gain_per_s2: float = 1e-5
+    gain_per_s: float = 0.03
+    integral_gain_per_s2: float = 5e-5
     max_trim: float = 1.0
     plan_gain_per_mps: float = 0.06
 
