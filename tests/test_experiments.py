@@ -32,6 +32,7 @@ from ecocruise.experiments import (
 from ecocruise.reproduce import OUTPUT_FILES, PARTIAL_DIRNAME, reproduce
 from ecocruise.road import Road
 from ecocruise.roads_io import builtin_road
+from ecocruise.steptiming import StepTiming
 
 # ---------------------------------------------------------------------------------------------------
 # The gap metric, by hand
@@ -219,7 +220,16 @@ def test_every_output_is_written(tiny):
 def test_results_json_schema(tiny):
     d = json.loads((tiny.out / "results.json").read_text())  # strict JSON: NaN would not parse as null
     assert set(d) == {"settings", "results", "roads", "network", "networks", "crosscheck", "claims", "timings_s",
-                      "files"}
+                      "step_timings", "files"}
+    # Every case's AT-Eco-MPC timed alone after the grid, repeating the grid's run (ecocruise.steptiming).
+    assert set(d["step_timings"]) == {"rp1@30", "rp1@25", "arp@25"}
+    for key, t in d["step_timings"].items():
+        assert t["key"] == key and t["label"] == "AT-Eco-MPC" and t["identical"] is True
+        assert 0 < t["solve_ms_median"] < t["step_ms_median"] <= t["step_ms_p99"]
+        row = next(r for r in d["results"] if f"{r['road']}@{r['v_ref_mps']:g}" == key
+                   and r["controller"] == "AT-Eco-MPC")
+        assert t["grid_step_ms_median"] == row["step_ms_median"]
+    assert "timed alone" in next(c for c in d["claims"] if c["key"] == "eco_step_time")["criterion"]
     rows = d["results"]
     labels = ["PI", "DP", "LMPC", "LMPC", "PT-MPC", "AT-MPC", "Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC", "Eco-LMPC",
               "Eco-LMPC", "Eco-LMPC"]
@@ -514,7 +524,7 @@ def test_eco_claims_on_hand_made_results():
     assert _claim_eco_vs_pi(good, c).held and _claim_eco_vs_pi(good, c).value == pytest.approx(1.5)
     share = _claim_eco_captures_dp(good, c)
     assert share.held and share.value == pytest.approx(0.75)  # the primary case only: 1.5 / 2.0
-    assert _claim_eco_step_time(good, c).held and _claim_eco_step_time(good, c).value == pytest.approx(0.4)
+    assert _claim_eco_step_time(good, c, {}).held and _claim_eco_step_time(good, c, {}).value == pytest.approx(0.4)
     no_single = _claim_no_single_lambda(good, c)
     assert no_single.held and no_single.value == 1.0  # 1.03 holds 30 m/s but not 25 m/s
     # The savings and shares are decided on the AT-Eco-MPC, not on the other eco runs.
@@ -525,7 +535,21 @@ def test_eco_claims_on_hand_made_results():
     assert not _claim_eco_vs_pi(rp1, c).held and "below its goal" in _claim_eco_vs_pi(rp1, c).measured
     assert _claim_eco_vs_pi((_eco_case("rp1", 20.0, 0.0, 1.5, 1.6, {1.0: 0.0}, at_saving=1.1, primary=False),),
                             c).held  # the goal is at the road's own set point
-    assert not _claim_eco_step_time((_eco_case("a", 30.0, 0.0, 1.0, 2.0, {}, at_step_ms=0.8),), c).held
+    slow_grid = (_eco_case("a", 30.0, 0.0, 1.0, 2.0, {}, at_step_ms=0.8),)
+    assert not _claim_eco_step_time(slow_grid, c, {}).held
+    # Timed alone, the step decides the goal; the grid's medians under load are reported beside it.
+    def alone(ms: float, identical: bool = True) -> dict:
+        return {"a@30": StepTiming("a@30", "AT-Eco-MPC", ms, 2 * ms, 0.2, 0.8, identical, 1.0)}
+
+    fast = _claim_eco_step_time(slow_grid, c, alone(0.45))
+    assert fast.held and fast.value == pytest.approx(0.45) and "timed alone" in fast.criterion
+    assert "0.800-0.800 ms" in fast.measured and "bit for bit" in fast.measured
+    assert not _claim_eco_step_time(good[:1], c, {"a@30": alone(0.6)["a@30"]}).held
+    assert "differed" in _claim_eco_step_time(slow_grid, c, alone(0.45, identical=False)).measured
+    # Not every case timed alone: the grid's runs decide, as without timings.
+    mixed = (good[0], _eco_case("b", 30.0, 0.0, 1.0, 2.0, {}, at_step_ms=0.8))
+    partial = _claim_eco_step_time(mixed, c, alone(0.3))
+    assert not partial.held and partial.value == pytest.approx(0.8) and "in the grid's runs" in partial.criterion
     bad = (_eco_case("a", 30.0, 0.15, -0.2, 2.0, {1.0: 0.05}), _eco_case("b", 30.0, 0.0, 0.5, 2.0, {1.0: -0.05}))
     assert not _claim_eco_holds_speed(bad, c).held and "a@30 Eco-MPC" in _claim_eco_holds_speed(bad, c).measured
     assert not _claim_eco_vs_pi(bad, c).held

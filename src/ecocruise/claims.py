@@ -310,15 +310,32 @@ def _claim_eco_captures_dp(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) 
                  f"the smallest share {100 * low:.0f} % ({low_key.split(' ')[0]}) against {100 * c.dp_share_min:g} %")
 
 
-def _claim_eco_step_time(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
+def _claim_eco_step_time(cases: tuple[RoadExperiment, ...], c: ClaimCriteria, alone: dict) -> Claim:
     paper = _ECO_PAPER + " The auto-tuned eco MPC is fast enough to embed."
-    criterion = (f"held if the {_AT_ECO}'s median controller step (features + network + QP, measured in the run) is "
-                 f"at most {c.at_eco_step_ms_max:g} ms on every road and set point")
     runs = {ex.key: r for ex, r in _eco_runs(cases) if r.label == _AT_ECO}
+    timed = {k: alone[k] for k in runs if k in alone}
+    where = ("timed alone after the grid: each case's run repeated in one process" if timed and len(timed) == len(runs)
+             else "measured in the grid's runs")
+    criterion = (f"held if the {_AT_ECO}'s median controller step (features + network + QP, {where}) is at most "
+                 f"{c.at_eco_step_ms_max:g} ms on every road and set point")
     if not runs:
         return Claim("eco_step_time", paper, criterion, f"no {_AT_ECO} run finished", math.nan, None)
-    worst, measured, decided = _step_medians(_AT_ECO, runs, c.at_eco_step_ms_max)
-    return Claim("eco_step_time", paper, criterion, measured, worst, bool(worst <= c.at_eco_step_ms_max), decided)
+    if len(timed) < len(runs):
+        worst, measured, decided = _step_medians(_AT_ECO, runs, c.at_eco_step_ms_max)
+        return Claim("eco_step_time", paper, criterion, measured, worst, bool(worst <= c.at_eco_step_ms_max),
+                     decided)
+    step = {k: t.step_ms_median for k, t in timed.items()}
+    worst_key = max(step, key=step.get)
+    worst = step[worst_key]
+    grid = {k: t.grid_step_ms_median for k, t in timed.items()}
+    differ = [k for k, t in timed.items() if not t.identical]
+    measured = (f"{_AT_ECO} step median alone {_fmt_roads(step, '{:.3f}')} ms (QP solve alone "
+                f"{_fmt_roads({k: t.solve_ms_median for k, t in timed.items()}, '{:.3f}')} ms); in the grid, beside "
+                f"the other workers, {min(grid.values()):.3f}-{max(grid.values()):.3f} ms"
+                + (f"; the rerun differed from the grid's run on {', '.join(differ)}" if differ else
+                   "; every rerun repeated the grid's run bit for bit"))
+    return Claim("eco_step_time", paper, criterion, measured, worst, bool(worst <= c.at_eco_step_ms_max),
+                 f"the slowest median step alone {worst:.3f} ms ({worst_key}) against {c.at_eco_step_ms_max:g} ms")
 
 
 def _claim_no_single_lambda(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
@@ -349,14 +366,17 @@ def _claim_no_single_lambda(cases: tuple[RoadExperiment, ...], c: ClaimCriteria)
 
 
 def evaluate_claims(roads: tuple[RoadExperiment, ...], criteria: ClaimCriteria | None = None,
-                    all_cases: tuple[RoadExperiment, ...] | None = None) -> tuple[Claim, ...]:
+                    all_cases: tuple[RoadExperiment, ...] | None = None,
+                    step_timings: dict | None = None) -> tuple[Claim, ...]:
     """The paper's four claims of section 7 on ``roads`` (their own set points), then, when the eco formulation
-    ran, its goals on ``all_cases`` (every road and set point; default ``roads``), each decided by ``criteria``."""
+    ran, its goals on ``all_cases`` (every road and set point; default ``roads``), each decided by ``criteria``.
+    ``step_timings``: the AT-Eco-MPC's step timed alone per case key (:mod:`ecocruise.steptiming`), which the
+    eco step goal is decided by where given (else by the grid's runs)."""
     c = criteria if criteria is not None else ClaimCriteria()
     cases = roads if all_cases is None else all_cases
     claims = [_claim_dp_vs_pi(roads, c), _claim_atmpc_close(roads, c), _claim_no_single_gamma(roads, c),
               _claim_step_time(roads, c)]
     if any(r.label in _ECO_HOLDING or r.kind == "eco_lmpc" for ex in cases for r in ex.runs):
         claims += [_claim_eco_holds_speed(cases, c), _claim_eco_vs_pi(cases, c), _claim_eco_captures_dp(cases, c),
-                   _claim_no_single_lambda(cases, c), _claim_eco_step_time(cases, c)]
+                   _claim_no_single_lambda(cases, c), _claim_eco_step_time(cases, c, step_timings or {})]
     return tuple(claims)

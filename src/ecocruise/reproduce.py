@@ -34,6 +34,7 @@ from .experiments import (
 )
 from .mpc import MPCConfig
 from .road import Road
+from .steptiming import StepTiming, time_steps_alone
 
 __all__ = ["NetworkOutcome", "PendingNetwork", "ReproduceResult", "OUTPUT_FILES", "PARTIAL_DIRNAME", "obtain_network",
            "reproduce", "reproduce_vehicles", "VehicleComparison", "comparison_rows", "COMPARISON_CONTROLLERS",
@@ -107,6 +108,8 @@ class ReproduceResult:
     files : output name -> path
     crosschecks : with ``config.crosscheck == "fastsim"``, per case key (``rp1@30``) the
         :meth:`ecocruise.crosscheck.CrossCheck.summary` of its runs under FASTSim, or ``{"error": ...}``
+    step_timings : per case key, the AT-Eco-MPC's step timed alone after the grid
+        (:class:`~ecocruise.steptiming.StepTiming`; empty without the eco formulation)
     """
 
     out_dir: str
@@ -117,6 +120,7 @@ class ReproduceResult:
     timings_s: dict[str, float]
     files: dict[str, str]
     crosschecks: dict[str, dict[str, object]] = field(default_factory=dict)
+    step_timings: dict[str, StepTiming] = field(default_factory=dict)
 
     @property
     def network(self) -> NetworkOutcome:
@@ -184,6 +188,7 @@ class ReproduceResult:
                 "crosscheck": dict(self.crosschecks),
                 "networks": {f: n.summary() for f, n in self.networks.items()},
                 "claims": [asdict(c) for c in self.claims], "timings_s": dict(self.timings_s),
+                "step_timings": {k: asdict(t) for k, t in self.step_timings.items()},
                 "files": dict(self.files)}
 
 
@@ -465,12 +470,20 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         timings["grid_s"] = time.perf_counter() - t0
         for ex in roads_done:
             timings[f"road_{ex.key}_s"] = ex.timings_s["total_s"]
+        step_timings: dict[str, StepTiming] = {}
+        if "eco" in tuners:
+            # The step goal is about the controller, not the pool's load: rerun it alone (ecocruise.steptiming).
+            t0 = time.perf_counter()
+            step_timings = time_steps_alone(roads_done, networks["eco"].tuner, cfg.vehicle, cfg.mpc_config,
+                                            cfg.eval_margin_m, progress=progress, log=say)
+            timings["step_timing_s"] = time.perf_counter() - t0
         crosschecks: dict[str, dict[str, object]] = {}
         if cfg.crosscheck == "fastsim":
             t0 = time.perf_counter()
             crosschecks = _fastsim_crosschecks(roads_done, say)
             timings["crosscheck_s"] = time.perf_counter() - t0
-        claims = evaluate_claims(tuple(ex for ex in roads_done if ex.primary), cfg.criteria, all_cases=roads_done)
+        claims = evaluate_claims(tuple(ex for ex in roads_done if ex.primary), cfg.criteria, all_cases=roads_done,
+                                 step_timings=step_timings)
         for c in claims:
             say(f"claim {c.key}: {'held' if c.held else ('n/a' if c.held is None else 'NOT held')} -- {c.measured}")
         files = {k: str(out / v) for k, v in OUTPUT_FILES.items()}
@@ -485,7 +498,7 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         timings["figures_s"] = time.perf_counter() - t0
         timings["total_s"] = time.perf_counter() - t_start
         result = ReproduceResult(out_dir=str(out), config=cfg, roads=roads_done, networks=networks, claims=claims,
-                                 timings_s=timings, files=files, crosschecks=crosschecks)
+                                 timings_s=timings, files=files, crosschecks=crosschecks, step_timings=step_timings)
         t0 = time.perf_counter()
         rp.write_table_csv(staged["results_csv"], result.rows(), RESULT_COLUMNS)
         rp.write_table_csv(staged["summary_csv"], _summary_rows(result), ("section", "name", "value"))

@@ -1,0 +1,102 @@
+"""The auto-tuned eco MPC's step, timed alone after the evaluation grid.
+
+The grid's runs share the machine: a pool of worker processes, one per core, and the networks' fits beside
+its first wave. The step medians of those runs measure the controller *and* what the machine did beside it:
+in one two-vehicle full run on this project's 2-core machine the paper vehicle's AT-Eco-MPC took 0.89 ms
+per step on rp1 at 30 m/s in the grid and 0.36 ms alone, the same controller making the same decisions.
+The step goal is about the controller, so
+:func:`~ecocruise.reproduce.reproduce` reruns the AT-Eco-MPC of every case in its own process once the
+grid's pool has closed, with one BLAS thread (as :func:`~ecocruise.simulate.simulate` runs every closed
+loop), and times that run. It is the same controller on the same inputs, so it makes the same decisions;
+:attr:`StepTiming.identical` checks that bit for bit against the grid's run.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .executors import Progress
+from .experiments import RoadExperiment, make_controller
+from .mpc import MPCConfig
+from .plant import PlantParams
+from .vehicle import VehicleParams
+
+__all__ = ["StepTiming", "time_steps_alone", "TIMED_LABEL"]
+
+#: The controller whose step is timed alone (the one the step goal is about).
+TIMED_LABEL = "AT-Eco-MPC"
+
+
+@dataclass(frozen=True)
+class StepTiming:
+    """One case's controller step, timed alone.
+
+    Attributes
+    ----------
+    key : the case (``road@Vref``)
+    label : the controller
+    step_ms_median, step_ms_p99 : the controller step (features + network + QP) alone [ms]
+    solve_ms_median : the QP solve alone [ms]
+    grid_step_ms_median : the same controller's median step in the grid, beside the other workers [ms]
+    identical : the rerun's torque requests equal the grid run's, bit for bit
+    runtime_s : wall time of the rerun [s]
+    """
+
+    key: str
+    label: str
+    step_ms_median: float
+    step_ms_p99: float
+    solve_ms_median: float
+    grid_step_ms_median: float
+    identical: bool
+    runtime_s: float
+
+
+def time_steps_alone(cases: Sequence[RoadExperiment], tuner, params: VehicleParams,  # noqa: ANN001
+                     mpc_config: MPCConfig | None = None, eval_margin_m: float = 3000.0, progress: bool = False,
+                     log: Callable[[str], None] | None = None) -> dict[str, StepTiming]:
+    """Rerun each case's AT-Eco-MPC in this process and time its steps (see the module's notes).
+
+    Parameters
+    ----------
+    cases : the grid's experiments; those without a finished AT-Eco-MPC run are skipped
+    tuner : the eco network the grid's AT-Eco-MPC used
+    params, mpc_config, eval_margin_m : as the grid ran them (``mpc_config`` None: the vehicle's defaults)
+    progress : a tqdm bar on stderr
+    log : where to report a rerun that differs from the grid's run
+
+    Returns
+    -------
+    dict
+        :class:`StepTiming` by case key.
+    """
+    from .simulate import simulate
+
+    cfg = mpc_config if mpc_config is not None else MPCConfig.for_vehicle(params)
+    todo = [ex for ex in cases if any(r.label == TIMED_LABEL and r.sim is not None for r in ex.runs)]
+    bar = Progress(len(todo), 0, "step timing", progress, unit="run")
+    out: dict[str, StepTiming] = {}
+    try:
+        for ex in todo:
+            grid = ex.run(TIMED_LABEL).sim
+            ctrl = make_controller("atmpc", ex.road, ex.v_ref_mps, params, mpc_config=cfg, tuner=tuner,
+                                   formulation="eco")
+            t0 = time.perf_counter()
+            res = simulate(ex.road, ctrl, ex.v_ref_mps, plant_params=PlantParams(vehicle=params),
+                           eval_margin_m=eval_margin_m)
+            m = res.metrics
+            same = bool(np.array_equal(res.torque_request_nm, grid.torque_request_nm))  # type: ignore[union-attr]
+            if not same and log is not None:
+                bar.write(f"{ex.key}: the {TIMED_LABEL} timed alone did not repeat the grid's run", log)
+            out[ex.key] = StepTiming(key=ex.key, label=TIMED_LABEL, step_ms_median=m.step_ms_median,
+                                     step_ms_p99=m.step_ms_p99, solve_ms_median=m.solve_ms_median,
+                                     grid_step_ms_median=grid.metrics.step_ms_median,  # type: ignore[union-attr]
+                                     identical=same, runtime_s=time.perf_counter() - t0)
+            bar.update(ex.key)
+    finally:
+        bar.close()
+    return out
