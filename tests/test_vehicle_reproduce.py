@@ -40,5 +40,11 @@ def test_second_vehicle_completes_the_full_reproduce(tmp_path):
         assert {"PI", "DP", "PT-MPC", "AT-MPC", "Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC"} <= ctrls, case
     assert {n.formulation for n in res.networks.values()} == {"paper", "eco"}
     assert all("suv-1p9l-map" in n.model_dir for n in res.networks.values())
-    # (How close each eco run holds the set speed is measured in the report's claims, not asserted here.)
+    # A cruise control holds the set speed on average: an eco run with the feedback more than 0.1 m/s off Vref
+    # is a defect, on every road and set point.
+    eco = [r for r in rows if r["controller"] in ("Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC")]
+    assert len(eco) == 3 * len(kinds)
+    off = [(r["road"], r["v_ref_mps"], r["controller"], round(r["avg_speed_mps"] - r["v_ref_mps"], 3)) for r in eco
+           if abs(r["avg_speed_mps"] - r["v_ref_mps"]) > 0.1]
+    assert not off, off
     assert "<b>Vehicle:</b> SUV with a scaled 1.9 L engine map" in (tmp_path / "out" / "report.html").read_text()
