@@ -1,14 +1,18 @@
 """The auto-tuned eco MPC's step, timed alone after the evaluation grid.
 
 The grid's runs share the machine: a pool of worker processes, one per core, and the networks' fits beside
-its first wave. The step medians of those runs measure the controller *and* what the machine did beside it:
-in one two-vehicle full run on this project's 2-core machine the paper vehicle's AT-Eco-MPC took 0.89 ms
-per step on rp1 at 30 m/s in the grid and 0.36 ms alone, the same controller making the same decisions.
-The step goal is about the controller, so
+its first wave. The step medians of those runs measure the controller *and* what ran beside it. The step
+goal is about the controller, so
 :func:`~ecocruise.reproduce.reproduce` reruns the AT-Eco-MPC of every case in its own process once the
 grid's pool has closed, with one BLAS thread (as :func:`~ecocruise.simulate.simulate` runs every closed
 loop), and times that run. It is the same controller on the same inputs, so it makes the same decisions;
 :attr:`StepTiming.identical` checks that bit for bit against the grid's run.
+
+What it cannot remove is the machine's own drift: on this project's 2-core machine the same run alone
+took 0.36 ms per step at one moment and 0.68 ms twenty minutes later (the AT-Eco-MPC on rp1 at 30 m/s),
+while two closed loops side by side took 0.40 and 0.41 ms against 0.39 ms for one alone (the SUV's on arp
+at 25 m/s). A step time is a measurement of the controller on a machine at a time; the report says where
+it was taken.
 """
 
 from __future__ import annotations
