@@ -272,7 +272,9 @@ class SpeedFeedback:
     time constant is 520 s at 25 m/s. A slower loop (0.015 and 1e-5: damping 1.64, 1350 s) left the SUV's
     PT-Eco-MPC on that climb 0.132 and 0.113 m/s fast at 20 and 30 m/s, where the DP's prices sit at the
     tuned band's bound of 1.5 lambda0 nearly all along, a bias of log 1.5 (trial runs on the plant: +0.024
-    and +0.058 m/s with these gains).
+    and +0.058 m/s with these gains). In the two-vehicle full ``reproduce`` every eco run with these gains
+    holds Vref within 0.07 m/s; the faster loop costs a little of the saving, the AT-Eco-MPC capturing 75, 85
+    and 78 % of the DP's on rp1, rp2 and arp (76, 87 and 80 % with the slower loop).
     """
 
     avg_error_gain_per_mps: float = 0.6
