@@ -544,7 +544,7 @@ def test_eco_claims_on_hand_made_results():
     fast = _claim_eco_step_time(slow_grid, c, alone(0.45))
     assert fast.held and fast.value == pytest.approx(0.45) and "timed alone" in fast.criterion
     assert "0.800-0.800 ms" in fast.measured and "bit for bit" in fast.measured
-    assert not _claim_eco_step_time(good[:1], c, {"a@30": alone(0.6)["a@30"]}).held
+    assert not _claim_eco_step_time(good[:1], c, alone(0.6)).held
     assert "differed" in _claim_eco_step_time(slow_grid, c, alone(0.45, identical=False)).measured
     # Not every case timed alone: the grid's runs decide, as without timings.
     mixed = (good[0], _eco_case("b", 30.0, 0.0, 1.0, 2.0, {}, at_step_ms=0.8))

@@ -201,10 +201,17 @@ def _step_medians(label: str, runs: dict[str, object], limit_ms: float) -> tuple
     (step and QP-solve medians per case) and the ``decided_by`` text against ``limit_ms``."""
     step = {k: r.metrics.step_ms_median for k, r in runs.items()}  # type: ignore[attr-defined]
     solve = {k: r.metrics.solve_ms_median for k, r in runs.items()}  # type: ignore[attr-defined]
+    return _slowest_step(label, step, solve, limit_ms)
+
+
+def _slowest_step(label: str, step: dict[str, float], solve: dict[str, float], limit_ms: float,
+                  where: str = "") -> tuple[float, str, str]:
+    """:func:`_step_medians` from the medians per case key [ms]; ``where`` qualifies them (" alone")."""
     worst_key = max(step, key=step.get)
-    measured = f"{label} step median {_fmt_roads(step, '{:.3f}')} ms (QP solve alone {_fmt_roads(solve, '{:.3f}')} ms)"
-    return step[worst_key], measured, f"the slowest median step {step[worst_key]:.3f} ms ({worst_key}) against " \
-        f"{limit_ms:g} ms"
+    measured = (f"{label} step median{where} {_fmt_roads(step, '{:.3f}')} ms (QP solve alone "
+                f"{_fmt_roads(solve, '{:.3f}')} ms)")
+    return step[worst_key], measured, f"the slowest median step{where} {step[worst_key]:.3f} ms ({worst_key}) " \
+        f"against {limit_ms:g} ms"
 
 
 def _claim_step_time(roads: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
@@ -313,29 +320,26 @@ def _claim_eco_captures_dp(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) 
 def _claim_eco_step_time(cases: tuple[RoadExperiment, ...], c: ClaimCriteria, alone: dict) -> Claim:
     paper = _ECO_PAPER + " The auto-tuned eco MPC is fast enough to embed."
     runs = {ex.key: r for ex, r in _eco_runs(cases) if r.label == _AT_ECO}
-    timed = {k: alone[k] for k in runs if k in alone}
-    where = ("timed alone after the grid: each case's run repeated in one process" if timed and len(timed) == len(runs)
+    # Timed alone decides only when every case was (otherwise the grid's runs, as without timings).
+    timed = {k: alone[k] for k in runs if k in alone} if runs and all(k in alone for k in runs) else {}
+    where = ("timed alone after the grid: each case's run repeated in one process" if timed
              else "measured in the grid's runs")
     criterion = (f"held if the {_AT_ECO}'s median controller step (features + network + QP, {where}) is at most "
                  f"{c.at_eco_step_ms_max:g} ms on every road and set point")
     if not runs:
         return Claim("eco_step_time", paper, criterion, f"no {_AT_ECO} run finished", math.nan, None)
-    if len(timed) < len(runs):
+    if not timed:
         worst, measured, decided = _step_medians(_AT_ECO, runs, c.at_eco_step_ms_max)
-        return Claim("eco_step_time", paper, criterion, measured, worst, bool(worst <= c.at_eco_step_ms_max),
-                     decided)
-    step = {k: t.step_ms_median for k, t in timed.items()}
-    worst_key = max(step, key=step.get)
-    worst = step[worst_key]
-    grid = {k: t.grid_step_ms_median for k, t in timed.items()}
-    differ = [k for k, t in timed.items() if not t.identical]
-    measured = (f"{_AT_ECO} step median alone {_fmt_roads(step, '{:.3f}')} ms (QP solve alone "
-                f"{_fmt_roads({k: t.solve_ms_median for k, t in timed.items()}, '{:.3f}')} ms); in the grid, beside "
-                f"the other workers, {min(grid.values()):.3f}-{max(grid.values()):.3f} ms"
-                + (f"; the rerun differed from the grid's run on {', '.join(differ)}" if differ else
-                   "; every rerun repeated the grid's run bit for bit"))
-    return Claim("eco_step_time", paper, criterion, measured, worst, bool(worst <= c.at_eco_step_ms_max),
-                 f"the slowest median step alone {worst:.3f} ms ({worst_key}) against {c.at_eco_step_ms_max:g} ms")
+    else:
+        worst, measured, decided = _slowest_step(_AT_ECO, {k: t.step_ms_median for k, t in timed.items()},
+                                                 {k: t.solve_ms_median for k, t in timed.items()},
+                                                 c.at_eco_step_ms_max, where=" alone")
+        grid = [t.grid_step_ms_median for t in timed.values()]
+        differ = [k for k, t in timed.items() if not t.identical]
+        measured += (f"; in the grid, beside the other workers, {min(grid):.3f}-{max(grid):.3f} ms"
+                     + (f"; the rerun differed from the grid's run on {', '.join(differ)}" if differ else
+                        "; every rerun repeated the grid's run bit for bit"))
+    return Claim("eco_step_time", paper, criterion, measured, worst, bool(worst <= c.at_eco_step_ms_max), decided)
 
 
 def _claim_no_single_lambda(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:

@@ -471,7 +471,7 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         for ex in roads_done:
             timings[f"road_{ex.key}_s"] = ex.timings_s["total_s"]
         step_timings: dict[str, StepTiming] = {}
-        if "eco" in tuners:
+        if "eco" in networks:
             # The step goal is about the controller, not the pool's load: rerun it alone (ecocruise.steptiming).
             t0 = time.perf_counter()
             step_timings = time_steps_alone(roads_done, networks["eco"].tuner, cfg.vehicle, cfg.mpc_config,
