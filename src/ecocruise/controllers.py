@@ -270,7 +270,7 @@ class _MPCBase:
     def act(self, obs: Observation) -> ControlOutput:
         t0 = time.perf_counter()
         weight = self._gamma(obs)
-        preview = self._road.preview(obs.index, self.config.horizon).grade
+        preview = self._road.preview_grade(obs.index, self.config.horizon)
         step = self._law.step(obs, preview, weight)
         self._coast_entries = step.coast_entries
         return ControlOutput(torque_nm=step.torque_nm, gamma=step.weight, compute_s=time.perf_counter() - t0,
@@ -355,7 +355,7 @@ class ATMPC(_MPCBase):
         super().reset(road, v_ref_mps)
 
     def _gamma(self, obs: Observation) -> float:
-        preview = self._road.preview(obs.index, self.predictor.n_preview).grade
+        preview = self._road.preview_grade(obs.index, self.predictor.n_preview)
         return float(self.predictor.predict_one(preview, self._v_ref))
 
 

@@ -97,7 +97,15 @@ from .fuel_hull import (  # the hull and steady cruise are part of the formulati
     steady_cruise,
 )
 from .mpc import SOFT_VIOLATION_TOL_MPS, MPCConfig, MPCStep, PlanProperties, ValidatedQPSolver
-from .qp import DAQPBackend, LinearizedAt, PredictionMatrices, SoftQP, _soft_qp_unchecked, prediction_matrices
+from .qp import (
+    DAQPBackend,
+    LinearizedAt,
+    PredictionMatrices,
+    SoftQP,
+    _frozen_record,
+    _soft_qp_unchecked,
+    prediction_matrices,
+)
 from .vehicle import FORD_ESCAPE_2015, LinearModel, VehicleParams, equilibrium_torque_nm, linearize
 
 __all__ = [
@@ -433,6 +441,8 @@ class CondensedEco(LinearizedAt):
     _epi_slopes: np.ndarray = field(repr=False)
     _hessian_u: np.ndarray = field(repr=False)
     _hessian_z: float = field(repr=False)
+    # rho_u: with it, 1/2 u'H_u u = (ds/V0^3) |S[:N] u|^2 + rho_u |u|^2 (objective).
+    _regularization_u: float = field(repr=False)
     # ds/V0^3, ds/V0^2 and N ds/V0: the segment times' expansion in the objective's constant.
     _time_coefficients: tuple[float, float, float] = field(repr=False)
 
@@ -456,12 +466,15 @@ class CondensedEco(LinearizedAt):
         outer product instead of the dense (N + L N) x 2N one, which would stream 288 kB through the cache at
         every step's validation (and evict DAQP's workspace). Equal to ``row_matrix @ x`` up to rounding.
         """
+        return self._rows(self._speed_matrix[1:] @ x[:self.horizon], x)
+
+    def _rows(self, band: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """``A x`` from its band rows ``band = S[1:] u`` (N,): the epigraph rows ``z_k - beta_j s u_k`` added."""
         n = self.horizon
-        u = x[:n]
         out = np.empty(self.row_matrix.shape[0])
-        np.matmul(self._speed_matrix[1:], u, out=out[:n])
+        out[:n] = band
         epi = out[n:].reshape(-1, n)
-        np.multiply.outer(self._epi_slopes, u, out=epi)
+        np.multiply.outer(self._epi_slopes, x[:n], out=epi)
         np.subtract(x[n:], epi, out=epi)
         return out
 
@@ -472,6 +485,23 @@ class CondensedEco(LinearizedAt):
         np.matmul(self._hessian_u, x[:n], out=out[:n])
         np.multiply(x[n:], self._hessian_z, out=out[n:])
         return out
+
+    def objective(self, qp: SoftQP, x: np.ndarray) -> float:
+        """The whole objective of ``qp`` (a step QP of this structure) at ``x = [u, z]``, penalties included.
+
+        One product ``S u`` gives both what the generic objective takes two dense products for: the band rows
+        ``S[1:] u`` and, since ``H_u = 2 (ds/V0^3) S[:N]' S[:N] + 2 rho_u I``, the quadratic term
+        ``1/2 u'H_u u = (ds/V0^3) |S[:N] u|^2 + rho_u |u|^2``. Equal to :meth:`SoftQP.objective` of the dense
+        QP up to rounding; the validation evaluates it at every step.
+        """
+        n = self.horizon
+        u = x[:n]
+        z = x[n:]
+        su = self._speed_matrix @ u
+        head = su[:n]
+        quadratic = (self._time_coefficients[0] * float(head @ head) + self._regularization_u * float(u @ u)
+                     + 0.5 * self._hessian_z * float(z @ z) + float(qp.f @ x) + qp.constant)
+        return quadratic + qp.penalty_of_rows(self._rows(su[1:], x))
 
     def build(self, v1_mps: float, grade: np.ndarray, lambda_kg_s: float, hull_speeds_mps: np.ndarray,
               v_min_mps: float, v_max_mps: float) -> SoftQP:
@@ -632,7 +662,7 @@ def condense_eco(model: LinearModel, hull: FuelHull, horizon: int, config: MPCCo
         arr.setflags(write=False)
     return CondensedEco(model=model, hull=hull, steady=steady, horizon=n, torque_scale_nm=s, prediction=pred,
                         z_max_g=z_max, hull_speed_range_mps=v_range, torque_max_nm=t_max,
-                        _hessian_z=float(hessian[n, n]),
+                        _hessian_z=float(hessian[n, n]), _regularization_u=float(settings.regularization_u),
                         _time_coefficients=(ds / v0 ** 3, ds / v0 ** 2, n * ds / v0), **arrays)
 
 
@@ -786,8 +816,9 @@ class EcoMPC(ValidatedQPSolver):
         result, ok, objective, fallback_used = self._solve_qp(qp, cfg.bound_tol, cfg.objective_rtol)
         t2 = time.perf_counter()
         cond = self.condensed
+        n = cond.horizon
         if not isinstance(vh, np.ndarray):
-            vh = np.full(self.horizon, vh)
+            vh = np.full(n, vh)
 
         def hold() -> np.ndarray:
             return cond.hold_x(equilibrium_torque_nm(float(v_mps), g, self.params), vh)
@@ -795,17 +826,17 @@ class EcoMPC(ValidatedQPSolver):
         # DAQP leaves z a rounding error below its bound 0 at most coasting stages; recomputing the objective
         # after every such clip would cost a tenth of the step for a change of 1e-15.
         x, objective, status, backend, iterations = self._accept(qp, result, ok, objective, hold, recompute=False)
-        n = self.horizon
         speeds = cond._speeds_from_free(free, x)
         ahead = speeds[1:]
         slack_max = max(self.v_min_mps - float(np.minimum.reduce(ahead)),
                         float(np.maximum.reduce(ahead)) - self.v_max_mps, 0.0)
-        return EcoSolution(
+        # Every field is set here, from validated data: the record without the dataclass __init__.
+        return _frozen_record(EcoSolution, dict(
             torque_nm=cond.torques_nm(x), v_mps=speeds, fuel_g_pred=x[n:],
             hull_speeds_mps=vh, objective=objective, lambda_kg_s=float(lambda_kg_s), v_ref_mps=self._v_ref,
             status=status, backend=backend, fallback_used=fallback_used, solve_time_s=t2 - t1,
             build_time_s=t1 - t0, slack_max_mps=slack_max, soft_violation=slack_max > SOFT_VIOLATION_TOL_MPS,
-            iterations=iterations, x=x)
+            iterations=iterations, x=x))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -856,7 +887,7 @@ class _EcoLaw:
             self._plan_speeds = np.concatenate([sol.v_mps[2:], sol.v_mps[-1:]])
         if self.settings.feedback.plan_gain_per_mps:
             n = sol.v_mps.size - 1
-            self._plan_avg_speed_mps = float(n / np.sum(1.0 / sol.v_mps[:n]))
+            self._plan_avg_speed_mps = float(n / np.add.reduce(1.0 / sol.v_mps[:n]))
         best = best_efficiency_torque_at_nm(v, self.solver.params, self.solver.config.torque_max_nm)  # T*(v)
         request, self._coast = self.settings.coast.apply(self._coast, sol.first_torque_nm, best)
         return MPCStep(torque_nm=request, weight=lam, solve_time_s=float(sol.solve_time_s),

@@ -50,7 +50,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -101,7 +101,9 @@ class SoftQP:
     A QP assembled by a condensed MPC may carry that MPC's structure (an object with ``row_values(x)`` and
     ``hessian_product(x)``: ``A x`` and ``H x`` from the block structure of its own ``A`` and ``H``, equal to
     the dense products up to rounding), so that the validation of every step does not stream the dense
-    matrices through the cache; :meth:`objective`, :meth:`penalty` and :meth:`violations` use them.
+    matrices through the cache; :meth:`objective`, :meth:`penalty` and :meth:`violations` use them. A
+    structure that also has ``objective(qp, x)`` evaluates the whole objective itself (the eco QP's takes one
+    matrix product where ``A x`` and ``H x`` take two), equal to the dense one up to rounding.
     Only the assembling code attaches it (:func:`_soft_qp_unchecked`); a QP made by the constructor or by
     ``dataclasses.replace`` has none and uses the dense products.
     """
@@ -171,7 +173,10 @@ class SoftQP:
 
     def penalty(self, x: ArrayLike) -> float:
         """Soft-constraint penalty ``sum w*(sl+su) + q/2*(sl^2+su^2)`` at ``x``."""
-        ax = self.row_values(x)
+        return self.penalty_of_rows(self.row_values(x))
+
+    def penalty_of_rows(self, ax: np.ndarray) -> float:
+        """:meth:`penalty` from the row values ``ax = A x`` (m,)."""
         # At most one side of a row is violated (lower <= upper), so sl + su is the larger excess if positive:
         # one array instead of the two of violations() (the validation evaluates this at every step).
         s = np.maximum(self.lower - ax, ax - self.upper)
@@ -186,6 +191,9 @@ class SoftQP:
     def objective(self, x: ArrayLike) -> float:
         """Full objective (quadratic part plus soft penalty) at ``x``, slacks at their optimum."""
         x = np.asarray(x, dtype=float)
+        structure = self._structure
+        if structure is not None and hasattr(structure, "objective"):
+            return structure.objective(self, x)
         return self.quadratic_objective(x) + self.penalty(x)
 
 
@@ -194,10 +202,16 @@ def _soft_qp_unchecked(**fields: object) -> SoftQP:
 
     ``_structure`` may be among ``fields``: the assembling MPC's products ``A x`` and ``H x`` (class Notes).
     """
-    qp = object.__new__(SoftQP)
-    # A frozen dataclass keeps its fields in the instance __dict__; one update instead of a __setattr__ each.
-    qp.__dict__.update(fields)
-    return qp
+    return _frozen_record(SoftQP, fields)
+
+
+def _frozen_record(cls: type, fields: dict[str, object]) -> Any:
+    """An instance of the frozen dataclass ``cls`` with ``fields``, without its ``__init__`` (every step's
+    records: a frozen dataclass keeps its fields in the instance ``__dict__``, so one update replaces a
+    ``__setattr__`` per field). Only for fields that are complete and valid by construction."""
+    record = object.__new__(cls)
+    record.__dict__.update(fields)
+    return record
 
 
 @dataclass(frozen=True)
@@ -347,15 +361,16 @@ class DAQPBackend:
         self._last_bounds = (None, None)
 
     def _fill(self, qp: SoftQP) -> None:
-        n = qp.n
+        # Slice assignment copies as np.copyto does, without its Python-level dispatch (it runs every step).
+        n = qp.f.shape[0]
         b = self._buf
-        np.copyto(b["f"], qp.f)
-        np.copyto(b["bupper"][n:], qp.upper)
-        np.copyto(b["blower"][n:], qp.lower)
+        b["f"][:] = qp.f
+        b["bupper"][n:] = qp.upper
+        b["blower"][n:] = qp.lower
         # The MPCs hand over the same cached arrays of simple bounds at every step of a set point.
         if qp.x_lower is not self._last_bounds[0] or qp.x_upper is not self._last_bounds[1]:
-            np.copyto(b["bupper"][:n], qp.x_upper)
-            np.copyto(b["blower"][:n], qp.x_lower)
+            b["bupper"][:n] = qp.x_upper
+            b["blower"][:n] = qp.x_lower
             self._last_bounds = (qp.x_lower, qp.x_upper)
 
     def _setup(self, qp: SoftQP) -> int:
@@ -391,8 +406,9 @@ class DAQPBackend:
     def solve(self, qp: SoftQP) -> QPResult:
         """Solve ``qp`` with DAQP (warm-started from the previous call when the dimensions agree)."""
         t0 = time.perf_counter()
+        n, m = qp.f.shape[0], qp.A.shape[0]
         try:
-            if self._model is None or self._dims != (qp.n, qp.m):
+            if self._model is None or self._dims != (n, m):
                 flag = self._setup(qp)
                 if flag < 0:
                     self.reset()
@@ -429,11 +445,11 @@ class DAQPBackend:
         if not success:
             self.reset()
         lam = info.get("lam")
-        lam = np.full(qp.n + qp.m, np.nan) if lam is None else np.asarray(lam, dtype=float)
+        lam = np.full(n + m, np.nan) if lam is None else np.asarray(lam, dtype=float)
         # Model.solve returns fresh copies of x and lam (not views of its workspace): no copies needed here.
         return QPResult(x=np.asarray(x, dtype=float), objective=float(fval) + qp.constant, status=status,
                         iterations=int(info.get("iterations", 0)), solve_time_s=elapsed, backend=self.name,
-                        success=success, exitflag=exitflag, dual_bounds=lam[:qp.n], dual_rows=lam[qp.n:])
+                        success=success, exitflag=exitflag, dual_bounds=lam[:n], dual_rows=lam[n:])
 
 
 #: Backend names accepted by :func:`make_backend`.

@@ -165,6 +165,14 @@ class Road:
             window = np.concatenate([window, np.full(n_pad, self.grade[-1])])
         return Preview(grade=window, start_index=int(index), n_padded=int(n_pad))
 
+    def preview_grade(self, index: int, n_steps: int) -> np.ndarray:
+        """``preview(index, n_steps).grade`` without the :class:`Preview` record: the controllers take this
+        at every step (a read-only view of :attr:`grade` when the window lies on the road)."""
+        stop = index + n_steps
+        if 0 <= index and n_steps >= 1 and stop <= self.grade.size:
+            return self.grade[index:stop]
+        return self.preview(index, n_steps).grade
+
     def require_preview(self, n_steps: int) -> None:
         """Raise ``ValueError`` if the road is shorter than a preview of ``n_steps`` segments."""
         if self.n_segments < n_steps:
