@@ -546,6 +546,11 @@ def test_eco_claims_on_hand_made_results():
     assert "0.800-0.800 ms" in fast.measured and "bit for bit" in fast.measured
     assert not _claim_eco_step_time(good[:1], c, alone(0.6)).held
     assert "differed" in _claim_eco_step_time(slow_grid, c, alone(0.45, identical=False)).measured
+    # Repeated runs: the fastest stands, the criterion says so and the slowest case's repeats are listed.
+    repeated = {"a@30": StepTiming("a@30", "AT-Eco-MPC", 0.45, 0.9, 0.2, 0.8, True, 3.0, (0.61, 0.45, 0.52))}
+    best = _claim_eco_step_time(slow_grid, c, repeated)
+    assert best.held and best.value == pytest.approx(0.45) and "repeated 3 times" in best.criterion
+    assert "the repeats of a@30 0.610, 0.450, 0.520 ms" in best.measured
     # Not every case timed alone: the grid's runs decide, as without timings.
     mixed = (good[0], _eco_case("b", 30.0, 0.0, 1.0, 2.0, {}, at_step_ms=0.8))
     partial = _claim_eco_step_time(mixed, c, alone(0.3))

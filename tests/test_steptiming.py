@@ -5,6 +5,7 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from ecocruise.controllers import EcoLMPC
 from ecocruise.experiments import make_controller
@@ -33,11 +34,15 @@ def test_the_rerun_repeats_the_grid_run_and_times_its_steps() -> None:
     messages: list[str] = []
     cases = [_case(road, 25.0, grid), _case(Road("other", 30.0, road.grade), 25.0, other),
              _case(road, 30.0, None), _case(road, 20.0, grid, label="Eco-MPC")]
-    out = time_steps_alone(cases, PREDICTOR, P, eval_margin_m=0.0, log=messages.append)
+    out = time_steps_alone(cases, PREDICTOR, P, eval_margin_m=0.0, log=messages.append, repeats=2)
     assert set(out) == {"rolling@25", "other@25"}  # no finished AT-Eco-MPC run: nothing to time
     t = out["rolling@25"]
     assert t.identical and t.label == TIMED_LABEL and t.grid_step_ms_median == grid.metrics.step_ms_median
     assert 0 < t.solve_ms_median < t.step_ms_median <= t.step_ms_p99 and t.runtime_s > 0
+    # Each case ran twice; the fastest repeat's median stands.
+    assert len(t.repeat_step_ms_medians) == 2 and t.step_ms_median == min(t.repeat_step_ms_medians)
     # A grid run of another controller is not repeated, and the rerun says so.
     assert not out["other@25"].identical
-    assert messages == [f"other@25: the {TIMED_LABEL} timed alone did not repeat the grid's run"]
+    assert messages == [f"other@25: the {TIMED_LABEL} timed alone did not repeat the grid's run"]  # said once
+    with pytest.raises(ValueError, match="repeats"):
+        time_steps_alone(cases, PREDICTOR, P, repeats=0)

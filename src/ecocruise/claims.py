@@ -322,8 +322,11 @@ def _claim_eco_step_time(cases: tuple[RoadExperiment, ...], c: ClaimCriteria, al
     runs = {ex.key: r for ex, r in _eco_runs(cases) if r.label == _AT_ECO}
     # Timed alone decides only when every case was (otherwise the grid's runs, as without timings).
     timed = {k: alone[k] for k in runs if k in alone} if runs and all(k in alone for k in runs) else {}
-    where = ("timed alone after the grid: each case's run repeated in one process" if timed
-             else "measured in the grid's runs")
+    repeats = max((len(t.repeat_step_ms_medians) for t in timed.values()), default=1)
+    where = ("measured in the grid's runs" if not timed else
+             "timed alone after the grid: each case's run repeated in one process" if repeats <= 1 else
+             f"timed alone after the grid: each case's run repeated {repeats} times in one process, round robin, "
+             f"the fastest standing")
     criterion = (f"held if the {_AT_ECO}'s median controller step (features + network + QP, {where}) is at most "
                  f"{c.at_eco_step_ms_max:g} ms on every road and set point")
     if not runs:
@@ -336,6 +339,10 @@ def _claim_eco_step_time(cases: tuple[RoadExperiment, ...], c: ClaimCriteria, al
                                                  c.at_eco_step_ms_max, where=" alone")
         grid = [t.grid_step_ms_median for t in timed.values()]
         differ = [k for k, t in timed.items() if not t.identical]
+        slowest = max(timed, key=lambda k: timed[k].step_ms_median)
+        if len(timed[slowest].repeat_step_ms_medians) > 1:
+            measured += (f"; the repeats of {slowest} "
+                         + ", ".join(f"{v:.3f}" for v in timed[slowest].repeat_step_ms_medians) + " ms")
         measured += (f"; in the grid, beside the other workers, {min(grid):.3f}-{max(grid):.3f} ms"
                      + (f"; the rerun differed from the grid's run on {', '.join(differ)}" if differ else
                         "; every rerun repeated the grid's run bit for bit"))

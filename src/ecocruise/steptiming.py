@@ -8,11 +8,17 @@ grid's pool has closed, with one BLAS thread (as :func:`~ecocruise.simulate.simu
 loop), and times that run. It is the same controller on the same inputs, so it makes the same decisions;
 :attr:`StepTiming.identical` checks that bit for bit against the grid's run.
 
-What it cannot remove is the machine's own drift: on this project's 2-core machine the same run alone
-took 0.36 ms per step at one moment and 0.68 ms twenty minutes later (the AT-Eco-MPC on rp1 at 30 m/s),
-while two closed loops side by side took 0.40 and 0.41 ms against 0.39 ms for one alone (the SUV's on arp
-at 25 m/s). A step time is a measurement of the controller on a machine at a time; the report says where
-it was taken.
+Each case is timed ``repeats`` times (three by default), round robin over the cases so that the repeats
+of one case lie apart in time, and its fastest run stands, as :mod:`timeit` takes the fastest repeat: what
+else runs on the machine only ever adds time to a run, never removes it. Every repeat's median is kept
+(:attr:`StepTiming.repeat_step_ms_medians`).
+
+What repeats cannot remove is the machine's own drift over minutes: on this project's 2-core machine the
+same run alone took 0.36 ms per step at one moment and 0.68 ms twenty minutes later (the AT-Eco-MPC on
+rp1 at 30 m/s), while two closed loops side by side took 0.40 and 0.41 ms against 0.39 ms for one alone
+(the SUV's on arp at 25 m/s); three runs of the AT-Eco-MPC on the first 40 km of I-70 at 20 m/s, seconds
+apart, took 0.43, 0.46 and 0.68 ms. A step time is a measurement of the controller on a machine at a time;
+the report says where it was taken.
 """
 
 from __future__ import annotations
@@ -43,11 +49,13 @@ class StepTiming:
     ----------
     key : the case (``road@Vref``)
     label : the controller
-    step_ms_median, step_ms_p99 : the controller step (features + network + QP) alone [ms]
-    solve_ms_median : the QP solve alone [ms]
+    step_ms_median, step_ms_p99 : the controller step (features + network + QP) alone, of the fastest
+        repeat [ms]
+    solve_ms_median : the QP solve alone, of the fastest repeat [ms]
     grid_step_ms_median : the same controller's median step in the grid, beside the other workers [ms]
-    identical : the rerun's torque requests equal the grid run's, bit for bit
-    runtime_s : wall time of the rerun [s]
+    identical : every rerun's torque requests equal the grid run's, bit for bit
+    runtime_s : wall time of the reruns [s]
+    repeat_step_ms_medians : the median step of each repeat, in the order run [ms]
     """
 
     key: str
@@ -58,11 +66,12 @@ class StepTiming:
     grid_step_ms_median: float
     identical: bool
     runtime_s: float
+    repeat_step_ms_medians: tuple[float, ...] = ()
 
 
 def time_steps_alone(cases: Sequence[RoadExperiment], tuner, params: VehicleParams,  # noqa: ANN001
                      mpc_config: MPCConfig | None = None, eval_margin_m: float = 3000.0, progress: bool = False,
-                     log: Callable[[str], None] | None = None) -> dict[str, StepTiming]:
+                     log: Callable[[str], None] | None = None, repeats: int = 3) -> dict[str, StepTiming]:
     """Rerun each case's AT-Eco-MPC in this process and time its steps (see the module's notes).
 
     Parameters
@@ -72,6 +81,7 @@ def time_steps_alone(cases: Sequence[RoadExperiment], tuner, params: VehiclePara
     params, mpc_config, eval_margin_m : as the grid ran them (``mpc_config`` None: the vehicle's defaults)
     progress : a tqdm bar on stderr
     log : where to report a rerun that differs from the grid's run
+    repeats : runs per case, round robin over the cases; the fastest stands (>= 1)
 
     Returns
     -------
@@ -80,27 +90,40 @@ def time_steps_alone(cases: Sequence[RoadExperiment], tuner, params: VehiclePara
     """
     from .simulate import simulate
 
+    if not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
     cfg = mpc_config if mpc_config is not None else MPCConfig.for_vehicle(params)
     todo = [ex for ex in cases if any(r.label == TIMED_LABEL and r.sim is not None for r in ex.runs)]
-    bar = Progress(len(todo), 0, "step timing", progress, unit="run")
-    out: dict[str, StepTiming] = {}
+    bar = Progress(len(todo) * repeats, 0, "step timing", progress, unit="run")
+    metrics: dict[str, list] = {ex.key: [] for ex in todo}
+    same = {ex.key: True for ex in todo}
+    runtime = {ex.key: 0.0 for ex in todo}
     try:
-        for ex in todo:
-            grid = ex.run(TIMED_LABEL).sim
-            ctrl = make_controller("atmpc", ex.road, ex.v_ref_mps, params, mpc_config=cfg, tuner=tuner,
-                                   formulation="eco")
-            t0 = time.perf_counter()
-            res = simulate(ex.road, ctrl, ex.v_ref_mps, plant_params=PlantParams(vehicle=params),
-                           eval_margin_m=eval_margin_m)
-            m = res.metrics
-            same = bool(np.array_equal(res.torque_request_nm, grid.torque_request_nm))  # type: ignore[union-attr]
-            if not same and log is not None:
-                bar.write(f"{ex.key}: the {TIMED_LABEL} timed alone did not repeat the grid's run", log)
-            out[ex.key] = StepTiming(key=ex.key, label=TIMED_LABEL, step_ms_median=m.step_ms_median,
-                                     step_ms_p99=m.step_ms_p99, solve_ms_median=m.solve_ms_median,
-                                     grid_step_ms_median=grid.metrics.step_ms_median,  # type: ignore[union-attr]
-                                     identical=same, runtime_s=time.perf_counter() - t0)
-            bar.update(ex.key)
+        for _ in range(repeats):
+            for ex in todo:
+                grid = ex.run(TIMED_LABEL).sim
+                ctrl = make_controller("atmpc", ex.road, ex.v_ref_mps, params, mpc_config=cfg, tuner=tuner,
+                                       formulation="eco")
+                t0 = time.perf_counter()
+                res = simulate(ex.road, ctrl, ex.v_ref_mps, plant_params=PlantParams(vehicle=params),
+                               eval_margin_m=eval_margin_m)
+                runtime[ex.key] += time.perf_counter() - t0
+                metrics[ex.key].append(res.metrics)
+                if same[ex.key] and not np.array_equal(res.torque_request_nm,
+                                                       grid.torque_request_nm):  # type: ignore[union-attr]
+                    same[ex.key] = False
+                    if log is not None:
+                        bar.write(f"{ex.key}: the {TIMED_LABEL} timed alone did not repeat the grid's run", log)
+                bar.update(ex.key)
     finally:
         bar.close()
+    out: dict[str, StepTiming] = {}
+    for ex in todo:
+        runs = metrics[ex.key]
+        m = min(runs, key=lambda r: r.step_ms_median)
+        out[ex.key] = StepTiming(key=ex.key, label=TIMED_LABEL, step_ms_median=m.step_ms_median,
+                                 step_ms_p99=m.step_ms_p99, solve_ms_median=m.solve_ms_median,
+                                 grid_step_ms_median=ex.run(TIMED_LABEL).sim.metrics.step_ms_median,  # type: ignore[union-attr]
+                                 identical=same[ex.key], runtime_s=runtime[ex.key],
+                                 repeat_step_ms_medians=tuple(r.step_ms_median for r in runs))
     return out
