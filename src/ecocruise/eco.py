@@ -208,7 +208,8 @@ class CoastRule:
         coasting = request <= 0.0
         entered = coasting and not state.coasting
         dwell = state.dwell + 1 if coasting and state.coasting else int(coasting)
-        return request, CoastState(coasting=coasting, dwell=dwell, entries=state.entries + int(entered))
+        return request, _frozen_record(CoastState, dict(coasting=coasting, dwell=dwell,
+                                                         entries=state.entries + int(entered)))
 
 
 @dataclass(frozen=True)
@@ -310,7 +311,7 @@ class SpeedFeedback:
         if abs(raw) > self.max_trim and raw * deficit > 0:
             integral = state.integral  # anti-windup: hold while clipped and pushed further out
         trim = min(max(direct + integral, -self.max_trim), self.max_trim)
-        return trim, FeedbackState(time_s=float(time_s), integral=integral, trim=trim)
+        return trim, _frozen_record(FeedbackState, dict(time_s=float(time_s), integral=integral, trim=trim))
 
 
 @dataclass(frozen=True)
@@ -890,9 +891,9 @@ class _EcoLaw:
             self._plan_avg_speed_mps = float(n / np.add.reduce(1.0 / sol.v_mps[:n]))
         best = best_efficiency_torque_at_nm(v, self.solver.params, self.solver.config.torque_max_nm)  # T*(v)
         request, self._coast = self.settings.coast.apply(self._coast, sol.first_torque_nm, best)
-        return MPCStep(torque_nm=request, weight=lam, solve_time_s=float(sol.solve_time_s),
-                       fallback=bool(sol.fallback_used), failed=not sol.success, coast_entries=self._coast.entries,
-                       solution=sol)
+        return _frozen_record(MPCStep, dict(torque_nm=request, weight=lam, solve_time_s=float(sol.solve_time_s),
+                                            fallback=bool(sol.fallback_used), failed=not sol.success,
+                                            coast_entries=self._coast.entries, solution=sol))
 
 
 @dataclass(frozen=True)

@@ -310,7 +310,7 @@ class ValidatedQPSolver:
         g = np.asarray(grade_preview, dtype=float)
         if g.shape != (self.horizon,):
             raise ValueError(f"grade_preview must have shape ({self.horizon},), got {g.shape}")
-        if not np.isfinite(g).all():
+        if not np.logical_and.reduce(np.isfinite(g)):  # ndarray.all() without its Python-level wrapper (every step)
             raise ValueError("grade_preview contains NaN or infinite values")
         return g
 

@@ -417,16 +417,19 @@ class DAQPBackend:
             else:
                 self._fill(qp)
                 b = self._buf
-                kwargs = {}
-                if qp.H is not self._last_H:
-                    np.copyto(b["H"], qp.H)
-                    kwargs["H"] = b["H"]
-                    self._last_H = qp.H
-                if qp.A is not self._last_A:
-                    np.copyto(b["A"], qp.A)
-                    kwargs["A"] = b["A"]
-                    self._last_A = qp.A
-                flag = self._model.update(f=b["f"], bupper=b["bupper"], blower=b["blower"], **kwargs)
+                if qp.H is self._last_H and qp.A is self._last_A:  # every step of a set point
+                    flag = self._model.update(f=b["f"], bupper=b["bupper"], blower=b["blower"])
+                else:
+                    kwargs = {}
+                    if qp.H is not self._last_H:
+                        np.copyto(b["H"], qp.H)
+                        kwargs["H"] = b["H"]
+                        self._last_H = qp.H
+                    if qp.A is not self._last_A:
+                        np.copyto(b["A"], qp.A)
+                        kwargs["A"] = b["A"]
+                        self._last_A = qp.A
+                    flag = self._model.update(f=b["f"], bupper=b["bupper"], blower=b["blower"], **kwargs)
                 if flag is not None and flag < 0:
                     self.reset()
                     return _failure(qp.n, self.name, f"update_{flag}", time.perf_counter() - t0, int(flag),
@@ -447,9 +450,10 @@ class DAQPBackend:
         lam = info.get("lam")
         lam = np.full(n + m, np.nan) if lam is None else np.asarray(lam, dtype=float)
         # Model.solve returns fresh copies of x and lam (not views of its workspace): no copies needed here.
-        return QPResult(x=np.asarray(x, dtype=float), objective=float(fval) + qp.constant, status=status,
-                        iterations=int(info.get("iterations", 0)), solve_time_s=elapsed, backend=self.name,
-                        success=success, exitflag=exitflag, dual_bounds=lam[:n], dual_rows=lam[n:])
+        return _frozen_record(QPResult, dict(
+            x=np.asarray(x, dtype=float), objective=float(fval) + qp.constant, status=status,
+            iterations=int(info.get("iterations", 0)), solve_time_s=elapsed, backend=self.name, success=success,
+            exitflag=exitflag, dual_bounds=lam[:n], dual_rows=lam[n:], message=""))
 
 
 #: Backend names accepted by :func:`make_backend`.

@@ -8,16 +8,17 @@ grid's pool has closed, with one BLAS thread (as :func:`~ecocruise.simulate.simu
 loop), and times that run. It is the same controller on the same inputs, so it makes the same decisions;
 :attr:`StepTiming.identical` checks that bit for bit against the grid's run.
 
-Each case is timed ``repeats`` times (three by default), round robin over the cases so that the repeats
-of one case lie apart in time, and its fastest run stands, as :mod:`timeit` takes the fastest repeat: what
-else runs on the machine only ever adds time to a run, never removes it. Every repeat's median is kept
+Each case is timed ``repeats`` times (five by default, as :func:`timeit.repeat`), round robin over the
+cases so that the repeats of one case lie apart in time (half a minute for the twelve cases of a full run),
+and its fastest run stands, as :mod:`timeit` takes the fastest repeat: what else runs on the machine only
+ever adds time to a run, never removes it. Every repeat's median is kept
 (:attr:`StepTiming.repeat_step_ms_medians`).
 
 What repeats cannot remove is the machine's own drift over minutes: on this project's 2-core machine the
 same run alone took 0.36 ms per step at one moment and 0.68 ms twenty minutes later (the AT-Eco-MPC on
 rp1 at 30 m/s), while two closed loops side by side took 0.40 and 0.41 ms against 0.39 ms for one alone
 (the SUV's on arp at 25 m/s); three runs of the AT-Eco-MPC on the first 40 km of I-70 at 20 m/s, seconds
-apart, took 0.43, 0.46 and 0.68 ms. A step time is a measurement of the controller on a machine at a time;
+apart, took 0.43, 0.46 and 0.68 ms, and one a minute later 0.80 ms. A step time is a measurement of the controller on a machine at a time;
 the report says where it was taken.
 """
 
@@ -71,7 +72,7 @@ class StepTiming:
 
 def time_steps_alone(cases: Sequence[RoadExperiment], tuner, params: VehicleParams,  # noqa: ANN001
                      mpc_config: MPCConfig | None = None, eval_margin_m: float = 3000.0, progress: bool = False,
-                     log: Callable[[str], None] | None = None, repeats: int = 3) -> dict[str, StepTiming]:
+                     log: Callable[[str], None] | None = None, repeats: int = 5) -> dict[str, StepTiming]:
     """Rerun each case's AT-Eco-MPC in this process and time its steps (see the module's notes).
 
     Parameters

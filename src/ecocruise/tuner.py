@@ -200,7 +200,7 @@ def feature_vector(grade_preview: ArrayLike, v_ref_mps: float,
     g = np.asarray(grade_preview, dtype=float)
     if g.shape != (spec.n_preview,):
         raise ValueError(f"grade_preview must have shape ({spec.n_preview},), got {g.shape}")
-    if not np.isfinite(g).all():
+    if not np.logical_and.reduce(np.isfinite(g)):  # ndarray.all() without its Python-level wrapper (every step)
         raise ValueError("grade_preview contains NaN or infinite values")
     if not spec.includes_v_ref:
         return g.copy()
@@ -648,7 +648,8 @@ class GammaTuner:
     # -- prediction -----------------------------------------------------------------------------
     def _forward_scaled(self, X: np.ndarray) -> np.ndarray:
         """Scaled network output for features ``X`` of shape (n, n_features), or (n_features,) -> (1,)."""
-        h = X * self.x_scale + self.x_min
+        h = X * self.x_scale
+        h += self.x_min
         for w, b in zip(self.coefs[:-1], self.intercepts[:-1], strict=True):
             h = h @ w
             h += b
