@@ -14,12 +14,12 @@ and its fastest run stands, as :mod:`timeit` takes the fastest repeat: what else
 ever adds time to a run, never removes it. Every repeat's median is kept
 (:attr:`StepTiming.repeat_step_ms_medians`).
 
-What repeats cannot remove is the machine's own drift over minutes: on this project's 2-core machine the
-same run alone took 0.36 ms per step at one moment and 0.68 ms twenty minutes later (the AT-Eco-MPC on
-rp1 at 30 m/s), while two closed loops side by side took 0.40 and 0.41 ms against 0.39 ms for one alone
-(the SUV's on arp at 25 m/s); three runs of the AT-Eco-MPC on the first 40 km of I-70 at 20 m/s, seconds
-apart, took 0.43, 0.46 and 0.68 ms, and one a minute later 0.80 ms. A step time is a measurement of the controller on a machine at a time;
-the report says where it was taken.
+Repeats remove bursts; they cannot remove the machine's own drift over minutes. On this project's 2-core
+machine the same run alone took 0.36 ms per step at one moment and 0.68 ms twenty minutes later (the
+AT-Eco-MPC on rp1 at 30 m/s), while two closed loops side by side took 0.40 and 0.41 ms against 0.39 ms for
+one alone (the SUV's on arp at 25 m/s); in a full run the five repeats of the AT-Eco-MPC on the first 40 km
+of I-70 at 30 m/s, half a minute apart, took 0.433, 0.418, 0.447, 0.750 and 0.418 ms. A step time is a
+measurement of the controller on a machine at a time; the report says where it was taken.
 """
 
 from __future__ import annotations
