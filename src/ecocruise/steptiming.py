@@ -96,13 +96,13 @@ def time_steps_alone(cases: Sequence[RoadExperiment], tuner, params: VehiclePara
     cfg = mpc_config if mpc_config is not None else MPCConfig.for_vehicle(params)
     todo = [ex for ex in cases if any(r.label == TIMED_LABEL and r.sim is not None for r in ex.runs)]
     bar = Progress(len(todo) * repeats, 0, "step timing", progress, unit="run")
+    grids = {ex.key: ex.run(TIMED_LABEL).sim for ex in todo}
     metrics: dict[str, list] = {ex.key: [] for ex in todo}
     same = {ex.key: True for ex in todo}
     runtime = {ex.key: 0.0 for ex in todo}
     try:
         for _ in range(repeats):
             for ex in todo:
-                grid = ex.run(TIMED_LABEL).sim
                 ctrl = make_controller("atmpc", ex.road, ex.v_ref_mps, params, mpc_config=cfg, tuner=tuner,
                                        formulation="eco")
                 t0 = time.perf_counter()
@@ -111,7 +111,7 @@ def time_steps_alone(cases: Sequence[RoadExperiment], tuner, params: VehiclePara
                 runtime[ex.key] += time.perf_counter() - t0
                 metrics[ex.key].append(res.metrics)
                 if same[ex.key] and not np.array_equal(res.torque_request_nm,
-                                                       grid.torque_request_nm):  # type: ignore[union-attr]
+                                                       grids[ex.key].torque_request_nm):  # type: ignore[union-attr]
                     same[ex.key] = False
                     if log is not None:
                         bar.write(f"{ex.key}: the {TIMED_LABEL} timed alone did not repeat the grid's run", log)
@@ -124,7 +124,7 @@ def time_steps_alone(cases: Sequence[RoadExperiment], tuner, params: VehiclePara
         m = min(runs, key=lambda r: r.step_ms_median)
         out[ex.key] = StepTiming(key=ex.key, label=TIMED_LABEL, step_ms_median=m.step_ms_median,
                                  step_ms_p99=m.step_ms_p99, solve_ms_median=m.solve_ms_median,
-                                 grid_step_ms_median=ex.run(TIMED_LABEL).sim.metrics.step_ms_median,  # type: ignore[union-attr]
+                                 grid_step_ms_median=grids[ex.key].metrics.step_ms_median,  # type: ignore[union-attr]
                                  identical=same[ex.key], runtime_s=runtime[ex.key],
                                  repeat_step_ms_medians=tuple(r.step_ms_median for r in runs))
     return out
