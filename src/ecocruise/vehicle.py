@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .coasting import HONEST_COAST, CoastModel, DriveMode
 from .driveline import ShiftSchedule, TorqueConverter
 from .fuel_map import PolynomialFuelMap, TabulatedFuelMap
 from .units import S_PER_H, rpm_to_rad_s
@@ -41,6 +42,10 @@ __all__ = [
     "engine_fuel_rate_kg_h",
     "full_load_torque_nm",
     "motoring_torque_nm",
+    "cut_torque_6th_nm",
+    "neutral_fuel_rate_kg_h",
+    "neutral_available",
+    "least_fuel_rate_kg_h",
     "linearize",
     "fuel_map_speed",
     "peak_brake_efficiency",
@@ -96,6 +101,19 @@ class Powertrain:
         The transmission's shift schedule (:class:`~ecocruise.driveline.ShiftSchedule`), one line per upshift.
     converter
         The torque converter and its lock-up schedule (:class:`~ecocruise.driveline.TorqueConverter`).
+    idle_fuel_kg_h
+        Fuel rate of the warm engine idling at ``idle_speed_rad_s`` with no load [kg/h], > 0: what neutral
+        coasting burns (:mod:`ecocruise.coasting`). The paper's Table 1 gives none; the default 0.5 kg/h is a
+        warm 1.5-2.0 L gasoline engine's idle (0.6-0.8 L/h, 0.45-0.6 kg/h at 0.745 kg/L), above the paper's
+        polynomial extrapolated to idle (0.36 kg/h at 11.2 m/s in 6th gear), which the polynomial was not fit
+        for. The README reports the sensitivity of the savings over 0.3-0.8 kg/h.
+    neutral_coasting
+        The driveline may open to coast in neutral (an automatic's "coasting" or "EcoRoll" function). False:
+        the controllers can only coast in gear, with the injection cut.
+    neutral_reengage_s
+        Time to re-engage a gear after a neutral coast [s], > 0: the engine is raised from idle to the
+        gear's synchronous speed (fuelled) while the wheels still see no engine torque, then the clutch closes
+        without slip. The default 0.5 s is a synchronizing shift of a modern automatic.
 
     Notes
     -----
@@ -124,11 +142,16 @@ class Powertrain:
     motoring_nm_per_rad_s2: float = 0.0
     shift: ShiftSchedule = field(default_factory=ShiftSchedule)
     converter: TorqueConverter = field(default_factory=TorqueConverter)
+    idle_fuel_kg_h: float = 0.5
+    neutral_coasting: bool = True
+    neutral_reengage_s: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("mass_kg", "wheel_radius_m", "final_drive", "idle_speed_rad_s", "max_speed_rad_s",
-                     "engine_inertia_kgm2", "torque_time_constant_s"):
+                     "engine_inertia_kgm2", "torque_time_constant_s", "idle_fuel_kg_h", "neutral_reengage_s"):
             _finite_positive(name, getattr(self, name))
+        if not isinstance(self.neutral_coasting, bool):
+            raise ValueError(f"neutral_coasting must be a bool, got {self.neutral_coasting!r}")
         if not 0 < self.driveline_efficiency <= 1:
             raise ValueError(f"driveline_efficiency must be in (0, 1], got {self.driveline_efficiency}")
         if len(self.gear_ratios) < 1 or any(not np.isfinite(g) or g <= 0 for g in self.gear_ratios):
@@ -201,6 +224,9 @@ class VehicleParams:
         Driveline and engine of the plant; its implied alpha0 must equal ``alpha0`` (0.1 %).
     name
         Human-readable name.
+    coast_model
+        The coast physics every layer applies to this vehicle (:mod:`ecocruise.coasting`): the honest one by
+        default; :data:`~ecocruise.coasting.IDEAL_COAST` reproduces the paper model's free coast.
     """
 
     alpha0: float = 0.00315
@@ -211,6 +237,7 @@ class VehicleParams:
     fuel_map: PolynomialFuelMap | TabulatedFuelMap = field(default_factory=PolynomialFuelMap)
     powertrain: Powertrain = field(default_factory=Powertrain)
     name: str = "2015 Ford Escape 1.6 L EcoBoost"
+    coast_model: CoastModel = HONEST_COAST
 
     def __post_init__(self) -> None:
         for name in ("alpha0", "alpha1", "alpha2", "alpha3", "alpha4"):
@@ -222,6 +249,8 @@ class VehicleParams:
                              f"{type(self.fuel_map).__name__}")
         if not isinstance(self.powertrain, Powertrain):
             raise ValueError("powertrain must be a Powertrain")
+        if not isinstance(self.coast_model, CoastModel):
+            raise ValueError(f"coast_model must be a CoastModel, got {type(self.coast_model).__name__}")
         _finite_positive("alpha0", self.alpha0)
         _finite_positive("alpha1", self.alpha1)
         for name in ("alpha2", "alpha3", "alpha4"):
@@ -348,22 +377,104 @@ def equilibrium_torque_nm(v_mps: ArrayLike, grade: ArrayLike = 0.0,
 
 def fuel_rate_kg_h(v_mps: ArrayLike, torque_nm: ArrayLike,
                    params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
-    """Engine fuel mass flow [kg/h] in 6th gear, the one fuel map of the package.
+    """Engine fuel mass flow [kg/h] in 6th gear, the one fuel map of the package, with the vehicle's coast model.
 
     Parameters
     ----------
     v_mps : vehicle speed [m/s] (stands for engine speed through the 6th-gear ratio)
-    torque_nm : engine torque [Nm]
+    torque_nm : 6th-gear-equivalent torque ``T6`` [Nm] (eq. 1's ``Te``)
     params : vehicle coefficients
 
     Notes
     -----
-    The vehicle's fuel map (``params.fuel_map``) at the top-gear engine speed: for the paper's vehicle eq. 2,
-    ``mdot = l0 + l1*V + l2*Te + l3*Te^2 + l4*Te*V + l5*V^2``, clamped at >= 0; for a measured map the table at
-    ``omega = V i6 i_fd / r``. Every map is zero for ``Te <= 0``: on overrun the engine control cuts fuel, so a
-    negative (motoring or braking) torque request burns nothing.
+    ``T6 > 0``: the vehicle's fuel map (``params.fuel_map``) at the top-gear engine speed: for the paper's vehicle
+    eq. 2, ``mdot = l0 + l1*V + l2*Te + l3*Te^2 + l4*Te*V + l5*V^2``, clamped at >= 0; for a measured map the
+    table at ``omega = V i6 i_fd / r``. ``T6 <= 0`` with the honest coast model (:mod:`ecocruise.coasting`):
+    the engine in gear is fuelled along the straight bridge from zero fuel at the cut point
+    ``T6_cut(V)`` (:func:`cut_torque_6th_nm`, the motoring torque) to the map's ``T = 0+`` rate ``m0(V)``,
+    ``mdot = m0 (T6 - T6_cut) / (0 - T6_cut)``, and burns nothing at or below the cut point (injection cut;
+    the brakes add any torque below it). With the ideal coast model every ``T6 <= 0`` burns nothing.
     """
-    return params.fuel_map.rate_kg_h(fuel_map_speed(v_mps, params), torque_nm)
+    rate = params.fuel_map.rate_kg_h(fuel_map_speed(v_mps, params), torque_nm)
+    if not params.coast_model.fuelled_bridge:
+        return rate
+    t = np.asarray(torque_nm, dtype=float)
+    low = t <= 0.0
+    if not np.any(low):
+        return rate
+    v = np.asarray(v_mps, dtype=float)
+    vb, tb, low = np.broadcast_arrays(v, t, low)
+    rate = np.array(np.broadcast_to(rate, low.shape), dtype=float)
+    vl = vb[low]
+    m0 = params.fuel_map.rate_kg_h(fuel_map_speed(vl, params), _T_ZERO_PLUS)
+    t_cut = cut_torque_6th_nm(vl, params)
+    rate[low] = m0 * np.clip((tb[low] - t_cut) / -t_cut, 0.0, 1.0)
+    return rate
+
+
+#: The smallest positive torque [Nm]: a map read there gives its limit from above, ``mdot(omega, 0+)``.
+_T_ZERO_PLUS = float(np.nextafter(0.0, 1.0))
+
+
+def cut_torque_6th_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """The in-gear cut point [Nm]: the 6th-gear-equivalent torque of the engine motoring in top gear at ``v_mps``.
+
+    ``T6_cut(V) = T_mot(w6(V)) / eta^2`` (honest coast model): the motoring torque :func:`motoring_torque_nm` at
+    the top-gear engine speed, seen at the wheel through the driveline on overrun (wheel force
+    ``T_mot i6 i_fd / (r eta)`` = eq. 1's ``T6 i6 i_fd eta / r``). 0 with the ideal coast model (a free coast).
+    Negative: about -35.5 Nm at 30 m/s for the paper's vehicle.
+    """
+    v = np.asarray(v_mps, dtype=float)
+    if not params.coast_model.engine_braking:
+        return np.zeros(v.shape)
+    eta = params.powertrain.driveline_efficiency
+    return motoring_torque_nm(engine_speed_rad_s(v, params), params) / (eta * eta)
+
+
+def neutral_available(params: VehicleParams = FORD_ESCAPE_2015) -> bool:
+    """Whether ``params`` may coast in neutral: its coast model has neutral and its driveline allows it."""
+    return bool(params.coast_model.neutral and params.powertrain.neutral_coasting)
+
+
+def neutral_fuel_rate_kg_h(params: VehicleParams = FORD_ESCAPE_2015) -> float:
+    """Fuel rate [kg/h] of a neutral coast: the engine idling (``Powertrain.idle_fuel_kg_h``); inf without neutral."""
+    return float(params.powertrain.idle_fuel_kg_h) if neutral_available(params) else np.inf
+
+
+def least_fuel_rate_kg_h(v_mps: ArrayLike, torque_nm: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Least fuel rate [kg/h] of delivering ``T6`` at ``v_mps`` over the driveline modes, and the mode chosen.
+
+    Parameters
+    ----------
+    v_mps : vehicle speed [m/s]
+    torque_nm : 6th-gear-equivalent torque ``T6`` [Nm] at the wheel, brakes included
+    params : vehicle
+
+    Returns
+    -------
+    (rate [kg/h], mode) : ``mode`` holds :class:`~ecocruise.coasting.DriveMode` values (int8): ``CUT`` at or
+        below the cut point (zero fuel, brakes for the rest); between it and zero the cheaper of ``DRIVE`` (the
+        bridge, :func:`fuel_rate_kg_h`) and ``NEUTRAL`` with the brakes (idle fuel, where
+        :func:`neutral_available`); ``DRIVE`` above zero (the map). With the ideal coast model this is
+        :func:`fuel_rate_kg_h` with ``CUT`` at ``T6 <= 0``.
+    """
+    t = np.asarray(torque_nm, dtype=float)
+    v = np.asarray(v_mps, dtype=float)
+    rate = np.asarray(fuel_rate_kg_h(v, t, params), dtype=float)
+    t_cut = cut_torque_6th_nm(v, params)
+    shape = np.broadcast_shapes(rate.shape, t.shape, t_cut.shape)
+    mode = np.full(shape, DriveMode.DRIVE, dtype=np.int8)
+    cut = np.broadcast_to(t <= t_cut, shape)
+    mode[cut] = DriveMode.CUT
+    idle = neutral_fuel_rate_kg_h(params)
+    if np.isfinite(idle):
+        neutral = np.broadcast_to((t <= 0.0) & (rate > idle), shape) & ~cut
+        if neutral.any():
+            rate = np.array(np.broadcast_to(rate, shape))
+            rate[neutral] = idle
+            mode[neutral] = DriveMode.NEUTRAL
+    return np.broadcast_to(rate, shape), mode
 
 
 def fuel_map_speed(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
@@ -472,18 +583,38 @@ def vehicle_speed_from_engine_mps(omega_e_rad_s: ArrayLike, params: VehicleParam
 
 def engine_fuel_rate_kg_h(omega_e_rad_s: ArrayLike, torque_nm: ArrayLike,
                           params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
-    """Engine fuel map over engine speed [rad/s] and torque [Nm] -> [kg/h].
+    """Engine fuel map over engine speed [rad/s] and engine torque [Nm] -> [kg/h], with the vehicle's coast model.
 
     Notes
     -----
     The paper's eq. 2 is written over vehicle speed in 6th gear; the engine map follows by substituting
     ``V = omega_e * r / (i6 * i_fd)``, so every gear uses the same engine map and a downshift changes the
     fuel rate only through the engine's operating point. A measured map is written over engine speed already.
+    At ``T <= 0`` (honest coast model): zero at or below the motoring torque ``T_mot(omega)`` (the injection
+    cut) and the straight bridge to the map's ``T = 0+`` rate between (:mod:`ecocruise.coasting`); with the
+    ideal coast model nothing.
     """
     fm = params.fuel_map
-    if fm.speed_coordinate == PolynomialFuelMap.speed_coordinate:
-        return fm.rate_kg_h(vehicle_speed_from_engine_mps(omega_e_rad_s, params), torque_nm)
-    return fm.rate_kg_h(np.asarray(omega_e_rad_s, dtype=float), torque_nm)
+    w = np.asarray(omega_e_rad_s, dtype=float)
+
+    def _map(w_: np.ndarray, t_: ArrayLike) -> np.ndarray:
+        if fm.speed_coordinate == PolynomialFuelMap.speed_coordinate:
+            return fm.rate_kg_h(vehicle_speed_from_engine_mps(w_, params), t_)
+        return fm.rate_kg_h(w_, t_)
+
+    rate = _map(w, torque_nm)
+    if not params.coast_model.fuelled_bridge:
+        return rate
+    t = np.asarray(torque_nm, dtype=float)
+    low = t <= 0.0
+    if not np.any(low):
+        return rate
+    wb, tb, low = np.broadcast_arrays(w, t, low)
+    rate = np.array(np.broadcast_to(rate, low.shape), dtype=float)
+    wl = wb[low]
+    t_mot = motoring_torque_nm(wl, params)
+    rate[low] = _map(wl, _T_ZERO_PLUS) * np.clip((tb[low] - t_mot) / -t_mot, 0.0, 1.0)
+    return rate
 
 
 def full_load_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
@@ -852,7 +983,8 @@ def engine_fuel_rate_in_gear_kg_h(v_mps: ArrayLike, t6_nm: ArrayLike, gear: Arra
     -------
     numpy.ndarray
         :func:`engine_fuel_rate_kg_h` at the engine torque ``T6 i6 / i_g`` and the locked engine speed
-        ``omega_g = V i_g i_fd / r`` [kg/h]; 0 for ``T6 <= 0`` (fuel cut).
+        ``omega_g = V i_g i_fd / r`` [kg/h] (on overrun, ``T6 < 0``, the engine torque ``T6 eta^2 i6 / i_g``: the
+        coast model's bridge, zero at or below the motoring torque).
 
     Notes
     -----
@@ -867,7 +999,11 @@ def engine_fuel_rate_in_gear_kg_h(v_mps: ArrayLike, t6_nm: ArrayLike, gear: Arra
         raise ValueError(f"gear must be integers in 1..{pt.n_gears}, got {gear!r}")
     ratios = np.asarray(pt.gear_ratios, dtype=float)[g - 1]
     w = np.asarray(v_mps, dtype=float) * ratios * pt.final_drive / pt.wheel_radius_m
-    return engine_fuel_rate_kg_h(w, np.asarray(t6_nm, dtype=float) * pt.gear_ratios[-1] / ratios, params)
+    t6 = np.asarray(t6_nm, dtype=float)
+    # On overrun the power flows from the wheels to the crank: the engine torque is T6 eta^2 i6 / i_g.
+    eta = pt.driveline_efficiency
+    te = np.where(t6 >= 0.0, t6, t6 * (eta * eta)) * pt.gear_ratios[-1] / ratios
+    return engine_fuel_rate_kg_h(w, te, params)
 
 
 def scheduled_fuel_rate_kg_h(v_mps: ArrayLike, t6_nm: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
