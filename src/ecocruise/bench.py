@@ -391,7 +391,7 @@ def run_eco_benchmark(n_steps: int = 500, lambda_schedule: str = "fixed", road_n
     ipopt_tol : IPOPT's ``tol`` (None: its default 1e-8)
     settings : :class:`ecocruise.eco.EcoSettings` (None: defaults); the coast rule acts on the applied torque
     """
-    from .eco import CoastState, EcoMPC, best_efficiency_torque_nm
+    from .eco import CoastState, EcoMPC
 
     road = synthetic_road(road_name)
     cfg = MPCConfig.for_vehicle(params) if config is None else config
@@ -411,7 +411,8 @@ def run_eco_benchmark(n_steps: int = 500, lambda_schedule: str = "fixed", road_n
 
     def solve(v: float, preview: np.ndarray, lam: float) -> tuple[Any, float]:
         sol = eco.solve(v, preview, lam)
-        applied, state[0] = coast.apply(state[0], sol.first_torque_nm, float(best_efficiency_torque_nm(v, params)))
+        applied, _, state[0] = coast.apply(state[0], sol.first_torque_nm, eco.condensed.hull.coast_at(v),
+                                           params.coast_model.engine_braking)
         return sol, applied
 
     lmpc = run_lmpc_benchmark(n_steps, "fixed", road_name, params, cfg, ipopt=False)

@@ -24,6 +24,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from .coasting import DriveMode
 from .road import Road
 from .vehicle import FORD_ESCAPE_2015, VehicleParams, equilibrium_torque_nm
 
@@ -66,6 +67,9 @@ class ControlOutput:
     fallback : the primary QP solver failed and the fallback answered
     failed : every solver failed; the controller held a safe torque instead
     coast_entries : coast phases entered so far in the run (the eco MPC's coast rule; 0 for the others)
+    mode : the driveline mode requested with the torque (:class:`~ecocruise.coasting.DriveMode` value): DRIVE for
+        every controller but the eco MPC's coast rule and the DP replay, which also command the in-gear cut and
+        neutral
 
     Notes
     -----
@@ -80,6 +84,7 @@ class ControlOutput:
     fallback: bool = False
     failed: bool = False
     coast_entries: int = 0
+    mode: int = 0
 
 
 @runtime_checkable
@@ -275,7 +280,7 @@ class _MPCBase:
         self._coast_entries = step.coast_entries
         return ControlOutput(torque_nm=step.torque_nm, gamma=step.weight, compute_s=time.perf_counter() - t0,
                              solve_s=step.solve_time_s, fallback=step.fallback, failed=step.failed,
-                             coast_entries=step.coast_entries)
+                             coast_entries=step.coast_entries, mode=step.mode)
 
 
 class LMPC(_MPCBase):
@@ -512,6 +517,8 @@ class DPReplay:
     ----------
     torque_nm : the DP torque per segment [Nm], length ``road.n_segments``
     lag_s : time constant [s] of the engine's torque lag to compensate (0: the plain open-loop replay)
+    modes : the DP's driveline mode per segment (:class:`~ecocruise.coasting.DriveMode` values; None: DRIVE
+        everywhere, the plant then cutting the injection at requests at or below the motoring torque)
 
     Notes
     -----
@@ -530,13 +537,17 @@ class DPReplay:
     substeps = 1
     name = "DP"
 
-    def __init__(self, torque_nm: np.ndarray, lag_s: float = 0.0) -> None:
+    def __init__(self, torque_nm: np.ndarray, lag_s: float = 0.0, modes: np.ndarray | None = None) -> None:
         t = np.asarray(torque_nm, dtype=float)
         if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)):
             raise ValueError("torque_nm must be a non-empty 1-D array of finite values")
         if not math.isfinite(lag_s) or lag_s < 0:
             raise ValueError(f"lag_s must be a finite time >= 0 s, got {lag_s!r}")
+        m = np.zeros(t.size, dtype=np.int8) if modes is None else np.asarray(modes)
+        if m.shape != t.shape or not np.all(np.isin(m, [int(x) for x in DriveMode])):
+            raise ValueError("modes must hold one DriveMode value per torque")
         self.torque_nm = t
+        self.modes = m.astype(np.int8)
         self.lag_s = float(lag_s)
         self._ds_m = 30.0
 
@@ -549,7 +560,9 @@ class DPReplay:
     def act(self, obs: Observation) -> ControlOutput:
         k = min(obs.index, self.torque_nm.size - 1)
         t1 = float(self.torque_nm[k])
-        if self.lag_s > 0.0 and t1 > 0.0 and obs.v_mps > 0.0:
-            t0 = max(float(self.torque_nm[k - 1]), 0.0) if k > 0 else t1
+        mode = int(self.modes[k])
+        if self.lag_s > 0.0 and t1 > 0.0 and obs.v_mps > 0.0 and mode == DriveMode.DRIVE:
+            prev_fuelled = k > 0 and self.modes[k - 1] == DriveMode.DRIVE
+            t0 = max(float(self.torque_nm[k - 1]), 0.0) if prev_fuelled else (t1 if k == 0 else 0.0)
             t1 += (t1 - t0) * self.lag_s * obs.v_mps / self._ds_m
-        return ControlOutput(torque_nm=t1)
+        return ControlOutput(torque_nm=t1, mode=mode)

@@ -86,11 +86,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .coasting import DriveMode
 from .fuel_hull import (  # the hull and steady cruise are part of the formulation's public API, re-exported
     _G_PER_KG,
     FuelHull,
     SteadyCruise,
-    best_efficiency_torque_at_nm,
     best_efficiency_torque_nm,
     fuel_hull,
     nominal_lambda_kg_s,
@@ -145,34 +145,42 @@ def _check_positive(obj: object, names: tuple[str, ...], allow_zero: bool = Fals
 
 @dataclass(frozen=True)
 class CoastRule:
-    """Turn a low first torque into a coast at 0 Nm (fuel cut-off), with hysteresis and a minimum dwell.
+    """Turn a low first torque into the coast it stands for (in-gear cut or neutral), with hysteresis and a dwell.
 
     Parameters
     ----------
     enter_fraction : a fuelled law starts a coast when the planned first torque is below
-        ``enter_fraction * T*(V)`` [-] (T* the best-efficiency torque at the measured speed)
-    exit_fraction : a coast ends when the planned first torque reaches ``exit_fraction * T*(V)`` [-],
+        ``T0 + enter_fraction * (T* - T0)`` [-], with ``T0`` the hull's coast vertex (the neutral point's 0 Nm,
+        or the in-gear cut point) and ``T*`` the pulse torque at the measured speed
+        (:meth:`~ecocruise.fuel_hull.FuelHull.coast_at`)
+    exit_fraction : a coast ends when the planned first torque reaches ``T0 + exit_fraction * (T* - T0)`` [-],
         ``>= enter_fraction`` (the band in between is the hysteresis)
     min_dwell_segments : a coast lasts at least this many updates (segments) [-]
-    enabled : False applies every planned torque as it is
+    enabled : False applies every planned torque as it is (in drive)
 
     Notes
     -----
-    Why: the QP prices torque on ``[0, T*]`` with the secant, the fuel of bursts at T* and coasts; a low
-    steady torque on the plant costs the map's fuel instead: 0.5 %, 2.3 %, 9 % and 29 % above the secant
-    at 0.85, 0.7, 0.5 and 0.3 T* (the same within 0.6 points at 20, 25 and 30 m/s), and more towards zero,
-    where the fuelled engine still burns ``a(V)`` = 0.8 kg/h at 30 m/s. Coasting instead and letting the
-    next plans make up the speed with torques near T* delivers what the hull promised; without the rule
-    the eco MPC saved -0.2 to 0.5 % against PI on rp1, rp2 and arp, with it 1.2 to 2.2 %.
+    Why: below the pulse torque the QP prices torque with the hull's coast lines (:func:`~ecocruise.fuel_hull.
+    coast_geometry`): the fuel of a time mix of coasting and bursts at T*. A low steady torque on the plant costs
+    the map's fuel instead, the more the lower it is. Coasting instead and letting the next plans make up the
+    speed with torques near T* delivers what the hull promised.
 
-    The defaults were chosen on the first 80 km of the training road trp (never on the evaluation roads),
-    as the equal-speed saving against PI at 25 and 30 m/s: entering below 0.3, 0.5, 0.6, 0.7, 0.8 and
-    0.9 T* saved 2.83, 3.19, 3.28, 3.34, 3.33 and 3.24 % at 25 m/s and 1.19, 1.51, 1.58, 1.63, 1.64 and
-    1.63 % at 30 m/s; 0.7 is at the top with fewer coasts than 0.8. The exit at 0.85 T* keeps a plan that
+    Which coast: where the neutral point lies on the hull, a coast rolls free in neutral (the engine idling on
+    fuel), unless the plan asks for more deceleration than rolling free gives (a first torque below half the cut
+    point): then, and where neutral is not on the hull or not allowed, it stays in gear with the injection cut
+    and the engine braking. A coast keeps its mode, so that a neutral coast is not re-engaged for a short
+    engine-braking spell, except that a neutral coast turns to the cut when the plan goes below the cut point. A
+    planned torque at or below the cut point (engine braking, brakes: the plan wants to shed speed) is applied as
+    planned with the injection cut. With the ideal coast model (a free coast at 0 Nm) the vertex is the origin,
+    the pulse torque the map's best-efficiency torque and a coast requests 0 Nm in drive, the published rule.
+
+    The fractions were chosen with the ideal coast model on the first 80 km of the training road trp (never on
+    the evaluation roads), as the equal-speed saving against PI at 25 and 30 m/s: entering below 0.3, 0.5, 0.6,
+    0.7, 0.8 and 0.9 T* saved 2.83, 3.19, 3.28, 3.34, 3.33 and 3.24 % at 25 m/s and 1.19, 1.51, 1.58, 1.63, 1.64
+    and 1.63 % at 30 m/s; 0.7 is at the top with fewer coasts than 0.8. The exit at 0.85 T* keeps a plan that
     hovers near the entry threshold from alternating; a dwell of 1, 2 or 4 segments saved 3.36, 3.34 and
-    3.27 % at 25 m/s with 167, 122 and 79 coasts, and two segments (2-3 s) halve the chatter of one. A
-    planned torque <= 0 (engine braking, brakes: the plan wants to shed speed) is applied as planned.
-    A fuelled-to-non-fuelled transition of the request is a *coast entry* (counted by the law).
+    3.27 % at 25 m/s with 167, 122 and 79 coasts, and two segments (2-3 s) halve the chatter of one.
+    A fuelled-to-coasting transition of the request is a *coast entry* (counted by the law).
     """
 
     enter_fraction: float = 0.7
@@ -188,28 +196,52 @@ class CoastRule:
         if not isinstance(self.min_dwell_segments, (int, np.integer)) or self.min_dwell_segments < 1:
             raise ValueError(f"CoastRule.min_dwell_segments must be an integer >= 1, got {self.min_dwell_segments!r}")
 
-    def apply(self, state: CoastState, planned_nm: float, best_nm: float) -> tuple[float, CoastState]:
-        """The torque to request [Nm] for the planned first torque, and the next state.
+    def apply(self, state: CoastState, planned_nm: float, coast: tuple[float, float, float, bool],
+              engine_braking: bool = True) -> tuple[float, int, CoastState]:
+        """The torque to request [Nm] and the driveline mode for the planned first torque, and the next state.
 
         Parameters
         ----------
         state : the state after the previous update (:class:`CoastState`)
         planned_nm : the QP's first torque [Nm]
-        best_nm : best-efficiency torque at the measured speed [Nm]
+        coast : ``(cut point, vertex, pulse torque [Nm], neutral on the hull)`` at the measured speed
+            (:meth:`~ecocruise.fuel_hull.FuelHull.coast_at`)
+        engine_braking : the vehicle's coast model has engine braking (False, the ideal model: a coast requests
+            0 Nm in drive)
+
+        Returns
+        -------
+        (request [Nm], mode, state) : ``mode`` a :class:`~ecocruise.coasting.DriveMode` value
         """
         planned = float(planned_nm)
+        cut, vertex, pulse, neutral_on = coast
+        span = pulse - vertex
         if not self.enabled:
-            request = planned
+            coasting = False
         elif state.coasting:
-            leave = planned >= self.exit_fraction * best_nm and state.dwell >= self.min_dwell_segments
-            request = planned if leave else min(planned, 0.0)
+            coasting = not (planned >= vertex + self.exit_fraction * span and state.dwell >= self.min_dwell_segments)
         else:
-            request = min(planned, 0.0) if planned < self.enter_fraction * best_nm else planned
-        coasting = request <= 0.0
+            coasting = planned < vertex + self.enter_fraction * span
+        if not engine_braking:
+            request = min(planned, 0.0) if coasting else planned
+            mode = DriveMode.DRIVE
+            coasting = request <= 0.0
+        elif coasting or planned <= cut:
+            coasting = True
+            if planned <= cut or (state.coasting and state.mode == DriveMode.CUT):
+                mode = DriveMode.CUT
+            elif state.coasting and state.mode == DriveMode.NEUTRAL:
+                mode = DriveMode.NEUTRAL
+            else:
+                mode = DriveMode.NEUTRAL if neutral_on and planned > 0.5 * cut else DriveMode.CUT
+            request = min(planned, cut) if mode == DriveMode.CUT else min(planned, 0.0)
+        else:
+            request, mode = planned, DriveMode.DRIVE
         entered = coasting and not state.coasting
         dwell = state.dwell + 1 if coasting and state.coasting else int(coasting)
-        return request, _frozen_record(CoastState, dict(coasting=coasting, dwell=dwell,
-                                                         entries=state.entries + int(entered)))
+        return request, int(mode), _frozen_record(CoastState, dict(coasting=coasting, dwell=dwell,
+                                                                    entries=state.entries + int(entered),
+                                                                    mode=int(mode)))
 
 
 @dataclass(frozen=True)
@@ -218,14 +250,16 @@ class CoastState:
 
     Attributes
     ----------
-    coasting : the last request was not fuelled (<= 0 Nm)
+    coasting : the last request was a coast (cut or neutral; with the ideal model a request <= 0 Nm)
     dwell : updates spent in the current coast
     entries : coast entries so far
+    mode : the last request's :class:`~ecocruise.coasting.DriveMode` value
     """
 
     coasting: bool = False
     dwell: int = 0
     entries: int = 0
+    mode: int = 0
 
 
 @dataclass(frozen=True)
@@ -889,11 +923,13 @@ class _EcoLaw:
         if self.settings.feedback.plan_gain_per_mps:
             n = sol.v_mps.size - 1
             self._plan_avg_speed_mps = float(n / np.add.reduce(1.0 / sol.v_mps[:n]))
-        best = best_efficiency_torque_at_nm(v, self.solver.params, self.solver.config.torque_max_nm)  # T*(v)
-        request, self._coast = self.settings.coast.apply(self._coast, sol.first_torque_nm, best)
+        solver = self.solver
+        request, mode, self._coast = self.settings.coast.apply(self._coast, sol.first_torque_nm,
+                                                               solver.condensed.hull.coast_at(v),
+                                                               solver.params.coast_model.engine_braking)
         return _frozen_record(MPCStep, dict(torque_nm=request, weight=lam, solve_time_s=float(sol.solve_time_s),
                                             fallback=bool(sol.fallback_used), failed=not sol.success,
-                                            coast_entries=self._coast.entries, solution=sol))
+                                            coast_entries=self._coast.entries, solution=sol, mode=mode))
 
 
 @dataclass(frozen=True)

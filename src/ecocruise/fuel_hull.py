@@ -10,6 +10,7 @@ their placement and the derivations are documented with each function.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,14 +22,17 @@ from .vehicle import (
     FORD_ESCAPE_2015,
     LinearModel,
     VehicleParams,
+    cut_torque_6th_nm,
     equilibrium_torque_nm,
     fuel_map_speed,
     fuel_rate_kg_h,
+    least_fuel_rate_kg_h,
     linearize,
+    neutral_fuel_rate_kg_h,
 )
 
-__all__ = ["best_efficiency_torque_nm", "best_efficiency_torque_at_nm", "FuelHull", "fuel_hull", "SteadyCruise",
-           "steady_cruise", "nominal_lambda_kg_s"]
+__all__ = ["best_efficiency_torque_nm", "best_efficiency_torque_at_nm", "CoastGeometry", "coast_geometry",
+           "FuelHull", "fuel_hull", "SteadyCruise", "steady_cruise", "nominal_lambda_kg_s"]
 
 #: Grams per kilogram: the QP measures fuel in grams (about 1.3 g per 30-m segment at 30 m/s).
 _G_PER_KG = 1000.0
@@ -69,6 +73,73 @@ def best_efficiency_torque_at_nm(v_mps: float, params: VehicleParams = FORD_ESCA
     if isinstance(fm, PolynomialFuelMap):
         return fm.best_efficiency_torque_at_nm(float(v_mps))
     return fm.best_efficiency_torque_at_nm(float(fuel_map_speed(float(v_mps), params)), torque_cap_nm)
+
+
+@dataclass(frozen=True)
+class CoastGeometry:
+    """Where the fuel hull's coasting part lies at given speeds (6th-gear-equivalent torques, arrays).
+
+    Attributes
+    ----------
+    cut_torque_nm : the in-gear cut point ``T6_cut(V)`` [Nm] (zero fuel; 0 with the ideal coast model)
+    neutral_rate_kg_h : fuel rate of a neutral coast (idle) [kg/h]; inf where the vehicle cannot coast in neutral
+    neutral_on_hull : the neutral point ``(0, idle)`` lies below the line from the cut point to the map, so that
+        the hull runs cut point -> neutral point -> map
+    vertex_torque_nm : the coast vertex the pulse line starts from: 0 (neutral) where ``neutral_on_hull``, else
+        the cut point [Nm]
+    vertex_rate_kg_h : its fuel rate [kg/h] (idle, or 0 at the cut point)
+    pulse_torque_nm : where the line from the vertex touches the map [Nm]: the torque of the bursts between
+        coasts that the hull prices (the paper's map with the ideal model: ``T* = sqrt(a/c)``)
+    """
+
+    cut_torque_nm: np.ndarray
+    neutral_rate_kg_h: np.ndarray
+    neutral_on_hull: np.ndarray
+    vertex_torque_nm: np.ndarray
+    vertex_rate_kg_h: np.ndarray
+    pulse_torque_nm: np.ndarray
+
+
+def coast_geometry(v_mps: ArrayLike, params: VehicleParams, torque_cap_nm: float | None = None) -> CoastGeometry:
+    """The coasting corner of the lower convex envelope of the segment fuel over torque at speeds ``v_mps``.
+
+    Parameters
+    ----------
+    v_mps : speeds [m/s]
+    params : vehicle (its fuel map and coast model, :mod:`ecocruise.coasting`)
+    torque_cap_nm : the plan's torque bound [Nm] (a measured map's tangent search stops there)
+
+    Notes
+    -----
+    The fuel a segment can be driven with at a mean torque ``T`` is the lower convex envelope, over ``T``, of
+    the points the driveline offers: zero at and below the cut point ``T6_cut`` (engine braking in gear, brakes
+    below), the neutral point ``(0, idle)`` where neutral is allowed, and the map above zero (a time mix of two
+    modes delivers any torque between them at the mix of their fuel). The bridge between the cut point and the
+    map's ``T = 0+`` rate lies on the chord of two of those points, so it never adds to the envelope. Let
+    ``Tc`` be where the line from the cut point touches the map and ``s_c`` its slope: the neutral point is on
+    the envelope when ``idle < s_c |T6_cut|``, and the pulse line then starts from it instead. Per unit fuel the
+    division by the speed is common to all points, so the geometry holds for the fuel rate and the segment fuel
+    alike.
+    """
+    v = np.asarray(v_mps, dtype=float)
+    fm = params.fuel_map
+    w = fuel_map_speed(v, params)
+    t_cut = cut_torque_6th_nm(v, params)
+    zero = np.zeros(v.shape)
+    t_c = fm.tangent_torque_nm(w, t_cut, zero, torque_cap_nm)
+    slope_c = fuel_rate_kg_h(v, t_c, params) / (t_c - t_cut)
+    idle = neutral_fuel_rate_kg_h(params)
+    neutral_rate = np.full(v.shape, idle)
+    if np.isfinite(idle):
+        on = idle < slope_c * -t_cut
+        t_n = fm.tangent_torque_nm(w, zero, neutral_rate, torque_cap_nm)
+        pulse = np.where(on, t_n, t_c)
+    else:
+        on = np.zeros(v.shape, dtype=bool)
+        pulse = t_c
+    return CoastGeometry(cut_torque_nm=t_cut, neutral_rate_kg_h=neutral_rate, neutral_on_hull=on,
+                         vertex_torque_nm=np.where(on, 0.0, t_cut), vertex_rate_kg_h=np.where(on, idle, 0.0),
+                         pulse_torque_nm=np.asarray(pulse, dtype=float))
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,18 +201,31 @@ class FuelHull:
 
         Notes
         -----
-        The supporting line of slope beta of the exact hull at speed V has the intercept
-        ``min(0, min_{T>0} f_V(T) - beta T)`` with ``f_V = scale(V) mdot(V, T)``: for the paper's map
-        (``mdot = a + b T + c T^2``) ``scale(V) * min(0, a - max(beta/scale(V) - b, 0)^2 / (4c))``, for a
-        measured map the minimum over its grid up to the plan's torque bound
-        (:meth:`~ecocruise.fuel_map.TabulatedFuelMap.conjugate_kg_h`). It is never positive, so every line is
-        below zero for T <= 0 and the hull model vanishes there.
+        The supporting line of slope beta of the exact hull at speed V (:func:`coast_geometry`) has the intercept
+        ``min(-beta T6_cut(V), idle_g(V), min_{T>0} f_V(T) - beta T)`` with ``f_V = scale(V) mdot(V, T)`` and
+        ``idle_g = scale(V) idle`` (inf without neutral): the support of the zero half-line ending at the cut
+        point, of the neutral point and of the map; for the paper's map (``mdot = a + b T + c T^2``) the last is
+        ``scale(V) (a - max(beta/scale(V) - b, 0)^2 / (4c))``, for a measured map the minimum over its grid up to
+        the plan's torque bound (:meth:`~ecocruise.fuel_map.TabulatedFuelMap.conjugate_kg_h`). Every line is
+        at or below zero at the cut point, so the hull model vanishes at and below it (with the ideal coast model
+        the cut point is the origin and the intercept ``min(0, conj)``).
         """
         v = np.asarray(v_mps, dtype=float)[..., None]
         scale = self._scale(v)
         conj = self.params.fuel_map.conjugate_kg_h(fuel_map_speed(v, self.params), self.slopes_g_per_nm / scale,
                                                    self.torque_max_nm)
-        return scale * np.minimum(conj, 0.0)
+        return np.minimum(scale * conj, self._coast_support_g(v))
+
+    def _coast_support_g(self, v: np.ndarray) -> np.ndarray:
+        """The coast points' part of every line's intercept [g] at speeds ``v`` (``v.shape[:-1] + (1,)`` or scalar):
+        ``min(-beta_j T6_cut(V), idle_g(V))``, the support of the zero half-line up to the cut point and of the
+        neutral point (0 and inf with the ideal coast model, so that the intercept is ``min(0, conj)``)."""
+        params = self.params
+        support = -self.slopes_g_per_nm * cut_torque_6th_nm(v, params)
+        idle = neutral_fuel_rate_kg_h(params)
+        if np.isfinite(idle):
+            support = np.minimum(support, self._scale(v) * idle)
+        return support
 
     def intercepts_by_line_g(self, v_mps: np.ndarray) -> np.ndarray:
         """:meth:`intercepts_g` of a 1-D speed array laid out line by line, shape ``(L, v.size)``.
@@ -160,8 +244,8 @@ class FuelHull:
         excess *= excess
         excess *= -0.25 / p.lambda3
         excess += p.lambda0 + v * (p.lambda1 + p.lambda5 * v)
-        np.minimum(excess, 0.0, out=excess)
         excess *= (_G_PER_KG * self.ds_m / S_PER_H) / v
+        np.minimum(excess, self._coast_support_g(v[:, None]).T, out=excess)
         return excess
 
     def intercepts_at_g(self, v_mps: float) -> np.ndarray:
@@ -181,11 +265,26 @@ class FuelHull:
         a = p.lambda0 + v * (p.lambda1 + p.lambda5 * v)
         b = p.lambda2 + p.lambda4 * v
         c4 = 4.0 * p.lambda3
+        cut, idle_g = self._coast_point_at(v, scale)
         out = []
         for beta in self._slopes:
             excess = max(beta / scale - b, 0.0)
-            out.append(scale * min(a - excess * excess / c4, 0.0))
+            out.append(min(scale * (a - excess * excess / c4), -beta * cut, idle_g))
         return np.array(out)
+
+    def _coast_point_at(self, v: float, scale: float) -> tuple[float, float]:
+        """The cut point [Nm] and the neutral point's fuel [g] (inf without neutral) at one speed, in scalars."""
+        params = self.params
+        pt = params.powertrain
+        if params.coast_model.engine_braking:
+            w = v * pt.top_gear_ratio / pt.wheel_radius_m
+            eta = pt.driveline_efficiency
+            mot = pt.motoring_nm_at_idle + w * (pt.motoring_nm_per_rad_s + pt.motoring_nm_per_rad_s2 * w)
+            cut = -mot / (eta * eta)
+        else:
+            cut = 0.0
+        idle = neutral_fuel_rate_kg_h(params)
+        return cut, (scale * idle if math.isfinite(idle) else math.inf)
 
     @functools.cached_property
     def _intercept_table(self) -> tuple[np.ndarray, np.ndarray]:
@@ -199,6 +298,39 @@ class FuelHull:
         """
         grid = np.arange(max(1.0, self.v_ref_mps - 15.0), self.v_ref_mps + 15.0 + 1e-9, _TABLE_STEP_MPS)
         table = np.ascontiguousarray(self.intercepts_g(grid).T)
+        for a in (grid, table):
+            a.setflags(write=False)
+        return grid, table
+
+    def coast_at(self, v_mps: float) -> tuple[float, float, float, bool]:
+        """The coast geometry at one speed [m/s] (it runs every step): ``(cut point [Nm], vertex [Nm], pulse torque
+        [Nm], neutral on the hull)`` of :func:`coast_geometry`.
+
+        With the ideal coast model the cut point and the vertex are the origin and the pulse torque is the map's
+        best-efficiency torque, exactly (:func:`best_efficiency_torque_at_nm`); otherwise read from a table over
+        the speed (linear interpolation, 0.02 m/s apart over ``v_ref -+ 15`` m/s; exact outside it), since a
+        measured map's tangent search costs several times a step.
+        """
+        v = float(v_mps)
+        if not self.params.coast_model.engine_braking and not math.isfinite(neutral_fuel_rate_kg_h(self.params)):
+            return 0.0, 0.0, best_efficiency_torque_at_nm(v, self.params, self.torque_max_nm), False
+        grid, table = self._coast_table
+        if not grid[0] <= v <= grid[-1]:
+            g = coast_geometry(np.array([v]), self.params, self.torque_max_nm)
+            return (float(g.cut_torque_nm[0]), float(g.vertex_torque_nm[0]), float(g.pulse_torque_nm[0]),
+                    bool(g.neutral_on_hull[0]))
+        x = (v - grid[0]) / _TABLE_STEP_MPS
+        i = min(int(x), grid.size - 2)
+        r = x - i
+        row = table[:, i] * (1.0 - r) + table[:, i + 1] * r
+        return float(row[0]), float(row[1]), float(row[2]), bool(row[3] >= 0.5)
+
+    @functools.cached_property
+    def _coast_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`coast_geometry` on the speed grid of :attr:`_intercept_table`: rows cut, vertex, pulse, neutral."""
+        grid = np.arange(max(1.0, self.v_ref_mps - 15.0), self.v_ref_mps + 15.0 + 1e-9, _TABLE_STEP_MPS)
+        g = coast_geometry(grid, self.params, self.torque_max_nm)
+        table = np.vstack([g.cut_torque_nm, g.vertex_torque_nm, g.pulse_torque_nm, g.neutral_on_hull.astype(float)])
         for a in (grid, table):
             a.setflags(write=False)
         return grid, table
@@ -223,26 +355,41 @@ class FuelHull:
         return np.maximum(lines.max(axis=-1), 0.0)
 
     def map_fuel_g(self, torque_nm: ArrayLike, v_mps: ArrayLike) -> np.ndarray:
-        """The segment fuel of the map with the cut-off [g]: ``1000 ds mdot(V, T) / (3600 V)`` (eq. 2)."""
+        """The segment fuel [g] of the least-fuel mode at torque T: ``1000 ds mdot(V, T) / (3600 V)`` with eq. 2 (or
+        the measured map) above zero and :func:`~ecocruise.vehicle.least_fuel_rate_kg_h` at and below it (the
+        bridge, the neutral point and the cut; zero at ``T <= 0`` with the ideal coast model)."""
         t = np.asarray(torque_nm, dtype=float)
         v = np.asarray(v_mps, dtype=float)
         p = _polynomial(self.params)
+        low = self._scale(v) * least_fuel_rate_kg_h(v, np.minimum(t, 0.0), self.params)[0]
         if p is None:
-            return self._scale(v) * fuel_rate_kg_h(v, t, self.params)
+            return np.where(t > 0.0, self._scale(v) * fuel_rate_kg_h(v, t, self.params), low)
         a, b, c = p.in_torque(v)
-        return np.where(t > 0.0, self._scale(v) * np.maximum(a + b * t + c * t * t, 0.0), 0.0)
+        return np.where(t > 0.0, self._scale(v) * np.maximum(a + b * t + c * t * t, 0.0), low)
 
     def exact_hull_g(self, torque_nm: ArrayLike, v_mps: ArrayLike) -> np.ndarray:
-        """The exact convex hull of :meth:`map_fuel_g` over torque at speed V [g] (0, secant, map)."""
+        """The exact lower convex envelope of :meth:`map_fuel_g` over torque at speed V [g] (:func:`coast_geometry`):
+        zero up to the cut point, the line to the neutral point where it is on the hull, the pulse line to T*,
+        the map (a measured map's convex envelope) above."""
         t = np.asarray(torque_nm, dtype=float)
         v = np.asarray(v_mps, dtype=float)
-        t_star = best_efficiency_torque_nm(v, self.params, self.torque_max_nm)
-        secant = self.map_fuel_g(t_star, v) / t_star
+        t, v = np.broadcast_arrays(t, v)
+        geo = coast_geometry(v, self.params, self.torque_max_nm)
+        scale = self._scale(v)
+        t_star, t0 = geo.pulse_torque_nm, geo.vertex_torque_nm
+        f0 = scale * geo.vertex_rate_kg_h
+        f_star = self.map_fuel_g(t_star, v)
         if _polynomial(self.params) is not None:
             above = self.map_fuel_g(t, v)
         else:  # a measured map: its lower convex envelope in torque (it may bend down at part load)
-            above = self._scale(v) * self.params.fuel_map.convex_rate_kg_h(fuel_map_speed(v, self.params), t)
-        return np.where(t <= 0.0, 0.0, np.where(t <= t_star, secant * t, above))
+            above = scale * self.params.fuel_map.convex_rate_kg_h(fuel_map_speed(v, self.params), t)
+        cut = geo.cut_torque_nm
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pulse = f0 + (f_star - f0) * (t - t0) / (t_star - t0)
+            to_neutral = f0 * (t - cut) / (t0 - cut)
+        hull = np.where(t <= t_star, pulse, above)
+        hull = np.where(geo.neutral_on_hull & (t <= t0), to_neutral, hull)
+        return np.where(t <= cut, 0.0, hull)
 
     def slope_at_g_per_nm(self, torque_nm: float) -> float:
         """Slope [g/Nm] of the hull model at speed ``v_ref_mps`` and torque ``torque_nm`` > 0 (the active line)."""
@@ -266,7 +413,10 @@ def fuel_hull(params: VehicleParams, v_ref_mps: float, ds_m: float = 30.0, n_tan
     Returns
     -------
     FuelHull
-        Line 0 the secant through the origin (slope ``f(T*)/T*``, touching at T*), lines 1..n_tangents tangents
+        Where the neutral point lies on the hull (:func:`coast_geometry`), first the line from the cut point to
+        the neutral point (touching at 0 Nm). Then the pulse line from the coast vertex (the neutral point, or
+        the cut point ``(T6_cut, 0)``; the origin with the ideal coast model, the paper's secant) to where it
+        touches the map at the pulse torque T*, and n_tangents tangents
         touching at ``T* + j d``, j = 1..n_tangents, with ``d = (torque_max_nm - T*) / (n_tangents + 1/2)``;
         when the flat-road equilibrium torque ``T_eq`` lies above T*, the first tangent touches at ``T_eq``
         and the others at ``T_eq + j d`` with ``d = (torque_max_nm - T_eq) / (n_tangents - 1/2)``. The last
@@ -279,9 +429,11 @@ def fuel_hull(params: VehicleParams, v_ref_mps: float, ds_m: float = 30.0, n_tan
         if not np.isfinite(value) or value <= 0:
             raise ValueError(f"{name} must be a finite positive number, got {value!r}")
     v = float(v_ref_mps)
-    t_star = float(best_efficiency_torque_nm(v, params, torque_max_nm))
+    geo = coast_geometry(np.array([v]), params, torque_max_nm)
+    t_star = float(geo.pulse_torque_nm[0])
+    t_vertex, f_vertex = float(geo.vertex_torque_nm[0]), float(geo.vertex_rate_kg_h[0])
     if not torque_max_nm > t_star:
-        raise ValueError(f"torque_max_nm = {torque_max_nm} must exceed the best-efficiency torque {t_star:.1f} Nm")
+        raise ValueError(f"torque_max_nm = {torque_max_nm} must exceed the pulse torque {t_star:.1f} Nm")
     t_eq = float(equilibrium_torque_nm(v, 0.0, params))
     # Touch points a spacing d apart from the first one, the last d/2 below torque_max_nm: the gap is at most
     # c (d/2)^2 both between two tangents and beyond the last one, the least for that many lines.
@@ -291,18 +443,25 @@ def fuel_hull(params: VehicleParams, v_ref_mps: float, ds_m: float = 30.0, n_tan
     scale = _G_PER_KG * ds_m / (S_PER_H * v)
     torques = np.concatenate([[t_star], points])
     poly = _polynomial(params)
+    f_star = float(fuel_rate_kg_h(v, t_star, params))
+    pulse_chord = (f_star - f_vertex) / (t_star - t_vertex)  # [kg/h per Nm]
     if poly is not None:
         _, b, c = poly.in_torque(v)
-        slopes = scale * (b + 2.0 * c * torques)  # the secant's slope equals the map's slope at T*
+        slopes = scale * (b + 2.0 * c * torques)  # a tangent pulse line's slope is the map's slope at T*
+        if t_star <= 0.0:  # the pulse line ends at the map's T = 0+ corner: it is the chord, not a tangent
+            slopes[0] = scale * pulse_chord
     else:
-        # A measured map is piecewise linear between grid samples: the secant's slope is f(T*)/T* (a subgradient
-        # at the sample T*), the tangents' the slope of the cell they touch.
-        f_star = float(fuel_rate_kg_h(v, t_star, params))
-        slopes = scale * np.concatenate([[f_star / t_star], np.asarray(
+        # A measured map is piecewise linear between grid samples: the pulse line's slope is its chord from the
+        # coast vertex (a subgradient at the sample T*), the tangents' the slope of the cell they touch.
+        slopes = scale * np.concatenate([[pulse_chord], np.asarray(
             params.fuel_map.torque_slope_kg_h_per_nm(fuel_map_speed(v, params), points), dtype=float)])
         slopes = np.maximum.accumulate(slopes)  # convex map: nondecreasing slopes (guards rounding at a kink)
-    for arr in (slopes, torques):
-        arr.setflags(write=False)
+    if bool(geo.neutral_on_hull[0]):
+        # The hull's first line joins the cut point to the neutral point (a time mix of engine braking and
+        # rolling free); it touches at the neutral vertex.
+        t_cut = float(geo.cut_torque_nm[0])
+        slopes = np.concatenate([[scale * f_vertex / -t_cut], slopes])
+        torques = np.concatenate([[0.0], torques])
     return FuelHull(params=params, v_ref_mps=v, ds_m=float(ds_m), slopes_g_per_nm=slopes, tangent_torques_nm=torques,
                     torque_max_nm=float(torque_max_nm))
 

@@ -126,6 +126,21 @@ class PolynomialFuelMap:
         v = float(v_mps)
         return math.sqrt(max(self.lambda0 + v * (self.lambda1 + self.lambda5 * v), 0.0) / self.lambda3)
 
+    def tangent_torque_nm(self, v_mps: ArrayLike, vertex_torque_nm: ArrayLike, vertex_rate_kg_h: ArrayLike,
+                          torque_cap_nm: float | None = None) -> np.ndarray:
+        """Torque [Nm] > 0 where the line from the point ``(T0, f0)`` [Nm, kg/h] below the map touches it.
+
+        The minimum of ``(mdot(T) - f0) / (T - T0)`` over ``T > max(T0, 0)``: with ``mdot = a + b T + c T^2`` the
+        stationarity ``c T^2 - 2 c T0 T - b T0 - (a - f0) = 0`` gives ``T = T0 + sqrt(T0^2 + (b T0 + a - f0)/c)``;
+        ``(0, 0)`` gives :meth:`best_efficiency_torque_nm`. The cap is not applied (as there).
+        """
+        a, b, c = self.in_torque(v_mps)
+        t0 = np.asarray(vertex_torque_nm, dtype=float)
+        f0 = np.asarray(vertex_rate_kg_h, dtype=float)
+        # A stationary point at or below zero torque lies on the polynomial's extension, not on the fuelled map:
+        # then the least ratio over T > 0 is at T -> 0+ (returned as 0).
+        return np.maximum(t0 + np.sqrt(np.maximum(t0 * t0 + (b * t0 + a - f0) / c, 0.0)), 0.0)
+
 
 # ---------------------------------------------------------------------------------------------------
 # A tabulated, measured map
@@ -425,6 +440,18 @@ class TabulatedFuelMap:
         (default the working grid's end): where the secant from the origin touches the map."""
         t_nodes, rows = self._rows_to_cap(np.asarray(omega_rad_s, dtype=float), torque_cap_nm)
         return t_nodes[1:][np.argmin(rows[..., 1:] / t_nodes[1:], axis=-1)]
+
+    def tangent_torque_nm(self, omega_rad_s: ArrayLike, vertex_torque_nm: ArrayLike, vertex_rate_kg_h: ArrayLike,
+                          torque_cap_nm: float | None = None) -> np.ndarray:
+        """Torque [Nm] > 0 where the line from the point ``(T0, f0)`` [Nm, kg/h] below the map touches it: the grid
+        sample (or the cap) of least ``(mdot(T) - f0) / (T - T0)``, as :meth:`best_efficiency_torque_nm` for
+        ``(0, 0)``; ``omega``, ``T0`` and ``f0`` broadcast."""
+        w, t0, f0 = np.broadcast_arrays(np.asarray(omega_rad_s, dtype=float),
+                                        np.asarray(vertex_torque_nm, dtype=float),
+                                        np.asarray(vertex_rate_kg_h, dtype=float))
+        t_nodes, rows = self._rows_to_cap(w, torque_cap_nm)
+        ratio = (_KG_H_PER_G_S * rows[..., 1:] - f0[..., None]) / (t_nodes[1:] - t0[..., None])
+        return t_nodes[1:][np.argmin(ratio, axis=-1)]
 
     def best_efficiency_torque_at_nm(self, omega_rad_s: float, torque_cap_nm: float | None = None) -> float:
         """:meth:`best_efficiency_torque_nm` at one engine speed [Nm], bit for bit, in the arithmetic of one speed.

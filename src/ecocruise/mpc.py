@@ -512,6 +512,8 @@ class MPCStep:
     coast_entries : coast phases entered since the law's last :meth:`ControlLaw.reset` (0 where the
         formulation has no coast rule)
     solution : the solver's full answer (:class:`MPCSolution` or :class:`ecocruise.eco.EcoSolution`)
+    mode : the driveline mode to request with the torque (:class:`~ecocruise.coasting.DriveMode` value; DRIVE
+        where the formulation has no coast rule)
     """
 
     torque_nm: float
@@ -521,6 +523,7 @@ class MPCStep:
     failed: bool
     coast_entries: int
     solution: Any
+    mode: int = 0
 
 
 @runtime_checkable
