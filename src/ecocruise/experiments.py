@@ -362,6 +362,9 @@ class ControllerRun:
                 "gap_to_dp_frontier_pct": self.model_gap.gap_pct, "saving_vs_pi_pct": self.saving_vs_pi_pct,
                 "gear_shifts": -1 if m is None else int(m.gear_shifts),
                 "fuel_cut_time_s": get("fuel_cut_time_s"), "coast_entries": -1 if m is None else int(m.coast_entries),
+                "neutral_time_s": get("neutral_time_s"), "drive_distance_m": get("drive_distance_m"),
+                "cut_distance_m": get("cut_distance_m"), "neutral_distance_m": get("neutral_distance_m"),
+                "mode_switches_per_km": get("mode_switches_per_km"), "brake_energy_j": get("brake_energy_j"),
                 "solve_ms_median": get("solve_ms_median"), "solve_ms_p99": get("solve_ms_p99"),
                 "step_ms_median": get("step_ms_median"), "step_ms_p99": get("step_ms_p99"),
                 "solver_fallbacks": -1 if m is None else int(m.solver_fallbacks),
@@ -379,7 +382,8 @@ RESULT_COLUMNS = (
     "fuel_kg", "fuel_l_per_100km", "mpg", "v_end_mps", "ke_correction_kg", "fuel_ke_kg", "mpg_ke",
     "saving_vs_pi_equal_speed_pct", "pi_line_extrapolated", "avg_speed_diff_to_pi_mps", "gap_to_plant_frontier_pct",
     "gap_extrapolated", "below_plant_frontier", "gap_to_dp_frontier_pct", "saving_vs_pi_pct", "gear_shifts",
-    "fuel_cut_time_s", "coast_entries", "solve_ms_median", "solve_ms_p99", "step_ms_median", "step_ms_p99",
+    "fuel_cut_time_s", "coast_entries", "neutral_time_s", "drive_distance_m", "cut_distance_m", "neutral_distance_m",
+    "mode_switches_per_km", "brake_energy_j", "solve_ms_median", "solve_ms_p99", "step_ms_median", "step_ms_p99",
     "solver_fallbacks", "solver_failures", "speed_violation_max_mps", "runtime_s", "fastsim_fuel_ke_kg",
     "fastsim_saving_vs_pi_equal_speed_pct", "error")
 

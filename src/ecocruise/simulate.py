@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._blas import single_threaded_blas
+from .coasting import DriveMode
 from .controllers import Controller, Observation
 from .plant import EnergyAudit, Plant, PlantParams
 from .road import Road
@@ -67,8 +68,15 @@ class SimMetrics:
     ke_factor_kg_per_j : ``k``, the marginal fuel per wheel joule in steady cruise at Vref [kg/J]
     ke_correction_kg : ``-k * (E_kin(v_end) - E_kin(v_start))`` [kg] (negative for a run that ends faster)
     fuel_ke_kg : ``fuel_kg + ke_correction_kg``, the figure every comparison uses [kg]
-    fuel_cut_time_s : time with the injection cut (deceleration fuel cut-off) over the stretch [s]
+    fuel_cut_time_s : time with the injection cut in gear (deceleration fuel cut-off, engine braking) over the
+        stretch [s]
     coast_entries : coast phases the controller's coast rule entered over the stretch (the eco MPC; 0 otherwise)
+    neutral_time_s : time with the driveline open (neutral coasting, re-engagement included) [s]
+    drive_distance_m, cut_distance_m, neutral_distance_m : distance driven fuelled in gear, with the injection
+        cut in gear and in neutral [m] (each segment's length shared by its time in each mode)
+    mode_switches_per_km : changes of the plant's driveline mode (drive, cut, neutral, at each controller
+        update) per km [1/km]
+    brake_energy_j : friction-brake work over the stretch [J]
     """
 
     distance_m: float
@@ -95,6 +103,12 @@ class SimMetrics:
     fuel_ke_kg: float
     fuel_cut_time_s: float
     coast_entries: int = 0
+    neutral_time_s: float = 0.0
+    drive_distance_m: float = 0.0
+    cut_distance_m: float = 0.0
+    neutral_distance_m: float = 0.0
+    mode_switches_per_km: float = 0.0
+    brake_energy_j: float = 0.0
 
     @property
     def fuel_ke_kg_per_km(self) -> float:
@@ -111,7 +125,8 @@ class SimResult:
     request), ``torque_delivered_nm`` (6th-gear-equivalent tractive torque delivered, brakes included),
     ``engine_torque_nm``, ``engine_speed_rad_s``, ``fuel_rate_kg_h`` (segment mean), ``brake_force_n``,
     ``gamma`` (nan without an MPC), ``compute_ms``, ``solve_ms``, ``fallback``, ``failed``, ``fuel_cut_s`` (time
-    with the injection cut in the segment).
+    with the injection cut in gear in the segment), ``neutral_s`` (time in neutral), ``mode`` (the plant's
+    :class:`~ecocruise.coasting.DriveMode` at the segment's end).
     ``n_eval`` is the number of segments the metrics cover.
     """
 
@@ -142,6 +157,8 @@ class SimResult:
     metrics: SimMetrics
     energy: EnergyAudit
     runtime_s: float
+    neutral_s: np.ndarray | None = None
+    mode: np.ndarray | None = None
 
     def summary(self) -> dict[str, float | int | str]:
         """The headline figures as a flat mapping (for JSON and tables)."""
@@ -157,6 +174,9 @@ class SimResult:
                 "speed_rms_error_mps": m.speed_rms_error_mps, "energy_residual_rel": m.energy_residual_rel,
                 "v_start_mps": m.v_start_mps, "v_end_mps": m.v_end_mps, "ke_correction_kg": m.ke_correction_kg,
                 "fuel_ke_kg": m.fuel_ke_kg, "fuel_cut_time_s": m.fuel_cut_time_s, "coast_entries": m.coast_entries,
+                "neutral_time_s": m.neutral_time_s, "drive_distance_m": m.drive_distance_m,
+                "cut_distance_m": m.cut_distance_m, "neutral_distance_m": m.neutral_distance_m,
+                "mode_switches_per_km": m.mode_switches_per_km, "brake_energy_j": m.brake_energy_j,
                 "runtime_s": self.runtime_s}
 
 
@@ -233,7 +253,11 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     v = np.zeros(n + 1)
     gear = np.zeros(n + 1, dtype=int)
     fuel_cum = np.zeros(n + 1)
-    seg = {k: np.zeros(n) for k in ("treq", "tdel", "teng", "weng", "brake", "compute", "solve", "gamma", "cut")}
+    seg = {k: np.zeros(n) for k in ("treq", "tdel", "teng", "weng", "brake", "compute", "solve", "gamma", "cut",
+                                    "neutral", "brake_j")}
+    mode = np.zeros(n, dtype=np.int8)
+    switches = np.zeros(n, dtype=int)
+    last_mode = int(DriveMode.CUT if plant.state.fuel_cut else DriveMode.DRIVE)
     fallback = np.zeros(n, dtype=bool)
     failed = np.zeros(n, dtype=bool)
     shifts = np.zeros(n, dtype=int)
@@ -252,7 +276,8 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     # each). One thread for the loop.
     with single_threaded_blas():
         for k in iterator:
-            acc = dict.fromkeys(("treq", "tdel", "teng", "weng", "brake", "compute", "solve", "cut"), 0.0)
+            acc = dict.fromkeys(("treq", "tdel", "teng", "weng", "brake", "compute", "solve", "cut", "neutral",
+                                 "brake_j"), 0.0)
             gam = math.nan
             solved = False
             for j in range(sub):
@@ -260,7 +285,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
                 obs = Observation(index=k, position_m=st.position_m, time_s=st.time_s, v_mps=st.v_mps,
                                   v_avg_mps=st.position_m / st.time_s if st.time_s > 0 else v0, gear=st.gear)
                 out = controller.act(obs)
-                log = plant.advance(out.torque_nm, ds_sub)
+                log = plant.advance(out.torque_nm, ds_sub, out.mode)
                 dt = log.t_end_s - log.t_start_s
                 acc["treq"] += out.torque_nm * dt
                 acc["tdel"] += log.torque_delivered_nm * dt
@@ -268,6 +293,10 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
                 acc["weng"] += log.omega_e_mean_rad_s * dt
                 acc["brake"] += log.brake_force_mean_n * dt
                 acc["cut"] += log.fuel_cut_time_s
+                acc["neutral"] += log.neutral_time_s
+                acc["brake_j"] += log.brake_energy_j
+                switches[k] += int(log.mode_end != last_mode)
+                last_mode = log.mode_end
                 acc["compute"] += out.compute_s
                 if math.isfinite(out.solve_s):
                     acc["solve"] += out.solve_s
@@ -287,6 +316,9 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
             seg["solve"][k] = acc["solve"] * 1e3 if solved else math.nan
             seg["gamma"][k] = gam
             seg["cut"][k] = acc["cut"]
+            seg["neutral"][k] = acc["neutral"]
+            seg["brake_j"][k] = acc["brake_j"]
+            mode[k] = last_mode
 
     position = road.positions_m.copy()
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -302,6 +334,11 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     excursion = np.maximum.reduce([np.zeros_like(v_mid), (v_ref_mps - v_band_mps) - v_mid,
                                    v_mid - (v_ref_mps + v_band_mps)])
     audit = plant.energy_audit()
+    # Each segment's length is shared among the modes by the time the plant spent in each.
+    seg_len = np.diff(position)[e]
+    cut_share = np.clip(seg["cut"][e] / dt_seg, 0.0, 1.0)
+    neutral_share = np.clip(seg["neutral"][e] / dt_seg, 0.0, 1.0 - cut_share)
+    drive_share = 1.0 - cut_share - neutral_share
     fuel_ke, ke_corr, ke_k = ke_corrected_fuel_kg(fuel, float(v[0]), float(v[n_eval]), v_ref_mps, params.vehicle)
     metrics = SimMetrics(
         distance_m=dist, time_s=t_eval, avg_speed_mps=dist / t_eval, fuel_kg=fuel,
@@ -314,7 +351,10 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
         speed_rms_error_mps=float(np.sqrt(np.mean((v[1:n_eval + 1] - v_ref_mps) ** 2))),
         energy_residual_rel=float(audit.relative_residual), v_start_mps=float(v[0]), v_end_mps=float(v[n_eval]),
         ke_factor_kg_per_j=ke_k, ke_correction_kg=ke_corr, fuel_ke_kg=fuel_ke,
-        fuel_cut_time_s=float(seg["cut"][e].sum()), coast_entries=int(coasts[n_eval]))
+        fuel_cut_time_s=float(seg["cut"][e].sum()), coast_entries=int(coasts[n_eval]),
+        neutral_time_s=float(seg["neutral"][e].sum()), drive_distance_m=float(np.sum(seg_len * drive_share)),
+        cut_distance_m=float(np.sum(seg_len * cut_share)), neutral_distance_m=float(np.sum(seg_len * neutral_share)),
+        mode_switches_per_km=float(1000.0 * switches[e].sum() / dist), brake_energy_j=float(seg["brake_j"][e].sum()))
     return SimResult(
         road_name=road.name, controller=controller.name, v_ref_mps=float(v_ref_mps), v_band_mps=float(v_band_mps),
         position_m=position, time_s=time_s, v_mps=v, v_avg_mps=v_avg, gear=gear, fuel_kg_cum=fuel_cum,
@@ -322,4 +362,5 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
         engine_speed_rad_s=seg["weng"], fuel_rate_kg_h=fuel_rate, brake_force_n=seg["brake"], gamma=seg["gamma"],
         compute_ms=seg["compute"], solve_ms=seg["solve"], fallback=fallback, failed=failed, n_shifts=shifts,
         fuel_cut_s=seg["cut"],
-        n_eval=n_eval, metrics=metrics, energy=audit, runtime_s=time.perf_counter() - t_start)
+        n_eval=n_eval, metrics=metrics, energy=audit, runtime_s=time.perf_counter() - t_start,
+        neutral_s=seg["neutral"], mode=mode)
