@@ -200,7 +200,8 @@ def _sim_payload(res) -> dict[str, Any]:  # noqa: ANN001
     keys = ("road", "controller", "v_ref_mps", "distance_m", "time_s", "avg_speed_mps", "fuel_kg",
             "fuel_l_per_100km", "mpg", "v_start_mps", "v_end_mps", "ke_correction_kg", "fuel_ke_kg",
             "fuel_cut_time_s", "neutral_time_s", "drive_distance_m", "cut_distance_m", "neutral_distance_m",
-            "mode_switches_per_km", "brake_energy_j", "coast_entries", "gear_shifts", "solve_ms_median", "solve_ms_p99", "solver_fallbacks",
+            "mode_switches_per_km", "brake_energy_j", "coast_entries", "gear_shifts", "solve_ms_median", "solve_ms_p99",
+            "solver_fallbacks",
             "solver_failures", "step_ms_median", "step_ms_p99", "speed_violation_max_mps", "energy_residual_rel",
             "runtime_s")
     summary = res.summary()
