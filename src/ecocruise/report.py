@@ -127,7 +127,7 @@ def plot_dp(sol, road: Road, path: str | os.PathLike[str]) -> Path:  # noqa: ANN
     ax_va.axhline(sol.bounds.v_avg_target_mps, color="0.4", lw=0.6, ls="--")
     ax_va.set_ylabel("average speed [m/s]")
     ax_t.step(s[:-1], sol.torque_nm, where="post", color="tab:red", lw=0.8)
-    ax_t.set_ylabel("torque request [Nm]\n(6th-gear eq.; 0: coast, fuel cut)")
+    ax_t.set_ylabel("torque request [Nm]\n(6th-gear eq.)")
     ax_t.set_xlabel("distance [km]")
     ax_h.set_title(f"DP ({sol.method}) on {sol.road_name}: {sol.fuel_kg:.4f} kg, avg {sol.avg_speed_mps:.3f} m/s")
     for ax in (ax_h, ax_v, ax_va, ax_t):
@@ -338,18 +338,22 @@ def plot_savings_vs_set_point(experiments, path: str | os.PathLike[str]) -> Path
 
 
 def plot_trajectories(ex, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001 - a RoadExperiment
-    """Speed, average speed and torque request over distance: DP, AT-MPC, the best fixed-gamma LMPC and the eco MPC.
+    """Speed, average speed, torque request and driveline mode over distance: DP, AT-MPC, the best fixed-gamma
+    LMPC and the eco MPC.
 
-    The torque is the 6th-gear-equivalent request; a coast is a request of 0 Nm (the fuel is cut).
+    The torque is the 6th-gear-equivalent request. The bottom panel shows, per run, where the plant coasted in
+    gear with the injection cut (engine braking) and where in neutral (the engine idling on fuel); the rest is
+    driven fuelled (:mod:`ecocruise.coasting`).
     """
-    fig = Figure(figsize=(10, 8), layout="constrained")
-    ax_v, ax_va, ax_t = fig.subplots(3, 1, sharex=True)
+    fig = Figure(figsize=(10, 9.5), layout="constrained")
+    ax_v, ax_va, ax_t, ax_m = fig.subplots(4, 1, sharex=True, height_ratios=(3, 2, 3, 1.6))
     chosen = [(r.label, r, color) for label, color in (("DP", "tab:red"), ("AT-MPC", "limegreen"),
                                                         ("Eco-MPC", "darkviolet"), ("AT-Eco-MPC", "purple"))
               for r in ex.runs if r.label == label]
     best = ex.best_lmpc
     if best is not None:
         chosen.insert(1, (f"best fixed LMPC by equal-speed saving, gamma = {best.gamma:.3g}", best, "tab:blue"))
+    rows: list[str] = []
     for label, run, color in chosen:
         res = run.sim
         if res is None:
@@ -358,16 +362,33 @@ def plot_trajectories(ex, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001
         ax_v.plot(s, res.v_mps, lw=1.0, color=color, label=label)
         ax_va.plot(s[1:], res.v_avg_mps[1:], lw=1.0, color=color)
         ax_t.step(s[:-1], res.torque_request_nm, where="post", lw=0.8, color=color)
+        y = len(rows)
+        rows.append(label if len(label) < 24 else "best fixed LMPC")
+        seg_t = np.diff(res.time_s)
+        for share, mode_color in ((res.fuel_cut_s, "tab:blue"), (res.neutral_s, "tab:orange")):
+            if share is None:
+                continue
+            on = np.flatnonzero(np.asarray(share) > 0.5 * seg_t)
+            if on.size:
+                ax_m.broken_barh([(s[i], s[i + 1] - s[i]) for i in on], (y - 0.4, 0.8), color=mode_color, lw=0)
     end_km = ex.evaluated.length_m / 1000.0
-    for ax in (ax_v, ax_va, ax_t):
+    for ax in (ax_v, ax_va, ax_t, ax_m):
         ax.axvline(end_km, color="0.5", lw=0.7, ls=":")
         ax.grid(alpha=0.3)
     for ax in (ax_v, ax_va):
         ax.axhline(ex.v_ref_mps, color="0.4", lw=0.6, ls="--")
     ax_v.set_ylabel("speed [m/s]")
     ax_va.set_ylabel("average speed [m/s]")
-    ax_t.set_ylabel("torque request [Nm]\n(6th-gear eq.; 0: coast, fuel cut)")
-    ax_t.set_xlabel("distance [km] (dotted: end of the evaluated stretch)")
+    ax_t.set_ylabel("torque request [Nm]\n(6th-gear eq.)")
+    ax_m.set_yticks(range(len(rows)), rows, fontsize=7)
+    ax_m.set_ylim(-0.6, max(len(rows), 1) - 0.4)
+    ax_m.set_ylabel("mode")
+    from matplotlib.patches import Patch
+
+    ax_m.legend(handles=[Patch(color="tab:blue", label="in gear, injection cut (engine braking)"),
+                         Patch(color="tab:orange", label="neutral (engine idling)")], loc="upper right", fontsize=7,
+                ncol=2)
+    ax_m.set_xlabel("distance [km] (dotted: end of the evaluated stretch)")
     ax_v.legend(loc="best", fontsize=8)
     ax_v.set_title(f"{ex.road.name}, Vref = {ex.v_ref_mps:g} m/s: " + ", ".join(label for label, _, _ in chosen))
     return save_figure(fig, path)
@@ -622,8 +643,8 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
                      + f"</td><td class='{cls}'>{word}</td></tr>")
     parts.append(_TABLE_CLOSE)
     figs = [("fig_fuel_economy", "Fig. 1 &mdash; fuel economy versus average speed (paper Fig. 6)"),
-            ("fig_trajectories", "Fig. 2 &mdash; speed, average speed and torque request, with the eco MPC's "
-                                 "coasts (paper Fig. 5)"),
+            ("fig_trajectories", "Fig. 2 &mdash; speed, average speed, torque request and driveline mode (in-gear "
+                                 "cut, neutral) along the road (paper Fig. 5)"),
             ("fig_gamma", "Fig. 3 &mdash; elevation and gamma: inverse optimization vs network (paper Fig. 4)"),
             ("fig_network", "Fig. 4 &mdash; network training and test predictions (paper Fig. 3)"),
             ("fig_savings", "Fig. 5 &mdash; equal-speed saving against PI versus set point")]
@@ -633,7 +654,8 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
                  "<th>fuel [kg]</th><th>fuel, KE-corrected [kg]</th><th>mpg (KE)</th>"
                  "<th>saving vs PI at equal speed [%]</th><th>gap to plant frontier [%]</th>"
                  "<th>gap to model frontier [%]</th><th>saving vs PI as run, raw [%]</th>"
-                 "<th>gear shifts</th><th>fuel cut [s]</th><th>QP solve median / p99 [ms]</th>"
+                 "<th>gear shifts</th><th>in-gear cut [s / km]</th><th>neutral [s / km]</th>"
+                 "<th>mode switches [1/km]</th><th>brake energy [kJ]</th><th>QP solve median / p99 [ms]</th>"
                  "<th>step median [ms]</th><th>solver fallbacks</th>"))
     for row in result.rows():
         star = "*" if row["gap_extrapolated"] else ""
@@ -648,7 +670,10 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
             f"<td>{_num(row['gap_to_plant_frontier_pct'], '+.2f')}{star}</td>"
             f"<td>{_num(row['gap_to_dp_frontier_pct'], '+.2f')}</td>"
             f"<td>{_num(row['saving_vs_pi_pct'], '+.2f')}</td><td>{_num(row['gear_shifts'], 'd')}</td>"
-            f"<td>{_num(row['fuel_cut_time_s'], '.0f')}</td>"
+            f"<td>{_num(row['fuel_cut_time_s'], '.0f')} / {_num(_km(row, 'cut_distance_m'), '.2f')}</td>"
+            f"<td>{_num(row['neutral_time_s'], '.0f')} / {_num(_km(row, 'neutral_distance_m'), '.2f')}</td>"
+            f"<td>{_num(row['mode_switches_per_km'], '.2f')}</td>"
+            f"<td>{_num(_kj(row['brake_energy_j']), '.1f')}</td>"
             f"<td>{_num(row['solve_ms_median'], '.3f')} / {_num(row['solve_ms_p99'], '.3f')}</td>"
             f"<td>{_num(row['step_ms_median'], '.3f')}</td><td>{_num(row['solver_fallbacks'], 'd')}</td></tr>")
     parts.append(_TABLE_CLOSE)
@@ -752,6 +777,17 @@ def _fairness_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
     return "\n".join(parts)
 
 
+def _km(row: dict, key: str) -> float:
+    """``row[key]`` [m] in km (nan where the run failed)."""
+    value = row.get(key, math.nan)
+    return value / 1000.0 if isinstance(value, float) else math.nan
+
+
+def _kj(value: object) -> float:
+    """An energy [J] in kJ (nan where the run failed)."""
+    return value / 1000.0 if isinstance(value, float) else math.nan
+
+
 def _crosscheck_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
     """The FASTSim cross-check section: each run's saving under both fuel models, and their rank agreement."""
     e = html.escape
@@ -759,7 +795,9 @@ def _crosscheck_html(result) -> str:  # noqa: ANN001 - a ReproduceResult
              "FASTSim 3's conventional vehicle on the same road grade (its Escape engine on ecocruise's mass and "
              "road load, with the fuel cut: only the fuel model differs; <code>ecocruise.crosscheck</code>). Fuel is "
              "kinetic-energy corrected in both models, and each model has its own PI line. Kendall's tau compares "
-             "the two models' orderings.</p>",
+             "the two models' orderings. FASTSim drives the speed traces with its own engine, which has no engine "
+             "drag and no neutral coasting: it cannot see the coast physics (engine braking in gear, idle fuel in "
+             "neutral) that ecocruise's plant charges, only the fuel of the traces' speeds.</p>",
              _table_open("<th class='l'>case</th><th class='l'>run</th><th>FASTSim / ecocruise fuel</th>"
                          "<th>saving at equal speed, ecocruise [%]</th><th>the same, FASTSim [%]</th>"
                          "<th>saving as run, ecocruise [%]</th><th>the same, FASTSim [%]</th>")]
@@ -791,8 +829,17 @@ def _vehicle_line_html(vehicle) -> str:  # noqa: ANN001 - a VehicleParams
 
     s = summarize_vehicle(vehicle)
     cruise = ", ".join(f"{c.mpg:.1f} mpg ({c.l_per_100km:.2f} L/100 km) at {c.speed_mps:g} m/s" for c in s.cruise)
+    pt = vehicle.powertrain
+    if vehicle.coast_model.engine_braking:
+        coast = (f"<b>coast physics: {html.escape(vehicle.coast_model.name)}</b> (in gear with the injection cut the "
+                 f"engine drags at its motoring torque; neutral coasting "
+                 + (f"allowed, the engine idling at {pt.idle_fuel_kg_h:.2f} kg/h" if pt.neutral_coasting
+                    else "not allowed") + ")")
+    else:
+        coast = (f"<b>coast physics: {html.escape(vehicle.coast_model.name)}</b> (the paper model's convention: a free "
+                 "coast at 0 Nm with the fuel cut and no engine drag; not a physical engine)")
     return (f"<p><b>Vehicle:</b> {html.escape(s.name)} &mdash; {html.escape(s.fuel_map_kind)} fuel map, peak brake "
-            f"efficiency {100 * s.peak_brake_efficiency:.1f} %; steady cruise on the flat: {cruise}.</p>")
+            f"efficiency {100 * s.peak_brake_efficiency:.1f} %; steady cruise on the flat: {cruise}; {coast}.</p>")
 
 
 def vehicles_html(results: dict, summaries: dict, rows: list[dict[str, object]],  # noqa: ANN001

@@ -155,7 +155,9 @@ class ReproduceResult:
         from .vehicle_io import vehicle_key
 
         return {"ecocruise_version": __version__, "quick": c.quick, "vehicle": c.vehicle.name,
-                "vehicle_key": vehicle_key(c.vehicle), "n_gammas": c.n_gammas,
+                "vehicle_key": vehicle_key(c.vehicle), "coast_model": c.vehicle.coast_model.name,
+                "idle_fuel_kg_h": c.vehicle.powertrain.idle_fuel_kg_h,
+                "neutral_coasting": bool(c.vehicle.powertrain.neutral_coasting), "n_gammas": c.n_gammas,
                 "gamma_percentiles": list(c.gamma_percentiles), "n_frontier": c.n_frontier,
                 "frontier_halfwidth_mps": c.frontier_halfwidth_mps, "road_length_m": c.road_length_m,
                 "eval_margin_m": c.eval_margin_m, "mpc_horizon": mpc.horizon,
