@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ecocruise.coasting import IDEAL_COAST
 from ecocruise.vehicle import (
     FORD_ESCAPE_2015,
     Powertrain,
@@ -57,8 +58,13 @@ def test_fuel_rate_at_cruise():
 
 
 def test_fuel_cut_off_and_nonnegative():
-    assert float(fuel_rate_kg_h(30.0, 0.0, P)) == 0.0
+    # Honest coast: zero fuel only at or below the cut point (the motoring torque at the wheel, about -35.6 Nm at
+    # 30 m/s); at 0 Nm a fuelled engine burns eq. 2's T = 0+ rate, l0 + l1 V + l5 V^2 = 0.8079 kg/h.
+    assert float(fuel_rate_kg_h(30.0, 0.0, P)) == pytest.approx(0.5352 - 0.03021 * 30 + 0.00131 * 900, rel=1e-12)
     assert float(fuel_rate_kg_h(30.0, -50.0, P)) == 0.0
+    ideal = dataclasses.replace(P, coast_model=IDEAL_COAST)
+    assert float(fuel_rate_kg_h(30.0, 0.0, ideal)) == 0.0
+    assert float(fuel_rate_kg_h(30.0, -20.0, ideal)) == 0.0
     v, t = np.meshgrid(np.linspace(0.5, 45, 50), np.linspace(-300, 300, 61))
     assert np.all(fuel_rate_kg_h(v, t, P) >= 0)
 
@@ -94,7 +100,9 @@ def test_engine_map_equals_vehicle_map_in_sixth_gear():
     v = np.linspace(15, 35, 9)
     t = np.linspace(-20, 240, 9)
     w = engine_speed_rad_s(v, P, gear=6)
-    np.testing.assert_allclose(engine_fuel_rate_kg_h(w, t, P), fuel_rate_kg_h(v, t, P), rtol=1e-12)
+    # On overrun (T6 < 0) the engine torque is T6 eta^2: the wheels drive the crank through the driveline.
+    te = np.where(t >= 0, t, t * P.powertrain.driveline_efficiency ** 2)
+    np.testing.assert_allclose(engine_fuel_rate_kg_h(w, te, P), fuel_rate_kg_h(v, t, P), rtol=1e-12)
     # same engine point in a lower gear: same fuel rate as the 6th-gear speed that spins the engine equally
     w3 = engine_speed_rad_s(15.0, P, gear=3)
     v6 = 15.0 * P.powertrain.gear_ratios[2] / P.powertrain.gear_ratios[5]
