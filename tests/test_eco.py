@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy import optimize
 
+from ecocruise.coasting import IDEAL_COAST, DriveMode
 from ecocruise.controllers import LMPC, PTMPC, EcoATMPC, EcoLMPC, EcoPTMPC
 from ecocruise.eco import (
     CoastRule,
@@ -36,6 +37,9 @@ quadprog = pytest.importorskip("quadprog")
 
 N = 60
 P = FORD_ESCAPE_2015
+#: The paper's vehicle under the ideal coast model (a free coast at 0 Nm): the published hull's secant through the
+#: origin, which these tests write out independently. The honest hull is tested in test_coasting.py.
+P_IDEAL = dataclasses.replace(P, coast_model=IDEAL_COAST)
 
 
 @functools.cache
@@ -56,8 +60,8 @@ def map_fuel_g(torque_nm: np.ndarray, v_mps: np.ndarray, ds_m: float = 30.0) -> 
 # ---------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("v_ref", [20.0, 25.0, 30.0, 32.0])
-def test_hull_is_zero_below_zero_torque_below_the_map_and_convex(v_ref: float) -> None:
-    hull = fuel_hull(P, v_ref)
+def test_ideal_hull_is_zero_below_zero_torque_below_the_map_and_convex(v_ref: float) -> None:
+    hull = fuel_hull(P_IDEAL, v_ref)
     torque = np.linspace(-250.0, 249.5, 2001)
     for v in np.linspace(v_ref - 3.0, v_ref + 3.0, 7):
         model = hull.fuel_g(torque, np.full(torque.shape, v))
@@ -77,8 +81,8 @@ def test_hull_is_zero_below_zero_torque_below_the_map_and_convex(v_ref: float) -
 
 
 @pytest.mark.parametrize("v_ref", [20.0, 25.0, 30.0, 32.0])
-def test_hull_lines_are_the_secant_through_the_origin_and_tangents(v_ref: float) -> None:
-    hull = fuel_hull(P, v_ref)
+def test_ideal_hull_lines_are_the_secant_through_the_origin_and_tangents(v_ref: float) -> None:
+    hull = fuel_hull(P_IDEAL, v_ref)
     t_star = float(best_efficiency_torque_nm(v_ref, P))
     # T* is where fuel per unit torque is least (an independent minimization of mdot/T).
     res = optimize.minimize_scalar(lambda t: map_fuel_g(t, v_ref) / t, bounds=(10.0, 240.0), method="bounded",
@@ -111,19 +115,23 @@ def test_hull_lines_are_the_secant_through_the_origin_and_tangents(v_ref: float)
     assert gap.max() <= bound * (1 + 1e-9) and gap.max() >= 0.99 * bound
 
 
-def test_hull_tangent_at_the_cruise_torque_above_the_best_efficiency_torque() -> None:
-    hull = fuel_hull(P, 32.0)
+def test_hull_tangent_at_the_cruise_torque_above_the_pulse_torque() -> None:
+    hull = fuel_hull(P_IDEAL, 32.0)
     t_eq = float(equilibrium_torque_nm(32.0, 0.0, P))
     assert t_eq > float(best_efficiency_torque_nm(32.0, P))
     assert t_eq in hull.tangent_torques_nm
+    # Honest coast: the pulse line starts from the neutral point, its torque far below T_eq at 25-30 m/s.
+    for v in (25.0, 30.0):
+        assert float(equilibrium_torque_nm(v, 0.0, P)) in fuel_hull(P, v).tangent_torques_nm
     with pytest.raises(ValueError, match="n_tangents"):
         fuel_hull(P, 30.0, n_tangents=0)
-    with pytest.raises(ValueError, match="best-efficiency"):
-        fuel_hull(P, 30.0, torque_max_nm=100.0)
+    with pytest.raises(ValueError, match="pulse torque"):
+        fuel_hull(P_IDEAL, 30.0, torque_max_nm=100.0)
 
 
-def test_vectorized_intercepts_match_the_reference_layout() -> None:
-    hull = fuel_hull(P, 30.0)
+@pytest.mark.parametrize("params", [P, P_IDEAL], ids=["honest", "ideal"])
+def test_vectorized_intercepts_match_the_reference_layout(params) -> None:  # noqa: ANN001
+    hull = fuel_hull(params, 30.0)
     v = np.linspace(24.0, 36.0, 60)
     np.testing.assert_allclose(hull.intercepts_by_line_g(v), hull.intercepts_g(v).T, rtol=0, atol=1e-14)
     for vi in v[::7]:
@@ -168,7 +176,7 @@ def test_lambda0_is_the_stationary_point_of_fuel_plus_time_per_metre(v_ref: floa
     assert nominal_lambda_kg_s(v_ref) == pytest.approx(st.lambda0_kg_s, rel=1e-12)
     # The terminal value per joule is the marginal fuel per wheel joule (the hull's slope at T_eq).
     k_map = 1e9 * float(marginal_fuel_kg_per_j(v_ref, P))
-    if st.torque_eq_nm > best_efficiency_torque_nm(v_ref, P):   # the hull is the map there (a tangent)
+    if st.torque_eq_nm in hull.tangent_torques_nm:                # the hull is the map there (a tangent)
         assert st.ke_value_g_per_mj == pytest.approx(k_map, rel=1e-6)
     else:                                                         # the secant's slope, above the map's
         assert k_map < st.ke_value_g_per_mj < 1.15 * k_map
@@ -178,10 +186,16 @@ def test_lambda0_is_the_stationary_point_of_fuel_plus_time_per_metre(v_ref: floa
 
 def test_documented_steady_cruise_figures() -> None:
     st30, st25 = shared_eco(30.0).steady, shared_eco(25.0).steady
-    assert st30.ke_value_g_per_mj == pytest.approx(55.3, abs=0.1)
-    assert st25.ke_value_g_per_mj == pytest.approx(56.2, abs=0.1)
-    assert st30.lambda0_kg_s == pytest.approx(1.918e-3, rel=1e-3)
-    assert st25.lambda0_kg_s == pytest.approx(1.153e-3, rel=1e-3)
+    assert st30.ke_value_g_per_mj == pytest.approx(55.2, abs=0.1)
+    assert st25.ke_value_g_per_mj == pytest.approx(53.8, abs=0.1)
+    assert st30.lambda0_kg_s == pytest.approx(1.912e-3, rel=1e-3)
+    assert st25.lambda0_kg_s == pytest.approx(1.104e-3, rel=1e-3)
+    # The ideal coast model's published figures (the secant's slope at 25 and 30 m/s).
+    i30, i25 = EcoMPC(P_IDEAL, 30.0).steady, EcoMPC(P_IDEAL, 25.0).steady
+    assert i30.ke_value_g_per_mj == pytest.approx(55.3, abs=0.1)
+    assert i25.ke_value_g_per_mj == pytest.approx(56.2, abs=0.1)
+    assert i30.lambda0_kg_s == pytest.approx(1.918e-3, rel=1e-3)
+    assert i25.lambda0_kg_s == pytest.approx(1.153e-3, rel=1e-3)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -190,10 +204,16 @@ def test_documented_steady_cruise_figures() -> None:
 
 @functools.cache
 def _independent_intercept_g(beta: float, v: float) -> float:
-    """min(0, min_{T>0} f_V(T) - beta T) by a bounded scalar minimization of the written-out map."""
+    """min(-beta T_cut, idle, min_{T>0} f_V(T) - beta T): the supporting line of slope beta of the zero half-line
+    ending at the cut point, the neutral point and the map, by a bounded scalar minimization of the written-out
+    map and the written-out motoring torque (12 + 0.08 w Nm at the crank, seen through eta^2) and idle fuel."""
     res = optimize.minimize_scalar(lambda t: float(map_fuel_g(t, v)) - beta * t, bounds=(1e-9, 2000.0),
                                    method="bounded", options={"xatol": 1e-10})
-    return min(0.0, float(res.fun))
+    pt = P.powertrain
+    w = v * pt.gear_ratios[-1] * pt.final_drive / pt.wheel_radius_m
+    t_cut = -(12.0 + 0.08 * w) / 0.9 ** 2
+    idle_g = 1000.0 * 30.0 * 0.5 / (3600.0 * v)
+    return min(-beta * t_cut, idle_g, float(res.fun))
 
 
 def reference_eco(mpc: EcoMPC, v1: float, grade: np.ndarray, lam: float, hull_speeds: np.ndarray,
@@ -459,40 +479,58 @@ def test_invalid_inputs_raise() -> None:
 # The coast rule
 # ---------------------------------------------------------------------------------------------------
 
-def test_coast_rule_enters_below_the_threshold_and_leaves_with_hysteresis_after_the_dwell() -> None:
+#: The coast geometry of the ideal coast model with T* = 100 Nm: cut point and vertex at the origin, no neutral.
+_IDEAL_GEO = (0.0, 0.0, 100.0, False)
+#: An honest geometry: the cut point at -35 Nm, the neutral point on the hull, the pulse torque 100 Nm.
+_HONEST_GEO = (-35.0, 0.0, 100.0, True)
+
+
+@pytest.mark.parametrize("geo, braking", [(_IDEAL_GEO, False), (_HONEST_GEO, True)], ids=["ideal", "honest"])
+def test_coast_rule_enters_below_the_threshold_and_leaves_with_hysteresis_after_the_dwell(geo, braking) -> None:  # noqa: ANN001
     rule = CoastRule(enter_fraction=0.7, exit_fraction=0.85, min_dwell_segments=2)
-    best = 100.0
+    coast_request = 0.0    # the ideal model coasts at 0 Nm in drive, the honest one in neutral (0 Nm at the wheel)
+
+    def apply(state: CoastState, planned: float) -> tuple[float, CoastState]:
+        request, mode, state = rule.apply(state, planned, geo, braking)
+        if braking:
+            assert mode == (DriveMode.DRIVE if not state.coasting else
+                            DriveMode.CUT if planned <= geo[0] else state.mode)
+        return request, state
+
     state = CoastState()
-    request, state = rule.apply(state, 75.0, best)        # above the entry threshold: fuelled
+    request, state = apply(state, 75.0)         # above the entry threshold: fuelled
     assert request == 75.0 and not state.coasting and state.entries == 0
-    request, state = rule.apply(state, 60.0, best)        # below 0.7 T*: coast at 0 Nm
-    assert request == 0.0 and state.coasting and state.entries == 1 and state.dwell == 1
-    request, state = rule.apply(state, 95.0, best)        # above the exit, but the dwell is not over
-    assert request == 0.0 and state.coasting and state.dwell == 2
-    request, state = rule.apply(state, 80.0, best)        # inside the hysteresis band: still coasting
-    assert request == 0.0 and state.coasting and state.dwell == 3
-    request, state = rule.apply(state, 86.0, best)        # above 0.85 T* after the dwell: fuelled again
+    request, state = apply(state, 60.0)         # below 0.7 T*: coast
+    assert request == coast_request and state.coasting and state.entries == 1 and state.dwell == 1
+    request, state = apply(state, 95.0)         # above the exit, but the dwell is not over
+    assert request == coast_request and state.coasting and state.dwell == 2
+    request, state = apply(state, 80.0)         # inside the hysteresis band: still coasting
+    assert request == coast_request and state.coasting and state.dwell == 3
+    request, state = apply(state, 86.0)         # above 0.85 T* after the dwell: fuelled again
     assert request == 86.0 and not state.coasting and state.entries == 1
-    request, state = rule.apply(state, 72.0, best)        # in the band from the fuelled side: stays fuelled
+    request, state = apply(state, 72.0)         # in the band from the fuelled side: stays fuelled
     assert request == 72.0 and not state.coasting
-    request, state = rule.apply(state, -40.0, best)       # the plan brakes: applied as planned, an entry
+    request, state = apply(state, -40.0)        # the plan brakes: applied as planned, an entry
     assert request == -40.0 and state.coasting and state.entries == 2
-    request, state = rule.apply(state, 10.0, best)        # still below the exit: coast
-    assert request == 0.0 and state.entries == 2
+    request, state = apply(state, 10.0)         # still below the exit: coast
+    assert state.entries == 2
+    assert request == (geo[0] if braking else 0.0)  # a coast that began braking stays in gear, cut
     off = CoastRule(enabled=False)
-    assert off.apply(CoastState(), 10.0, best)[0] == 10.0
+    assert off.apply(CoastState(), 10.0, geo, braking)[:2] == (10.0, DriveMode.DRIVE)
 
 
 def test_coast_rule_does_not_chatter_on_a_hovering_plan() -> None:
     hover = 100.0 * (0.7 + 0.05 * np.sin(np.arange(200)))   # a plan hovering across 0.7 T*
     counts = {}
     for name, rule in (("default", CoastRule()), ("no hysteresis", CoastRule(0.7, 0.7, 1))):
-        state = CoastState()
-        for planned in hover:
-            _, state = rule.apply(state, float(planned), 100.0)
-        counts[name] = state.entries
+        for geo, braking in ((_IDEAL_GEO, False), (_HONEST_GEO, True)):
+            state = CoastState()
+            for planned in hover:
+                _, _, state = rule.apply(state, float(planned), geo, braking)
+            counts[name, braking] = state.entries
     # Without hysteresis every dip below 0.7 T* starts a coast; with it the first coast lasts.
-    assert counts["default"] == 1 and counts["no hysteresis"] > 25
+    for braking in (False, True):
+        assert counts["default", braking] == 1 and counts["no hysteresis", braking] > 25
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -1,8 +1,9 @@
-"""The eco formulation's fuel model: the convex hull of the fuel map over torque, and steady-cruise optimality.
+"""The eco formulation's fuel model: the convex hull of the fuel over torque, and steady-cruise optimality.
 
 :mod:`ecocruise.eco` builds its QP on these: the fuel per 30-m segment as the maximum of a few lines in the
-torque (:class:`FuelHull`: zero for ``T <= 0``, the secant through the origin up to the best-efficiency torque,
-tangents above it), re-evaluated at each step's speed, and the price of time ``lambda0(Vref)`` at which steady
+torque (:class:`FuelHull`: zero up to the in-gear cut point, the coast lines through the cut point and the
+neutral point up to the pulse torque, tangents of the map above it; :func:`coast_geometry`, with the coast
+physics of :mod:`ecocruise.coasting`), re-evaluated at each step's speed, and the price of time ``lambda0(Vref)`` at which steady
 cruise at the set point is the QP's optimum (:func:`steady_cruise`, :func:`nominal_lambda_kg_s`). The lines,
 their placement and the derivations are documented with each function.
 """
@@ -155,17 +156,21 @@ class FuelHull:
     params : vehicle
     v_ref_mps : speed at which the slopes are chosen [m/s]
     ds_m : segment length [m]
-    slopes_g_per_nm : (L,) ``beta_j`` [g per Nm per segment], increasing; line 0 is the secant through the
-        origin, lines 1.. tangents of the map above the best-efficiency torque
-    tangent_torques_nm : (L,) torque where line j touches the map at ``v_ref_mps`` [Nm] (line 0: T*)
+    slopes_g_per_nm : (L,) ``beta_j`` [g per Nm per segment], increasing: the coast lines (cut point to neutral
+        point where it is on the hull; the pulse line from the coast vertex, the secant through the origin with
+        the ideal coast model), then tangents of the map above the pulse torque
+    tangent_torques_nm : (L,) torque where line j touches the map at ``v_ref_mps`` [Nm] (0 for the line to the
+        neutral point; T* for the pulse line)
     torque_max_nm : the largest torque the QP plans [Nm]; a measured map's lines support its hull up to there
 
     Notes
     -----
-    Why these lines: the exact hull of the map with the cut-off is 0 for T <= 0, the secant ``s(V) T`` on
-    ``[0, T*]`` and the map itself above T* (:func:`best_efficiency_torque_nm`). The zero line is the bound
-    ``z >= 0`` of the QP; the secant is kept exactly (it prices the torque of pulse-and-glide: a low
-    average torque is worth the secant's fuel when delivered as bursts at T* and coasts); above T* a few
+    Why these lines: the exact hull (:func:`coast_geometry`) is 0 up to the in-gear cut point ``T6_cut(V) < 0``
+    (engine braking), then, where the neutral point ``(0, idle)`` lies on it, the line to that point (a time mix
+    of engine braking and rolling free), the pulse line from the coast vertex to where it touches the map at the
+    pulse torque T*, and the map itself above T*. The zero line is the bound ``z >= 0`` of the QP; the coast
+    lines are kept exactly (they price pulse-and-glide: a low average torque is worth their fuel when
+    delivered as bursts at T* and coasts); above T* a few
     tangents bound the convex map from below with a gap of at most ``c (d/2)^2`` for touch points ``d``
     apart (:func:`fuel_hull`; 0.019 kg/h, 0.2 % of the fuel at those torques, for three tangents at
     30 m/s). When the flat-road equilibrium
@@ -173,11 +178,13 @@ class FuelHull:
     cruise (which fixes lambda0 and the terminal value, :func:`steady_cruise`) is the map's.
 
     The slopes are fixed at ``v_ref_mps`` so that the QP's row matrix never changes; at another speed the
-    lines stay supporting lines of that speed's hull (a lower bound, zero for T <= 0), but the secant's
-    slope is no longer that speed's. Against the exact hull, on torques >= 50 Nm, the model is at most
-    0.35, 0.59 and 0.93 % lower at the set point at 30, 25 and 20 m/s (the tangents' gap), 0.45, 0.84 and
-    1.5 % within 1 m/s of it, and 1.0, 1.8 and 4.2 % at the band's edges (3 m/s off), the most at low
-    speed, where the secant's slope per metre changes fastest with speed.
+    lines stay supporting lines of that speed's hull (a lower bound, zero at and below the cut point), but the
+    coast lines' slopes are no longer that speed's. With the ideal coast model (the secant through the origin)
+    the model is, against the exact hull on torques >= 50 Nm, at most 0.35, 0.59 and 0.93 % lower at the set
+    point at 30, 25 and 20 m/s (the tangents' gap), 0.45, 0.84 and 1.5 % within 1 m/s of it, and 1.0, 1.8 and
+    4.2 % at the band's edges (3 m/s off); with the honest one at the set point 0.76, 1.5 and 2.6 % at 30, 25
+    and 20 m/s (the tangents then start at the cruise torque, far above the pulse torque, and the gap below
+    the first tangent grows).
     """
 
     params: VehicleParams
@@ -519,10 +526,12 @@ def steady_cruise(params: VehicleParams, model: LinearModel, hull: FuelHull) -> 
     (``(1 - a)/b1 = dT_eq/dV = (a3 + 2 a4 V0)/a0``). This is the steady-cruise optimality of fuel/distance
     + lambda * time/distance in the QP's fuel model, ``V^2 d/dV [hull(T_eq(V))/ds]`` at V0. ``K`` per
     joule of kinetic energy, ``K / (m V0)``, is the marginal fuel per joule at the wheel in steady cruise
-    on the QP's hull: 55.3 g/MJ at 30 m/s and 56.2 g/MJ at 25 m/s, the secant's slope, since T0 lies below
-    T* there (120 < 121 Nm, 92 < 104 Nm; the map's own slope at T0 gives 55.2 and 53.8 g/MJ,
-    :func:`ecocruise.vehicle.marginal_fuel_kg_per_j`), and the map's at 32 m/s (T0 = 133 > 129 Nm).
-    lambda0 is 1.918e-3 kg/s at 30 m/s and 1.153e-3 kg/s at 25 m/s.
+    on the QP's hull. With the honest coast model the paper's vehicle cruises above the pulse torque at every
+    set point (T0 = 92 and 120 Nm against 42 and 75 Nm at 25 and 30 m/s, the pulse line starting from the
+    neutral point), so the hull is the map there: 53.8 g/MJ at 25 m/s and 55.2 g/MJ at 30 m/s, the map's own
+    slope (:func:`ecocruise.vehicle.marginal_fuel_kg_per_j`); lambda0 is 1.104e-3 kg/s at 25 m/s and
+    1.912e-3 kg/s at 30 m/s. With the ideal coast model (the secant through the origin, T* = 104 and 121 Nm)
+    T0 lies below T*, and the secant's slope gives 56.2 and 55.3 g/MJ, lambda0 1.153e-3 and 1.918e-3 kg/s.
     """
     v0 = model.v0_mps
     t0 = model.torque0_nm
