@@ -4,8 +4,8 @@
 torque (:class:`FuelHull`: zero up to the in-gear cut point, the coast lines through the cut point and the
 neutral point up to the pulse torque, tangents of the map above it; :func:`coast_geometry`, with the coast
 physics of :mod:`ecocruise.coasting`), re-evaluated at each step's speed, and the price of time
-``lambda0(Vref)`` at which steady cruise at the set point is the QP's optimum (:func:`steady_cruise`, :func:`nominal_lambda_kg_s`). The lines,
-their placement and the derivations are documented with each function.
+``lambda0(Vref)`` at which steady cruise at the set point is the QP's optimum (:func:`steady_cruise`,
+:func:`nominal_lambda_kg_s`). The lines, their placement and the derivations are documented with each function.
 """
 
 from __future__ import annotations
