@@ -1,16 +1,17 @@
-"""The eco formulation of the MPC: fuel per distance with the fuel cut-off, plus a price of time.
+"""The eco formulation of the MPC: fuel per distance with honest coasting, plus a price of time.
 
 The paper's LMPC (eqs. 5-6, :mod:`ecocruise.mpc`) trades ``gamma * sum mf*^2`` against the squared error of
 the mean predicted speed. Its fuel term is a least-squares plane through the fuel map, so it cannot see the
-two facts eco-driving lives on: an engine at zero (or negative) torque burns nothing (deceleration fuel
-cut-off), and below its best-efficiency torque the engine is cheaper per Newton metre in short bursts of
-that torque than at a steady low load. The eco formulation keeps the paper's linear dynamics (eq. 6a,
+two facts eco-driving lives on: a coasting car burns little or nothing (in gear with the injection cut it
+burns nothing but the engine drags at its motoring torque; in neutral it rolls free and the engine idles on
+fuel, :mod:`ecocruise.coasting`), and at low load the engine is cheaper per Newton metre in short bursts of a
+higher torque between coasts than at a steady low load. The eco formulation keeps the paper's linear dynamics (eq. 6a,
 :func:`ecocruise.vehicle.linearize` at the set point), horizon (N = 60 steps of 30 m), soft speed band,
 torque bounds and solver (DAQP with the counted fallback of :class:`ecocruise.mpc.ValidatedQPSolver`)
 and changes the objective:
 
-* **fuel per distance with the cut-off** as an epigraph over a convex piecewise-linear hull of the fuel map
-  (:class:`FuelHull`): the fuel ``z_k`` [g] of segment k is a variable with ``z_k >= 0`` and
+* **fuel per distance** as an epigraph over a convex piecewise-linear hull of the fuel over torque, the
+  in-gear cut point, the neutral point and the map (:class:`FuelHull`): the fuel ``z_k`` [g] of segment k is a variable with ``z_k >= 0`` and
   ``z_k >= beta_j T_k + c_j(V_k^h)`` for each line j;
 * **a price of time** ``lambda`` [kg/s], the tuned weight, on the segment times ``ds / V(k)``, expanded to
   second order around the linearization speed V0 = Vref (this is the QP's curvature);
@@ -18,8 +19,8 @@ and changes the objective:
   kinetic energy at the end of the horizon.
 
 Around the QP, the control law (:class:`EcoFormulation`) adds a **coast rule** (:class:`CoastRule`: a first
-torque below a fraction of the best-efficiency torque is applied as 0 Nm, with hysteresis and a minimum
-dwell) and **speed holding** (:class:`SpeedFeedback`: the running average-speed error, the time deficit and
+torque below a fraction of the way from the coast vertex to the pulse torque becomes the coast it stands for,
+in neutral or in gear with the injection cut, with hysteresis and a minimum dwell) and **speed holding** (:class:`SpeedFeedback`: the running average-speed error, the time deficit and
 the previous plan's average speed trim lambda around its nominal value ``lambda0(Vref)`` of
 :func:`steady_cruise`).
 
@@ -46,13 +47,13 @@ The rows ``A x in [lower, upper]`` (all soft in the :class:`~ecocruise.qp.SoftQP
 
 * rows ``0 .. N-1``, the speed band: ``A x = S[1:] u = V(2..N+1) - V0 - o[1:]`` in
   ``[Vmin - V0 - o[1:], Vmax - V0 - o[1:]]``, weights ``EcoSettings.band_soft_*``;
-* row ``N + j N + k - 1`` for line ``j = 0..L-1`` (0 the secant) and stage ``k = 1..N``, the epigraph:
+* row ``N + j N + k - 1`` for line ``j = 0..L-1`` (0 the first coast line) and stage ``k = 1..N``, the epigraph:
   ``A x = z_k - beta_j s u_k >= c_j(V_k^h) + beta_j T0`` (the upper side is never active), with an
   exact-penalty weight far above the row's multiplier (at most ``mu + 2 rho_z z_k``), so that the rows hold
   exactly;
 
 and the hard simple bounds ``u in [(Tmin - T0)/s, (Tmax - T0)/s]``, ``z in [0, z_max]`` (``z >= 0`` is the
-cut-off line of the hull; ``z_max`` lies above any segment's fuel and is never active). With ``G = 2
+hull's zero line up to the cut point; ``z_max`` lies above any segment's fuel and is never active). With ``G = 2
 (ds/V0^3) S[:N]' S[:N]``, ``H = blockdiag(G + 2 rho_u I, 2 rho_z I)`` and
 ``f = [S[:N]' (2 (ds/V0^3) o[:N] - ds/V0^2) - mu K S[N]',  mu 1]``. The inverse optimization of lambda
 from the DP therefore has one unknown ``mu`` entering the stationarity condition
@@ -62,11 +63,10 @@ lower sides, negative in the module convention of :mod:`ecocruise.qp`) sum to ``
 
 Choices and why
 ---------------
-* The hull lines have slopes fixed at V0 (the secant slope through the origin and the tangent slopes above
-  the best-efficiency torque, :func:`fuel_hull`), and at each step's speeds only their intercepts are
-  re-evaluated (the supporting line of the hull at that speed with that slope). The row matrix therefore
-  never changes (only bounds do), and the error is small because the secant slope per metre is nearly
-  speed-independent for this map (1.264, 1.255, 1.250 mg per Nm per metre at 27, 30 and 33 m/s).
+* The hull lines have slopes fixed at V0 (the coast lines' slopes and the tangent slopes above the pulse
+  torque, :func:`fuel_hull`), and at each step's speeds only their intercepts are re-evaluated (the
+  supporting line of the hull at that speed with that slope). The row matrix therefore never changes (only
+  bounds do).
 * The speed at which the intercepts are evaluated (``V_k^h``) is the measured speed, for every stage
   (``EcoSettings.hull_speed = "current"``). ``"plan"`` takes the previous plan's speeds shifted by one
   segment instead, the speed each segment was expected to be driven at; on the first 80 km of the training

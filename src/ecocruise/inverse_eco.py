@@ -22,15 +22,18 @@ multipliers: a stage's active lines (the zero line ``z >= 0`` included) carry mu
 the ``u`` rows, stage k contributes the fuel price ``s g_k`` with ``g_k`` in the subdifferential of the
 hull at ``T_k`` times ``mu + 2 rho_z z_k``. Which lines are active for a DP torque:
 
-* **a coast or braking** (``T <= 0``): the zero line (``z = 0`` on its bound). At ``T = 0`` the secant
-  passes through the origin too (its intercept at the hull speed is 0 when the secant slope there is at
-  least the fixed slope, i.e. at or below V0; above V0 the intercept is slightly negative and the secant
-  counts as active within ``torque_active_tol_nm``): a *kink*, ``g_k = beta_0 w_k`` with an unknown
-  ``w_k in [0, mu + 2 rho_z z_k]``. Below zero, and on the stretch ``0 < T < -c_0/beta_0`` where the hull
-  model is zero, ``g_k = 0``: the stage carries no price;
-* **between 0 and the best-efficiency torque T***: the secant row, ``g_k = beta_0 (mu + 2 rho_z z_k)``;
+* **a coast in gear or braking** (``T`` at or below the cut point ``T6_cut(V)``, :mod:`ecocruise.coasting`):
+  the zero line (``z = 0`` on its bound). At the cut point the first coast line passes through it too (within
+  ``torque_active_tol_nm``; off the set point its intercept makes it cross zero a little to one side): a
+  *kink*, ``g_k = beta_0 w_k`` with an unknown ``w_k in [0, mu + 2 rho_z z_k]``. Below it, and on the stretch
+  where the hull model is still zero, ``g_k = 0``: the stage carries no price;
+* **a neutral coast** (``T = 0`` where the neutral point is on the hull): the kink between the line from the
+  cut point and the pulse line, as at any crossing of two lines;
+* **between the coast vertex and the pulse torque T***: the coast line there, ``g_k = beta_j (mu + 2 rho_z
+  z_k)``;
 * **above T***: one tangent row, ``g_k = beta_j (mu + 2 rho_z z_k)``; within ``torque_active_tol_nm`` of the
-  crossing of two lines, a kink between them as at ``T = 0``.
+  crossing of two lines, a kink between them as above. (With the ideal coast model the cut point and the
+  neutral vertex are the origin and the first line is the secant through it.)
 
 The remaining multipliers are those of inverse.py's LMPC, in the eco QP's weights:
 
