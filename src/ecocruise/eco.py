@@ -11,8 +11,8 @@ torque bounds and solver (DAQP with the counted fallback of :class:`ecocruise.mp
 and changes the objective:
 
 * **fuel per distance** as an epigraph over a convex piecewise-linear hull of the fuel over torque, the
-  in-gear cut point, the neutral point and the map (:class:`FuelHull`): the fuel ``z_k`` [g] of segment k is a variable with ``z_k >= 0`` and
-  ``z_k >= beta_j T_k + c_j(V_k^h)`` for each line j;
+  in-gear cut point, the neutral point and the map (:class:`FuelHull`): the fuel ``z_k`` [g] of segment k
+  is a variable with ``z_k >= 0`` and ``z_k >= beta_j T_k + c_j(V_k^h)`` for each line j;
 * **a price of time** ``lambda`` [kg/s], the tuned weight, on the segment times ``ds / V(k)``, expanded to
   second order around the linearization speed V0 = Vref (this is the QP's curvature);
 * **a terminal value of kinetic energy**, linear in V(N+1), so that the plan does not spend the vehicle's
@@ -20,9 +20,9 @@ and changes the objective:
 
 Around the QP, the control law (:class:`EcoFormulation`) adds a **coast rule** (:class:`CoastRule`: a first
 torque below a fraction of the way from the coast vertex to the pulse torque becomes the coast it stands for,
-in neutral or in gear with the injection cut, with hysteresis and a minimum dwell) and **speed holding** (:class:`SpeedFeedback`: the running average-speed error, the time deficit and
-the previous plan's average speed trim lambda around its nominal value ``lambda0(Vref)`` of
-:func:`steady_cruise`).
+in neutral or in gear with the injection cut, with hysteresis and a minimum dwell) and **speed holding**
+(:class:`SpeedFeedback`: the running average-speed error, the time deficit and the previous plan's average
+speed trim lambda around its nominal value ``lambda0(Vref)`` of :func:`steady_cruise`).
 
 The QP (what the KKT conditions of an inverse optimization will need)
 --------------------------------------------------------------------
