@@ -134,10 +134,11 @@ import warnings
 
 import numpy as np
 
+from .coasting import DriveMode
 from .dp_exact import _solve_exact
 from .dp_lagrange import _lagrange_values as _lagrange_values
 from .dp_lagrange import _solve_lagrange
-from .dp_transitions import _build_transitions, _initial_transitions, _Transitions
+from .dp_transitions import _build_transitions, _grid_modes, _initial_transitions, _Transitions
 from .dp_transitions import _speed_grid as _speed_grid
 from .dp_transitions import _stage_fuel as _stage_fuel
 from .dp_types import (
@@ -230,7 +231,7 @@ def _solve_on(road: Road, v_ref_mps: float, bounds: DPBounds, method: str, grid:
     fallback = ""
     if method == "lagrange":
         try:
-            v, coast, lam, passes, dual = _solve_lagrange(tr, bounds, grid, road.length_m)
+            v, move, lam, passes, dual = _solve_lagrange(tr, bounds, grid, road.length_m)
             info = {"n_tau_nodes_max": 0, "passes": passes, "fallbacks": 0, "storage": "values"}
         except _BandMissed as exc:
             # Degenerate problems (e.g. fuel-free descents, where T(lambda) jumps across the whole band)
@@ -240,12 +241,23 @@ def _solve_on(road: Road, v_ref_mps: float, bounds: DPBounds, method: str, grid:
             warnings.warn(f"lagrange DP on {road.name!r}: {exc}; fell back to method='exact'",
                           DPFallbackWarning, stacklevel=4)
     if method == "exact":
-        v, coast, lam, info = _solve_exact(tr, bounds, grid)
+        v, move, lam, info = _solve_exact(tr, bounds, grid)
         dual = float("nan")
-    # A coasting stage has T = 0 exactly; recomputing it from the speeds could land on T = 0+ and bill the
-    # fuel map's cut-off step (eq. 2 jumps from 0 to about lambda0 + lambda1 V + lambda5 V^2 at T = 0+).
-    torque = np.where(coast, 0.0, torque_for_step_nm(v[:-1], v[1:], road.grade, params, tr.ds_m))
+    # A coast stage has its move's torque exactly (the cut point, or 0 in neutral); recomputing it from the
+    # speeds could land a rounding error above the cut point and bill the bridge, or on T = 0+ and bill the fuel
+    # map's step there (eq. 2 jumps from 0 to about lambda0 + lambda1 V + lambda5 V^2 at T = 0+).
+    torque = torque_for_step_nm(v[:-1], v[1:], road.grade, params, tr.ds_m)
+    modes = np.full(p, DriveMode.DRIVE, dtype=np.int8)
+    coasts = [np.flatnonzero(move == c) for c in range(tr.n_coast)]
+    for c, at in enumerate(coasts):
+        torque[at] = tr.coast_torque(c, v[:-1][at])
     fuel = tr.stage_fuel(v[:-1], torque, road.grade)
+    grid_at = move < 0
+    modes[grid_at] = _grid_modes(v[:-1][grid_at], torque[grid_at], params)
+    for c, at in enumerate(coasts):
+        # The move's own fuel: a neutral coast burns the idle rate even where the bridge at T = 0 burns less.
+        fuel[at] = tr.coast_stage_fuel(c, v[:-1][at])
+        modes[at] = tr.coast_modes[c]
     t = np.concatenate([[0.0], np.cumsum(tr.ds_m / v[:-1])])
     pos = np.arange(p + 1) * tr.ds_m
     v_avg = np.concatenate([[bounds.v_init_mps], pos[1:] / t[1:]])
@@ -274,7 +286,7 @@ def _solve_on(road: Road, v_ref_mps: float, bounds: DPBounds, method: str, grid:
                       f"{s_final:.2f} m/s outside the terminal range and {shortfall:.3f} m/s outside the terminal "
                       f"average-speed bounds", DPSpeedBandWarning, stacklevel=4)
     gear = tr.gears(v[:-1], torque, road.grade)
-    for arr in (pos, v, v_avg, t, torque, fuel, gear):
+    for arr in (pos, v, v_avg, t, torque, fuel, gear, modes):
         arr.setflags(write=False)
     return DPSolution(
         road_name=road.name, method=method, v_ref_mps=float(v_ref_mps), bounds=bounds, grid=grid,
@@ -285,7 +297,7 @@ def _solve_on(road: Road, v_ref_mps: float, bounds: DPBounds, method: str, grid:
         n_fallback_steps=int(info["fallbacks"]), storage=str(info["storage"]), fallback=fallback,
         runtime_s=time.perf_counter() - t0, gear=gear, soft_band=tr.soft, speed_violation_max_mps=s_max,
         speed_violation_position_m=s_pos, speed_violation_integral_m=s_int, final_speed_violation_mps=s_final,
-        speed_penalty_kg=penalty, avg_speed_shortfall_mps=shortfall)
+        speed_penalty_kg=penalty, avg_speed_shortfall_mps=shortfall, modes=modes)
 
 
 def _solve(road: Road, v_ref_mps: float, params: VehicleParams, bounds: DPBounds, method: str, grid: DPGrid,

@@ -138,7 +138,8 @@ def _exact_stage(tr: _Transitions, ls: _LagSets, k: int, j_next: np.ndarray) -> 
     """Stored value array of stage ``k`` ``(n_v, n[k])`` from that of stage ``k + 1`` (Bellman step).
 
     ``J_k(i, tau) = min_j cost_k(i, j) + J_{k+1}(j, tau + delta_i)`` at the lag nodes and interval ends
-    of every row, over the grid successors ``j`` and the coasting successor (bilinear in speed and lag).
+    of every row, over the grid successors ``j`` and the coast moves (successor value bilinear in speed and
+    lag, plus the move's fuel).
     ``J_{k+1}`` is interpolated linearly on the global lag grid; a lag outside the interval of ``j``
     makes ``j`` infeasible.
     """
@@ -188,10 +189,12 @@ def _exact_stage(tr: _Transitions, ls: _LagSets, k: int, j_next: np.ndarray) -> 
             np.minimum(out[rows], val, out=out[rows])
         else:
             out[rows] = np.minimum(out[rows], val)
-    rows = np.flatnonzero((tr.coast_j[k] >= 0) & feas0)
-    if rows.size:
-        jl = tr.coast_j[k, rows]
-        a = tr.coast_w[k, rows][:, None]
+    for c in range(tr.n_coast):
+        rows = np.flatnonzero((tr.coast_j[c, k] >= 0) & feas0)
+        if rows.size == 0:
+            continue
+        jl = tr.coast_j[c, k, rows]
+        a = tr.coast_w[c, k, rows][:, None]
         sr = s[rows]
         bad = (sr < lo1[jl][:, None]) | (sr > hi1[jl][:, None])
         bad |= ((sr < lo1[jl + 1][:, None]) | (sr > hi1[jl + 1][:, None])) & (a > 1e-12)
@@ -202,7 +205,9 @@ def _exact_stage(tr: _Transitions, ls: _LagSets, k: int, j_next: np.ndarray) -> 
         flat += n1
         v_up = jf.take(flat)
         v_up += wr * (jf.take(flat + 1) - v_up)
-        val = v_lo + a * (v_up - v_lo)  # coasting burns no fuel (T = 0 is cut off)
+        val = v_lo + a * (v_up - v_lo)
+        if not tr.coast_free[c]:
+            val += tr.coast_fuel[c, rows][:, None]
         val[bad] = np.inf
         out[rows] = np.minimum(out[rows], val)
     if tr.soft:
@@ -229,8 +234,8 @@ def _exact_step(tr: _Transitions, ls: _LagSets, k: int, v_mps: float, tau_s: flo
                 ) -> tuple[float, float, bool, bool]:
     """Best move over stage ``k`` from the continuous state ``(v_mps, tau_s)``.
 
-    Returns the next speed [m/s], the next lag [s], whether the move is the coast and whether a fallback
-    was needed.
+    Returns the next speed [m/s], the next lag [s], the coast move taken (-1: a grid move) and whether a
+    fallback was needed.
     """
     s = tau_s + tr.ds_m / v_mps - tr.ds_m / ls.v_sched_mps
     j, fuel = tr.candidates(k, np.array([v_mps]))
@@ -239,17 +244,23 @@ def _exact_step(tr: _Transitions, ls: _LagSets, k: int, v_mps: float, tau_s: flo
     tot = np.where(inside & np.isfinite(fuel), fuel + val, np.inf)
     m = int(np.argmin(tot))
     best = tot[m]
-    if tr.coast:
-        vc, jl, a, ok = tr.coast_landing(k, np.array([v_mps]))
+    coast_best = None
+    for c in range(tr.n_coast):
+        vc, jl, a, ok, fc = tr.coast_landing(k, np.array([v_mps]), c)
         if ok[0]:
             rows = np.array([jl[0], jl[0] + 1])
             cv, cin, _ = _interp_rows(j_next, ls, k + 1, rows, s)
             c_ok = cin[0] and (cin[1] or a[0] <= 1e-12)
             c_val = cv[0] + a[0] * (cv[1] - cv[0])
+            if not tr.coast_free[c]:
+                c_val = c_val + fc[0]
             if c_ok and c_val < best:
+                best = c_val
                 lo = max(ls.lo[k + 1, rows[0]], ls.lo[k + 1, rows[1]]) if a[0] > 1e-12 else ls.lo[k + 1, rows[0]]
                 hi = min(ls.hi[k + 1, rows[0]], ls.hi[k + 1, rows[1]]) if a[0] > 1e-12 else ls.hi[k + 1, rows[0]]
-                return float(vc[0]), float(np.clip(s, lo, hi)), True, False
+                coast_best = (float(vc[0]), float(np.clip(s, lo, hi)), c, False)
+    if coast_best is not None:
+        return coast_best
     fallback = not best < _BIG / 2
     if fallback:
         ok = inside & np.isfinite(fuel)
@@ -257,13 +268,13 @@ def _exact_step(tr: _Transitions, ls: _LagSets, k: int, v_mps: float, tau_s: flo
             raise DPInfeasibleError(f"exact DP forward pass left the feasible set at stage {k}")
         m = int(np.argmax(ok))
     jm = int(j[m])
-    return float(tr.v[jm]), float(np.clip(s, ls.lo[k + 1, jm], ls.hi[k + 1, jm])), False, fallback
+    return float(tr.v[jm]), float(np.clip(s, ls.lo[k + 1, jm], ls.hi[k + 1, jm])), -1, fallback
 
 
 def _solve_exact(tr: _Transitions, bounds: DPBounds, grid: DPGrid
                  ) -> tuple[np.ndarray, np.ndarray, float, dict]:
-    """2-D DP over speed and lag. Returns speeds (P+1) [m/s], coasting flags (P), the implied multiplier
-    [kg/s] and run figures."""
+    """2-D DP over speed and lag. Returns speeds (P+1) [m/s], coast moves (P; -1: grid move), the implied
+    multiplier [kg/s] and run figures."""
     ls = _lag_sets(tr, bounds, grid)
     p, nv = tr.n_stages, tr.n_v
     i0 = tr.i0
@@ -301,7 +312,7 @@ def _solve_exact(tr: _Transitions, bounds: DPBounds, grid: DPGrid
 
     v = np.empty(p + 1)
     v[0] = tr.v[i0]
-    coast = np.zeros(p, dtype=bool)
+    move = np.full(p, -1, dtype=np.int8)
     tau = 0.0
     fallbacks = 0
     slopes = []
@@ -318,7 +329,7 @@ def _solve_exact(tr: _Transitions, bounds: DPBounds, grid: DPGrid
                 passes = 2
         for k in range(seg_start, seg_end):
             jn = value(k + 1)
-            v[k + 1], tau, coast[k], fb = _exact_step(tr, ls, k, float(v[k]), tau, jn)
+            v[k + 1], tau, move[k], fb = _exact_step(tr, ls, k, float(v[k]), tau, jn)
             fallbacks += int(fb)
             if k + 1 < p:
                 # Slope dJ/dtau of the nearest speed row at the new state: the implied multiplier.
@@ -335,4 +346,4 @@ def _solve_exact(tr: _Transitions, bounds: DPBounds, grid: DPGrid
     lam = float(np.median(slopes)) if slopes else float("nan")
     info = {"n_tau_nodes_max": int(ls.n.max()), "passes": passes, "fallbacks": fallbacks,
             "storage": "checkpoint" if checkpoint else "all"}
-    return v, coast, lam, info
+    return v, move, lam, info

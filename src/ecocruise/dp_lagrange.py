@@ -28,13 +28,14 @@ _MAX_SWEEPS = 40
 
 @dataclass(frozen=True, eq=False)
 class _LagrangePoint:
-    """One evaluated multiplier: |lambda| [kg/s], speeds (P+1), stage fuel and coasting flags (P), trip
-    time [s] and, with a soft band, the penalty of each stage's arrival point (P) [kg] (None: hard band)."""
+    """One evaluated multiplier: |lambda| [kg/s], speeds (P+1), stage fuel and coast moves (P; -1: a grid
+    move, else the index of the coast move in ``_Transitions.coast_modes``), trip time [s] and, with a soft
+    band, the penalty of each stage's arrival point (P) [kg] (None: hard band)."""
 
     lam: float
     v: np.ndarray
     fuel: np.ndarray
-    coast: np.ndarray
+    move: np.ndarray
     time_s: float
     pen: np.ndarray | None = None
 
@@ -48,7 +49,8 @@ def _lagrange_values(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np
     """Backward DP for a batch of multipliers.
 
     Returns the values ``(P+1, L, n_v)`` [kg] of fuel + lambda * time and the policy of the grid states
-    ``(P, L, n_v)`` (band column of the next node, or ``n_band`` for the coast). Infeasible nodes hold
+    ``(P, L, n_v)`` (band column of the next node, or ``n_band + m`` for coast move ``m``; the price of time
+    of a stage depends on its start speed only, so it is added once for every move). Infeasible nodes hold
     values >= ``_BIG / 2`` (finite, so that interpolating a coasting successor never forms ``0 * inf``).
     """
     n_l, nv, nb, p = lams.size, tr.n_v, tr.n_band, tr.n_stages
@@ -65,24 +67,28 @@ def _lagrange_values(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np
     rows = np.arange(n_l * nv)
     # Per-stage constants hoisted out of the loop (it runs P times per sweep).
     d_lo = tr.d_lo.tolist()
-    c_ok = tr.coast_j >= 0
-    c_any = c_ok.any(axis=1).tolist() if tr.coast else [False] * p
-    c_jl = np.where(c_ok, tr.coast_j, 0)
+    n_c = tr.n_coast
+    c_ok = tr.coast_j[:n_c] >= 0
+    c_any = c_ok.any(axis=2).tolist()
+    c_jl = np.where(c_ok, tr.coast_j[:n_c], 0)
     for k in range(p - 1, -1, -1):
         s0 = pad + d_lo[k]
         np.add(tr.cost[k][None, :, :], win[:, s0:s0 + nv, :], out=tot)
         b = flat.argmin(axis=1)
         jk = flat[rows, b].reshape(n_l, nv)
         b = b.reshape(n_l, nv)
-        if c_any[k]:
-            ok = c_ok[k]
-            jl = c_jl[k]
+        for m in range(n_c):
+            if not c_any[m][k]:
+                continue
+            jl = c_jl[m, k]
             jn = values[k + 1]
             j0 = jn[:, jl]
-            cv = j0 + tr.coast_w[k][None, :] * (jn[:, jl + 1] - j0)
-            use = ok[None, :] & (cv < jk)
+            cv = j0 + tr.coast_w[m, k][None, :] * (jn[:, jl + 1] - j0)
+            if not tr.coast_free[m]:
+                cv += tr.coast_fuel[m][None, :]
+            use = c_ok[m, k][None, :] & (cv < jk)
             jk = np.where(use, cv, jk)
-            b = np.where(use, nb, b)
+            b = np.where(use, nb + m, b)
         policy[k] = b
         jk += time_cost
         if tr.soft:
@@ -98,8 +104,8 @@ def _lagrange_step(tr: _Transitions, k: int, v_mps: np.ndarray, j_next: np.ndarr
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Best move over stage ``k`` from any speeds ``v_mps`` ``(K,)`` against values ``j_next`` ``(K, n_v)``.
 
-    Returns the next speeds [m/s], the stage fuel [kg], whether the move is the coast and the next node
-    (-1 after a coast).
+    Returns the next speeds [m/s], the stage fuel [kg], the coast move taken (-1: a grid move) and the next
+    node (-1 after a coast).
     """
     ar = np.arange(v_mps.size)
     j, fuel = tr.candidates(k, v_mps)
@@ -109,16 +115,20 @@ def _lagrange_step(tr: _Transitions, k: int, v_mps: np.ndarray, j_next: np.ndarr
     node = j[ar, m]
     v_next = tr.v[node]
     f = fuel[ar, m]
-    use = np.zeros(v_mps.size, dtype=bool)
-    if tr.coast:
-        vc, jl, a, ok = tr.coast_landing(k, v_mps)
+    move = np.full(v_mps.size, -1, dtype=np.int8)
+    for c in range(tr.n_coast):
+        vc, jl, a, ok, fc = tr.coast_landing(k, v_mps, c)
         cv = j_next[ar, jl] + a * (j_next[ar, jl + 1] - j_next[ar, jl])
+        if not tr.coast_free[c]:
+            cv = cv + fc
         use = ok & (cv < best)
         if use.any():
+            best = np.where(use, cv, best)
             v_next = np.where(use, vc, v_next)
-            f = np.where(use, 0.0, f)
+            f = np.where(use, fc, f)
             node = np.where(use, -1, node)
-    return v_next, f, use, node
+            move[use] = c
+    return v_next, f, move, node
 
 
 def _node_index(tr: _Transitions, v_mps: np.ndarray | float) -> np.ndarray:
@@ -137,13 +147,14 @@ def _rollout(tr: _Transitions, values: np.ndarray, policy: np.ndarray, v_start: 
     stored values. With ``head`` and ``switch``, lane ``q`` copies ``head`` until stage ``switch[q]``.
     With ``merge`` (the speeds of a path that follows the same policy), a lane that reaches the same
     state stops there, since it would follow that path from then on. Returns speeds ``(K, P+1)``, stage
-    fuel and coasting flags ``(K, P)`` (filled from ``k_start``) and the stage where each lane stopped.
+    fuel and coast moves ``(K, P)`` (-1: grid move; filled from ``k_start``) and the stage where each lane
+    stopped.
     """
     p, nb, nv = tr.n_stages, tr.n_band, tr.n_v
     n_k = v_start.size
     v = np.zeros((n_k, p + 1))
     fuel = np.zeros((n_k, p))
-    coast = np.zeros((n_k, p), dtype=bool)
+    move = np.full((n_k, p), -1, dtype=np.int8)
     v[:, k_start] = v_start
     node = _node_index(tr, v_start)
     head_node = _node_index(tr, head.v) if head is not None else None
@@ -157,14 +168,16 @@ def _rollout(tr: _Transitions, values: np.ndarray, policy: np.ndarray, v_start: 
         b = policy[k][lanes, nd]
         nxt = nd + (int(tr.d_lo[k]) + b)
         vk = v_pad[nxt + pad]
-        is_c = b == nb
+        is_c = b >= nb
         if is_c.any():
-            vk = np.where(is_c, tr.coast_v[k, nd], vk)
-            fk = np.where(is_c, 0.0, tr.cost[k][nd, np.minimum(b, nb - 1)])
+            c = np.where(is_c, b - nb, 0)
+            vk = np.where(is_c, tr.coast_v[c, k, nd], vk)
+            fk = np.where(is_c, tr.coast_fuel[c, nd], tr.cost[k][nd, np.minimum(b, nb - 1)])
             nxt = np.where(is_c, -1, nxt)
+            ck = np.where(is_c, c, -1).astype(np.int8)
         else:
             fk = tr.cost[k][nd, b]
-        ck = is_c
+            ck = np.full(n_k, -1, dtype=np.int8)
         off = np.flatnonzero((node < 0) & live)
         if off.size:
             vo, fo, co, no = _lagrange_step(tr, k, v[off, k], values[k + 1][lanes[off]])
@@ -174,9 +187,9 @@ def _rollout(tr: _Transitions, values: np.ndarray, policy: np.ndarray, v_start: 
             if copy.any():
                 vk = np.where(copy, head.v[k + 1], vk)
                 fk = np.where(copy, head.fuel[k], fk)
-                ck = np.where(copy, head.coast[k], ck)
+                ck = np.where(copy, head.move[k], ck)
                 nxt = np.where(copy, head_node[k + 1], nxt)
-        v[:, k + 1], fuel[:, k], coast[:, k] = vk, fk, ck
+        v[:, k + 1], fuel[:, k], move[:, k] = vk, fk, ck
         node = nxt
         if merge is not None:
             done = live & (vk == merge[k + 1]) & (switch <= k + 1)
@@ -185,7 +198,7 @@ def _rollout(tr: _Transitions, values: np.ndarray, policy: np.ndarray, v_start: 
                 live &= ~done
                 if not live.any():
                     break
-    return v, fuel, coast, end
+    return v, fuel, move, end
 
 
 def _steady_lambda(params: VehicleParams, v_mps: float) -> float:
@@ -206,7 +219,7 @@ def _path_splices(tr: _Transitions, paths: list[_LagrangePoint], meets
                   ) -> tuple[np.ndarray, np.ndarray, float] | None:
     """Least-fuel path meeting the target among the evaluated paths and their single switches.
 
-    Returns (speeds, coasting flags, objective [kg]: fuel plus a soft band's penalty), or None if none meets it.
+    Returns (speeds, coast moves, objective [kg]: fuel plus a soft band's penalty), or None if none meets it.
 
     Notes
     -----
@@ -222,7 +235,7 @@ def _path_splices(tr: _Transitions, paths: list[_LagrangePoint], meets
     scores = [q.score for q in paths]
     for q, sc in zip(paths, scores, strict=True):
         if meets(q.time_s) and sc.sum() < best_f:
-            best_f, best = float(sc.sum()), (q.v, q.coast)
+            best_f, best = float(sc.sum()), (q.v, q.move)
     pre = [(np.concatenate([[0.0], np.cumsum(ds / q.v[:-1])]), np.concatenate([[0.0], np.cumsum(sc)]))
            for q, sc in zip(paths, scores, strict=True)]
     suf = [(np.concatenate([np.cumsum((ds / q.v[:-1])[::-1])[::-1], [0.0]]),
@@ -246,8 +259,8 @@ def _path_splices(tr: _Transitions, paths: list[_LagrangePoint], meets
             if f[k] < best_f:
                 best_f = float(f[k])
                 v = np.concatenate([qa.v[:k + 1], qb.v[k + 1:]])
-                coast = np.concatenate([qa.coast[:k], [False], qb.coast[k + 1:]])
-                best = (v, coast)
+                move = np.concatenate([qa.move[:k], np.array([-1], dtype=np.int8), qb.move[k + 1:]])
+                best = (v, move)
     if best is None:
         return None
     return best[0], best[1], best_f
@@ -255,8 +268,8 @@ def _path_splices(tr: _Transitions, paths: list[_LagrangePoint], meets
 
 def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m: float
                     ) -> tuple[np.ndarray, np.ndarray, float, int, float]:
-    """Multiplier search. Returns speeds (P+1) [m/s], coasting flags (P), lambda [kg/s], DP passes and the
-    dual value [kg].
+    """Multiplier search. Returns speeds (P+1) [m/s], coast moves (P; -1: grid move), lambda [kg/s], DP passes
+    and the dual value [kg].
 
     Notes
     -----
@@ -287,10 +300,10 @@ def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m
             raise (DPInfeasibleError if tr.soft else _BandInfeasible)(
                 "no feasible speed profile: the torque and speed bounds cannot be met over the whole road")
         n_l = lams.size
-        v, fuel, coast, _ = _rollout(tr, values, policy, np.full(n_l, tr.v[tr.i0]), 0, np.arange(n_l))
+        v, fuel, move, _ = _rollout(tr, values, policy, np.full(n_l, tr.v[tr.i0]), 0, np.arange(n_l))
         times = tr.ds_m * np.sum(1.0 / v[:, :-1], axis=1)
         pen = tr.arrival_penalty(v) if tr.soft else [None] * n_l
-        new = [_LagrangePoint(abs(float(lam)), v[n], fuel[n], coast[n], float(times[n]), pen[n])
+        new = [_LagrangePoint(abs(float(lam)), v[n], fuel[n], move[n], float(times[n]), pen[n])
                for n, lam in enumerate(lams)]
         evaluated.extend(new)
         return new
@@ -304,7 +317,7 @@ def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m
     pts = sweep(ladder)
     t0 = pts[0].time_s
     if t_min - 1e-9 <= t0 <= t_max + 1e-9:
-        return pts[0].v, pts[0].coast, 0.0, passes, float(pts[0].score.sum())
+        return pts[0].v, pts[0].move, 0.0, passes, float(pts[0].score.sum())
     # Too slow: search lambda > 0; too fast: lambda < 0 (a reward on time).
     sign = 1.0 if t0 > t_max else -1.0
     if sign < 0:
@@ -324,7 +337,7 @@ def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m
     fail, meet = bracket(pts, pts[0])
     while meet is None:
         if tr.soft and fail.lam >= lam_cap * (1.0 - 1e-12):
-            return fail.v, fail.coast, sign * fail.lam, passes, float("nan")
+            return fail.v, fail.move, sign * fail.lam, passes, float("nan")
         if fail.lam >= lam_cap:
             side = "target" if sign > 0 else "maximum"
             v_best = distance_m / fail.time_s
@@ -362,5 +375,5 @@ def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m
     if found is None:
         raise _BandMissed(f"no Lagrange path (or splice) has its terminal average speed in "
                           f"[{bounds.v_avg_target_mps}, {bounds.v_avg_max_mps}] m/s")
-    v, coast, _ = found
-    return v, coast, sign * meet.lam, passes, dual
+    v, move, _ = found
+    return v, move, sign * meet.lam, passes, dual

@@ -1,8 +1,9 @@
 """The DP's stage transitions: speed grid, banded stage costs and coasting moves (both methods).
 
 :func:`_build_transitions` discretizes the problem once per road, bounds and grid: the speed nodes (extended
-past the band when it is soft), the torque-feasible moves between nodes with their fuel under the DP's
-gear model (``DPGrid.gear_model``), and the coasting moves that end between nodes. Both methods
+past the band when it is soft), the torque-feasible moves between nodes with their fuel (the least fuel over
+the driveline modes at ``T <= 0``, the DP's gear model ``DPGrid.gear_model`` above), and the coasting moves
+that end between nodes (in gear with the injection cut, and in neutral where the vehicle may). Both methods
 (:mod:`ecocruise.dp_lagrange`, :mod:`ecocruise.dp_exact`) and every target of a frontier solve on the
 same :class:`_Transitions`, so this is kept apart from either method. The discretization is described in
 :mod:`ecocruise.dp`.
@@ -16,19 +17,23 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from .coasting import DriveMode
 from .dp_types import _BIG, _EPS_NM, DPBounds, DPGrid, DPInfeasibleError, _BandInfeasible
 from .plant import ShiftSchedule
 from .road import Road
 from .units import S_PER_H
 from .vehicle import (
     VehicleParams,
+    cut_torque_6th_nm,
     engine_fuel_rate_in_gear_kg_h,
     equilibrium_torque_nm,
     fuel_rate_kg_h,
     gear_for_force,
     gear_request_limits_6th_nm,
+    least_fuel_rate_kg_h,
     max_tractive_torque_6th_nm,
-    stage_fuel_kg,
+    neutral_available,
+    neutral_fuel_rate_kg_h,
     step_speed,
     torque_for_step_nm,
 )
@@ -43,9 +48,11 @@ class _Transitions:
     """Speed grid, banded stage costs of grid-to-grid transitions and the coasting transitions.
 
     ``cost[k, i, b]`` is the fuel [kg] of going from node ``i`` to node ``i + d_lo[k] + b`` over stage ``k``
-    (inf when the torque is out of bounds or the node is off the grid). Coasting from node ``i`` (``T = 0``,
-    fuel cut) lands at ``coast_v[k, i]``, between nodes ``coast_j[k, i]`` and ``coast_j[k, i] + 1`` with
-    weight ``coast_w[k, i]`` on the upper one (``coast_j = -1``: not available). With a soft band, ``pen[i]``
+    (inf when the torque is out of bounds or the node is off the grid). Coast move ``m`` (driveline mode
+    ``coast_modes[m]``: ``CUT`` at the cut point ``T6_cut(V)``, ``NEUTRAL`` at ``T6 = 0``) from node ``i``
+    lands at ``coast_v[m, k, i]``, between nodes ``coast_j[m, k, i]`` and ``coast_j[m, k, i] + 1`` with weight
+    ``coast_w[m, k, i]`` on the upper one (``coast_j = -1``: not available), and burns ``coast_fuel[m, i]``
+    [kg] (``coast_free[m]``: zero everywhere). With a soft band, ``pen[i]``
     is the penalty [kg] of a point ``k = 1..P-1`` at node ``i`` and ``pen_final[i]`` that of the terminal point
     (both zero, and unused, with the hard band); nodes ``i_lo .. i_hi`` lie inside the speed band.
     """
@@ -60,6 +67,9 @@ class _Transitions:
     coast_j: np.ndarray
     coast_w: np.ndarray
     coast_v: np.ndarray
+    coast_fuel: np.ndarray
+    coast_modes: tuple[int, ...]
+    coast_free: tuple[bool, ...]
     grade: np.ndarray
     params: VehicleParams
     torque_min_nm: float
@@ -93,6 +103,19 @@ class _Transitions:
     @property
     def v_step(self) -> float:
         return float(self.v[1] - self.v[0])
+
+    @property
+    def n_coast(self) -> int:
+        """Coast moves offered (0 with ``DPGrid(coast=False)`` or torque bounds that exclude them)."""
+        return len(self.coast_modes) if self.coast else 0
+
+    def coast_torque(self, m: int, v_mps: np.ndarray) -> np.ndarray:
+        """Torque [Nm] of coast move ``m`` from start speed(s) ``v_mps`` [m/s]: the cut point, or 0 in neutral."""
+        return _coast_torque(self.coast_modes[m], v_mps, self.params)
+
+    def coast_stage_fuel(self, m: int, v_mps: np.ndarray) -> np.ndarray:
+        """Fuel [kg] of coast move ``m`` from start speed(s) ``v_mps`` [m/s]."""
+        return _coast_fuel(self.coast_modes[m], v_mps, self.params, self.ds_m)
 
     def torque_max_at(self, v_mps: np.ndarray) -> np.ndarray:
         """Upper torque bound [Nm] of a stage that starts at speed(s) ``v_mps`` [m/s].
@@ -164,18 +187,67 @@ class _Transitions:
         ok &= (torque >= self.torque_min_nm - _EPS_NM) & (torque <= t_max + _EPS_NM)
         return j, np.where(ok, self.stage_fuel(vk, torque, self.grade[k], k), np.inf)
 
-    def coast_landing(self, k: int, v_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Coasting (``T = 0``) from speeds ``v_mps``: next speed, lower node, weight and availability."""
-        vc = step_speed(v_mps, 0.0, self.grade[k], self.params, self.ds_m)
+    def coast_landing(self, k: int, v_mps: np.ndarray, m: int = 0
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Coast move ``m`` over stage ``k`` from speeds ``v_mps``: next speed, lower node, weight, availability
+        and the stage fuel [kg]."""
+        t6 = self.coast_torque(m, v_mps)
+        vc = step_speed(v_mps, t6, self.grade[k], self.params, self.ds_m)
         x = (vc - self.v[0]) / self.v_step
-        ok = (x >= -1e-9) & (x <= self.n_v - 1 + 1e-9) & self.coast
+        ok = (x >= -1e-9) & (x <= self.n_v - 1 + 1e-9) & self.coast & (t6 >= self.torque_min_nm - _EPS_NM)
         x = np.minimum(np.maximum(x, 0.0), self.n_v - 1.0)
         jl = np.minimum(x.astype(np.int64), self.n_v - 2)
-        return np.asarray(vc, dtype=float), jl, x - jl, ok
+        return np.asarray(vc, dtype=float), jl, x - jl, ok, self.coast_stage_fuel(m, v_mps)
 
 
 #: The shift schedule the DP's gear model follows: the plant's default.
 _SCHEDULE = ShiftSchedule()
+
+
+def _coast_modes(params: VehicleParams) -> tuple[int, ...]:
+    """The coast moves a vehicle offers: in gear with the injection cut, and neutral where it may coast in it.
+
+    With the ideal coast model the cut point is 0 Nm and there is no neutral: the one free coast at ``T = 0``.
+    """
+    return (int(DriveMode.CUT), int(DriveMode.NEUTRAL)) if neutral_available(params) else (int(DriveMode.CUT),)
+
+
+def _coast_torque(mode: int, v_mps: np.ndarray, params: VehicleParams) -> np.ndarray:
+    """Torque [Nm] of a coast in ``mode`` from start speed(s) ``v_mps``: the cut point ``T6_cut(V)`` (the
+    engine motoring in gear, zero fuel) or 0 (neutral: the wheels see no engine torque)."""
+    if mode == DriveMode.CUT:
+        return cut_torque_6th_nm(v_mps, params)
+    return np.zeros(np.shape(v_mps))
+
+
+def _coast_fuel(mode: int, v_mps: np.ndarray, params: VehicleParams, ds_m: float) -> np.ndarray:
+    """Fuel [kg] of a coast stage in ``mode`` from start speed(s) ``v_mps``: none with the injection cut, the
+    idle rate over the stage's time in neutral (the DP's stage convention ``ds * rate / (3600 V)``)."""
+    v = np.asarray(v_mps, dtype=float)
+    if mode == DriveMode.CUT:
+        return np.zeros(v.shape)
+    return ds_m * neutral_fuel_rate_kg_h(params) / (S_PER_H * v)
+
+
+def _least_rate(torque_nm: np.ndarray, rate_kg_h: np.ndarray, idle_kg_h: float) -> np.ndarray:
+    """The least fuel rate [kg/h] over the driveline modes from the in-gear rate ``rate_kg_h`` of
+    :func:`~ecocruise.vehicle.fuel_rate_kg_h`: where ``T <= 0`` and the bridge burns more than the idle rate
+    ``idle_kg_h`` (inf: no neutral), neutral with the brakes.
+
+    The rate of :func:`~ecocruise.vehicle.least_fuel_rate_kg_h`, bit for bit (at or below the cut point the
+    in-gear rate is already zero), without evaluating the map twice: the stage costs of every transition
+    pass through here.
+    """
+    if not math.isfinite(idle_kg_h):
+        return rate_kg_h
+    low = (torque_nm <= 0.0) & (rate_kg_h > idle_kg_h)
+    return np.where(low, idle_kg_h, rate_kg_h) if low.any() else rate_kg_h
+
+
+def _grid_modes(v_mps: np.ndarray, torque_nm: np.ndarray, params: VehicleParams) -> np.ndarray:
+    """Driveline mode (int8 :class:`~ecocruise.coasting.DriveMode`) of grid stages: the mode
+    :func:`~ecocruise.vehicle.least_fuel_rate_kg_h` chooses for the torque (``DRIVE`` above 0)."""
+    return np.asarray(least_fuel_rate_kg_h(v_mps, torque_nm, params)[1], dtype=np.int8)
 
 
 def _billed_gear(v: np.ndarray, t: np.ndarray, grade: np.ndarray, params: VehicleParams, gear_model: str
@@ -186,9 +258,10 @@ def _billed_gear(v: np.ndarray, t: np.ndarray, grade: np.ndarray, params: Vehicl
     if gear_model == "sixth":
         return None
     top = params.powertrain.n_gears
-    # Top gear first, from the speeds alone (a lane's speed is shared by all its candidate torques).
+    # Top gear first, from the speeds alone (a lane's speed is shared by all its candidate torques). A request
+    # T <= 0 is billed at the least fuel over the driveline modes, which is written for top gear.
     lo, hi = gear_request_limits_6th_nm(v, params, _SCHEDULE, gear=top)
-    low = ~((t >= lo) & (t <= hi))
+    low = ~((t >= lo) & (t <= hi)) & (t > 0.0)
     if not low.any():
         return None
     if gear_model == "climb":
@@ -201,14 +274,17 @@ def _billed_gear(v: np.ndarray, t: np.ndarray, grade: np.ndarray, params: Vehicl
 
 def _stage_fuel(v_mps: np.ndarray, torque_nm: np.ndarray, grade: np.ndarray, params: VehicleParams, ds_m: float,
                 gear_model: str) -> np.ndarray:
-    """Fuel [kg] of stages (start speed [m/s], torque [Nm], grade [-]) under ``gear_model``: eq. 2 in top
-    gear (the bits of :func:`~ecocruise.vehicle.stage_fuel_kg`), the engine map in the billed gear elsewhere.
+    """Fuel [kg] of grid stages (start speed [m/s], torque [Nm], grade [-]) under ``gear_model``.
 
-    The same gears and bits as :func:`_scheduled_costs` (the same request limits, evaluated per entry).
+    ``T <= 0``: the least fuel over the driveline modes (:func:`~ecocruise.vehicle.least_fuel_rate_kg_h`: the
+    injection cut with the brakes, the bridge, or neutral with the brakes). ``T > 0``: eq. 2 in top gear (the
+    bits of :func:`~ecocruise.vehicle.stage_fuel_kg`), the engine map in the billed gear elsewhere. The same
+    gears and bits as :func:`_build_transitions` with :func:`_scheduled_costs` (the same request limits,
+    evaluated per entry).
     """
     v = np.asarray(v_mps, dtype=float)
     t = np.asarray(torque_nm, dtype=float)
-    rate = fuel_rate_kg_h(v, t, params)
+    rate = _least_rate(t, fuel_rate_kg_h(v, t, params), neutral_fuel_rate_kg_h(params))
     gear = _billed_gear(v, t, grade, params, gear_model)
     if gear is not None:
         down = gear != params.powertrain.n_gears
@@ -313,7 +389,7 @@ def _scheduled_costs(cost: np.ndarray, ok: np.ndarray, torque: np.ndarray, v: np
     """
     n = lim_lo.shape[0]
     held = (torque >= lim_lo[-1][None, :, None]) & (torque <= lim_hi[-1][None, :, None])
-    use = ok & ~held
+    use = ok & ~held & (torque > 0.0)  # T <= 0: the least fuel over the modes (see _billed_gear)
     nb = cost.shape[2]
     if grade is not None:
         # The gear that holds the start speed on the stage's grade (top gear off the climbs) bills every
@@ -403,13 +479,16 @@ def _build_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid
     x_tab = dv_tab * v3 / ds
     del j_tab, dv_tab
     a1, a2, a3, a4, a0 = params.alpha1, params.alpha2, params.alpha3, params.alpha4, params.alpha0
+    idle = neutral_fuel_rate_kg_h(params)
     for k0 in range(0, g.size, grid.chunk_stages):
         k1 = min(k0 + grid.chunk_stages, g.size)
         di = d_index[k0:k1]
         resist = a1 * g[k0:k1, None, None] + a2 + a3 * v3 + a4 * v3 * v3
         torque = (x_tab[di] + resist) / a0
         ok = on_tab[di] & (torque >= bounds.torque_min_nm - _EPS_NM) & (torque <= t_hi)
-        chunk = np.where(ok, stage_fuel_kg(v3, torque, params, ds), np.inf)
+        # The expression of stage_fuel_kg (the same bits in top gear), with the least fuel over the modes at T <= 0.
+        chunk = np.where(ok, ds * _least_rate(torque, fuel_rate_kg_h(v3, torque, params), idle) / (S_PER_H * v3),
+                         np.inf)
         if lims is not None:
             if gear_model == "schedule":
                 _scheduled_costs(chunk, ok, torque, v, lims[0], lims[1], params, ds, None)
@@ -427,17 +506,30 @@ def _build_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid
         raise DPInfeasibleError(f"no speed node (step {dv} m/s from Vi = {bounds.v_init_mps}) lies in the "
                                 f"terminal speed range [{vf_lo}, {vf_hi}] m/s")
     coast = bool(grid.coast and bounds.torque_min_nm <= 0.0 <= float(tmax_node.min()))
-    vc = step_speed(v[None, :], 0.0, g[:, None], params, ds)
-    x = (vc - v[0]) / dv
-    c_ok = (x >= -1e-9) & (x <= nv - 1 + 1e-9) & coast
-    x = np.clip(x, 0.0, nv - 1.0)
-    coast_j = np.minimum(x.astype(np.int64), nv - 2)
-    coast_w = x - coast_j
+    modes = _coast_modes(params)
+    coast_j = np.empty((len(modes), g.size, nv), dtype=np.int64)
+    coast_w = np.empty((len(modes), g.size, nv))
+    coast_v = np.empty((len(modes), g.size, nv))
+    coast_fuel = np.empty((len(modes), nv))
+    for m, mode in enumerate(modes):
+        t6 = _coast_torque(mode, v, params)
+        vc = step_speed(v[None, :], t6[None, :], g[:, None], params, ds)
+        x = (vc - v[0]) / dv
+        # A cut point below the lower torque bound is no move (the bound is a brake limit, not a drag limit).
+        c_ok = (x >= -1e-9) & (x <= nv - 1 + 1e-9) & coast & (t6 >= bounds.torque_min_nm - _EPS_NM)[None, :]
+        x = np.clip(x, 0.0, nv - 1.0)
+        jl = np.minimum(x.astype(np.int64), nv - 2)
+        coast_j[m] = np.where(c_ok, jl, -1)
+        coast_w[m] = x - jl
+        coast_v[m] = vc
+        coast_fuel[m] = _coast_fuel(mode, v, params, ds)
+    coast_free = tuple(bool(not np.any(coast_fuel[m])) for m in range(len(modes)))
     band = (float(bounds.v_min_mps), float(bounds.v_max_mps))
     i_lo = int(np.argmax(v >= band[0] - 1e-9))
     i_hi = int(nv - 1 - np.argmax(v[::-1] <= band[1] + 1e-9))
     tr = _Transitions(v=v, i0=i0, final_ok=final_ok, ds_m=ds, dt_s=ds / v, d_lo=d_lo, cost=cost,
-                      coast_j=np.where(c_ok, coast_j, -1), coast_w=coast_w, coast_v=vc, grade=g, params=params,
+                      coast_j=coast_j, coast_w=coast_w, coast_v=coast_v, coast_fuel=coast_fuel,
+                      coast_modes=modes, coast_free=coast_free, grade=g, params=params,
                       torque_min_nm=float(bounds.torque_min_nm), torque_cap_nm=cap, tmax_node=tmax_node,
                       coast=coast, gear_model=gear_model, soft=soft, band_mps=band,
                       final_range_mps=(float(vf_lo), float(vf_hi)), pen=np.zeros(nv), pen_final=np.zeros(nv),

@@ -339,13 +339,15 @@ class DPSolution:
         Grid points ``S(k) = k*ds``, ``P + 1`` values [m].
     v_mps
         Speed at the grid points, ``P + 1`` values [m/s]; ``v_mps[0] = Vi``. Speed nodes, except after a
-        coasting stage (``T = 0``), whose end speed lies between nodes.
+        coast move (see :attr:`modes`), whose end speed lies between nodes.
     v_avg_mps
         Average speed ``S(k)/t(k)``, ``P + 1`` values [m/s]; ``v_avg_mps[0] = Vi`` (eq. 8i).
     time_s
         Cumulative time at the grid points, ``P + 1`` values starting at 0 [s] (eq. 8b).
     torque_nm
-        Engine torque of each stage, ``P`` values [Nm], from the discrete dynamics (eq. 8a inverted).
+        Engine torque of each stage, ``P`` values [Nm], 6th-gear-equivalent at the wheel (brakes included): from
+        the discrete dynamics (eq. 8a inverted), or a coast move's exactly (the cut point
+        :func:`~ecocruise.vehicle.cut_torque_6th_nm` in gear, 0 in neutral).
     stage_fuel_kg
         Fuel of each stage, ``P`` values [kg]; ``fuel_kg`` is their sum (eq. 7).
     dual_bound_kg
@@ -395,6 +397,12 @@ class DPSolution:
     avg_speed_shortfall_mps
         Distance of the terminal average speed outside ``[v_avg_target_mps, v_avg_max_mps]`` (8g) [m/s]; only a
         soft band can leave it above 0 (the multiplier cap ``soft_lambda_max_kg_per_s``).
+    modes
+        Driveline mode of each stage, ``P`` values (int8 :class:`~ecocruise.coasting.DriveMode`): ``CUT`` or
+        ``NEUTRAL`` for a coast move (torque exactly the cut point, or 0), and for a grid move the mode
+        :func:`~ecocruise.vehicle.least_fuel_rate_kg_h` bills its torque in (``CUT`` with the brakes at or below
+        the cut point, ``NEUTRAL`` with the brakes or ``DRIVE`` on the bridge between it and 0, ``DRIVE`` above
+        0). A controller replaying the plan commands this mode with :attr:`torque_nm`.
     """
 
     road_name: str
@@ -429,6 +437,13 @@ class DPSolution:
     final_speed_violation_mps: float
     speed_penalty_kg: float
     avg_speed_shortfall_mps: float
+    modes: np.ndarray
+
+    @property
+    def coasting(self) -> np.ndarray:
+        """Stages without engine drive, ``P`` booleans: mode ``CUT`` or ``NEUTRAL`` (then ``T <= 0``; the
+        friction brakes may add to the coast)."""
+        return self.modes != 0  # DriveMode.DRIVE
 
     @property
     def distance_m(self) -> float:
