@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import warnings
 
@@ -11,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ecocruise import dp
+from ecocruise.coasting import IDEAL_COAST, DriveMode
 from ecocruise.dp import (
     DPBounds,
     DPBoundsViolationWarning,
@@ -27,12 +29,15 @@ from ecocruise.vehicle import (
     FORD_ESCAPE_2015,
     engine_fuel_rate_in_gear_kg_h,
     max_tractive_torque_6th_nm,
+    neutral_fuel_rate_kg_h,
     stage_fuel_kg,
     step_speed,
     torque_for_step_nm,
 )
 
 P = FORD_ESCAPE_2015
+#: The paper model's free coast (labelled option): what the model properties of the ideal physics are shown on.
+IDEAL = dataclasses.replace(P, coast_model=IDEAL_COAST)
 
 
 @pytest.fixture(scope="module")
@@ -87,13 +92,7 @@ def _check_trajectory(sol: DPSolution, road: Road, tol_v: float = 1e-9) -> None:
     # Eq. 8a (explicit Euler) reproduces the speeds from the torques; 8b the times.
     np.testing.assert_allclose(step_speed(v[:-1], sol.torque_nm, road.grade, P, road.ds_m), v[1:], atol=1e-9)
     np.testing.assert_allclose(np.diff(t), road.ds_m / v[:-1], rtol=1e-12)
-    # Eq. 2 (the very bits of stage_fuel_kg) where the stage is billed in top gear, the engine map in its gear
-    # elsewhere.
-    top = sol.gear == 6
-    np.testing.assert_array_equal(sol.stage_fuel_kg[top], stage_fuel_kg(v[:-1], sol.torque_nm, P, road.ds_m)[top])
-    v_low = v[:-1][~top]
-    in_gear = engine_fuel_rate_in_gear_kg_h(v_low, sol.torque_nm[~top], sol.gear[~top], P)
-    np.testing.assert_allclose(sol.stage_fuel_kg[~top], road.ds_m * in_gear / (3600.0 * v_low), rtol=1e-12)
+    _check_stage_fuel(sol, road)
 
     assert sol.fuel_kg == pytest.approx(sol.stage_fuel_kg.sum(), rel=1e-12)
     assert sol.v_avg_mps[0] == pytest.approx(b.v_init_mps)
@@ -104,6 +103,25 @@ def _check_trajectory(sol: DPSolution, road: Road, tol_v: float = 1e-9) -> None:
     assert sol.n_v_avg_violations == int(np.sum(~inside))
     if sol.method == "exact":
         assert sol.n_v_avg_violations == 0
+
+
+def _check_stage_fuel(sol: DPSolution, road: Road) -> None:
+    """Each stage's fuel is its mode's: T > 0 eq. 2 (the very bits of stage_fuel_kg) where billed in top gear, the
+    engine map in its gear elsewhere; T <= 0 (top gear) nothing in CUT, the idle rate in NEUTRAL, the bridge in
+    DRIVE."""
+    v, t, ds = sol.v_mps[:-1], sol.torque_nm, road.ds_m
+    top = sol.gear == 6
+    assert np.all(top[t <= 0.0])
+    drive = sol.modes == DriveMode.DRIVE
+    np.testing.assert_array_equal(sol.stage_fuel_kg[top & drive], stage_fuel_kg(v, t, P, ds)[top & drive])
+    low = ~top
+    in_gear = engine_fuel_rate_in_gear_kg_h(v[low], t[low], sol.gear[low], P)
+    np.testing.assert_allclose(sol.stage_fuel_kg[low], ds * in_gear / (3600.0 * v[low]), rtol=1e-12)
+    assert np.all(sol.stage_fuel_kg[sol.modes == DriveMode.CUT] == 0.0)
+    neutral = sol.modes == DriveMode.NEUTRAL
+    np.testing.assert_allclose(sol.stage_fuel_kg[neutral], ds * neutral_fuel_rate_kg_h(P) / (3600.0 * v[neutral]),
+                               rtol=1e-15)
+    assert np.all(t[~drive] <= 0.0)
 
 
 def _check_soft_report(sol: DPSolution, road: Road) -> None:
@@ -276,25 +294,34 @@ def test_flat_road_holds_reference_speed(method, v_ref):
 
 
 def test_flat_road_pulse_and_glide_at_light_load():
-    """At 22 m/s the cruise torque (77 Nm) is far below the map's best fuel per work (about 120 Nm), and
-    fuel is cut at T <= 0: alternating a short pulse with a coast beats steady cruise (model property)."""
+    """At 22 m/s the cruise torque (77 Nm) is far below the map's best fuel per work (about 120 Nm). With the
+    ideal free coast, alternating a short pulse with a coast beats steady cruise (a property of that model);
+    with the honest physics a coast pays the engine's drag or the idle fuel, and steady cruise is optimal."""
     road = Road("flat", 30.0, np.zeros(150))
     bounds = DPBounds.around(22.0, v_final_min_mps=22.0)
-    sol = solve_dp(road, 22.0, bounds=bounds)
     steady = float(stage_fuel_kg(22.0, torque_for_step_nm(22.0, 22.0, 0.0, P, 30.0), P, 30.0)) * 150
-    assert sol.fuel_kg < steady * (1 - 5e-3)
-    assert np.mean(sol.torque_nm == 0.0) > 0.1
-    assert np.max(np.abs(sol.v_mps - 22.0)) < 0.5
+    ideal = solve_dp(road, 22.0, IDEAL, bounds=bounds)
+    assert ideal.fuel_kg < steady * (1 - 5e-3)
+    assert np.mean(ideal.torque_nm == 0.0) > 0.1 and np.all(ideal.modes[ideal.torque_nm <= 0] == DriveMode.CUT)
+    assert np.max(np.abs(ideal.v_mps - 22.0)) < 0.5
+    honest = solve_dp(road, 22.0, bounds=bounds)
+    assert honest.fuel_kg <= steady * (1 + 1e-12) and honest.fuel_kg > ideal.fuel_kg * (1 + 5e-3)
+    assert np.all(honest.modes == DriveMode.DRIVE)
 
 
 def test_flat_road_free_end_spends_kinetic_energy():
-    """With the paper's terminal bound (8f) only, the optimum cruises and coasts down at the end."""
+    """With the paper's terminal bound (8f) only, the optimum cruises and coasts down at the end: with the ideal
+    free coast at 0 Nm in CUT; with the honest physics the coast costs fuel, so the optimum slows mostly at a
+    light torque and coasts in neutral only for the last stages (idling beats the bridge at 30 m/s), cruising a
+    little faster on the way to make up the time."""
     road = Road("flat", 30.0, np.zeros(150))
-    sol = solve_dp(road, 30.0)
-    cruise = sol.v_mps[10:100]
-    assert np.ptp(cruise) <= 0.1 + 1e-9 and abs(cruise.mean() - 30.0) <= 0.1 + 1e-9
-    assert sol.v_mps[-1] < 29.0
-    assert np.sum(sol.torque_nm[-30:] == 0.0) >= 5  # coasting (fuel cut) towards the speed floor
+    for params, cruise_mps, mode, n_coast in ((IDEAL, 30.0, DriveMode.CUT, 5), (P, 30.25, DriveMode.NEUTRAL, 2)):
+        sol = solve_dp(road, 30.0, params)
+        cruise = sol.v_mps[10:100]
+        assert np.ptp(cruise) <= 0.1 + 1e-9 and abs(cruise.mean() - cruise_mps) <= 0.1 + 1e-9
+        assert sol.v_mps[-1] < 29.0
+        coast = sol.modes[-30:] == mode
+        assert np.sum(coast & (sol.torque_nm[-30:] == 0.0)) >= n_coast  # coasting towards the speed floor
 
 
 def test_exact_and_lagrange_agree_on_rp1_piece(rp1_piece):
@@ -386,13 +413,17 @@ def test_bounds_hold_on_random_roads(seed, n, v_ref, dv, dv_avg, t_max, method, 
 
 
 def test_lagrange_falls_back_to_exact_on_a_degenerate_descent():
-    """Downhill all the way every profile is fuel-free, T(lambda) jumps over the narrow terminal band."""
+    """Downhill all the way every profile is fuel-free with the ideal coast, T(lambda) jumps over the narrow
+    terminal band."""
     road = Road("descent", 30.0, np.array([-0.014, -0.028, -0.041, -0.034, -0.016]))
     bounds = DPBounds.around(15.0, speed_halfwidth_mps=1.0, avg_speed_halfwidth_mps=0.25, torque_max_nm=120.0)
     with pytest.warns(DPFallbackWarning, match="fell back"):
-        sol = solve_dp(road, 15.0, bounds=bounds, grid=DPGrid(v_step_mps=0.25))
+        sol = solve_dp(road, 15.0, IDEAL, bounds=bounds, grid=DPGrid(v_step_mps=0.25))
     assert sol.method == "exact" and "terminal average speed" in sol.fallback
-    _check_trajectory(sol, road)
+    # With the honest physics no profile is fuel-free (neutral idles, the cut engine drags): no jump.
+    honest = solve_dp(road, 15.0, bounds=bounds, grid=DPGrid(v_step_mps=0.25))
+    assert honest.method == "lagrange" and not honest.fallback
+    _check_trajectory(honest, road)
 
 
 def test_lagrange_warns_when_per_step_average_bounds_are_violated():
@@ -472,7 +503,7 @@ def test_torque_bound_is_the_powertrains():
 def test_sixth_gear_model_is_the_papers(rp1_piece):
     sol = solve_dp(rp1_piece, 30.0, grid=DPGrid(gear_model="sixth"))
     assert np.all(sol.gear == 6)
-    np.testing.assert_array_equal(sol.stage_fuel_kg, stage_fuel_kg(sol.v_mps[:-1], sol.torque_nm, P, 30.0))
+    _check_stage_fuel(sol, rp1_piece)
     road = Road("climb", 30.0, np.concatenate([np.zeros(10), np.full(50, 0.045), np.zeros(20)]))
     six = solve_dp(road, 30.0, grid=DPGrid(gear_model="sixth"))
     assert six.torque_nm.max() <= 249.5 + 1e-9  # the engine's peak, the paper's bound
@@ -523,11 +554,14 @@ def test_climb_model_bills_the_gear_that_holds_the_grade():
 
 
 def test_schedule_model_pulses_in_low_gears(rp1_piece):
-    """Why "climb" is the default: billing each request in its own gear makes one-stage full-load pulses in 4th
-    gear (about 470 Nm, a stage of about 1 s) between coasts the cheapest cruise, which the plant, with 2 s
-    minimum time in gear and 0.4 s shifts, cannot follow."""
-    sched = solve_dp(rp1_piece, 30.0, grid=DPGrid(gear_model="schedule"))
-    climb = solve_dp(rp1_piece, 30.0)
+    """Why "climb" is the default: with the ideal free coast, billing each request in its own gear makes one-stage
+    full-load pulses in 4th gear (about 470 Nm, a stage of about 1 s) between coasts the cheapest cruise, which
+    the plant, with 2 s minimum time in gear and 0.4 s shifts, cannot follow. The honest coast, which pays the
+    engine's drag or the idle fuel, leaves far fewer such pulses."""
+    sched = solve_dp(rp1_piece, 30.0, IDEAL, grid=DPGrid(gear_model="schedule"))
+    climb = solve_dp(rp1_piece, 30.0, IDEAL)
+    honest = solve_dp(rp1_piece, 30.0, grid=DPGrid(gear_model="schedule"))
+    assert 0 < np.sum(honest.gear < 6) < 0.5 * np.sum(sched.gear < 6)
     low = sched.gear < 6
     assert low.sum() > 20 and np.all(sched.torque_nm[low] > 400.0)
     assert np.mean(np.diff(np.flatnonzero(low)) > 1) > 0.9  # single stages

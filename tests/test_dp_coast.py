@@ -201,8 +201,8 @@ def rp1_piece() -> Road:
 @pytest.mark.parametrize("method", ["lagrange", "exact"])
 def test_modes_on_rp1_piece(rp1_piece, method):
     """On a real hill the honest optimum coasts in neutral (at 30 m/s idling beats the engine's drag there); without
-    neutral it never gets NEUTRAL (on this hill it does not lift off at all); the ideal one coasts only at 0 Nm in CUT. Each costs
-    what its modes say."""
+    neutral it never gets NEUTRAL (on this hill it does not lift off at all); the ideal one coasts only at 0 Nm in
+    CUT. Each costs what its modes say."""
     sols = {name: solve_dp(rp1_piece, 30.0, params, method=method) for name, params in VEHICLES.items()}
     for name, sol in sols.items():
         _check_modes(sol, rp1_piece, VEHICLES[name])
