@@ -31,11 +31,22 @@ Discretization
 * Speed: nodes ``Vi + n*v_step`` inside ``[Vmin, Vmax]``. From a node the moves are the next speed nodes
   (torque from :func:`~ecocruise.vehicle.torque_for_step_nm`, exact for the discrete dynamics; a torque
   outside ``[Tmin, Tmax]`` is infeasible; only the band of reachable next nodes is stored, per stage) and
-  the coast ``T = 0`` (fuel cut), which ends between nodes; its successor value is interpolated linearly
-  in speed. Without the coast a fuel-cut descent must round to a node every stage, by braking or by a
-  little torque that pays the fuel map's step at ``T = 0+``, a first-order error in ``v_step``
-  (``DPGrid(coast=False)`` gives the pure grid problem). The forward passes re-optimize at the actual,
-  continuous speed over the stored value functions.
+  the coast moves, which end between nodes; their successor value is interpolated linearly in speed.
+  The forward passes re-optimize at the actual, continuous speed over the stored value functions.
+* Driveline modes (:mod:`ecocruise.coasting`, the vehicle's ``coast_model``): a grid move with ``T > 0``
+  drives, billed as below; one with ``T <= 0`` is billed the least fuel over the modes that deliver its
+  torque (:func:`~ecocruise.vehicle.least_fuel_rate_kg_h`: in gear with the injection cut and the brakes at
+  or below the cut point ``T6_cut(V)``, the fuelled bridge or neutral with the brakes between it and 0). The
+  coast moves are the two ways to lift off without braking: **in gear, cut** (``T = T6_cut(V)`` at the
+  stage's start speed, the engine's drag, zero fuel) and, where the vehicle may
+  (:func:`~ecocruise.vehicle.neutral_available`), **neutral** (``T = 0``, the idle fuel
+  ``Powertrain.idle_fuel_kg_h`` over the stage time, ``ds * rate / (3600 V)`` as every stage). With the ideal
+  coast model (the paper's convention) the cut point is 0 Nm, every ``T <= 0`` is free and there is no
+  neutral: one free coast at ``T = 0``. The Lagrange method's price of time applies to a coast as to any stage
+  (it depends on the start speed only). Without the coast moves a coast must round to a node every stage, by
+  braking or by a little torque that pays the bridge or the idle, a first-order error in ``v_step``
+  (``DPGrid(coast=False)`` gives the pure grid problem). :attr:`DPSolution.modes` reports the mode of every
+  stage.
 * Lag (exact method): for every stage ``k`` and speed node ``i`` the feasible lags form an interval
   ``[lo_k(i), hi_k(i)]``, computed exactly in continuous ``tau`` by a backward recursion of the
   reachable-set bounds, ``hi_k(i) = min(G_hi(k), max_j hi_{k+1}(j) - delta_i)`` over torque-feasible next
@@ -74,12 +85,14 @@ powertrain, not with 6th gear alone:
       kickdown gear, which burns 8-12 % less than eq. 2 extrapolated in 6th; off such climbs 6th gear,
       whatever the torque (eq. 2 extrapolated, as in the paper's model).
   ``"schedule"``
-      the request's own gear, ``gear_for_force(V, T)``. The optimum then pulses: one-stage requests near
-      full load in 4th gear (about 470 Nm at 29 m/s, a stage of about 1 s) between coasts beat steady
-      cruise, as full load in a low gear burns as little per unit of work as the best cruise point in 6th,
-      and coasting burns nothing; on rp1 it burns 2.6 % less than the 6th-gear model (96 one-stage pulses
-      in the first 12 km). The plant cannot follow such pulses (2 s minimum time in gear, 0.4 s per shift),
-      so this model is not the default.
+      the request's own gear, ``gear_for_force(V, T)``. With the ideal (free) coast the optimum then
+      pulses: one-stage requests near full load in 4th gear (about 470 Nm at 29 m/s, a stage of about 1 s)
+      between coasts beat steady cruise, as full load in a low gear burns as little per unit of work as the
+      best cruise point in 6th, and the coast burns nothing; on rp1 it burns 2.6 % less than the 6th-gear
+      model (96 one-stage pulses in the first 12 km). The honest coast (drag or idle fuel) leaves far fewer
+      pulses, but the plant cannot follow such pulses at all (2 s minimum time in gear, 0.4 s per shift), so
+      this model is not the default. A request ``T <= 0`` is billed in top gear in every model (the least
+      fuel over the modes is written for it).
   ``"sixth"``
       the paper's model: eq. 2 everywhere, and ``T <= 249.5`` Nm (the engine's peak) unless
       ``torque_max_nm`` says otherwise.

@@ -90,7 +90,9 @@ class DPBounds:
         Per-step average-speed bounds (8d) [m/s]; ``v_avg_max_mps`` is also the terminal upper bound (8g).
     torque_min_nm, torque_max_nm
         Torque bounds (8e) [Nm], 6th-gear-equivalent (the wheel force ``T i6 i_fd eta / r``). Below the
-        engine's motoring torque the friction brakes act; the fuel map burns nothing for ``T <= 0``.
+        engine's cut point (its motoring torque at the wheel) the friction brakes act; a ``T <= 0`` burns the
+        least fuel over the driveline modes (:func:`~ecocruise.vehicle.least_fuel_rate_kg_h`). A cut point
+        below ``torque_min_nm`` leaves out the in-gear coast move.
         ``torque_max_nm = None``: the powertrain's capability at the stage's start speed, ``T6_max(V)``
         (:func:`~ecocruise.vehicle.max_tractive_torque_6th_nm`; the engine's 249.5 Nm peak with
         ``DPGrid(gear_model="sixth")``). A number caps that: the bound is ``min(torque_max_nm, T6_max(V))``.
@@ -217,10 +219,11 @@ class DPGrid:
     lambda_rtol
         Relative width of the final multiplier bracket [-].
     coast
-        Also offer, from every state, the coasting move ``T = 0`` (fuel cut), which ends between speed
-        nodes; its successor value is interpolated linearly in speed. Without it a coast must round to a
-        node, by braking (lost kinetic energy) or a little torque (fuel at ``T > 0+``), which costs an
-        error of first order in ``v_step_mps``.
+        Also offer, from every state, the coast moves, which end between speed nodes (their successor value
+        interpolated linearly in speed): in gear with the injection cut (``T`` the cut point, zero fuel) and,
+        where the vehicle may, neutral (``T = 0``, idle fuel); with the ideal coast model the one free coast
+        at ``T = 0``. Without them a coast must round to a node, by braking (lost kinetic energy) or a little
+        torque (fuel of the bridge, or idle), which costs an error of first order in ``v_step_mps``.
     lambda_max_kg_per_s
         Largest multiplier tried before the target is declared unreachable [kg/s].
     memory_budget_mb
