@@ -31,11 +31,22 @@ Discretization
 * Speed: nodes ``Vi + n*v_step`` inside ``[Vmin, Vmax]``. From a node the moves are the next speed nodes
   (torque from :func:`~ecocruise.vehicle.torque_for_step_nm`, exact for the discrete dynamics; a torque
   outside ``[Tmin, Tmax]`` is infeasible; only the band of reachable next nodes is stored, per stage) and
-  the coast ``T = 0`` (fuel cut), which ends between nodes; its successor value is interpolated linearly
-  in speed. Without the coast a fuel-cut descent must round to a node every stage, by braking or by a
-  little torque that pays the fuel map's step at ``T = 0+``, a first-order error in ``v_step``
-  (``DPGrid(coast=False)`` gives the pure grid problem). The forward passes re-optimize at the actual,
-  continuous speed over the stored value functions.
+  the coast moves, which end between nodes; their successor value is interpolated linearly in speed.
+  The forward passes re-optimize at the actual, continuous speed over the stored value functions.
+* Driveline modes (:mod:`ecocruise.coasting`, the vehicle's ``coast_model``): a grid move with ``T > 0``
+  drives, billed as below; one with ``T <= 0`` is billed the least fuel over the modes that deliver its
+  torque (:func:`~ecocruise.vehicle.least_fuel_rate_kg_h`: in gear with the injection cut and the brakes at
+  or below the cut point ``T6_cut(V)``, the fuelled bridge or neutral with the brakes between it and 0). The
+  coast moves are the two ways to lift off without braking: **in gear, cut** (``T = T6_cut(V)`` at the
+  stage's start speed, the engine's drag, zero fuel) and, where the vehicle may
+  (:func:`~ecocruise.vehicle.neutral_available`), **neutral** (``T = 0``, the idle fuel
+  ``Powertrain.idle_fuel_kg_h`` over the stage time, ``ds * rate / (3600 V)`` as every stage). With the ideal
+  coast model (the paper's convention) the cut point is 0 Nm, every ``T <= 0`` is free and there is no
+  neutral: one free coast at ``T = 0``. The Lagrange method's price of time applies to a coast as to any stage
+  (it depends on the start speed only). Without the coast moves a coast must round to a node every stage, by
+  braking or by a little torque that pays the bridge or the idle, a first-order error in ``v_step``
+  (``DPGrid(coast=False)`` gives the pure grid problem). :attr:`DPSolution.modes` reports the mode of every
+  stage.
 * Lag (exact method): for every stage ``k`` and speed node ``i`` the feasible lags form an interval
   ``[lo_k(i), hi_k(i)]``, computed exactly in continuous ``tau`` by a backward recursion of the
   reachable-set bounds, ``hi_k(i) = min(G_hi(k), max_j hi_{k+1}(j) - delta_i)`` over torque-feasible next
@@ -74,12 +85,14 @@ powertrain, not with 6th gear alone:
       kickdown gear, which burns 8-12 % less than eq. 2 extrapolated in 6th; off such climbs 6th gear,
       whatever the torque (eq. 2 extrapolated, as in the paper's model).
   ``"schedule"``
-      the request's own gear, ``gear_for_force(V, T)``. The optimum then pulses: one-stage requests near
-      full load in 4th gear (about 470 Nm at 29 m/s, a stage of about 1 s) between coasts beat steady
-      cruise, as full load in a low gear burns as little per unit of work as the best cruise point in 6th,
-      and coasting burns nothing; on rp1 it burns 2.6 % less than the 6th-gear model (96 one-stage pulses
-      in the first 12 km). The plant cannot follow such pulses (2 s minimum time in gear, 0.4 s per shift),
-      so this model is not the default.
+      the request's own gear, ``gear_for_force(V, T)``. With the ideal (free) coast the optimum then
+      pulses: one-stage requests near full load in 4th gear (about 470 Nm at 29 m/s, a stage of about 1 s)
+      between coasts beat steady cruise, as full load in a low gear burns as little per unit of work as the
+      best cruise point in 6th, and the coast burns nothing; on rp1 it burns 2.6 % less than the 6th-gear
+      model (96 one-stage pulses in the first 12 km). The honest coast (drag or idle fuel) leaves far fewer
+      pulses, but the plant cannot follow such pulses at all (2 s minimum time in gear, 0.4 s per shift), so
+      this model is not the default. A request ``T <= 0`` is billed in top gear in every model (the least
+      fuel over the modes is written for it).
   ``"sixth"``
       the paper's model: eq. 2 everywhere, and ``T <= 249.5`` Nm (the engine's peak) unless
       ``torque_max_nm`` says otherwise.
@@ -134,10 +147,11 @@ import warnings
 
 import numpy as np
 
+from .coasting import DriveMode
 from .dp_exact import _solve_exact
 from .dp_lagrange import _lagrange_values as _lagrange_values
 from .dp_lagrange import _solve_lagrange
-from .dp_transitions import _build_transitions, _initial_transitions, _Transitions
+from .dp_transitions import _build_transitions, _grid_modes, _initial_transitions, _Transitions
 from .dp_transitions import _speed_grid as _speed_grid
 from .dp_transitions import _stage_fuel as _stage_fuel
 from .dp_types import (
@@ -230,7 +244,7 @@ def _solve_on(road: Road, v_ref_mps: float, bounds: DPBounds, method: str, grid:
     fallback = ""
     if method == "lagrange":
         try:
-            v, coast, lam, passes, dual = _solve_lagrange(tr, bounds, grid, road.length_m)
+            v, move, lam, passes, dual = _solve_lagrange(tr, bounds, grid, road.length_m)
             info = {"n_tau_nodes_max": 0, "passes": passes, "fallbacks": 0, "storage": "values"}
         except _BandMissed as exc:
             # Degenerate problems (e.g. fuel-free descents, where T(lambda) jumps across the whole band)
@@ -240,12 +254,23 @@ def _solve_on(road: Road, v_ref_mps: float, bounds: DPBounds, method: str, grid:
             warnings.warn(f"lagrange DP on {road.name!r}: {exc}; fell back to method='exact'",
                           DPFallbackWarning, stacklevel=4)
     if method == "exact":
-        v, coast, lam, info = _solve_exact(tr, bounds, grid)
+        v, move, lam, info = _solve_exact(tr, bounds, grid)
         dual = float("nan")
-    # A coasting stage has T = 0 exactly; recomputing it from the speeds could land on T = 0+ and bill the
-    # fuel map's cut-off step (eq. 2 jumps from 0 to about lambda0 + lambda1 V + lambda5 V^2 at T = 0+).
-    torque = np.where(coast, 0.0, torque_for_step_nm(v[:-1], v[1:], road.grade, params, tr.ds_m))
+    # A coast stage has its move's torque exactly (the cut point, or 0 in neutral); recomputing it from the
+    # speeds could land a rounding error above the cut point and bill the bridge, or on T = 0+ and bill the fuel
+    # map's step there (eq. 2 jumps from 0 to about lambda0 + lambda1 V + lambda5 V^2 at T = 0+).
+    torque = torque_for_step_nm(v[:-1], v[1:], road.grade, params, tr.ds_m)
+    modes = np.full(p, DriveMode.DRIVE, dtype=np.int8)
+    coasts = [np.flatnonzero(move == c) for c in range(tr.n_coast)]
+    for c, at in enumerate(coasts):
+        torque[at] = tr.coast_torque(c, v[:-1][at])
     fuel = tr.stage_fuel(v[:-1], torque, road.grade)
+    grid_at = move < 0
+    modes[grid_at] = _grid_modes(v[:-1][grid_at], torque[grid_at], params)
+    for c, at in enumerate(coasts):
+        # The move's own fuel: a neutral coast burns the idle rate even where the bridge at T = 0 burns less.
+        fuel[at] = tr.coast_stage_fuel(c, v[:-1][at])
+        modes[at] = tr.coast_modes[c]
     t = np.concatenate([[0.0], np.cumsum(tr.ds_m / v[:-1])])
     pos = np.arange(p + 1) * tr.ds_m
     v_avg = np.concatenate([[bounds.v_init_mps], pos[1:] / t[1:]])
@@ -274,7 +299,7 @@ def _solve_on(road: Road, v_ref_mps: float, bounds: DPBounds, method: str, grid:
                       f"{s_final:.2f} m/s outside the terminal range and {shortfall:.3f} m/s outside the terminal "
                       f"average-speed bounds", DPSpeedBandWarning, stacklevel=4)
     gear = tr.gears(v[:-1], torque, road.grade)
-    for arr in (pos, v, v_avg, t, torque, fuel, gear):
+    for arr in (pos, v, v_avg, t, torque, fuel, gear, modes):
         arr.setflags(write=False)
     return DPSolution(
         road_name=road.name, method=method, v_ref_mps=float(v_ref_mps), bounds=bounds, grid=grid,
@@ -285,7 +310,7 @@ def _solve_on(road: Road, v_ref_mps: float, bounds: DPBounds, method: str, grid:
         n_fallback_steps=int(info["fallbacks"]), storage=str(info["storage"]), fallback=fallback,
         runtime_s=time.perf_counter() - t0, gear=gear, soft_band=tr.soft, speed_violation_max_mps=s_max,
         speed_violation_position_m=s_pos, speed_violation_integral_m=s_int, final_speed_violation_mps=s_final,
-        speed_penalty_kg=penalty, avg_speed_shortfall_mps=shortfall)
+        speed_penalty_kg=penalty, avg_speed_shortfall_mps=shortfall, modes=modes)
 
 
 def _solve(road: Road, v_ref_mps: float, params: VehicleParams, bounds: DPBounds, method: str, grid: DPGrid,

@@ -90,7 +90,9 @@ class DPBounds:
         Per-step average-speed bounds (8d) [m/s]; ``v_avg_max_mps`` is also the terminal upper bound (8g).
     torque_min_nm, torque_max_nm
         Torque bounds (8e) [Nm], 6th-gear-equivalent (the wheel force ``T i6 i_fd eta / r``). Below the
-        engine's motoring torque the friction brakes act; the fuel map burns nothing for ``T <= 0``.
+        engine's cut point (its motoring torque at the wheel) the friction brakes act; a ``T <= 0`` burns the
+        least fuel over the driveline modes (:func:`~ecocruise.vehicle.least_fuel_rate_kg_h`). A cut point
+        below ``torque_min_nm`` leaves out the in-gear coast move.
         ``torque_max_nm = None``: the powertrain's capability at the stage's start speed, ``T6_max(V)``
         (:func:`~ecocruise.vehicle.max_tractive_torque_6th_nm`; the engine's 249.5 Nm peak with
         ``DPGrid(gear_model="sixth")``). A number caps that: the bound is ``min(torque_max_nm, T6_max(V))``.
@@ -217,10 +219,11 @@ class DPGrid:
     lambda_rtol
         Relative width of the final multiplier bracket [-].
     coast
-        Also offer, from every state, the coasting move ``T = 0`` (fuel cut), which ends between speed
-        nodes; its successor value is interpolated linearly in speed. Without it a coast must round to a
-        node, by braking (lost kinetic energy) or a little torque (fuel at ``T > 0+``), which costs an
-        error of first order in ``v_step_mps``.
+        Also offer, from every state, the coast moves, which end between speed nodes (their successor value
+        interpolated linearly in speed): in gear with the injection cut (``T`` the cut point, zero fuel) and,
+        where the vehicle may, neutral (``T = 0``, idle fuel); with the ideal coast model the one free coast
+        at ``T = 0``. Without them a coast must round to a node, by braking (lost kinetic energy) or a little
+        torque (fuel of the bridge, or idle), which costs an error of first order in ``v_step_mps``.
     lambda_max_kg_per_s
         Largest multiplier tried before the target is declared unreachable [kg/s].
     memory_budget_mb
@@ -339,13 +342,15 @@ class DPSolution:
         Grid points ``S(k) = k*ds``, ``P + 1`` values [m].
     v_mps
         Speed at the grid points, ``P + 1`` values [m/s]; ``v_mps[0] = Vi``. Speed nodes, except after a
-        coasting stage (``T = 0``), whose end speed lies between nodes.
+        coast move (see :attr:`modes`), whose end speed lies between nodes.
     v_avg_mps
         Average speed ``S(k)/t(k)``, ``P + 1`` values [m/s]; ``v_avg_mps[0] = Vi`` (eq. 8i).
     time_s
         Cumulative time at the grid points, ``P + 1`` values starting at 0 [s] (eq. 8b).
     torque_nm
-        Engine torque of each stage, ``P`` values [Nm], from the discrete dynamics (eq. 8a inverted).
+        Engine torque of each stage, ``P`` values [Nm], 6th-gear-equivalent at the wheel (brakes included): from
+        the discrete dynamics (eq. 8a inverted), or a coast move's exactly (the cut point
+        :func:`~ecocruise.vehicle.cut_torque_6th_nm` in gear, 0 in neutral).
     stage_fuel_kg
         Fuel of each stage, ``P`` values [kg]; ``fuel_kg`` is their sum (eq. 7).
     dual_bound_kg
@@ -395,6 +400,12 @@ class DPSolution:
     avg_speed_shortfall_mps
         Distance of the terminal average speed outside ``[v_avg_target_mps, v_avg_max_mps]`` (8g) [m/s]; only a
         soft band can leave it above 0 (the multiplier cap ``soft_lambda_max_kg_per_s``).
+    modes
+        Driveline mode of each stage, ``P`` values (int8 :class:`~ecocruise.coasting.DriveMode`): ``CUT`` or
+        ``NEUTRAL`` for a coast move (torque exactly the cut point, or 0), and for a grid move the mode
+        :func:`~ecocruise.vehicle.least_fuel_rate_kg_h` bills its torque in (``CUT`` with the brakes at or below
+        the cut point, ``NEUTRAL`` with the brakes or ``DRIVE`` on the bridge between it and 0, ``DRIVE`` above
+        0). A controller replaying the plan commands this mode with :attr:`torque_nm`.
     """
 
     road_name: str
@@ -429,6 +440,13 @@ class DPSolution:
     final_speed_violation_mps: float
     speed_penalty_kg: float
     avg_speed_shortfall_mps: float
+    modes: np.ndarray
+
+    @property
+    def coasting(self) -> np.ndarray:
+        """Stages without engine drive, ``P`` booleans: mode ``CUT`` or ``NEUTRAL`` (then ``T <= 0``; the
+        friction brakes may add to the coast)."""
+        return self.modes != 0  # DriveMode.DRIVE
 
     @property
     def distance_m(self) -> float:
