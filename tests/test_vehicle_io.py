@@ -8,16 +8,19 @@ import math
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from ecocruise.coasting import HONEST_COAST, IDEAL_COAST, CoastModel
 from ecocruise.driveline import ShiftSchedule, TorqueConverter
 from ecocruise.fuel_map import PolynomialFuelMap, TabulatedFuelMap
 from ecocruise.units import rpm_to_rad_s
-from ecocruise.vehicle import FORD_ESCAPE_2015, Powertrain, VehicleParams
+from ecocruise.vehicle import FORD_ESCAPE_2015, Powertrain, VehicleParams, engine_fuel_rate_kg_h
 from ecocruise.vehicle_io import (
     BUILTIN_VEHICLES,
+    FORMAT_VERSION,
     VehicleFileError,
     builtin_vehicle,
     load_vehicle,
@@ -56,9 +59,10 @@ def test_file_covers_every_dataclass_field() -> None:
     # A field added to a dataclass must get a key, or the file would silently load its default.
     data = tomllib.loads(_suv_text())
     pt = data["powertrain"]
-    keys = {k for k in pt if k not in ("full_load", "motoring")}
+    keys = {k for k in pt if k not in ("full_load", "motoring", "coasting")}
     keys |= {{"speed_rpm": "full_load_rpm", "torque_nm": "full_load_nm"}[k] for k in pt["full_load"]}
     keys |= {f"motoring_{k}" for k in pt["motoring"]}
+    keys |= set(pt["coasting"])
     assert keys | {"shift", "converter"} == {f.name for f in dataclasses.fields(Powertrain)}
     assert set(data["shift_schedule"]) == {f.name for f in dataclasses.fields(ShiftSchedule)}
     assert set(data["torque_converter"]) == {f.name for f in dataclasses.fields(TorqueConverter)}
@@ -66,7 +70,8 @@ def test_file_covers_every_dataclass_field() -> None:
     poly = tomllib.loads(PAPER_TEXT)["fuel_map"]
     assert set(poly) - {"kind"} == {f.name for f in dataclasses.fields(PolynomialFuelMap)}
     top = {k for k in tomllib.loads(PAPER_TEXT)["road_load"]} | {"fuel_map", "powertrain", "name"}
-    assert top == {f.name for f in dataclasses.fields(VehicleParams)}
+    # The coast model is a modelling convention, not a property of the vehicle: never in the file.
+    assert top | {"coast_model"} == {f.name for f in dataclasses.fields(VehicleParams)}
 
 
 _text = st.text(max_size=40)
@@ -126,7 +131,10 @@ def _vehicles(draw: st.DrawFn) -> VehicleParams:
         motoring_nm_per_rad_s2=draw(st.floats(0.0, 1e-4)), engine_inertia_kgm2=draw(st.floats(0.05, 0.5)),
         torque_time_constant_s=draw(st.floats(0.01, 0.5)),
         converter=dataclasses.replace(base.converter, k_factor=draw(st.floats(8.0, 25.0))),
-        shift=dataclasses.replace(base.shift, min_time_in_gear_s=draw(st.floats(0.0, 5.0))))
+        shift=dataclasses.replace(base.shift, min_time_in_gear_s=draw(st.floats(0.0, 5.0))),
+        idle_fuel_kg_h=draw(st.floats(0.05, 3.0)), neutral_coasting=(neutral := draw(st.booleans())),
+        # A file that forbids neutral states no re-engagement time: it loads with the default (unused).
+        neutral_reengage_s=draw(st.floats(0.05, 3.0)) if neutral else base.neutral_reengage_s)
     resist = st.floats(0.0, 1.0)
     return VehicleParams(alpha0=alpha0, alpha1=draw(st.floats(1.0, 20.0)), alpha2=draw(resist), alpha3=draw(resist),
                          alpha4=draw(st.floats(0.0, 1e-2)), fuel_map=draw(st.one_of(_polynomial(), _tabulated())),
@@ -180,7 +188,7 @@ def test_suv_vehicle_loads() -> None:
     # Everything but the engine is the paper's.
     assert [getattr(suv, f"alpha{i}") for i in range(5)] == [getattr(paper, f"alpha{i}") for i in range(5)]
     engine = ("full_load_rpm", "full_load_nm", "max_speed_rad_s", "motoring_nm_at_idle", "motoring_nm_per_rad_s",
-              "motoring_nm_per_rad_s2")
+              "motoring_nm_per_rad_s2", "idle_fuel_kg_h")
     assert dataclasses.replace(suv.powertrain, **{k: getattr(paper.powertrain, k) for k in engine}) \
         == paper.powertrain
     assert suv.powertrain.peak_torque_nm == pytest.approx(249.5, rel=1e-12)
@@ -264,6 +272,14 @@ def _no_alphas(text: str) -> str:
     return head + "[road_load]\n" + rest[rest.index("\n[powertrain]"):]
 
 
+def _drop_table(text: str, header: str) -> str:
+    """``text`` without the table ``header`` (and the comment lines just above it)."""
+    i = text.index(header)
+    i = text.rindex("\n\n", 0, i) + 2
+    j = text.index("\n\n", i)
+    return text[:i] + text[j + 2:]
+
+
 def _full_load_not_a_table(text: str) -> str:
     i = text.index("[powertrain.full_load]")
     j = text.index("\n\n", i)
@@ -292,8 +308,9 @@ BAD_FILES = [
      "powertrain.full_load.torque_nm", "positive"),
     ("full-load-length", "paper", lambda t: _edit(t, "torque_nm = [125.0, ", "torque_nm = ["),
      "powertrain.full_load.torque_nm", "one torque per speed"),
-    ("unknown-version", "paper", lambda t: _edit(t, "version = 1", "version = 2"), "version", "unsupported"),
-    ("version-not-integer", "paper", lambda t: _edit(t, "version = 1", 'version = "1"'), "version", "integer"),
+    ("unknown-version", "paper", lambda t: _edit(t, "version = 2", "version = 3"), "version",
+     "unsupported version 3 (this ecocruise reads versions 1, 2)"),
+    ("version-not-integer", "paper", lambda t: _edit(t, "version = 2", 'version = "2"'), "version", "integer"),
     ("wrong-format", "paper", lambda t: _edit(t, 'format = "ecocruise-vehicle"', 'format = "ecocruise-road"'),
      "format", "not an ecocruise vehicle file"),
     ("string-for-number", "paper", lambda t: _edit(t, "mass_kg = 2000.0", 'mass_kg = "2000"'),
@@ -338,6 +355,36 @@ BAD_FILES = [
     ("nan-lockup-speed", "paper", lambda t: _edit(t, "[inf, inf, 8.0", "[inf, nan, 8.0"),
      "torque_converter.lockup_speed_mps[1]", "must be a number or inf, got nan"),
     ("section-not-a-table", "paper", _full_load_not_a_table, "powertrain.full_load", "must be a table"),
+    ("idle-fuel-zero", "paper", lambda t: _edit(t, "idle_fuel_kg_h = 0.5", "idle_fuel_kg_h = 0"),
+     "powertrain.coasting.idle_fuel_kg_h", "must be a finite positive number, got 0.0"),
+    ("idle-fuel-negative", "paper", lambda t: _edit(t, "idle_fuel_kg_h = 0.5", "idle_fuel_kg_h = -0.5"),
+     "powertrain.coasting.idle_fuel_kg_h", "must be a finite positive number, got -0.5"),
+    ("idle-fuel-nan", "paper", lambda t: _edit(t, "idle_fuel_kg_h = 0.5", "idle_fuel_kg_h = nan"),
+     "powertrain.coasting.idle_fuel_kg_h", "must be a finite number, got nan"),
+    ("idle-fuel-string", "paper", lambda t: _edit(t, "idle_fuel_kg_h = 0.5", 'idle_fuel_kg_h = "0.5"'),
+     "powertrain.coasting.idle_fuel_kg_h", "must be a number, got a string"),
+    ("idle-fuel-missing", "paper", lambda t: _edit(t, "idle_fuel_kg_h = 0.5\n", ""),
+     "powertrain.coasting.idle_fuel_kg_h", "missing"),
+    ("neutral-not-a-bool", "paper", lambda t: _edit(t, "neutral_coasting = true", "neutral_coasting = 1"),
+     "powertrain.coasting.neutral_coasting", "must be a boolean (true or false), got 1"),
+    ("neutral-a-string", "paper", lambda t: _edit(t, "neutral_coasting = true", 'neutral_coasting = "yes"'),
+     "powertrain.coasting.neutral_coasting", "must be a boolean"),
+    ("reengage-while-neutral-forbidden", "paper",
+     lambda t: _edit(t, "neutral_coasting = true", "neutral_coasting = false"),
+     "powertrain.coasting.neutral_reengage_s",
+     "neutral_reengage_s is set but neutral_coasting = false forbids neutral coasting"),
+    ("reengage-missing", "paper", lambda t: _edit(t, "neutral_reengage_s = 0.5\n", ""),
+     "powertrain.coasting.neutral_reengage_s", "missing"),
+    ("reengage-zero", "suv", lambda t: _edit(t, "neutral_reengage_s = 0.5", "neutral_reengage_s = 0.0"),
+     "powertrain.coasting.neutral_reengage_s", "must be a finite positive number, got 0.0"),
+    ("reengage-inf", "paper", lambda t: _edit(t, "neutral_reengage_s = 0.5", "neutral_reengage_s = inf"),
+     "powertrain.coasting.neutral_reengage_s", "finite"),
+    ("coasting-unknown-key", "paper", lambda t: _edit(t, "idle_fuel_kg_h = 0.5", "idle_fuel_kg_hr = 0.5"),
+     "powertrain.coasting.idle_fuel_kg_hr", "did you mean 'idle_fuel_kg_h'?"),
+    ("coasting-missing", "paper", lambda t: _drop_table(t, "[powertrain.coasting]"), "powertrain.coasting",
+     "missing"),
+    ("coasting-in-version-1", "paper", lambda t: _edit(t, "version = 2", "version = 1"), "powertrain.coasting",
+     "is a version-2 table"),
     ("missing-name", "paper", lambda t: _edit(t, 'name = "2015 Ford Escape 1.6 L EcoBoost"\n', ""), "name", "missing"),
 ]
 
@@ -386,3 +433,98 @@ def test_missing_file_and_unknown_name(tmp_path: Path) -> None:
     bad.write_bytes(PAPER_TEXT.replace("2015 Ford", "2015 F\xf6rd").encode("latin-1"))
     with pytest.raises(VehicleFileError, match="UTF-8"):
         read_vehicle(bad)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Coasting (version 2), version-1 files, the coast model in the key
+# ---------------------------------------------------------------------------------------------------
+
+def _as_version_1(text: str) -> str:
+    """A version-2 file as its version-1 form: no ``[powertrain.coasting]``."""
+    return _edit(_drop_table(text, "[powertrain.coasting]"), "version = 2", "version = 1")
+
+
+def test_version_2_is_written_with_the_coasting_table() -> None:
+    assert FORMAT_VERSION == 2
+    data = tomllib.loads(PAPER_TEXT)
+    assert data["version"] == 2
+    assert data["powertrain"]["coasting"] == {"idle_fuel_kg_h": 0.5, "neutral_coasting": True,
+                                              "neutral_reengage_s": 0.5}
+    for name in BUILTIN_VEHICLES:
+        ref = Path(__file__).resolve().parents[1] / "src" / "ecocruise" / "data" / "vehicles" / f"{name}.toml"
+        assert tomllib.loads(ref.read_text(encoding="utf-8"))["version"] == 2, name
+
+
+def test_coasting_round_trips() -> None:
+    pt = dataclasses.replace(FORD_ESCAPE_2015.powertrain, idle_fuel_kg_h=0.61, neutral_reengage_s=0.8)
+    veh = dataclasses.replace(FORD_ESCAPE_2015, powertrain=pt)
+    assert parse_vehicle(vehicle_to_toml(veh)) == veh
+    # Neutral forbidden: the file has no re-engagement time, and reads back the same vehicle.
+    closed = dataclasses.replace(FORD_ESCAPE_2015, powertrain=dataclasses.replace(pt, neutral_coasting=False,
+                                                                                  neutral_reengage_s=0.5))
+    text = vehicle_to_toml(closed)
+    assert "neutral_coasting = false" in text and "neutral_reengage_s" not in text
+    assert parse_vehicle(text) == closed
+
+
+def test_builtin_coasting() -> None:
+    paper = builtin_vehicle("paper-escape").powertrain
+    assert (paper.idle_fuel_kg_h, paper.neutral_coasting, paper.neutral_reengage_s) == (0.5, True, 0.5)
+    suv = builtin_vehicle("suv-1p9l-map")
+    pt = suv.powertrain
+    # The SUV's idle is its measured map's own zero-load rate at idle, stated to 3 significant digits.
+    own = float(engine_fuel_rate_kg_h(pt.idle_speed_rad_s, np.nextafter(0.0, 1.0), suv))
+    assert pt.idle_fuel_kg_h == float(f"{own:.3g}") == 0.723
+    assert pt.neutral_coasting and pt.neutral_reengage_s == 0.5
+
+
+@pytest.mark.parametrize("name", list(BUILTIN_VEHICLES))
+def test_version_1_file_loads_with_the_documented_defaults(tmp_path: Path, name: str) -> None:
+    v2 = builtin_vehicle(name)
+    path = tmp_path / f"{name}-v1.toml"
+    path.write_text(_as_version_1(vehicle_to_toml(v2)), encoding="utf-8")
+    v1 = read_vehicle(path)
+    pt = v1.powertrain
+    # Never assumed to open the driveline; idle = its own map's T = 0+ rate at idle; the default re-engagement time.
+    assert pt.neutral_coasting is False
+    assert pt.neutral_reengage_s == 0.5
+    placeholder = dataclasses.replace(v1, powertrain=dataclasses.replace(pt, idle_fuel_kg_h=0.5))
+    expected = float(engine_fuel_rate_kg_h(pt.idle_speed_rad_s, np.nextafter(0.0, 1.0), placeholder))
+    assert pt.idle_fuel_kg_h == expected
+    # Everything else is the file's.
+    assert dataclasses.replace(pt, idle_fuel_kg_h=v2.powertrain.idle_fuel_kg_h, neutral_coasting=True) \
+        == v2.powertrain
+    assert v1.fuel_map == v2.fuel_map and v1.name == v2.name and v1.coast_model == HONEST_COAST
+    if name == "paper-escape":
+        assert pt.idle_fuel_kg_h == pytest.approx(0.36, abs=0.005)  # the polynomial extrapolated to idle
+    else:
+        assert pt.idle_fuel_kg_h == pytest.approx(0.7232, abs=5e-5)
+    # Written again it is a version-2 file of the same vehicle (neutral still forbidden).
+    again = vehicle_to_toml(v1)
+    assert "version = 2" in again and "neutral_coasting = false" in again
+    assert parse_vehicle(again) == v1
+
+
+def test_version_1_file_whose_map_gives_no_idle_rate(tmp_path: Path) -> None:
+    # eq. 2 with lambda0 so low that the polynomial (clamped at zero) burns nothing at idle and zero load.
+    text = _edit(_as_version_1(PAPER_TEXT), "lambda0 = 0.5352", "lambda0 = -5.0")
+    path = tmp_path / "v1.toml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(VehicleFileError) as info:
+        read_vehicle(path)
+    msg = str(info.value)
+    assert msg.startswith(f"{path}: fuel_map: ") and "idle_fuel_kg_h" in msg and "\n" not in msg
+
+
+def test_vehicle_key_tells_the_coast_models_apart() -> None:
+    for name in BUILTIN_VEHICLES:
+        ideal = dataclasses.replace(builtin_vehicle(name), coast_model=IDEAL_COAST)
+        assert vehicle_key(ideal) == f"{name}-ideal-coast"
+        assert vehicle_key(dataclasses.replace(ideal, coast_model=HONEST_COAST)) == name
+    custom = dataclasses.replace(FORD_ESCAPE_2015, alpha2=0.06)
+    key = vehicle_key(custom)
+    assert vehicle_key(dataclasses.replace(custom, coast_model=IDEAL_COAST)) == key + "-ideal-coast"
+    # A model of its own under a registered name is not the registered one.
+    odd = CoastModel("ideal", engine_braking=True, fuelled_bridge=False, neutral=False)
+    odd_key = vehicle_key(dataclasses.replace(custom, coast_model=odd))
+    assert odd_key.startswith(key + "-ideal-coast-") and odd_key != key + "-ideal-coast"

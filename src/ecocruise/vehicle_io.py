@@ -1,10 +1,10 @@
 """Vehicle files: a versioned TOML format that loads into :class:`~ecocruise.vehicle.VehicleParams`, and the built-ins.
 
-A vehicle file (format version 1) holds every parameter of :class:`~ecocruise.vehicle.VehicleParams`, SI units
-throughout::
+A vehicle file (format version 2) holds every parameter of :class:`~ecocruise.vehicle.VehicleParams` but the
+coast model, SI units throughout::
 
     format = "ecocruise-vehicle"
-    version = 1
+    version = 2
     name = "2015 Ford Escape 1.6 L EcoBoost"
     description = "..."        # optional free text, not part of the vehicle
 
@@ -20,6 +20,10 @@ throughout::
     [powertrain]               # the scalar fields of Powertrain by name, gear_ratios an array
     [powertrain.full_load]     # speed_rpm, torque_nm
     [powertrain.motoring]      # T_mot(w) = -(nm_at_idle + nm_per_rad_s*w + nm_per_rad_s2*w^2)
+    [powertrain.coasting]      # how the vehicle coasts (ecocruise.coasting), version 2 on:
+    idle_fuel_kg_h = 0.5       # > 0: the warm engine idling, what a neutral coast burns
+    neutral_coasting = true    # may the driveline open to coast in neutral
+    neutral_reengage_s = 0.5   # > 0: time to re-engage a gear after a neutral coast (only with neutral_coasting)
     [shift_schedule]           # every ShiftSchedule field by name
     [torque_converter]         # every TorqueConverter field by name (``inf``: never locks)
     [fuel_map]                 # kind = "polynomial" (lambda0..lambda5) or "tabulated" (TabulatedFuelMap's fields)
@@ -32,6 +36,29 @@ Every section and every field in it is required (``description`` excepted) and a
 a typo never falls back to a default silently. Integers are accepted for floats; booleans and strings are not.
 Every problem is a :class:`VehicleFileError` whose message is one line, ``"<file>: <field path>: <problem>"``.
 :func:`vehicle_to_toml` writes floats with ``repr``, so a vehicle round-trips bit for bit.
+
+The one exception to "every field is required" is ``neutral_reengage_s``: it is required where
+``neutral_coasting = true`` and an error where ``neutral_coasting = false`` (a re-engagement time asks for the
+neutral coast the file forbids). A file that forbids neutral loads with the ``Powertrain`` default 0.5 s, which
+nothing reads (there is no neutral coast to re-engage from), and :func:`vehicle_to_toml` omits it there; so a
+vehicle that forbids neutral round-trips exactly when its re-engagement time is that default.
+
+The coast model (``VehicleParams.coast_model``, honest or ideal) is not in the file: it is a modelling convention
+chosen by the caller (the CLI's ``--coast-model``), not a property of the vehicle. :func:`vehicle_key` tells the
+models apart.
+
+**Version 1** files (no ``[powertrain.coasting]``; the table is an error there) still load, and mean what they
+said: they stated neither an idle fuel rate nor that the driveline may open, so they load with
+
+* ``neutral_coasting = False``: the file never said the driveline may open, so neutral is not assumed;
+* ``idle_fuel_kg_h`` = the file's own fuel map at the idle speed and zero load, the map's ``T = 0+`` rate at
+  ``idle_speed_rad_s`` (:func:`~ecocruise.vehicle.engine_fuel_rate_kg_h`): the only idle figure the file
+  implies (a file whose map gives no positive rate there is refused). For the paper's eq. 2 polynomial that
+  is 0.36 kg/h, an extrapolation the polynomial was not fit for, which is why the built-in files are version 2
+  and state their own;
+* ``neutral_reengage_s = 0.5`` (the ``Powertrain`` default; unused without neutral).
+
+Any other version is refused with a message naming the versions this module reads.
 
 The package ships two vehicles (:data:`BUILTIN_VEHICLES`, files in ``ecocruise/data/vehicles/``): the paper's
 (exactly :data:`~ecocruise.vehicle.FORD_ESCAPE_2015`) and the same body and driveline with a measured, scaled
@@ -53,13 +80,15 @@ from pathlib import Path
 from typing import Any
 
 from ._atomic import write_text_atomic
+from .coasting import COAST_MODELS, HONEST_COAST
 from .driveline import ShiftSchedule, TorqueConverter
 from .fuel_map import PolynomialFuelMap, TabulatedFuelMap
-from .vehicle import Powertrain, VehicleParams
+from .vehicle import Powertrain, VehicleParams, engine_fuel_rate_kg_h
 
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
+    "READABLE_VERSIONS",
     "VehicleFileError",
     "BUILTIN_VEHICLES",
     "read_vehicle",
@@ -73,8 +102,10 @@ __all__ = [
 
 #: The ``format`` string of a vehicle file.
 FORMAT = "ecocruise-vehicle"
-#: The format version this module reads and writes.
-FORMAT_VERSION = 1
+#: The format version this module writes (it reads :data:`READABLE_VERSIONS`).
+FORMAT_VERSION = 2
+#: The format versions this module reads (version 1: before ``[powertrain.coasting]``, see the module notes).
+READABLE_VERSIONS = (1, 2)
 
 #: Built-in vehicle name -> one-line description.
 BUILTIN_VEHICLES: dict[str, str] = {
@@ -86,13 +117,18 @@ BUILTIN_VEHICLES: dict[str, str] = {
 
 _VEHICLE_DATA = ("data", "vehicles")
 
+#: The smallest positive torque [Nm]: the fuel map read there gives its zero-load rate from above, ``mdot(w, 0+)``.
+_T_ZERO_PLUS = float(math.nextafter(0.0, 1.0))
+
 _TOP_KEYS = ("format", "version", "name", "description", "road_load", "powertrain", "shift_schedule",
              "torque_converter", "fuel_map")
 _ALPHA_KEYS = ("alpha0", "alpha1", "alpha2", "alpha3", "alpha4")
 _PHYSICAL_KEYS = ("gravity_mps2", "rolling_resistance", "linear_loss_n_per_mps", "rho_cd_a_kg_per_m")
 _POWERTRAIN_SCALARS = ("mass_kg", "wheel_radius_m", "final_drive", "driveline_efficiency", "idle_speed_rad_s",
                        "max_speed_rad_s", "engine_inertia_kgm2", "torque_time_constant_s")
-_POWERTRAIN_KEYS = (*_POWERTRAIN_SCALARS[:3], "gear_ratios", *_POWERTRAIN_SCALARS[3:], "full_load", "motoring")
+_POWERTRAIN_KEYS_V1 = (*_POWERTRAIN_SCALARS[:3], "gear_ratios", *_POWERTRAIN_SCALARS[3:], "full_load", "motoring")
+_POWERTRAIN_KEYS = (*_POWERTRAIN_KEYS_V1, "coasting")
+_COASTING_KEYS = ("idle_fuel_kg_h", "neutral_coasting", "neutral_reengage_s")
 _FULL_LOAD_KEYS = ("speed_rpm", "torque_nm")
 _MOTORING_KEYS = ("nm_at_idle", "nm_per_rad_s", "nm_per_rad_s2")
 _POLYNOMIAL_KEYS = ("kind", "lambda0", "lambda1", "lambda2", "lambda3", "lambda4", "lambda5")
@@ -107,6 +143,7 @@ _POWERTRAIN_RENAMES = {
     "motoring_nm_at_idle": "motoring.nm_at_idle",
     "motoring_nm_per_rad_s2": "motoring.nm_per_rad_s2",
     "motoring_nm_per_rad_s": "motoring.nm_per_rad_s",
+    **{k: f"coasting.{k}" for k in _COASTING_KEYS},
 }
 
 #: Units written as comments beside the keys (the key names of the other fields carry their units).
@@ -217,6 +254,12 @@ class _Table:
             out.append(tuple(self._as_float(f"{self.at(key)}[{i}][{j}]", x, False) for j, x in enumerate(row)))
         return tuple(out)
 
+    def boolean(self, key: str) -> bool:
+        value = self.raw(key)
+        if not isinstance(value, bool):
+            raise self.error(self.at(key), f"must be a boolean (true or false), got {_describe(value)}")
+        return value
+
     def string(self, key: str) -> str:
         value = self.raw(key)
         if not isinstance(value, str):
@@ -275,9 +318,26 @@ def _read_schedule(t: _Table, cls: type, inf_ok: tuple[str, ...] = ()) -> Any:
     return t.construct(cls, **kwargs)
 
 
-def _read_powertrain(top: _Table) -> Powertrain:
+def _read_coasting(t: _Table) -> dict[str, Any]:
+    """The ``[powertrain.coasting]`` table (version 2) as Powertrain keyword arguments."""
+    t.expect_keys(_COASTING_KEYS)
+    kwargs: dict[str, Any] = {"idle_fuel_kg_h": t.number("idle_fuel_kg_h"),
+                              "neutral_coasting": t.boolean("neutral_coasting")}
+    if kwargs["neutral_coasting"]:
+        kwargs["neutral_reengage_s"] = t.number("neutral_reengage_s")
+    elif "neutral_reengage_s" in t.data:
+        # A re-engagement time only means something after a neutral coast: neutral requested where it is forbidden.
+        raise t.error(t.at("neutral_reengage_s"),
+                      "neutral_reengage_s is set but neutral_coasting = false forbids neutral coasting")
+    return kwargs
+
+
+def _read_powertrain(top: _Table, version: int) -> Powertrain:
     t = top.table("powertrain")
-    t.expect_keys(_POWERTRAIN_KEYS)
+    if version < 2 and "coasting" in t.data:
+        raise t.error(t.at("coasting"), f"is a version-2 table, but the file says version = {version} "
+                                        f"(write version = {FORMAT_VERSION})")
+    t.expect_keys(_POWERTRAIN_KEYS if version >= 2 else _POWERTRAIN_KEYS_V1)
     kwargs: dict[str, Any] = {name: t.number(name) for name in _POWERTRAIN_SCALARS}
     gears = t.numbers("gear_ratios")
     kwargs["gear_ratios"] = gears
@@ -292,6 +352,12 @@ def _read_powertrain(top: _Table) -> Powertrain:
     mot.expect_keys(_MOTORING_KEYS)
     for key in _MOTORING_KEYS:
         kwargs[f"motoring_{key}"] = mot.number(key)
+    if version >= 2:
+        kwargs.update(_read_coasting(t.table("coasting")))
+    else:
+        # A version-1 file never said the driveline may open (see the module notes); its idle fuel rate is set
+        # from its own fuel map once the vehicle exists (_version1_idle_fuel).
+        kwargs["neutral_coasting"] = False
     shift_t = top.table("shift_schedule")
     conv_t = top.table("torque_converter")
     shift = _read_schedule(shift_t, ShiftSchedule)
@@ -362,27 +428,41 @@ def parse_vehicle(text: str, source: str = "<string>") -> VehicleParams:
     version = top.raw("version")
     if isinstance(version, bool) or not isinstance(version, int):
         raise top.error("version", f"must be an integer, got {_describe(version)}")
-    if version != FORMAT_VERSION:
-        raise top.error("version", f"unsupported version {version} (this ecocruise reads version {FORMAT_VERSION})")
+    if version not in READABLE_VERSIONS:
+        raise top.error("version", f"unsupported version {version} (this ecocruise reads versions "
+                                   f"{', '.join(str(v) for v in READABLE_VERSIONS)})")
     top.expect_keys(_TOP_KEYS)
     name = top.string("name")
     if "description" in data:
         top.string("description")
-    pt = _read_powertrain(top)
+    pt = _read_powertrain(top, version)
     fuel_map = _read_fuel_map(top.table("fuel_map"))
     alphas = _read_road_load(top, pt)
     road = top.table("road_load")
     try:
-        return VehicleParams(fuel_map=fuel_map, powertrain=pt, name=name, **alphas)
+        params = VehicleParams(fuel_map=fuel_map, powertrain=pt, name=name, **alphas)
     except ValueError as exc:
         msg = str(exc)
         if msg.startswith("powertrain implies alpha0"):
             raise road.error(road.at("alpha0"), msg) from None
         raise road._dataclass_error(msg, VehicleParams, {}) from None
+    return params if version >= 2 else _version1_idle_fuel(params, top)
+
+
+def _version1_idle_fuel(params: VehicleParams, top: _Table) -> VehicleParams:
+    """``params`` (read from a version-1 file with the placeholder idle fuel rate) with the idle fuel rate its own
+    fuel map implies: the ``T = 0+`` rate at the idle speed."""
+    pt = params.powertrain
+    rate = float(engine_fuel_rate_kg_h(pt.idle_speed_rad_s, _T_ZERO_PLUS, params))
+    if not math.isfinite(rate) or rate <= 0:
+        raise top.error("fuel_map", f"gives {rate!r} kg/h at the idle speed and zero load, and a version-1 file "
+                                    "states no idle fuel rate; write version 2 with [powertrain.coasting] "
+                                    "idle_fuel_kg_h")
+    return dataclasses.replace(params, powertrain=dataclasses.replace(pt, idle_fuel_kg_h=rate))
 
 
 def read_vehicle(path: str | os.PathLike[str]) -> VehicleParams:
-    """A vehicle from a vehicle file (UTF-8 TOML, format version 1).
+    """A vehicle from a vehicle file (UTF-8 TOML, format version 1 or 2; see the module notes on version 1).
 
     Raises
     ------
@@ -461,7 +541,10 @@ def _line(key: str, value: str) -> str:
 
 
 def vehicle_to_toml(params: VehicleParams, description: str = "") -> str:
-    """The vehicle file (format version 1) of ``params``, with the road load as eq. 1's alphas.
+    """The vehicle file (format version 2) of ``params``, with the road load as eq. 1's alphas.
+
+    The coast model is not written (it is no property of the vehicle; see the module notes), nor
+    ``neutral_reengage_s`` where ``neutral_coasting`` is False.
 
     Parameters
     ----------
@@ -485,7 +568,7 @@ def vehicle_to_toml(params: VehicleParams, description: str = "") -> str:
     lines += ["", "# Eq. 1: a = alpha0*Te - alpha1*grade - alpha2 - alpha3*V - alpha4*V^2", "[road_load]"]
     lines += [_line(k, _toml_float(getattr(params, k))) for k in _ALPHA_KEYS]
     lines += ["", "[powertrain]"]
-    for key in _POWERTRAIN_KEYS[:-2]:
+    for key in _POWERTRAIN_KEYS_V1[:-2]:
         value = pt.gear_ratios if key == "gear_ratios" else getattr(pt, key)
         lines.append(_line(key, _toml_floats(value) if key == "gear_ratios" else _toml_float(value)))
     lines += ["", "[powertrain.full_load]", f"speed_rpm = {_toml_floats(pt.full_load_rpm)}",
@@ -493,6 +576,12 @@ def vehicle_to_toml(params: VehicleParams, description: str = "") -> str:
               "", "# Motoring (fuel cut) torque: T_mot(w) = -(nm_at_idle + nm_per_rad_s*w + nm_per_rad_s2*w^2)",
               "[powertrain.motoring]"]
     lines += [_line(k, _toml_float(getattr(pt, f"motoring_{k}"))) for k in _MOTORING_KEYS]
+    lines += ["", "# Coasting: the warm engine's idle fuel rate (what a neutral coast burns), whether the driveline",
+              "# may open to coast in neutral, and the time to re-engage a gear after a neutral coast",
+              "[powertrain.coasting]", f"idle_fuel_kg_h = {_toml_float(pt.idle_fuel_kg_h)}",
+              f"neutral_coasting = {'true' if pt.neutral_coasting else 'false'}"]
+    if pt.neutral_coasting:
+        lines.append(f"neutral_reengage_s = {_toml_float(pt.neutral_reengage_s)}")
     for section, obj in (("shift_schedule", pt.shift), ("torque_converter", pt.converter)):
         lines += ["", f"[{section}]"]
         for name in _field_names(type(obj)):
@@ -562,12 +651,24 @@ def load_vehicle(name_or_path: str | os.PathLike[str] | VehicleParams) -> Vehicl
 
 
 def vehicle_key(params: VehicleParams) -> str:
-    """A short stable key of a vehicle: its built-in name, else ``"custom-"`` and 8 hex digits of its file's sha256.
+    """A short stable key of a vehicle and its coast model (the cache folders of networks and datasets).
 
-    The hash is over :func:`vehicle_to_toml` (without description), so two vehicles share a key exactly when
-    all their parameters, name included, are equal.
+    The vehicle's part is its built-in name, else ``"custom-"`` and 8 hex digits of its file's sha256 (over
+    :func:`vehicle_to_toml` without description, so two vehicles share it exactly when all their parameters, name
+    included, are equal). The file holds no coast model, so a model other than the default
+    :data:`~ecocruise.coasting.HONEST_COAST` is appended: ``"-ideal-coast"`` for
+    :data:`~ecocruise.coasting.IDEAL_COAST` (``"paper-escape-ideal-coast"``), ``"-<name>-coast-"`` and 8 hex
+    digits of its settings for any other, so that the honest and the ideal model never share a trained network.
     """
-    for name in BUILTIN_VEHICLES:
-        if params == builtin_vehicle(name):
-            return name
-    return "custom-" + hashlib.sha256(vehicle_to_toml(params).encode("utf-8")).hexdigest()[:8]
+    model = params.coast_model
+    honest = params if model == HONEST_COAST else dataclasses.replace(params, coast_model=HONEST_COAST)
+    key = next((name for name in BUILTIN_VEHICLES if honest == builtin_vehicle(name)), None)
+    if key is None:
+        key = "custom-" + hashlib.sha256(vehicle_to_toml(honest).encode("utf-8")).hexdigest()[:8]
+    if model == HONEST_COAST:
+        return key
+    key += f"-{model.name}-coast"
+    if COAST_MODELS.get(model.name) != model:
+        # A model of its own under a known (or new) name: its settings tell it apart.
+        key += "-" + hashlib.sha256(repr(model).encode("utf-8")).hexdigest()[:8]
+    return key
