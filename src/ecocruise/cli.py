@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from . import __version__
+from .cli_common import _add_coast_model, _with_coast_model
 from .cli_inputs import _setup_road, _setup_vehicle, cmd_road, cmd_roads, cmd_vehicle, cmd_vehicles
 from .cli_pipeline import (
     _setup_bench,
@@ -90,7 +91,8 @@ def _check_set_point(v_ref_mps: float, vehicle=None) -> None:  # noqa: ANN001
 
 def _add_vehicle(p: argparse.ArgumentParser, repeat: bool = False) -> None:
     """``--vehicle NAME|FILE``: a built-in vehicle or a vehicle file; ``_main`` loads it into ``args.vehicle_params``
-    (or, repeatable, ``args.vehicles_params``) before the work, so that a bad file is one error line, exit 2."""
+    (or, repeatable, ``args.vehicles_params``) before the work, so that a bad file is one error line, exit 2.
+    With it ``--coast-model``, which ``_main`` applies to every vehicle loaded."""
     what = ("vehicle: a built-in name (see 'ecocruise vehicles') or a vehicle file (.toml, see 'ecocruise vehicle'); "
             "default paper-escape, the paper's")
     if repeat:
@@ -99,6 +101,7 @@ def _add_vehicle(p: argparse.ArgumentParser, repeat: bool = False) -> None:
                                    "built-in vehicle)")
     else:
         p.add_argument("--vehicle", dest="vehicle_spec", default=None, metavar="NAME|FILE", help=what)
+    _add_coast_model(p)
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
@@ -117,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_ArgumentParser)
     commands: list[tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[..., int]]] = [
         ("roads", "list the built-in roads", lambda p: None, cmd_roads),
-        ("vehicles", "list the built-in vehicles", lambda p: None, cmd_vehicles),
+        ("vehicles", "list the built-in vehicles", _add_coast_model, cmd_vehicles),
         ("vehicle", "figures of one vehicle (mass, road load, gears, cruise economy, peak efficiency) and a plot "
          "of its engine map", _setup_vehicle, cmd_vehicle),
         ("road", "figures (and a plot) of one road", _setup_road, cmd_road),
@@ -189,12 +192,12 @@ def _main(argv: Sequence[str] | None) -> int:
         if hasattr(args, "vehicle_spec"):
             from .vehicle_io import load_vehicle
 
-            args.vehicle_params = load_vehicle(args.vehicle_spec or "paper-escape")
+            args.vehicle_params = _with_coast_model(args, load_vehicle(args.vehicle_spec or "paper-escape"))
             vehicles = [args.vehicle_params]
         elif hasattr(args, "vehicle_specs"):
             from .vehicle_io import load_vehicle
 
-            args.vehicles_params = [load_vehicle(v) for v in args.vehicle_specs or []]
+            args.vehicles_params = [_with_coast_model(args, load_vehicle(v)) for v in args.vehicle_specs or []]
             vehicles = args.vehicles_params
         for veh in vehicles or [None]:
             if isinstance(getattr(args, "v_ref", None), float):

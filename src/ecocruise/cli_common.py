@@ -2,9 +2,10 @@
 
 Number parsing for argparse, the stdout/stderr conventions (one JSON object under ``--json``, logs on
 stderr), the road source (``--road``, ``--ds``, ``--smooth-window``) and the trajectory/plot outputs
-(``--out``), the DP bound options and the MPC formulation option. They are kept apart from the command
-groups (:mod:`ecocruise.cli_inputs`, :mod:`ecocruise.cli_solve`, :mod:`ecocruise.cli_pipeline`) because
-several groups use each of them; the parser and the error handling are in :mod:`ecocruise.cli`.
+(``--out``), the coast model (``--coast-model``), the DP bound options and the MPC formulation option.
+They are kept apart from the command groups (:mod:`ecocruise.cli_inputs`, :mod:`ecocruise.cli_solve`,
+:mod:`ecocruise.cli_pipeline`) because several groups use each of them; the parser and the error handling
+are in :mod:`ecocruise.cli`.
 """
 
 from __future__ import annotations
@@ -96,6 +97,33 @@ def _write_outputs(args: argparse.Namespace, payload: dict[str, Any], text: str,
     png = plot(out / f"{stem}.png")
     payload["files"] = [str(csv), str(png)]
     return text + f"\nwrote {csv} and {png}"
+
+
+# ---------------------------------------------------------------------------------------------------
+# the coast model
+# ---------------------------------------------------------------------------------------------------
+
+def _add_coast_model(p: argparse.ArgumentParser) -> None:
+    """``--coast-model honest|ideal``, beside every vehicle option: the coast physics every loaded vehicle gets."""
+    from .coasting import COAST_MODELS, HONEST_COAST
+
+    p.add_argument("--coast-model", choices=tuple(COAST_MODELS), default=HONEST_COAST.name,
+                   help="coast physics of the vehicle: 'honest' (default: engine braking in gear with the injection "
+                        "cut, the fuelled bridge to zero load, neutral coasting where the vehicle allows it) or "
+                        "'ideal' (the paper's convention: a free coast at 0 Nm that burns nothing, no neutral)")
+
+
+def _with_coast_model(args: argparse.Namespace, vehicle):  # noqa: ANN001, ANN202
+    """``vehicle`` with the coast model of ``--coast-model`` (the vehicle itself where it has it already, or where
+    the command has no such option)."""
+    import dataclasses
+
+    from .coasting import coast_model_named
+
+    name = getattr(args, "coast_model", None)
+    if name is None or vehicle.coast_model.name == name and vehicle.coast_model == coast_model_named(name):
+        return vehicle
+    return dataclasses.replace(vehicle, coast_model=coast_model_named(name))
 
 
 # ---------------------------------------------------------------------------------------------------

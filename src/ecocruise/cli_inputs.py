@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from .cli_common import _add_road_source, _emit, _load_road
+from .cli_common import _add_coast_model, _add_road_source, _emit, _load_road, _with_coast_model
 
 # ---------------------------------------------------------------------------------------------------
 # roads / road
@@ -75,7 +75,7 @@ def cmd_vehicles(args: argparse.Namespace) -> int:
 
     rows = []
     for name, description in BUILTIN_VEHICLES.items():
-        summary = summarize_vehicle(builtin_vehicle(name)).to_json()
+        summary = summarize_vehicle(_with_coast_model(args, builtin_vehicle(name))).to_json()
         rows.append({"key": name, "description": description, **summary})
     lines = [f"{'name':16s} {'mass kg':>8s} {'fuel map':10s} {'peak eff':>8s}  steady-cruise economy  description"]
     for r in rows:
@@ -92,14 +92,16 @@ def _setup_vehicle(p: argparse.ArgumentParser) -> None:
                                                               "vehicle file (.toml)")
     p.add_argument("--plot", metavar="FILE.png", help="write the engine's BSFC map with the full-load curve and the "
                                                       "top-gear cruise line to a PNG")
-    p.add_argument("--write", metavar="FILE.toml", help="write the vehicle as a vehicle file (a template to edit)")
+    p.add_argument("--write", metavar="FILE.toml", help="write the vehicle as a vehicle file (a template to edit; "
+                                                         "the coast model is not part of it)")
+    _add_coast_model(p)
 
 
 def cmd_vehicle(args: argparse.Namespace) -> int:
     from .vehicle_io import load_vehicle, vehicle_key, write_vehicle
     from .vehicle_summary import summarize_vehicle
 
-    veh = load_vehicle(args.vehicle_input)
+    veh = _with_coast_model(args, load_vehicle(args.vehicle_input))
     summary = summarize_vehicle(veh).to_json()
     payload: dict[str, Any] = {"key": vehicle_key(veh), **summary}
     lines = [f"{veh.name} ({payload['key']})",
@@ -114,6 +116,19 @@ def cmd_vehicle(args: argparse.Namespace) -> int:
         lines.append(f"    {c['speed_mps']:5.1f} m/s: gear {c['gear']}, {c['engine_speed_rpm']:.0f} rpm, "
                      f"{c['torque_nm']:.1f} Nm, {c['fuel_rate_kg_h']:.3f} kg/h = {c['l_per_100km']:.2f} L/100 km "
                      f"= {c['mpg']:.1f} mpg")
+    if summary["neutral_available"]:
+        neutral = f"allowed, a gear re-engaged in {summary['neutral_reengage_s']:g} s"
+    elif summary["neutral_coasting"]:
+        neutral = f"allowed by the vehicle, but the {summary['coast_model']} coast model has none"
+    else:
+        neutral = "not allowed (the driveline stays closed)"
+    lines += [f"  coasting ({summary['coast_model']} coast model): idle fuel {summary['idle_fuel_kg_h']:.3f} kg/h "
+              f"(what a neutral coast burns); neutral coasting {neutral}",
+              "  coast on the flat, pedal off (in gear: injection cut, engine braking at the cut torque; in neutral: "
+              "road load alone):"]
+    for c in summary["coast"]:
+        lines.append(f"    {c['speed_mps']:5.1f} m/s: cut torque {c['cut_torque_nm']:.1f} Nm; deceleration in gear "
+                     f"{c['cut_deceleration_mps2']:.3f} m/s^2, in neutral {c['neutral_deceleration_mps2']:.3f} m/s^2")
     if summary.get("fuel_map_source"):
         lines.append(f"  source: {summary['fuel_map_source']}")
     files = []

@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from .cli_common import _DP_METHOD_HELP, _add_formulation, _emit, _finite_float, _float_list, _log
+from .cli_common import _DP_METHOD_HELP, _add_formulation, _emit, _finite_float, _float_list, _log, _with_coast_model
 
 # ---------------------------------------------------------------------------------------------------
 # train
@@ -74,6 +74,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     tuner, report, ds = train_tuner(spec, cfg, out_dir=out, scheduler=args.scheduler, progress=not args.json,
                                     max_workers=args.workers, log=lambda m: _log(args, m))
     payload = training_summary(tuner, report, ds, out, time.perf_counter() - t0)
+    payload["vehicle"] = veh.name
+    payload["coast_model"] = veh.coast_model.name
     text = (f"trained the {tuner.target} tuner ({args.formulation} formulation) on {payload['n_samples']} samples "
             f"({ds.road_name}, "
             f"{len(spec.set_points_mps)} set points) in {payload['runtime_s']:.1f} s "
@@ -166,13 +168,17 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if not vehicles:
         # The full run compares every built-in vehicle (does a conclusion depend on the fuel map?); the quick one
         # is the smoke test of the paper's.
-        vehicles = [builtin_vehicle(n) for n in (BUILTIN_VEHICLES if not args.quick else ("paper-escape",))]
+        vehicles = [_with_coast_model(args, builtin_vehicle(n))
+                    for n in (BUILTIN_VEHICLES if not args.quick else ("paper-escape",))]
     if len(vehicles) > 1:
         return _reproduce_vehicles(args, vehicles, cfg, cases, log)
     cfg = dataclasses.replace(cfg, vehicle=vehicles[0])
     res = reproduce(args.out, scheduler=args.scheduler, roads=cases, progress=not quiet, log=None if quiet else log,
                     config=cfg)
     payload = res.to_json()
+    # The settings name the vehicle and its key (which carries a coast model other than the honest one); the
+    # model is said outright as well.
+    payload["coast_model"] = vehicles[0].coast_model.name
     _emit(args, payload, "\n".join(_reproduce_lines(args, res)))
     return 0
 
@@ -198,7 +204,7 @@ def _reproduce_vehicles(args: argparse.Namespace, vehicles: list, cfg, cases, lo
         cells = " ".join(f"{by_vehicle.get(k, math.nan):+16.2f}" for k in keys)
         lines.append(f"  {case:9s} {ctrl:12s} {cells}")
     lines.append(f"  comparison: {comp.files['comparison_html']}")
-    _emit(args, comp.to_json(), "\n".join(lines))
+    _emit(args, {**comp.to_json(), "coast_model": args.coast_model}, "\n".join(lines))
     return 0
 
 
@@ -257,6 +263,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                          params=args.vehicle_params)
     if note:
         payload["ipopt_skipped"] = "CasADi is not installed (the 'bench' extra)"
+    payload["vehicle"] = args.vehicle_params.name
+    payload["coast_model"] = args.vehicle_params.coast_model.name
     text = "\n".join(f"{k:40s} {v:.4g}" if isinstance(v, float) else f"{k:40s} {v}" for k, v in payload.items())
     _emit(args, payload, text)
     return 0

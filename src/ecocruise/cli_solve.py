@@ -63,7 +63,8 @@ def cmd_dp(args: argparse.Namespace) -> int:
                f"({veh.name})")
     sol = solve_dp(road, args.v_ref, veh, bounds=bounds, method=args.method, grid=grid)
     payload: dict[str, Any] = {
-        "road": road.name, "v_ref_mps": args.v_ref, "vehicle": veh.name, "method": sol.method,
+        "road": road.name, "v_ref_mps": args.v_ref, "vehicle": veh.name, "coast_model": veh.coast_model.name,
+        "method": sol.method,
         "distance_m": sol.distance_m,
         "time_s": sol.total_time_s, "avg_speed_mps": sol.avg_speed_mps, "fuel_kg": sol.fuel_kg,
         **_economy(sol.fuel_kg, sol.distance_m), "runtime_s": sol.runtime_s, "lambda_kg_per_s": sol.lambda_,
@@ -118,7 +119,8 @@ def cmd_inverse(args: argparse.Namespace) -> int:
     pre = pretuned_gamma(road, args.v_ref, veh, mpc_config=MPCConfig.for_vehicle(veh,
                                                                             terminal_weight=args.terminal_weight))
     inv = pre.inverse
-    payload = {**inv.summary(), "dp_runtime_s": pre.dp.runtime_s}
+    payload = {**inv.summary(), "dp_runtime_s": pre.dp.runtime_s, "vehicle": veh.name,
+               "coast_model": veh.coast_model.name}
     text = (f"inverse optimization on {road.name} at {args.v_ref:g} m/s: {inv.n_windows} windows, gamma median "
             f"{payload['gamma_median']:.3e} (p05 {payload['gamma_p05']:.3e}, p95 {payload['gamma_p95']:.3e}), "
             f"zero {100 * payload['gamma_zero_fraction']:.1f} %, residual median {payload['residual_median']:.3f}, "
@@ -142,7 +144,8 @@ def _inverse_eco(args: argparse.Namespace, road) -> int:  # noqa: ANN001
     pre = pretuned_weight(road, args.v_ref, veh, formulation="eco")
     inv = pre.inverse
     lam0 = pre.formulation.make_law(veh, args.v_ref, MPCConfig.for_vehicle(veh)).nominal_weight()
-    payload = {"formulation": "eco", **inv.summary(), "lambda0_kg_s": lam0, "dp_runtime_s": pre.dp.runtime_s}
+    payload = {"formulation": "eco", **inv.summary(), "lambda0_kg_s": lam0, "dp_runtime_s": pre.dp.runtime_s,
+               "vehicle": veh.name, "coast_model": veh.coast_model.name}
     text = (f"inverse optimization (eco) on {road.name} at {args.v_ref:g} m/s: {inv.n_windows} windows, lambda median "
             f"{payload['lambda_median_kg_s']:.3e} kg/s = {payload['lambda_median_kg_s'] / lam0:.3f} lambda0 "
             f"(p05 {payload['lambda_p05_kg_s'] / lam0:.3f}, p95 {payload['lambda_p95_kg_s'] / lam0:.3f}), "
@@ -249,6 +252,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     res = simulate(road, ctrl, args.v_ref, plant_params=PlantParams(vehicle=veh), progress=not args.json)
     payload = _sim_payload(res)
     payload["vehicle"] = veh.name
+    payload["coast_model"] = veh.coast_model.name
     text = (f"{res.controller} on {res.road_name} (first {payload['distance_m'] / 1000:.2f} km): avg "
             f"{payload['avg_speed_mps']:.3f} m/s (ends at {payload['v_end_mps']:.2f}), "
             f"fuel {payload['fuel_kg']:.4f} kg "

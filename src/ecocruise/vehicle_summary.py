@@ -2,8 +2,9 @@
 
 The fuel of steady cruise is taken in the gear the plant's shift schedule keeps at that speed and load
 (:func:`~ecocruise.vehicle.scheduled_fuel_rate_kg_h`); :func:`summarize_vehicle` gathers a vehicle's
-coefficients, driveline, fuel map, peak brake efficiency and steady-cruise economy in one record (what
-``ecocruise vehicle`` prints and the report's header names).
+coefficients, driveline, fuel map, peak brake efficiency, steady-cruise economy and coasting physics (idle fuel
+rate, neutral permission, the coast model, the in-gear cut torque and the coast decelerations,
+:func:`coast_figures`) in one record (what ``ecocruise vehicle`` prints and the report's header names).
 """
 
 from __future__ import annotations
@@ -19,14 +20,17 @@ from .vehicle import (
     FORD_ESCAPE_2015,
     VehicleParams,
     _finite_positive,
+    acceleration_mps2,
+    cut_torque_6th_nm,
     equilibrium_torque_nm,
     gear_for_force,
+    neutral_available,
     peak_brake_efficiency,
     scheduled_fuel_rate_kg_h,
 )
 
-__all__ = ["steady_cruise_fuel_rate_kg_h", "CruiseEconomy", "steady_cruise_economy", "VehicleSummary",
-           "summarize_vehicle"]
+__all__ = ["steady_cruise_fuel_rate_kg_h", "CruiseEconomy", "steady_cruise_economy", "CoastFigures",
+           "coast_figures", "VehicleSummary", "summarize_vehicle"]
 
 #: Cruise speeds of the default economy figures [m/s].
 _CRUISE_SPEEDS_MPS = (20.0, 25.0, 30.0)
@@ -153,6 +157,60 @@ def steady_cruise_economy(params: VehicleParams = FORD_ESCAPE_2015,
 
 
 @dataclass(frozen=True)
+class CoastFigures:
+    """How the vehicle coasts at one speed on the flat, pedal off, in gear with the injection cut and in neutral.
+
+    Attributes
+    ----------
+    speed_mps : vehicle speed [m/s]
+    cut_torque_nm : the in-gear cut point ``T6_cut`` [Nm] (:func:`~ecocruise.vehicle.cut_torque_6th_nm`; the
+        engine's motoring torque seen at the wheel, 6th-gear equivalent; 0 with the ideal coast model)
+    cut_deceleration_mps2 : deceleration in gear with the injection cut [m/s^2], positive when slowing: road load
+        plus engine braking, ``-a(V, T6_cut, 0)`` (eq. 1)
+    neutral_deceleration_mps2 : deceleration in neutral [m/s^2], positive when slowing: the road load alone,
+        ``-a(V, 0, 0)`` (the physics of an open driveline, given whether or not the vehicle and the coast model
+        offer neutral)
+    """
+
+    speed_mps: float
+    cut_torque_nm: float
+    cut_deceleration_mps2: float
+    neutral_deceleration_mps2: float
+
+    def to_json(self) -> dict[str, float]:
+        """The record as a JSON-ready dict of plain floats."""
+        return {"speed_mps": self.speed_mps, "cut_torque_nm": self.cut_torque_nm,
+                "cut_deceleration_mps2": self.cut_deceleration_mps2,
+                "neutral_deceleration_mps2": self.neutral_deceleration_mps2}
+
+
+def coast_figures(params: VehicleParams = FORD_ESCAPE_2015,
+                  speeds_mps: ArrayLike = _CRUISE_SPEEDS_MPS) -> list[CoastFigures]:
+    """The cut torque and the coast decelerations on the flat at each of ``speeds_mps`` [m/s], with the vehicle's
+    coast model (``params.coast_model``).
+
+    Parameters
+    ----------
+    params : vehicle coefficients, powertrain and coast model
+    speeds_mps : speeds [m/s], each finite and positive
+
+    Returns
+    -------
+    list of CoastFigures
+        One per speed, in the order given. The in-gear coast brakes harder than the neutral one by the engine
+        braking ``alpha0 |T6_cut|`` (none with the ideal coast model, where the two are equal).
+    """
+    v = np.atleast_1d(np.asarray(speeds_mps, dtype=float))
+    if v.ndim != 1 or v.size == 0 or np.any(~np.isfinite(v)) or np.any(v <= 0):
+        raise ValueError(f"speeds_mps must be finite positive speeds, got {speeds_mps!r}")
+    t_cut = cut_torque_6th_nm(v, params)
+    cut = -acceleration_mps2(v, t_cut, 0.0, params)
+    neutral = -acceleration_mps2(v, 0.0, 0.0, params)
+    return [CoastFigures(speed_mps=float(v[i]), cut_torque_nm=float(t_cut[i]), cut_deceleration_mps2=float(cut[i]),
+                         neutral_deceleration_mps2=float(neutral[i])) for i in range(v.size)]
+
+
+@dataclass(frozen=True)
 class VehicleSummary:
     """The figures that identify a vehicle: coefficients, driveline, fuel map and steady-cruise economy.
 
@@ -170,6 +228,12 @@ class VehicleSummary:
     peak_brake_efficiency : :func:`peak_brake_efficiency` [-]
     fuel_density_kg_per_l : the density behind the volume figures [kg/L]
     cruise : steady-cruise economy on the flat (:func:`steady_cruise_economy`)
+    coast_model : the name of the vehicle's coast model (``"honest"`` or ``"ideal"``, :mod:`ecocruise.coasting`)
+    idle_fuel_kg_h : fuel rate of the warm engine idling [kg/h], what a neutral coast burns
+    neutral_coasting : the vehicle's driveline may open to coast in neutral (``Powertrain.neutral_coasting``)
+    neutral_available : neutral coasting is offered: the vehicle allows it and the coast model has it
+    neutral_reengage_s : time to re-engage a gear after a neutral coast [s]
+    coast : the cut torque and the coast decelerations on the flat at the cruise speeds (:func:`coast_figures`)
     """
 
     name: str
@@ -184,6 +248,12 @@ class VehicleSummary:
     peak_brake_efficiency: float
     fuel_density_kg_per_l: float
     cruise: tuple[CruiseEconomy, ...]
+    coast_model: str = "honest"
+    idle_fuel_kg_h: float = 0.5
+    neutral_coasting: bool = True
+    neutral_available: bool = True
+    neutral_reengage_s: float = 0.5
+    coast: tuple[CoastFigures, ...] = ()
 
     def to_json(self) -> dict[str, object]:
         """The summary as a JSON-ready dict: plain floats, ints, strings, lists and None."""
@@ -193,17 +263,21 @@ class VehicleSummary:
                 "fuel_map_source": self.fuel_map_source, "peak_torque_nm": self.peak_torque_nm,
                 "peak_brake_efficiency": self.peak_brake_efficiency,
                 "fuel_density_kg_per_l": self.fuel_density_kg_per_l,
-                "cruise": [c.to_json() for c in self.cruise]}
+                "cruise": [c.to_json() for c in self.cruise], "coast_model": self.coast_model,
+                "idle_fuel_kg_h": self.idle_fuel_kg_h, "neutral_coasting": self.neutral_coasting,
+                "neutral_available": self.neutral_available, "neutral_reengage_s": self.neutral_reengage_s,
+                "coast": [c.to_json() for c in self.coast]}
 
 
 def summarize_vehicle(params: VehicleParams = FORD_ESCAPE_2015,
                       speeds_mps: ArrayLike = _CRUISE_SPEEDS_MPS) -> VehicleSummary:
-    """Summarize ``params``: its coefficients, driveline, fuel map and flat-road cruise economy at ``speeds_mps``.
+    """Summarize ``params``: its coefficients, driveline, fuel map, flat-road cruise economy and coasting physics at
+    ``speeds_mps``.
 
     Parameters
     ----------
-    params : vehicle coefficients and powertrain
-    speeds_mps : cruise speeds of the economy figures [m/s]
+    params : vehicle coefficients, powertrain and coast model
+    speeds_mps : cruise speeds of the economy and coast figures [m/s]
 
     Returns
     -------
@@ -219,4 +293,7 @@ def summarize_vehicle(params: VehicleParams = FORD_ESCAPE_2015,
         fuel_map_source=fm.source if isinstance(fm, TabulatedFuelMap) else None,
         peak_torque_nm=pt.peak_torque_nm, peak_brake_efficiency=peak_brake_efficiency(params),
         fuel_density_kg_per_l=_fuel_density_kg_per_l(params, None),
-        cruise=tuple(steady_cruise_economy(params, speeds_mps)))
+        cruise=tuple(steady_cruise_economy(params, speeds_mps)), coast_model=params.coast_model.name,
+        idle_fuel_kg_h=float(pt.idle_fuel_kg_h), neutral_coasting=bool(pt.neutral_coasting),
+        neutral_available=neutral_available(params), neutral_reengage_s=float(pt.neutral_reengage_s),
+        coast=tuple(coast_figures(params, speeds_mps)))
