@@ -9,13 +9,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ecocruise.coasting import IDEAL_COAST
 from ecocruise.fuel_map import TabulatedFuelMap
 from ecocruise.report import plot_vehicle_map
 from ecocruise.units import mpg_us
-from ecocruise.vehicle import FORD_ESCAPE_2015, equilibrium_torque_nm, fuel_rate_kg_h
+from ecocruise.vehicle import (
+    FORD_ESCAPE_2015,
+    acceleration_mps2,
+    cut_torque_6th_nm,
+    equilibrium_torque_nm,
+    fuel_rate_kg_h,
+)
 from ecocruise.vehicle_summary import (
+    CoastFigures,
     CruiseEconomy,
     VehicleSummary,
+    coast_figures,
     steady_cruise_economy,
     steady_cruise_fuel_rate_kg_h,
     summarize_vehicle,
@@ -126,6 +135,44 @@ def test_summary_to_json_is_plain():
                                                params.alpha4])
         assert len(back["gear_ratios"]) == params.powertrain.n_gears
         assert [c["speed_mps"] for c in back["cruise"]] == [20.0, 25.0, 30.0]
+
+
+# ---------------------------------------------------------------------------------------------------
+# Coasting physics
+# ---------------------------------------------------------------------------------------------------
+
+def test_summary_shows_the_coasting_physics():
+    s = summarize_vehicle(P)
+    assert s.coast_model == "honest"
+    assert (s.idle_fuel_kg_h, s.neutral_coasting, s.neutral_available, s.neutral_reengage_s) == (0.5, True, True, 0.5)
+    assert [c.speed_mps for c in s.coast] == [20.0, 25.0, 30.0]
+    for c in s.coast:
+        assert isinstance(c, CoastFigures)
+        assert c.cut_torque_nm == float(cut_torque_6th_nm(c.speed_mps, P)) < 0
+        # Road load plus engine braking in gear, the road load alone in neutral (eq. 1 on the flat).
+        assert c.cut_deceleration_mps2 == -float(acceleration_mps2(c.speed_mps, c.cut_torque_nm, 0.0, P))
+        assert c.neutral_deceleration_mps2 == -float(acceleration_mps2(c.speed_mps, 0.0, 0.0, P)) > 0
+        assert c.cut_deceleration_mps2 - c.neutral_deceleration_mps2 == pytest.approx(-P.alpha0 * c.cut_torque_nm,
+                                                                                      rel=1e-12)
+    # About -35.5 Nm at 30 m/s for the paper's vehicle (the cut point's documented figure).
+    assert s.coast[-1].cut_torque_nm == pytest.approx(-35.5, abs=0.2)
+
+
+def test_summary_of_the_ideal_coast_model_and_a_closed_driveline():
+    ideal = summarize_vehicle(dataclasses.replace(P, coast_model=IDEAL_COAST))
+    assert ideal.coast_model == "ideal"
+    assert ideal.neutral_coasting and not ideal.neutral_available  # the vehicle allows it; the model has none
+    for c in ideal.coast:
+        assert c.cut_torque_nm == 0.0
+        assert c.cut_deceleration_mps2 == c.neutral_deceleration_mps2
+    closed = dataclasses.replace(P, powertrain=dataclasses.replace(P.powertrain, neutral_coasting=False))
+    s = summarize_vehicle(closed)
+    assert not s.neutral_coasting and not s.neutral_available
+    d = s.to_json()
+    assert d["coast_model"] == "honest" and d["neutral_available"] is False
+    assert d["coast"] == [c.to_json() for c in coast_figures(closed)]
+    with pytest.raises(ValueError):
+        coast_figures(P, (0.0,))
 
 
 # ---------------------------------------------------------------------------------------------------
