@@ -121,7 +121,7 @@ def _with_coast_model(args: argparse.Namespace, vehicle):  # noqa: ANN001, ANN20
     from .coasting import coast_model_named
 
     name = getattr(args, "coast_model", None)
-    if name is None or vehicle.coast_model.name == name and vehicle.coast_model == coast_model_named(name):
+    if name is None or vehicle.coast_model == coast_model_named(name):
         return vehicle
     return dataclasses.replace(vehicle, coast_model=coast_model_named(name))
 
