@@ -175,10 +175,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     cfg = dataclasses.replace(cfg, vehicle=vehicles[0])
     res = reproduce(args.out, scheduler=args.scheduler, roads=cases, progress=not quiet, log=None if quiet else log,
                     config=cfg)
+    # The JSON is results.json itself; its settings name the vehicle and its key, which carries a coast model
+    # other than the honest one.
     payload = res.to_json()
-    # The settings name the vehicle and its key (which carries a coast model other than the honest one); the
-    # model is said outright as well.
-    payload["coast_model"] = vehicles[0].coast_model.name
     _emit(args, payload, "\n".join(_reproduce_lines(args, res)))
     return 0
 
@@ -204,7 +203,7 @@ def _reproduce_vehicles(args: argparse.Namespace, vehicles: list, cfg, cases, lo
         cells = " ".join(f"{by_vehicle.get(k, math.nan):+16.2f}" for k in keys)
         lines.append(f"  {case:9s} {ctrl:12s} {cells}")
     lines.append(f"  comparison: {comp.files['comparison_html']}")
-    _emit(args, {**comp.to_json(), "coast_model": args.coast_model}, "\n".join(lines))
+    _emit(args, comp.to_json(), "\n".join(lines))
     return 0
 
 
