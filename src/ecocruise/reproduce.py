@@ -588,7 +588,7 @@ VEHICLES_DIRNAME = "vehicles"
 #: The comparison's files in the output folder.
 COMPARISON_FILES = {"comparison_csv": "vehicle_comparison.csv", "comparison_html": "vehicles.html"}
 #: Columns of ``vehicle_comparison.csv``.
-COMPARISON_COLUMNS = ("vehicle", "vehicle_key", "road", "v_ref_mps", "controller", "formulation", "avg_speed_mps",
+COMPARISON_COLUMNS = ("vehicle", "vehicle_key", "coast_model", "road", "v_ref_mps", "controller", "formulation", "avg_speed_mps",
                       "fuel_ke_kg", "saving_vs_pi_equal_speed_pct", "pi_line_extrapolated")
 
 
@@ -624,7 +624,8 @@ def comparison_rows(results: dict[str, ReproduceResult]) -> list[dict[str, objec
         for r in res.rows():
             if r["controller"] not in COMPARISON_CONTROLLERS:
                 continue
-            rows.append({"vehicle": res.config.vehicle.name, "vehicle_key": key, "road": r["road"],
+            rows.append({"vehicle": res.config.vehicle.name, "vehicle_key": key,
+                         "coast_model": res.config.vehicle.coast_model.name, "road": r["road"],
                          "v_ref_mps": r["v_ref_mps"], "controller": r["controller"], "formulation": r["formulation"],
                          "avg_speed_mps": r["avg_speed_mps"], "fuel_ke_kg": r["fuel_ke_kg"],
                          "saving_vs_pi_equal_speed_pct": r["saving_vs_pi_equal_speed_pct"],
