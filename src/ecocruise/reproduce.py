@@ -588,8 +588,8 @@ VEHICLES_DIRNAME = "vehicles"
 #: The comparison's files in the output folder.
 COMPARISON_FILES = {"comparison_csv": "vehicle_comparison.csv", "comparison_html": "vehicles.html"}
 #: Columns of ``vehicle_comparison.csv``.
-COMPARISON_COLUMNS = ("vehicle", "vehicle_key", "coast_model", "road", "v_ref_mps", "controller", "formulation", "avg_speed_mps",
-                      "fuel_ke_kg", "saving_vs_pi_equal_speed_pct", "pi_line_extrapolated")
+COMPARISON_COLUMNS = ("vehicle", "vehicle_key", "coast_model", "road", "v_ref_mps", "controller", "formulation",
+                      "avg_speed_mps", "fuel_ke_kg", "saving_vs_pi_equal_speed_pct", "pi_line_extrapolated")
 
 
 @dataclass(frozen=True, eq=False)
