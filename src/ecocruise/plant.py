@@ -96,6 +96,7 @@ from bisect import bisect_right
 
 import numpy as np
 
+from .coasting import DriveMode
 from .driveline import ShiftSchedule, TorqueConverter, _finite
 from .plant_physics import _converter_scalar as _converter_scalar
 from .plant_physics import _interp_scalar as _interp_scalar
@@ -111,7 +112,7 @@ from .plant_types import (
 )
 from .road import Road
 from .units import S_PER_H
-from .vehicle import engine_fuel_rate_kg_h
+from .vehicle import engine_fuel_rate_kg_h, neutral_available
 
 __all__ = [
     "ShiftSchedule",
@@ -243,8 +244,15 @@ class Plant:
         # Deceleration fuel cut-off: time with a closed pedal [s] and the injection state. A plant that
         # starts in steady state on a closed pedal has held it for long, like its time in gear.
         self._w_reengage = params.dfco_reengage_speed_rad_s
-        self._t_closed = _INF if t6 <= 0.0 else 0.0
-        self._cut = t6 <= 0.0 and we > self._w_reengage
+        # The pedal is closed when the engine request is at or below the motoring torque (honest coast model),
+        # or at or below zero (ideal model: the cut engine coasts at 0 Nm).
+        closed0 = t_req <= self._t_mot(we) if veh.coast_model.engine_braking else t6 <= 0.0
+        self._t_closed = _INF if closed0 else 0.0
+        self._cut = closed0 and we > self._w_reengage
+        # Driveline open (a neutral coast, or the re-engagement that ends it) and the re-engagement's clock.
+        self._open = False
+        self._reeng = False
+        self._t_reeng = 0.0
         self._v0 = v
         self._we0 = we
         self._elev0 = self._elev
@@ -330,7 +338,7 @@ class Plant:
                           omega_e_rad_s=self._we, engine_torque_nm=self._te_eff, converter_locked=self._locked,
                           fuel_kg=self._fuel, elevation_m=self._elev, n_shifts=self._n_shifts,
                           shifting=self._phase != 0, target_gear=self._g_to if self._phase else self._gear,
-                          fuel_cut=self._cut)
+                          fuel_cut=self._cut, neutral=self._open, reengaging=self._reeng)
 
     def energy_audit(self) -> EnergyAudit:
         """Cumulative energy balance since construction; see :class:`EnergyAudit`."""
@@ -439,13 +447,18 @@ class Plant:
             self._we = w_new
             self._locked = True
 
-    def advance(self, torque_request_nm: float, distance_m: float = 30.0) -> SegmentLog:
-        """Hold the request ``torque_request_nm`` while the vehicle travels ``distance_m``.
+    def advance(self, torque_request_nm: float, distance_m: float = 30.0,
+                mode: DriveMode | int = DriveMode.DRIVE) -> SegmentLog:
+        """Hold the request ``torque_request_nm`` in driveline mode ``mode`` while the vehicle travels ``distance_m``.
 
         Parameters
         ----------
         torque_request_nm : 6th-gear-equivalent torque request ``T6`` [Nm] (see the module notes)
         distance_m : distance to travel [m], > 0
+        mode : :class:`~ecocruise.coasting.DriveMode` (or its int): ``DRIVE`` (the engine as the request needs),
+            ``CUT`` (closed pedal in gear: engine braking, the brakes for any part of the request below it) or
+            ``NEUTRAL`` (driveline open, the brakes for a negative request); see the module notes. Leaving
+            ``NEUTRAL`` first re-engages the gear (``Powertrain.neutral_reengage_s``).
 
         Returns
         -------
@@ -457,11 +470,13 @@ class Plant:
             If the speed drops below :data:`STALL_SPEED_MPS` (the state stays at the stall point and every
             later call raises too).
         ValueError
-            On a non-finite request or a non-positive distance.
+            On a non-finite request, a non-positive distance, an unknown mode, or ``NEUTRAL`` for a vehicle
+            that may not coast in neutral (:func:`~ecocruise.vehicle.neutral_available`).
 
         Notes
         -----
-        Fixed steps of ``dt_s``; the last one is shortened so that the position lands on the target.
+        Fixed steps of ``dt_s``; the last one is shortened so that the position lands on the target, and the
+        step that ends a re-engagement so that it ends on the re-engagement's time.
         """
         t6 = float(torque_request_nm)
         if not math.isfinite(t6):
@@ -469,10 +484,19 @@ class Plant:
         distance_m = float(distance_m)
         if not math.isfinite(distance_m) or distance_m <= 0:
             raise ValueError(f"distance_m must be positive, got {distance_m}")
-        if self._v < STALL_SPEED_MPS:
-            raise PlantStalled(f"vehicle already stalled at position {self._pos:.1f} m (v = {self._v:.3f} m/s)")
+        try:
+            mode = DriveMode(mode)
+        except ValueError:
+            raise ValueError(f"mode must be a DriveMode (DRIVE, CUT or NEUTRAL), got {mode!r}") from None
         p = self._params
         veh = p.vehicle
+        if mode is DriveMode.NEUTRAL and not neutral_available(veh):
+            raise ValueError(
+                f"NEUTRAL requested for {veh.name!r}, which may not coast in neutral (coast model "
+                f"{veh.coast_model.name!r}, Powertrain.neutral_coasting={veh.powertrain.neutral_coasting}); "
+                "check neutral_available(vehicle) before commanding it")
+        if self._v < STALL_SPEED_MPS:
+            raise PlantStalled(f"vehicle already stalled at position {self._pos:.1f} m (v = {self._v:.3f} m/s)")
         pt = veh.powertrain
         tc = p.converter
         c, eta, J, m_r, m_v = self._c, self._eta, self._J, self._m_r, self._m_v
@@ -494,14 +518,42 @@ class Plant:
         f_des = t6 * c * i6 * eta
         # Engine torque request = kreq / i_k (see _t_req).
         kreq = t6 * i6 if t6 >= 0 else t6 * eta * eta * i6
-        # Deceleration fuel cut-off: a closed pedal (request <= 0, the engine request has the same sign) cuts
-        # the injection once the entry delay has run, while the engine spins above the re-engagement speed.
-        closed = t6 <= 0.0
+        # The coast model: engine braking on a cut (honest) or a free coast at 0 Nm (ideal), and whether the
+        # fuel map prices T <= 0 itself (the bridge) or a fuelled engine there is charged its T = 0+ rate.
+        eb = veh.coast_model.engine_braking
+        bridge = veh.coast_model.fuelled_bridge
+        cut_mode = mode is DriveMode.CUT
+        # Deceleration fuel cut-off: a closed pedal cuts the injection once the entry delay has run, while the
+        # engine spins above the re-engagement speed. The pedal is closed in CUT, and in DRIVE when the engine
+        # request is at or below the motoring torque (honest; decided per step, the motoring torque moves with
+        # the engine speed) or at or below zero (ideal; the engine request has the sign of the request).
+        closed = closed_seg = cut_mode or t6 <= 0.0
         w_re = self._w_reengage
         delay = p.dfco_entry_delay_s - 1e-9  # the timer is a sum of steps; do not miss the step it lands on
-        t_closed = self._t_closed if closed else 0.0
+        t_closed = self._t_closed if (closed or eb) else 0.0
         cut = self._cut
         t_cut = 0.0
+        # The driveline: open on a NEUTRAL request (a shift under way completes at once: the gear is only
+        # preselected now); any other request first re-engages it.
+        if mode is DriveMode.NEUTRAL:
+            if not self._open:
+                self._open = True
+                self._locked = False
+                if self._phase:
+                    self._phase = 0
+                    self._gear = self._g_to
+                    self._t_in_gear = 0.0
+            self._reeng = False
+            self._t_reeng = 0.0
+        elif self._open and not self._reeng:
+            self._reeng = True
+            self._t_reeng = 0.0
+        t_reeng_s = pt.neutral_reengage_s
+        idle_rate = pt.idle_fuel_kg_h
+        t_open = 0.0
+        t_idle = 0.0
+        # The TCU sees a closed pedal in CUT (a request above engine braking is not delivered).
+        t6_tcu = 0.0 if cut_mode else t6
         e = self._e
         e_eng = e_abs = e_roll = e_lin = e_aero = e_mesh = e_conv = e_shift = e_brake = e_dh = 0.0
 
@@ -537,94 +589,159 @@ class Plant:
             sth = sin_l[k]
             cth = cos_l[k]
             g = self._gear
-            if self._phase:
-                ik, ik_end, iop, ion = self._shift_kinematics(h)
-            else:
-                ik = ik_end = iop = ion = self._ratios[g - 1]
             we = self._we
             te = self._te
-            locked = self._locked
-            cut = closed and t_closed >= delay and we > w_re
-
-            # Engine torque command (lagged below) and brakes.
-            t_req = kreq / ik
-            j = bisect_right(fl_w, we)
-            if j <= 0:
-                t_full = fl_t[0]
-            elif j >= n_fl:
-                t_full = fl_t[-1]
-            else:
-                t_full = fl_t[j - 1] + fl_s[j - 1] * (we - fl_w[j - 1])
-            t_mot = -(mot0 + mot1 * we + mot2 * we * we)
-            if t_req > t_full:
-                t_cmd = t_full
-            elif t_req < t_mot:
-                t_cmd = t_mot
-            else:
-                t_cmd = t_req
-            if we >= w_max and t_cmd > t_mot:
-                t_cmd = t_mot
-            if cut:
-                # No fuel, no combustion: the positive part of the lagged torque vanishes at once, the rest stays
-                # above motoring. The lag state restarts from here, so a positive request later rises from <= 0.
-                if te > 0.0:
-                    te = 0.0
-                elif te < t_mot:
-                    te = t_mot
-            if t_req < t_mot:
-                brake = (te * c * ik * (eta if te >= 0.0 else inv_eta)) - f_des
+            open_step = self._open
+            if open_step:
+                # Driveline open: the wheels see no engine torque, only the road load and the brakes (a negative
+                # request is braked); the engine spins on its own, its torque all spent on its inertia.
+                reeng = self._reeng
+                if reeng:
+                    r = t_reeng_s - self._t_reeng
+                    if r < h:
+                        h = r
+                        last = False
+                brake = -f_des
                 brake = 0.0 if brake < 0.0 else (b_max if brake > b_max else brake)
+                f_g = a1 * sth
+                f_r = a2 * cth
+                f_l = a3 * v
+                f_a = a4 * v * v
+                acc = -(f_g + f_r + f_l + f_a + brake) / m_v
+                v1 = v + acc * h
+                if reeng:
+                    # Re-engagement: the engine is raised (fuelled) to the gear's synchronous speed, reached at
+                    # the end, where the clutch closes without slip (an open converter: the engine at least idles).
+                    ig = self._ratios[g - 1]
+                    w_sync = c * ig * v1
+                    w_tgt = w_sync if w_sync > w_idle else w_idle
+                    done = h >= r - 1e-9
+                    we1 = w_tgt if done else we + (w_tgt - we) * (h / r)
+                    te_eff = J * (we1 - we) / h
+                    self._t_reeng += h
+                else:
+                    # Neutral: the decoupled engine falls at its motoring torque with the fuel cut, then idles on
+                    # fuel at 0 Nm. The step that reaches idle ends on it (its torque closes the audit).
+                    done = False
+                    if we > w_idle:
+                        te_eff = -(mot0 + mot1 * we + mot2 * we * we)
+                        we1 = we + te_eff * h / J
+                        if we1 < w_idle:
+                            we1 = w_idle
+                            te_eff = J * (w_idle - we) / h
+                    else:
+                        we1 = w_idle
+                        te_eff = J * (w_idle - we) / h
+                        t_idle += h
+                t_in = gw = w_in_mid = 0.0
+                io = ed = 1.0
+                t_cmd = te = 0.0  # no combustion lag state while open: a request builds from zero afterwards
+                cut = closed = False
+                t_closed = 0.0
+                t_open += h
             else:
-                brake = 0.0
-            f_g = a1 * sth
-            f_r = a2 * cth
-            f_l = a3 * v
-            f_a = a4 * v * v
-            f_ext = f_g + f_r + f_l + f_a + brake
+                if self._phase:
+                    ik, ik_end, iop, ion = self._shift_kinematics(h)
+                else:
+                    ik = ik_end = iop = ion = self._ratios[g - 1]
+                locked = self._locked
 
-            if locked:
-                x = te - J * c * v * (ik_end - ik) / h
-                if x * m_v + J * c * ik * f_ext >= 0.0:
-                    gw = c * iop * eta
-                    io = iop
-                    ed = eta
+                # Engine torque command (lagged below) and brakes.
+                t_req = kreq / ik
+                j = bisect_right(fl_w, we)
+                if j <= 0:
+                    t_full = fl_t[0]
+                elif j >= n_fl:
+                    t_full = fl_t[-1]
                 else:
-                    gw = c * ion * inv_eta
-                    io = ion
-                    ed = inv_eta
-                acc = (x * gw - f_ext) / (m_v + J * c * ik * gw)
-                t_in = x - J * c * ik * acc
-                te_eff = te
-                v1 = v + acc * h
-                we1 = c * ik_end * v1
-                w_in_mid = 0.5 * (we + we1)
-            else:
-                w_in = c * ik * v
-                tp, kp, tr = _converter_scalar(we, w_in, inv_k2, trs, src)
-                dw = h * (te - tp) / (J + h * kp)
-                te_eff = te
-                if not cut and tp + kp * dw + kgov * (w_idle - we - dw) > te:
-                    # Idle governor: the delivered torque is max(lagged torque, governor) at the step's end.
-                    tg0 = tp + kgov * (w_idle - we)
-                    dw = h * (tg0 - tp) / (J + h * (kp + kgov))
-                    te_eff = tg0 - kgov * dw
-                    if te_eff > t_full:
-                        te_eff = t_full
-                        dw = h * (t_full - tp) / (J + h * kp)
-                tp_eff = te_eff - J * dw / h
-                t_in = tr * tp_eff
-                if t_in >= 0.0:
-                    io = iop
-                    ed = eta
+                    t_full = fl_t[j - 1] + fl_s[j - 1] * (we - fl_w[j - 1])
+                t_mot = -(mot0 + mot1 * we + mot2 * we * we)
+                if cut_mode:
+                    t_cmd = t_mot if eb else 0.0
+                elif t_req > t_full:
+                    t_cmd = t_full
+                elif t_req < t_mot:
+                    t_cmd = t_mot
                 else:
-                    io = ion
-                    ed = inv_eta
-                gw = c * io * ed
-                acc = (t_in * gw - f_ext) / m_v
-                v1 = v + acc * h
-                we1 = we + dw
-                w_in_mid = 0.5 * (w_in + c * ik_end * v1)
-                e_conv += (tp_eff * 0.5 * (we + we1) - t_in * w_in_mid) * h
+                    t_cmd = t_req
+                if we >= w_max and t_cmd > t_mot:
+                    t_cmd = t_mot
+                if eb:
+                    closed = cut_mode or t_req <= t_mot
+                    if not closed:
+                        t_closed = 0.0
+                else:
+                    closed = closed_seg
+                cut = closed and t_closed >= delay and we > w_re
+                if cut:
+                    if eb:
+                        # No fuel, no combustion: the engine delivers its motoring torque at once (what the lag
+                        # shapes is combustion, and there is none); a positive request later rises from here.
+                        te = t_mot
+                    # Ideal model: the positive part of the lagged torque vanishes at once, the rest stays above
+                    # motoring; with the lag toward a closed pedal's command (>= motoring, <= 0) it coasts at 0 Nm.
+                    elif te > 0.0:
+                        te = 0.0
+                    elif te < t_mot:
+                        te = t_mot
+                elif closed and eb:
+                    # Closed pedal with the injection on (entry delay, engine at or below the re-engagement
+                    # speed): the engine fires at its least load, 0 Nm at the crank on the map's T = 0+ rate.
+                    t_cmd = 0.0
+                if cut_mode or (closed if eb else t_req < t_mot):
+                    brake = (te * c * ik * (eta if te >= 0.0 else inv_eta)) - f_des
+                    brake = 0.0 if brake < 0.0 else (b_max if brake > b_max else brake)
+                else:
+                    brake = 0.0
+                f_g = a1 * sth
+                f_r = a2 * cth
+                f_l = a3 * v
+                f_a = a4 * v * v
+                f_ext = f_g + f_r + f_l + f_a + brake
+
+                if locked:
+                    x = te - J * c * v * (ik_end - ik) / h
+                    if x * m_v + J * c * ik * f_ext >= 0.0:
+                        gw = c * iop * eta
+                        io = iop
+                        ed = eta
+                    else:
+                        gw = c * ion * inv_eta
+                        io = ion
+                        ed = inv_eta
+                    acc = (x * gw - f_ext) / (m_v + J * c * ik * gw)
+                    t_in = x - J * c * ik * acc
+                    te_eff = te
+                    v1 = v + acc * h
+                    we1 = c * ik_end * v1
+                    w_in_mid = 0.5 * (we + we1)
+                else:
+                    w_in = c * ik * v
+                    tp, kp, tr = _converter_scalar(we, w_in, inv_k2, trs, src)
+                    dw = h * (te - tp) / (J + h * kp)
+                    te_eff = te
+                    if not cut and tp + kp * dw + kgov * (w_idle - we - dw) > te:
+                        # Idle governor: the delivered torque is max(lagged torque, governor) at the step's end.
+                        tg0 = tp + kgov * (w_idle - we)
+                        dw = h * (tg0 - tp) / (J + h * (kp + kgov))
+                        te_eff = tg0 - kgov * dw
+                        if te_eff > t_full:
+                            te_eff = t_full
+                            dw = h * (t_full - tp) / (J + h * kp)
+                    tp_eff = te_eff - J * dw / h
+                    t_in = tr * tp_eff
+                    if t_in >= 0.0:
+                        io = iop
+                        ed = eta
+                    else:
+                        io = ion
+                        ed = inv_eta
+                    gw = c * io * ed
+                    acc = (t_in * gw - f_ext) / m_v
+                    v1 = v + acc * h
+                    we1 = we + dw
+                    w_in_mid = 0.5 * (w_in + c * ik_end * v1)
+                    e_conv += (tp_eff * 0.5 * (we + we1) - t_in * w_in_mid) * h
 
             vm = 0.5 * (v + v1)
             wm = 0.5 * (we + we1)
@@ -647,11 +764,13 @@ class Plant:
             s_fw += (f_w - brake + m_rot * acc) * h
             if cut:
                 t_cut += h  # a cut step burns exactly nothing: it stays out of the fuel-map call
+            elif open_step and not self._reeng:
+                pass  # neutral: nothing while the engine falls to idle, the idle rate at idle (t_idle)
             else:
-                # With the injection on, the engine burns at least the map's T = 0+ rate: the map's zero at
-                # T <= 0 stands for the cut, which this step does not have (entry delay, low engine speed).
+                # Fuelled. Ideal model: the engine burns at least the map's T = 0+ rate, the map's zero at
+                # T <= 0 standing for the cut, which this step does not have. Honest: the map's bridge.
                 ws.append(wm)
-                ts.append(te_eff if te_eff > 0.0 else _T_FUELLED_MIN_NM)
+                ts.append(te_eff if (bridge or te_eff > 0.0) else _T_FUELLED_MIN_NM)
                 hs.append(h)
             if closed:
                 t_closed += h
@@ -671,15 +790,21 @@ class Plant:
                 self._t_phase += h
             else:
                 self._t_in_gear += h
+            if open_step and done:
+                # The clutch closes with matched speeds (no slip loss); the converter locks if the usual rule
+                # says so. The engine's torque lag starts from zero and the DFCO timer afresh.
+                self._open = self._reeng = False
+                self._locked = v1 >= self._lock_v[g - 1] and w_sync >= 1.02 * w_idle
             if v1 < STALL_SPEED_MPS:
                 self._t_closed = t_closed
                 self._cut = cut
                 self._elev += e_dh
                 self._flush(e, e_eng, e_abs, e_roll, e_lin, e_aero, e_mesh, e_conv, e_shift, e_brake, e_dh)
-                self._fuel += self._fuel_kg(ws, ts, hs)
+                self._fuel += self._fuel_kg(ws, ts, hs) + idle_rate * t_idle / S_PER_H
                 raise PlantStalled(f"vehicle stalled at position {self._pos:.1f} m, t = {self._t:.2f} s "
                                    f"(v = {v1:.3f} m/s, gear {self._gear}, request {t6:.1f} Nm)")
-            self._tcu(t6)
+            if not open_step:
+                self._tcu(t6_tcu)
             if self._pos >= target:
                 break
 
@@ -687,17 +812,19 @@ class Plant:
         self._cut = cut
         self._elev += e_dh
         self._flush(e, e_eng, e_abs, e_roll, e_lin, e_aero, e_mesh, e_conv, e_shift, e_brake, e_dh)
-        fuel = self._fuel_kg(ws, ts, hs)
+        fuel = self._fuel_kg(ws, ts, hs) + idle_rate * t_idle / S_PER_H
         self._fuel += fuel
         dur = self._t - t_start
         inv_t = 1.0 / dur if dur > 0 else 0.0
+        mode_end = DriveMode.NEUTRAL if self._open else (DriveMode.CUT if cut else DriveMode.DRIVE)
         return SegmentLog(
             t_start_s=t_start, t_end_s=self._t, position_end_m=self._pos, v_end_mps=self._v,
             v_mean_mps=distance_m * inv_t, torque_request_nm=t6,
             torque_delivered_nm=s_fw * inv_t / (c * i6 * eta), engine_torque_mean_nm=s_te * inv_t,
             omega_e_mean_rad_s=s_we * inv_t, gear_end=self._gear, n_shifts=self._n_shifts - n_shifts0,
             fuel_kg=fuel, brake_force_mean_n=s_brake * inv_t, converter_locked_end=self._locked,
-            n_steps=n_steps, fuel_cut_time_s=t_cut)
+            n_steps=n_steps, fuel_cut_time_s=t_cut, neutral_time_s=t_open, brake_energy_j=e_brake,
+            mode_end=int(mode_end))
 
     @staticmethod
     def _flush(e: _Ledger, eng: float, eng_abs: float, roll: float, lin: float, aero: float, mesh: float,

@@ -154,8 +154,11 @@ class PlantState:
     n_shifts : shifts started since the start
     shifting : a shift is in progress
     target_gear : the gear being engaged (equals ``gear`` when not shifting)
-    fuel_cut : injection cut by the deceleration fuel cut-off in the last step (for a new plant: the steady
-        state it starts in has a closed pedal and the engine above the re-engagement speed)
+    fuel_cut : injection cut by the deceleration fuel cut-off in the last step, in gear (for a new plant: the
+        steady state it starts in has a closed pedal and the engine above the re-engagement speed); False in
+        neutral
+    neutral : the driveline is open: a neutral coast, or the re-engagement that ends it
+    reengaging : the gear is being re-engaged after a neutral coast (``neutral`` is True too)
     """
 
     time_s: float
@@ -171,6 +174,8 @@ class PlantState:
     shifting: bool = False
     target_gear: int = 0
     fuel_cut: bool = False
+    neutral: bool = False
+    reengaging: bool = False
 
 
 @dataclass(frozen=True)
@@ -197,7 +202,12 @@ class SegmentLog:
     brake_force_mean_n : mean friction-brake force (magnitude) [N]
     converter_locked_end : lock-up state at the end
     n_steps : integration steps taken
-    fuel_cut_time_s : time with the injection cut (deceleration fuel cut-off) in the segment [s]
+    fuel_cut_time_s : time with the injection cut (deceleration fuel cut-off) in gear in the segment [s]; a
+        neutral coast is not counted here
+    neutral_time_s : time with the driveline open (neutral coast and re-engagement) in the segment [s]
+    brake_energy_j : friction-brake work in the segment [J]
+    mode_end : the :class:`~ecocruise.coasting.DriveMode` in force at the end (int): ``NEUTRAL`` while the
+        driveline is open or re-engaging, ``CUT`` while the injection is cut in gear, else ``DRIVE``
     """
 
     t_start_s: float
@@ -216,6 +226,9 @@ class SegmentLog:
     converter_locked_end: bool
     n_steps: int
     fuel_cut_time_s: float = 0.0
+    neutral_time_s: float = 0.0
+    brake_energy_j: float = 0.0
+    mode_end: int = 0
 
 
 @dataclass(frozen=True)
