@@ -18,6 +18,12 @@ brakes with the difference between the desired wheel force and what the engine d
 converter's torque multiplication is not compensated: with the converter open the wheel force exceeds the
 request by the torque ratio, as with a pedal that maps to engine torque.
 
+With the request comes a driveline mode (:class:`~ecocruise.coasting.DriveMode`, ``Plant.advance(T6, ds,
+mode)``): ``DRIVE``, the above; ``CUT``, a closed pedal in gear (the engine motoring with the injection
+cut, the friction brakes only for the part of the desired wheel force below the engine-braking force, a
+request above it not delivered); ``NEUTRAL``, the driveline open (the brakes for a negative request). See
+*Coasting* under the driveline model.
+
 Masses and rotating inertia
 ---------------------------
 ``Powertrain.mass_kg`` (2000 kg) is the paper's *effective* mass in 6th gear, the mass behind
@@ -41,26 +47,43 @@ Driveline model
   (``Powertrain.torque_time_constant_s``); full-load and motoring limits over engine speed; a rev limiter;
   an idle governor that holds the engine at idle when the converter is open. Fuel is
   :func:`~ecocruise.vehicle.engine_fuel_rate_kg_h`, the package's one fuel map.
-* Deceleration fuel cut-off (DFCO), as the engine controller does it: injection stops when the torque
-  request is at or below zero (closed pedal) for at least :attr:`PlantParams.dfco_entry_delay_s` and the
-  engine spins above :attr:`PlantParams.dfco_reengage_speed_rad_s`; it resumes on a positive request or when
-  the engine speed falls to the re-engagement speed (so the idle governor, which acts near idle, always has
-  fuel; a downshift that lifts the engine above it cuts again). While cut, a step burns exactly nothing and
-  the delivered torque has no combustion part: its positive part vanishes at once, it falls toward the
-  request through the lag and never below the motoring torque, and a positive request raises it through the
-  lag from there. With the injection on, the map applies at ``T > 0``; at ``T <= 0`` (entry delay, low
-  engine speed, the first steps of a tip-in) the engine burns the map's ``T = 0+`` rate, the map's zero
-  there standing for the cut it does not have.
-  Before the cut-off the engine stayed fuelled after every closed-pedal request while the lagged torque
-  decayed to 0 (it snaps to its command within 1e-3 Nm): about 1.5 s at up to the ``T = 0+`` rate of
-  0.6-0.8 kg/h. A 140 -> 0 Nm coast entry at 30.6 m/s cost 0.39 g (0.30 g at 25.2 m/s), and in the DP
-  optimum (``solve_dp(road, v_ref)``) replayed on the plant the closed-pedal stages burnt 23.6 g on rp1
-  (204 stages, 69 coast entries), 13.3 g on rp2 and 17.3 g on arp, where the DP's model burns none: the plant
-  ended 1.05 %, 0.50 % and 1.75 % above the model's fuel. They now burn nothing, and the plant ends
-  0.55 %, 0.26 % and 0.83 % *below* it: the 0.1 s lag still holds the torque back on every tip-in after a
-  coast, which the lagged torque tail of the coast entry no longer gives back, so the plant drives a little
-  slower than the DP planned (up to 0.39 m/s, the road 5.1 s, 2.9 s and 5.8 s longer) and burns less. With
-  the lag removed (``torque_time_constant_s`` -> 1e-6 s) the replay lands within 0.07 % of the model.
+* Coasting, the deceleration fuel cut-off (DFCO) and neutral, after the vehicle's coast model
+  (``VehicleParams.coast_model``, :mod:`ecocruise.coasting`). With the honest model (the default) no coast
+  is free:
+
+  - *Closed pedal, in gear.* The pedal is closed when the engine torque request is at or below the motoring
+    torque ``T_mot(w) = -(c0 + c1 w + c2 w^2)`` (mode ``DRIVE``, the request clipped there, the brakes
+    adding the rest of the wheel force) or always (mode ``CUT``). The engine controller then cuts the
+    injection once the pedal has been closed for :attr:`PlantParams.dfco_entry_delay_s` while the engine
+    spins above :attr:`PlantParams.dfco_reengage_speed_rad_s`. While cut, a step burns exactly nothing and
+    the engine delivers its motoring torque at its current speed, which brakes the car through the
+    driveline: the combustion part of the torque vanishes at once (the lag models the build-up of
+    combustion, and there is none), and a later positive request rises through the lag from the motoring
+    torque. With the injection on and the pedal closed (the entry delay, or the engine at or below the
+    re-engagement speed, where the idle governor may need fuel) the engine fires at its least load, 0 Nm
+    at the crank, on the map's ``T = 0+`` rate, and the brakes add what the request asks below that.
+  - *Fuelled overrun.* A ``DRIVE`` request between the motoring torque and zero is fuelled and delivered:
+    :func:`~ecocruise.vehicle.engine_fuel_rate_kg_h` prices it on the straight bridge from zero fuel at
+    the motoring torque to the map's ``T = 0+`` rate. A 0 Nm request therefore coasts in gear on the
+    ``T = 0+`` rate, not for nothing.
+  - *Neutral* (mode ``NEUTRAL``, where :func:`~ecocruise.vehicle.neutral_available`): the driveline opens,
+    the wheels see no engine torque, only the road load and the brakes (``max(0, -F)`` for a desired wheel
+    force ``F``). The decoupled engine falls at its motoring torque with the fuel cut until it reaches idle,
+    then holds the idle speed at 0 Nm on ``Powertrain.idle_fuel_kg_h``. The transmission holds its gear (a
+    shift under way completes at once) and the converter opens; the turbine stays lumped into the vehicle
+    side. Any other mode first re-engages, for ``Powertrain.neutral_reengage_s``: the wheels still see no
+    engine torque (the brakes act as in neutral), the engine is raised on fuel from its speed to the gear's
+    synchronous speed ``c i_g V`` (at least idle), its torque ``J dw/dt`` priced by the fuel map, then the
+    clutch closes with the speeds matched (no slip loss), the converter locked if the lock-up rule says so;
+    the torque lag then starts from 0 Nm and the DFCO timer afresh. Only then does the requested mode apply.
+
+  With the ideal coast model (:data:`~ecocruise.coasting.IDEAL_COAST`, the paper model's labelled
+  convention) the plant is the earlier free-coast one, bit for bit: the pedal is closed at a request at or
+  below zero, the cut engine's torque has its positive part removed at once and falls through the lag
+  toward the request, never below motoring (a 0 Nm coast is a free roll with no engine drag), a fuelled
+  engine at ``T <= 0`` burns the map's ``T = 0+`` rate, ``CUT`` commands 0 Nm with the brakes below it, and
+  ``NEUTRAL`` does not exist. That plant replays the DP optimum of the ideal model on the model's fuel
+  within 0.2 % once the torque lag is removed (``torque_time_constant_s`` -> 1e-6 s) or compensated.
 * Torque converter: K-factor capacity ``T_pump = (omega_e / K)^2`` below the coupling point, a torque ratio
   falling linearly from the stall ratio to 1 at the coupling point, a fluid coupling above it whose capacity
   vanishes at speed ratio 1, and the mirror image on overrun. It locks up above a vehicle speed per gear

@@ -60,13 +60,14 @@ class PlantParams:
         Proportional gain of the idle-speed governor [Nm s/rad] (on top of a feed-forward of the converter
         load).
     dfco_entry_delay_s
-        Deceleration fuel cut-off: time the torque request must stay at or below zero before injection
-        stops [s], >= 0. The default 0 cuts at once, which is what the paper's model assumes (its fuel map
-        burns nothing at ``T <= 0``, so the DP plans a closed-pedal stage as free); a production calibration
-        delays the cut by a fraction of a second to a few seconds for drivability. During the delay the
-        engine is fuelled: it burns the map's rate while the lagged torque decays, then the ``T = 0+`` rate.
-        The timer runs over consecutive closed-pedal :meth:`Plant.advance` calls and restarts on a positive
-        request.
+        Deceleration fuel cut-off: time the pedal must stay closed before injection stops [s], >= 0. The
+        pedal is closed in mode ``CUT`` and, in ``DRIVE``, when the engine torque request is at or below the
+        motoring torque (honest coast model) or at or below zero (ideal). The default 0 cuts at once; a
+        production calibration delays the cut by a fraction of a second to a few seconds for drivability.
+        During the delay the engine is fuelled: it burns the map's rate while the lagged torque decays to
+        0 Nm, then the ``T = 0+`` rate (the brakes add any wheel force asked below it). The timer runs over
+        consecutive closed-pedal :meth:`Plant.advance` calls (and steps) and restarts when the pedal opens
+        and after a neutral coast.
     dfco_reengage_speed_rad_s
         Engine speed [rad/s] at or below which injection resumes with a closed pedal (and above which it
         may be cut); must lie between ``Powertrain.idle_speed_rad_s`` and ``Powertrain.max_speed_rad_s``.
