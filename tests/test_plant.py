@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from ecocruise.coasting import IDEAL_COAST, DriveMode
 from ecocruise.plant import (
     STALL_SPEED_MPS,
     Plant,
@@ -26,6 +28,8 @@ from ecocruise.road import Road
 from ecocruise.vehicle import (
     FORD_ESCAPE_2015,
     acceleration_mps2,
+    cut_torque_6th_nm,
+    engine_fuel_rate_kg_h,
     equilibrium_torque_nm,
     fuel_rate_kg_h,
     full_load_torque_nm,
@@ -236,13 +240,24 @@ def test_brakes_engage_below_motoring_and_fuel_is_cut() -> None:
     assert abs(plant.state.v_mps - 25.0) < 0.05
 
 
-def test_small_negative_request_uses_engine_braking_only() -> None:
-    plant = Plant(const_road(0.0), v0_mps=28.0)
+@pytest.mark.parametrize("ideal", [False, True], ids=["honest", "ideal"])
+def test_small_negative_request_is_delivered_by_the_engine_alone(ideal: bool) -> None:
+    """-5 Nm at 28 m/s lies between the motoring torque (-33 Nm in 6th) and zero: the engine delivers it, no
+    brakes. Honest model: fuelled on the bridge's rate at the delivered torque; ideal: cut, no fuel."""
+    veh = dataclasses.replace(VEH, coast_model=IDEAL_COAST) if ideal else VEH
+    plant = Plant(const_road(0.0), PlantParams(vehicle=veh), v0_mps=28.0)
     plant.advance(-5.0)
     log = plant.advance(-5.0)
-    assert log.brake_force_mean_n == 0.0
-    assert log.fuel_kg == 0.0
+    assert log.brake_force_mean_n == 0.0 and log.brake_energy_j == 0.0
     assert log.engine_torque_mean_nm == pytest.approx(-5.0 * PT.driveline_efficiency ** 2, rel=1e-3)
+    if ideal:
+        assert log.fuel_kg == 0.0 and log.fuel_cut_time_s > 0.0
+    else:
+        assert log.fuel_cut_time_s == 0.0 and log.mode_end == DriveMode.DRIVE
+        rate = float(engine_fuel_rate_kg_h(log.omega_e_mean_rad_s, log.engine_torque_mean_nm, VEH))
+        m0 = float(engine_fuel_rate_kg_h(log.omega_e_mean_rad_s, math.ulp(0.0), VEH))
+        assert 0.0 < rate < m0
+        assert log.fuel_kg == pytest.approx(rate * (log.t_end_s - log.t_start_s) / 3600.0, rel=1e-3)
     # On overrun the crank inertia is reflected through 1/eta: m_eff is 1.5 kg above m, worth 0.1 Nm here.
     assert log.torque_delivered_nm == pytest.approx(-5.0, abs=0.15)
 
@@ -361,10 +376,13 @@ def test_invariants_for_any_held_request(t6: float, v0: float, grade: float) -> 
     for log in logs:
         assert log.brake_force_mean_n >= 0.0 and log.fuel_kg >= 0.0
         assert log.engine_torque_mean_nm <= PT.peak_torque_nm + 1e-9
-    if (t6 <= 0 and s.omega_e_rad_s > plant.params.dfco_reengage_speed_rad_s
-            and all(log.converter_locked_end and log.n_shifts == 0 for log in logs)):
-        # Fuel cut on a closed pedal (an open converter idles, fuelled; so does an engine at or below the
-        # re-engagement speed). Locked and without a shift the engine speed only falls: it was above all along.
+    v_hi = max(v0, s.v_mps)  # a held request on a constant grade: the speed is monotone
+    if (t6 <= float(cut_torque_6th_nm(v_hi)) - 0.5 and s.gear == 6
+            and s.omega_e_rad_s > plant.params.dfco_reengage_speed_rad_s
+            and all(log.converter_locked_end and log.n_shifts == 0 and log.gear_end == 6 for log in logs)):
+        # Fuel cut on a closed pedal, a request below the motoring torque (an open converter idles, fuelled;
+        # so does an engine at or below the re-engagement speed). Locked and without a shift the engine speed
+        # is monotone: it was above the re-engagement speed, and the request below motoring, all along.
         assert logs[-1].fuel_kg == 0.0
     audit = plant.energy_audit()
     # At a request near 0 Nm (a closed pedal cuts the injection, and a request of 1e-50 Nm does no work either)
