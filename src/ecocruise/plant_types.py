@@ -60,13 +60,14 @@ class PlantParams:
         Proportional gain of the idle-speed governor [Nm s/rad] (on top of a feed-forward of the converter
         load).
     dfco_entry_delay_s
-        Deceleration fuel cut-off: time the torque request must stay at or below zero before injection
-        stops [s], >= 0. The default 0 cuts at once, which is what the paper's model assumes (its fuel map
-        burns nothing at ``T <= 0``, so the DP plans a closed-pedal stage as free); a production calibration
-        delays the cut by a fraction of a second to a few seconds for drivability. During the delay the
-        engine is fuelled: it burns the map's rate while the lagged torque decays, then the ``T = 0+`` rate.
-        The timer runs over consecutive closed-pedal :meth:`Plant.advance` calls and restarts on a positive
-        request.
+        Deceleration fuel cut-off: time the pedal must stay closed before injection stops [s], >= 0. The
+        pedal is closed in mode ``CUT`` and, in ``DRIVE``, when the engine torque request is at or below the
+        motoring torque (honest coast model) or at or below zero (ideal). The default 0 cuts at once; a
+        production calibration delays the cut by a fraction of a second to a few seconds for drivability.
+        During the delay the engine is fuelled: it burns the map's rate while the lagged torque decays to
+        0 Nm, then the ``T = 0+`` rate (the brakes add any wheel force asked below it). The timer runs over
+        consecutive closed-pedal :meth:`Plant.advance` calls (and steps) and restarts when the pedal opens
+        and after a neutral coast.
     dfco_reengage_speed_rad_s
         Engine speed [rad/s] at or below which injection resumes with a closed pedal (and above which it
         may be cut); must lie between ``Powertrain.idle_speed_rad_s`` and ``Powertrain.max_speed_rad_s``.
@@ -154,8 +155,11 @@ class PlantState:
     n_shifts : shifts started since the start
     shifting : a shift is in progress
     target_gear : the gear being engaged (equals ``gear`` when not shifting)
-    fuel_cut : injection cut by the deceleration fuel cut-off in the last step (for a new plant: the steady
-        state it starts in has a closed pedal and the engine above the re-engagement speed)
+    fuel_cut : injection cut by the deceleration fuel cut-off in the last step, in gear (for a new plant: the
+        steady state it starts in has a closed pedal and the engine above the re-engagement speed); False in
+        neutral
+    neutral : the driveline is open: a neutral coast, or the re-engagement that ends it
+    reengaging : the gear is being re-engaged after a neutral coast (``neutral`` is True too)
     """
 
     time_s: float
@@ -171,6 +175,8 @@ class PlantState:
     shifting: bool = False
     target_gear: int = 0
     fuel_cut: bool = False
+    neutral: bool = False
+    reengaging: bool = False
 
 
 @dataclass(frozen=True)
@@ -197,7 +203,12 @@ class SegmentLog:
     brake_force_mean_n : mean friction-brake force (magnitude) [N]
     converter_locked_end : lock-up state at the end
     n_steps : integration steps taken
-    fuel_cut_time_s : time with the injection cut (deceleration fuel cut-off) in the segment [s]
+    fuel_cut_time_s : time with the injection cut (deceleration fuel cut-off) in gear in the segment [s]; a
+        neutral coast is not counted here
+    neutral_time_s : time with the driveline open (neutral coast and re-engagement) in the segment [s]
+    brake_energy_j : friction-brake work in the segment [J]
+    mode_end : the :class:`~ecocruise.coasting.DriveMode` in force at the end (int): ``NEUTRAL`` while the
+        driveline is open or re-engaging, ``CUT`` while the injection is cut in gear, else ``DRIVE``
     """
 
     t_start_s: float
@@ -216,6 +227,9 @@ class SegmentLog:
     converter_locked_end: bool
     n_steps: int
     fuel_cut_time_s: float = 0.0
+    neutral_time_s: float = 0.0
+    brake_energy_j: float = 0.0
+    mode_end: int = 0
 
 
 @dataclass(frozen=True)
