@@ -14,6 +14,7 @@ from ecocruise.fuel_hull import best_efficiency_torque_nm, fuel_hull, nominal_la
 from ecocruise.fuel_map import PolynomialFuelMap, TabulatedFuelMap
 from ecocruise.vehicle import (
     FORD_ESCAPE_2015,
+    cut_torque_6th_nm,
     engine_fuel_rate_kg_h,
     engine_speed_rad_s,
     fuel_rate_kg_h,
@@ -236,7 +237,8 @@ def test_hull_bounds_the_map_from_below_and_touches_it(tab_vehicle):
             model = hull.fuel_g(t, v)
             assert np.all(model <= hull.map_fuel_g(t, v) + 1e-9)
             assert np.all(model <= hull.exact_hull_g(t, v) + 1e-9)
-            assert np.all(model[t <= 0] == 0.0)
+            # Zero at and below the in-gear cut point (engine braking), at every speed.
+            assert np.all(model[t <= float(cut_torque_6th_nm(v, tab_vehicle))] == 0.0)
         # At the set point the lines touch the exact hull at their touch torques.
         touch = hull.tangent_torques_nm
         np.testing.assert_allclose(hull.fuel_g(touch, v_ref), hull.exact_hull_g(touch, v_ref), rtol=2e-3)

@@ -161,7 +161,14 @@ def test_engine_fuel_rate_in_gear():
     # In 6th gear it is eq. 2 at (V, T6), up to the rounding of V -> omega -> V.
     assert float(engine_fuel_rate_in_gear_kg_h(v, t6, 6, P)) == pytest.approx(float(fuel_rate_kg_h(v, t6, P)),
                                                                               rel=1e-13)
-    assert float(engine_fuel_rate_in_gear_kg_h(v, -50.0, 4, P)) == 0.0
+    # On overrun the engine torque is T6 eta^2 i6 / i_g: above the motoring torque it burns the bridge's fuel,
+    # at or below it nothing (the injection cut).
+    w4 = v * RATIOS[3] * PT.final_drive / PT.wheel_radius_m
+    te = -50.0 * PT.driveline_efficiency ** 2 * RATIOS[-1] / RATIOS[3]
+    assert float(engine_fuel_rate_in_gear_kg_h(v, -50.0, 4, P)) == pytest.approx(
+        float(engine_fuel_rate_kg_h(w4, te, P)), rel=1e-12)
+    assert float(engine_fuel_rate_in_gear_kg_h(v, -50.0, 4, P)) > 0.0
+    assert float(engine_fuel_rate_in_gear_kg_h(v, -150.0, 4, P)) == 0.0
     np.testing.assert_allclose(engine_fuel_rate_in_gear_kg_h([20.0, 30.0], 200.0, np.array([5, 4]), P),
                                [engine_fuel_rate_in_gear_kg_h(20.0, 200.0, 5, P),
                                 engine_fuel_rate_in_gear_kg_h(30.0, 200.0, 4, P)])

@@ -519,6 +519,8 @@ class DPReplay:
     lag_s : time constant [s] of the engine's torque lag to compensate (0: the plain open-loop replay)
     modes : the DP's driveline mode per segment (:class:`~ecocruise.coasting.DriveMode` values; None: DRIVE
         everywhere, the plant then cutting the injection at requests at or below the motoring torque)
+    reengage_s : the driveline's re-engagement time after a neutral coast [s] (``Powertrain.neutral_reengage_s``)
+        to anticipate (0: none)
 
     Notes
     -----
@@ -532,17 +534,29 @@ class DPReplay:
     planned torque, taken as 0 after a closed-pedal segment (a cut engine delivers no positive torque, so its
     torque starts from zero); a closed-pedal request (``T1 <= 0``) is sent as it is, since the fuel cut-off
     takes the torque away at once. ``dt`` is estimated as ``ds / v`` at the segment start.
+
+    Leaving a neutral coast, the plant first re-engages the gear for ``reengage_s`` with no torque at the wheels
+    (:mod:`ecocruise.coasting`), which the DP does not model: a pulse right after a coast would lose that much of
+    its torque-time, and the pulses the DP plans there lie near full load, where no feed-forward can give it
+    back. The replay therefore updates :attr:`substeps` times per segment and ends a neutral stage that a fuelled
+    one follows by requesting the drive at 0 Nm once the distance left in it is within ``reengage_s`` at the
+    current speed (half a substep rounded): the gear is in when the pulse begins, as a predictive cruise control
+    would time it. Rolling in gear at 0 Nm, the car slows by its road load alone, as in neutral.
     """
 
-    substeps = 1
+    substeps = 4
     name = "DP"
 
-    def __init__(self, torque_nm: np.ndarray, lag_s: float = 0.0, modes: np.ndarray | None = None) -> None:
+    def __init__(self, torque_nm: np.ndarray, lag_s: float = 0.0, modes: np.ndarray | None = None,
+                 reengage_s: float = 0.0) -> None:
         t = np.asarray(torque_nm, dtype=float)
         if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)):
             raise ValueError("torque_nm must be a non-empty 1-D array of finite values")
         if not math.isfinite(lag_s) or lag_s < 0:
             raise ValueError(f"lag_s must be a finite time >= 0 s, got {lag_s!r}")
+        if not math.isfinite(reengage_s) or reengage_s < 0:
+            raise ValueError(f"reengage_s must be a finite time >= 0 s, got {reengage_s!r}")
+        self.reengage_s = float(reengage_s)
         m = np.zeros(t.size, dtype=np.int8) if modes is None else np.asarray(modes)
         if m.shape != t.shape or not np.all(np.isin(m, [int(x) for x in DriveMode])):
             raise ValueError("modes must hold one DriveMode value per torque")
@@ -561,7 +575,12 @@ class DPReplay:
         k = min(obs.index, self.torque_nm.size - 1)
         t1 = float(self.torque_nm[k])
         mode = int(self.modes[k])
-        if self.lag_s > 0.0 and t1 > 0.0 and obs.v_mps > 0.0 and mode == DriveMode.DRIVE:
+        if (mode == DriveMode.NEUTRAL and self.reengage_s > 0.0 and k + 1 < self.modes.size
+                and self.modes[k + 1] == DriveMode.DRIVE):
+            left_m = (k + 1) * self._ds_m - obs.position_m
+            if left_m <= obs.v_mps * self.reengage_s + 0.5 * self._ds_m / self.substeps:
+                return ControlOutput(torque_nm=0.0, mode=int(DriveMode.DRIVE))
+        if t1 > 0.0 and obs.v_mps > 0.0 and mode == DriveMode.DRIVE:
             prev_fuelled = k > 0 and self.modes[k - 1] == DriveMode.DRIVE
             t0 = max(float(self.torque_nm[k - 1]), 0.0) if prev_fuelled else (t1 if k == 0 else 0.0)
             t1 += (t1 - t0) * self.lag_s * obs.v_mps / self._ds_m

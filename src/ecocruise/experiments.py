@@ -81,7 +81,8 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
     if kind == "dp":
         sol = dp if dp is not None else (pretuned.dp if pretuned is not None else solve_dp(road, v_ref_mps, params))
         # The replay compensates the engine's torque lag (a feed-forward), so that the plant drives the plan.
-        return DPReplay(sol.torque_nm, lag_s=params.powertrain.torque_time_constant_s, modes=sol.modes)
+        return DPReplay(sol.torque_nm, lag_s=params.powertrain.torque_time_constant_s, modes=sol.modes,
+                        reengage_s=params.powertrain.neutral_reengage_s)
     if formulation == "eco":
         from .controllers import EcoATMPC, EcoLMPC, EcoPTMPC
 
@@ -638,7 +639,8 @@ def _frontier_on_plant(task: _FrontierTask) -> Frontier:
     plant = {k: np.full(n, math.nan) for k in ("v", "f", "fke", "vend")}
     for i, sol in enumerate(fr.solutions):
         try:
-            replay = DPReplay(sol.torque_nm, lag_s=params.powertrain.torque_time_constant_s, modes=sol.modes)
+            replay = DPReplay(sol.torque_nm, lag_s=params.powertrain.torque_time_constant_s, modes=sol.modes,
+                        reengage_s=params.powertrain.neutral_reengage_s)
             res = simulate(task.evaluated, replay,
                            v_ref, plant_params=PlantParams(vehicle=params), eval_margin_m=0.0)
         except Exception:  # noqa: BLE001 - a failed replay leaves a hole in the plant frontier (nan), not a crash
