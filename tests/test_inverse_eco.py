@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import warnings
@@ -9,6 +10,7 @@ import warnings
 import numpy as np
 import pytest
 
+from ecocruise.coasting import IDEAL_COAST
 from ecocruise.eco import EcoFormulation, EcoMPC, EcoSettings, nominal_lambda_kg_s
 from ecocruise.inverse import InverseConfig, InverseStatus, PretunedGamma, pretuned_weight
 from ecocruise.inverse_eco import (
@@ -21,21 +23,28 @@ from ecocruise.inverse_eco import (
     pretuned_lambda,
 )
 from ecocruise.road import Road, synthetic_road
+from ecocruise.vehicle import FORD_ESCAPE_2015
 
 N = 60
 RP1 = synthetic_road("rp1")
 
 
+#: The paper's vehicle under the ideal coast model, whose hull (the secant through the origin) the named cases below
+#: were found on.
+P_IDEAL = dataclasses.replace(FORD_ESCAPE_2015, coast_model=IDEAL_COAST)
+
+
 @functools.cache
-def eco_mpc(hull_speed: str = "current", climb_torque: bool = False) -> EcoMPC:
+def eco_mpc(hull_speed: str = "current", climb_torque: bool = False, coast: str = "honest") -> EcoMPC:
     # The named cases were found with the torque bound at 6th gear's 249.5 Nm, where rp1's scaled climbs reach it;
     # the climbing bound (the default) has its own case below.
-    return EcoMPC(v_ref_mps=30.0, settings=EcoSettings(hull_speed=hull_speed, climb_torque=climb_torque))
+    params = P_IDEAL if coast == "ideal" else FORD_ESCAPE_2015
+    return EcoMPC(params, v_ref_mps=30.0, settings=EcoSettings(hull_speed=hull_speed, climb_torque=climb_torque))
 
 
-def solve(k: int, v1: float, gain: float, rel: float, hull_speed: str = "current"):  # noqa: ANN201
+def solve(k: int, v1: float, gain: float, rel: float, hull_speed: str = "current", coast: str = "honest"):  # noqa: ANN201
     """The eco QP's optimum (no coast rule: the QP itself) on rp1's preview at k, lambda = rel * lambda0."""
-    mpc = eco_mpc(hull_speed)
+    mpc = eco_mpc(hull_speed, coast=coast)
     grade = RP1.preview(k, N).grade * gain
     lam = rel * mpc.steady.lambda0_kg_s
     # "plan": per-stage hull speeds (the previous plan's in the controller), here a ramp over the band
@@ -58,8 +67,8 @@ CASES = {
 @pytest.mark.parametrize("speeds", ["trajectory", "model"])
 @pytest.mark.parametrize("case", list(CASES))
 def test_recovers_known_lambda_exactly(case: str, speeds: str) -> None:
-    sol, grade, lam = solve(*CASES[case])
-    fit = fit_eco_window(eco_kkt_structure(eco_mpc()), sol.v_mps, sol.torque_nm, grade,
+    sol, grade, lam = solve(*CASES[case], coast="ideal")
+    fit = fit_eco_window(eco_kkt_structure(eco_mpc(coast="ideal")), sol.v_mps, sol.torque_nm, grade,
                          EcoInverseConfig(speeds=speeds))
     assert fit.status == InverseStatus.OK and not fit.pinned_by_bounds
     assert fit.lambda_kg_s == pytest.approx(lam, rel=1e-6)
@@ -68,11 +77,11 @@ def test_recovers_known_lambda_exactly(case: str, speeds: str) -> None:
 
 
 def test_cases_cover_every_active_row_and_bound() -> None:
-    kkt = eco_kkt_structure(eco_mpc())
-    t_star = eco_mpc().condensed.hull.tangent_torques_nm[0]
+    kkt = eco_kkt_structure(eco_mpc(coast="ideal"))
+    t_star = eco_mpc(coast="ideal").condensed.hull.tangent_torques_nm[0]
 
     def fit(case: str):  # noqa: ANN202
-        sol, grade, _ = solve(*CASES[case])
+        sol, grade, _ = solve(*CASES[case], coast="ideal")
         return sol, fit_eco_window(kkt, sol.v_mps, sol.torque_nm, grade)
 
     sol, f = fit("coasts_and_tangents")
@@ -130,14 +139,19 @@ def test_small_noise_gives_a_small_error() -> None:
 
 
 def test_all_coasting_window_is_degenerate_and_takes_its_neighbours_value() -> None:
-    kkt = eco_kkt_structure(eco_mpc())
     v = np.linspace(30.0, 31.0, N + 1)
     grade = np.full(N, -0.02)
-    fit = fit_eco_window(kkt, v, np.zeros(N), grade)
+    # A window that rolls free all along leaves mu unidentified: with the ideal model at the origin's kink, where
+    # the zero line is one side; with the honest one at the neutral point's kink between two sloped lines, which
+    # leaves mu in every row but only bracketed by the multipliers' bounds.
+    fit = fit_eco_window(eco_kkt_structure(eco_mpc(coast="ideal")), v, np.zeros(N), grade)
     assert fit.status == InverseStatus.DEGENERATE
     assert math.isnan(fit.lambda_kg_s) and math.isnan(fit.mu_s_per_g)
+    fit = fit_eco_window(eco_kkt_structure(eco_mpc()), v, np.zeros(N), grade)
+    assert fit.n_kinks == N and (fit.status == InverseStatus.DEGENERATE or fit.pinned_by_bounds)
+    kkt = eco_kkt_structure(eco_mpc(coast="ideal"))
     # Along a trajectory: an identifiable stretch, a long coast, an identifiable stretch.
-    sol, g1, lam = solve(*CASES["secant_interior"])
+    sol, g1, lam = solve(*CASES["secant_interior"], coast="ideal")
     p = 3 * N
     v_traj = np.concatenate([sol.v_mps[:-1], np.full(N, sol.v_mps[-1]), np.full(N + 1, sol.v_mps[-1])])
     t_traj = np.concatenate([sol.torque_nm, np.zeros(N), np.full(N, sol.torque_nm.mean())])
