@@ -147,11 +147,13 @@ def test_run_metrics_carry_the_ke_correction(pi_gentle):
 
 
 class _CoastAtTheEnd:
-    """PI, except that it coasts (0 Nm) from ``coast_from_m`` on: a run that differs only in a final coast-down."""
+    """PI, except that it coasts from ``coast_from_m`` on (0 Nm in ``mode``; rolling free in neutral by default): a
+    run that differs only in a final coast-down."""
 
-    def __init__(self, coast_from_m: float) -> None:
+    def __init__(self, coast_from_m: float, mode: int = 2) -> None:
         self.inner = PI()
         self.coast_from_m = coast_from_m
+        self.mode = mode
         self.substeps = self.inner.substeps
         self.name = "PI+coast"
 
@@ -162,7 +164,7 @@ class _CoastAtTheEnd:
         from ecocruise.controllers import ControlOutput
 
         out = self.inner.act(obs)
-        return ControlOutput(torque_nm=0.0) if obs.position_m >= self.coast_from_m - 1e-9 else out
+        return ControlOutput(torque_nm=0.0, mode=self.mode) if obs.position_m >= self.coast_from_m - 1e-9 else out
 
 
 def test_a_final_coast_down_costs_the_same_after_the_ke_correction(gentle, pi_gentle):
@@ -173,11 +175,17 @@ def test_a_final_coast_down_costs_the_same_after_the_ke_correction(gentle, pi_ge
     raw = abs(m_c.fuel_kg - m_pi.fuel_kg) / m_pi.fuel_kg
     corrected = abs(m_c.fuel_ke_kg - m_pi.fuel_ke_kg) / m_pi.fuel_ke_kg
     assert raw > 0.01  # the raw fuel books the coast as a saving of over 1 %
-    assert corrected < 0.001  # the corrected fuel agrees within 0.1 %
+    assert corrected < 0.001  # rolling free exchanges kinetic energy for road load: the corrected fuel agrees
+    # In gear with the injection cut the engine's drag wastes part of that energy: the correction charges it
+    # (+0.2 % measured).
+    cut = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 90.0, mode=1), 30.0).metrics
+    assert cut.v_end_mps < m_c.v_end_mps - 0.2
+    assert cut.fuel_ke_kg > m_pi.fuel_ke_kg * 1.001
 
 
 def test_a_longer_coast_down_agrees_at_equal_average_speed(gentle, pi_gentle):
-    """A 150-m coast also drives slower; against PI at the same average speed the corrected fuel agrees."""
+    """A 150-m coast also drives slower; against PI at the same average speed the corrected fuel agrees (within the
+    idle fuel of the neutral coast and the PI line's fit: -0.12 % measured)."""
     from ecocruise.accounting import fit_pi_line
 
     m_pi = pi_gentle.metrics
@@ -186,7 +194,7 @@ def test_a_longer_coast_down_agrees_at_equal_average_speed(gentle, pi_gentle):
     line = fit_pi_line(np.array([m.avg_speed_mps for m in runs]), np.array([m.avg_speed_mps for m in runs]),
                        np.array([1000.0 * m.fuel_ke_kg / m.distance_m for m in runs]))
     assert abs(m_c.fuel_kg - m_pi.fuel_kg) / m_pi.fuel_kg > 0.02
-    assert abs(line.saving_pct(m_c.avg_speed_mps, 1000.0 * m_c.fuel_ke_kg / m_c.distance_m)) < 0.1
+    assert abs(line.saving_pct(m_c.avg_speed_mps, 1000.0 * m_c.fuel_ke_kg / m_c.distance_m)) < 0.15
 
 
 def test_dp_replay_lag_compensation_is_a_feed_forward_on_tip_ins():
