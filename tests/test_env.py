@@ -178,14 +178,14 @@ def test_time_and_band_terms(road6):
     _, r, _, _, info = env.step(np.array([120.0]))
     assert info["cost_time_kg"] == pytest.approx(2e-3 * info["segment_time_s"])
     assert info["cost_band_kg"] == 0.0
-    for _ in range(30):  # a hard brake leaves the 1 m/s band
+    for _ in range(6):  # a hard brake leaves the 1 m/s band (30 of them would stop the car, engine braking added)
         _, r, _, _, info = env.step(np.array([-250.0]))
     assert info["cost_band_kg"] > 0
     parts = sum(info[k] for k in ("cost_fuel_kg", "cost_ke_kg", "cost_time_kg", "cost_band_kg", "cost_stall_kg"))
     assert r == pytest.approx(-1000.0 * parts)
-    # None: the eco MPC's nominal lambda0 (1.918e-3 kg/s at 30 m/s).
+    # None: the eco MPC's nominal lambda0 (1.912e-3 kg/s at 30 m/s with the honest coast model).
     _, info = EcoCruiseEnv(roads=road6, v_ref_mps=30.0).reset(seed=0)
-    assert info["time_price_kg_s"] == pytest.approx(1.918e-3, rel=1e-3)
+    assert info["time_price_kg_s"] == pytest.approx(1.912e-3, rel=1e-3)
 
 
 def test_stall_terminates():

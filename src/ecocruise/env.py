@@ -513,7 +513,7 @@ class EcoCruiseEnv(gymnasium.Env):
         """
         self._require_running()
         t6 = self.action_to_torque_nm(action)
-        return self._segment(lambda _obs: t6, 1)
+        return self._segment(lambda _obs: (t6, 0), 1)
 
     def step_controller(self, controller: Controller) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Drive the next segment with ``controller``, exactly as :func:`~ecocruise.simulate.simulate` does.
@@ -531,7 +531,12 @@ class EcoCruiseEnv(gymnasium.Env):
         """
         self._require_running()
         sub = max(int(getattr(controller, "substeps", 1)), 1)
-        return self._segment(lambda obs: controller.act(obs).torque_nm, sub)
+
+        def request(obs: Observation) -> tuple[float, int]:
+            out = controller.act(obs)
+            return out.torque_nm, out.mode  # the controller's driveline mode too (the eco MPC's coasts)
+
+        return self._segment(request, sub)
 
     def close(self) -> None:
         """Nothing to release (safe to call more than once)."""
@@ -545,7 +550,7 @@ class EcoCruiseEnv(gymnasium.Env):
         if self._done:
             raise RuntimeError("the episode is over (terminated or truncated): call reset()")
 
-    def _segment(self, request: Callable[[Observation], float], substeps: int
+    def _segment(self, request: Callable[[Observation], tuple[float, int]], substeps: int
                  ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         plant = self.plant
         st0 = plant.state
@@ -554,9 +559,10 @@ class EcoCruiseEnv(gymnasium.Env):
         stalled = False
         for _ in range(substeps):
             t_before = plant.state.time_s
-            t6 = float(request(self._controller_obs()))
+            t6, mode = request(self._controller_obs())
+            t6 = float(t6)
             try:
-                plant.advance(t6, ds_sub)
+                plant.advance(t6, ds_sub, mode)
             except PlantStalled:
                 stalled = True
             treq += t6 * (plant.state.time_s - t_before)
