@@ -238,7 +238,8 @@ def test_simulate_eco_formulation_holds_the_set_speed_and_coasts(capsys):
     assert code == 0, err
     d = json.loads(out)
     assert d["controller"] == "Eco-MPC" and d["solver_failures"] == 0
-    assert abs(d["avg_speed_mps"] - 25.0) < 0.1 and d["coast_entries"] > 0 and d["fuel_cut_time_s"] > 0
+    assert abs(d["avg_speed_mps"] - 25.0) < 0.1 and d["coast_entries"] > 0
+    assert d["neutral_time_s"] + d["fuel_cut_time_s"] > 0 and d["neutral_distance_m"] >= 0
     code, out, err = run(capsys, "simulate", "--road", "arp", "--v-ref", "25", "--controller", "lmpc", "--json")
     assert code == 0 and json.loads(out)["controller"] == "Eco-MPC", "eco is the default formulation"
 

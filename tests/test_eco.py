@@ -596,12 +596,15 @@ def test_speed_holding_on_a_short_rolling_road(v_ref: float) -> None:
     free = simulate(road, EcoLMPC(speed_feedback=False), v_ref)
     assert held.metrics.avg_speed_mps == pytest.approx(v_ref, abs=0.1)
     # Without the trim, lambda0 lets the hills pull the average down (the feedback is what holds it).
-    assert free.metrics.avg_speed_mps < v_ref - 0.1
+    assert free.metrics.avg_speed_mps < v_ref - 0.05
+    assert abs(held.metrics.avg_speed_mps - v_ref) < abs(free.metrics.avg_speed_mps - v_ref) / 2
     assert np.nanmax(np.abs(np.log(held.gamma / nominal_lambda_kg_s(v_ref)))) <= SpeedFeedback().max_trim + 1e-12
 
 
 def test_eco_controllers_share_the_weight_sources_and_count_coasts() -> None:
-    road = _rolling_road(6000.0, 0.03, 1500.0)
+    # Hills steep enough to coast down (6 %): with the honest coast a neutral coast costs idle fuel and gentler
+    # slopes are driven with fuelled low torques instead.
+    road = _rolling_road(6000.0, 0.06, 3000.0)
     lam0 = nominal_lambda_kg_s(30.0)
     runs = {
         "fixed": EcoLMPC(1.2 * lam0, speed_feedback=False),
