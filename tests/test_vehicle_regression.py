@@ -3,11 +3,13 @@
 ``data/paper_vehicle_regression.json`` holds figures computed by the code before vehicles became data (the
 constants of Table 1 wired into every module). The same figures from ``builtin_vehicle("paper-escape")``, the
 vehicle file, must be bit-identical to those of ``FORD_ESCAPE_2015`` in this process, and agree with the stored
-ones to 1e-12 (the stored ones come from another machine's floating point).
+ones to 1e-12 (the stored ones come from another machine's floating point) under the ideal coast model, the
+convention of that code (:mod:`ecocruise.coasting`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -15,6 +17,7 @@ import numpy as np
 import pytest
 
 from ecocruise import fuel_hull
+from ecocruise.coasting import IDEAL_COAST
 from ecocruise.controllers import EcoLMPC
 from ecocruise.dp import solve_dp
 from ecocruise.eco import EcoFormulation, EcoSettings, SpeedFeedback
@@ -92,8 +95,11 @@ def _flat(d: dict, prefix: str = "") -> dict[str, float]:
     return out
 
 
-def test_results_match_the_code_before_vehicles_were_data(from_file):
-    stored, now = _flat(STORED), _flat(from_file)
+def test_results_match_the_code_before_vehicles_were_data():
+    # The stored figures predate the honest coast physics: they are the ideal coast model's (the paper's free
+    # coast), which stays reproducible as that labelled option.
+    ideal = dataclasses.replace(builtin_vehicle("paper-escape"), coast_model=IDEAL_COAST)
+    stored, now = _flat(STORED), _flat(_figures(ideal))
     assert stored.keys() <= now.keys() | {"v_ref_mps"}
     for key, value in stored.items():
         if key == "v_ref_mps":
