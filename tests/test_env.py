@@ -244,3 +244,34 @@ def test_env_argument_validation(road6):
         env.reset(options={"speed": 3})
     _, info = env.reset(options={"v_ref_mps": 25.0, "v0_mps": 22.0})
     assert info["v_ref_mps"] == 25.0 and info["v_mps"] == 22.0
+
+
+@pytest.mark.parametrize("name", ["paper-escape", "suv-1p9l-map"])
+def test_coast_probe_no_free_coast(name: str):
+    """The probe of a user: flat road, 25 m/s, a 0 Nm request for 600 m through the env. The honest car either
+    slows at least 0.5 m/s more than road load alone (engine braking in gear) or rolls free and burns at least
+    its idle fuel; never both free and fuel-free, as the ideal coast model (road load alone, no fuel) does."""
+    import dataclasses
+
+    from ecocruise.coasting import IDEAL_COAST
+    from ecocruise.plant import PlantParams
+    from ecocruise.vehicle_io import builtin_vehicle
+
+    veh = builtin_vehicle(name)
+    flat = Road("flat", 30.0, np.zeros(200))
+
+    def probe(vehicle):  # noqa: ANN001, ANN202
+        env = EcoCruiseEnv(roads=flat, v_ref_mps=25.0, n_preview=10, plant_params=PlantParams(vehicle=vehicle))
+        env.reset(seed=0)
+        for _ in range(20):
+            _, _, term, trunc, info = env.step(np.array([0.0]))
+            assert not term
+        st = env.plant.state
+        return st.v_mps, st.fuel_kg, st.time_s
+
+    v_free, fuel_free, _ = probe(dataclasses.replace(veh, coast_model=IDEAL_COAST))
+    assert fuel_free == 0.0   # the former convention: road load alone, for nothing
+    v, fuel, t = probe(veh)
+    idle_kg = veh.powertrain.idle_fuel_kg_h * t / 3600.0
+    assert v < v_free - 0.5 or (v >= v_free - 0.5 and fuel >= 0.99 * idle_kg), (v, v_free, fuel, idle_kg)
+    assert fuel > 0.0
