@@ -39,7 +39,10 @@ def eco_mpc(hull_speed: str = "current", climb_torque: bool = False, coast: str 
     # The named cases were found with the torque bound at 6th gear's 249.5 Nm, where rp1's scaled climbs reach it;
     # the climbing bound (the default) has its own case below.
     params = P_IDEAL if coast == "ideal" else FORD_ESCAPE_2015
-    return EcoMPC(params, v_ref_mps=30.0, settings=EcoSettings(hull_speed=hull_speed, climb_torque=climb_torque))
+    # The named cases' hull: the published one, three tangents above the secant.
+    tangents = {"n_tangents": 3} if coast == "ideal" else {}
+    return EcoMPC(params, v_ref_mps=30.0, settings=EcoSettings(hull_speed=hull_speed, climb_torque=climb_torque,
+                                                               **tangents))
 
 
 def solve(k: int, v1: float, gain: float, rel: float, hull_speed: str = "current", coast: str = "honest"):  # noqa: ANN201
