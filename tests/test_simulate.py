@@ -243,3 +243,75 @@ def test_pi_climbs_fourteen_percent_without_stalling():
 def test_the_old_sixth_gear_cap_could_not_climb():
     capped = simulate(_grade_road(0.07), PI(gains=PIGains(torque_max_nm=249.5)), 25.0)
     assert capped.metrics.avg_speed_mps < 15.0  # measured 11.0 m/s: 6th gear's full-load force
+
+
+def test_mode_metrics_add_up_and_count_the_plants_modes():
+    """Per run: distance in drive, in-gear cut and neutral sum to the distance; times and switches match the
+    modes the plant ran; the brake energy is the plant's."""
+    from ecocruise.coasting import DriveMode
+    from ecocruise.controllers import ControlOutput
+
+    class Scripted:
+        """Drive 40 segments, coast 20 in neutral, 20 with the injection cut, brake 5, drive the rest."""
+
+        substeps = 1
+        name = "scripted"
+
+        def reset(self, road, v_ref_mps):  # noqa: ANN001, ANN201
+            pass
+
+        def act(self, obs):  # noqa: ANN001, ANN201
+            k = obs.index
+            if 40 <= k < 60:
+                return ControlOutput(torque_nm=0.0, mode=int(DriveMode.NEUTRAL))
+            if 60 <= k < 80:
+                return ControlOutput(torque_nm=-40.0, mode=int(DriveMode.CUT))
+            if 80 <= k < 85:
+                return ControlOutput(torque_nm=-150.0)
+            return ControlOutput(torque_nm=float(equilibrium_torque_nm(obs.v_mps, 0.0)) + 40.0)
+
+    road = Road(name="flat", ds_m=30.0, grade=np.zeros(300))
+    res = simulate(road, Scripted(), 28.0)
+    m = res.metrics
+    assert m.drive_distance_m + m.cut_distance_m + m.neutral_distance_m == pytest.approx(m.distance_m, rel=1e-12)
+    assert m.neutral_distance_m == pytest.approx(20 * 30.0, abs=45.0)     # the re-engagement counts as neutral
+    # The cut, then the brakes' closed pedal, until the engine falls to the cut-off's re-engagement speed.
+    assert 15 * 30.0 < m.cut_distance_m < 25 * 30.0 + 45.0
+    assert m.neutral_time_s == pytest.approx(float(res.neutral_s[:res.n_eval].sum()))
+    assert m.fuel_cut_time_s > 0.0 and m.brake_energy_j > 1e4
+    # drive -> neutral -> cut (through the re-engagement) -> drive at least, every change of the plant's mode
+    # at an update counted (one update per segment here)
+    seq = np.concatenate([[0], res.mode[:res.n_eval]])
+    n_switch = int(np.count_nonzero(np.diff(seq)))
+    assert n_switch >= 3
+    assert m.mode_switches_per_km == pytest.approx(1000.0 * n_switch / m.distance_m, rel=1e-12)
+    assert set(np.unique(res.mode[:res.n_eval])) == {0, 1, 2}
+
+
+def test_dp_replay_re_engages_in_time_after_a_neutral_coast():
+    """A neutral stage that a pulse follows ends with the drive at 0 Nm once the re-engagement time is left in it, so
+    the pulse's torque is not lost to the re-engagement."""
+    from ecocruise.coasting import DriveMode
+    from ecocruise.controllers import Observation
+
+    modes = np.array([0, 2, 0, 2, 2, 0], dtype=np.int8)
+    ctrl = DPReplay(np.array([150.0, 0.0, 150.0, 0.0, 0.0, 150.0]), lag_s=0.1, modes=modes, reengage_s=0.5)
+    ctrl.reset(Road(name="r", ds_m=30.0, grade=np.zeros(6)), 25.0)
+    assert ctrl.substeps == 4
+
+    def act(k: int, frac: float) -> tuple[float, int]:
+        out = ctrl.act(Observation(index=k, position_m=30.0 * (k + frac), time_s=1.0, v_mps=25.0, v_avg_mps=25.0,
+                                   gear=6))
+        return out.torque_nm, out.mode
+
+    assert act(1, 0.0) == (0.0, DriveMode.NEUTRAL)
+    assert act(1, 0.5) == (0.0, DriveMode.DRIVE)     # 15 m left < 25 m/s * 0.5 s + 3.75 m: re-engage now
+    assert act(3, 0.75) == (0.0, DriveMode.NEUTRAL)  # another neutral stage follows: keep rolling free
+    assert act(4, 0.75) == (0.0, DriveMode.DRIVE)
+    assert act(2, 0.0)[1] == DriveMode.DRIVE and act(2, 0.0)[0] > 150.0   # the lag's feed-forward, from 0 Nm
+    without = DPReplay(np.array([150.0, 0.0, 150.0]), modes=np.array([0, 2, 0]), reengage_s=0.0)
+    without.reset(Road(name="r", ds_m=30.0, grade=np.zeros(3)), 25.0)
+    assert without.act(Observation(index=1, position_m=57.0, time_s=1.0, v_mps=25.0, v_avg_mps=25.0,
+                                   gear=6)).mode == DriveMode.NEUTRAL
+    with pytest.raises(ValueError, match="modes"):
+        DPReplay(np.zeros(3), modes=np.array([0, 5, 0]))
