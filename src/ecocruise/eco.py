@@ -364,12 +364,13 @@ class EcoSettings:
 
     Parameters
     ----------
-    n_tangents : tangent lines of the fuel hull above the pulse torque (:func:`fuel_hull`). 5: with the honest
+    n_tangents : tangent lines of the fuel hull above the pulse torque (:func:`fuel_hull`). 4: with the honest
         coast the tangents start at the cruise torque, far above the pulse torque, and the gap below the map
         grows; on two 30-km stretches of the training road trp (0 and 120 km) at 25 and 30 m/s, Eco-MPC's
-        equal-speed saving against PI was 2.21 / 1.67 / 1.11 / 0.72 % with 3 tangents, 2.42 / 1.76 / 1.26 /
-        0.65 % with 5 and 2.43 / 1.78 / 1.34 / 0.68 % with 7, for a step 5 and 13 % longer (0.18, 0.19 and
-        0.20 ms)
+        equal-speed saving against PI was 2.21 / 1.67 / 1.11 / 0.72 % with 3 tangents, 2.34 / 1.74 / 1.21 /
+        0.61 % with 4 and 2.42 / 1.76 / 1.26 / 0.65 % with 5. Each line adds N rows to the QP: in a full
+        two-vehicle run with 5 the AT-Eco-MPC step on the I-70 climb took 0.506 ms, over the 0.5 ms budget; 4
+        is the compromise
     band_soft_linear : exact (L1) penalty of a speed-band violation [s per m/s]
     band_soft_quadratic : quadratic penalty of a band violation [s per (m/s)^2], > 0
     epigraph_soft_linear : exact penalty of an epigraph row [s per g]; far above the rows' multipliers
@@ -397,7 +398,7 @@ class EcoSettings:
         the car could hold is then lost)
     """
 
-    n_tangents: int = 5
+    n_tangents: int = 4
     band_soft_linear: float = 20.0
     band_soft_quadratic: float = 200.0
     epigraph_soft_linear: float = 1.0e3
