@@ -34,8 +34,8 @@ from ecocruise.vehicle import (
 )
 from ecocruise.vehicle_io import builtin_vehicle
 
-#: The speed-holding feedback the stored figures were computed with (its defaults have changed since; this
-#: test is about the vehicle, so it keeps the feedback of the stored figures).
+#: The speed-holding feedback the stored figures were computed with (its defaults have changed since, and so has
+#: the hull's number of tangents, 3 then; this test is about the vehicle, so it keeps the stored figures' settings).
 STORED_FEEDBACK = SpeedFeedback(gain_per_s=0.01, integral_gain_per_s2=5e-5, plan_gain_per_mps=0.0)
 STORED = json.loads((Path(__file__).parent / "data" / "paper_vehicle_regression.json").read_text())
 
@@ -49,7 +49,8 @@ def _figures(params) -> dict:  # noqa: ANN001
     out["dp_torque_nm_first10"] = [float(x) for x in dp.torque_nm[:10]]
     for kind, form in (("pi", "paper"), ("lmpc", "paper"), ("lmpc", "eco")):
         if form == "eco":
-            ctrl = EcoLMPC(0.003, params=params, formulation=EcoFormulation(EcoSettings(feedback=STORED_FEEDBACK)))
+            ctrl = EcoLMPC(0.003, params=params, formulation=EcoFormulation(EcoSettings(feedback=STORED_FEEDBACK,
+                                                                                        n_tangents=3)))
         else:
             ctrl = make_controller(kind, road, 30.0, params, formulation=form)
         r = simulate(road, ctrl, 30.0, plant_params=PlantParams(vehicle=params))

@@ -75,6 +75,9 @@ class CoastModel:
         for field in ("engine_braking", "fuelled_bridge", "neutral"):
             if not isinstance(getattr(self, field), bool):
                 raise ValueError(f"CoastModel.{field} must be a bool, got {getattr(self, field)!r}")
+        if self.fuelled_bridge and not self.engine_braking:
+            # The bridge runs from zero fuel at the motoring torque: without engine braking it has no lower end.
+            raise ValueError("CoastModel.fuelled_bridge needs engine_braking (the bridge ends at the motoring torque)")
 
 
 #: The physics of a real engine and driveline (the default everywhere).

@@ -398,17 +398,23 @@ def fuel_rate_kg_h(v_mps: ArrayLike, torque_nm: ArrayLike,
     rate = params.fuel_map.rate_kg_h(fuel_map_speed(v_mps, params), torque_nm)
     if not params.coast_model.fuelled_bridge:
         return rate
+    return _with_bridge(rate, v_mps, torque_nm, lambda v: cut_torque_6th_nm(v, params),
+                        lambda v: params.fuel_map.rate_kg_h(fuel_map_speed(v, params), _T_ZERO_PLUS))
+
+
+def _with_bridge(rate: np.ndarray, x: ArrayLike, torque_nm: ArrayLike, cut_of, zero_plus_of) -> np.ndarray:  # noqa: ANN001
+    """``rate`` [kg/h] with the bridge at torques <= 0: ``m0(x) (T - T_cut(x)) / (0 - T_cut(x))`` clipped to
+    ``[0, m0]``, with the cut point ``cut_of(x)`` < 0 and the ``T = 0+`` rate ``zero_plus_of(x)`` at the speed
+    coordinates ``x`` of those torques (the one formula of the 6th-gear and the engine forms)."""
     t = np.asarray(torque_nm, dtype=float)
     low = t <= 0.0
     if not np.any(low):
         return rate
-    v = np.asarray(v_mps, dtype=float)
-    vb, tb, low = np.broadcast_arrays(v, t, low)
+    xb, tb, low = np.broadcast_arrays(np.asarray(x, dtype=float), t, low)
     rate = np.array(np.broadcast_to(rate, low.shape), dtype=float)
-    vl = vb[low]
-    m0 = params.fuel_map.rate_kg_h(fuel_map_speed(vl, params), _T_ZERO_PLUS)
-    t_cut = cut_torque_6th_nm(vl, params)
-    rate[low] = m0 * np.clip((tb[low] - t_cut) / -t_cut, 0.0, 1.0)
+    xl = xb[low]
+    t_cut = cut_of(xl)
+    rate[low] = zero_plus_of(xl) * np.clip((tb[low] - t_cut) / -t_cut, 0.0, 1.0)
     return rate
 
 
@@ -605,16 +611,8 @@ def engine_fuel_rate_kg_h(omega_e_rad_s: ArrayLike, torque_nm: ArrayLike,
     rate = _map(w, torque_nm)
     if not params.coast_model.fuelled_bridge:
         return rate
-    t = np.asarray(torque_nm, dtype=float)
-    low = t <= 0.0
-    if not np.any(low):
-        return rate
-    wb, tb, low = np.broadcast_arrays(w, t, low)
-    rate = np.array(np.broadcast_to(rate, low.shape), dtype=float)
-    wl = wb[low]
-    t_mot = motoring_torque_nm(wl, params)
-    rate[low] = _map(wl, _T_ZERO_PLUS) * np.clip((tb[low] - t_mot) / -t_mot, 0.0, 1.0)
-    return rate
+    return _with_bridge(rate, w, torque_nm, lambda w_: motoring_torque_nm(w_, params),
+                        lambda w_: _map(w_, _T_ZERO_PLUS))
 
 
 def full_load_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
