@@ -386,8 +386,8 @@ def plot_trajectories(ex, path: str | os.PathLike[str]) -> Path:  # noqa: ANN001
     from matplotlib.patches import Patch
 
     ax_m.legend(handles=[Patch(color="tab:blue", label="in gear, injection cut (engine braking)"),
-                         Patch(color="tab:orange", label="neutral (engine idling)")], loc="upper right", fontsize=7,
-                ncol=2)
+                         Patch(color="tab:orange", label="neutral (engine idling)")], loc="lower right",
+                bbox_to_anchor=(1.0, 1.0), fontsize=7, ncol=2, frameon=False)
     ax_m.set_xlabel("distance [km] (dotted: end of the evaluated stretch)")
     ax_v.legend(loc="best", fontsize=8)
     ax_v.set_title(f"{ex.road.name}, Vref = {ex.v_ref_mps:g} m/s: " + ", ".join(label for label, _, _ in chosen))
