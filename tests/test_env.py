@@ -275,3 +275,38 @@ def test_coast_probe_no_free_coast(name: str):
     idle_kg = veh.powertrain.idle_fuel_kg_h * t / 3600.0
     assert v < v_free - 0.5 or (v >= v_free - 0.5 and fuel >= 0.99 * idle_kg), (v, v_free, fuel, idle_kg)
     assert fuel > 0.0
+
+
+def test_driveline_modes_in_the_action(road6):
+    """With ``driveline_modes=True`` an agent commands the torque and the mode: in gear with the injection cut the
+    engine brakes for no fuel, in neutral the car rolls free on idle fuel; check_env accepts the Tuple space."""
+    import dataclasses
+
+    from gymnasium import spaces
+
+    from ecocruise.coasting import IDEAL_COAST
+    from ecocruise.plant import PlantParams
+    from ecocruise.vehicle import FORD_ESCAPE_2015
+
+    env = EcoCruiseEnv(roads=road6, v_ref_mps=30.0, driveline_modes=True)
+    assert isinstance(env.action_space, spaces.Tuple) and env.action_space[1].n == 3
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env, skip_render_check=True)
+    runs = {}
+    for mode in (0, 1, 2):
+        env.reset(seed=0)
+        env.step((np.array([120.0]), 0))
+        f0 = env.plant.state.fuel_kg
+        for _ in range(10):
+            env.step((np.array([0.0]), mode))
+        runs[mode] = (env.plant.state.v_mps, env.plant.state.fuel_kg - f0)
+    assert runs[1][1] == 0.0 and runs[1][0] < runs[2][0] - 0.5       # engine braking, no fuel
+    assert runs[2][1] > 0.0 and runs[0][1] > 0.0                      # idle fuel in neutral, T = 0+ in drive
+    with pytest.raises(ValueError, match="mode index"):
+        env.step((np.array([0.0]), 7))
+    # A driveline that may not coast in neutral offers drive and the cut only.
+    ideal = EcoCruiseEnv(roads=road6, driveline_modes=True,
+                         plant_params=PlantParams(vehicle=dataclasses.replace(FORD_ESCAPE_2015,
+                                                                                coast_model=IDEAL_COAST)))
+    assert ideal.action_space[1].n == 2

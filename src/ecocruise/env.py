@@ -43,7 +43,11 @@ what the powertrain delivers at the current speed in any gear,
 default), evaluated at the segment start: the box then reaches to the largest ``T6_max`` over 0-80 m/s
 (about 1530 Nm, first gear at low speed) and each request is clipped to ``T6_max(V)``. With
 ``normalize_action=True`` the box is ``[-1, 1]`` and maps linearly onto ``[torque_min_nm, upper]`` (``upper``
-being ``torque_max_nm`` or ``T6_max(V)``).
+being ``torque_max_nm`` or ``T6_max(V)``). The torque goes to the plant in drive (:mod:`ecocruise.coasting`): a
+request at or below the motoring torque closes the pedal in gear (engine braking, the brakes add the rest).
+With ``driveline_modes=True`` the action is ``Tuple((box, Discrete(n)))``: the torque and the driveline mode,
+``0`` drive, ``1`` in gear with the injection cut, ``2`` neutral (only where the vehicle may coast in neutral;
+``n`` is 2 without it).
 
 Reward
 ------
@@ -101,13 +105,14 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from .coasting import DriveMode
 from .controllers import Controller, Observation
 from .mpc import MPCConfig
 from .plant import STALL_SPEED_MPS, Plant, PlantParams, PlantStalled
 from .road import Road, SyntheticRoadSpec, synthetic_road
 from .roads_io import load_road
 from .simulate import ke_corrected_fuel_kg
-from .vehicle import VehicleParams, marginal_fuel_kg_per_j, max_tractive_torque_6th_nm
+from .vehicle import VehicleParams, marginal_fuel_kg_per_j, max_tractive_torque_6th_nm, neutral_available
 
 __all__ = ["ENV_ID", "EcoCruiseEnv", "RewardConfig", "PolicyRun", "run_policy", "OBSERVATION_NAMES",
            "DEFAULT_SYNTHETIC_SPEC", "KE_CORRECTION_MODES"]
@@ -255,7 +260,8 @@ class EcoCruiseEnv(gymnasium.Env):
                  n_preview: int = 100, end_margin_m: float | None = None,
                  torque_min_nm: float = DEFAULT_TORQUE_MIN_NM, torque_max_nm: float | None = DEFAULT_TORQUE_MAX_NM,
                  normalize_action: bool = False, reward: RewardConfig | None = None,
-                 plant_params: PlantParams | None = None, render_mode: str | None = None) -> None:
+                 plant_params: PlantParams | None = None, render_mode: str | None = None,
+                 driveline_modes: bool = False) -> None:
         super().__init__()
         if render_mode is not None:
             raise ValueError(f"EcoCruiseEnv does not render; render_mode must be None, got {render_mode!r}")
@@ -329,9 +335,13 @@ class EcoCruiseEnv(gymnasium.Env):
         self._box_high_nm = float(high)
         self.normalize_action = bool(normalize_action)
         if self.normalize_action:
-            self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64)
+            box = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64)
         else:
-            self.action_space = spaces.Box(self.torque_min_nm, self._box_high_nm, shape=(1,), dtype=np.float64)
+            box = spaces.Box(self.torque_min_nm, self._box_high_nm, shape=(1,), dtype=np.float64)
+        self.driveline_modes = bool(driveline_modes)
+        self._modes = (DriveMode.DRIVE, DriveMode.CUT) + (
+            (DriveMode.NEUTRAL,) if neutral_available(self._vehicle) else ())
+        self.action_space = spaces.Tuple((box, spaces.Discrete(len(self._modes)))) if self.driveline_modes else box
         n_gears = self._vehicle.powertrain.n_gears
         low = np.concatenate([[0.0, 0.0, 0.0, 1.0], np.full(self.n_preview, -1.0)])
         high_obs = np.concatenate([[OBS_SPEED_MAX_MPS] * 3 + [float(n_gears)], np.full(self.n_preview, 1.0)])
@@ -512,8 +522,16 @@ class EcoCruiseEnv(gymnasium.Env):
         (observation, reward, terminated, truncated, info) ; see the module notes
         """
         self._require_running()
+        mode = DriveMode.DRIVE
+        if self.driveline_modes:
+            try:
+                action, index = action  # type: ignore[misc]
+                mode = self._modes[int(index)]
+            except (TypeError, ValueError, IndexError):
+                raise ValueError(f"the action must be (torque, mode index in 0..{len(self._modes) - 1}), "
+                                 f"got {action!r}") from None
         t6 = self.action_to_torque_nm(action)
-        return self._segment(lambda _obs: (t6, 0), 1)
+        return self._segment(lambda _obs: (t6, int(mode)), 1)
 
     def step_controller(self, controller: Controller) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Drive the next segment with ``controller``, exactly as :func:`~ecocruise.simulate.simulate` does.
