@@ -17,6 +17,7 @@ from ecocruise.vehicle import (
     least_fuel_rate_kg_h,
     neutral_available,
     neutral_fuel_rate_kg_h,
+    reengage_fuel_kg,
     stage_fuel_kg,
     step_speed,
     torque_for_step_nm,
@@ -47,32 +48,41 @@ def _coast_moves(params) -> list[tuple[int, object]]:  # noqa: ANN001
 
 def _enumerate(road: Road, bounds: DPBounds, v_step: float, params, per_step: bool = True):  # noqa: ANN001
     """Every sequence of moves (a grid node, or a coast move landing between nodes) from ``Vi``, in continuous
-    speed. Returns the least fuel [kg] meeting the bounds and the fuel of the best sequence's stages."""
+    speed, the driveline engaged at the start; a move in gear after one in neutral pays the re-engagement
+    :func:`reengage_fuel_kg` at its start speed. Returns the least fuel [kg] meeting the bounds."""
     nodes, i0 = dp._speed_grid(bounds, v_step)
     lo, hi = bounds.final_speed_range_mps
     v = np.array([nodes[i0]])
     fuel = np.zeros(1)
     time = np.zeros(1)
     ok_avg = np.ones(1, dtype=bool)
+    opened = np.zeros(1, dtype=bool)
     n = road.n_segments
     for k in range(n):
         g = road.grade[k]
-        vs, fs = [], []
+        vs, fs, os_ = [], [], []
+        r = np.where(opened, reengage_fuel_kg(v, params), 0.0)
         # Grid moves: every node, the torque from the dynamics.
         t = torque_for_step_nm(v[:, None], nodes[None, :], g, params, DS)
         okg = (t >= bounds.torque_min_nm - 1e-9) & (t <= 400.0)
         vv = np.broadcast_to(nodes[None, :], t.shape)
+        neu = least_fuel_rate_kg_h(np.broadcast_to(v[:, None], t.shape), t, params)[1] == DriveMode.NEUTRAL
         ff = np.where(okg, _fuel(np.broadcast_to(v[:, None], t.shape), t, params), np.inf)
         vs.append(vv)
-        fs.append(ff)
+        fs.append(np.where(neu, ff, ff + r[:, None]))
+        os_.append(neu)
         for mode, torque in _coast_moves(params):
             t6 = torque(v)
             vc = step_speed(v, t6, g, params, DS)
             okc = (vc >= nodes[0] - 1e-9) & (vc <= nodes[-1] + 1e-9) & (t6 >= bounds.torque_min_nm)
             fc = np.zeros(v.size) if mode == DriveMode.CUT else DS * neutral_fuel_rate_kg_h(params) / (3600.0 * v)
+            if mode == DriveMode.CUT:
+                fc = fc + r
             vs.append(vc[:, None])
             fs.append(np.where(okc, fc, np.inf)[:, None])
+            os_.append(np.full((v.size, 1), mode == DriveMode.NEUTRAL))
         vnew = np.concatenate(vs, axis=1)
+        onew = np.concatenate(os_, axis=1)
         fnew = fuel[:, None] + np.concatenate(fs, axis=1)
         tnew = np.broadcast_to((time + DS / v)[:, None], vnew.shape)
         avg = DS * (k + 1) / tnew
@@ -80,7 +90,7 @@ def _enumerate(road: Road, bounds: DPBounds, v_step: float, params, per_step: bo
         if per_step:
             oknew &= (avg >= bounds.v_avg_min_mps - 1e-12) & (avg <= bounds.v_avg_max_mps + 1e-12)
         keep = np.isfinite(fnew) & oknew
-        v, fuel, time, ok_avg = vnew[keep], fnew[keep], tnew[keep], oknew[keep]
+        v, fuel, time, ok_avg, opened = vnew[keep], fnew[keep], tnew[keep], oknew[keep], onew[keep]
     avg = DS * n / time
     final = (v >= lo - 1e-9) & (v <= hi + 1e-9) & (avg >= bounds.v_avg_target_mps - 1e-12) \
         & (avg <= bounds.v_avg_max_mps + 1e-12)
@@ -146,8 +156,12 @@ def _check_modes(sol, road: Road, params) -> None:  # noqa: ANN001
     assert set(np.unique(m)) <= {int(DriveMode.DRIVE), int(DriveMode.CUT), int(DriveMode.NEUTRAL)}
     np.testing.assert_allclose(step_speed(v, t, road.grade, params, road.ds_m), sol.v_mps[1:], atol=1e-9)
     cut = cut_torque_6th_nm(v, params)
+    # The stage that leaves neutral in gear carries the re-engagement cost; the rest is the mode's own fuel.
+    reeng = np.zeros(m.size, dtype=bool)
+    reeng[1:] = (m[:-1] == DriveMode.NEUTRAL) & (m[1:] != DriveMode.NEUTRAL)
+    own = sol.stage_fuel_kg - np.where(reeng, reengage_fuel_kg(v, params), 0.0)
     assert np.all(t[m == DriveMode.CUT] <= cut[m == DriveMode.CUT] + 1e-9)
-    assert np.all(sol.stage_fuel_kg[m == DriveMode.CUT] == 0.0)
+    np.testing.assert_allclose(own[m == DriveMode.CUT], 0.0, atol=1e-15)
     assert np.all(t[m == DriveMode.NEUTRAL] <= 0.0)
     neutral = m == DriveMode.NEUTRAL
     np.testing.assert_allclose(sol.stage_fuel_kg[neutral],

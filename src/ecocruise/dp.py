@@ -271,6 +271,12 @@ def _solve_on(road: Road, v_ref_mps: float, bounds: DPBounds, method: str, grid:
         # The move's own fuel: a neutral coast burns the idle rate even where the bridge at T = 0 burns less.
         fuel[at] = tr.coast_stage_fuel(c, v[:-1][at])
         modes[at] = tr.coast_modes[c]
+    if tr.has_open:
+        # The re-engagement: a stage in gear after a neutral one pays R(V) at its start speed (the road starts
+        # engaged), the cost the DP's driveline state priced.
+        reeng = np.zeros(p, dtype=bool)
+        reeng[1:] = (modes[:-1] == DriveMode.NEUTRAL) & (modes[1:] != DriveMode.NEUTRAL)
+        fuel[reeng] += tr.reengage_at(v[:-1][reeng])
     t = np.concatenate([[0.0], np.cumsum(tr.ds_m / v[:-1])])
     pos = np.arange(p + 1) * tr.ds_m
     v_avg = np.concatenate([[bounds.v_init_mps], pos[1:] / t[1:]])

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from .dp_transitions import _Transitions
+from .coasting import DriveMode
+from .dp_transitions import _grid_modes, _Transitions
 from .dp_types import _BIG, _EPS_NM, DPBounds, DPGrid, DPInfeasibleError, _BandInfeasible, _BandMissed
 from .vehicle import VehicleParams, stage_fuel_kg, torque_for_step_nm
 
@@ -30,7 +31,8 @@ _MAX_SWEEPS = 40
 class _LagrangePoint:
     """One evaluated multiplier: |lambda| [kg/s], speeds (P+1), stage fuel and coast moves (P; -1: a grid
     move, else the index of the coast move in ``_Transitions.coast_modes``), trip time [s] and, with a soft
-    band, the penalty of each stage's arrival point (P) [kg] (None: hard band)."""
+    band, the penalty of each stage's arrival point (P) [kg] (None: hard band), and whether the driveline is
+    open at each point (P+1; None: never)."""
 
     lam: float
     v: np.ndarray
@@ -38,6 +40,7 @@ class _LagrangePoint:
     move: np.ndarray
     time_s: float
     pen: np.ndarray | None = None
+    opened: np.ndarray | None = None
 
     @property
     def score(self) -> np.ndarray:
@@ -48,11 +51,95 @@ class _LagrangePoint:
 def _lagrange_values(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Backward DP for a batch of multipliers.
 
-    Returns the values ``(P+1, L, n_v)`` [kg] of fuel + lambda * time and the policy of the grid states
-    ``(P, L, n_v)`` (band column of the next node, or ``n_band + m`` for coast move ``m``; the price of time
-    of a stage depends on its start speed only, so it is added once for every move). Infeasible nodes hold
+    Returns the values ``(P+1, S*L, n_v)`` [kg] of fuel + lambda * time and the policy of the grid states
+    ``(P, S*L, n_v)`` (band column of the next node, or ``n_band + m`` for coast move ``m``; the price of time
+    of a stage depends on its start speed only, so it is added once for every move). ``S`` is the number of
+    driveline states: 1 without neutral, else 2, row ``s*L + l`` holding state ``s`` (0 engaged, 1 open) of
+    multiplier ``l`` (so rows ``0..L-1`` are always the engaged state the road starts in). Infeasible nodes hold
     values >= ``_BIG / 2`` (finite, so that interpolating a coasting successor never forms ``0 * inf``).
+
+    Notes
+    -----
+    With the open state the successors of a move do not depend on the state it starts from, only on the move:
+    an in-gear move leads to the engaged values, a neutral one (coast or grid) to the open values. So one pass
+    forms ``A`` (the best in-gear move) and ``B`` (the best neutral move) per node, and
+    ``J_engaged = min(A, B)``, ``J_open = min(A + R(V), B)``.
     """
+    if not tr.has_open:
+        return _lagrange_values_engaged(tr, lams)
+    n_l, nv, nb, p = lams.size, tr.n_v, tr.n_band, tr.n_stages
+    pad = nv + nb
+    # Rows 0..L-1: the engaged successor values, L..2L-1: the open ones.
+    jp = np.full((2 * n_l, nv + 2 * pad), np.inf)
+    win = sliding_window_view(jp, nb, axis=1)
+    time_cost = lams[:, None] * tr.dt_s[None, :]
+    values = np.empty((p + 1, 2 * n_l, nv))
+    policy = np.empty((p, 2 * n_l, nv), dtype=np.int16 if nb < 32000 else np.int32)
+    values[p] = tr.pen_final if tr.soft else np.where(tr.final_ok, 0.0, _BIG)
+    jp[:, pad:pad + nv] = values[p]
+    tot = np.empty((n_l, nv, nb))
+    flat = tot.reshape(n_l * nv, nb)
+    tot_b = np.empty((n_l, nv, nb))
+    flat_b = tot_b.reshape(n_l * nv, nb)
+    rows = np.arange(n_l * nv)
+    d_lo = tr.d_lo.tolist()
+    n_c = tr.n_coast
+    c_ok = tr.coast_j[:n_c] >= 0
+    c_any = c_ok.any(axis=2).tolist()
+    c_jl = np.where(c_ok, tr.coast_j[:n_c], 0)
+    neu_any = tr.grid_neutral.any(axis=(1, 2)).tolist()
+    r_node = tr.reengage_kg[None, :]
+    for k in range(p - 1, -1, -1):
+        s0 = pad + d_lo[k]
+        np.add(tr.cost[k][None, :, :], win[:n_l, s0:s0 + nv, :], out=tot)
+        if neu_any[k]:
+            gn = tr.grid_neutral[k]
+            np.add(tr.cost[k][None, :, :], win[n_l:, s0:s0 + nv, :], out=tot_b)
+            tot[:, gn] = np.inf
+            tot_b[:, ~gn] = np.inf
+            bb = flat_b.argmin(axis=1)
+            jb = flat_b[rows, bb].reshape(n_l, nv)
+            bb = bb.reshape(n_l, nv)
+        else:
+            jb = np.full((n_l, nv), np.inf)
+            bb = np.zeros((n_l, nv), dtype=np.int64)
+        ba = flat.argmin(axis=1)
+        ja = flat[rows, ba].reshape(n_l, nv)
+        ba = ba.reshape(n_l, nv)
+        for m in range(n_c):
+            if not c_any[m][k]:
+                continue
+            opens = tr.coast_opens(m)
+            jl = c_jl[m, k]
+            jn = values[k + 1][n_l:] if opens else values[k + 1][:n_l]
+            j0 = jn[:, jl]
+            cv = j0 + tr.coast_w[m, k][None, :] * (jn[:, jl + 1] - j0)
+            if not tr.coast_free[m]:
+                cv += tr.coast_fuel[m][None, :]
+            if opens:
+                use = c_ok[m, k][None, :] & (cv < jb)
+                jb = np.where(use, cv, jb)
+                bb = np.where(use, nb + m, bb)
+            else:
+                use = c_ok[m, k][None, :] & (cv < ja)
+                ja = np.where(use, cv, ja)
+                ba = np.where(use, nb + m, ba)
+        ja_open = ja + r_node
+        eng_a = ja <= jb
+        open_a = ja_open <= jb
+        jk = np.concatenate([np.where(eng_a, ja, jb), np.where(open_a, ja_open, jb)])
+        policy[k] = np.concatenate([np.where(eng_a, ba, bb), np.where(open_a, ba, bb)])
+        jk += np.concatenate([time_cost, time_cost])
+        if tr.soft:
+            jk += tr.pen  # the penalty of point k, paid on leaving it (the same for every move)
+        np.minimum(jk, _BIG, out=jk)
+        values[k] = jk
+        jp[:, pad:pad + nv] = jk
+    return values, policy
+
+
+def _lagrange_values_engaged(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_lagrange_values` with the driveline always engaged (no neutral: one state)."""
     n_l, nv, nb, p = lams.size, tr.n_v, tr.n_band, tr.n_stages
     pad = nv + nb
     jp = np.full((n_l, nv + 2 * pad), np.inf)
@@ -100,26 +187,42 @@ def _lagrange_values(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np
     return values, policy
 
 
-def _lagrange_step(tr: _Transitions, k: int, v_mps: np.ndarray, j_next: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _lagrange_step(tr: _Transitions, k: int, v_mps: np.ndarray, j_next: np.ndarray,
+                   opened: np.ndarray | None = None, j_open: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Best move over stage ``k`` from any speeds ``v_mps`` ``(K,)`` against values ``j_next`` ``(K, n_v)``.
 
-    Returns the next speeds [m/s], the stage fuel [kg], the coast move taken (-1: a grid move) and the next
-    node (-1 after a coast).
+    With the open state, ``opened`` ``(K,)`` says which states start open (an in-gear move pays ``R``) and
+    ``j_open`` holds the open successor values (a neutral move leads there). Returns the next speeds [m/s],
+    the stage fuel [kg] (with ``R`` where the move re-engages), the coast move taken (-1: a grid move), the
+    next node (-1 after a coast) and whether the driveline is open after the stage.
     """
     ar = np.arange(v_mps.size)
-    j, fuel = tr.candidates(k, v_mps)
-    tot = fuel + j_next[ar[:, None], j]
+    if opened is None:
+        j, fuel = tr.candidates(k, v_mps)
+        tot = fuel + j_next[ar[:, None], j]
+        neu = np.zeros(j.shape, dtype=bool)
+        r = np.zeros(v_mps.size)
+    else:
+        j, fuel, neu = tr.candidates(k, v_mps, with_neutral=True)
+        r = np.where(opened, tr.reengage_at(v_mps), 0.0)
+        fuel = np.where(neu, fuel, fuel + r[:, None])
+        tot = fuel + np.where(neu, j_open[ar[:, None], j], j_next[ar[:, None], j])
     m = tot.argmin(axis=1)
     best = tot[ar, m]
     node = j[ar, m]
     v_next = tr.v[node]
     f = fuel[ar, m]
+    now_open = neu[ar, m]
     move = np.full(v_mps.size, -1, dtype=np.int8)
     for c in range(tr.n_coast):
         vc, jl, a, ok, fc = tr.coast_landing(k, v_mps, c)
-        cv = j_next[ar, jl] + a * (j_next[ar, jl + 1] - j_next[ar, jl])
-        if not tr.coast_free[c]:
+        opens = opened is not None and tr.coast_opens(c)
+        jn = j_open if opens else j_next
+        cv = jn[ar, jl] + a * (jn[ar, jl + 1] - jn[ar, jl])
+        if opened is not None and not opens:
+            fc = fc + r
+        if not tr.coast_free[c] or (opened is not None and not opens):
             cv = cv + fc
         use = ok & (cv < best)
         if use.any():
@@ -127,8 +230,9 @@ def _lagrange_step(tr: _Transitions, k: int, v_mps: np.ndarray, j_next: np.ndarr
             v_next = np.where(use, vc, v_next)
             f = np.where(use, fc, f)
             node = np.where(use, -1, node)
+            now_open = np.where(use, opens, now_open)
             move[use] = c
-    return v_next, f, move, node
+    return v_next, f, move, node, now_open
 
 
 def _node_index(tr: _Transitions, v_mps: np.ndarray | float) -> np.ndarray:
@@ -139,33 +243,34 @@ def _node_index(tr: _Transitions, v_mps: np.ndarray | float) -> np.ndarray:
 
 
 def _rollout(tr: _Transitions, values: np.ndarray, policy: np.ndarray, v_start: np.ndarray, k_start: int,
-             lanes: np.ndarray, head: _LagrangePoint | None = None, switch: np.ndarray | None = None,
-             merge: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Forward pass of ``K`` states from stage ``k_start``; lane ``q`` uses multiplier ``lanes[q]``.
+             lanes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Forward pass of ``K`` states from stage ``k_start`` (the driveline engaged); lane ``q`` uses multiplier
+    ``lanes[q]``.
 
     Grid states follow the stored policy; states between nodes (after a coast) re-optimize against the
-    stored values. With ``head`` and ``switch``, lane ``q`` copies ``head`` until stage ``switch[q]``.
-    With ``merge`` (the speeds of a path that follows the same policy), a lane that reaches the same
-    state stops there, since it would follow that path from then on. Returns speeds ``(K, P+1)``, stage
-    fuel and coast moves ``(K, P)`` (-1: grid move; filled from ``k_start``) and the stage where each lane
-    stopped.
+    stored values. Returns speeds ``(K, P+1)``, stage fuel (with the re-engagement cost on the stage that
+    re-engages) and coast moves ``(K, P)`` (-1: grid move; filled from ``k_start``) and whether the driveline
+    is open at each point ``(K, P+1)`` (all False without neutral).
     """
     p, nb, nv = tr.n_stages, tr.n_band, tr.n_v
     n_k = v_start.size
+    has_open = tr.has_open
+    n_lam = values.shape[1] // (2 if has_open else 1)
     v = np.zeros((n_k, p + 1))
     fuel = np.zeros((n_k, p))
     move = np.full((n_k, p), -1, dtype=np.int8)
+    opened = np.zeros((n_k, p + 1), dtype=bool)
     v[:, k_start] = v_start
     node = _node_index(tr, v_start)
-    head_node = _node_index(tr, head.v) if head is not None else None
-    end = np.full(n_k, p)
-    live = np.ones(n_k, dtype=bool)
+    st = np.zeros(n_k, dtype=bool)
+    c_opens = np.array([tr.coast_opens(c) for c in range(tr.n_coast)] or [False])
     # Speeds padded so that the (discarded) grid move of a lane between nodes never indexes off the grid.
     pad = nv + nb
     v_pad = np.concatenate([np.full(pad, tr.v[0]), tr.v, np.full(pad, tr.v[-1])])
     for k in range(k_start, p):
         nd = np.maximum(node, 0)
-        b = policy[k][lanes, nd]
+        row = lanes + n_lam * st if has_open else lanes
+        b = policy[k][row, nd]
         nxt = nd + (int(tr.d_lo[k]) + b)
         vk = v_pad[nxt + pad]
         is_c = b >= nb
@@ -176,29 +281,27 @@ def _rollout(tr: _Transitions, values: np.ndarray, policy: np.ndarray, v_start: 
             nxt = np.where(is_c, -1, nxt)
             ck = np.where(is_c, c, -1).astype(np.int8)
         else:
+            c = np.zeros(n_k, dtype=np.int64)
             fk = tr.cost[k][nd, b]
             ck = np.full(n_k, -1, dtype=np.int8)
-        off = np.flatnonzero((node < 0) & live)
+        if has_open:
+            now_open = np.where(is_c, c_opens[c], tr.grid_neutral[k][nd, np.minimum(b, nb - 1)])
+            fk = np.where(st & ~now_open, fk + tr.reengage_kg[nd], fk)
+        off = np.flatnonzero(node < 0)
         if off.size:
-            vo, fo, co, no = _lagrange_step(tr, k, v[off, k], values[k + 1][lanes[off]])
+            if has_open:
+                vo, fo, co, no, so = _lagrange_step(tr, k, v[off, k], values[k + 1][lanes[off]], st[off],
+                                                    values[k + 1][lanes[off] + n_lam])
+                now_open[off] = so
+            else:
+                vo, fo, co, no, _ = _lagrange_step(tr, k, v[off, k], values[k + 1][lanes[off]])
             vk[off], fk[off], ck[off], nxt[off] = vo, fo, co, no
-        if head is not None:
-            copy = k < switch
-            if copy.any():
-                vk = np.where(copy, head.v[k + 1], vk)
-                fk = np.where(copy, head.fuel[k], fk)
-                ck = np.where(copy, head.move[k], ck)
-                nxt = np.where(copy, head_node[k + 1], nxt)
         v[:, k + 1], fuel[:, k], move[:, k] = vk, fk, ck
+        if has_open:
+            st = now_open
+            opened[:, k + 1] = st
         node = nxt
-        if merge is not None:
-            done = live & (vk == merge[k + 1]) & (switch <= k + 1)
-            if done.any():
-                end[done] = k + 1
-                live &= ~done
-                if not live.any():
-                    break
-    return v, fuel, move, end
+    return v, fuel, move, opened
 
 
 def _steady_lambda(params: VehicleParams, v_mps: float) -> float:
@@ -251,6 +354,17 @@ def _path_splices(tr: _Transitions, paths: list[_LagrangePoint], meets
             torque = torque_for_step_nm(qa.v[:-1], qb.v[1:], tr.grade, tr.params, ds)
             ok &= (torque >= tr.torque_min_nm - _EPS_NM) & (torque <= tr.torque_max_at(qa.v[:-1]) + _EPS_NM)
             junction = tr.stage_fuel(qa.v[:-1], torque, tr.grade)
+            if tr.has_open:
+                # The driveline: the junction re-engages where A is open and it is in gear; B's stage k + 1
+                # then starts in the junction's state instead of B's own (its stored fuel has R where B's was
+                # open): the difference is charged on the junction.
+                j_open = _grid_modes(qa.v[:-1], torque, tr.params) == DriveMode.NEUTRAL
+                junction = junction + np.where(qa.opened[:-1] & ~j_open, tr.reengage_at(qa.v[:-1]), 0.0)
+                nxt_gear = np.zeros(qa.v.size - 1, dtype=bool)
+                nxt_gear[:-1] = ~qb.opened[2:]  # B's stage k + 1 ends in gear
+                r_b = np.zeros(qa.v.size - 1)
+                r_b[:-1] = tr.reengage_at(qb.v[1:-1])
+                junction = junction + nxt_gear * (j_open.astype(float) - qb.opened[1:]) * r_b
             if qb.pen is not None:
                 junction = junction + qb.pen  # the junction arrives at B's point k + 1
             f = pre[ia][1][:-1] + junction + suf[ib][1][1:]
@@ -300,10 +414,11 @@ def _solve_lagrange(tr: _Transitions, bounds: DPBounds, grid: DPGrid, distance_m
             raise (DPInfeasibleError if tr.soft else _BandInfeasible)(
                 "no feasible speed profile: the torque and speed bounds cannot be met over the whole road")
         n_l = lams.size
-        v, fuel, move, _ = _rollout(tr, values, policy, np.full(n_l, tr.v[tr.i0]), 0, np.arange(n_l))
+        v, fuel, move, opened = _rollout(tr, values, policy, np.full(n_l, tr.v[tr.i0]), 0, np.arange(n_l))
         times = tr.ds_m * np.sum(1.0 / v[:, :-1], axis=1)
         pen = tr.arrival_penalty(v) if tr.soft else [None] * n_l
-        new = [_LagrangePoint(abs(float(lam)), v[n], fuel[n], move[n], float(times[n]), pen[n])
+        new = [_LagrangePoint(abs(float(lam)), v[n], fuel[n], move[n], float(times[n]), pen[n],
+                              opened[n] if tr.has_open else None)
                for n, lam in enumerate(lams)]
         evaluated.extend(new)
         return new

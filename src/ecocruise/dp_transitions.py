@@ -34,6 +34,7 @@ from .vehicle import (
     max_tractive_torque_6th_nm,
     neutral_available,
     neutral_fuel_rate_kg_h,
+    reengage_fuel_kg,
     step_speed,
     torque_for_step_nm,
 )
@@ -55,6 +56,12 @@ class _Transitions:
     [kg] (``coast_free[m]``: zero everywhere). With a soft band, ``pen[i]``
     is the penalty [kg] of a point ``k = 1..P-1`` at node ``i`` and ``pen_final[i]`` that of the terminal point
     (both zero, and unused, with the hard band); nodes ``i_lo .. i_hi`` lie inside the speed band.
+
+    Where the vehicle may coast in neutral (``has_open``) the DP's state carries the driveline: engaged (0) or
+    open (1). ``grid_neutral[k, i, b]`` marks the grid moves billed in neutral with the brakes (they, and the
+    neutral coast, leave the driveline open), and ``reengage_kg[i]`` is the re-engagement cost ``R(V)`` [kg]
+    (:func:`~ecocruise.vehicle.reengage_fuel_kg`) that an in-gear move from the open state pays at its start
+    speed. Both None without neutral (one state, the driveline always engaged).
     """
 
     v: np.ndarray
@@ -87,6 +94,21 @@ class _Transitions:
     w_lin: float
     w_quad: float
     climb_maybe: np.ndarray
+    grid_neutral: np.ndarray | None = None
+    reengage_kg: np.ndarray | None = None
+
+    @property
+    def has_open(self) -> bool:
+        """Whether the state carries the open driveline (the vehicle may coast in neutral)."""
+        return self.reengage_kg is not None
+
+    def coast_opens(self, m: int) -> bool:
+        """Whether coast move ``m`` leaves the driveline open (the neutral coast)."""
+        return self.coast_modes[m] == DriveMode.NEUTRAL
+
+    def reengage_at(self, v_mps: np.ndarray) -> np.ndarray:
+        """Re-engagement cost ``R`` [kg] at start speed(s) ``v_mps`` [m/s] (nodes or not)."""
+        return reengage_fuel_kg(v_mps, self.params)
 
     @property
     def n_stages(self) -> int:
@@ -169,11 +191,12 @@ class _Transitions:
         s[..., -1] = self.violation_mps(v_mps[..., -1], final=True)
         return self.penalty_kg(s)
 
-    def candidates(self, k: int, v_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def candidates(self, k: int, v_mps: np.ndarray, with_neutral: bool = False):  # noqa: ANN201
         """Grid successors of (continuous) speeds ``v_mps`` ``(K,)`` over stage ``k``.
 
         Returns node indices ``(K, C)`` and stage fuel ``(K, C)`` [kg], inf where the torque is out of
-        bounds or the node is off the grid.
+        bounds or the node is off the grid; with ``with_neutral`` also whether each move is billed in
+        neutral (it leaves the driveline open).
         """
         nv = self.n_v
         x = (v_mps - self.v[0]) / self.v_step
@@ -185,7 +208,10 @@ class _Transitions:
         vk = v_mps[:, None]
         torque = torque_for_step_nm(vk, self.v[j], self.grade[k], self.params, self.ds_m)
         ok &= (torque >= self.torque_min_nm - _EPS_NM) & (torque <= t_max + _EPS_NM)
-        return j, np.where(ok, self.stage_fuel(vk, torque, self.grade[k], k), np.inf)
+        fuel = np.where(ok, self.stage_fuel(vk, torque, self.grade[k], k), np.inf)
+        if not with_neutral:
+            return j, fuel
+        return j, fuel, _grid_modes(vk, torque, self.params) == DriveMode.NEUTRAL
 
     def coast_landing(self, k: int, v_mps: np.ndarray, m: int = 0
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -458,6 +484,8 @@ def _build_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid
             f"[{bounds.torque_min_nm}, {tmax_node.max():.1f}] Nm")
     n_band = int((d_hi - d_lo).max()) + 1
     cost = np.empty((g.size, nv, n_band))
+    has_open = neutral_available(params)
+    grid_neutral = np.zeros((g.size, nv, n_band), dtype=bool) if has_open else None
     rows = np.arange(nv)
     cols = np.arange(n_band)
     v3 = v[None, :, None]
@@ -487,8 +515,11 @@ def _build_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid
         torque = (x_tab[di] + resist) / a0
         ok = on_tab[di] & (torque >= bounds.torque_min_nm - _EPS_NM) & (torque <= t_hi)
         # The expression of stage_fuel_kg (the same bits in top gear), with the least fuel over the modes at T <= 0.
-        chunk = np.where(ok, ds * _least_rate(torque, fuel_rate_kg_h(v3, torque, params), idle) / (S_PER_H * v3),
-                         np.inf)
+        rate = fuel_rate_kg_h(v3, torque, params)
+        chunk = np.where(ok, ds * _least_rate(torque, rate, idle) / (S_PER_H * v3), np.inf)
+        if has_open:
+            # The moves _least_rate bills in neutral with the brakes (least_fuel_rate_kg_h's NEUTRAL).
+            grid_neutral[k0:k1] = ok & (torque <= 0.0) & (rate > idle)
         if lims is not None:
             if gear_model == "schedule":
                 _scheduled_costs(chunk, ok, torque, v, lims[0], lims[1], params, ds, None)
@@ -534,7 +565,8 @@ def _build_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid
                       coast=coast, gear_model=gear_model, soft=soft, band_mps=band,
                       final_range_mps=(float(vf_lo), float(vf_hi)), pen=np.zeros(nv), pen_final=np.zeros(nv),
                       i_lo=i_lo, i_hi=i_hi, w_lin=float(grid.soft_linear_kg_per_mps),
-                      w_quad=float(grid.soft_quadratic_kg_per_mps2), climb_maybe=climb_maybe)
+                      w_quad=float(grid.soft_quadratic_kg_per_mps2), climb_maybe=climb_maybe,
+                      grid_neutral=grid_neutral, reengage_kg=reengage_fuel_kg(v, params) if has_open else None)
     if soft:
         # Every terminal node is allowed, at the penalty of its distance to the terminal speed range.
         tr = replace(tr, final_ok=np.ones(nv, dtype=bool), pen=tr.penalty_kg(tr.violation_mps(v)),

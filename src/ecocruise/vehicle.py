@@ -46,6 +46,7 @@ __all__ = [
     "neutral_fuel_rate_kg_h",
     "neutral_available",
     "least_fuel_rate_kg_h",
+    "reengage_fuel_kg",
     "linearize",
     "fuel_map_speed",
     "peak_brake_efficiency",
@@ -475,6 +476,46 @@ def least_fuel_rate_kg_h(v_mps: ArrayLike, torque_nm: ArrayLike, params: Vehicle
             rate[neutral] = idle
             mode[neutral] = DriveMode.NEUTRAL
     return np.broadcast_to(rate, shape), mode
+
+
+def reengage_fuel_kg(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015, gear: int | None = None
+                     ) -> np.ndarray:
+    """Extra fuel [kg] of re-engaging a gear after a neutral coast at ``v_mps``, over idling for as long.
+
+    Parameters
+    ----------
+    v_mps : vehicle speed [m/s] when the re-engagement starts
+    params : vehicle (its ``Powertrain.neutral_reengage_s``, ``engine_inertia_kgm2``, ``idle_speed_rad_s`` and
+        ``idle_fuel_kg_h``)
+    gear : the gear engaged (1-based); top gear if None
+
+    Returns
+    -------
+    np.ndarray
+        ``R(V)`` [kg]; zero where the vehicle has no neutral (:func:`neutral_available`).
+
+    Notes
+    -----
+    The plant's re-engagement (:class:`~ecocruise.plant.Plant`): for ``t_re = neutral_reengage_s`` the wheels
+    still see no engine torque while the engine is raised, fuelled, from idle to the gear's synchronous speed
+    ``w_sync = V i_g i_fd / r`` (at least idle), then the clutch closes. With that linear speed ramp the engine
+    delivers ``T = J (w_sync - w_idle) / t_re`` to its own inertia; its fuel is the map
+    (:func:`engine_fuel_rate_kg_h`) at the ramp's mean speed ``(w_idle + w_sync) / 2`` and that torque, times
+    ``t_re``. A neutral coast is billed the idle rate over its whole time, so the extra over idling is that fuel
+    less ``idle_fuel_kg_h * t_re``. The sign is kept: where the map's rate at the ramp point is below the idle
+    rate (low speeds of a polynomial map) re-engaging burns less than idling would. Checked against the plant
+    in ``tests/test_dp_coast.py``.
+    """
+    v = np.asarray(v_mps, dtype=float)
+    if not neutral_available(params):
+        return np.zeros(v.shape)
+    pt = params.powertrain
+    t_re = float(pt.neutral_reengage_s)
+    w_idle = float(pt.idle_speed_rad_s)
+    w_sync = np.maximum(engine_speed_rad_s(v, params, gear), w_idle)
+    torque = pt.engine_inertia_kgm2 * (w_sync - w_idle) / t_re
+    ramp = engine_fuel_rate_kg_h(0.5 * (w_idle + w_sync), torque, params)
+    return (ramp - pt.idle_fuel_kg_h) * t_re / S_PER_H
 
 
 def fuel_map_speed(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
