@@ -134,35 +134,24 @@ def _terminal_values(tr: _Transitions, ls: _LagSets, p: int) -> np.ndarray:
     return _assemble(ls, p, np.zeros((nv, n)), zero, zero)
 
 
-def _exact_stage(tr: _Transitions, ls: _LagSets, k: int, j_next: np.ndarray) -> np.ndarray:
-    """Stored value array of stage ``k`` ``(n_v, n[k])`` from that of stage ``k + 1`` (Bellman step).
+def _terminal_state_values(tr: _Transitions, ls: _LagSets, p: int) -> np.ndarray:
+    """:func:`_terminal_values`, stacked ``(2, ...)`` over the driveline states where there is an open one."""
+    j = _terminal_values(tr, ls, p)
+    return np.stack([j, j]) if tr.has_open else j
 
-    ``J_k(i, tau) = min_j cost_k(i, j) + J_{k+1}(j, tau + delta_i)`` at the lag nodes and interval ends
-    of every row, over the grid successors ``j`` and the coast moves (successor value bilinear in speed and
-    lag, plus the move's fuel).
-    ``J_{k+1}`` is interpolated linearly on the global lag grid; a lag outside the interval of ``j``
-    makes ``j`` infeasible.
+
+def _stage_moves(tr: _Transitions, ls: _LagSets, k: int, jf: np.ndarray, s: np.ndarray, idx: np.ndarray,
+                 w: np.ndarray, lo1: np.ndarray, hi1: np.ndarray, n1: int, feas0: np.ndarray,
+                 neutral: bool | None) -> np.ndarray:
+    """Best move value per row and query lag of stage ``k`` against the flat successor values ``jf``.
+
+    ``neutral``: None for every move, True for the neutral moves only, False for the in-gear ones.
     """
-    h = ls.h
-    n0, n1 = int(ls.n[k]), int(ls.n[k + 1])
-    m0_0, m0_1 = int(ls.m0[k]), int(ls.m0[k + 1])
-    feas0 = ls.feas[k]
-    lo1, hi1 = ls.lo[k + 1] - _EPS_S, ls.hi[k + 1] + _EPS_S
-    # Query lags after this stage: [lo, nodes m0..m0+n0-1, hi] of each row plus its lag increment.
-    s = np.empty((tr.n_v, n0 + 2))
-    s[:, 0] = ls.lo[k]
-    s[:, 1:-1] = (m0_0 + np.arange(n0)) * h
-    s[:, -1] = ls.hi[k]
-    s += ls.delta[:, None]
-    # One global grid for every successor: the weights depend on the query only, not on the successor.
-    x = s / h - m0_1
-    np.clip(x, 0.0, n1 - 1, out=x)
-    idx = np.minimum(x.astype(np.intp), n1 - 2)
-    w = x - idx
+    out = np.full(s.shape, np.inf)
     cost = tr.cost[k]
     fin = np.isfinite(cost) & feas0[:, None]
-    jf = j_next.ravel()
-    out = np.full(s.shape, np.inf)
+    if neutral is not None:
+        fin &= tr.grid_neutral[k] if neutral else ~tr.grid_neutral[k]
     d0 = int(tr.d_lo[k])
     for b in range(tr.n_band):
         rows = np.flatnonzero(fin[:, b])
@@ -190,6 +179,8 @@ def _exact_stage(tr: _Transitions, ls: _LagSets, k: int, j_next: np.ndarray) -> 
         else:
             out[rows] = np.minimum(out[rows], val)
     for c in range(tr.n_coast):
+        if neutral is not None and tr.coast_opens(c) != neutral:
+            continue
         rows = np.flatnonzero((tr.coast_j[c, k] >= 0) & feas0)
         if rows.size == 0:
             continue
@@ -210,6 +201,50 @@ def _exact_stage(tr: _Transitions, ls: _LagSets, k: int, j_next: np.ndarray) -> 
             val += tr.coast_fuel[c, rows][:, None]
         val[bad] = np.inf
         out[rows] = np.minimum(out[rows], val)
+    return out
+
+
+def _exact_stage(tr: _Transitions, ls: _LagSets, k: int, j_next: np.ndarray) -> np.ndarray:
+    """Stored value array of stage ``k`` ``(n_v, n[k])`` from that of stage ``k + 1`` (Bellman step).
+
+    ``J_k(i, tau) = min_j cost_k(i, j) + J_{k+1}(j, tau + delta_i)`` at the lag nodes and interval ends
+    of every row, over the grid successors ``j`` and the coast moves (successor value bilinear in speed and
+    lag, plus the move's fuel).
+    ``J_{k+1}`` is interpolated linearly on the global lag grid; a lag outside the interval of ``j``
+    makes ``j`` infeasible.
+
+    With the open driveline state the arrays are stacked ``(2, ...)`` (engaged, open): in-gear moves lead to
+    the engaged values, neutral moves (coast or grid) to the open ones, and from the open state an in-gear
+    move pays ``R(V)``: ``J_engaged = min(A, B)``, ``J_open = min(A + R, B)`` with ``A`` the best in-gear and
+    ``B`` the best neutral move.
+    """
+    h = ls.h
+    n0, n1 = int(ls.n[k]), int(ls.n[k + 1])
+    m0_0, m0_1 = int(ls.m0[k]), int(ls.m0[k + 1])
+    feas0 = ls.feas[k]
+    lo1, hi1 = ls.lo[k + 1] - _EPS_S, ls.hi[k + 1] + _EPS_S
+    # Query lags after this stage: [lo, nodes m0..m0+n0-1, hi] of each row plus its lag increment.
+    s = np.empty((tr.n_v, n0 + 2))
+    s[:, 0] = ls.lo[k]
+    s[:, 1:-1] = (m0_0 + np.arange(n0)) * h
+    s[:, -1] = ls.hi[k]
+    s += ls.delta[:, None]
+    # One global grid for every successor: the weights depend on the query only, not on the successor.
+    x = s / h - m0_1
+    np.clip(x, 0.0, n1 - 1, out=x)
+    idx = np.minimum(x.astype(np.intp), n1 - 2)
+    w = x - idx
+    if not tr.has_open:
+        out = _stage_moves(tr, ls, k, j_next.ravel(), s, idx, w, lo1, hi1, n1, feas0, None)
+        return _finish_stage(tr, ls, k, out)
+    a_val = _stage_moves(tr, ls, k, j_next[0].ravel(), s, idx, w, lo1, hi1, n1, feas0, False)
+    b_val = _stage_moves(tr, ls, k, j_next[1].ravel(), s, idx, w, lo1, hi1, n1, feas0, True)
+    out_open = np.minimum(a_val + tr.reengage_kg[:, None], b_val)
+    return np.stack([_finish_stage(tr, ls, k, np.minimum(a_val, b_val)), _finish_stage(tr, ls, k, out_open)])
+
+
+def _finish_stage(tr: _Transitions, ls: _LagSets, k: int, out: np.ndarray) -> np.ndarray:
+    """Stored value array of stage ``k`` from the best move values: the soft penalty, the cap and the ghosts."""
     if tr.soft:
         out += tr.pen[:, None]  # the penalty of point k, paid on leaving it (the same for every move)
     np.minimum(out, _BIG, out=out)
@@ -230,17 +265,29 @@ def _interp_rows(j_next: np.ndarray, ls: _LagSets, k1: int, rows: np.ndarray, s:
     return a0 + w * (a1 - a0), inside, idx
 
 
-def _exact_step(tr: _Transitions, ls: _LagSets, k: int, v_mps: float, tau_s: float, j_next: np.ndarray
-                ) -> tuple[float, float, bool, bool]:
-    """Best move over stage ``k`` from the continuous state ``(v_mps, tau_s)``.
+def _exact_step(tr: _Transitions, ls: _LagSets, k: int, v_mps: float, tau_s: float, j_next: np.ndarray,
+                opened: bool = False) -> tuple[float, float, int, bool, bool]:
+    """Best move over stage ``k`` from the continuous state ``(v_mps, tau_s)`` (``opened``: the driveline
+    open; ``j_next`` is then stacked over the states, see :func:`_exact_stage`).
 
-    Returns the next speed [m/s], the next lag [s], the coast move taken (-1: a grid move) and whether a
-    fallback was needed.
+    Returns the next speed [m/s], the next lag [s], the coast move taken (-1: a grid move), whether a
+    fallback was needed and whether the driveline is open after the stage.
     """
     s = tau_s + tr.ds_m / v_mps - tr.ds_m / ls.v_sched_mps
-    j, fuel = tr.candidates(k, np.array([v_mps]))
-    j, fuel = j[0], fuel[0]
-    val, inside, _ = _interp_rows(j_next, ls, k + 1, j, s)
+    has_open = tr.has_open
+    if has_open:
+        j, fuel, neu = tr.candidates(k, np.array([v_mps]), with_neutral=True)
+        j, fuel, neu = j[0], fuel[0], neu[0]
+        r = float(tr.reengage_at(np.array([v_mps]))[0]) if opened else 0.0
+        val_e, inside, _ = _interp_rows(j_next[0], ls, k + 1, j, s)
+        val_o, _, _ = _interp_rows(j_next[1], ls, k + 1, j, s)
+        val = np.where(neu, val_o, val_e + r)
+    else:
+        j, fuel = tr.candidates(k, np.array([v_mps]))
+        j, fuel = j[0], fuel[0]
+        neu = np.zeros(j.shape, dtype=bool)
+        r = 0.0
+        val, inside, _ = _interp_rows(j_next, ls, k + 1, j, s)
     tot = np.where(inside & np.isfinite(fuel), fuel + val, np.inf)
     m = int(np.argmin(tot))
     best = tot[m]
@@ -249,16 +296,20 @@ def _exact_step(tr: _Transitions, ls: _LagSets, k: int, v_mps: float, tau_s: flo
         vc, jl, a, ok, fc = tr.coast_landing(k, np.array([v_mps]), c)
         if ok[0]:
             rows = np.array([jl[0], jl[0] + 1])
-            cv, cin, _ = _interp_rows(j_next, ls, k + 1, rows, s)
+            opens = has_open and tr.coast_opens(c)
+            jn = j_next if not has_open else j_next[1 if opens else 0]
+            cv, cin, _ = _interp_rows(jn, ls, k + 1, rows, s)
             c_ok = cin[0] and (cin[1] or a[0] <= 1e-12)
             c_val = cv[0] + a[0] * (cv[1] - cv[0])
             if not tr.coast_free[c]:
                 c_val = c_val + fc[0]
+            if has_open and not opens and opened:
+                c_val = c_val + r
             if c_ok and c_val < best:
                 best = c_val
                 lo = max(ls.lo[k + 1, rows[0]], ls.lo[k + 1, rows[1]]) if a[0] > 1e-12 else ls.lo[k + 1, rows[0]]
                 hi = min(ls.hi[k + 1, rows[0]], ls.hi[k + 1, rows[1]]) if a[0] > 1e-12 else ls.hi[k + 1, rows[0]]
-                coast_best = (float(vc[0]), float(np.clip(s, lo, hi)), c, False)
+                coast_best = (float(vc[0]), float(np.clip(s, lo, hi)), c, False, bool(opens))
     if coast_best is not None:
         return coast_best
     fallback = not best < _BIG / 2
@@ -268,7 +319,7 @@ def _exact_step(tr: _Transitions, ls: _LagSets, k: int, v_mps: float, tau_s: flo
             raise DPInfeasibleError(f"exact DP forward pass left the feasible set at stage {k}")
         m = int(np.argmax(ok))
     jm = int(j[m])
-    return float(tr.v[jm]), float(np.clip(s, ls.lo[k + 1, jm], ls.hi[k + 1, jm])), -1, fallback
+    return float(tr.v[jm]), float(np.clip(s, ls.lo[k + 1, jm], ls.hi[k + 1, jm])), -1, fallback, bool(neu[m])
 
 
 def _solve_exact(tr: _Transitions, bounds: DPBounds, grid: DPGrid
@@ -287,7 +338,7 @@ def _solve_exact(tr: _Transitions, bounds: DPBounds, grid: DPGrid
             "no feasible speed profile: from Vi the terminal average-speed target and the per-step "
             "average-speed bounds cannot all be met with the speed and torque bounds "
             f"(lag window +-{grid.lag_window_s} s)")
-    stage_bytes = nv * ls.n * 8
+    stage_bytes = nv * ls.n * 8 * (2 if tr.has_open else 1)
     checkpoint = float(stage_bytes.sum()) / 2**20 > grid.memory_budget_mb
     seg = max(1, int(math.ceil(math.sqrt(p)))) if checkpoint else 1
     if checkpoint:
@@ -296,14 +347,15 @@ def _solve_exact(tr: _Transitions, bounds: DPBounds, grid: DPGrid
             warnings.warn(f"exact DP needs about {need_mb:.0f} MB even with checkpoints (budget "
                           f"{grid.memory_budget_mb:.0f} MB); coarsen tau_step_s or lag_window_s", stacklevel=3)
     stored: dict[int, np.ndarray] = {}
-    j_terminal = _terminal_values(tr, ls, p)
+    j_terminal = _terminal_state_values(tr, ls, p)
     jn = j_terminal
     for k in range(p - 1, -1, -1):
         jn = _exact_stage(tr, ls, k, jn)
         if not checkpoint or k % seg == 0:
             stored[k] = jn
     passes = 1
-    v0, _, _ = _interp_rows(stored[0], ls, 0, np.array([i0]), 0.0)
+    # The road starts with the driveline engaged.
+    v0, _, _ = _interp_rows(stored[0][0] if tr.has_open else stored[0], ls, 0, np.array([i0]), 0.0)
     if not v0[0] < _BIG / 2:
         raise DPInfeasibleError("no feasible speed profile for the exact DP (the value at Vi is infeasible)")
 
@@ -314,6 +366,7 @@ def _solve_exact(tr: _Transitions, bounds: DPBounds, grid: DPGrid
     v[0] = tr.v[i0]
     move = np.full(p, -1, dtype=np.int8)
     tau = 0.0
+    opened = False
     fallbacks = 0
     slopes = []
     seg_start = 0
@@ -329,7 +382,9 @@ def _solve_exact(tr: _Transitions, bounds: DPBounds, grid: DPGrid
                 passes = 2
         for k in range(seg_start, seg_end):
             jn = value(k + 1)
-            v[k + 1], tau, move[k], fb = _exact_step(tr, ls, k, float(v[k]), tau, jn)
+            v[k + 1], tau, move[k], fb, opened = _exact_step(tr, ls, k, float(v[k]), tau, jn, opened)
+            if tr.has_open:
+                jn = jn[1 if opened else 0]  # the slope below: the values of the state reached
             fallbacks += int(fb)
             if k + 1 < p:
                 # Slope dJ/dtau of the nearest speed row at the new state: the implied multiplier.
