@@ -312,10 +312,10 @@ def test_flat_road_pulse_and_glide_at_light_load():
 def test_flat_road_free_end_spends_kinetic_energy():
     """With the paper's terminal bound (8f) only, the optimum cruises and coasts down at the end: with the ideal
     free coast at 0 Nm in CUT; with the honest physics the coast costs fuel, so the optimum slows mostly at a
-    light torque and coasts in neutral only for the last stages (idling beats the bridge at 30 m/s), cruising a
-    little faster on the way to make up the time."""
+    light torque, cruising a little faster on the way to make up the time. (A neutral glide of two stages before
+    a last one in gear no longer pays once the DP prices the re-engagement.)"""
     road = Road("flat", 30.0, np.zeros(150))
-    for params, cruise_mps, mode, n_coast in ((IDEAL, 30.0, DriveMode.CUT, 5), (P, 30.25, DriveMode.NEUTRAL, 2)):
+    for params, cruise_mps, mode, n_coast in ((IDEAL, 30.0, DriveMode.CUT, 5), (P, 30.25, DriveMode.NEUTRAL, 0)):
         sol = solve_dp(road, 30.0, params)
         cruise = sol.v_mps[10:100]
         assert np.ptp(cruise) <= 0.1 + 1e-9 and abs(cruise.mean() - cruise_mps) <= 0.1 + 1e-9

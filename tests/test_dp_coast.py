@@ -227,3 +227,55 @@ def test_modes_on_rp1_piece(rp1_piece, method):
     assert not np.any(ideal.modes == DriveMode.NEUTRAL)
     # Free coasting is a relaxation of the honest physics, and neutral an extra option of the driveline.
     assert ideal.fuel_kg < honest.fuel_kg <= no_neutral.fuel_kg * (1 + 1e-3)
+
+
+@pytest.mark.parametrize("vehicle_name", ["suv-1p9l-map", "paper-escape"])
+@pytest.mark.parametrize("v0", [22.0, 27.0])
+def test_reengage_fuel_matches_the_plant(vehicle_name, v0):
+    """reengage_fuel_kg is the plant's extra fuel over idling while it re-engages after a neutral glide (one
+    NEUTRAL segment, then DRIVE on a flat road), within 15 %."""
+    from ecocruise.plant import Plant, PlantParams
+    from ecocruise.vehicle_io import builtin_vehicle
+
+    params = builtin_vehicle(vehicle_name)
+    pt = params.powertrain
+    plant = Plant(Road("flat", DS, np.zeros(40)), PlantParams(vehicle=params), v0_mps=v0)
+    plant.advance(0.0, 300.0, DriveMode.NEUTRAL)  # long enough for the engine to settle at idle
+    v_start = plant.state.v_mps
+    fuel = t_re = 0.0
+    for _ in range(400):
+        seg = plant.advance(0.0, 0.05, DriveMode.DRIVE)
+        if seg.neutral_time_s <= 0.0:
+            break
+        fuel += seg.fuel_kg
+        t_re += seg.neutral_time_s
+    assert t_re == pytest.approx(pt.neutral_reengage_s, rel=1e-6)
+    extra = fuel - pt.idle_fuel_kg_h * t_re / 3600.0
+    r = float(reengage_fuel_kg(v_start, params))
+    assert r > 0.0
+    assert r == pytest.approx(extra, rel=0.15)
+
+
+def test_reengage_fuel_is_zero_without_neutral():
+    v = np.array([15.0, 25.0, 35.0])
+    np.testing.assert_array_equal(reengage_fuel_kg(v, NO_NEUTRAL), 0.0)
+    np.testing.assert_array_equal(reengage_fuel_kg(v, IDEAL), 0.0)
+
+
+@pytest.mark.parametrize("method", ["lagrange", "exact"])
+def test_long_glide_pays_one_reengagement(method):
+    """A descent glided in neutral over several stages, then a flat in gear: the fuel is the sum of the modes'
+    own fuel plus one R at the stage that re-engages."""
+    road = Road("dip", DS, np.array([0.0] * 5 + [-0.025] * 6 + [0.0] * 10))
+    sol = solve_dp(road, VI, HONEST, method=method)
+    m = sol.modes
+    reeng = np.flatnonzero((m[:-1] == DriveMode.NEUTRAL) & (m[1:] != DriveMode.NEUTRAL)) + 1
+    assert np.sum(m == DriveMode.NEUTRAL) >= 3
+    assert reeng.size == 1
+    k = int(reeng[0])
+    assert np.all(m[k - 3:k] == DriveMode.NEUTRAL)
+    _check_modes(sol, road, HONEST)
+    v, t = sol.v_mps[:-1], sol.torque_nm
+    own = np.where(m == DriveMode.NEUTRAL, DS * neutral_fuel_rate_kg_h(HONEST) / (3600.0 * v),
+                   _fuel(v, t, HONEST))
+    assert sol.fuel_kg == pytest.approx(own.sum() + float(reengage_fuel_kg(v[k], HONEST)), rel=1e-9)
