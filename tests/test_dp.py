@@ -30,6 +30,7 @@ from ecocruise.vehicle import (
     engine_fuel_rate_in_gear_kg_h,
     max_tractive_torque_6th_nm,
     neutral_fuel_rate_kg_h,
+    reengage_fuel_kg,
     stage_fuel_kg,
     step_speed,
     torque_for_step_nm,
@@ -113,11 +114,19 @@ def _check_stage_fuel(sol: DPSolution, road: Road) -> None:
     top = sol.gear == 6
     assert np.all(top[t <= 0.0])
     drive = sol.modes == DriveMode.DRIVE
-    np.testing.assert_array_equal(sol.stage_fuel_kg[top & drive], stage_fuel_kg(v, t, P, ds)[top & drive])
+    # The stage that leaves neutral in gear also carries the re-engagement cost (checked apart from its mode's).
+    m = sol.modes
+    reeng = np.zeros(m.size, dtype=bool)
+    reeng[1:] = (m[:-1] == DriveMode.NEUTRAL) & (m[1:] != DriveMode.NEUTRAL)
+    plain = ~reeng
+    own = sol.stage_fuel_kg - np.where(reeng, reengage_fuel_kg(v, P), 0.0)
+    bits = top & drive & plain
+    np.testing.assert_array_equal(sol.stage_fuel_kg[bits], stage_fuel_kg(v, t, P, ds)[bits])
+    np.testing.assert_allclose(own[top & drive], stage_fuel_kg(v, t, P, ds)[top & drive], rtol=1e-12, atol=1e-18)
     low = ~top
     in_gear = engine_fuel_rate_in_gear_kg_h(v[low], t[low], sol.gear[low], P)
-    np.testing.assert_allclose(sol.stage_fuel_kg[low], ds * in_gear / (3600.0 * v[low]), rtol=1e-12)
-    assert np.all(sol.stage_fuel_kg[sol.modes == DriveMode.CUT] == 0.0)
+    np.testing.assert_allclose(own[low], ds * in_gear / (3600.0 * v[low]), rtol=1e-12)
+    np.testing.assert_allclose(own[sol.modes == DriveMode.CUT], 0.0, atol=1e-15)
     neutral = sol.modes == DriveMode.NEUTRAL
     np.testing.assert_allclose(sol.stage_fuel_kg[neutral], ds * neutral_fuel_rate_kg_h(P) / (3600.0 * v[neutral]),
                                rtol=1e-15)

@@ -47,6 +47,17 @@ Discretization
   braking or by a little torque that pays the bridge or the idle, a first-order error in ``v_step``
   (``DPGrid(coast=False)`` gives the pure grid problem). :attr:`DPSolution.modes` reports the mode of every
   stage.
+* Driveline state (where :func:`~ecocruise.vehicle.neutral_available`): the state carries whether the
+  driveline is engaged or open, in both methods (the Lagrange values are ``(P+1, 2L, n_v)``, the exact ones
+  stacked over the two states). A neutral coast, and a grid move billed in neutral with the brakes, leave it
+  open; any in-gear move (drive, the bridge, the cut coast or a cut with the brakes) from the open state pays
+  the re-engagement cost ``R(V)`` at the stage's start speed (:func:`~ecocruise.vehicle.reengage_fuel_kg`:
+  the plant's 0.5 s of raising the engine, fuelled, from idle to the synchronous speed, less the idle fuel the
+  neutral stage was already billed for that time). The road starts engaged; ending open costs nothing. The
+  reported ``fuel_kg`` and ``stage_fuel_kg`` include ``R`` on the stage that re-engages. Without it the DP
+  glided for single stages between pulses, each re-engagement unpriced (about 0.13-0.2 g on the 1.9 L SUV at
+  22-27 m/s, as much as 1-2 s of idle). Without neutral (the ideal coast model, or a driveline that may not
+  coast in it) there is one state and the results are those of the one-state DP, bit for bit.
 * Lag (exact method): for every stage ``k`` and speed node ``i`` the feasible lags form an interval
   ``[lo_k(i), hi_k(i)]``, computed exactly in continuous ``tau`` by a backward recursion of the
   reachable-set bounds, ``hi_k(i) = min(G_hi(k), max_j hi_{k+1}(j) - delta_i)`` over torque-feasible next
