@@ -30,6 +30,7 @@ from ecocruise.vehicle import (
     engine_fuel_rate_in_gear_kg_h,
     max_tractive_torque_6th_nm,
     neutral_fuel_rate_kg_h,
+    reengage_fuel_kg,
     stage_fuel_kg,
     step_speed,
     torque_for_step_nm,
@@ -113,11 +114,19 @@ def _check_stage_fuel(sol: DPSolution, road: Road) -> None:
     top = sol.gear == 6
     assert np.all(top[t <= 0.0])
     drive = sol.modes == DriveMode.DRIVE
-    np.testing.assert_array_equal(sol.stage_fuel_kg[top & drive], stage_fuel_kg(v, t, P, ds)[top & drive])
+    # The stage that leaves neutral in gear also carries the re-engagement cost (checked apart from its mode's).
+    m = sol.modes
+    reeng = np.zeros(m.size, dtype=bool)
+    reeng[1:] = (m[:-1] == DriveMode.NEUTRAL) & (m[1:] != DriveMode.NEUTRAL)
+    plain = ~reeng
+    own = sol.stage_fuel_kg - np.where(reeng, reengage_fuel_kg(v, P), 0.0)
+    bits = top & drive & plain
+    np.testing.assert_array_equal(sol.stage_fuel_kg[bits], stage_fuel_kg(v, t, P, ds)[bits])
+    np.testing.assert_allclose(own[top & drive], stage_fuel_kg(v, t, P, ds)[top & drive], rtol=1e-12, atol=1e-18)
     low = ~top
     in_gear = engine_fuel_rate_in_gear_kg_h(v[low], t[low], sol.gear[low], P)
-    np.testing.assert_allclose(sol.stage_fuel_kg[low], ds * in_gear / (3600.0 * v[low]), rtol=1e-12)
-    assert np.all(sol.stage_fuel_kg[sol.modes == DriveMode.CUT] == 0.0)
+    np.testing.assert_allclose(own[low], ds * in_gear / (3600.0 * v[low]), rtol=1e-12)
+    np.testing.assert_allclose(own[sol.modes == DriveMode.CUT], 0.0, atol=1e-15)
     neutral = sol.modes == DriveMode.NEUTRAL
     np.testing.assert_allclose(sol.stage_fuel_kg[neutral], ds * neutral_fuel_rate_kg_h(P) / (3600.0 * v[neutral]),
                                rtol=1e-15)
@@ -312,10 +321,10 @@ def test_flat_road_pulse_and_glide_at_light_load():
 def test_flat_road_free_end_spends_kinetic_energy():
     """With the paper's terminal bound (8f) only, the optimum cruises and coasts down at the end: with the ideal
     free coast at 0 Nm in CUT; with the honest physics the coast costs fuel, so the optimum slows mostly at a
-    light torque and coasts in neutral only for the last stages (idling beats the bridge at 30 m/s), cruising a
-    little faster on the way to make up the time."""
+    light torque, cruising a little faster on the way to make up the time. (A neutral glide of two stages before
+    a last one in gear no longer pays once the DP prices the re-engagement.)"""
     road = Road("flat", 30.0, np.zeros(150))
-    for params, cruise_mps, mode, n_coast in ((IDEAL, 30.0, DriveMode.CUT, 5), (P, 30.25, DriveMode.NEUTRAL, 2)):
+    for params, cruise_mps, mode, n_coast in ((IDEAL, 30.0, DriveMode.CUT, 5), (P, 30.25, DriveMode.NEUTRAL, 0)):
         sol = solve_dp(road, 30.0, params)
         cruise = sol.v_mps[10:100]
         assert np.ptp(cruise) <= 0.1 + 1e-9 and abs(cruise.mean() - cruise_mps) <= 0.1 + 1e-9

@@ -17,6 +17,7 @@ from ecocruise.vehicle import (
     least_fuel_rate_kg_h,
     neutral_available,
     neutral_fuel_rate_kg_h,
+    reengage_fuel_kg,
     stage_fuel_kg,
     step_speed,
     torque_for_step_nm,
@@ -47,32 +48,41 @@ def _coast_moves(params) -> list[tuple[int, object]]:  # noqa: ANN001
 
 def _enumerate(road: Road, bounds: DPBounds, v_step: float, params, per_step: bool = True):  # noqa: ANN001
     """Every sequence of moves (a grid node, or a coast move landing between nodes) from ``Vi``, in continuous
-    speed. Returns the least fuel [kg] meeting the bounds and the fuel of the best sequence's stages."""
+    speed, the driveline engaged at the start; a move in gear after one in neutral pays the re-engagement
+    :func:`reengage_fuel_kg` at its start speed. Returns the least fuel [kg] meeting the bounds."""
     nodes, i0 = dp._speed_grid(bounds, v_step)
     lo, hi = bounds.final_speed_range_mps
     v = np.array([nodes[i0]])
     fuel = np.zeros(1)
     time = np.zeros(1)
     ok_avg = np.ones(1, dtype=bool)
+    opened = np.zeros(1, dtype=bool)
     n = road.n_segments
     for k in range(n):
         g = road.grade[k]
-        vs, fs = [], []
+        vs, fs, os_ = [], [], []
+        r = np.where(opened, reengage_fuel_kg(v, params), 0.0)
         # Grid moves: every node, the torque from the dynamics.
         t = torque_for_step_nm(v[:, None], nodes[None, :], g, params, DS)
         okg = (t >= bounds.torque_min_nm - 1e-9) & (t <= 400.0)
         vv = np.broadcast_to(nodes[None, :], t.shape)
+        neu = least_fuel_rate_kg_h(np.broadcast_to(v[:, None], t.shape), t, params)[1] == DriveMode.NEUTRAL
         ff = np.where(okg, _fuel(np.broadcast_to(v[:, None], t.shape), t, params), np.inf)
         vs.append(vv)
-        fs.append(ff)
+        fs.append(np.where(neu, ff, ff + r[:, None]))
+        os_.append(neu)
         for mode, torque in _coast_moves(params):
             t6 = torque(v)
             vc = step_speed(v, t6, g, params, DS)
             okc = (vc >= nodes[0] - 1e-9) & (vc <= nodes[-1] + 1e-9) & (t6 >= bounds.torque_min_nm)
             fc = np.zeros(v.size) if mode == DriveMode.CUT else DS * neutral_fuel_rate_kg_h(params) / (3600.0 * v)
+            if mode == DriveMode.CUT:
+                fc = fc + r
             vs.append(vc[:, None])
             fs.append(np.where(okc, fc, np.inf)[:, None])
+            os_.append(np.full((v.size, 1), mode == DriveMode.NEUTRAL))
         vnew = np.concatenate(vs, axis=1)
+        onew = np.concatenate(os_, axis=1)
         fnew = fuel[:, None] + np.concatenate(fs, axis=1)
         tnew = np.broadcast_to((time + DS / v)[:, None], vnew.shape)
         avg = DS * (k + 1) / tnew
@@ -80,7 +90,7 @@ def _enumerate(road: Road, bounds: DPBounds, v_step: float, params, per_step: bo
         if per_step:
             oknew &= (avg >= bounds.v_avg_min_mps - 1e-12) & (avg <= bounds.v_avg_max_mps + 1e-12)
         keep = np.isfinite(fnew) & oknew
-        v, fuel, time, ok_avg = vnew[keep], fnew[keep], tnew[keep], oknew[keep]
+        v, fuel, time, ok_avg, opened = vnew[keep], fnew[keep], tnew[keep], oknew[keep], onew[keep]
     avg = DS * n / time
     final = (v >= lo - 1e-9) & (v <= hi + 1e-9) & (avg >= bounds.v_avg_target_mps - 1e-12) \
         & (avg <= bounds.v_avg_max_mps + 1e-12)
@@ -146,8 +156,12 @@ def _check_modes(sol, road: Road, params) -> None:  # noqa: ANN001
     assert set(np.unique(m)) <= {int(DriveMode.DRIVE), int(DriveMode.CUT), int(DriveMode.NEUTRAL)}
     np.testing.assert_allclose(step_speed(v, t, road.grade, params, road.ds_m), sol.v_mps[1:], atol=1e-9)
     cut = cut_torque_6th_nm(v, params)
+    # The stage that leaves neutral in gear carries the re-engagement cost; the rest is the mode's own fuel.
+    reeng = np.zeros(m.size, dtype=bool)
+    reeng[1:] = (m[:-1] == DriveMode.NEUTRAL) & (m[1:] != DriveMode.NEUTRAL)
+    own = sol.stage_fuel_kg - np.where(reeng, reengage_fuel_kg(v, params), 0.0)
     assert np.all(t[m == DriveMode.CUT] <= cut[m == DriveMode.CUT] + 1e-9)
-    assert np.all(sol.stage_fuel_kg[m == DriveMode.CUT] == 0.0)
+    np.testing.assert_allclose(own[m == DriveMode.CUT], 0.0, atol=1e-15)
     assert np.all(t[m == DriveMode.NEUTRAL] <= 0.0)
     neutral = m == DriveMode.NEUTRAL
     np.testing.assert_allclose(sol.stage_fuel_kg[neutral],
@@ -213,3 +227,55 @@ def test_modes_on_rp1_piece(rp1_piece, method):
     assert not np.any(ideal.modes == DriveMode.NEUTRAL)
     # Free coasting is a relaxation of the honest physics, and neutral an extra option of the driveline.
     assert ideal.fuel_kg < honest.fuel_kg <= no_neutral.fuel_kg * (1 + 1e-3)
+
+
+@pytest.mark.parametrize("vehicle_name", ["suv-1p9l-map", "paper-escape"])
+@pytest.mark.parametrize("v0", [22.0, 27.0])
+def test_reengage_fuel_matches_the_plant(vehicle_name, v0):
+    """reengage_fuel_kg is the plant's extra fuel over idling while it re-engages after a neutral glide (one
+    NEUTRAL segment, then DRIVE on a flat road), within 15 %."""
+    from ecocruise.plant import Plant, PlantParams
+    from ecocruise.vehicle_io import builtin_vehicle
+
+    params = builtin_vehicle(vehicle_name)
+    pt = params.powertrain
+    plant = Plant(Road("flat", DS, np.zeros(40)), PlantParams(vehicle=params), v0_mps=v0)
+    plant.advance(0.0, 300.0, DriveMode.NEUTRAL)  # long enough for the engine to settle at idle
+    v_start = plant.state.v_mps
+    fuel = t_re = 0.0
+    for _ in range(400):
+        seg = plant.advance(0.0, 0.05, DriveMode.DRIVE)
+        if seg.neutral_time_s <= 0.0:
+            break
+        fuel += seg.fuel_kg
+        t_re += seg.neutral_time_s
+    assert t_re == pytest.approx(pt.neutral_reengage_s, rel=1e-6)
+    extra = fuel - pt.idle_fuel_kg_h * t_re / 3600.0
+    r = float(reengage_fuel_kg(v_start, params))
+    assert r > 0.0
+    assert r == pytest.approx(extra, rel=0.15)
+
+
+def test_reengage_fuel_is_zero_without_neutral():
+    v = np.array([15.0, 25.0, 35.0])
+    np.testing.assert_array_equal(reengage_fuel_kg(v, NO_NEUTRAL), 0.0)
+    np.testing.assert_array_equal(reengage_fuel_kg(v, IDEAL), 0.0)
+
+
+@pytest.mark.parametrize("method", ["lagrange", "exact"])
+def test_long_glide_pays_one_reengagement(method):
+    """A descent glided in neutral over several stages, then a flat in gear: the fuel is the sum of the modes'
+    own fuel plus one R at the stage that re-engages."""
+    road = Road("dip", DS, np.array([0.0] * 5 + [-0.025] * 6 + [0.0] * 10))
+    sol = solve_dp(road, VI, HONEST, method=method)
+    m = sol.modes
+    reeng = np.flatnonzero((m[:-1] == DriveMode.NEUTRAL) & (m[1:] != DriveMode.NEUTRAL)) + 1
+    assert np.sum(m == DriveMode.NEUTRAL) >= 3
+    assert reeng.size == 1
+    k = int(reeng[0])
+    assert np.all(m[k - 3:k] == DriveMode.NEUTRAL)
+    _check_modes(sol, road, HONEST)
+    v, t = sol.v_mps[:-1], sol.torque_nm
+    own = np.where(m == DriveMode.NEUTRAL, DS * neutral_fuel_rate_kg_h(HONEST) / (3600.0 * v),
+                   _fuel(v, t, HONEST))
+    assert sol.fuel_kg == pytest.approx(own.sum() + float(reengage_fuel_kg(v[k], HONEST)), rel=1e-9)
