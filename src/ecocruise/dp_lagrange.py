@@ -48,6 +48,33 @@ class _LagrangePoint:
         return self.fuel if self.pen is None else self.fuel + self.pen
 
 
+def _sweep(tr: _Transitions, lams: np.ndarray, n_states: int) -> tuple:
+    """The backward sweep's buffers and per-stage constants for ``n_states`` driveline states of ``lams``.
+
+    Returns ``(pad, jp, win, time_cost, values, policy, tot, flat, rows, d_lo, n_c, c_ok, c_any, c_jl)``: the
+    padded successor values ``jp`` ``(S*L, n_v + 2 pad)`` and their band windows ``win``, the price of time per
+    multiplier and node, the value and policy arrays with the terminal values in place, one stage's total cost
+    ``tot`` ``(L, n_v, n_band)`` and its flat view, and the constants hoisted out of the stage loop (it runs P
+    times per sweep): the band offsets and the coast moves' availability and lower landing nodes.
+    """
+    n_l, nv, nb, p = lams.size, tr.n_v, tr.n_band, tr.n_stages
+    pad = nv + nb
+    jp = np.full((n_states * n_l, nv + 2 * pad), np.inf)
+    win = sliding_window_view(jp, nb, axis=1)
+    time_cost = lams[:, None] * tr.dt_s[None, :]
+    values = np.empty((p + 1, n_states * n_l, nv))
+    policy = np.empty((p, n_states * n_l, nv), dtype=np.int16 if nb < 32000 else np.int32)
+    values[p] = tr.pen_final if tr.soft else np.where(tr.final_ok, 0.0, _BIG)
+    jp[:, pad:pad + nv] = values[p]
+    tot = np.empty((n_l, nv, nb))
+    flat = tot.reshape(n_l * nv, nb)
+    rows = np.arange(n_l * nv)
+    n_c = tr.n_coast
+    c_ok = tr.coast_j[:n_c] >= 0
+    return (pad, jp, win, time_cost, values, policy, tot, flat, rows, tr.d_lo.tolist(), n_c, c_ok,
+            c_ok.any(axis=2).tolist(), np.where(c_ok, tr.coast_j[:n_c], 0))
+
+
 def _lagrange_values(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Backward DP for a batch of multipliers.
 
@@ -68,25 +95,10 @@ def _lagrange_values(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np
     if not tr.has_open:
         return _lagrange_values_engaged(tr, lams)
     n_l, nv, nb, p = lams.size, tr.n_v, tr.n_band, tr.n_stages
-    pad = nv + nb
     # Rows 0..L-1: the engaged successor values, L..2L-1: the open ones.
-    jp = np.full((2 * n_l, nv + 2 * pad), np.inf)
-    win = sliding_window_view(jp, nb, axis=1)
-    time_cost = lams[:, None] * tr.dt_s[None, :]
-    values = np.empty((p + 1, 2 * n_l, nv))
-    policy = np.empty((p, 2 * n_l, nv), dtype=np.int16 if nb < 32000 else np.int32)
-    values[p] = tr.pen_final if tr.soft else np.where(tr.final_ok, 0.0, _BIG)
-    jp[:, pad:pad + nv] = values[p]
-    tot = np.empty((n_l, nv, nb))
-    flat = tot.reshape(n_l * nv, nb)
+    pad, jp, win, time_cost, values, policy, tot, flat, rows, d_lo, n_c, c_ok, c_any, c_jl = _sweep(tr, lams, 2)
     tot_b = np.empty((n_l, nv, nb))
     flat_b = tot_b.reshape(n_l * nv, nb)
-    rows = np.arange(n_l * nv)
-    d_lo = tr.d_lo.tolist()
-    n_c = tr.n_coast
-    c_ok = tr.coast_j[:n_c] >= 0
-    c_any = c_ok.any(axis=2).tolist()
-    c_jl = np.where(c_ok, tr.coast_j[:n_c], 0)
     neu_any = tr.grid_neutral.any(axis=(1, 2)).tolist()
     r_node = tr.reengage_kg[None, :]
     for k in range(p - 1, -1, -1):
@@ -141,23 +153,7 @@ def _lagrange_values(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np
 def _lagrange_values_engaged(tr: _Transitions, lams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_lagrange_values` with the driveline always engaged (no neutral: one state)."""
     n_l, nv, nb, p = lams.size, tr.n_v, tr.n_band, tr.n_stages
-    pad = nv + nb
-    jp = np.full((n_l, nv + 2 * pad), np.inf)
-    win = sliding_window_view(jp, nb, axis=1)
-    time_cost = lams[:, None] * tr.dt_s[None, :]
-    values = np.empty((p + 1, n_l, nv))
-    policy = np.empty((p, n_l, nv), dtype=np.int16 if nb < 32000 else np.int32)
-    values[p] = tr.pen_final if tr.soft else np.where(tr.final_ok, 0.0, _BIG)
-    jp[:, pad:pad + nv] = values[p]
-    tot = np.empty((n_l, nv, nb))
-    flat = tot.reshape(n_l * nv, nb)
-    rows = np.arange(n_l * nv)
-    # Per-stage constants hoisted out of the loop (it runs P times per sweep).
-    d_lo = tr.d_lo.tolist()
-    n_c = tr.n_coast
-    c_ok = tr.coast_j[:n_c] >= 0
-    c_any = c_ok.any(axis=2).tolist()
-    c_jl = np.where(c_ok, tr.coast_j[:n_c], 0)
+    pad, jp, win, time_cost, values, policy, tot, flat, rows, d_lo, n_c, c_ok, c_any, c_jl = _sweep(tr, lams, 1)
     for k in range(p - 1, -1, -1):
         s0 = pad + d_lo[k]
         np.add(tr.cost[k][None, :, :], win[:, s0:s0 + nv, :], out=tot)
