@@ -42,6 +42,7 @@ __all__ = [
     "engine_fuel_rate_kg_h",
     "full_load_torque_nm",
     "motoring_torque_nm",
+    "zero_load_fuel_rate_kg_h",
     "cut_torque_6th_nm",
     "neutral_fuel_rate_kg_h",
     "neutral_available",
@@ -661,6 +662,12 @@ def full_load_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_E
     pt = params.powertrain
     return np.interp(np.asarray(omega_e_rad_s, dtype=float), rpm_to_rad_s(np.asarray(pt.full_load_rpm)),
                      np.asarray(pt.full_load_nm))
+
+
+def zero_load_fuel_rate_kg_h(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+    """The fuel map's zero-load rate [kg/h] at engine speed [rad/s]: its limit from above, ``mdot(omega, 0+)``,
+    the least fuel that keeps the engine running in gear (the upper end of the coast model's bridge)."""
+    return engine_fuel_rate_kg_h(omega_e_rad_s, _T_ZERO_PLUS, params)
 
 
 def motoring_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:

@@ -52,7 +52,7 @@ said: they stated neither an idle fuel rate nor that the driveline may open, so 
 
 * ``neutral_coasting = False``: the file never said the driveline may open, so neutral is not assumed;
 * ``idle_fuel_kg_h`` = the file's own fuel map at the idle speed and zero load, the map's ``T = 0+`` rate at
-  ``idle_speed_rad_s`` (:func:`~ecocruise.vehicle.engine_fuel_rate_kg_h`): the only idle figure the file
+  ``idle_speed_rad_s`` (:func:`~ecocruise.vehicle.zero_load_fuel_rate_kg_h`): the only idle figure the file
   implies (a file whose map gives no positive rate there is refused). For the paper's eq. 2 polynomial that
   is 0.36 kg/h, an extrapolation the polynomial was not fit for, which is why the built-in files are version 2
   and state their own;
@@ -83,7 +83,7 @@ from ._atomic import write_text_atomic
 from .coasting import COAST_MODELS, HONEST_COAST
 from .driveline import ShiftSchedule, TorqueConverter
 from .fuel_map import PolynomialFuelMap, TabulatedFuelMap
-from .vehicle import Powertrain, VehicleParams, engine_fuel_rate_kg_h
+from .vehicle import Powertrain, VehicleParams, zero_load_fuel_rate_kg_h
 
 __all__ = [
     "FORMAT",
@@ -116,9 +116,6 @@ BUILTIN_VEHICLES: dict[str, str] = {
 }
 
 _VEHICLE_DATA = ("data", "vehicles")
-
-#: The smallest positive torque [Nm]: the fuel map read there gives its zero-load rate from above, ``mdot(w, 0+)``.
-_T_ZERO_PLUS = float(math.nextafter(0.0, 1.0))
 
 _TOP_KEYS = ("format", "version", "name", "description", "road_load", "powertrain", "shift_schedule",
              "torque_converter", "fuel_map")
@@ -453,7 +450,7 @@ def _version1_idle_fuel(params: VehicleParams, top: _Table) -> VehicleParams:
     """``params`` (read from a version-1 file with the placeholder idle fuel rate) with the idle fuel rate its own
     fuel map implies: the ``T = 0+`` rate at the idle speed."""
     pt = params.powertrain
-    rate = float(engine_fuel_rate_kg_h(pt.idle_speed_rad_s, _T_ZERO_PLUS, params))
+    rate = float(zero_load_fuel_rate_kg_h(pt.idle_speed_rad_s, params))
     if not math.isfinite(rate) or rate <= 0:
         raise top.error("fuel_map", f"gives {rate!r} kg/h at the idle speed and zero load, and a version-1 file "
                                     "states no idle fuel rate; write version 2 with [powertrain.coasting] "
