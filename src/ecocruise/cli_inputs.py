@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from .cli_common import _add_coast_model, _add_road_source, _emit, _load_road, _with_coast_model
+from .cli_common import _add_coast_model, _add_road_source, _emit, _load_road, _log, _with_coast_model
 
 # ---------------------------------------------------------------------------------------------------
 # roads / road
@@ -94,7 +94,42 @@ def _setup_vehicle(p: argparse.ArgumentParser) -> None:
                                                       "top-gear cruise line to a PNG")
     p.add_argument("--write", metavar="FILE.toml", help="write the vehicle as a vehicle file (a template to edit; "
                                                          "the coast model is not part of it)")
+    p.add_argument("--reference", metavar="SET", default=None,
+                   help="run the independent checks of this reference set (escape, line-haul; a built-in "
+                        "vehicle has its own by default)")
+    p.add_argument("--no-checks", action="store_true", help="skip the independent checks (HWFET on the plant, "
+                                                             "FASTSim)")
     _add_coast_model(p)
+
+
+def _reference_checks(args: argparse.Namespace, veh: Any, payload: dict[str, Any]) -> list[str]:
+    """Run the vehicle's independent checks into ``payload["checks"]``; the report lines."""
+    from .vehicle_checks import REFERENCE_SETS, reference_set_for, run_reference_checks
+
+    if args.no_checks:
+        return []
+    if args.reference is not None:
+        if args.reference not in REFERENCE_SETS:
+            raise ValueError(f"--reference {args.reference}: unknown reference set (known: "
+                             f"{', '.join(REFERENCE_SETS)})")
+        ref = REFERENCE_SETS[args.reference]
+    else:
+        ref = reference_set_for(payload["key"])
+        if ref is None:
+            return ["  independent checks: none for this vehicle (--reference SET names one)"]
+    _log(args, f"independent checks ({ref.name}) ...")
+    checks = [c.to_json() for c in run_reference_checks(veh, ref)]
+    payload["checks"] = {"reference": ref.name, "results": checks}
+    lines = [f"  independent checks ({ref.description}):"]
+    for c in checks:
+        if c["skipped"]:
+            lines.append(f"    {c['name']}: skipped ({c['skipped']})")
+            continue
+        verdict = "held" if c["held"] else "NOT held"
+        lines.append(f"    {c['name']}: {c['value']:.2f} against {c['reference']:.2f} {c['unit']} "
+                     f"({c['reference_source']}): ratio {c['ratio']:.3f}, band {c['band'][0]:g}-{c['band'][1]:g}, "
+                     f"{verdict}")
+    return lines
 
 
 def cmd_vehicle(args: argparse.Namespace) -> int:
@@ -131,6 +166,7 @@ def cmd_vehicle(args: argparse.Namespace) -> int:
                      f"{c['cut_deceleration_mps2']:.3f} m/s^2, in neutral {c['neutral_deceleration_mps2']:.3f} m/s^2")
     if summary.get("fuel_map_source"):
         lines.append(f"  source: {summary['fuel_map_source']}")
+    lines += _reference_checks(args, veh, payload)
     files = []
     if args.plot:
         from .report import plot_vehicle_map

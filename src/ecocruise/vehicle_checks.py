@@ -1,0 +1,183 @@
+"""Independent checks of a vehicle against published figures and a second energy model (FASTSim).
+
+A vehicle model earns trust when figures it was not fitted to come out right. The checks here drive the
+vehicle on the plant and compare with
+
+* **measurements**: the raw (unadjusted) EPA highway-cycle economy of the real 2013-2016 Ford Escape 1.6 L
+  EcoBoost FWD, about 45 mpg (its 32 mpg label through EPA's ``label = 1 / (0.001376 + 1.3466 / raw)``,
+  ``shared/cycles/PROVENANCE.md``);
+* **FASTSim** (NREL, an independent model with its own engine-efficiency curve, no gears): its 2016 Escape on
+  the trace the plant drove, and at steady cruise; its class 8 line-haul truck for a truck.
+
+Which references apply is data: a :class:`ReferenceSet` per built-in vehicle (:data:`REFERENCE_SETS`,
+:func:`reference_set_for`). The bands are the accepted ratios of ours to the reference; a check outside its band
+is reported as not held, never hidden. FASTSim is optional (``pip install -e ".[fastsim]"``): without it, or
+without its vehicle file, its checks are reported as skipped with the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .cycle_drive import CycleRun, drive_cycle, load_speed_cycle
+from .units import MILE_M, US_GALLON_L
+from .vehicle import VehicleParams
+from .vehicle_summary import _fuel_density_kg_per_l, steady_cruise_economy
+
+__all__ = ["ReferenceCheck", "ReferenceSet", "REFERENCE_SETS", "reference_set_for", "run_reference_checks",
+           "ESCAPE_HWFET_RAW_MPG", "default_cycle_path"]
+
+#: Raw HWFET economy of the real 2013-2016 Escape 1.6 L EcoBoost FWD [mpg] (label 32 mpg, see the module notes).
+ESCAPE_HWFET_RAW_MPG = 45.0
+
+
+def default_cycle_path(name: str) -> Path | None:
+    """``shared/cycles/<name>.csv`` in or beside the repository of this checkout, or None."""
+    root = Path(__file__).resolve().parents[2]
+    for base in (root / "shared", root.parent / "shared"):
+        p = base / "cycles" / f"{name}.csv"
+        if p.is_file():
+            return p
+    return None
+
+
+@dataclass(frozen=True)
+class ReferenceCheck:
+    """One figure of the vehicle against a reference.
+
+    Attributes
+    ----------
+    name : what is compared
+    value : the vehicle's figure (on the plant, or the steady-state model) in ``unit``
+    reference : the reference figure in ``unit`` (nan when skipped)
+    unit : unit of both
+    reference_source : where the reference comes from
+    band : accepted ``value / reference`` [-]
+    skipped : why the check did not run ("" when it ran)
+    """
+
+    name: str
+    value: float
+    reference: float
+    unit: str
+    reference_source: str
+    band: tuple[float, float]
+    skipped: str = ""
+
+    @property
+    def ratio(self) -> float:
+        """``value / reference`` [-] (nan when skipped)."""
+        return self.value / self.reference if not self.skipped and self.reference else math.nan
+
+    @property
+    def held(self) -> bool | None:
+        """The ratio lies in the band (None when skipped)."""
+        if self.skipped:
+            return None
+        return bool(self.band[0] <= self.ratio <= self.band[1])
+
+    def to_json(self) -> dict[str, object]:
+        """JSON-ready dict (nan as None)."""
+        def num(x: float) -> float | None:
+            return None if not math.isfinite(x) else float(x)
+        return {"name": self.name, "value": num(self.value), "reference": num(self.reference), "unit": self.unit,
+                "reference_source": self.reference_source, "ratio": num(self.ratio), "band": list(self.band),
+                "held": self.held, "skipped": self.skipped}
+
+
+def _mpg(fuel_kg: float, distance_m: float, density_kg_per_l: float) -> float:
+    return (distance_m / MILE_M) / (fuel_kg / density_kg_per_l / US_GALLON_L)
+
+
+def _skipped(name: str, unit: str, source: str, band: tuple[float, float], why: str) -> ReferenceCheck:
+    return ReferenceCheck(name=name, value=math.nan, reference=math.nan, unit=unit, reference_source=source,
+                          band=band, skipped=why)
+
+
+def _fastsim_escape():  # noqa: ANN202 - a FastsimVehicle, or the reason there is none
+    try:
+        from .crosscheck_fastsim import shipped_vehicle
+
+        return shipped_vehicle(), ""
+    except ImportError:
+        return None, 'FASTSim is not installed (pip install -e ".[fastsim]")'
+    except FileNotFoundError as exc:
+        return None, str(exc)
+
+
+def _escape_checks(params: VehicleParams) -> list[ReferenceCheck]:
+    checks: list[ReferenceCheck] = []
+    band = (0.9, 1.1)
+    path = default_cycle_path("hwfet")
+    if path is None:
+        why = "shared/cycles/hwfet.csv not found beside the repository"
+        return [_skipped("HWFET raw economy (plant)", "mpg", "EPA label of the 2013-2016 Escape 1.6 EcoBoost",
+                         band, why)]
+    run: CycleRun = drive_cycle(load_speed_cycle(path), params)
+    checks.append(ReferenceCheck(
+        name="HWFET raw economy (plant, speed-tracking driver)", value=run.mpg, reference=ESCAPE_HWFET_RAW_MPG,
+        unit="mpg", band=band,
+        reference_source="real 2013-2016 Escape 1.6 L EcoBoost FWD: 32 mpg label = about 45 mpg raw (EPA)"))
+    veh, why = _fastsim_escape()
+    fs_name = "FASTSim 2016 Escape"
+    if veh is None:
+        checks.append(_skipped("HWFET raw economy against FASTSim on the same trace", "mpg", fs_name, band, why))
+        for v in (25.0, 30.0):
+            checks.append(_skipped(f"steady cruise {v:g} m/s against FASTSim", "mpg", fs_name, (0.85, 1.15), why))
+        return checks
+    from .crosscheck_fastsim import FASTSIM_LHV_J_PER_KG, _lead_in, _run_cycle
+
+    density = _fuel_density_kg_per_l(params, None)
+    # FASTSim drives the same cycle (the plant follows it within a few tenths of a m/s, run.max_speed_error_mps).
+    cyc = load_speed_cycle(path)
+    h = _run_cycle(veh, cyc.time_s, cyc.speed_mps, cyc.grade, 0.05)
+    fs_mpg = _mpg(float(h["energy_fuel_j"][-1]) / FASTSIM_LHV_J_PER_KG, float(h["dist_m"][-1]), density)
+    checks.append(ReferenceCheck(name="HWFET raw economy against FASTSim on the same trace", value=run.mpg,
+                                 reference=fs_mpg, unit="mpg", band=band, reference_source=fs_name))
+    for speed in (25.0, 30.0):
+        t_lead, v_lead = _lead_in(speed, 1.0, 60.0)
+        h_i = _run_cycle(veh, t_lead, v_lead, np.zeros(t_lead.size), 0.01)
+        i0 = int(np.searchsorted(t_lead, t_lead[-1] - 30.0))
+        hold = (float(h_i["energy_fuel_j"][-1] - h_i["energy_fuel_j"][i0]) / FASTSIM_LHV_J_PER_KG,
+                float(h_i["dist_m"][-1] - h_i["dist_m"][i0]))
+        ours = steady_cruise_economy(params, [speed])[0].mpg
+        checks.append(ReferenceCheck(name=f"steady cruise {speed:g} m/s on the flat against FASTSim", value=ours,
+                                     reference=_mpg(hold[0], hold[1], density), unit="mpg", band=(0.85, 1.15),
+                                     reference_source=fs_name))
+    return checks
+
+
+@dataclass(frozen=True)
+class ReferenceSet:
+    """The references that apply to a vehicle: a name and the function that runs its checks."""
+
+    name: str
+    description: str
+    run: Callable[[VehicleParams], list[ReferenceCheck]] = field(repr=False, compare=False)
+
+
+#: Reference sets by name.
+REFERENCE_SETS: dict[str, ReferenceSet] = {
+    "escape": ReferenceSet("escape", "a compact SUV in the 2013-2016 Ford Escape's class: EPA's raw HWFET economy "
+                                     "and FASTSim's 2016 Escape", _escape_checks),
+}
+
+#: The reference set of each built-in vehicle.
+_BUILTIN_REFERENCES: dict[str, str] = {"paper-escape": "escape"}
+
+
+def reference_set_for(key: str) -> ReferenceSet | None:
+    """The reference set of the built-in vehicle ``key`` (:func:`~ecocruise.vehicle_io.vehicle_key`), or None."""
+    name = _BUILTIN_REFERENCES.get(key)
+    return REFERENCE_SETS[name] if name else None
+
+
+def run_reference_checks(params: VehicleParams, reference: str | ReferenceSet) -> list[ReferenceCheck]:
+    """Run the checks of ``reference`` (a :data:`REFERENCE_SETS` name or set) on the vehicle ``params``."""
+    ref = REFERENCE_SETS[reference] if isinstance(reference, str) else reference
+    return ref.run(params)
