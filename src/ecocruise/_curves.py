@@ -38,6 +38,15 @@ def frozen_array(values: object, name: str, ndim: int = 1) -> np.ndarray:
     return arr
 
 
+def check_numbers(obj: object, names: Sequence[str], *, allow_zero: bool = False) -> None:
+    """ValueError unless each named attribute of ``obj`` is a finite number > 0 (>= 0 with ``allow_zero``)."""
+    for name in names:
+        value = getattr(obj, name)
+        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        if not (ok and (value >= 0 if allow_zero else value > 0)):
+            raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {value!r}")
+
+
 def check_axis(values: np.ndarray, name: str, *, min_points: int = 2) -> None:
     """ValueError unless ``values`` holds at least ``min_points`` strictly increasing entries."""
     if values.size < min_points:

@@ -30,6 +30,7 @@ import numpy as np
 from ecocruise._curves import (
     MotoringFit,
     check_axis,
+    check_numbers,
     file_error,
     frozen_array,
     increasing_column,
@@ -217,11 +218,8 @@ class VectoAxle:
     wheels: str = ""
 
     def __post_init__(self) -> None:
-        for name in ("rolling_resistance_coefficient", "fz_iso_n"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        if not self.inertia_kgm2 >= 0:
-            raise ValueError(f"inertia_kgm2 must be >= 0, got {self.inertia_kgm2!r}")
+        check_numbers(self, ("rolling_resistance_coefficient", "fz_iso_n"))
+        check_numbers(self, ("inertia_kgm2",), allow_zero=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -273,15 +271,9 @@ class VectoTruck:
     files: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in ("engine_displacement_l", "idle_speed_rpm", "engine_inertia_kgm2", "axle_ratio", "curb_mass_kg",
-                     "max_mass_kg", "cda_m2", "dynamic_tyre_radius_m"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        for name in ("traction_interruption_s", "shift_time_s", "loading_kg"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        check_numbers(self, ("engine_displacement_l", "idle_speed_rpm", "engine_inertia_kgm2", "axle_ratio",
+                             "curb_mass_kg", "max_mass_kg", "cda_m2", "dynamic_tyre_radius_m"))
+        check_numbers(self, ("traction_interruption_s", "shift_time_s", "loading_kg"), allow_zero=True)
         object.__setattr__(self, "gear_ratios", tuple(float(g) for g in self.gear_ratios))
         g = self.gear_ratios
         bad = any(not (math.isfinite(x) and x > 0) for x in g) or any(b >= a for a, b in zip(g, g[1:], strict=False))
