@@ -197,6 +197,12 @@ def test_matrix_of_the_wrong_shape(m_copy: Path) -> None:
     _one_line_error(lambda: read_alpha_engine(m_copy), M_FILE, "engine.fuel_map_gps", "23 entries")
 
 
+def test_unclosed_bracket(m_copy: Path) -> None:
+    _edit(m_copy, "    -20.500287313432832\t;", "[ -20.500287313432832\t;")
+    _one_line_error(lambda: read_alpha_engine(m_copy), M_FILE, "engine.closed_throttle_torque_Nm (line 27)",
+                    "unbalanced")
+
+
 def test_transposed_matrix_is_refused(m_copy: Path, engine) -> None:
     # A map written speed x torque (24 x 28) is not ALPHA's orientation: refused, not silently transposed.
     text = m_copy.read_text(encoding="utf-8")

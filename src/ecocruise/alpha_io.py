@@ -255,7 +255,12 @@ def _read_m(path: Path) -> AlphaEngine:
     for line, stmt in _statements(text):
         m = _ASSIGN.fullmatch(stmt)
         if m and not m.group(2).lstrip().startswith("="):  # ``engine.x == y`` is a comparison, not ours
-            fields[m.group(1)] = (line, m.group(2).strip())
+            rhs = m.group(2).strip()
+            if rhs.count("[") != rhs.count("]"):
+                # Report it here: an unclosed bracket swallows the rest of the file, which would otherwise
+                # surface as some later field "missing".
+                raise file_error(path, f"engine.{m.group(1)} (line {line})", "unbalanced '[' ... ']'")
+            fields[m.group(1)] = (line, rhs)
 
     def get(name: str, kind: str) -> object:
         if name not in fields:
