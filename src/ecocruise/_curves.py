@@ -16,7 +16,16 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import nnls
 
-from ecocruise.vehicle_io import VehicleFileError
+
+class VehicleFileError(ValueError):
+    """A vehicle file or vehicle request that cannot be used. The message is one line naming the file.
+
+    Defined here, below every reader of vehicle data (:mod:`ecocruise.vehicle_io`, :mod:`ecocruise.alpha_io`,
+    :mod:`ecocruise.vecto_io`), and re-exported by :mod:`ecocruise.vehicle_io`.
+    """
+
+    def __init__(self, message: str) -> None:
+        super().__init__(" ".join(str(message).split()))
 
 
 def file_error(path: str | Path, field: str, problem: str) -> VehicleFileError:

@@ -32,8 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ecocruise._curves import (
+from ._curves import (
     MotoringFit,
+    VehicleFileError,
     check_axis,
     file_error,
     frozen_array,
@@ -43,7 +44,6 @@ from ecocruise._curves import (
     read_csv_columns,
     read_text,
 )
-from ecocruise.vehicle_io import VehicleFileError
 
 __all__ = ["TIER2_GASOLINE_LHV_MJ_PER_KG", "AlphaEngine", "MotoringFit", "TorqueCurve", "envelope_map",
            "motoring_quadratic", "read_alpha_engine", "scaled"]

@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ecocruise._curves import (
+from ._curves import (
     MotoringFit,
+    VehicleFileError,
     check_axis,
     check_numbers,
     file_error,
@@ -43,7 +44,6 @@ from ecocruise._curves import (
     read_csv_columns,
     read_json_body,
 )
-from ecocruise.vehicle_io import VehicleFileError
 
 #: Attribution of the generic truck data this reader was written for.
 VECTO_SOURCE = "European Commission VECTO, Generic 40t Long Haul Truck test data, EUPL v1.1"

@@ -80,6 +80,7 @@ from pathlib import Path
 from typing import Any
 
 from ._atomic import write_text_atomic
+from ._curves import VehicleFileError
 from .coasting import COAST_MODELS, HONEST_COAST
 from .driveline import ShiftSchedule, TorqueConverter
 from .fuel_map import PolynomialFuelMap, TabulatedFuelMap
@@ -161,13 +162,6 @@ def _is_tuple_field(cls: type, name: str) -> bool:
     # The dataclasses annotate with strings (postponed evaluation); their tuples are all tuples of floats.
     ftype = {f.name: f.type for f in dataclasses.fields(cls)}[name]
     return str(ftype).startswith("tuple")
-
-
-class VehicleFileError(ValueError):
-    """A vehicle file or vehicle request that cannot be used. The message is one line naming the file."""
-
-    def __init__(self, message: str) -> None:
-        super().__init__(" ".join(str(message).split()))
 
 
 # ---------------------------------------------------------------------------------------------------
