@@ -313,22 +313,29 @@ def test_vehicles_lists_the_builtins(capsys):
     code, out, _ = run(capsys, "vehicles", "--json")
     assert code == 0 and out.count("\n") == 1
     rows = {r["key"]: r for r in json.loads(out)["vehicles"]}
-    assert {"paper-escape", "suv-1p9l-map"} <= rows.keys()
+    assert {"paper-escape", "crossover-1p4t"} <= rows.keys()
     assert rows["paper-escape"]["fuel_map_kind"] == "polynomial"
-    assert rows["suv-1p9l-map"]["fuel_map_kind"] == "tabulated"
+    assert rows["crossover-1p4t"]["fuel_map_kind"] == "tabulated"
 
 
 def test_vehicle_figures_plot_and_template(capsys, tmp_path):
     png, toml = tmp_path / "map.png", tmp_path / "mine.toml"
-    code, out, err = run(capsys, "vehicle", "suv-1p9l-map", "--plot", str(png), "--write", str(toml), "--json")
+    code, out, err = run(capsys, "vehicle", "crossover-1p4t", "--plot", str(png), "--write", str(toml), "--json")
     assert code == 0, err
     d = json.loads(out)
-    assert d["key"] == "suv-1p9l-map" and d["peak_brake_efficiency"] < 0.38
+    assert d["key"] == "crossover-1p4t" and d["peak_brake_efficiency"] < 0.38
     assert [c["speed_mps"] for c in d["cruise"]] == [20.0, 25.0, 30.0]
+    # The built-in's independent checks ran (FASTSim's skipped where it or shared/ is absent, never failed).
+    checks = d["checks"]["results"]
+    assert d["checks"]["reference"] == "escape" and checks
+    for c in checks:
+        assert c["skipped"] or c["held"] in (True, False)
     assert png.read_bytes()[:4] == b"\x89PNG"
     # The written file is a vehicle file of the same vehicle: read back, it is the built-in.
-    code, out, _ = run(capsys, "vehicle", str(toml), "--json")
-    assert code == 0 and json.loads(out)["key"] == "suv-1p9l-map"
+    code, out, _ = run(capsys, "vehicle", str(toml), "--json", "--no-checks")
+    assert code == 0 and json.loads(out)["key"] == "crossover-1p4t" and "checks" not in json.loads(out)
+    code, out, err = run(capsys, "vehicle", str(toml), "--reference", "nope", "--json")
+    assert code == 2 and out == "" and "unknown reference set" in err and err.count("\n") == 1
 
 
 def test_a_bad_vehicle_file_is_one_line_naming_file_and_field(capsys, tmp_path, short_road_csv):
@@ -351,7 +358,7 @@ def test_a_bad_vehicle_file_is_one_line_naming_file_and_field(capsys, tmp_path, 
 
 def test_simulate_and_dp_run_the_vehicle_given(capsys, short_road_csv):
     fuel = {}
-    for veh in ("paper-escape", "suv-1p9l-map"):
+    for veh in ("paper-escape", "crossover-1p4t"):
         code, out, err = run(capsys, "simulate", "--road", str(short_road_csv), "--v-ref", "25", "--controller",
                              "lmpc", "--vehicle", veh, "--json")
         assert code == 0, err
@@ -360,6 +367,7 @@ def test_simulate_and_dp_run_the_vehicle_given(capsys, short_road_csv):
         fuel[veh] = d["fuel_ke_kg"]
         code, out, err = run(capsys, "dp", "--road", str(short_road_csv), "--v-ref", "25", "--vehicle", veh, "--json")
         assert code == 0, err
-        assert json.loads(out)["vehicle"].startswith("2015" if veh == "paper-escape" else "SUV")
-    # The measured engine burns more than the paper's polynomial at the same wheel work (44.6-46.7 % efficient).
-    assert fuel["suv-1p9l-map"] > 1.2 * fuel["paper-escape"]
+        assert json.loads(out)["vehicle"].startswith("2015" if veh == "paper-escape" else "Compact crossover")
+    # The measured engine (37 % peak efficiency) burns more than the paper's polynomial (47 %), even in the
+    # crossover's lighter body with 9 % less road load.
+    assert fuel["crossover-1p4t"] > 1.05 * fuel["paper-escape"]

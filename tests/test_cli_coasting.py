@@ -94,9 +94,9 @@ def test_vehicle_shows_the_coast_model_and_the_cut_torque(capsys):
 
             veh = dataclasses.replace(veh, coast_model=IDEAL_COAST)
         assert [c["cut_torque_nm"] for c in d["coast"]] == [float(cut_torque_6th_nm(v, veh)) for v in (20, 25, 30)]
-    code, out, _ = run(capsys, "vehicle", "suv-1p9l-map")
+    code, out, _ = run(capsys, "vehicle", "crossover-1p4t", "--no-checks")
     assert code == 0
-    assert "coasting (honest coast model): idle fuel 0.723 kg/h" in out
+    assert "coasting (honest coast model): idle fuel 0.310 kg/h" in out
     assert "30.0 m/s: cut torque" in out and "in neutral" in out
     code, out, _ = run(capsys, "vehicles", "--coast-model", "ideal", "--json")
     assert code == 0 and {r["coast_model"] for r in json.loads(out)["vehicles"]} == {"ideal"}
@@ -121,7 +121,7 @@ def test_coast_model_reaches_the_vehicle_of_a_command(capsys, hills_csv, monkeyp
         raise RuntimeError("stop here")
 
     monkeypatch.setattr("ecocruise.dp.solve_dp", fake_solve_dp)
-    code, _, err = run(capsys, "dp", "--road", str(hills_csv), "--v-ref", "25", "--vehicle", "suv-1p9l-map",
+    code, _, err = run(capsys, "dp", "--road", str(hills_csv), "--v-ref", "25", "--vehicle", "crossover-1p4t",
                        "--coast-model", "ideal")
     assert code == 1 and "stop here" in err and seen == {"coast_model": "ideal"}
     with pytest.raises(SystemExit) as exc:  # argparse's own errors

@@ -58,7 +58,7 @@ def test_cut_point_is_the_motoring_torque_through_the_driveline(vehicle: Vehicle
     assert np.all(cut_torque_6th_nm(v, IDEAL) == 0.0)
 
 
-@pytest.mark.parametrize("vehicle", [P, QUAD, builtin_vehicle("suv-1p9l-map")])
+@pytest.mark.parametrize("vehicle", [P, QUAD, builtin_vehicle("crossover-1p4t")])
 def test_bridge_runs_from_zero_at_the_motoring_torque_to_the_map_at_zero(vehicle: VehicleParams):
     w = np.linspace(90.0, 400.0, 12)
     t_mot = motoring_torque_nm(w, vehicle)
@@ -117,7 +117,7 @@ def test_ideal_coast_is_the_papers_free_coast():
     assert np.all(rate == 0.0) and np.all(mode == DriveMode.CUT)
 
 
-@pytest.mark.parametrize("name", ["paper-escape", "suv-1p9l-map"])
+@pytest.mark.parametrize("name", ["paper-escape", "crossover-1p4t"])
 @pytest.mark.parametrize("v_ref", [20.0, 25.0, 30.0])
 def test_hull_lines_support_the_least_fuel_of_every_mode(name: str, v_ref: float):
     params = builtin_vehicle(name)

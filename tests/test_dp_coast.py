@@ -229,7 +229,7 @@ def test_modes_on_rp1_piece(rp1_piece, method):
     assert ideal.fuel_kg < honest.fuel_kg <= no_neutral.fuel_kg * (1 + 1e-3)
 
 
-@pytest.mark.parametrize("vehicle_name", ["suv-1p9l-map", "paper-escape"])
+@pytest.mark.parametrize("vehicle_name", ["crossover-1p4t", "paper-escape"])
 @pytest.mark.parametrize("v0", [22.0, 27.0])
 def test_reengage_fuel_matches_the_plant(vehicle_name, v0):
     """reengage_fuel_kg is the plant's extra fuel over idling while it re-engages after a neutral glide (one

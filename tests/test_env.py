@@ -246,7 +246,7 @@ def test_env_argument_validation(road6):
     assert info["v_ref_mps"] == 25.0 and info["v_mps"] == 22.0
 
 
-@pytest.mark.parametrize("name", ["paper-escape", "suv-1p9l-map"])
+@pytest.mark.parametrize("name", ["paper-escape", "crossover-1p4t"])
 def test_coast_probe_no_free_coast(name: str):
     """The probe of a user: flat road, 25 m/s, a 0 Nm request for 600 m through the env. The honest car either
     slows at least 0.5 m/s more than road load alone (engine braking in gear) or rolls free and burns at least

@@ -752,27 +752,27 @@ def test_reproduce_vehicles_runs_each_and_compares_them(tmp_path, monkeypatch):
     monkeypatch.setenv("ECOCRUISE_CACHE", str(tmp_path / "cache"))
     cfg = dataclasses.replace(_tiny_config(tmp_path / "model"), crosscheck=None, set_points_mps=())
     out = tmp_path / "out"
-    comp = reproduce_vehicles(out, ["paper-escape", "suv-1p9l-map"], config=cfg,
+    comp = reproduce_vehicles(out, ["paper-escape", "crossover-1p4t"], config=cfg,
                               roads=[(builtin_road("rp1"), 30.0)], progress=False)
-    assert list(comp.results) == ["paper-escape", "suv-1p9l-map"]
-    suv = comp.results["suv-1p9l-map"]
-    assert suv.config.vehicle == builtin_vehicle("suv-1p9l-map")
+    assert list(comp.results) == ["paper-escape", "crossover-1p4t"]
+    suv = comp.results["crossover-1p4t"]
+    assert suv.config.vehicle == builtin_vehicle("crossover-1p4t")
     # Each vehicle trains its own networks, in its own model folders.
     dirs = {n.model_dir for r in comp.results.values() for n in r.networks.values()}
-    assert len(dirs) == 4 and any("suv-1p9l-map" in d for d in dirs)
+    assert len(dirs) == 4 and any("crossover-1p4t" in d for d in dirs)
     # The first vehicle's run is the output folder's; the other's in vehicles/<key>; the comparison beside them.
     for name in OUTPUT_FILES.values():
-        assert (out / name).is_file() and (out / VEHICLES_DIRNAME / "suv-1p9l-map" / name).is_file()
+        assert (out / name).is_file() and (out / VEHICLES_DIRNAME / "crossover-1p4t" / name).is_file()
     page = (out / COMPARISON_FILES["comparison_html"]).read_text()
-    assert "SUV with a scaled 1.9 L engine map" in page and "id='comparison'" in page
+    assert "Compact crossover, 1.4 L turbo" in page and "id='comparison'" in page
     with open(out / COMPARISON_FILES["comparison_csv"], newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert {r["vehicle_key"] for r in rows} == {"paper-escape", "suv-1p9l-map"}
+    assert {r["vehicle_key"] for r in rows} == {"paper-escape", "crossover-1p4t"}
     assert {r["controller"] for r in rows} >= {"DP", "PT-MPC", "AT-MPC", "Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC"}
     # The savings differ between the vehicles: the fuel map is part of the result.
     by = {(r["vehicle_key"], r["controller"]): float(r["saving_vs_pi_equal_speed_pct"]) for r in rows}
-    assert by[("paper-escape", "DP")] != by[("suv-1p9l-map", "DP")]
+    assert by[("paper-escape", "DP")] != by[("crossover-1p4t", "DP")]
     # Each report names its vehicle and its steady-cruise economy.
-    report = (out / VEHICLES_DIRNAME / "suv-1p9l-map" / OUTPUT_FILES["report_html"]).read_text()
-    assert "<b>Vehicle:</b> SUV with a scaled 1.9 L engine map" in report and "mpg" in report
+    report = (out / VEHICLES_DIRNAME / "crossover-1p4t" / OUTPUT_FILES["report_html"]).read_text()
+    assert "<b>Vehicle:</b> Compact crossover, 1.4 L turbo" in report and "mpg" in report
     assert not (out / ".partial-vehicles").exists()

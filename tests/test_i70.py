@@ -60,7 +60,7 @@ def test_controllers_complete_whole_i70(kind):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("vehicle", ["paper-escape", "suv-1p9l-map"])
+@pytest.mark.parametrize("vehicle", ["paper-escape", "crossover-1p4t"])
 def test_the_eco_mpc_holds_the_set_speed_on_the_climb(climb, vehicle):
     """A cruise control holds the set speed on average, on a mountain road too: the Eco-MPC with its speed
     feedback averages within 0.1 m/s of Vref on the climb at every set point from 20 to 32 m/s."""

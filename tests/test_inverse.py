@@ -60,7 +60,10 @@ def test_recovery_property(k, log_gamma, v0, gain):
     fit = fit_window(kkt_structure(mpc), sol.v_mps, sol.torque_nm)
     assert fit.gamma >= 0.0
     if fit.status == InverseStatus.OK:
-        assert fit.gamma == pytest.approx(gamma, rel=1e-6)
+        # The forward plan is only as exact as DAQP's tolerances; at the smallest weights (gamma = 10^-3.5, where
+        # the fuel term's gradient is weakest against the speed term) that leaves up to 1.5e-6 relative error in
+        # the recovered weight (hypothesis found k=756, v0=27, gain 2.5).
+        assert fit.gamma == pytest.approx(gamma, rel=1e-5)
     else:  # every torque of the plan on a bound: gamma cannot be told apart
         assert fit.status == InverseStatus.DEGENERATE
         assert fit.n_active_torque >= 40

@@ -36,8 +36,16 @@ ENGINES = Path(__file__).resolve().parents[1].parent / "shared" / "engines"
 PAPER_TEXT = vehicle_to_toml(FORD_ESCAPE_2015)
 
 
+#: The retired built-in "SUV with a scaled 1.9 L engine map", kept as a test file: a measured BSFC map table.
+SUV_FILE = Path(__file__).resolve().parent / "data" / "suv-1p9l-map.toml"
+
+
+def _suv() -> VehicleParams:
+    return read_vehicle(SUV_FILE)
+
+
 def _suv_text() -> str:
-    return vehicle_to_toml(builtin_vehicle("suv-1p9l-map"))
+    return vehicle_to_toml(_suv())
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -150,7 +158,7 @@ def test_random_vehicles_round_trip(vehicle: VehicleParams, description: str) ->
 
 
 def test_write_and_read_vehicle(tmp_path: Path) -> None:
-    suv = builtin_vehicle("suv-1p9l-map")
+    suv = builtin_vehicle("crossover-1p4t")
     path = write_vehicle(suv, tmp_path / "sub" / "suv.toml", description="copy")
     assert read_vehicle(path) == suv
     assert load_vehicle(path) == suv
@@ -164,7 +172,7 @@ def test_write_and_read_vehicle(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------------------------------
 
 def test_builtin_names_and_keys() -> None:
-    assert set(BUILTIN_VEHICLES) == {"paper-escape", "suv-1p9l-map"}
+    assert set(BUILTIN_VEHICLES) == {"paper-escape", "crossover-1p4t"}
     for name in BUILTIN_VEHICLES:
         assert vehicle_key(builtin_vehicle(name)) == name
         assert vehicle_key(load_vehicle(name)) == name
@@ -178,7 +186,7 @@ def test_builtin_names_and_keys() -> None:
 
 
 def test_suv_vehicle_loads() -> None:
-    suv = builtin_vehicle("suv-1p9l-map")
+    suv = _suv()
     paper = FORD_ESCAPE_2015
     assert isinstance(suv.fuel_map, TabulatedFuelMap)
     assert suv.name == "SUV with a scaled 1.9 L engine map"
@@ -209,14 +217,14 @@ def test_suv_map_is_the_measured_csv() -> None:
     assert torques[-1] == 171.6  # the padding row, above the full-load curve
     torques = torques[:-1]
     grid = {(float(r["speed_rpm"]), float(r["torque_nm"])): float(r["bsfc_g_per_kwh"]) for r in bsfc}
-    fm = builtin_vehicle("suv-1p9l-map").fuel_map
+    fm = _suv().fuel_map
     assert fm.speed_rpm == tuple(speeds) and len(speeds) == 12
     assert fm.torque_nm == tuple(torques) and len(torques) == 10
     assert fm.values == tuple(tuple(grid[(w, t)] for t in torques) for w in speeds)
     fl_nm = [float(r["torque_nm"]) for r in full]
     scale = 249.5 / max(fl_nm)
     assert fm.torque_scale == scale
-    pt = builtin_vehicle("suv-1p9l-map").powertrain
+    pt = _suv().powertrain
     assert pt.full_load_rpm == tuple(float(r["speed_rpm"]) for r in full)
     assert pt.full_load_nm == tuple(x * scale for x in fl_nm)
     w_max = 6000.0 * math.pi / 30.0
@@ -423,7 +431,7 @@ def test_missing_file_and_unknown_name(tmp_path: Path) -> None:
     with pytest.raises(VehicleFileError) as info:
         load_vehicle(str(missing))
     assert "nope.toml" in str(info.value) and "paper-escape" in str(info.value)
-    with pytest.raises(VehicleFileError, match="paper-escape, suv-1p9l-map"):
+    with pytest.raises(VehicleFileError, match="paper-escape, crossover-1p4t"):
         load_vehicle("no-such-vehicle")
     with pytest.raises(VehicleFileError, match="unknown built-in vehicle"):
         builtin_vehicle("no-such-vehicle")
@@ -470,12 +478,12 @@ def test_coasting_round_trips() -> None:
 def test_builtin_coasting() -> None:
     paper = builtin_vehicle("paper-escape").powertrain
     assert (paper.idle_fuel_kg_h, paper.neutral_coasting, paper.neutral_reengage_s) == (0.5, True, 0.5)
-    suv = builtin_vehicle("suv-1p9l-map")
-    pt = suv.powertrain
-    # The SUV's idle is its measured map's own zero-load rate at idle, stated to 3 significant digits.
-    own = float(engine_fuel_rate_kg_h(pt.idle_speed_rad_s, np.nextafter(0.0, 1.0), suv))
-    assert pt.idle_fuel_kg_h == float(f"{own:.3g}") == 0.723
-    assert pt.neutral_coasting and pt.neutral_reengage_s == 0.5
+    for veh, idle in ((builtin_vehicle("crossover-1p4t"), 0.310), (_suv(), 0.723)):
+        pt = veh.powertrain
+        # The idle is the measured map's own zero-load rate at idle, stated to 3 significant digits.
+        own = float(engine_fuel_rate_kg_h(pt.idle_speed_rad_s, np.nextafter(0.0, 1.0), veh))
+        assert pt.idle_fuel_kg_h == float(f"{own:.3g}") == idle
+        assert pt.neutral_coasting and pt.neutral_reengage_s == 0.5
 
 
 @pytest.mark.parametrize("name", list(BUILTIN_VEHICLES))
@@ -498,7 +506,7 @@ def test_version_1_file_loads_with_the_documented_defaults(tmp_path: Path, name:
     if name == "paper-escape":
         assert pt.idle_fuel_kg_h == pytest.approx(0.36, abs=0.005)  # the polynomial extrapolated to idle
     else:
-        assert pt.idle_fuel_kg_h == pytest.approx(0.7232, abs=5e-5)
+        assert pt.idle_fuel_kg_h == pytest.approx(0.3105, abs=5e-5)
     # Written again it is a version-2 file of the same vehicle (neutral still forbidden).
     again = vehicle_to_toml(v1)
     assert "version = 2" in again and "neutral_coasting = false" in again
@@ -528,3 +536,84 @@ def test_vehicle_key_tells_the_coast_models_apart() -> None:
     odd = CoastModel("ideal", engine_braking=True, fuelled_bridge=False, neutral=False)
     odd_key = vehicle_key(dataclasses.replace(custom, coast_model=odd))
     assert odd_key.startswith(key + "-ideal-coast-") and odd_key != key + "-ideal-coast"
+
+
+# ---------------------------------------------------------------------------------------------------
+# ALPHA fuel maps
+# ---------------------------------------------------------------------------------------------------
+
+ALPHA_M = Path(__file__).resolve().parents[1] / "src" / "ecocruise" / "data" / "engines" / \
+    "alpha_2016_2p5l_turbo_tier2.m"
+ALPHA_CSVS = ENGINES / "alpha_mazda_2p5t_turbo"
+
+
+def _crossover_text(file: str) -> str:
+    text = (Path(__file__).resolve().parents[1] / "src" / "ecocruise" / "data" / "vehicles"
+            / "crossover-1p4t.toml").read_text(encoding="utf-8")
+    return _edit(text, 'file = "../engines/alpha_2016_2p5l_turbo_tier2.m"', f"file = {file!r}")
+
+
+def test_alpha_fuel_map_is_the_scaled_envelope() -> None:
+    from ecocruise.alpha_io import envelope_map, motoring_quadratic, read_alpha_engine
+
+    car = builtin_vehicle("crossover-1p4t")
+    engine = read_alpha_engine(ALPHA_M)
+    factor = 249.5 / float(np.max(engine.full_throttle.torque_nm))
+    fm = car.fuel_map
+    assert isinstance(fm, TabulatedFuelMap) and fm.quantity == "fuel_rate_g_per_s"
+    assert fm.torque_scale == factor
+    speed, torque, values = envelope_map(engine, idle_speed_rad_s=car.powertrain.idle_speed_rad_s)
+    assert fm.speed_rpm == tuple(speed) and fm.torque_nm == tuple(torque)
+    np.testing.assert_array_equal(np.asarray(fm.values), values)
+    assert "ALPHA Map Package" in fm.source and "scaled at equal BMEP" in fm.source
+    pt = car.powertrain
+    assert pt.peak_torque_nm == pytest.approx(249.5, rel=1e-12)
+    assert min(pt.full_load_nm) > 0
+    fit = motoring_quadratic(engine.closed_throttle.speed_rad_s, engine.closed_throttle.torque_nm * factor)
+    assert (pt.motoring_nm_at_idle, pt.motoring_nm_per_rad_s, pt.motoring_nm_per_rad_s2) == \
+        (fit.c0_nm, fit.c1_nm_per_rad_s, fit.c2_nm_per_rad_s2)
+    # Written out, the map is a table that reads back to the same vehicle.
+    text = vehicle_to_toml(car)
+    assert 'kind = "tabulated"' in text and parse_vehicle(text) == car
+
+
+@pytest.mark.skipif(not ALPHA_CSVS.is_dir(), reason="shared/engines/alpha_mazda_2p5t_turbo is not present")
+def test_alpha_fuel_map_from_the_csv_tables_and_an_absolute_path(tmp_path: Path) -> None:
+    # The .m and EPA's CSV tables are the same numbers; a vehicle file may name either, relative or absolute.
+    car = builtin_vehicle("crossover-1p4t")
+    folder = tmp_path / "alpha"
+    folder.mkdir()
+    for name in ("fuel_map_long.csv", "full_throttle_curve.csv", "closed_throttle_curve.csv"):
+        (folder / name).write_bytes((ALPHA_CSVS / name).read_bytes())
+    path = tmp_path / "car.toml"
+    path.write_text(_crossover_text("alpha"), encoding="utf-8")
+    from_csv = read_vehicle(path)
+    # The CSV tables carry no citation: only the map's attribution differs.
+    assert "ALPHA map" in from_csv.fuel_map.source
+    assert dataclasses.replace(from_csv, fuel_map=dataclasses.replace(from_csv.fuel_map, source=car.fuel_map.source)) \
+        == car
+    path.write_text(_crossover_text(str(ALPHA_M)), encoding="utf-8")
+    assert read_vehicle(path) == car
+
+
+def test_alpha_fuel_map_bad_files(tmp_path: Path) -> None:
+    path = tmp_path / "car.toml"
+    path.write_text(_crossover_text("missing.m"), encoding="utf-8")
+    with pytest.raises(VehicleFileError, match=r"car\.toml: fuel_map\.file: .*missing\.m"):
+        read_vehicle(path)
+    bad = tmp_path / "bad.m"
+    bad.write_text(ALPHA_M.read_text().replace("engine.fuel_map_torque_Nm", "engine.fuel_map_torque_XX"))
+    path.write_text(_crossover_text("bad.m"), encoding="utf-8")
+    with pytest.raises(VehicleFileError, match=r"car\.toml: fuel_map\.file: .*bad\.m: .*fuel_map_torque_Nm") as e:
+        read_vehicle(path)
+    assert "\n" not in str(e.value)
+    # Only one of full_load and motoring given: ambiguous.
+    text = _crossover_text(str(ALPHA_M)).replace("[powertrain.coasting]", "[powertrain.motoring]\nnm_at_idle = 1.0\n"
+                                                  "nm_per_rad_s = 0.0\nnm_per_rad_s2 = 0.0\n\n[powertrain.coasting]")
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(VehicleFileError, match="give both full_load and motoring, or neither"):
+        read_vehicle(path)
+    path.write_text(_edit(_crossover_text(str(ALPHA_M)), "target_peak_torque_nm = 249.5",
+                          "target_peak_torque_nm = -1.0"), encoding="utf-8")
+    with pytest.raises(VehicleFileError, match=r"fuel_map\.target_peak_torque_nm: must be > 0"):
+        read_vehicle(path)

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ecocruise.coasting import IDEAL_COAST
 from ecocruise.fuel_map import TabulatedFuelMap
-from ecocruise.report import plot_vehicle_map
 from ecocruise.units import mpg_us
 from ecocruise.vehicle import (
     FORD_ESCAPE_2015,
@@ -176,38 +174,21 @@ def test_summary_of_the_ideal_coast_model_and_a_closed_driveline():
 
 
 # ---------------------------------------------------------------------------------------------------
-# The 1.9 L map vehicle shipped with the package (when present)
+# The crossover with the measured ALPHA engine map
 # ---------------------------------------------------------------------------------------------------
 
-SUV_FILE = Path(__file__).resolve().parents[1] / "src" / "ecocruise" / "data" / "vehicles" / "suv-1p9l-map.toml"
-#: FASTSim 3.1's "2016 Ford Escape 4cyl 2WD" engine on the paper's mass and road load [mpg], at 21.6/25/30 m/s.
-FASTSIM_MPG = (44.7, 39.9, 32.2)
+#: FASTSim 3.1's own "2016 Ford Escape 4cyl 2WD" at steady cruise on the flat [mpg], at 25 and 30 m/s
+#: (shared/fastsim/PROVENANCE.md), the independent reference of the crossover's body and engine.
+FASTSIM_ESCAPE_MPG = {25.0: 44.0, 30.0: 35.2}
 
 
-def test_suv_map_vehicle_plausible():
-    if not SUV_FILE.exists():
-        pytest.skip(f"{SUV_FILE.name} is not there")
-    vio = pytest.importorskip("ecocruise.vehicle_io")
-    try:
-        suv = vio.builtin_vehicle("suv-1p9l-map")
-    except Exception as exc:  # any failure to load means the vehicle is not there yet, not a wrong figure
-        pytest.skip(f"builtin_vehicle('suv-1p9l-map') failed: {exc!r}")
-    s = summarize_vehicle(suv, (21.6, 25.0, 30.0))
-    assert s.peak_brake_efficiency < 0.38
-    # A plausibility band around FASTSim's figures, not a target.
-    for c, ref in zip(s.cruise, FASTSIM_MPG, strict=True):
-        assert 0.75 * ref <= c.mpg <= 1.10 * ref, (c.speed_mps, c.mpg, ref)
+def test_crossover_is_a_plausible_modern_car() -> None:
+    from ecocruise.vehicle_io import builtin_vehicle
 
-
-# ---------------------------------------------------------------------------------------------------
-# The engine-map figure
-# ---------------------------------------------------------------------------------------------------
-
-@pytest.mark.parametrize("params", [P, WILLANS], ids=["paper", "tabulated"])
-def test_plot_vehicle_map_writes_png(params, tmp_path):
-    out = plot_vehicle_map(params, tmp_path / "map.png", speeds_mps=(21.6, 25.0, 30.0))
-    assert out == tmp_path / "map.png"
-    data = out.read_bytes()
-    assert len(data) > 1000 and data[:8] == b"\x89PNG\r\n\x1a\n"
-    # Written atomically: no temporary file left beside it.
-    assert [p.name for p in tmp_path.iterdir()] == ["map.png"]
+    car = builtin_vehicle("crossover-1p4t")
+    s = summarize_vehicle(car, tuple(FASTSIM_ESCAPE_MPG))
+    # A production gasoline engine peaks at 36-41 % brake efficiency; the paper's Table 1 polynomial at 47 %.
+    assert 0.36 <= s.peak_brake_efficiency <= 0.39
+    for c in s.cruise:
+        assert c.gear == 6
+        assert 0.85 <= c.mpg / FASTSIM_ESCAPE_MPG[c.speed_mps] <= 1.15, (c.speed_mps, c.mpg)

@@ -439,7 +439,11 @@ def _envelope(engine: AlphaEngine, idle_speed_rad_s: float | None,
     fuel = np.array(engine.fuel_g_per_s[np.ix_(rows, cols)])
     for r in range(w.size):
         k = int(np.flatnonzero(inside[r])[-1])
-        slope = max((fuel[r, k] - fuel[r, k - 1]) / (t[k] - t[k - 1]), 0.0)
+        # Beyond full throttle the row goes on along its last slope, but never cheaper per unit of work than the
+        # last measured cell (slope >= fuel / torque there): at low speed most of a turbo engine's row lies above
+        # its full-throttle curve, and a flatter extension would let the row's convex envelope in torque (the eco
+        # MPC's hull) promise a brake efficiency the engine never reaches anywhere.
+        slope = max((fuel[r, k] - fuel[r, k - 1]) / (t[k] - t[k - 1]), fuel[r, k] / t[k])
         fuel[r, k + 1:] = fuel[r, k] + slope * (t[k + 1:] - t[k])
     return w, t, fuel, inside
 
@@ -465,8 +469,10 @@ def envelope_map(engine: AlphaEngine, *, idle_speed_rad_s: float | None = None,
       full-throttle curve falls to 0 Nm);
     * only the positive torque columns are kept (at and below 0 Nm the injection is cut);
     * every cell above the full-throttle torque at its speed (linear on the full-throttle curve) is replaced by the
-      linear extension in torque of its row's last two in-envelope cells, never below the last in-envelope value:
-      those cells are never driven but a rectangular grid needs them.
+      linear extension in torque of its row's last two in-envelope cells, with a slope of at least the last
+      in-envelope cell's fuel per torque (so that the brake-specific consumption never falls beyond full
+      throttle): those cells are never driven but a rectangular grid needs them, and a convex envelope in torque
+      sees them.
 
     Raises ValueError when a cell or the map's extrapolation to 0 Nm (TabulatedFuelMap's Willans line through the
     two lowest loads) is not > 0.

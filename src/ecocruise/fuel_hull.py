@@ -377,7 +377,7 @@ class FuelHull:
     def exact_hull_g(self, torque_nm: ArrayLike, v_mps: ArrayLike) -> np.ndarray:
         """The exact lower convex envelope of :meth:`map_fuel_g` over torque at speed V [g] (:func:`coast_geometry`):
         zero up to the cut point, the line to the neutral point where it is on the hull, the pulse line to T*,
-        the map (a measured map's convex envelope) above."""
+        the map (a measured map's convex envelope over ``T <= torque_max_nm``, the plan's range) above."""
         t = np.asarray(torque_nm, dtype=float)
         v = np.asarray(v_mps, dtype=float)
         t, v = np.broadcast_arrays(t, v)
@@ -388,8 +388,12 @@ class FuelHull:
         f_star = self.map_fuel_g(t_star, v)
         if _polynomial(self.params) is not None:
             above = self.map_fuel_g(t, v)
-        else:  # a measured map: its lower convex envelope in torque (it may bend down at part load)
-            above = scale * self.params.fuel_map.convex_rate_kg_h(fuel_map_speed(v, self.params), t)
+        else:
+            # A measured map: its lower convex envelope in torque (it may bend down at part load) over the torques
+            # the plan may ask for, up to the hull's bound, where the lines' supporting minimum is taken
+            # (TabulatedFuelMap.conjugate_kg_h); a turbo engine's row goes on cheaper beyond it at low speed.
+            above = scale * self.params.fuel_map.convex_rate_kg_h(fuel_map_speed(v, self.params), t,
+                                                                   self.torque_max_nm)
         cut = geo.cut_torque_nm
         with np.errstate(divide="ignore", invalid="ignore"):
             pulse = f0 + (f_star - f0) * (t - t0) / (t_star - t0)

@@ -382,17 +382,31 @@ class TabulatedFuelMap:
         env = np.array([_lower_convex_envelope(tf, r) for r in np.atleast_2d(rows)])
         return inverse, env
 
-    def convex_rate_kg_h(self, omega_rad_s: ArrayLike, torque_nm: ArrayLike) -> np.ndarray:
+    def convex_rate_kg_h(self, omega_rad_s: ArrayLike, torque_nm: ArrayLike,
+                         torque_cap_nm: float | None = None) -> np.ndarray:
         """The lower convex envelope in torque of the fuelled map at each engine speed [kg/h] (no cut-off).
 
         Piecewise linear between the working grid's torques (the map's own samples at that speed), beyond its end
         along the map's last slope. Not on the QP's hot path (the hull's lines come from :meth:`conjugate_kg_h`).
+        With ``torque_cap_nm`` the envelope is that of the map over ``0 < T <= cap`` only (the samples below the
+        cap and the cap itself, where :meth:`conjugate_kg_h` takes its minimum), linear beyond the cap along its
+        last piece: the envelope of the torques a plan may ask for, at or above the uncapped one.
         """
-        tf = self._grid[1]
         w, t = np.broadcast_arrays(np.asarray(omega_rad_s, dtype=float), np.asarray(torque_nm, dtype=float))
-        inverse, env = self._envelope_rows(w)
         tt = t.ravel()
         out = np.empty(tt.size)
+        if torque_cap_nm is not None:
+            speeds, inverse = np.unique(w.ravel(), return_inverse=True)
+            t_nodes, rows = self._rows_to_cap(speeds, float(torque_cap_nm))
+            for k in range(speeds.size):
+                sel = inverse == k
+                env = _lower_convex_envelope(t_nodes, rows[k])
+                x = np.clip(tt[sel], 0.0, None)
+                end = (env[-1] - env[-2]) / (t_nodes[-1] - t_nodes[-2])
+                out[sel] = np.interp(x, t_nodes, env) + np.maximum(x - t_nodes[-1], 0.0) * end
+            return _KG_H_PER_G_S * out.reshape(w.shape)
+        tf = self._grid[1]
+        inverse, env = self._envelope_rows(w)
         for k in range(env.shape[0]):
             sel = inverse == k
             out[sel] = np.interp(np.clip(tt[sel], 0.0, tf[-1]), tf, env[k])

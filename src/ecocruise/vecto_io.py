@@ -378,8 +378,8 @@ def grid_fuel_map(scattered: ScatteredFuelMap, full_load: FullLoadCurve) -> Grid
       the 0 Nm points still anchor the interpolation below a line's first positive torque;
     * **per speed line**: the fuel rate is linear in torque between that line's points (0 Nm and up); below the
       line's first point it goes on along its first two points' slope, and above its last point (beyond full
-      load at that speed, never driven, but a rectangle needs the cells) along the last two points' slope, never
-      decreasing.
+      load at that speed, never driven, but a rectangle needs the cells) along the last two points' slope, but
+      never below the last point's fuel per torque (the consumption per unit of work never falls there).
 
     Each line's last point must reach the full-load torque at its speed within 2 %, every map speed must lie in
     the full-load curve's speed range, and every grid cell must come out > 0; otherwise VehicleFileError.
@@ -419,7 +419,9 @@ def grid_fuel_map(scattered: ScatteredFuelMap, full_load: FullLoadCurve) -> Grid
         row = np.interp(torque_axis, t, f)
         below, above = torque_axis < t[0], torque_axis > t[-1]
         row[below] = f[0] + (torque_axis[below] - t[0]) * (f[1] - f[0]) / (t[1] - t[0])
-        slope_top = max((f[-1] - f[-2]) / (t[-1] - t[-2]), 0.0)
+        # Never cheaper per unit of work than the last measured point (slope >= fuel / torque there), so that a
+        # convex envelope in torque never sees a brake efficiency beyond full load that the engine lacks.
+        slope_top = max((f[-1] - f[-2]) / (t[-1] - t[-2]), f[-1] / t[-1])
         row[above] = f[-1] + (torque_axis[above] - t[-1]) * slope_top
         if np.any(row <= 0):
             raise file_error(where, label, f"the gridded fuel rate is <= 0 at {torque_axis[np.argmax(row <= 0)]:g} Nm "

@@ -168,7 +168,7 @@ REFERENCE_SETS: dict[str, ReferenceSet] = {
 }
 
 #: The reference set of each built-in vehicle.
-_BUILTIN_REFERENCES: dict[str, str] = {"paper-escape": "escape"}
+_BUILTIN_REFERENCES: dict[str, str] = {"paper-escape": "escape", "crossover-1p4t": "escape"}
 
 
 def reference_set_for(key: str) -> ReferenceSet | None:

@@ -60,9 +60,25 @@ said: they stated neither an idle fuel rate nor that the driveline may open, so 
 
 Any other version is refused with a message naming the versions this module reads.
 
-The package ships two vehicles (:data:`BUILTIN_VEHICLES`, files in ``ecocruise/data/vehicles/``): the paper's
-(exactly :data:`~ecocruise.vehicle.FORD_ESCAPE_2015`) and the same body and driveline with a measured, scaled
-1.9 L engine map.
+The package ships its vehicles as files (:data:`BUILTIN_VEHICLES`, in ``ecocruise/data/vehicles/``): the paper's
+(exactly :data:`~ecocruise.vehicle.FORD_ESCAPE_2015`) and a compact crossover with a measured modern engine map.
+
+**ALPHA fuel maps.** ``[fuel_map] kind = "alpha"`` reads a US EPA ALPHA engine definition (the ``.m`` file, or a
+folder of its CSV tables; :mod:`ecocruise.alpha_io`) named by ``file``, relative to the vehicle file::
+
+    [fuel_map]
+    kind = "alpha"
+    file = "../engines/alpha_2016_2p5l_turbo_tier2.m"
+    target_peak_torque_nm = 249.5          # ALPHA's displacement scaling at equal BMEP to this peak
+    lower_heating_value_mj_per_kg = 42.9
+    fuel_density_kg_per_l = 0.745
+
+The map is clipped to the measured envelope (:func:`~ecocruise.alpha_io.envelope_map`, from the powertrain's idle
+speed up) and scaled by ``target / peak full-throttle torque`` (``TabulatedFuelMap.torque_scale``). With it,
+``[powertrain.full_load]`` and ``[powertrain.motoring]`` may both be left out: they then come from the ALPHA file,
+scaled the same way (the full-throttle points with positive torque; the nonnegative quadratic fit of the
+closed-throttle curve, :func:`~ecocruise.alpha_io.motoring_quadratic`). :func:`vehicle_to_toml` writes such a
+vehicle with its map as a table (``kind = "tabulated"``), which reads back to the same vehicle.
 """
 
 from __future__ import annotations
@@ -78,6 +94,8 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ._atomic import write_text_atomic
 from ._curves import VehicleFileError
@@ -112,8 +130,9 @@ READABLE_VERSIONS = (1, 2)
 BUILTIN_VEHICLES: dict[str, str] = {
     "paper-escape": ("the paper's vehicle (Abtahi, Rabbani & Nazari, Table 1): 2015 Ford Escape 1.6 L EcoBoost, "
                      "6F35 six-speed automatic, eq. 2 polynomial fuel map"),
-    "suv-1p9l-map": ("SUV with a scaled 1.9 L engine map: the paper's body and driveline with a measured 1.9 L DOHC "
-                     "SI engine BSFC map, torque scaled to the paper's 249.5 Nm peak"),
+    "crossover-1p4t": ("compact crossover with a measured modern engine: EPA ALPHA 2.5 L turbo map scaled to 1.4 L "
+                       "(249.5 Nm), FASTSim's 2016 Escape body (mass, Cd A, rolling resistance), the paper's "
+                       "six-speed automatic"),
 }
 
 _VEHICLE_DATA = ("data", "vehicles")
@@ -132,7 +151,8 @@ _MOTORING_KEYS = ("nm_at_idle", "nm_per_rad_s", "nm_per_rad_s2")
 _POLYNOMIAL_KEYS = ("kind", "lambda0", "lambda1", "lambda2", "lambda3", "lambda4", "lambda5")
 _TABULATED_KEYS = ("kind", "quantity", "torque_scale", "lower_heating_value_mj_per_kg", "fuel_density_kg_per_l",
                    "source", "speed_rpm", "torque_nm", "values")
-_FUEL_MAP_KINDS = {"polynomial": _POLYNOMIAL_KEYS, "tabulated": _TABULATED_KEYS}
+_ALPHA_MAP_KEYS = ("kind", "file", "target_peak_torque_nm", "lower_heating_value_mj_per_kg", "fuel_density_kg_per_l")
+_FUEL_MAP_KINDS = {"polynomial": _POLYNOMIAL_KEYS, "tabulated": _TABULATED_KEYS, "alpha": _ALPHA_MAP_KEYS}
 
 #: Powertrain field -> its key in the file (below ``powertrain``), where they differ.
 _POWERTRAIN_RENAMES = {
@@ -277,7 +297,28 @@ class _Table:
         return self.error(self.path, message)
 
 
-def _read_fuel_map(t: _Table) -> PolynomialFuelMap | TabulatedFuelMap:
+def _alpha_source(t: _Table, base_dir: Path | None) -> tuple[Any, float]:
+    """The ALPHA engine a ``kind = "alpha"`` fuel map names (its file relative to the vehicle file) and the
+    displacement-scaling factor to ``target_peak_torque_nm``."""
+    from .alpha_io import read_alpha_engine
+
+    t.expect_keys(_ALPHA_MAP_KEYS)
+    name = t.string("file")
+    path = Path(name)
+    if not path.is_absolute() and base_dir is not None:
+        path = base_dir / path
+    try:
+        engine = read_alpha_engine(path)
+    except VehicleFileError as exc:
+        raise t.error(t.at("file"), str(exc)) from None
+    target = t.number("target_peak_torque_nm")
+    if not target > 0:
+        raise t.error(t.at("target_peak_torque_nm"), f"must be > 0, got {target!r}")
+    return engine, target / float(np.max(engine.full_throttle.torque_nm))
+
+
+def _read_fuel_map(t: _Table, alpha: tuple[Any, float] | None = None,
+                   idle_speed_rad_s: float | None = None) -> PolynomialFuelMap | TabulatedFuelMap:
     kind = t.string("kind")
     if kind not in _FUEL_MAP_KINDS:
         raise t.error(t.at("kind"), f"unknown fuel map kind {kind!r} (expected one of "
@@ -285,6 +326,22 @@ def _read_fuel_map(t: _Table) -> PolynomialFuelMap | TabulatedFuelMap:
     t.expect_keys(_FUEL_MAP_KINDS[kind])
     if kind == "polynomial":
         return t.construct(PolynomialFuelMap, **{k: t.number(k) for k in _POLYNOMIAL_KEYS[1:]})
+    if kind == "alpha":
+        from .alpha_io import envelope_map
+
+        engine, factor = alpha
+        try:
+            speed, torque, values = envelope_map(engine, idle_speed_rad_s=idle_speed_rad_s)
+        except ValueError as exc:
+            raise t.error(t.at("file"), str(exc)) from None
+        cite = (engine.citation or engine.name).rstrip(".")
+        source = (f"{cite}; US EPA ALPHA map, scaled at equal BMEP by {factor!r} to "
+                  f"{t.number('target_peak_torque_nm')!r} Nm peak torque (torque axis and fuel rate; the same fuel "
+                  "per unit of work), clipped to the measured envelope")
+        return t.construct(TabulatedFuelMap, speed_rpm=tuple(float(x) for x in speed),
+                           torque_nm=tuple(float(x) for x in torque), values=values, quantity="fuel_rate_g_per_s",
+                           torque_scale=factor, lower_heating_value_mj_per_kg=t.number("lower_heating_value_mj_per_kg"),
+                           fuel_density_kg_per_l=t.number("fuel_density_kg_per_l"), source=source)
     speed = t.numbers("speed_rpm")
     torque = t.numbers("torque_nm")
     values = t.rows("values")
@@ -323,26 +380,48 @@ def _read_coasting(t: _Table) -> dict[str, Any]:
     return kwargs
 
 
-def _read_powertrain(top: _Table, version: int) -> Powertrain:
+def _alpha_curves(alpha: tuple[Any, float]) -> dict[str, Any]:
+    """Full load and the motoring quadratic of an ALPHA engine scaled by ``factor`` (the Powertrain's fields)."""
+    from .alpha_io import motoring_quadratic
+
+    engine, factor = alpha
+    ft = engine.full_throttle
+    keep = ft.torque_nm > 0  # ALPHA's curve starts at 0 Nm at 0 rpm and ends at 0 Nm at the rev limit
+    fit = motoring_quadratic(engine.closed_throttle.speed_rad_s, engine.closed_throttle.torque_nm * factor)
+    return {"full_load_rpm": tuple(float(x) for x in ft.speed_rad_s[keep] * 30.0 / math.pi),
+            "full_load_nm": tuple(float(x) for x in ft.torque_nm[keep] * factor),
+            "motoring_nm_at_idle": float(fit.c0_nm), "motoring_nm_per_rad_s": float(fit.c1_nm_per_rad_s),
+            "motoring_nm_per_rad_s2": float(fit.c2_nm_per_rad_s2)}
+
+
+def _read_powertrain(top: _Table, version: int, alpha: tuple[Any, float] | None = None) -> Powertrain:
     t = top.table("powertrain")
     if version < 2 and "coasting" in t.data:
         raise t.error(t.at("coasting"), f"is a version-2 table, but the file says version = {version} "
                                         f"(write version = {FORMAT_VERSION})")
-    t.expect_keys(_POWERTRAIN_KEYS if version >= 2 else _POWERTRAIN_KEYS_V1)
+    keys = _POWERTRAIN_KEYS if version >= 2 else _POWERTRAIN_KEYS_V1
+    derived = alpha is not None and "full_load" not in t.data and "motoring" not in t.data
+    if alpha is not None and not derived and ("full_load" not in t.data or "motoring" not in t.data):
+        raise t.error(t.path, "with an ALPHA fuel map give both full_load and motoring, or neither (then both "
+                              "come from the ALPHA file, scaled with its map)")
+    t.expect_keys(tuple(k for k in keys if not (derived and k in ("full_load", "motoring"))))
     kwargs: dict[str, Any] = {name: t.number(name) for name in _POWERTRAIN_SCALARS}
     gears = t.numbers("gear_ratios")
     kwargs["gear_ratios"] = gears
-    fl = t.table("full_load")
-    fl.expect_keys(_FULL_LOAD_KEYS)
-    kwargs["full_load_rpm"] = fl.numbers("speed_rpm")
-    kwargs["full_load_nm"] = fl.numbers("torque_nm")
-    if len(kwargs["full_load_nm"]) != len(kwargs["full_load_rpm"]):
-        raise fl.error(fl.at("torque_nm"), f"has {len(kwargs['full_load_nm'])} torques, but speed_rpm has "
-                                           f"{len(kwargs['full_load_rpm'])} speeds (one torque per speed)")
-    mot = t.table("motoring")
-    mot.expect_keys(_MOTORING_KEYS)
-    for key in _MOTORING_KEYS:
-        kwargs[f"motoring_{key}"] = mot.number(key)
+    if derived:
+        kwargs.update(_alpha_curves(alpha))
+    else:
+        fl = t.table("full_load")
+        fl.expect_keys(_FULL_LOAD_KEYS)
+        kwargs["full_load_rpm"] = fl.numbers("speed_rpm")
+        kwargs["full_load_nm"] = fl.numbers("torque_nm")
+        if len(kwargs["full_load_nm"]) != len(kwargs["full_load_rpm"]):
+            raise fl.error(fl.at("torque_nm"), f"has {len(kwargs['full_load_nm'])} torques, but speed_rpm has "
+                                               f"{len(kwargs['full_load_rpm'])} speeds (one torque per speed)")
+        mot = t.table("motoring")
+        mot.expect_keys(_MOTORING_KEYS)
+        for key in _MOTORING_KEYS:
+            kwargs[f"motoring_{key}"] = mot.number(key)
     if version >= 2:
         kwargs.update(_read_coasting(t.table("coasting")))
     else:
@@ -390,13 +469,15 @@ def _read_road_load(top: _Table, pt: Powertrain) -> dict[str, float]:
             "alpha3": phys["linear_loss_n_per_mps"] / m, "alpha4": phys["rho_cd_a_kg_per_m"] / (2.0 * m)}
 
 
-def parse_vehicle(text: str, source: str = "<string>") -> VehicleParams:
+def parse_vehicle(text: str, source: str = "<string>", base_dir: str | os.PathLike[str] | None = None
+                  ) -> VehicleParams:
     """A vehicle from the text of a vehicle file.
 
     Parameters
     ----------
     text : the file's TOML text
     source : what the messages call the file (its path)
+    base_dir : the folder that files named in it (an ALPHA fuel map) are relative to; None: the working directory
 
     Returns
     -------
@@ -426,8 +507,12 @@ def parse_vehicle(text: str, source: str = "<string>") -> VehicleParams:
     name = top.string("name")
     if "description" in data:
         top.string("description")
-    pt = _read_powertrain(top, version)
-    fuel_map = _read_fuel_map(top.table("fuel_map"))
+    fm_t = top.table("fuel_map")
+    alpha = None
+    if fm_t.data.get("kind") == "alpha":
+        alpha = _alpha_source(fm_t, None if base_dir is None else Path(base_dir))
+    pt = _read_powertrain(top, version, alpha)
+    fuel_map = _read_fuel_map(fm_t, alpha, pt.idle_speed_rad_s)
     alphas = _read_road_load(top, pt)
     road = top.table("road_load")
     try:
@@ -473,7 +558,7 @@ def read_vehicle(path: str | os.PathLike[str]) -> VehicleParams:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise VehicleFileError(f"{p}: not UTF-8 text (bad byte at offset {exc.start})") from None
-    return parse_vehicle(text, source=str(p))
+    return parse_vehicle(text, source=str(p), base_dir=p.parent)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -615,8 +700,12 @@ def builtin_vehicle(name: str) -> VehicleParams:
     """
     if name not in BUILTIN_VEHICLES:
         raise VehicleFileError(f"{name}: unknown built-in vehicle (known: {', '.join(BUILTIN_VEHICLES)})")
-    ref = resources.files("ecocruise").joinpath(*_VEHICLE_DATA, f"{name}.toml")
-    return parse_vehicle(ref.read_text(encoding="utf-8"), source="/".join((*_VEHICLE_DATA, f"{name}.toml")))
+    folder = resources.files("ecocruise").joinpath(*_VEHICLE_DATA)
+    ref = folder.joinpath(f"{name}.toml")
+    # A built-in names its engine files relative to its folder (the package data, a real folder when installed).
+    with resources.as_file(folder) as base:
+        return parse_vehicle(ref.read_text(encoding="utf-8"), source="/".join((*_VEHICLE_DATA, f"{name}.toml")),
+                             base_dir=base)
 
 
 def load_vehicle(name_or_path: str | os.PathLike[str] | VehicleParams) -> VehicleParams:
