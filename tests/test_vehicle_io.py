@@ -64,7 +64,9 @@ def test_file_covers_every_dataclass_field() -> None:
     keys |= {f"motoring_{k}" for k in pt["motoring"]}
     keys |= set(pt["coasting"])
     assert keys | {"shift", "converter"} == {f.name for f in dataclasses.fields(Powertrain)}
-    assert set(data["shift_schedule"]) == {f.name for f in dataclasses.fields(ShiftSchedule)}
+    # traction_interruption_s is left out at 0 (a powershift), so the files of automatics stay as they were.
+    assert set(data["shift_schedule"]) | {"traction_interruption_s"} == {
+        f.name for f in dataclasses.fields(ShiftSchedule)}
     assert set(data["torque_converter"]) == {f.name for f in dataclasses.fields(TorqueConverter)}
     assert set(data["fuel_map"]) - {"kind"} == {f.name for f in dataclasses.fields(TabulatedFuelMap)}
     poly = tomllib.loads(PAPER_TEXT)["fuel_map"]
@@ -465,6 +467,29 @@ def test_coasting_round_trips() -> None:
     text = vehicle_to_toml(closed)
     assert "neutral_coasting = false" in text and "neutral_reengage_s" not in text
     assert parse_vehicle(text) == closed
+
+
+def test_traction_interruption_is_optional_and_round_trips() -> None:
+    # An automatic's file has no traction_interruption_s (0: a powershift) and keeps its key; an AMT's shift time
+    # is written and read back.
+    paper = vehicle_to_toml(FORD_ESCAPE_2015)
+    assert "traction_interruption_s" not in paper
+    assert vehicle_key(FORD_ESCAPE_2015) == "paper-escape"
+    shift = dataclasses.replace(FORD_ESCAPE_2015.powertrain.shift, traction_interruption_s=1.0)
+    amt = dataclasses.replace(FORD_ESCAPE_2015, powertrain=dataclasses.replace(FORD_ESCAPE_2015.powertrain,
+                                                                               shift=shift))
+    text = vehicle_to_toml(amt)
+    assert "traction_interruption_s = 1.0" in text
+    assert parse_vehicle(text) == amt
+    bad = text.replace("traction_interruption_s = 1.0", "traction_interruption_s = -1.0")
+    with pytest.raises(VehicleFileError, match="traction_interruption_s"):
+        parse_vehicle(bad)
+
+
+def test_dry_clutch_has_no_file_form_yet() -> None:
+    pt = dataclasses.replace(FORD_ESCAPE_2015.powertrain, converter=None)
+    with pytest.raises(ValueError, match="no torque converter"):
+        vehicle_to_toml(dataclasses.replace(FORD_ESCAPE_2015, powertrain=pt))
 
 
 def test_builtin_coasting() -> None:

@@ -3,6 +3,16 @@
 Parameters of a vehicle (they travel with :class:`~ecocruise.vehicle.Powertrain` and in its vehicle file) that
 only the nonlinear plant (:mod:`ecocruise.plant`) and the gear-aware torque limits of
 :mod:`ecocruise.vehicle` read.
+
+Two kinds of transmission are described by the same data:
+
+* a **planetary automatic** (the paper's car): a :class:`TorqueConverter` with lock-up and clutch-to-clutch
+  powershifts (``ShiftSchedule.traction_interruption_s = 0``, a torque phase and an inertia phase);
+* an **automated manual transmission** (AMT, a long-haul truck's 12-speed): no converter
+  (``Powertrain.converter = None``) but a dry clutch, closed in gear whenever the gear's engine speed is at
+  or above idle, and shifts that interrupt traction for ``ShiftSchedule.traction_interruption_s`` (the clutch
+  opens, the gearbox shifts, the engine synchronises, the clutch closes). Its shift lines follow engine
+  speeds rather than vehicle speeds: :func:`engine_speed_shift_schedule` places them for any number of gears.
 """
 
 from __future__ import annotations
@@ -10,7 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["ShiftSchedule", "TorqueConverter"]
+__all__ = ["ShiftSchedule", "TorqueConverter", "engine_speed_shift_schedule"]
 
 _INF = math.inf
 
@@ -53,12 +63,19 @@ class ShiftSchedule:
     min_time_in_gear_s
         Minimum time between the end of a shift and the start of the next [s] (rev protection excepted).
     torque_phase_s, inertia_phase_s
-        Durations of the torque handover and of the speed synchronisation of a shift [s].
+        Durations of the torque handover and of the speed synchronisation of a powershift [s] (unused when
+        ``traction_interruption_s > 0``).
     max_engine_speed_fraction
         Forced upshift above this fraction of the rev limit; a downshift never targets a gear whose engine
         speed would exceed it [-].
     min_hysteresis_mps
         Smallest allowed gap between the up- and downshift lines of a pair [m/s].
+    traction_interruption_s
+        Duration of an automated manual transmission's shift [s], >= 0 (VECTO's ``TracInt``). 0 (the default):
+        a clutch-to-clutch powershift with a torque phase and an inertia phase (an automatic). > 0: the clutch
+        opens, the gearbox shifts and the engine is synchronised to the new gear's speed while the wheels get no
+        engine torque (road load and any requested braking only); then the clutch closes with the speeds
+        matched, and the engine's torque builds up again from where the synchronisation left it.
 
     Notes
     -----
@@ -67,6 +84,10 @@ class ShiftSchedule:
     climb at 30 m/s (275.9 Nm in 6th gear against a 235 Nm full load at 2005 rpm). Note that any request
     above 235 Nm at 30 m/s (the 6th-gear full load there, below the 249.5 Nm peak) kicks down. After a kickdown the
     vehicle returns to 6th once the request drops enough for 6th to carry it below ``upshift_max_pedal``.
+
+    A kickdown targets the highest lower gear that can deliver the request (within the rev limit), so it may
+    skip gears, as a truck's AMT does on a climb; the schedule's own downshift lines step one gear at a time.
+    For a transmission with many gears and close ratio steps see :func:`engine_speed_shift_schedule`.
     """
 
     upshift_light_mps: tuple[float, ...] = (4.5, 7.5, 11.0, 14.5, 18.0)
@@ -82,6 +103,7 @@ class ShiftSchedule:
     inertia_phase_s: float = 0.25
     max_engine_speed_fraction: float = 0.95
     min_hysteresis_mps: float = 1.0
+    traction_interruption_s: float = 0.0
 
     def __post_init__(self) -> None:
         lines = (self.upshift_light_mps, self.upshift_heavy_mps, self.downshift_light_mps,
@@ -112,6 +134,10 @@ class ShiftSchedule:
             raise ValueError("max_engine_speed_fraction must be in (0, 1]")
         if self.min_hysteresis_mps < 0:
             raise ValueError("min_hysteresis_mps must be >= 0")
+        _finite("traction_interruption_s", self.traction_interruption_s)
+        if self.traction_interruption_s < 0:
+            raise ValueError(f"traction_interruption_s must be >= 0 (0: a powershift), got "
+                             f"{self.traction_interruption_s}")
         for j in range(n):
             for up, dn, which in ((self.upshift_light_mps[j], self.downshift_light_mps[j], "light"),
                                   (self.upshift_heavy_mps[j], self.downshift_heavy_mps[j], "heavy")):
@@ -122,7 +148,9 @@ class ShiftSchedule:
 
     @property
     def shift_duration_s(self) -> float:
-        """Total duration of a shift transient [s]."""
+        """Total duration of a shift transient [s]: the traction interruption of an AMT, else both phases."""
+        if self.traction_interruption_s > 0:
+            return self.traction_interruption_s
         return self.torque_phase_s + self.inertia_phase_s
 
 
@@ -174,3 +202,93 @@ class TorqueConverter:
         _finite("unlock_hysteresis_mps", self.unlock_hysteresis_mps)
         if self.unlock_hysteresis_mps < 0:
             raise ValueError("unlock_hysteresis_mps must be >= 0")
+
+
+def engine_speed_shift_schedule(gear_ratios: tuple[float, ...] | list[float], final_drive: float,
+                                wheel_radius_m: float, *, upshift_light_rpm: float = 1200.0,
+                                upshift_heavy_rpm: float = 1700.0, downshift_light_rpm: float = 800.0,
+                                downshift_heavy_rpm: float = 1200.0, min_hysteresis_mps: float = 0.1,
+                                **fields: float) -> ShiftSchedule:
+    """A shift schedule whose lines are engine speeds, as a truck's AMT strategy places them, for any gear count.
+
+    Each upshift line ``j+1 -> j+2`` sits at the vehicle speed where the engine reaches the upshift speed in the
+    *lower* gear of the pair, ``V = omega_up r / (i_{j+1} i_fd)``; each downshift line ``j+2 -> j+1`` where it
+    falls to the downshift speed in the *higher* gear, ``V = omega_down r / (i_{j+2} i_fd)``. Between light and
+    heavy pedal the schedule interpolates linearly as for any :class:`ShiftSchedule`, so the engine-speed line
+    moves with the pedal too. VECTO's AMT shift polygons are the same idea drawn over engine torque.
+
+    Parameters
+    ----------
+    gear_ratios : transmission ratios, 1st to top gear, decreasing [-]
+    final_drive : axle ratio [-]
+    wheel_radius_m : dynamic tyre radius [m]
+    upshift_light_rpm, upshift_heavy_rpm : engine speed of the upshift in the lower gear at light / heavy pedal
+    downshift_light_rpm, downshift_heavy_rpm : engine speed of the downshift in the higher gear at light /
+        heavy pedal
+    min_hysteresis_mps : the schedule's :attr:`ShiftSchedule.min_hysteresis_mps` [m/s]
+    **fields : any other :class:`ShiftSchedule` field (pedal breakpoints, timings, ``traction_interruption_s``)
+
+    Returns
+    -------
+    ShiftSchedule
+
+    Raises
+    ------
+    ValueError
+        On bad ratios or speeds, or where an upshift would land the engine at or below the downshift line of the
+        same pair (the schedule would hunt): ``upshift_rpm * i_{j+2} / i_{j+1}`` must exceed ``downshift_rpm``
+        for every pair, light and heavy.
+
+    Notes
+    -----
+    The defaults suit a 12.7 L long-haul diesel (idle 560 rpm, 2300 Nm from 1000 to 1400 rpm, 350 kW at
+    1800 rpm) behind a 12-speed AMT with ratio steps of 1.25-1.30:
+
+    * *Upshift at 1200 rpm (light) / 1700 rpm (heavy pedal).* After an upshift the engine turns 1/1.25-1/1.30 as
+      fast, 920-960 rpm at light pedal and 1310-1360 rpm at heavy pedal, still inside the low-speed torque
+      plateau and above the downshift lines (800 and 1200 rpm): no hunting. A light-pedal upshift as low as
+      1150 rpm would land at 885 rpm, which with a 900 rpm downshift line would hunt.
+    * *Downshift at 800 rpm (light) / 1200 rpm (heavy).* With the default pedal breakpoints (0.2 and 0.9) top
+      gear holds at steady 22-25 m/s on the flat and up to +1 % for a 40 t truck (on +1 % at 22 m/s the
+      pedal is about 0.7, the 12->11 line there about 1090 rpm, against 1114 rpm in 12th); a heavier
+      downshift line (1300 rpm) would drop the truck out of top gear at 22 m/s on +1 % and lie within
+      0.6 m/s of the 11->12 heavy upshift line.
+    * *Hysteresis.* Between 11th (1.28) and 12th (1.00) the lines lie 2.7 m/s (light) and 2.5 m/s (heavy)
+      apart; in the low gears, where the vehicle is slow, an engine-speed gap is only a few tenths of a m/s
+      (1st/2nd: 0.21 m/s at heavy pedal), so the default ``min_hysteresis_mps`` is 0.1 m/s rather than the
+      car's 1.0 m/s (which no engine-speed schedule can meet in 1st gear at 1-2 m/s).
+
+    Kickdown (a request beyond the gear's full load) picks the highest gear that can deliver it and so may skip
+    gears, as VECTO's ``SkipGears`` allows.
+    """
+    ratios = tuple(float(x) for x in gear_ratios)
+    if len(ratios) < 2:
+        raise ValueError(f"gear_ratios needs at least 2 gears, got {len(ratios)}")
+    for x in ratios:
+        _positive("gear ratio", x)
+    if any(b >= a for a, b in zip(ratios, ratios[1:], strict=False)):
+        raise ValueError(f"gear_ratios must decrease from 1st to top gear, got {ratios}")
+    _positive("final_drive", final_drive)
+    _positive("wheel_radius_m", wheel_radius_m)
+    speeds = {"upshift_light_rpm": upshift_light_rpm, "upshift_heavy_rpm": upshift_heavy_rpm,
+              "downshift_light_rpm": downshift_light_rpm, "downshift_heavy_rpm": downshift_heavy_rpm}
+    for name, value in speeds.items():
+        _positive(name, value)
+    for up, dn, which in ((upshift_light_rpm, downshift_light_rpm, "light"),
+                          (upshift_heavy_rpm, downshift_heavy_rpm, "heavy")):
+        for j in range(len(ratios) - 1):
+            landed = up * ratios[j + 1] / ratios[j]
+            if landed <= dn:
+                raise ValueError(
+                    f"{which}-pedal upshift {j + 1}->{j + 2} at {up:g} rpm lands at {landed:.0f} rpm, not above the "
+                    f"downshift line at {dn:g} rpm: the schedule would hunt")
+    k = final_drive / wheel_radius_m  # engine speed per vehicle speed and unit gear ratio [rad/m]
+    rpm = math.pi / 30.0
+
+    def line(w_rpm: float, offset: int) -> tuple[float, ...]:
+        return tuple(w_rpm * rpm / (k * ratios[j + offset]) for j in range(len(ratios) - 1))
+
+    return ShiftSchedule(upshift_light_mps=line(upshift_light_rpm, 0), upshift_heavy_mps=line(upshift_heavy_rpm, 0),
+                         downshift_light_mps=line(downshift_light_rpm, 1),
+                         downshift_heavy_mps=line(downshift_heavy_rpm, 1), min_hysteresis_mps=min_hysteresis_mps,
+                         **fields)

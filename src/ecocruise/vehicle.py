@@ -102,7 +102,10 @@ class Powertrain:
     shift
         The transmission's shift schedule (:class:`~ecocruise.driveline.ShiftSchedule`), one line per upshift.
     converter
-        The torque converter and its lock-up schedule (:class:`~ecocruise.driveline.TorqueConverter`).
+        The torque converter and its lock-up schedule (:class:`~ecocruise.driveline.TorqueConverter`), or None
+        for a driveline without one, an automated manual transmission's dry clutch: closed in gear whenever the
+        gear's engine speed is at or above idle, open (the engine idling, the wheels seeing no engine torque)
+        below it. An AMT's shifts interrupt traction (``ShiftSchedule.traction_interruption_s``).
     idle_fuel_kg_h
         Fuel rate of the warm engine idling at ``idle_speed_rad_s`` with no load [kg/h], > 0: what neutral
         coasting burns (:mod:`ecocruise.coasting`). The paper's Table 1 gives none; the default 0.5 kg/h is a
@@ -143,7 +146,7 @@ class Powertrain:
     torque_time_constant_s: float = 0.10
     motoring_nm_per_rad_s2: float = 0.0
     shift: ShiftSchedule = field(default_factory=ShiftSchedule)
-    converter: TorqueConverter = field(default_factory=TorqueConverter)
+    converter: TorqueConverter | None = field(default_factory=TorqueConverter)
     idle_fuel_kg_h: float = 0.5
     neutral_coasting: bool = True
     neutral_reengage_s: float = 0.5
@@ -173,12 +176,13 @@ class Powertrain:
                                  f"got {value!r}")
         if self.max_speed_rad_s <= self.idle_speed_rad_s:
             raise ValueError("max_speed_rad_s must exceed idle_speed_rad_s")
-        if not isinstance(self.shift, ShiftSchedule) or not isinstance(self.converter, TorqueConverter):
-            raise ValueError("shift must be a ShiftSchedule and converter a TorqueConverter")
+        if not isinstance(self.shift, ShiftSchedule) or not (self.converter is None
+                                                              or isinstance(self.converter, TorqueConverter)):
+            raise ValueError("shift must be a ShiftSchedule and converter a TorqueConverter (None: a dry clutch)")
         if len(self.shift.upshift_light_mps) != self.n_gears - 1:
             raise ValueError(f"the shift schedule has {len(self.shift.upshift_light_mps) + 1} gears, "
                              f"gear_ratios {self.n_gears}")
-        if len(self.converter.lockup_speed_mps) != self.n_gears:
+        if self.converter is not None and len(self.converter.lockup_speed_mps) != self.n_gears:
             raise ValueError(f"converter.lockup_speed_mps needs {self.n_gears} speeds (one per gear), "
                              f"got {len(self.converter.lockup_speed_mps)}")
         # Full load must stay above the motoring curve, or the engine could not be fuelled at all there.

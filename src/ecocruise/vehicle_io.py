@@ -60,6 +60,12 @@ said: they stated neither an idle fuel rate nor that the driveline may open, so 
 
 Any other version is refused with a message naming the versions this module reads.
 
+``shift_schedule.traction_interruption_s`` (an automated manual transmission's shift, see
+:class:`~ecocruise.driveline.ShiftSchedule`) is optional: absent means 0 (a powershift), and
+:func:`vehicle_to_toml` leaves it out at 0, so the files of every automatic, and the keys of
+:func:`vehicle_key`, are what they were before the field existed. A driveline without a torque converter
+(``Powertrain.converter = None``, a dry clutch) has no file form yet: :func:`vehicle_to_toml` refuses it.
+
 The package ships two vehicles (:data:`BUILTIN_VEHICLES`, files in ``ecocruise/data/vehicles/``): the paper's
 (exactly :data:`~ecocruise.vehicle.FORD_ESCAPE_2015`) and the same body and driveline with a measured, scaled
 1.9 L engine map.
@@ -307,11 +313,15 @@ def _read_fuel_map(t: _Table) -> PolynomialFuelMap | TabulatedFuelMap:
                        fuel_density_kg_per_l=t.number("fuel_density_kg_per_l"), source=t.string("source"))
 
 
+#: Schedule fields a file may leave out, with the value that means (see the module notes).
+_OPTIONAL_SCHEDULE_FIELDS = {"traction_interruption_s": 0.0}
+
+
 def _read_schedule(t: _Table, cls: type, inf_ok: tuple[str, ...] = ()) -> Any:
     names = _field_names(cls)
     t.expect_keys(names)
     kwargs = {name: t.numbers(name, allow_inf=name in inf_ok) if _is_tuple_field(cls, name) else t.number(name)
-              for name in names}
+              for name in names if name not in _OPTIONAL_SCHEDULE_FIELDS or name in t.data}
     return t.construct(cls, **kwargs)
 
 
@@ -579,10 +589,15 @@ def vehicle_to_toml(params: VehicleParams, description: str = "") -> str:
               f"neutral_coasting = {'true' if pt.neutral_coasting else 'false'}"]
     if pt.neutral_coasting:
         lines.append(f"neutral_reengage_s = {_toml_float(pt.neutral_reengage_s)}")
+    if pt.converter is None:
+        raise ValueError(f"{params.name!r} has no torque converter (a dry clutch): format version {FORMAT_VERSION} "
+                         "vehicle files hold a converter-equipped driveline only")
     for section, obj in (("shift_schedule", pt.shift), ("torque_converter", pt.converter)):
         lines += ["", f"[{section}]"]
         for name in _field_names(type(obj)):
             value = getattr(obj, name)
+            if _OPTIONAL_SCHEDULE_FIELDS.get(name, math.nan) == value:
+                continue  # left out at the value that means "absent", so older files and their keys stay as they were
             lines.append(f"{name} = {_toml_floats(value) if _is_tuple_field(type(obj), name) else _toml_float(value)}")
     fm = params.fuel_map
     lines += ["", "[fuel_map]", f"kind = {_toml_string(fm.kind)}"]
