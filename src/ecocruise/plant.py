@@ -121,6 +121,7 @@ import numpy as np
 
 from .coasting import DriveMode
 from .driveline import ShiftSchedule, TorqueConverter, _finite
+from .fuel_map import TabulatedFuelMap
 from .plant_physics import _converter_scalar as _converter_scalar
 from .plant_physics import _interp_scalar as _interp_scalar
 from .plant_physics import converter_torques_nm, road_load_forces_n, shift_line_speed_mps
@@ -223,7 +224,16 @@ class Plant:
         self._fl_t = [float(x) for x in pt.full_load_nm]
         self._fl_s = [(self._fl_t[j + 1] - self._fl_t[j]) / (self._fl_w[j + 1] - self._fl_w[j])
                       for j in range(len(self._fl_w) - 1)]
-        self._lock_v = [float(x) for x in tc.lockup_speed_mps]
+        # No converter: a dry clutch, closed whenever the gear's engine speed is at or above idle (no lock-up
+        # speed, no hysteresis); a converter locks above its speed per gear and 2 % above idle.
+        self._dry = tc is None
+        self._lock_v = [0.0] * self._n_gears if tc is None else [float(x) for x in tc.lockup_speed_mps]
+        self._unlock_hyst = 0.0 if tc is None else tc.unlock_hysteresis_mps
+        self._lock_w = self._w_idle if tc is None else 1.02 * self._w_idle
+        fm = veh.fuel_map
+        # The fuel's lower heating value for the audit: the map's own where it states one.
+        self._lhv = (fm.lower_heating_value_mj_per_kg * 1e6 if isinstance(fm, TabulatedFuelMap)
+                     else GASOLINE_LHV_J_PER_KG)
         g = road.grade
         inv = 1.0 / np.sqrt(1.0 + g * g)
         self._sin = (g * inv).tolist()
@@ -253,8 +263,8 @@ class Plant:
         t6 = f_res / (self._c * pt.gear_ratios[-1] * self._eta)
         self._gear = self._initial_gear(v, t6)
         ig = self._ratios[self._gear - 1]
-        self._locked = v >= self._lock_v[self._gear - 1]
         w_in = self._c * ig * v
+        self._locked = w_in >= self._w_idle if self._dry else v >= self._lock_v[self._gear - 1]
         t_req = self._t_req(t6, ig)
         if self._locked:
             we = w_in
@@ -324,8 +334,13 @@ class Plant:
         return self._n_gears
 
     def _open_equilibrium(self, w_in: float, t_req: float) -> tuple[float, float]:
-        """Engine speed and torque holding the turbine torque at ``t_req`` with the converter open."""
+        """Engine speed and torque holding the turbine torque at ``t_req`` with the converter open.
+
+        With a dry clutch (open only below idle) the engine idles at 0 Nm and the wheels get nothing.
+        """
         tc = self._params.converter
+        if tc is None:
+            return self._w_idle, 0.0
         inv_k2, trs, src = 1.0 / tc.k_factor ** 2, tc.stall_torque_ratio, tc.coupling_speed_ratio
         lo = max(w_in, self._w_idle)
         tp, _, tr = _converter_scalar(lo, w_in, inv_k2, trs, src)
@@ -373,7 +388,7 @@ class Plant:
         residual = e.eng - math.fsum(terms)
         scale = e.eng_abs
         return EnergyAudit(
-            fuel_energy_j=self._fuel * GASOLINE_LHV_J_PER_KG, engine_work_j=e.eng, engine_work_abs_j=scale,
+            fuel_energy_j=self._fuel * self._lhv, engine_work_j=e.eng, engine_work_abs_j=scale,
             kinetic_change_j=ke, rotational_kinetic_change_j=ke_rot, potential_change_j=pe, rolling_j=e.roll,
             linear_j=e.lin, aero_j=e.aero, driveline_loss_j=e.mesh, converter_loss_j=e.conv,
             shift_loss_j=e.shift, brake_j=e.brake, residual_j=residual,
@@ -407,6 +422,8 @@ class Plant:
         """Transmission control after a step: shift progress, schedule, lock-up."""
         sh = self._params.shift
         if self._phase:
+            if sh.traction_interruption_s > 0.0:
+                return  # an AMT shift: the step that ends the traction interruption closes the clutch
             dur = sh.torque_phase_s if (self._phase == 1) == (self._g_to > self._gear) else sh.inertia_phase_s
             if self._t_phase >= dur - 1e-9:
                 if self._phase == 1:
@@ -454,11 +471,11 @@ class Plant:
         ig = ratios[g - 1]
         w_in = c * ig * v
         if self._locked:
-            v_unlock = self._lock_v[g - 1] - self._params.converter.unlock_hysteresis_mps
-            if v < v_unlock or w_in < 1.02 * self._w_idle:
+            v_unlock = self._lock_v[g - 1] - self._unlock_hyst
+            if v < v_unlock or w_in < self._lock_w:
                 self._locked = False
-        elif v >= self._lock_v[g - 1] and w_in >= 1.02 * self._w_idle:
-            # Engagement conserves angular momentum; the kinetic energy lost heats the lock-up clutch.
+        elif v >= self._lock_v[g - 1] and w_in >= self._lock_w:
+            # Engagement conserves angular momentum; the kinetic energy lost heats the lock-up (or dry) clutch.
             jr = self._J * c * ig
             m_eff = self._m_v + jr * c * ig
             v_new = (self._m_v * v + jr * self._we) / m_eff
@@ -531,7 +548,11 @@ class Plant:
         fl_w, fl_t, fl_s = self._fl_w, self._fl_t, self._fl_s
         n_fl = len(fl_w)
         sin_l, cos_l, inv_ds, nseg = self._sin, self._cos, self._inv_ds, self._nseg
-        inv_k2, trs, src = 1.0 / tc.k_factor ** 2, tc.stall_torque_ratio, tc.coupling_speed_ratio
+        dry = tc is None
+        if dry:
+            inv_k2 = trs = src = 0.0  # unused: an open dry clutch transmits nothing
+        else:
+            inv_k2, trs, src = 1.0 / tc.k_factor ** 2, tc.stall_torque_ratio, tc.coupling_speed_ratio
         kgov = p.idle_governor_gain_nm_s_per_rad
         b_max = p.brake_max_n
         dt = p.dt_s
@@ -571,8 +592,17 @@ class Plant:
         elif self._open and not self._reeng:
             self._reeng = True
             self._t_reeng = 0.0
+            if p.shift.traction_interruption_s > 0.0:
+                # An AMT selects the gear for the speed reached while the clutch is still open (the schedule's
+                # gear for the request, as at the start); an automatic re-engages the gear it held.
+                self._gear = self._initial_gear(self._v, 0.0 if mode is DriveMode.CUT else t6)
         t_reeng_s = pt.neutral_reengage_s
         idle_rate = pt.idle_fuel_kg_h
+        # An automated manual transmission's shift interrupts traction for t_ti (0: a powershift).
+        t_ti = p.shift.traction_interruption_s
+        ws_ti: list[float] = []  # the fuelled steps of a traction interruption: at least the idle rate
+        ts_ti: list[float] = []
+        hs_ti: list[float] = []
         t_open = 0.0
         t_idle = 0.0
         # The TCU sees a closed pedal in CUT (a request above engine braking is not delivered).
@@ -662,6 +692,41 @@ class Plant:
                 cut = closed = False
                 t_closed = 0.0
                 t_open += h
+            elif t_ti > 0.0 and self._phase:
+                # AMT shift, traction interrupted: the clutch is open, the wheels see only the road load and the
+                # brakes (a negative request is braked), and the engine is driven toward the new gear's
+                # synchronous speed (at least idle), reached when the interruption ends and the clutch closes.
+                r = t_ti - self._t_phase
+                if r < h:
+                    h = r
+                    last = False
+                brake = -f_des
+                brake = 0.0 if brake < 0.0 else (b_max if brake > b_max else brake)
+                f_g = a1 * sth
+                f_r = a2 * cth
+                f_l = a3 * v
+                f_a = a4 * v * v
+                acc = -(f_g + f_r + f_l + f_a + brake) / m_v
+                v1 = v + acc * h
+                g_to = self._g_to
+                w_sync = c * self._ratios[g_to - 1] * v1
+                w_tgt = w_sync if w_sync > w_idle else w_idle
+                done = h >= r - 1e-9
+                we1 = w_tgt if done else we + (w_tgt - we) * (h / r)
+                te_eff = J * (we1 - we) / h
+                # The pedal as in gear (the new gear's request); a closed pedal cuts the injection as in gear
+                # while the engine only has to slow down.
+                t_mot = -(mot0 + mot1 * we + mot2 * we * we)
+                if eb:
+                    closed = cut_mode or kreq / self._ratios[g_to - 1] <= t_mot
+                    if not closed:
+                        t_closed = 0.0
+                else:
+                    closed = closed_seg
+                cut = closed and t_closed >= delay and we > w_re and te_eff <= 0.0
+                t_in = gw = w_in_mid = 0.0
+                io = ed = 1.0
+                t_cmd = te = te_eff  # the torque lag restarts from the engine's torque when the clutch closes
             else:
                 if self._phase:
                     ik, ik_end, iop, ion = self._shift_kinematics(h)
@@ -740,7 +805,14 @@ class Plant:
                     w_in_mid = 0.5 * (we + we1)
                 else:
                     w_in = c * ik * v
-                    tp, kp, tr = _converter_scalar(we, w_in, inv_k2, trs, src)
+                    if dry:
+                        # An open dry clutch (the gear below idle) transmits nothing: the engine idles, its
+                        # torque lag held at zero (no launch is modelled), the idle governor fuelling it.
+                        tp = kp = 0.0
+                        tr = 1.0
+                        t_cmd = te = te_eff = 0.0
+                    else:
+                        tp, kp, tr = _converter_scalar(we, w_in, inv_k2, trs, src)
                     dw = h * (te - tp) / (J + h * kp)
                     te_eff = te
                     if not cut and tp + kp * dw + kgov * (w_idle - we - dw) > te:
@@ -752,7 +824,7 @@ class Plant:
                             te_eff = t_full
                             dw = h * (t_full - tp) / (J + h * kp)
                     tp_eff = te_eff - J * dw / h
-                    t_in = tr * tp_eff
+                    t_in = 0.0 if dry else tr * tp_eff
                     if t_in >= 0.0:
                         io = iop
                         ed = eta
@@ -787,6 +859,10 @@ class Plant:
             s_fw += (f_w - brake + m_rot * acc) * h
             if cut:
                 t_cut += h  # a cut step burns exactly nothing: it stays out of the fuel-map call
+            elif t_ti > 0.0 and self._phase and not open_step:
+                ws_ti.append(wm)
+                ts_ti.append(te_eff if (bridge or te_eff > 0.0) else _T_FUELLED_MIN_NM)
+                hs_ti.append(h)
             elif open_step and not self._reeng:
                 pass  # neutral: nothing while the engine falls to idle, the idle rate at idle (t_idle)
             else:
@@ -817,13 +893,26 @@ class Plant:
                 # The clutch closes with matched speeds (no slip loss); the converter locks if the usual rule
                 # says so. The engine's torque lag starts from zero and the DFCO timer afresh.
                 self._open = self._reeng = False
-                self._locked = v1 >= self._lock_v[g - 1] and w_sync >= 1.02 * w_idle
+                self._locked = v1 >= self._lock_v[g - 1] and w_sync >= self._lock_w
+            elif t_ti > 0.0 and self._phase and done:
+                # The clutch closes with matched speeds (no slip loss): in the new gear if its speed is at or
+                # above idle (else it stays open, the engine idling). The lag restarts from the engine's torque,
+                # within its limits.
+                self._phase = 0
+                self._gear = g_to
+                self._t_in_gear = 0.0
+                self._locked = v1 >= self._lock_v[g_to - 1] and w_sync >= self._lock_w
+                t_lo = -(mot0 + mot1 * we1 + mot2 * we1 * we1)
+                t_hi = self._t_full(we1)
+                self._te = t_lo if te_eff < t_lo else (t_hi if te_eff > t_hi else te_eff)
             if v1 < STALL_SPEED_MPS:
                 self._t_closed = t_closed
                 self._cut = cut
                 self._elev += e_dh
                 self._flush(e, e_eng, e_abs, e_roll, e_lin, e_aero, e_mesh, e_conv, e_shift, e_brake, e_dh)
                 self._fuel += self._fuel_kg(ws, ts, hs) + idle_rate * t_idle / S_PER_H
+                if ws_ti:
+                    self._fuel += self._fuel_kg(ws_ti, ts_ti, hs_ti, idle_rate)
                 raise PlantStalled(f"vehicle stalled at position {self._pos:.1f} m, t = {self._t:.2f} s "
                                    f"(v = {v1:.3f} m/s, gear {self._gear}, request {t6:.1f} Nm)")
             if not open_step:
@@ -836,6 +925,8 @@ class Plant:
         self._elev += e_dh
         self._flush(e, e_eng, e_abs, e_roll, e_lin, e_aero, e_mesh, e_conv, e_shift, e_brake, e_dh)
         fuel = self._fuel_kg(ws, ts, hs) + idle_rate * t_idle / S_PER_H
+        if ws_ti:
+            fuel += self._fuel_kg(ws_ti, ts_ti, hs_ti, idle_rate)
         self._fuel += fuel
         dur = self._t - t_start
         inv_t = 1.0 / dur if dur > 0 else 0.0
@@ -863,9 +954,11 @@ class Plant:
         e.brake += brake
         e.dh += dh
 
-    def _fuel_kg(self, ws: list[float], ts: list[float], hs: list[float]) -> float:
-        """Fuel [kg] of the steps logged, one vectorized call of the package's fuel map."""
+    def _fuel_kg(self, ws: list[float], ts: list[float], hs: list[float], floor_kg_h: float = 0.0) -> float:
+        """Fuel [kg] of the steps logged, one vectorized call of the package's fuel map (at least ``floor_kg_h``)."""
         if not ws:
             return 0.0
         rate = engine_fuel_rate_kg_h(np.asarray(ws), np.asarray(ts), self._params.vehicle)
+        if floor_kg_h > 0.0:
+            rate = np.maximum(rate, floor_kg_h)
         return float(np.dot(rate, np.asarray(hs))) / S_PER_H

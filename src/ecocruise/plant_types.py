@@ -25,7 +25,8 @@ __all__ = [
     "STALL_SPEED_MPS",
 ]
 
-#: Lower heating value of gasoline [J/kg], for the fuel-energy line of the audit.
+#: Lower heating value of gasoline [J/kg], for the fuel-energy line of the audit where the vehicle's fuel map
+#: states none (the paper's polynomial); a tabulated map's own ``lower_heating_value_mj_per_kg`` is used otherwise.
 GASOLINE_LHV_J_PER_KG = 43.0e6
 #: Below this vehicle speed [m/s] the plant raises :class:`PlantStalled`.
 STALL_SPEED_MPS = 0.5
@@ -53,7 +54,9 @@ class PlantParams:
         Shift schedule and transient timing; None (the default): the vehicle's, ``vehicle.powertrain.shift``.
     converter
         Torque converter and lock-up schedule; None (the default): the vehicle's,
-        ``vehicle.powertrain.converter``.
+        ``vehicle.powertrain.converter``, which is itself None for a dry clutch (an AMT; the field then stays
+        None). A converter given here overrides the vehicle's; a converter-equipped vehicle cannot be turned
+        into a dry-clutch one here (give its ``Powertrain`` ``converter=None`` instead).
     brake_max_n
         Largest friction-brake force [N].
     idle_governor_gain_nm_s_per_rad
@@ -96,8 +99,9 @@ class PlantParams:
             object.__setattr__(self, "shift", self.vehicle.powertrain.shift)
         if self.converter is None:
             object.__setattr__(self, "converter", self.vehicle.powertrain.converter)
-        if not isinstance(self.shift, ShiftSchedule) or not isinstance(self.converter, TorqueConverter):
-            raise ValueError("shift must be a ShiftSchedule and converter a TorqueConverter")
+        if not isinstance(self.shift, ShiftSchedule) or not (self.converter is None
+                                                              or isinstance(self.converter, TorqueConverter)):
+            raise ValueError("shift must be a ShiftSchedule and converter a TorqueConverter (None: a dry clutch)")
         _positive("dt_s", self.dt_s)
         if self.dt_s > 0.05:
             raise ValueError(f"dt_s must be <= 0.05 s for the shift and engine transients, got {self.dt_s}")
@@ -119,7 +123,7 @@ class PlantParams:
         if len(self.shift.upshift_light_mps) != n - 1:
             raise ValueError(f"the shift schedule has {len(self.shift.upshift_light_mps) + 1} gears, "
                              f"the powertrain {n}")
-        if len(self.converter.lockup_speed_mps) != n:
+        if self.converter is not None and len(self.converter.lockup_speed_mps) != n:
             raise ValueError(f"converter.lockup_speed_mps needs {n} speeds (one per gear), "
                              f"got {len(self.converter.lockup_speed_mps)}")
         if self.vehicle_side_mass_kg <= 0:
@@ -127,7 +131,7 @@ class PlantParams:
 
     @property
     def vehicle_side_mass_kg(self) -> float:
-        """Translating mass downstream of the converter, ``m - J_e (i6 i_fd / r)^2 eta`` [kg]."""
+        """Translating mass downstream of the converter (or clutch), ``m - J_e (i6 i_fd / r)^2 eta`` [kg]."""
         pt = self.vehicle.powertrain
         c = pt.top_gear_ratio / pt.wheel_radius_m
         return pt.mass_kg - pt.engine_inertia_kgm2 * c * c * pt.driveline_efficiency
@@ -241,7 +245,9 @@ class EnergyAudit:
 
     Attributes
     ----------
-    fuel_energy_j : fuel burnt times :data:`GASOLINE_LHV_J_PER_KG`
+    fuel_energy_j : fuel burnt times the fuel's lower heating value: the vehicle's tabulated fuel map's
+        ``lower_heating_value_mj_per_kg`` (42.7 MJ/kg for a diesel, 42.6 for the shipped 1.9 L gasoline map), or
+        :data:`GASOLINE_LHV_J_PER_KG` for a map that states none (the paper's polynomial)
     engine_work_j : net crank work, integral of ``T_e omega_e dt`` (negative when motoring)
     engine_work_abs_j : integral of ``|T_e omega_e| dt``, the scale of ``relative_residual``
     kinetic_change_j : change of ``m_v V^2 / 2`` (vehicle side)
@@ -249,8 +255,10 @@ class EnergyAudit:
     potential_change_j : ``m g`` times the elevation change
     rolling_j, linear_j, aero_j : work against rolling, linear and aerodynamic resistance
     driveline_loss_j : gear-mesh loss (efficiency eta)
-    converter_loss_j : fluid slip plus lock-up engagement loss
-    shift_loss_j : clutch slip during shifts
+    converter_loss_j : fluid slip plus lock-up engagement loss (for a dry clutch, the slip of its closing
+        after the engine idled below the gear's speed)
+    shift_loss_j : clutch slip during shifts (none in an AMT's traction interruption: its clutch closes with
+        the speeds matched)
     brake_j : friction-brake work
     residual_j : what the terms above leave unexplained
     relative_residual : ``|residual_j| / engine_work_abs_j``
