@@ -2,8 +2,10 @@
 
 The paper tests its controllers on a nonlinear Simulink model (longitudinal dynamics, driveline with a
 six-speed automatic, clutches and torque converter, engine torque and crankshaft dynamics) that is not
-public. This module is our counterpart. It integrates the vehicle in time with a fixed small step
-(:attr:`PlantParams.dt_s`, 10 ms) between controller updates, which happen once per position step.
+public. This module is our counterpart; it also drives a truck with an automated manual transmission (a dry
+clutch and traction-interrupting shifts, see *Driveline model*). It integrates the vehicle in time with a
+fixed small step (:attr:`PlantParams.dt_s`, 10 ms) between controller updates, which happen once per
+position step.
 
 Control interface
 -----------------
@@ -89,18 +91,38 @@ Driveline model
   vanishes at speed ratio 1, and the mirror image on overrun. It locks up above a vehicle speed per gear
   (momentum-conserving engagement; the slip energy is booked as converter loss) and opens below it minus a
   hysteresis.
-* Transmission: six gears, clutch-to-clutch shifts with a torque phase (the torque hands over from the
-  off-going to the on-coming clutch, the "torque hole" of an upshift) and an inertia phase (the input shaft
-  speed ramps to the new gear's synchronous speed while a clutch slips). Upshifts run torque phase then
+* Transmission: the gears of ``Powertrain.gear_ratios`` (the car's six), clutch-to-clutch shifts with a
+  torque phase (the torque hands over from the off-going to the on-coming clutch, the "torque hole" of an
+  upshift) and an inertia phase (the input shaft speed ramps to the new gear's synchronous speed while a
+  clutch slips). Upshifts run torque phase then
   inertia phase, downshifts the reverse. Positive input torque flows through the higher of the two gears
   during the shift, negative through the lower one, which keeps every clutch's slip loss non-negative.
 * Shift schedule: upshift and downshift lines over vehicle speed and pedal (engine torque request over
   full-load torque) with hysteresis, a minimum time in gear, kickdown when the request exceeds the gear's
-  capability, an upshift guard (the next gear must deliver the request with margin) and rev protection.
+  capability (to the highest lower gear that can deliver it, skipping gears if need be), an upshift guard
+  (the next gear must deliver the request with margin) and rev protection.
+* Automated manual transmission (AMT; a truck's 12-speed, ``Powertrain.converter = None`` and
+  ``ShiftSchedule.traction_interruption_s > 0``). *Dry clutch:* in gear the clutch is closed whenever the
+  gear's engine speed ``c i_g V`` is at or above idle (no lock-up speed, no hysteresis); below it (a stall-like
+  case on a highway) it opens, the wheels get no engine torque and the engine idles on the governor, and it
+  closes again, momentum-conserving (the small slip booked as converter loss), once the gear's speed is back
+  at idle. No launch from standstill is modelled. *Shifts interrupt traction:* for
+  ``traction_interruption_s`` (VECTO's ``TracInt``) the clutch is open: the wheels see the road load and the
+  brakes only (``max(0, -F)``, as in neutral), and the engine is driven linearly toward the new gear's
+  synchronous speed (at least idle), its torque ``J dw/dt`` priced by the fuel map and at least at
+  ``Powertrain.idle_fuel_kg_h``; with a closed pedal, above the re-engagement speed, while the engine only
+  has to slow down, the injection is cut instead. The clutch then closes with the speeds matched (no slip
+  loss, nothing in ``shift_loss_j``) and the torque lag restarts from the engine's synchronising torque
+  (within its motoring and full-load limits), so after an upshift the torque rises from about the motoring
+  torque. A re-engagement after a neutral coast first selects the schedule's gear for the speed reached
+  (an automatic re-engages the gear it held). Shift lines at engine speeds for many gears:
+  :func:`~ecocruise.driveline.engine_speed_shift_schedule`. With ``traction_interruption_s = 0`` and a
+  converter (the car) none of this applies and the plant is bit for bit the automatic's.
 
 Integration
 -----------
-Semi-implicit Euler with the step held fixed; the speed update is explicit, the engine speed with the
+Semi-implicit Euler with the step held fixed (a step is shortened so that a re-engagement or a traction
+interruption ends on its time); the speed update is explicit, the engine speed with the
 converter open is linearly implicit in the converter and governor torques (they are stiff at 10 ms).
 Positions advance with the mean speed of the step, and every power in the energy audit is the force or
 torque used by the step times the mean speed of the step, so the audit closes to round-off except for the
@@ -516,7 +538,7 @@ class Plant:
         Notes
         -----
         Fixed steps of ``dt_s``; the last one is shortened so that the position lands on the target, and the
-        step that ends a re-engagement so that it ends on the re-engagement's time.
+        step that ends a re-engagement or an AMT's traction interruption so that it ends on its time.
         """
         t6 = float(torque_request_nm)
         if not math.isfinite(t6):

@@ -153,7 +153,7 @@ class PlantState:
     gear : engaged gear 1..n (during a shift the off-going gear)
     omega_e_rad_s : engine speed [rad/s]
     engine_torque_nm : delivered engine torque [Nm]
-    converter_locked : lock-up clutch engaged
+    converter_locked : lock-up clutch engaged (without a converter: the dry clutch closed in gear)
     fuel_kg : fuel burnt since the start [kg]
     elevation_m : elevation integrated as ``dh = V sin(theta) dt`` from the road's elevation at the start [m]
     n_shifts : shifts started since the start
@@ -205,7 +205,7 @@ class SegmentLog:
     n_shifts : shifts started in the segment
     fuel_kg : fuel burnt in the segment [kg]
     brake_force_mean_n : mean friction-brake force (magnitude) [N]
-    converter_locked_end : lock-up state at the end
+    converter_locked_end : lock-up (or dry-clutch) state at the end
     n_steps : integration steps taken
     fuel_cut_time_s : time with the injection cut (deceleration fuel cut-off) in gear in the segment [s]; a
         neutral coast is not counted here
