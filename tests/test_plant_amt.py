@@ -16,8 +16,12 @@ from ecocruise.vehicle import (
     FORD_ESCAPE_2015,
     engine_fuel_rate_in_gear_kg_h,
     equilibrium_torque_nm,
+    fuel_rate_kg_h,
+    gear_for_force,
     max_sustained_speed_mps,
     motoring_torque_nm,
+    peak_brake_efficiency,
+    scheduled_fuel_rate_kg_h,
     zero_load_fuel_rate_kg_h,
 )
 
@@ -84,6 +88,8 @@ def test_truck_is_the_vecto_vehicle() -> None:
     assert np.max(np.abs(err)) < 12.0
     assert PT.idle_fuel_kg_h == float(zero_load_fuel_rate_kg_h(PT.idle_speed_rad_s, TRUCK))
     assert 1.0 < PT.idle_fuel_kg_h < 1.3  # kg/h; the file's measured 0 Nm point at idle is 1.256 kg/h
+    # About 46 % at best (PROVENANCE.md: 182.5 g/kWh at 1200 rpm, 1600 Nm) with the diesel's 42.7 MJ/kg.
+    assert peak_brake_efficiency(TRUCK) == pytest.approx(0.46, abs=0.005)
 
 
 def test_engine_speed_schedule_places_lines_at_engine_speeds() -> None:
@@ -137,6 +143,10 @@ def test_steady_cruise_holds_top_gear_with_the_clutch_closed(v: float, grade: fl
     assert s.omega_e_rad_s == pytest.approx(C12 * s.v_mps, rel=1e-12)
     rate = log.fuel_kg / (log.t_end_s - log.t_start_s) * 3600.0
     assert rate == pytest.approx(float(engine_fuel_rate_in_gear_kg_h(v, t6, 12, TRUCK)), rel=5e-3)
+    # The steady-state functions agree: the top gear's map, and the schedule's gear (12th) for the request.
+    assert rate == pytest.approx(float(fuel_rate_kg_h(v, t6, TRUCK)), rel=5e-3)
+    assert int(gear_for_force(v, t6, TRUCK, PT.shift)) == 12
+    assert rate == pytest.approx(float(scheduled_fuel_rate_kg_h(v, t6, TRUCK, PT.shift)), rel=5e-3)
     audit_closes(plant)
 
 
