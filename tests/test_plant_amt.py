@@ -86,7 +86,9 @@ def test_truck_is_the_vecto_vehicle() -> None:
     drag = np.array([-149, -148, -149, -160, -179, -203, -235, -264, -301, -320])
     err = motoring_torque_nm(rpm * RPM, TRUCK) - drag
     assert np.max(np.abs(err)) < 12.0
-    assert PT.idle_fuel_kg_h == float(zero_load_fuel_rate_kg_h(PT.idle_speed_rad_s, TRUCK))
+    # The idle is the .vmap's measured point at 560 rpm and 0 Nm, which is the gridded map's zero-load rate too.
+    assert PT.idle_fuel_kg_h == 1.256
+    assert float(zero_load_fuel_rate_kg_h(PT.idle_speed_rad_s, TRUCK)) == pytest.approx(1.256, rel=1e-12)
     assert 1.0 < PT.idle_fuel_kg_h < 1.3  # kg/h; the file's measured 0 Nm point at idle is 1.256 kg/h
     # About 46 % at best (PROVENANCE.md: 182.5 g/kWh at 1200 rpm, 1600 Nm) with the diesel's 42.7 MJ/kg.
     assert peak_brake_efficiency(TRUCK) == pytest.approx(0.46, abs=0.005)

@@ -177,7 +177,13 @@ def test_map_within_two_percent_of_full_load_is_accepted() -> None:
     fl = FullLoadCurve([600.0, 1000.0], [1000.0, 1000.0], [-100.0, -100.0])
     pts = ScatteredFuelMap([600.0] * 3 + [1000.0] * 3, [0.0, 500.0, 985.0] * 2, [1e3, 5e3, 9e3, 2e3, 8e3, 15e3])
     g = grid_fuel_map(pts, fl)
-    assert list(g.torque_nm) == [500.0, 985.0] and g.max_source_deviation_rel == 0.0
+    # The measured 0 Nm points add a first column at 1 % of the lowest load, on the line to it, so that the map's
+    # zero-torque rate (its two lowest columns extended to 0 Nm) is the measured one.
+    assert list(g.torque_nm) == [5.0, 500.0, 985.0] and g.max_source_deviation_rel == 0.0
+    for row, f0, f1 in zip(g.fuel_g_per_s, (1e3, 2e3), (5e3, 8e3), strict=True):
+        willans0 = row[0] - 5.0 * (row[1] - row[0]) / (500.0 - 5.0)
+        assert willans0 * 3600.0 == pytest.approx(f0, rel=1e-12)
+        assert row[1] * 3600.0 == pytest.approx(f1, rel=1e-12)
     short = ScatteredFuelMap([600.0] * 3 + [1000.0] * 3, [0.0, 500.0, 975.0] * 2, [1e3, 5e3, 9e3, 2e3, 8e3, 15e3])
     _one_line_error(lambda: grid_fuel_map(short, fl), "<fuel map>", "speed line 600 rpm", "975 Nm")
 

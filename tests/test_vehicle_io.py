@@ -71,7 +71,9 @@ def test_file_covers_every_dataclass_field() -> None:
     keys |= {{"speed_rpm": "full_load_rpm", "torque_nm": "full_load_nm"}[k] for k in pt["full_load"]}
     keys |= {f"motoring_{k}" for k in pt["motoring"]}
     keys |= set(pt["coasting"])
-    assert keys | {"shift", "converter"} == {f.name for f in dataclasses.fields(Powertrain)}
+    # fuel_cut_min_speed_rad_s and brake_max_n are left out at their defaults (the car's), like the interruption.
+    assert keys | {"shift", "converter", "fuel_cut_min_speed_rad_s", "brake_max_n"} == {
+        f.name for f in dataclasses.fields(Powertrain)}
     # traction_interruption_s is left out at 0 (a powershift), so the files of automatics stay as they were.
     assert set(data["shift_schedule"]) | {"traction_interruption_s"} == {
         f.name for f in dataclasses.fields(ShiftSchedule)}
@@ -494,10 +496,23 @@ def test_traction_interruption_is_optional_and_round_trips() -> None:
         parse_vehicle(bad)
 
 
-def test_dry_clutch_has_no_file_form_yet() -> None:
-    pt = dataclasses.replace(FORD_ESCAPE_2015.powertrain, converter=None)
-    with pytest.raises(ValueError, match="no torque converter"):
-        vehicle_to_toml(dataclasses.replace(FORD_ESCAPE_2015, powertrain=pt))
+def test_dry_clutch_and_the_optional_powertrain_keys_round_trip(tmp_path: Path) -> None:
+    pt = dataclasses.replace(FORD_ESCAPE_2015.powertrain, converter=None, brake_max_n=9000.0,
+                             fuel_cut_min_speed_rad_s=90.0)
+    veh = dataclasses.replace(FORD_ESCAPE_2015, powertrain=pt)
+    text = vehicle_to_toml(veh)
+    assert "[clutch]" in text and "[torque_converter]" not in text
+    assert "brake_max_n = 9000.0" in text and "fuel_cut_min_speed_rad_s = 90.0" in text
+    assert parse_vehicle(text) == veh
+    # The car's defaults are left out, so its file is what it was.
+    assert "brake_max_n" not in PAPER_TEXT and "fuel_cut_min_speed_rad_s" not in PAPER_TEXT
+    both = PAPER_TEXT + '\n[clutch]\nkind = "dry"\n'
+    with pytest.raises(VehicleFileError, match=r"torque_converter: give either .* not both"):
+        parse_vehicle(both, "v.toml")
+    with pytest.raises(VehicleFileError, match=r"v\.toml: clutch\.kind: unknown clutch kind 'wet'"):
+        parse_vehicle(text.replace('kind = "dry"', 'kind = "wet"'), "v.toml")
+    with pytest.raises(VehicleFileError, match=r"v\.toml: powertrain\.brake_max_n"):
+        parse_vehicle(text.replace("brake_max_n = 9000.0", "brake_max_n = -1.0"), "v.toml")
 
 
 def test_builtin_coasting() -> None:

@@ -375,7 +375,7 @@ class FastsimRun:
 def fastsim_fuel(trace: SimResult | SpeedTrace, road: Road, vehicle: FastsimVehicle | None = None, *,
                  lead_in_accel_mps2: float = 1.0, lead_in_hold_s: float = 10.0, trace_miss_tol_mps: float = 0.01,
                  ascent_tol_j: float | None = 1000.0,
-                 lhv_j_per_kg: float = FASTSIM_LHV_J_PER_KG) -> FastsimRun:
+                 lhv_j_per_kg: float = FASTSIM_LHV_J_PER_KG, trace_miss_dist_m: float = 1.0) -> FastsimRun:
     """FASTSim's fuel for a speed trace on ``road`` (see the module notes for the method).
 
     Parameters
@@ -387,6 +387,8 @@ def fastsim_fuel(trace: SimResult | SpeedTrace, road: Road, vehicle: FastsimVehi
     lead_in_accel_mps2 : acceleration of the flat lead-in from rest [m/s^2] (in 1-s steps)
     lead_in_hold_s : hold at the trace's first speed before it starts [s]
     trace_miss_tol_mps : largest accepted miss of the speed trace [m/s]
+    trace_miss_dist_m : largest accepted miss of the distance along the trace [m] (a vehicle short of power
+        falls behind on a climb; the fuel is then that of the distance FASTSim drove)
     ascent_tol_j : largest accepted ``|ascent energy - m g dh|`` [J]; None: report only
     lhv_j_per_kg : lower heating value that turns FASTSim's fuel energy into fuel mass [J/kg]
 
@@ -421,12 +423,13 @@ def fastsim_fuel(trace: SimResult | SpeedTrace, road: Road, vehicle: FastsimVehi
     time_all = np.concatenate([t_lead, t_lead[-1] + (tr.time_s[1:] - tr.time_s[0])])
     speed_all = np.concatenate([v_lead, tr.v_mps[1:]])
     grade_all = np.concatenate([np.zeros(t_lead.size), grade_trace])
-    hist = _run_cycle(veh, time_all, speed_all, grade_all, trace_miss_tol_mps, elevation0_m=float(h[0]))
+    hist = _run_cycle(veh, time_all, speed_all, grade_all, trace_miss_tol_mps, elevation0_m=float(h[0]),
+                      tol_dist_m=trace_miss_dist_m)
 
     e_fuel = hist["energy_fuel_j"]
     fuel_j = float(e_fuel[-1] - e_fuel[lead])
     fuel = fuel_j / lhv_j_per_kg
-    k = fastsim_marginal_fuel_kg_per_j(veh, tr.v_ref_mps, lhv_j_per_kg)
+    k = fastsim_marginal_fuel_kg_per_j(veh, tr.v_ref_mps, lhv_j_per_kg, lead_in_accel_mps2)
     m_kin = veh.kinetic_mass_kg
     ke_corr = -k * 0.5 * m_kin * (float(tr.v_mps[-1]) ** 2 - v0 ** 2)
     dh = float(h[-1] - h[0])

@@ -24,7 +24,7 @@ from .vehicle import FORD_ESCAPE_2015, VehicleParams
 
 __all__ = [
     "FASTSIM_LHV_J_PER_KG", "VEHICLE_FILE_NAME", "VEHICLE_PATH_ENV", "TraceMissError",
-    "default_vehicle_path", "import_fastsim", "fastsim_version",
+    "default_vehicle_path", "import_fastsim", "fastsim_version", "LINE_HAUL_FILE_NAME", "line_haul_vehicle",
     "RoadLoadFit", "FastsimVehicle", "shipped_vehicle", "matched_vehicle", "fit_road_load",
     "fastsim_marginal_fuel_kg_per_j",
 ]
@@ -34,6 +34,8 @@ __all__ = [
 FASTSIM_LHV_J_PER_KG = 43.2e6
 #: The FASTSim vehicle file under ``shared/fastsim/``.
 VEHICLE_FILE_NAME = "2016_FORD_Escape_4cyl_2WD_f3.yaml"
+#: FASTSim 2's class 8 line-haul truck under ``shared/fastsim/`` (read with FASTSim 3's converter).
+LINE_HAUL_FILE_NAME = "Line_Haul_Conv_fastsim2.yaml"
 #: Environment variable that names the vehicle file explicitly.
 VEHICLE_PATH_ENV = "ECOCRUISE_FASTSIM_VEHICLE"
 #: The installation hint of the lazy import.
@@ -78,19 +80,20 @@ def fastsim_version() -> str:
         return ""
 
 
-def default_vehicle_path() -> Path | None:
-    """Where the FASTSim Escape file is, or None when it is nowhere to be found.
+def default_vehicle_path(file_name: str = VEHICLE_FILE_NAME) -> Path | None:
+    """Where a FASTSim vehicle file (default the Escape's) is, or None when it is nowhere to be found.
 
-    Looked up in order: the file named by ``$ECOCRUISE_FASTSIM_VEHICLE``; ``shared/fastsim/`` in the repository
-    root of this checkout; ``shared/fastsim/`` beside it (where CI and the work tree keep ``shared/``).
+    Looked up in order: for the Escape, the file named by ``$ECOCRUISE_FASTSIM_VEHICLE``; ``shared/fastsim/`` in
+    the repository root of this checkout; ``shared/fastsim/`` beside it (where CI and the work tree keep
+    ``shared/``).
     """
     env = os.environ.get(VEHICLE_PATH_ENV)
-    if env:
+    if env and file_name == VEHICLE_FILE_NAME:
         p = Path(env)
         return p if p.is_file() else None
     root = Path(__file__).resolve().parents[2]
     for base in (root / "shared", root.parent / "shared"):
-        p = base / "fastsim" / VEHICLE_FILE_NAME
+        p = base / "fastsim" / file_name
         if p.is_file():
             return p
     return None
@@ -256,29 +259,71 @@ def shipped_vehicle(path: str | os.PathLike[str] | None = None, pwr_ramp_lag_s: 
     return out if file_ramp == pwr_ramp_lag_s else out.with_pwr_ramp(pwr_ramp_lag_s)
 
 
+def line_haul_vehicle(path: str | os.PathLike[str] | None = None, mass_kg: float = 40_000.0,
+                      pwr_ramp_lag_s: float = 1.0) -> FastsimVehicle:
+    """FASTSim's class 8 line-haul tractor-trailer (a FASTSim 2 file, converted by FASTSim 3), loaded to ``mass_kg``.
+
+    Parameters
+    ----------
+    path : the FASTSim 2 YAML; None: ``shared/fastsim/Line_Haul_Conv_fastsim2.yaml``
+        (:func:`default_vehicle_path`)
+    mass_kg : total mass [kg]: the difference to the file's (about 32 t) goes into its cargo mass (the file's
+        17,236 kg), as a heavier payload would
+    pwr_ramp_lag_s : engine power ramp [s] (the file's 6 s lags a speed trace; 1 s follows it, as for the Escape)
+
+    Raises
+    ------
+    FileNotFoundError
+        When no path is given and the file is nowhere to be found.
+    """
+    fsim = import_fastsim()
+    if path is None:
+        path = default_vehicle_path(LINE_HAUL_FILE_NAME)
+        if path is None:
+            raise FileNotFoundError(f"FASTSim vehicle {LINE_HAUL_FILE_NAME} not found: put it under shared/fastsim/ "
+                                    "in or beside the repository")
+    path = Path(path)
+    veh = fsim.Vehicle.from_file(str(path))
+    if veh.veh_type() != "Conv":
+        raise ValueError(f"{path}: the cross-check needs a conventional (Conv) FASTSim vehicle, got "
+                         f"{veh.veh_type()!r}")
+    data = veh.to_dict()
+    file_ramp = float(data["pt_type"]["Conv"]["fc"]["pwr_ramp_lag_seconds"])
+    if not (math.isfinite(mass_kg) and mass_kg > 0):
+        raise ValueError(f"mass_kg must be positive, got {mass_kg!r}")
+    extra = float(mass_kg) - float(data["mass_kilograms"])
+    data["chassis"]["cargo_mass_kilograms"] = float(data["chassis"]["cargo_mass_kilograms"]) + extra
+    data["mass_kilograms"] = float(mass_kg)
+    data["name"] = f"{data.get('name') or path.stem} at {mass_kg / 1000:g} t"
+    out = FastsimVehicle(name=str(data["name"]), variant="shipped", data_json=json.dumps(data), source=str(path),
+                         file_pwr_ramp_lag_s=file_ramp)
+    out = out.with_data(data)
+    return out if file_ramp == pwr_ramp_lag_s else out.with_pwr_ramp(pwr_ramp_lag_s)
+
+
 # ---------------------------------------------------------------------------------------------------
 # Running FASTSim
 # ---------------------------------------------------------------------------------------------------
 
-def _sim_params(tol_mps: float) -> Any:
+def _sim_params(tol_mps: float, tol_dist_m: float = 1.0) -> Any:
     fsim = import_fastsim()
     d = fsim.SimParams.default().to_dict()
     d["trace_miss_opts"] = "AllowChecked"
     # FASTSim errs when either the absolute or the fractional speed tolerance is exceeded: the fractional one is
     # the absolute one per m/s, so that above 1 m/s the absolute tolerance governs.
-    d["trace_miss_tol"] = {"tol_dist": 1.0, "tol_dist_frac": 1e-3, "tol_speed": float(tol_mps),
+    d["trace_miss_tol"] = {"tol_dist": float(tol_dist_m), "tol_dist_frac": max(1e-3, float(tol_dist_m) / 1000.0), "tol_speed": float(tol_mps),
                            "tol_speed_frac": float(tol_mps)}
     return fsim.SimParams.from_dict(d)
 
 
 def _run_cycle(vehicle: FastsimVehicle, time_s: np.ndarray, speed_mps: np.ndarray, grade: np.ndarray,
-               tol_mps: float, elevation0_m: float = 0.0) -> dict[str, np.ndarray]:
+               tol_mps: float, elevation0_m: float = 0.0, tol_dist_m: float = 1.0) -> dict[str, np.ndarray]:
     """Run one FASTSim cycle; the histories that matter, one value per cycle point (index 0: the start)."""
     fsim = import_fastsim()
     cyc = fsim.Cycle.from_dict({"time_seconds": [float(x) for x in time_s],
                                 "speed_meters_per_second": [float(x) for x in speed_mps],
                                 "grade": [float(x) for x in grade], "init_elev_meters": float(elevation0_m)})
-    sd = fsim.SimDrive(vehicle.build(), cyc, _sim_params(tol_mps))
+    sd = fsim.SimDrive(vehicle.build(), cyc, _sim_params(tol_mps, tol_dist_m))
     try:
         sd.run()
     except RuntimeError as exc:
@@ -319,20 +364,21 @@ def _lead_in(v0_mps: float, accel_mps2: float, hold_s: float) -> tuple[np.ndarra
     return np.arange(v.size, dtype=float), v
 
 
-_MARGINAL_CACHE: dict[tuple[str, float, float], float] = {}
+_MARGINAL_CACHE: dict[tuple[str, float, float, float], float] = {}
 
 
 def fastsim_marginal_fuel_kg_per_j(vehicle: FastsimVehicle, v_ref_mps: float,
-                                   lhv_j_per_kg: float = FASTSIM_LHV_J_PER_KG) -> float:
+                                   lhv_j_per_kg: float = FASTSIM_LHV_J_PER_KG, lead_in_accel_mps2: float = 1.0) -> float:
     """FASTSim's marginal fuel per joule of wheel work in steady cruise on the flat at ``v_ref_mps`` [kg/J].
 
     The price at which a run's kinetic-energy change is booked in FASTSim's fuel (ecocruise's twin is
     :func:`~ecocruise.vehicle.marginal_fuel_kg_per_j`). Measured in FASTSim: two steady cruises at
     ``v_ref_mps`` on grades of +-0.5 %, ``k = (fuel(+) - fuel(-)) / (tractive work(+) - tractive work(-))``.
     """
-    key = (vehicle.fingerprint, round(float(v_ref_mps), 9), float(lhv_j_per_kg))
+    key = (vehicle.fingerprint, round(float(v_ref_mps), 9), float(lhv_j_per_kg), float(lead_in_accel_mps2))
     if key not in _MARGINAL_CACHE:
-        t_lead, v_lead = _lead_in(float(v_ref_mps), 1.0, 10.0)
+        # The lead-in's acceleration only brings the vehicle to speed (a truck needs a gentler one than 1 m/s^2).
+        t_lead, v_lead = _lead_in(float(v_ref_mps), lead_in_accel_mps2, 10.0)
         n = _PROBE_HOLD_S
         t = np.concatenate([t_lead, t_lead[-1] + np.arange(1, n + 1)])
         v = np.concatenate([v_lead, np.full(n, float(v_ref_mps))])

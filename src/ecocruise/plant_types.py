@@ -58,7 +58,7 @@ class PlantParams:
         None). A converter given here overrides the vehicle's; a converter-equipped vehicle cannot be turned
         into a dry-clutch one here (give its ``Powertrain`` ``converter=None`` instead).
     brake_max_n
-        Largest friction-brake force [N].
+        Largest friction-brake force [N]; None (the default): the vehicle's, ``Powertrain.brake_max_n``.
     idle_governor_gain_nm_s_per_rad
         Proportional gain of the idle-speed governor [Nm s/rad] (on top of a feed-forward of the converter
         load).
@@ -74,7 +74,8 @@ class PlantParams:
     dfco_reengage_speed_rad_s
         Engine speed [rad/s] at or below which injection resumes with a closed pedal (and above which it
         may be cut); must lie between ``Powertrain.idle_speed_rad_s`` and ``Powertrain.max_speed_rad_s``.
-        The default, 1000 rpm (104.7 rad/s), is 250 rpm above the 750 rpm idle, a typical warm-engine
+        None (the default): the vehicle's, ``Powertrain.fuel_cut_min_speed_rad_s``. The car's default, 1000 rpm
+        (104.7 rad/s), is 250 rpm above the 750 rpm idle, a typical warm-engine
         value (production engines resume at roughly 900-1300 rpm): the margin lets combustion restart before
         the engine, no longer carried by the wheels once the converter opens, sinks to idle, where the idle
         governor needs fuel. In the paper's cruise band (20-33 m/s in 6th gear, 1340-2200 rpm) the engine
@@ -86,10 +87,10 @@ class PlantParams:
     dt_s: float = 0.01
     shift: ShiftSchedule | None = None
     converter: TorqueConverter | None = None
-    brake_max_n: float = 15_000.0
+    brake_max_n: float | None = None
     idle_governor_gain_nm_s_per_rad: float = 5.0
     dfco_entry_delay_s: float = 0.0
-    dfco_reengage_speed_rad_s: float = 1000.0 * 2.0 * math.pi / 60.0
+    dfco_reengage_speed_rad_s: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.vehicle, VehicleParams):
@@ -99,6 +100,11 @@ class PlantParams:
             object.__setattr__(self, "shift", self.vehicle.powertrain.shift)
         if self.converter is None:
             object.__setattr__(self, "converter", self.vehicle.powertrain.converter)
+        # So do the brakes and the engine controller's fuel-cut speed.
+        if self.brake_max_n is None:
+            object.__setattr__(self, "brake_max_n", float(self.vehicle.powertrain.brake_max_n))
+        if self.dfco_reengage_speed_rad_s is None:
+            object.__setattr__(self, "dfco_reengage_speed_rad_s", float(self.vehicle.powertrain.fuel_cut_min_speed_rad_s))
         if not isinstance(self.shift, ShiftSchedule) or not (self.converter is None
                                                               or isinstance(self.converter, TorqueConverter)):
             raise ValueError("shift must be a ShiftSchedule and converter a TorqueConverter (None: a dry clutch)")

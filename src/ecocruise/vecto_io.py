@@ -355,6 +355,10 @@ def read_vmap(path: str | Path) -> ScatteredFuelMap:
         raise _wrap(path, exc) from None
 
 
+#: The first torque column of a map with measured 0 Nm points, as a fraction of its lowest positive torque.
+_ZERO_LOAD_COLUMN = 0.01
+
+
 def grid_fuel_map(scattered: ScatteredFuelMap, full_load: FullLoadCurve) -> GriddedFuelMap:
     """Put a scattered VECTO fuel map on a rectangular grid of speeds and positive torques.
 
@@ -375,7 +379,9 @@ def grid_fuel_map(scattered: ScatteredFuelMap, full_load: FullLoadCurve) -> Grid
     * **speed axis**: the map's distinct speeds (points within 1e-6 relative are one line);
     * **torque axis**: the union of the points' positive torques (so every source point is a grid node and is
       reproduced exactly). The drag-torque rows (0 g/h, the fuel cut) and the 0 Nm points are not grid columns;
-      the 0 Nm points still anchor the interpolation below a line's first positive torque;
+      the 0 Nm points still anchor the interpolation below a line's first positive torque, and where the map has
+      them a first column at 1 % of the lowest positive torque (on the straight line from the 0 Nm point) makes
+      the gridded map's zero-torque rate, the Willans extension of its two lowest columns, the measured one;
     * **per speed line**: the fuel rate is linear in torque between that line's points (0 Nm and up); below the
       line's first point it goes on along its first two points' slope, and above its last point (beyond full
       load at that speed, never driven, but a rectangle needs the cells) along the last two points' slope, but
@@ -399,6 +405,11 @@ def grid_fuel_map(scattered: ScatteredFuelMap, full_load: FullLoadCurve) -> Grid
         torque_axis = torque_axis[keep]
     if torque_axis.size < 2:
         raise file_error(where, "torque", f"needs at least 2 distinct positive torques, got {torque_axis.size}")
+    if np.any((np.abs(t_all) <= 1e-9) & (f_all > 0)):
+        # The map measures its zero-load points (the fuel of the engine turning itself). A first column just above
+        # 0 Nm, on the straight line from each line's 0 Nm point to its first load, makes the map's own zero-torque
+        # rate (ecocruise.fuel_map.TabulatedFuelMap extends its two lowest columns to 0 Nm) that measured point.
+        torque_axis = np.concatenate([[_ZERO_LOAD_COLUMN * torque_axis[0]], torque_axis])
     speeds, fuel_rows, fl_at = [], [], []
     worst = 0.0
     for n, t, f in lines:

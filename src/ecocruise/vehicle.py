@@ -119,6 +119,13 @@ class Powertrain:
         Time to re-engage a gear after a neutral coast [s], > 0: the engine is raised from idle to the
         gear's synchronous speed (fuelled) while the wheels still see no engine torque, then the clutch closes
         without slip. The default 0.5 s is a synchronizing shift of a modern automatic.
+    fuel_cut_min_speed_rad_s
+        Engine speed [rad/s] at or below which the engine controller resumes injection with a closed pedal (and
+        above which it may cut it), between idle and the rev limit: the plant's deceleration fuel cut-off
+        (:class:`~ecocruise.plant.PlantParams`). The default, 1000 rpm, is a warm gasoline engine's (production
+        engines resume at roughly 900-1300 rpm); a heavy diesel idling at 560 rpm resumes lower.
+    brake_max_n
+        Largest friction-brake force at the wheels [N], > 0 (the default 15 kN is 0.76 g for the paper's car).
 
     Notes
     -----
@@ -150,10 +157,13 @@ class Powertrain:
     idle_fuel_kg_h: float = 0.5
     neutral_coasting: bool = True
     neutral_reengage_s: float = 0.5
+    fuel_cut_min_speed_rad_s: float = float(rpm_to_rad_s(1000.0))
+    brake_max_n: float = 15_000.0
 
     def __post_init__(self) -> None:
         for name in ("mass_kg", "wheel_radius_m", "final_drive", "idle_speed_rad_s", "max_speed_rad_s",
-                     "engine_inertia_kgm2", "torque_time_constant_s", "idle_fuel_kg_h", "neutral_reengage_s"):
+                     "engine_inertia_kgm2", "torque_time_constant_s", "idle_fuel_kg_h", "neutral_reengage_s",
+                     "fuel_cut_min_speed_rad_s", "brake_max_n"):
             _finite_positive(name, getattr(self, name))
         if not isinstance(self.neutral_coasting, bool):
             raise ValueError(f"neutral_coasting must be a bool, got {self.neutral_coasting!r}")
@@ -176,6 +186,9 @@ class Powertrain:
                                  f"got {value!r}")
         if self.max_speed_rad_s <= self.idle_speed_rad_s:
             raise ValueError("max_speed_rad_s must exceed idle_speed_rad_s")
+        if not self.idle_speed_rad_s < self.fuel_cut_min_speed_rad_s < self.max_speed_rad_s:
+            raise ValueError(f"fuel_cut_min_speed_rad_s ({self.fuel_cut_min_speed_rad_s!r}) must lie above the idle "
+                             f"speed ({self.idle_speed_rad_s!r}) and below the rev limit ({self.max_speed_rad_s!r})")
         if not isinstance(self.shift, ShiftSchedule) or not (self.converter is None
                                                               or isinstance(self.converter, TorqueConverter)):
             raise ValueError("shift must be a ShiftSchedule and converter a TorqueConverter (None: a dry clutch)")

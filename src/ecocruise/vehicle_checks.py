@@ -152,6 +152,62 @@ def _escape_checks(params: VehicleParams) -> list[ReferenceCheck]:
     return checks
 
 
+def _fastsim_line_haul():  # noqa: ANN202 - a FastsimVehicle, or the reason there is none
+    try:
+        from .crosscheck_fastsim import line_haul_vehicle
+
+        return line_haul_vehicle(mass_kg=LINE_HAUL_MASS_KG), ""
+    except ImportError:
+        return None, 'FASTSim is not installed (pip install -e ".[fastsim]")'
+    except FileNotFoundError as exc:
+        return None, str(exc)
+
+
+#: The line-haul checks' speed and mass: 80 km/h, 40 t (VECTO's maximum, the truck's).
+LINE_HAUL_SPEED_MPS = 80.0 / 3.6
+LINE_HAUL_MASS_KG = 40_000.0
+
+
+def _line_haul_checks(params: VehicleParams) -> list[ReferenceCheck]:
+    """Fuel energy per km [MJ/km] against FASTSim's line-haul truck at 40 t: steady 80 km/h on the flat, and the
+    trace the plant drove with PI at 80 km/h on arp (the EPA's heavy-duty highway grade route). Energy, not mass:
+    the two models' fuels have their own heating values (ecocruise's map's, FASTSim's 43.2 MJ/kg)."""
+    from .controllers import PI
+    from .roads_io import load_road
+    from .simulate import simulate
+
+    band = (0.8, 1.25)
+    source = "FASTSim class 8 line-haul truck loaded to 40 t"
+    lhv = params.fuel_map.lower_heating_value_mj_per_kg * 1e6 if hasattr(
+        params.fuel_map, "lower_heating_value_mj_per_kg") else 43.0e6
+    v = LINE_HAUL_SPEED_MPS
+    ours_flat = steady_cruise_economy(params, [v])[0].fuel_kg_per_100km / 100.0 * lhv / 1e6  # MJ/km
+    road = load_road("arp")
+    run = simulate(road, PI(params=params), v)
+    ours_arp = run.metrics.fuel_kg * lhv / run.metrics.distance_m / 1e3  # MJ/km
+    names = ("steady 80 km/h on the flat: fuel energy", "PI at 80 km/h on arp, the same trace: fuel energy")
+    veh, why = _fastsim_line_haul()
+    if veh is None:
+        return [_skipped(n, "MJ/km", source, band, why) for n in names]
+    from .crosscheck import fastsim_fuel
+    from .crosscheck_fastsim import _lead_in, _run_cycle
+
+    t, s_ = _lead_in(v, 0.15, 120.0)
+    h = _run_cycle(veh, t, s_, np.zeros(t.size), 0.05)
+    i0 = int(np.searchsorted(t, t[-1] - 60.0))
+    fs_flat = float(h["energy_fuel_j"][-1] - h["energy_fuel_j"][i0]) / float(h["dist_m"][-1] - h["dist_m"][i0]) / 1e3
+    # FASTSim's 331 kW engine cannot always follow the plant's 350 kW on the climbs: misses up to 2 m/s are
+    # accepted (the fuel is compared per km of what FASTSim drove; the miss is in the check's name).
+    fs_run = fastsim_fuel(run, road, veh, lead_in_accel_mps2=0.15, trace_miss_tol_mps=2.0, ascent_tol_j=None,
+                          trace_miss_dist_m=200.0)
+    fs_arp = fs_run.fuel_energy_j / fs_run.distance_m / 1e3
+    cut = "with" if veh.dfco_enabled else "without"
+    on_arp = (f"{source}, as shipped {cut} a fuel cut-off (it burns on the descents where the plant cuts); it "
+              f"followed the trace within {fs_run.max_trace_miss_mps:.2f} m/s")
+    return [ReferenceCheck(names[0], ours_flat, fs_flat, "MJ/km", source, band),
+            ReferenceCheck(names[1], ours_arp, fs_arp, "MJ/km", on_arp, band)]
+
+
 @dataclass(frozen=True)
 class ReferenceSet:
     """The references that apply to a vehicle: a name and the function that runs its checks."""
@@ -165,10 +221,13 @@ class ReferenceSet:
 REFERENCE_SETS: dict[str, ReferenceSet] = {
     "escape": ReferenceSet("escape", "a compact SUV in the 2013-2016 Ford Escape's class: EPA's raw HWFET economy "
                                      "and FASTSim's 2016 Escape", _escape_checks),
+    "line-haul": ReferenceSet("line-haul", "a 40 t long-haul truck: FASTSim's class 8 line-haul truck loaded to "
+                                           "40 t, on the flat and on arp at 80 km/h", _line_haul_checks),
 }
 
 #: The reference set of each built-in vehicle.
-_BUILTIN_REFERENCES: dict[str, str] = {"paper-escape": "escape", "crossover-1p4t": "escape"}
+_BUILTIN_REFERENCES: dict[str, str] = {"paper-escape": "escape", "crossover-1p4t": "escape",
+                                       "truck-40t": "line-haul"}
 
 
 def reference_set_for(key: str) -> ReferenceSet | None:

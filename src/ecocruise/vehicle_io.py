@@ -136,6 +136,8 @@ READABLE_VERSIONS = (1, 2)
 BUILTIN_VEHICLES: dict[str, str] = {
     "paper-escape": ("the paper's vehicle (Abtahi, Rabbani & Nazari, Table 1): 2015 Ford Escape 1.6 L EcoBoost, "
                      "6F35 six-speed automatic, eq. 2 polynomial fuel map"),
+    "truck-40t": ("40 t long-haul tractor-semitrailer (VECTO's generic truck): 12.7 L diesel with its measured map, "
+                  "12-speed automated manual with a dry clutch, neutral coasting"),
     "crossover-1p4t": ("compact crossover with a measured modern engine: EPA ALPHA 2.5 L turbo map scaled to 1.4 L "
                        "(249.5 Nm), FASTSim's 2016 Escape body (mass, Cd A, rolling resistance), the paper's "
                        "six-speed automatic"),
@@ -144,7 +146,7 @@ BUILTIN_VEHICLES: dict[str, str] = {
 _VEHICLE_DATA = ("data", "vehicles")
 
 _TOP_KEYS = ("format", "version", "name", "description", "road_load", "powertrain", "shift_schedule",
-             "torque_converter", "fuel_map")
+             "torque_converter", "clutch", "fuel_map")
 _ALPHA_KEYS = ("alpha0", "alpha1", "alpha2", "alpha3", "alpha4")
 _PHYSICAL_KEYS = ("gravity_mps2", "rolling_resistance", "linear_loss_n_per_mps", "rho_cd_a_kg_per_m")
 _POWERTRAIN_SCALARS = ("mass_kg", "wheel_radius_m", "final_drive", "driveline_efficiency", "idle_speed_rad_s",
@@ -158,7 +160,13 @@ _POLYNOMIAL_KEYS = ("kind", "lambda0", "lambda1", "lambda2", "lambda3", "lambda4
 _TABULATED_KEYS = ("kind", "quantity", "torque_scale", "lower_heating_value_mj_per_kg", "fuel_density_kg_per_l",
                    "source", "speed_rpm", "torque_nm", "values")
 _ALPHA_MAP_KEYS = ("kind", "file", "target_peak_torque_nm", "lower_heating_value_mj_per_kg", "fuel_density_kg_per_l")
-_FUEL_MAP_KINDS = {"polynomial": _POLYNOMIAL_KEYS, "tabulated": _TABULATED_KEYS, "alpha": _ALPHA_MAP_KEYS}
+_VECTO_MAP_KEYS = ("kind", "file", "lower_heating_value_mj_per_kg", "fuel_density_kg_per_l")
+_FUEL_MAP_KINDS = {"polynomial": _POLYNOMIAL_KEYS, "tabulated": _TABULATED_KEYS, "alpha": _ALPHA_MAP_KEYS,
+                   "vecto": _VECTO_MAP_KEYS}
+#: Powertrain fields a file may leave out, with their defaults (written only where they differ, so that older files
+#: and their vehicle keys stay as they were).
+_OPTIONAL_POWERTRAIN = {"fuel_cut_min_speed_rad_s": Powertrain().fuel_cut_min_speed_rad_s,
+                        "brake_max_n": Powertrain().brake_max_n}
 
 #: Powertrain field -> its key in the file (below ``powertrain``), where they differ.
 _POWERTRAIN_RENAMES = {
@@ -303,27 +311,88 @@ class _Table:
         return self.error(self.path, message)
 
 
-def _alpha_source(t: _Table, base_dir: Path | None) -> tuple[Any, float]:
-    """The ALPHA engine a ``kind = "alpha"`` fuel map names (its file relative to the vehicle file) and the
-    displacement-scaling factor to ``target_peak_torque_nm``."""
-    from .alpha_io import read_alpha_engine
+@dataclasses.dataclass(frozen=True)
+class _EngineFile:
+    """An engine read from a file a fuel map names (``kind = "alpha"`` or ``"vecto"``): the Powertrain fields it
+    gives (full load, motoring) and how to build its map for the powertrain's idle speed [rad/s]."""
+
+    curves: dict[str, Any]
+    build_map: Any  # Callable[[float], TabulatedFuelMap]
+
+
+def _named_file(t: _Table, base_dir: Path | None) -> Path:
+    path = Path(t.string("file"))
+    return path if path.is_absolute() or base_dir is None else base_dir / path
+
+
+def _motoring_fields(fit: Any) -> dict[str, float]:
+    return {"motoring_nm_at_idle": float(fit.c0_nm), "motoring_nm_per_rad_s": float(fit.c1_nm_per_rad_s),
+            "motoring_nm_per_rad_s2": float(fit.c2_nm_per_rad_s2)}
+
+
+def _alpha_source(t: _Table, base_dir: Path | None) -> _EngineFile:
+    """The ALPHA engine a ``kind = "alpha"`` fuel map names (module notes), scaled to ``target_peak_torque_nm``."""
+    from .alpha_io import envelope_map, motoring_quadratic, read_alpha_engine
 
     t.expect_keys(_ALPHA_MAP_KEYS)
-    name = t.string("file")
-    path = Path(name)
-    if not path.is_absolute() and base_dir is not None:
-        path = base_dir / path
     try:
-        engine = read_alpha_engine(path)
+        engine = read_alpha_engine(_named_file(t, base_dir))
     except VehicleFileError as exc:
         raise t.error(t.at("file"), str(exc)) from None
     target = t.number("target_peak_torque_nm")
     if not target > 0:
         raise t.error(t.at("target_peak_torque_nm"), f"must be > 0, got {target!r}")
-    return engine, target / float(np.max(engine.full_throttle.torque_nm))
+    factor = target / float(np.max(engine.full_throttle.torque_nm))
+    ft = engine.full_throttle
+    keep = ft.torque_nm > 0  # ALPHA's curve starts at 0 Nm at 0 rpm and ends at 0 Nm at the rev limit
+    fit = motoring_quadratic(engine.closed_throttle.speed_rad_s, engine.closed_throttle.torque_nm * factor)
+    curves = {"full_load_rpm": tuple(float(x) for x in ft.speed_rad_s[keep] * 30.0 / math.pi),
+              "full_load_nm": tuple(float(x) for x in ft.torque_nm[keep] * factor), **_motoring_fields(fit)}
+    cite = (engine.citation or engine.name).rstrip(".")
+    source = (f"{cite}; US EPA ALPHA map, scaled at equal BMEP by {factor!r} to {target!r} Nm peak torque (torque "
+              "axis and fuel rate; the same fuel per unit of work), clipped to the measured envelope")
+
+    def build(idle_speed_rad_s: float) -> TabulatedFuelMap:
+        try:
+            speed, torque, values = envelope_map(engine, idle_speed_rad_s=idle_speed_rad_s)
+        except ValueError as exc:
+            raise t.error(t.at("file"), str(exc)) from None
+        return t.construct(TabulatedFuelMap, speed_rpm=tuple(float(x) for x in speed),
+                           torque_nm=tuple(float(x) for x in torque), values=values, quantity="fuel_rate_g_per_s",
+                           torque_scale=factor,
+                           lower_heating_value_mj_per_kg=t.number("lower_heating_value_mj_per_kg"),
+                           fuel_density_kg_per_l=t.number("fuel_density_kg_per_l"), source=source)
+
+    return _EngineFile(curves, build)
 
 
-def _read_fuel_map(t: _Table, alpha: tuple[Any, float] | None = None,
+def _vecto_source(t: _Table, base_dir: Path | None) -> _EngineFile:
+    """The engine of the VECTO vehicle a ``kind = "vecto"`` fuel map names (module notes)."""
+    from .vecto_io import VECTO_SOURCE, read_vecto_vehicle
+
+    t.expect_keys(_VECTO_MAP_KEYS)
+    try:
+        truck = read_vecto_vehicle(_named_file(t, base_dir))
+    except VehicleFileError as exc:
+        raise t.error(t.at("file"), str(exc)) from None
+    fl = truck.full_load
+    curves = {"full_load_rpm": tuple(float(x) for x in fl.speed_rpm),
+              "full_load_nm": tuple(float(x) for x in fl.full_load_nm), **_motoring_fields(fl.motoring_fit())}
+    grid = truck.fuel_map
+    source = (f"{truck.model_name or 'VECTO engine'}: {VECTO_SOURCE}; the .vmap's scattered points gridded as "
+              "ecocruise.vecto_io.grid_fuel_map documents")
+
+    def build(idle_speed_rad_s: float) -> TabulatedFuelMap:
+        return t.construct(TabulatedFuelMap, speed_rpm=tuple(float(x) for x in grid.speed_rpm),
+                           torque_nm=tuple(float(x) for x in grid.torque_nm), values=grid.fuel_g_per_s,
+                           quantity="fuel_rate_g_per_s", torque_scale=1.0,
+                           lower_heating_value_mj_per_kg=t.number("lower_heating_value_mj_per_kg"),
+                           fuel_density_kg_per_l=t.number("fuel_density_kg_per_l"), source=source)
+
+    return _EngineFile(curves, build)
+
+
+def _read_fuel_map(t: _Table, engine: _EngineFile | None = None,
                    idle_speed_rad_s: float | None = None) -> PolynomialFuelMap | TabulatedFuelMap:
     kind = t.string("kind")
     if kind not in _FUEL_MAP_KINDS:
@@ -332,22 +401,8 @@ def _read_fuel_map(t: _Table, alpha: tuple[Any, float] | None = None,
     t.expect_keys(_FUEL_MAP_KINDS[kind])
     if kind == "polynomial":
         return t.construct(PolynomialFuelMap, **{k: t.number(k) for k in _POLYNOMIAL_KEYS[1:]})
-    if kind == "alpha":
-        from .alpha_io import envelope_map
-
-        engine, factor = alpha
-        try:
-            speed, torque, values = envelope_map(engine, idle_speed_rad_s=idle_speed_rad_s)
-        except ValueError as exc:
-            raise t.error(t.at("file"), str(exc)) from None
-        cite = (engine.citation or engine.name).rstrip(".")
-        source = (f"{cite}; US EPA ALPHA map, scaled at equal BMEP by {factor!r} to "
-                  f"{t.number('target_peak_torque_nm')!r} Nm peak torque (torque axis and fuel rate; the same fuel "
-                  "per unit of work), clipped to the measured envelope")
-        return t.construct(TabulatedFuelMap, speed_rpm=tuple(float(x) for x in speed),
-                           torque_nm=tuple(float(x) for x in torque), values=values, quantity="fuel_rate_g_per_s",
-                           torque_scale=factor, lower_heating_value_mj_per_kg=t.number("lower_heating_value_mj_per_kg"),
-                           fuel_density_kg_per_l=t.number("fuel_density_kg_per_l"), source=source)
+    if engine is not None:
+        return engine.build_map(idle_speed_rad_s)
     speed = t.numbers("speed_rpm")
     torque = t.numbers("torque_nm")
     values = t.rows("values")
@@ -390,36 +445,23 @@ def _read_coasting(t: _Table) -> dict[str, Any]:
     return kwargs
 
 
-def _alpha_curves(alpha: tuple[Any, float]) -> dict[str, Any]:
-    """Full load and the motoring quadratic of an ALPHA engine scaled by ``factor`` (the Powertrain's fields)."""
-    from .alpha_io import motoring_quadratic
-
-    engine, factor = alpha
-    ft = engine.full_throttle
-    keep = ft.torque_nm > 0  # ALPHA's curve starts at 0 Nm at 0 rpm and ends at 0 Nm at the rev limit
-    fit = motoring_quadratic(engine.closed_throttle.speed_rad_s, engine.closed_throttle.torque_nm * factor)
-    return {"full_load_rpm": tuple(float(x) for x in ft.speed_rad_s[keep] * 30.0 / math.pi),
-            "full_load_nm": tuple(float(x) for x in ft.torque_nm[keep] * factor),
-            "motoring_nm_at_idle": float(fit.c0_nm), "motoring_nm_per_rad_s": float(fit.c1_nm_per_rad_s),
-            "motoring_nm_per_rad_s2": float(fit.c2_nm_per_rad_s2)}
-
-
-def _read_powertrain(top: _Table, version: int, alpha: tuple[Any, float] | None = None) -> Powertrain:
+def _read_powertrain(top: _Table, version: int, engine: _EngineFile | None = None) -> Powertrain:
     t = top.table("powertrain")
     if version < 2 and "coasting" in t.data:
         raise t.error(t.at("coasting"), f"is a version-2 table, but the file says version = {version} "
                                         f"(write version = {FORMAT_VERSION})")
     keys = _POWERTRAIN_KEYS if version >= 2 else _POWERTRAIN_KEYS_V1
-    derived = alpha is not None and "full_load" not in t.data and "motoring" not in t.data
-    if alpha is not None and not derived and ("full_load" not in t.data or "motoring" not in t.data):
-        raise t.error(t.path, "with an ALPHA fuel map give both full_load and motoring, or neither (then both "
-                              "come from the ALPHA file, scaled with its map)")
-    t.expect_keys(tuple(k for k in keys if not (derived and k in ("full_load", "motoring"))))
+    derived = engine is not None and "full_load" not in t.data and "motoring" not in t.data
+    if engine is not None and not derived and ("full_load" not in t.data or "motoring" not in t.data):
+        raise t.error(t.path, "with an engine file (an ALPHA or VECTO fuel map) give both full_load and motoring, "
+                              "or neither (then both come from the engine file)")
+    t.expect_keys(tuple(k for k in (*keys, *_OPTIONAL_POWERTRAIN) if not (derived and k in ("full_load", "motoring"))))
     kwargs: dict[str, Any] = {name: t.number(name) for name in _POWERTRAIN_SCALARS}
+    kwargs.update({name: t.number(name) for name in _OPTIONAL_POWERTRAIN if name in t.data})
     gears = t.numbers("gear_ratios")
     kwargs["gear_ratios"] = gears
     if derived:
-        kwargs.update(_alpha_curves(alpha))
+        kwargs.update(engine.curves)
     else:
         fl = t.table("full_load")
         fl.expect_keys(_FULL_LOAD_KEYS)
@@ -439,8 +481,18 @@ def _read_powertrain(top: _Table, version: int, alpha: tuple[Any, float] | None 
         # from its own fuel map once the vehicle exists (_version1_idle_fuel).
         kwargs["neutral_coasting"] = False
     shift_t = top.table("shift_schedule")
-    conv_t = top.table("torque_converter")
     shift = _read_schedule(shift_t, ShiftSchedule)
+    if ("clutch" in top.data) == ("torque_converter" in top.data):
+        raise top.error("torque_converter", "give either [torque_converter] (an automatic) or [clutch] with "
+                                            "kind = \"dry\" (an automated manual), " +
+                        ("not both" if "clutch" in top.data else "found neither"))
+    if "clutch" in top.data:
+        clutch = top.table("clutch")
+        clutch.expect_keys(("kind",))
+        if clutch.string("kind") != "dry":
+            raise clutch.error(clutch.at("kind"), f"unknown clutch kind {clutch.string('kind')!r} (expected 'dry')")
+        return t.construct(Powertrain, _POWERTRAIN_RENAMES, shift=shift, converter=None, **kwargs)
+    conv_t = top.table("torque_converter")
     converter = _read_schedule(conv_t, TorqueConverter, inf_ok=("lockup_speed_mps",))
     # Powertrain checks these counts too, but only the file knows which section is off.
     n = len(gears)
@@ -518,11 +570,11 @@ def parse_vehicle(text: str, source: str = "<string>", base_dir: str | os.PathLi
     if "description" in data:
         top.string("description")
     fm_t = top.table("fuel_map")
-    alpha = None
-    if fm_t.data.get("kind") == "alpha":
-        alpha = _alpha_source(fm_t, None if base_dir is None else Path(base_dir))
-    pt = _read_powertrain(top, version, alpha)
-    fuel_map = _read_fuel_map(fm_t, alpha, pt.idle_speed_rad_s)
+    sources = {"alpha": _alpha_source, "vecto": _vecto_source}
+    kind = fm_t.data.get("kind")
+    engine = sources[kind](fm_t, None if base_dir is None else Path(base_dir)) if kind in sources else None
+    pt = _read_powertrain(top, version, engine)
+    fuel_map = _read_fuel_map(fm_t, engine, pt.idle_speed_rad_s)
     alphas = _read_road_load(top, pt)
     road = top.table("road_load")
     try:
@@ -657,6 +709,9 @@ def vehicle_to_toml(params: VehicleParams, description: str = "") -> str:
     for key in _POWERTRAIN_KEYS_V1[:-2]:
         value = pt.gear_ratios if key == "gear_ratios" else getattr(pt, key)
         lines.append(_line(key, _toml_floats(value) if key == "gear_ratios" else _toml_float(value)))
+    for key, default in _OPTIONAL_POWERTRAIN.items():
+        if getattr(pt, key) != default:
+            lines.append(_line(key, _toml_float(getattr(pt, key))))
     lines += ["", "[powertrain.full_load]", f"speed_rpm = {_toml_floats(pt.full_load_rpm)}",
               f"torque_nm = {_toml_floats(pt.full_load_nm)}",
               "", "# Motoring (fuel cut) torque: T_mot(w) = -(nm_at_idle + nm_per_rad_s*w + nm_per_rad_s2*w^2)",
@@ -668,16 +723,19 @@ def vehicle_to_toml(params: VehicleParams, description: str = "") -> str:
               f"neutral_coasting = {'true' if pt.neutral_coasting else 'false'}"]
     if pt.neutral_coasting:
         lines.append(f"neutral_reengage_s = {_toml_float(pt.neutral_reengage_s)}")
-    if pt.converter is None:
-        raise ValueError(f"{params.name!r} has no torque converter (a dry clutch): format version {FORMAT_VERSION} "
-                         "vehicle files hold a converter-equipped driveline only")
-    for section, obj in (("shift_schedule", pt.shift), ("torque_converter", pt.converter)):
+    sections: list[tuple[str, Any]] = [("shift_schedule", pt.shift)]
+    if pt.converter is not None:
+        sections.append(("torque_converter", pt.converter))
+    for section, obj in sections:
         lines += ["", f"[{section}]"]
         for name in _field_names(type(obj)):
             value = getattr(obj, name)
             if _OPTIONAL_SCHEDULE_FIELDS.get(name, math.nan) == value:
                 continue  # left out at the value that means "absent", so older files and their keys stay as they were
             lines.append(f"{name} = {_toml_floats(value) if _is_tuple_field(type(obj), name) else _toml_float(value)}")
+    if pt.converter is None:
+        lines += ["", "# No torque converter: a dry clutch (an automated manual transmission)", "[clutch]",
+                  'kind = "dry"']
     fm = params.fuel_map
     lines += ["", "[fuel_map]", f"kind = {_toml_string(fm.kind)}"]
     if isinstance(fm, PolynomialFuelMap):
