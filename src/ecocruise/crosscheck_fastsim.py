@@ -311,7 +311,8 @@ def _sim_params(tol_mps: float, tol_dist_m: float = 1.0) -> Any:
     d["trace_miss_opts"] = "AllowChecked"
     # FASTSim errs when either the absolute or the fractional speed tolerance is exceeded: the fractional one is
     # the absolute one per m/s, so that above 1 m/s the absolute tolerance governs.
-    d["trace_miss_tol"] = {"tol_dist": float(tol_dist_m), "tol_dist_frac": max(1e-3, float(tol_dist_m) / 1000.0), "tol_speed": float(tol_mps),
+    d["trace_miss_tol"] = {"tol_dist": float(tol_dist_m), "tol_dist_frac": max(1e-3, float(tol_dist_m) / 1000.0),
+                           "tol_speed": float(tol_mps),
                            "tol_speed_frac": float(tol_mps)}
     return fsim.SimParams.from_dict(d)
 
@@ -368,7 +369,8 @@ _MARGINAL_CACHE: dict[tuple[str, float, float, float], float] = {}
 
 
 def fastsim_marginal_fuel_kg_per_j(vehicle: FastsimVehicle, v_ref_mps: float,
-                                   lhv_j_per_kg: float = FASTSIM_LHV_J_PER_KG, lead_in_accel_mps2: float = 1.0) -> float:
+                                   lhv_j_per_kg: float = FASTSIM_LHV_J_PER_KG,
+                                   lead_in_accel_mps2: float = 1.0) -> float:
     """FASTSim's marginal fuel per joule of wheel work in steady cruise on the flat at ``v_ref_mps`` [kg/J].
 
     The price at which a run's kinetic-energy change is booked in FASTSim's fuel (ecocruise's twin is

@@ -9,7 +9,6 @@ described in :mod:`ecocruise.plant`, which re-exports every public name here.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from .driveline import ShiftSchedule, TorqueConverter, _finite, _positive
@@ -104,7 +103,8 @@ class PlantParams:
         if self.brake_max_n is None:
             object.__setattr__(self, "brake_max_n", float(self.vehicle.powertrain.brake_max_n))
         if self.dfco_reengage_speed_rad_s is None:
-            object.__setattr__(self, "dfco_reengage_speed_rad_s", float(self.vehicle.powertrain.fuel_cut_min_speed_rad_s))
+            object.__setattr__(self, "dfco_reengage_speed_rad_s",
+                               float(self.vehicle.powertrain.fuel_cut_min_speed_rad_s))
         if not isinstance(self.shift, ShiftSchedule) or not (self.converter is None
                                                               or isinstance(self.converter, TorqueConverter)):
             raise ValueError("shift must be a ShiftSchedule and converter a TorqueConverter (None: a dry clutch)")
