@@ -101,7 +101,8 @@ def test_engine_speed_schedule_places_lines_at_engine_speeds() -> None:
         assert C * ratios[j] * sh.upshift_light_mps[j] == pytest.approx(1200.0 * RPM, rel=1e-12)
         assert C * ratios[j] * sh.upshift_heavy_mps[j] == pytest.approx(1700.0 * RPM, rel=1e-12)
         assert C * ratios[j + 1] * sh.downshift_light_mps[j] == pytest.approx(800.0 * RPM, rel=1e-12)
-        assert C * ratios[j + 1] * sh.downshift_heavy_mps[j] == pytest.approx(1200.0 * RPM, rel=1e-12)
+        # The truck's heavy-pedal downshift at 1000 rpm, where its 2300 Nm plateau begins (its vehicle file).
+        assert C * ratios[j + 1] * sh.downshift_heavy_mps[j] == pytest.approx(1000.0 * RPM, rel=1e-12)
     # The 11 <-> 12 pair (ratio step 1.28) keeps the car's 1 m/s hysteresis and more.
     assert sh.upshift_light_mps[-1] - sh.downshift_light_mps[-1] > 2.5
     assert sh.upshift_heavy_mps[-1] - sh.downshift_heavy_mps[-1] > 2.5

@@ -19,7 +19,6 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from .coasting import DriveMode
 from .dp_types import _BIG, _EPS_NM, DPBounds, DPGrid, DPInfeasibleError, _BandInfeasible
-from .plant import ShiftSchedule
 from .road import Road
 from .units import S_PER_H
 from .vehicle import (
@@ -226,10 +225,6 @@ class _Transitions:
         return np.asarray(vc, dtype=float), jl, x - jl, ok, self.coast_stage_fuel(m, v_mps)
 
 
-#: The shift schedule the DP's gear model follows: the plant's default.
-_SCHEDULE = ShiftSchedule()
-
-
 def _coast_modes(params: VehicleParams) -> tuple[int, ...]:
     """The coast moves a vehicle offers: in gear with the injection cut, and neutral where it may coast in it.
 
@@ -286,15 +281,16 @@ def _billed_gear(v: np.ndarray, t: np.ndarray, grade: np.ndarray, params: Vehicl
     top = params.powertrain.n_gears
     # Top gear first, from the speeds alone (a lane's speed is shared by all its candidate torques). A request
     # T <= 0 is billed at the least fuel over the driveline modes, which is written for top gear.
-    lo, hi = gear_request_limits_6th_nm(v, params, _SCHEDULE, gear=top)
+    lo, hi = gear_request_limits_6th_nm(v, params, params.powertrain.shift, gear=top)
     low = ~((t >= lo) & (t <= hi)) & (t > 0.0)
     if not low.any():
         return None
     if gear_model == "climb":
-        return np.where(low, gear_for_force(v, equilibrium_torque_nm(v, grade, params), params, _SCHEDULE), top)
+        return np.where(low, gear_for_force(v, equilibrium_torque_nm(v, grade, params), params,
+                                            params.powertrain.shift), top)
     vb, tb, low = np.broadcast_arrays(v, t, low)
     gear = np.full(low.shape, top)
-    gear[low] = gear_for_force(vb[low], tb[low], params, _SCHEDULE)
+    gear[low] = gear_for_force(vb[low], tb[low], params, params.powertrain.shift)
     return gear
 
 
@@ -334,7 +330,7 @@ def _torque_max(v_mps: np.ndarray, params: VehicleParams, gear_model: str, cap_n
     v = np.asarray(v_mps, dtype=float)
     if gear_model == "sixth":
         return np.full(v.shape, cap_nm)
-    return np.minimum(max_tractive_torque_6th_nm(v, params, _SCHEDULE.max_engine_speed_fraction), cap_nm)
+    return np.minimum(max_tractive_torque_6th_nm(v, params, params.powertrain.shift.max_engine_speed_fraction), cap_nm)
 
 
 def _speed_grid(bounds: DPBounds, v_step_mps: float, lo_mps: float | None = None, hi_mps: float | None = None
@@ -445,7 +441,8 @@ def _scheduled_costs(cost: np.ndarray, ok: np.ndarray, torque: np.ndarray, v: np
         gear[todo[hit]] = g
         todo = todo[~hit]
     if todo.size:
-        gear[todo] = gear_for_force(v[node[todo]], t[todo], params, _SCHEDULE)  # its rule when none qualifies
+        # Its rule when none qualifies.
+        gear[todo] = gear_for_force(v[node[todo]], t[todo], params, params.powertrain.shift)
     low = gear != n
     idx, node, gear = idx[low], node[low], gear[low]
     vv = v[node]
@@ -490,7 +487,7 @@ def _build_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid
     cols = np.arange(n_band)
     v3 = v[None, :, None]
     t_hi = tmax_node[None, :, None] + _EPS_NM
-    lims = gear_request_limits_6th_nm(v, params, _SCHEDULE) if gear_model != "sixth" else None
+    lims = gear_request_limits_6th_nm(v, params, params.powertrain.shift) if gear_model != "sixth" else None
     climb_maybe = np.ones(g.size, dtype=bool)
     if gear_model == "climb":
         # Stages where some speed of the grid range may need a gear below top to hold it (25 Nm of margin:

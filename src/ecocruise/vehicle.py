@@ -946,7 +946,7 @@ def gear_request_limits_6th_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ES
     v_mps : vehicle speed [m/s]
     params : vehicle coefficients and powertrain
     schedule : the plant's :class:`~ecocruise.plant.ShiftSchedule` (or any object with its attributes);
-        None: ``ShiftSchedule()``
+        None: the vehicle's, ``params.powertrain.shift``
     gear : only this gear (1-based); None: every gear
 
     Returns
@@ -985,7 +985,8 @@ def gear_for_force(v_mps: ArrayLike, t6_nm: ArrayLike, params: VehicleParams = F
     v_mps : vehicle speed [m/s]
     t6_nm : 6th-gear-equivalent torque request ``T6`` [Nm] (the wheel force ``T6 i6 i_fd eta / r``)
     params : vehicle coefficients and powertrain
-    schedule : the plant's :class:`~ecocruise.plant.ShiftSchedule`; None: ``ShiftSchedule()``
+    schedule : the plant's :class:`~ecocruise.plant.ShiftSchedule`; None: the vehicle's,
+        ``params.powertrain.shift``
 
     Returns
     -------
@@ -1078,7 +1079,8 @@ def scheduled_fuel_rate_kg_h(v_mps: ArrayLike, t6_nm: ArrayLike, params: Vehicle
     v_mps : vehicle speed [m/s]
     t6_nm : 6th-gear-equivalent torque request ``T6`` [Nm]
     params : vehicle coefficients and powertrain
-    schedule : the plant's :class:`~ecocruise.plant.ShiftSchedule`; None: ``ShiftSchedule()``
+    schedule : the plant's :class:`~ecocruise.plant.ShiftSchedule`; None: the vehicle's,
+        ``params.powertrain.shift``
 
     Returns
     -------
