@@ -176,7 +176,7 @@ def test_write_and_read_vehicle(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------------------------------
 
 def test_builtin_names_and_keys() -> None:
-    assert set(BUILTIN_VEHICLES) == {"paper-escape", "crossover-1p4t"}
+    assert set(BUILTIN_VEHICLES) == {"paper-escape", "crossover-1p4t", "truck-40t"}
     for name in BUILTIN_VEHICLES:
         assert vehicle_key(builtin_vehicle(name)) == name
         assert vehicle_key(load_vehicle(name)) == name
@@ -435,7 +435,7 @@ def test_missing_file_and_unknown_name(tmp_path: Path) -> None:
     with pytest.raises(VehicleFileError) as info:
         load_vehicle(str(missing))
     assert "nope.toml" in str(info.value) and "paper-escape" in str(info.value)
-    with pytest.raises(VehicleFileError, match="paper-escape, crossover-1p4t"):
+    with pytest.raises(VehicleFileError, match="paper-escape, crossover-1p4t, truck-40t"):
         load_vehicle("no-such-vehicle")
     with pytest.raises(VehicleFileError, match="unknown built-in vehicle"):
         builtin_vehicle("no-such-vehicle")
@@ -540,13 +540,12 @@ def test_version_1_file_loads_with_the_documented_defaults(tmp_path: Path, name:
     expected = float(engine_fuel_rate_kg_h(pt.idle_speed_rad_s, np.nextafter(0.0, 1.0), placeholder))
     assert pt.idle_fuel_kg_h == expected
     # Everything else is the file's.
-    assert dataclasses.replace(pt, idle_fuel_kg_h=v2.powertrain.idle_fuel_kg_h, neutral_coasting=True) \
-        == v2.powertrain
+    assert dataclasses.replace(pt, idle_fuel_kg_h=v2.powertrain.idle_fuel_kg_h, neutral_coasting=True,
+                               neutral_reengage_s=v2.powertrain.neutral_reengage_s) == v2.powertrain
     assert v1.fuel_map == v2.fuel_map and v1.name == v2.name and v1.coast_model == HONEST_COAST
-    if name == "paper-escape":
-        assert pt.idle_fuel_kg_h == pytest.approx(0.36, abs=0.005)  # the polynomial extrapolated to idle
-    else:
-        assert pt.idle_fuel_kg_h == pytest.approx(0.3105, abs=5e-5)
+    # The paper's polynomial extrapolated to idle; the crossover's scaled ALPHA map; the truck's measured 0 Nm point.
+    own = {"paper-escape": 0.36, "crossover-1p4t": 0.3105, "truck-40t": 1.256}[name]
+    assert pt.idle_fuel_kg_h == pytest.approx(own, abs=0.005 if name == "paper-escape" else 5e-5)
     # Written again it is a version-2 file of the same vehicle (neutral still forbidden).
     again = vehicle_to_toml(v1)
     assert "version = 2" in again and "neutral_coasting = false" in again

@@ -184,7 +184,8 @@ class DatasetSpec:
     set_points_mps : speed set points [m/s] (the paper's six, 20-32 m/s with 25 and 30, by default)
     length_m : use only the first ``length_m`` metres of the road [m]; None: the whole road
     params : vehicle model
-    mpc_config : the MPC that will use the weights (its KKT system and speed band)
+    mpc_config : the MPC that will use the weights (its KKT system and speed band); None: the vehicle's defaults,
+        :meth:`MPCConfig.for_vehicle(params) <ecocruise.mpc.MPCConfig.for_vehicle>`
     dp_grid : DP discretization
     inverse_config : inverse-optimization settings (None: the defaults of the formulation,
         :class:`~ecocruise.inverse.InverseConfig` or :class:`~ecocruise.inverse_eco.EcoInverseConfig`)
@@ -200,7 +201,7 @@ class DatasetSpec:
     set_points_mps: tuple[float, ...] = DEFAULT_SET_POINTS_MPS
     length_m: float | None = None
     params: VehicleParams = FORD_ESCAPE_2015
-    mpc_config: MPCConfig = field(default_factory=MPCConfig)
+    mpc_config: MPCConfig | None = None
     dp_grid: DPGrid = field(default_factory=DPGrid)
     inverse_config: object = None
     ds_m: float = DEFAULT_FEATURE_SPEC.ds_m
@@ -210,6 +211,8 @@ class DatasetSpec:
     formulation: str | MPCFormulation = "paper"
 
     def __post_init__(self) -> None:
+        if self.mpc_config is None:
+            object.__setattr__(self, "mpc_config", MPCConfig.for_vehicle(self.params))
         form = make_formulation(self.formulation)
         object.__setattr__(self, "formulation", form)
         if form.name == "eco":

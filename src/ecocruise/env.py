@@ -27,7 +27,7 @@ A float64 vector (:data:`OBSERVATION_NAMES` for its first entries) ::
     [ V [m/s], V_avg [m/s], V_ref [m/s], gear [-], grade[k], ..., grade[k + n_preview - 1] [rise/run] ]
 
 with ``V_avg`` = distance / time since the start (the initial speed at ``t = 0``, as the controllers see it),
-``gear`` the engaged gear 1..6 (the off-going one during a shift) and the grades of the next ``n_preview``
+``gear`` the engaged gear 1..n (the off-going one during a shift) and the grades of the next ``n_preview``
 segments, starting with the one the vehicle is about to drive (default 100 segments = 3 km, the neural
 tuner's preview). Bounds: speeds in ``[0, 100]`` m/s, grades in ``[-1, 1]``; values outside (not reachable on
 the built-in roads: the vehicle tops out at 54 m/s on the flat) are clipped to the bounds, ``info`` carries
@@ -35,10 +35,10 @@ the true speed.
 
 Action
 ------
-``Box(low=torque_min_nm, high=torque_max_nm, shape=(1,))`` [Nm], default ``[-250, 249.5]``, the MPCs' torque
-bounds (:class:`~ecocruise.mpc.MPCConfig`; 249.5 Nm is the engine's peak torque in 6th gear, a negative
-request brakes). An action outside the box is clipped into it. With ``torque_max_nm=None`` the upper bound is
-what the powertrain delivers at the current speed in any gear,
+``Box(low=torque_min_nm, high=torque_max_nm, shape=(1,))`` [Nm], default the MPCs' torque bounds for the vehicle
+(:meth:`ecocruise.mpc.MPCConfig.for_vehicle`; ``[-250, 249.5]`` for the paper's, 249.5 Nm being its engine's peak
+torque in top gear; a negative request brakes). An action outside the box is clipped into it. With
+``torque_max_nm=None`` the upper bound is what the powertrain delivers at the current speed in any gear,
 ``T6_max(V)`` (:func:`~ecocruise.vehicle.max_tractive_torque_6th_nm`, which a kickdown provides; PI's
 default), evaluated at the segment start: the box then reaches to the largest ``T6_max`` over 0-80 m/s
 (about 1530 Nm, first gear at low speed) and each request is clipped to ``T6_max(V)``. With
@@ -127,7 +127,8 @@ KE_CORRECTION_MODES = ("step", "terminal", "none")
 DEFAULT_SYNTHETIC_SPEC = SyntheticRoadSpec(length_m=20_000.0, seed=0)
 
 _MPC = MPCConfig()
-#: Default torque bounds [Nm]: the MPCs' (``MPCConfig.torque_min_nm``, ``MPCConfig.torque_max_nm``).
+#: The paper vehicle's default torque bounds [Nm]: the MPCs' (``MPCConfig.torque_min_nm``,
+#: ``MPCConfig.torque_max_nm``); other vehicles get theirs from :meth:`~ecocruise.mpc.MPCConfig.for_vehicle`.
 DEFAULT_TORQUE_MIN_NM = float(_MPC.torque_min_nm)
 DEFAULT_TORQUE_MAX_NM = float(_MPC.torque_max_nm)
 #: Observation bound of every speed entry [m/s].
@@ -238,8 +239,10 @@ class EcoCruiseEnv(gymnasium.Env):
     n_preview : grade preview length in segments, >= 1 (default 100 = 3 km)
     end_margin_m : the episode stops this far before the road end [m] (truncation); None (default): the
         preview length ``n_preview * ds``
-    torque_min_nm, torque_max_nm : action bounds [Nm] (default the MPCs' -250 and 249.5); ``torque_max_nm=None``:
-        ``T6_max(V)`` at the segment start
+    torque_min_nm, torque_max_nm : action bounds [Nm]; by default the MPCs' for the vehicle
+        (:meth:`ecocruise.mpc.MPCConfig.for_vehicle`: -250 and 249.5 for the paper's, ``torque_min_nm=None`` and
+        ``torque_max_nm="peak"``, its engine's peak torque); ``torque_max_nm=None``: ``T6_max(V)`` at the segment
+        start
     normalize_action : actions in ``[-1, 1]`` mapped linearly onto the torque bounds
     reward : the reward's terms (:class:`RewardConfig`)
     plant_params : the plant (default :class:`~ecocruise.plant.PlantParams`)
@@ -258,7 +261,7 @@ class EcoCruiseEnv(gymnasium.Env):
     def __init__(self, roads: RoadLike | Sequence[RoadLike] = "rp1", v_ref_mps: float | Sequence[float] | None = None,
                  v_ref_range_mps: tuple[float, float] | None = None, v0_mps: float | None = None,
                  n_preview: int = 100, end_margin_m: float | None = None,
-                 torque_min_nm: float = DEFAULT_TORQUE_MIN_NM, torque_max_nm: float | None = DEFAULT_TORQUE_MAX_NM,
+                 torque_min_nm: float | None = None, torque_max_nm: float | str | None = "peak",
                  normalize_action: bool = False, reward: RewardConfig | None = None,
                  plant_params: PlantParams | None = None, render_mode: str | None = None,
                  driveline_modes: bool = False) -> None:
@@ -323,6 +326,13 @@ class EcoCruiseEnv(gymnasium.Env):
             self._roads.append(item)
 
         # Spaces.
+        own = MPCConfig.for_vehicle(self._vehicle)
+        if torque_min_nm is None:
+            torque_min_nm = own.torque_min_nm
+        if isinstance(torque_max_nm, str):
+            if torque_max_nm != "peak":
+                raise ValueError(f"torque_max_nm must be a torque [Nm], None or 'peak', got {torque_max_nm!r}")
+            torque_max_nm = own.torque_max_nm
         self.torque_min_nm = _check_finite("torque_min_nm [Nm]", torque_min_nm)
         if torque_max_nm is None:
             self.torque_max_nm: float | None = None

@@ -52,6 +52,10 @@ __all__ = ["MPCConfig", "MPCSolution", "ValidatedQPSolver", "LinearMPC", "MPCSte
            "PaperFormulation", "FORMULATION_NAMES", "make_formulation"]
 
 
+#: The paper's eq. 1 tractive coefficient [1/(kg m)] (Table 1), the reference of the vehicle-scaled torque bounds.
+_PAPER_ALPHA0 = 0.00315
+
+
 @dataclass(frozen=True)
 class MPCConfig:
     """Settings of the LMPC.
@@ -98,9 +102,20 @@ class MPCConfig:
 
     @classmethod
     def for_vehicle(cls, params: VehicleParams, **changes: object) -> MPCConfig:
-        """The default settings for the vehicle ``params``: the upper torque bound is its engine's peak torque
-        (249.5 Nm for the paper's vehicle, so ``MPCConfig.for_vehicle(FORD_ESCAPE_2015) == MPCConfig()``)."""
-        kw: dict[str, object] = {"torque_max_nm": float(params.powertrain.peak_torque_nm)}
+        """The default settings for the vehicle ``params``, so that ``MPCConfig.for_vehicle(FORD_ESCAPE_2015) ==
+        MPCConfig()``:
+
+        * the upper torque bound is its engine's peak torque (249.5 Nm for the paper's vehicle);
+        * the lower one asks for the deceleration the paper's -250 Nm gives its vehicle (eq. 1: ``250 alpha0`` =
+          0.79 m/s^2, 0.08 g), ``-250 alpha0_paper / alpha0``: -235 Nm for the crossover, -6390 Nm for the 40 t
+          truck (32 kN at the wheels), whose engine-equivalent torque in top gear is ten times a car's;
+        * the torque scale of the decision variables (conditioning only) grows with the peak torque from the
+          paper's 100 Nm at 249.5 Nm.
+        """
+        peak = float(params.powertrain.peak_torque_nm)
+        kw: dict[str, object] = {"torque_max_nm": peak,
+                                 "torque_min_nm": -250.0 * (_PAPER_ALPHA0 / float(params.alpha0)),
+                                 "torque_scale_nm": 100.0 * (peak / 249.5)}
         kw.update(changes)
         return cls(**kw)
 

@@ -275,6 +275,10 @@ def obtain_network(config: ReproduceConfig, scheduler: str | None = None, progre
         spec = dataclasses.replace(spec, formulation=formulation, inverse_config=None)
     if spec.params != config.vehicle:  # the network learns the weights of the run's own vehicle
         spec = dataclasses.replace(spec, params=config.vehicle)
+    # ... for the MPC the run evaluates (its torque bounds and band are the inverse optimization's KKT system).
+    run_mpc = config.mpc_config if config.mpc_config is not None else MPCConfig.for_vehicle(config.vehicle)
+    if spec.mpc_config != run_mpc:
+        spec = dataclasses.replace(spec, mpc_config=run_mpc)
     tcfg = config.tuner_config if config.tuner_config is not None else TunerConfig()
     if config.model_dir is not None:
         base = Path(config.model_dir).expanduser()

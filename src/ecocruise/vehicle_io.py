@@ -136,11 +136,11 @@ READABLE_VERSIONS = (1, 2)
 BUILTIN_VEHICLES: dict[str, str] = {
     "paper-escape": ("the paper's vehicle (Abtahi, Rabbani & Nazari, Table 1): 2015 Ford Escape 1.6 L EcoBoost, "
                      "6F35 six-speed automatic, eq. 2 polynomial fuel map"),
-    "truck-40t": ("40 t long-haul tractor-semitrailer (VECTO's generic truck): 12.7 L diesel with its measured map, "
-                  "12-speed automated manual with a dry clutch, neutral coasting"),
     "crossover-1p4t": ("compact crossover with a measured modern engine: EPA ALPHA 2.5 L turbo map scaled to 1.4 L "
                        "(249.5 Nm), FASTSim's 2016 Escape body (mass, Cd A, rolling resistance), the paper's "
                        "six-speed automatic"),
+    "truck-40t": ("40 t long-haul tractor-semitrailer (VECTO's generic truck): 12.7 L diesel with its measured map, "
+                  "12-speed automated manual with a dry clutch, neutral coasting"),
 }
 
 _VEHICLE_DATA = ("data", "vehicles")
