@@ -38,7 +38,8 @@ from .units import mpg_us
 from .vehicle import FORD_ESCAPE_2015, VehicleParams
 
 __all__ = ["CONTROLLER_KINDS", "FORMULATIONS", "PretunedGamma", "pretuned_gamma", "make_controller",
-           "PAPER_CASES", "PAPER_STEP_MS", "FrontierGap", "frontier_gap", "saving_pct", "gamma_sweep",
+           "PAPER_CASES", "PAPER_STEP_MS", "CruiseSetPoints", "VEHICLE_SET_POINTS", "vehicle_set_points",
+           "with_vehicle_set_points", "FrontierGap", "frontier_gap", "saving_pct", "gamma_sweep",
            "ClaimCriteria", "ReproduceConfig", "ControllerRun", "RoadExperiment", "Claim",
            "RESULT_COLUMNS", "frontier_targets", "evaluation_stretch", "check_case", "EvalCase", "expand_cases",
            "evaluate_grid", "evaluate_road", "evaluate_claims", "paper_cases", "PILine", "Frontier"]
@@ -113,6 +114,62 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
 
 #: The paper's test cases (section 7): road name and set point [m/s].
 PAPER_CASES: tuple[tuple[str, float], ...] = (("rp1", 30.0), ("rp2", 30.0), ("arp", 25.0))
+
+
+@dataclass(frozen=True)
+class CruiseSetPoints:
+    """The set points a vehicle cruises at in a reproduction, where they are not the paper car's.
+
+    Attributes
+    ----------
+    road_mps : every test road's own set point [m/s] (the paper's car: rp1 and rp2 at 30, arp at 25)
+    extra_mps : the further set points of every road [m/s] (the car: 20, 25, 30)
+    training_mps : the networks' training set points on trp [m/s] (the car: 20, 22, 25, 28, 30, 32)
+    """
+
+    road_mps: float
+    extra_mps: tuple[float, ...]
+    training_mps: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        for v in (self.road_mps, *self.extra_mps, *self.training_mps):
+            if not (isinstance(v, int | float) and math.isfinite(v) and 5.0 <= v <= 50.0):
+                raise ValueError(f"set points must be speeds within 5..50 m/s, got {v!r}")
+        if not self.training_mps:
+            raise ValueError("training_mps is empty")
+
+
+#: Vehicles (by :func:`~ecocruise.vehicle_io.vehicle_key`) whose cruise is not the paper car's. The 40 t truck
+#: cruises at 80 and 90 km/h (22 and 25 m/s; European trucks are limited to 90 km/h), each road's own case at
+#: 80 km/h; its networks learn from trp at 19-26.5 m/s, the band of both set points.
+VEHICLE_SET_POINTS: dict[str, CruiseSetPoints] = {
+    "truck-40t": CruiseSetPoints(road_mps=22.0, extra_mps=(22.0, 25.0),
+                                 training_mps=(19.0, 20.5, 22.0, 23.5, 25.0, 26.5)),
+}
+
+
+def vehicle_set_points(params: VehicleParams) -> CruiseSetPoints | None:
+    """The :data:`VEHICLE_SET_POINTS` of ``params`` (matched by its vehicle key), or None for the paper car's."""
+    from .vehicle_io import vehicle_key
+
+    return VEHICLE_SET_POINTS.get(vehicle_key(params).removesuffix("-ideal-coast"))
+
+
+def with_vehicle_set_points(config: ReproduceConfig,
+                            cases: list[tuple[Road, float]] | None) -> tuple[ReproduceConfig, list[tuple[Road, float]]]:
+    """``config`` and ``cases`` (None: :func:`paper_cases`) at the set points of ``config.vehicle``
+    (:func:`vehicle_set_points`): every road at its ``road_mps``, the extra set points and the training set points
+    replaced. Unchanged for a vehicle without its own, and for a quick run (the paper car's smoke test)."""
+    cases = paper_cases() if cases is None else list(cases)
+    sp = vehicle_set_points(config.vehicle)
+    if sp is None or config.quick:
+        return config, cases
+    from .dataset import DatasetSpec
+
+    spec = config.dataset_spec if config.dataset_spec is not None else DatasetSpec(params=config.vehicle)
+    spec = replace(spec, set_points_mps=sp.training_mps)
+    return (replace(config, set_points_mps=sp.extra_mps, dataset_spec=spec),
+            [(road, sp.road_mps) for road, _ in cases])
 
 
 def gamma_sweep(inverse: InverseResult, n: int, percentiles: tuple[float, float] = (5.0, 95.0)) -> np.ndarray:

@@ -30,7 +30,8 @@ from .experiments import (
     check_case,
     evaluate_grid,
     expand_cases,
-    paper_cases,
+    vehicle_set_points,
+    with_vehicle_set_points,
 )
 from .mpc import MPCConfig
 from .road import Road
@@ -396,7 +397,9 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         reason, in ``out_dir/.partial/run.log`` and the earlier run's files untouched.
     quick : the smoke-test settings (:meth:`ReproduceConfig.quick_run`) instead of the full ones
     scheduler : Dask scheduler address for the network's training set and the evaluation grid
-    roads : ``(road, v_ref [m/s])`` pairs; default the paper's (:func:`paper_cases`). Roads longer than
+    roads : ``(road, v_ref [m/s])`` pairs; default the paper's (:func:`paper_cases`), at the vehicle's own set point
+        where it has one (:func:`~ecocruise.experiments.vehicle_set_points`: the truck's 22 m/s, with its extra
+        and training set points). Roads longer than
         ``config.road_length_m`` are cut to it. Each road is also evaluated at ``config.set_points_mps``.
     progress : tqdm progress bars on stderr
     log : callable taking one message line (they also go to ``run.log``); default: none
@@ -444,7 +447,9 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     try:
-        cases = roads if roads is not None else paper_cases()
+        # A vehicle with its own cruise (the truck) runs at its set points and trains at them.
+        cfg, own_cases = with_vehicle_set_points(cfg, None)
+        cases = roads if roads is not None else own_cases
         cases = [(_cut(r, cfg.road_length_m), float(v)) for r, v in cases]
         if not cases:
             raise ValueError("no roads to evaluate")
@@ -685,7 +690,12 @@ def reproduce_vehicles(out_dir: str | os.PathLike[str], vehicles, config: Reprod
         sub = stage if i == 0 else stage / VEHICLES_DIRNAME / key
         if log is not None:
             log(f"vehicle {i + 1} of {len(loaded)}: {veh.name} ({key})")
-        results[key] = reproduce(sub, config=dataclasses.replace(cfg, vehicle=veh), log=log, **kwargs)
+        vkw = dict(kwargs)
+        sp = vehicle_set_points(veh)
+        if sp is not None and not cfg.quick and vkw.get("roads") is not None:
+            # The roads given are driven at the vehicle's own set point (a truck does not cruise at 30 m/s).
+            vkw["roads"] = [(road, sp.road_mps) for road, _ in vkw["roads"]]
+        results[key] = reproduce(sub, config=dataclasses.replace(cfg, vehicle=veh), log=log, **vkw)
     summaries = {k: summarize_vehicle(r.config.vehicle).to_json() for k, r in results.items()}
     rows = comparison_rows(results)
     rp.write_table_csv(str(stage / COMPARISON_FILES["comparison_csv"]), rows, COMPARISON_COLUMNS)
