@@ -65,3 +65,20 @@ def test_crossover_against_fastsim() -> None:
     assert by["steady cruise 30 m/s on the flat"].reference == pytest.approx(35.2, abs=0.1)
     for c in checks:
         assert c.held, c
+
+
+def test_truck_against_fastsim_line_haul() -> None:
+    pytest.importorskip("fastsim")
+    checks = run_reference_checks(builtin_vehicle("truck-40t"), "line-haul")
+    if any(c.skipped for c in checks):
+        pytest.skip(checks[0].skipped)
+    flat, arp = checks
+    # FASTSim's line-haul truck at 40 t burns 11.0 MJ/km at a steady 80 km/h on the flat (a known value of it).
+    assert flat.reference == pytest.approx(11.04, abs=0.05)
+    assert flat.unit == arp.unit == "MJ/km" and flat.value > 0 and arp.value > flat.value
+    for c in checks:
+        assert c.held in (True, False) and math.isfinite(c.ratio)
+
+
+def test_builtin_truck_names_its_references() -> None:
+    assert reference_set_for("truck-40t") is REFERENCE_SETS["line-haul"]

@@ -139,6 +139,15 @@ class PIGains:
         if self.torque_max_nm is not None and not self.torque_min_nm < self.torque_max_nm:
             raise ValueError("torque_min_nm must be below torque_max_nm")
 
+    @classmethod
+    def for_vehicle(cls, params: VehicleParams) -> PIGains:
+        """The gains above for the vehicle ``params``: the same speed loop (time constants 3.2 s and 6.7 s) and the
+        same braking deceleration as on the paper's vehicle, every torque scaled by ``alpha0_paper / alpha0``
+        (eq. 1: the loop's gain on the speed is ``alpha0 kp``). The paper's vehicle gets exactly the defaults; the
+        40 t truck, whose top-gear torque moves it 26 times less, 2560 Nm per m/s and a -6390 Nm bound."""
+        k = FORD_ESCAPE_2015.alpha0 / float(params.alpha0)
+        return cls(kp_nm_per_mps=100.0 * k, ki_nm_per_m=15.0 * k, torque_min_nm=-250.0 * k)
+
 
 #: Speeds [m/s] up to which :func:`_t_max_floor_nm` bounds T6_max(V) from below (far above any set point).
 _T_MAX_FLOOR_SPEED_MPS = 80.0
@@ -162,11 +171,13 @@ def _t_max_floor_nm(params: VehicleParams) -> float:
 class PI:
     """Conventional PI cruise controller holding the set speed, with conditional-integration anti-windup.
 
+    ``gains`` None (the default): :meth:`PIGains.for_vehicle` of ``params`` (the paper's gains on its vehicle).
+
     It updates ``substeps`` times per segment (default 10, i.e. every 3 m or 0.1 s at 30 m/s), like the
     continuous-time controller of a production cruise control.
     """
 
-    gains: PIGains = field(default_factory=PIGains)
+    gains: PIGains | None = None
     params: VehicleParams = FORD_ESCAPE_2015
     substeps: int = 10
     name: str = "PI"
@@ -174,6 +185,10 @@ class PI:
     _last_time: float = field(default=0.0, init=False, repr=False)
     _v_ref: float = field(default=30.0, init=False, repr=False)
     _feedforward: float = field(default=0.0, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.gains is None:  # the paper's gains, scaled to the vehicle (PIGains.for_vehicle)
+            self.gains = PIGains.for_vehicle(self.params)
 
     def reset(self, road: Road, v_ref_mps: float) -> None:
         self._integral = 0.0

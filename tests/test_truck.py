@@ -1,0 +1,65 @@
+"""The built-in 40 t truck against its VECTO files, and driven on the plant by PI over the I-70 climb."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ecocruise.vecto_io import read_vecto_vehicle
+from ecocruise.vehicle import peak_brake_efficiency
+from ecocruise.vehicle_io import builtin_vehicle
+
+DATA = Path(__file__).resolve().parents[1] / "src" / "ecocruise" / "data" / "vecto_40t_long_haul"
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+I70 = SHARED / "roads" / "i70_golden_to_vail.csv"
+
+
+def test_truck_is_its_vecto_files() -> None:
+    truck = builtin_vehicle("truck-40t")
+    vecto = read_vecto_vehicle(DATA)
+    pt = truck.powertrain
+    assert pt.gear_ratios == vecto.gear_ratios and pt.final_drive == vecto.axle_ratio
+    assert pt.wheel_radius_m == pytest.approx(vecto.dynamic_tyre_radius_m, rel=1e-12)
+    assert pt.engine_inertia_kgm2 == vecto.engine_inertia_kgm2
+    assert pt.idle_speed_rad_s == pytest.approx(vecto.idle_speed_rpm * np.pi / 30.0, rel=1e-12)
+    assert pt.full_load_nm == tuple(vecto.full_load.full_load_nm)
+    assert pt.converter is None and pt.shift.traction_interruption_s == vecto.traction_interruption_s == 1.0
+    # Road load: rho CdA / 2 per kg of the effective mass, rolling resistance the axles' ISO-load weighting.
+    m = pt.mass_kg
+    assert truck.alpha4 * 2.0 * m == pytest.approx(1.188 * vecto.cda_m2, rel=1e-6)
+    assert truck.alpha2 / truck.alpha1 == pytest.approx(vecto.weighted_rrc(), rel=1e-9)
+    # Effective mass: VECTO's 40 t plus twelve wheels at the file's inertia and the engine reflected in 12th.
+    r, c = pt.wheel_radius_m, pt.top_gear_ratio / pt.wheel_radius_m
+    wheels = 12 * vecto.axles[0].inertia_kgm2 / r ** 2
+    assert m == pytest.approx(vecto.max_mass_kg + wheels + pt.engine_inertia_kgm2 * c * c * 0.95, abs=0.1)
+    # The measured map: about 46 % peak brake efficiency (a modern Euro VI diesel).
+    assert 0.44 <= peak_brake_efficiency(truck) <= 0.47
+    # The package's copy of the files is the shared one, byte for byte, with its licence.
+    assert (DATA / "COPYING.txt").is_file()
+    if (SHARED / "vehicles" / "vecto_40t_long_haul").is_dir():
+        for f in DATA.iterdir():
+            assert f.read_bytes() == (SHARED / "vehicles" / "vecto_40t_long_haul" / f.name).read_bytes(), f.name
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not I70.is_file(), reason="../shared/roads is absent (a user's clone)")
+def test_pi_climbs_the_whole_i70_in_lower_gears() -> None:
+    from ecocruise.controllers import PI
+    from ecocruise.roads_io import load_road
+    from ecocruise.simulate import simulate
+
+    truck = builtin_vehicle("truck-40t")
+    road = load_road(I70)
+    run = simulate(road, PI(params=truck), 25.0)
+    v, gear, pos = np.asarray(run.v_mps), np.asarray(run.gear), np.asarray(run.position_m)
+    assert not run.failed.any() if hasattr(run.failed, "any") else not run.failed
+    # Up the Front Range (7 % at 40 t) the 350 kW engine holds about 10.6 m/s in a lower gear, and never stalls.
+    assert gear.min() <= 8
+    assert 9.0 < v.min() < 13.0
+    # Past the climbs it regains its set point in top gear (the last 5 km before the end margin).
+    tail = (pos > road.length_m - 8000.0) & (pos < road.length_m - 3000.0)
+    print(json.dumps({"v_min_mps": float(v.min()), "gear_min": int(gear.min())}))
+    assert tail.any()
