@@ -325,12 +325,19 @@ def _torque_cap(bounds: DPBounds, params: VehicleParams, gear_model: str) -> flo
     return float(params.powertrain.peak_torque_nm) if gear_model == "sixth" else math.inf
 
 
-def _torque_max(v_mps: np.ndarray, params: VehicleParams, gear_model: str, cap_nm: float) -> np.ndarray:
-    """Upper torque bound [Nm] at start speed(s) ``v_mps``: ``min(cap, T6_max(V))`` (schedule) or ``cap``."""
+def _torque_max(v_mps: np.ndarray, params: VehicleParams, gear_model: str, cap_nm: float,
+                v_floor_mps: float = -math.inf) -> np.ndarray:
+    """Upper torque bound [Nm] at start speed(s) ``v_mps``: ``min(cap, T6_max(V))`` (schedule) or ``cap``.
+
+    Below ``v_floor_mps`` (the speed band's floor) the cap is lifted to ``T6_max(V)`` itself: a vehicle forced out
+    of its band by a climb (a loaded truck on 4 %) pulls with what its lower gears give at that speed, where a cap
+    taken over the band (the eco MPC's climbing bound) would let it slow to a stall. Inside the band, unchanged.
+    """
     v = np.asarray(v_mps, dtype=float)
     if gear_model == "sixth":
         return np.full(v.shape, cap_nm)
-    return np.minimum(max_tractive_torque_6th_nm(v, params, params.powertrain.shift.max_engine_speed_fraction), cap_nm)
+    t6 = max_tractive_torque_6th_nm(v, params, params.powertrain.shift.max_engine_speed_fraction)
+    return np.where(v < v_floor_mps, t6, np.minimum(t6, cap_nm))
 
 
 def _speed_grid(bounds: DPBounds, v_step_mps: float, lo_mps: float | None = None, hi_mps: float | None = None
@@ -365,7 +372,7 @@ def _soft_speed_range(road: Road, params: VehicleParams, bounds: DPBounds, grid:
 
     def t_max(n: int) -> float:
         if n not in tmax_cache:
-            tmax_cache[n] = float(_torque_max(vi + dv * n, params, grid.gear_model, cap_nm))
+            tmax_cache[n] = float(_torque_max(vi + dv * n, params, grid.gear_model, cap_nm, bounds.v_min_mps))
         return tmax_cache[n]
 
     def step(n: int, torque: float, grade: float) -> float:
@@ -461,7 +468,7 @@ def _build_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid
     v, i0 = _speed_grid(bounds, grid.v_step_mps, lo_v, hi_v)
     nv, ds, dv = v.size, road.ds_m, grid.v_step_mps
     g = road.grade
-    tmax_node = _torque_max(v, params, gear_model, cap)
+    tmax_node = _torque_max(v, params, gear_model, cap, bounds.v_min_mps)
     if not np.all(bounds.torque_min_nm < tmax_node):
         raise ValueError(f"torque_min_nm = {bounds.torque_min_nm} Nm is not below the upper torque bound "
                          f"({tmax_node.min():.1f} Nm at {v[np.argmin(tmax_node)]:.2f} m/s)")

@@ -394,8 +394,10 @@ class EcoSettings:
         allows, in the gear the plant's schedule engages), never below ``MPCConfig.torque_max_nm``: 574 Nm at
         30 m/s and 605 Nm at 25 m/s with the default band, where 6th gear alone gives 249.5 Nm. Above the
         engine's 6th-gear range the hull's top tangent continues (the 6th-gear map, which overstates a
-        kickdown's fuel by about a tenth). False keeps ``MPCConfig.torque_max_nm`` (6th gear's force: a climb
-        the car could hold is then lost)
+        kickdown's fuel by about a tenth). Below the band (a climb has forced the vehicle out of it, as on 4 % a
+        loaded truck) a step plans with ``T6_max`` at the measured speed, what the lower gears give there, if that
+        is more. False keeps ``MPCConfig.torque_max_nm`` (6th gear's force: a climb the car could hold is then
+        lost)
     """
 
     n_tangents: int = 4
@@ -560,7 +562,7 @@ class CondensedEco(LinearizedAt):
         return self._assemble(v1_mps, grade, lambda_kg_s, hull_speeds_mps, v_min_mps, v_max_mps)[0]
 
     def _assemble(self, v1_mps: float, grade: np.ndarray, lambda_kg_s: float, hull_speeds_mps: np.ndarray | float,
-                  v_min_mps: float, v_max_mps: float) -> tuple[SoftQP, np.ndarray]:
+                  v_min_mps: float, v_max_mps: float, torque_up_nm: float | None = None) -> tuple[SoftQP, np.ndarray]:
         """:meth:`build`, and the free response dV(1..N+1) [m/s] it computed (the predicted speeds reuse it)."""
         n = self.horizon
         v0 = self.v0_mps
@@ -591,8 +593,12 @@ class CondensedEco(LinearizedAt):
             np.add(c[:, None], self._epi_offset, out=epi)
         else:
             np.add(self.hull.intercepts_by_line_g(np.clip(hull_speeds_mps, v_lo, v_hi)), self._epi_offset, out=epi)
+        x_upper = self.x_upper
+        if torque_up_nm is not None and torque_up_nm > self.torque_max_nm:
+            x_upper = x_upper.copy()
+            x_upper[:n] = (torque_up_nm - self.torque0_nm) / self.torque_scale_nm
         qp = _soft_qp_unchecked(H=self.hessian, f=f, A=self.row_matrix, lower=lower, upper=upper,
-                                x_lower=self.x_lower, x_upper=self.x_upper, soft_linear=self.soft_linear,
+                                x_lower=self.x_lower, x_upper=x_upper, soft_linear=self.soft_linear,
                                 soft_quadratic=self.soft_quadratic, constant=constant, _structure=self)
         return qp, free
 
@@ -843,8 +849,15 @@ class EcoMPC(ValidatedQPSolver):
         if v_ref_mps is not None and float(v_ref_mps) != self._v_ref:
             self.set_reference(v_ref_mps)
         g, vh = self._checked(float(v_mps), grade_preview, float(lambda_kg_s), hull_speeds_mps)
+        up = None
+        if float(v_mps) < self.v_min_mps and self.settings.climb_torque:
+            # Forced below the band by a climb: plan with what the powertrain delivers at this speed in any gear
+            # (a loaded truck on 4 % needs more than the band's climbing bound, or it slows to a stall).
+            from .vehicle import max_tractive_torque_6th_nm
+
+            up = float(max_tractive_torque_6th_nm(float(v_mps), self.params))
         qp, free = self.condensed._assemble(float(v_mps), g, float(lambda_kg_s), vh, self.v_min_mps,
-                                            self.v_max_mps)
+                                            self.v_max_mps, up)
         return qp, g, vh, free
 
     def solve(self, v_mps: float, grade_preview: ArrayLike, lambda_kg_s: float, v_ref_mps: float | None = None,

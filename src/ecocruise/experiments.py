@@ -165,8 +165,9 @@ def vehicle_set_points(params: VehicleParams) -> CruiseSetPoints | None:
 def with_vehicle_set_points(config: ReproduceConfig,
                             cases: list[tuple[Road, float]] | None) -> tuple[ReproduceConfig, list[tuple[Road, float]]]:
     """``config`` and ``cases`` (None: :func:`paper_cases`) at the set points of ``config.vehicle``
-    (:func:`vehicle_set_points`): every road at its ``road_mps``, the extra set points, the training set points and
-    the formulations replaced. Unchanged for a vehicle without its own, and for a quick run (the paper car's smoke test)."""
+    (:func:`vehicle_set_points`): every road at its ``road_mps``, the extra set points, the training set points
+    and the formulations replaced. Unchanged for a vehicle without its own, and for a quick run (the paper car's
+    smoke test)."""
     cases = paper_cases() if cases is None else list(cases)
     sp = vehicle_set_points(config.vehicle)
     if sp is None or config.quick:
