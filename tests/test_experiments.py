@@ -776,3 +776,26 @@ def test_reproduce_vehicles_runs_each_and_compares_them(tmp_path, monkeypatch):
     report = (out / VEHICLES_DIRNAME / "crossover-1p4t" / OUTPUT_FILES["report_html"]).read_text()
     assert "<b>Vehicle:</b> Compact crossover, 1.4 L turbo" in report and "mpg" in report
     assert not (out / ".partial-vehicles").exists()
+
+
+def test_a_vehicle_with_its_own_cruise_runs_at_its_set_points():
+    from ecocruise.experiments import VEHICLE_SET_POINTS, vehicle_set_points, with_vehicle_set_points
+    from ecocruise.vehicle_io import builtin_vehicle
+
+    truck = builtin_vehicle("truck-40t")
+    sp = vehicle_set_points(truck)
+    assert sp is VEHICLE_SET_POINTS["truck-40t"] and sp.road_mps == 22.0
+    cfg, cases = with_vehicle_set_points(ReproduceConfig(vehicle=truck), None)
+    assert [(r.name, v) for r, v in cases] == [("rp1", 22.0), ("rp2", 22.0), ("arp", 22.0)]
+    assert cfg.set_points_mps == (22.0, 25.0) and cfg.formulations == ("eco",)
+    assert cfg.dataset_spec.set_points_mps == sp.training_mps and cfg.dataset_spec.params == truck
+    # The cars are the paper's way; a quick run is always the paper car's smoke test.
+    car = builtin_vehicle("crossover-1p4t")
+    assert vehicle_set_points(car) is None
+    same, car_cases = with_vehicle_set_points(ReproduceConfig(vehicle=car), None)
+    assert same == ReproduceConfig(vehicle=car) and [v for _, v in car_cases] == [30.0, 30.0, 25.0]
+    quick = ReproduceConfig.quick_run()
+    assert with_vehicle_set_points(dataclasses.replace(quick, vehicle=truck), None)[0].formulations == \
+        quick.formulations
+    with pytest.raises(ValueError, match="set points"):
+        type(sp)(road_mps=1.0, extra_mps=(), training_mps=(20.0,))

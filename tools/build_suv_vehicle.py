@@ -1,6 +1,7 @@
-"""Write the built-in vehicle files of ecocruise (``src/ecocruise/data/vehicles/``).
+"""Write the paper vehicle's built-in file (``src/ecocruise/data/vehicles/``) and the retired 1.9 L test vehicle.
 
-* ``suv-1p9l-map.toml``: the paper's body and driveline (everything of ``FORD_ESCAPE_2015`` but the engine) with
+* ``suv-1p9l-map.toml`` (into ``tests/data/``; no longer a built-in, see ``src/ecocruise/data/PROVENANCE.md``): the
+  paper's body and driveline (everything of ``FORD_ESCAPE_2015`` but the engine) with
   the measured map of a 1.9 L DOHC spark-ignition engine, read from the two CSV files in ``shared/engines/``
   (beside the repository; see its ``PROVENANCE.md``). Its torque axis, full-load curve and motoring curve are
   scaled to the paper engine's 249.5 Nm peak: an engine of the same brake mean effective pressure, the usual
@@ -138,9 +139,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder to write the vehicle files to")
     args = ap.parse_args(argv)
     suv = build_suv_vehicle(args.engines)
-    for name, params, description in (("suv-1p9l-map", suv, suv_description(suv)),
-                                      ("paper-escape", FORD_ESCAPE_2015, textwrap.fill(PAPER_DESCRIPTION, width=110))):
-        path = write_vehicle(params, args.out / f"{name}.toml", description=description)
+    for folder, name, params, description in (
+            (REPO / "tests" / "data", "suv-1p9l-map", suv, suv_description(suv)),
+            (args.out, "paper-escape", FORD_ESCAPE_2015, textwrap.fill(PAPER_DESCRIPTION, width=110))):
+        path = write_vehicle(params, folder / f"{name}.toml", description=description)
         # What was written must read back to the same vehicle, bit for bit.
         if parse_vehicle(path.read_text(encoding="utf-8"), str(path)) != params:
             raise SystemExit(f"{path}: does not read back to the vehicle written")
