@@ -371,3 +371,29 @@ def test_simulate_and_dp_run_the_vehicle_given(capsys, short_road_csv):
     # The measured engine (37 % peak efficiency) burns more than the paper's polynomial (47 %), even in the
     # crossover's lighter body with 9 % less road load.
     assert fuel["crossover-1p4t"] > 1.05 * fuel["paper-escape"]
+
+
+def test_a_malformed_vecto_or_alpha_file_is_one_line_naming_it(capsys, tmp_path):
+    # A vehicle file whose engine comes from VECTO or ALPHA files: a bad one is named, with its field, in one line.
+    import shutil
+
+    data = Path(__file__).resolve().parents[1] / "src" / "ecocruise" / "data"
+    shutil.copytree(data / "vecto_40t_long_haul", tmp_path / "vecto")
+    truck = (data / "vehicles" / "truck-40t.toml").read_text().replace('"../vecto_40t_long_haul"', '"vecto"')
+    (tmp_path / "truck.toml").write_text(truck)
+    code, out, _ = run(capsys, "vehicle", str(tmp_path / "truck.toml"), "--json", "--no-checks")
+    assert code == 0 and json.loads(out)["name"].startswith("40 t long-haul truck")
+    vfld = tmp_path / "vecto" / "40t_Long_Haul_Truck.vfld"
+    vfld.write_text(vfld.read_text(encoding="utf-8-sig").replace("1000,2300,-160", "1000,nan,-160"))
+    code, out, err = run(capsys, "vehicle", str(tmp_path / "truck.toml"), "--json")
+    assert code == 2 and out == "" and err.count("\n") == 1
+    assert "truck.toml: fuel_map.file" in err and "40t_Long_Haul_Truck.vfld" in err and "Mfull" in err
+    shutil.copy(data / "engines" / "alpha_2016_2p5l_turbo_tier2.m", tmp_path / "engine.m")
+    car = (data / "vehicles" / "crossover-1p4t.toml").read_text().replace(
+        '"../engines/alpha_2016_2p5l_turbo_tier2.m"', '"engine.m"')
+    (tmp_path / "car.toml").write_text(car)
+    m = tmp_path / "engine.m"
+    m.write_text(m.read_text().replace("engine.full_throttle_torque_Nm", "engine.full_throttle_torque_XX"))
+    code, out, err = run(capsys, "vehicle", str(tmp_path / "car.toml"), "--json")
+    assert code == 2 and out == "" and err.count("\n") == 1
+    assert "car.toml: fuel_map.file" in err and "engine.m" in err and "full_throttle_torque_Nm" in err
