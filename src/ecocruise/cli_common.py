@@ -168,9 +168,11 @@ def _dp_bounds_given(args: argparse.Namespace) -> bool:
 
 def _dp_bounds(args: argparse.Namespace):  # noqa: ANN202
     from .dp import DPBounds
+    from .vehicle import braking_torque_bound_nm
 
     v = args.v_ref
-    b = DPBounds.around(v, torque_min_nm=-250.0 if args.torque_min is None else args.torque_min,
+    low = braking_torque_bound_nm(args.vehicle_params) if args.torque_min is None else args.torque_min
+    b = DPBounds.around(v, torque_min_nm=low,
                         torque_max_nm=args.torque_max,
                         v_init_mps=args.v_init)
     changes = {k: getattr(args, a) for k, a in (("v_min_mps", "v_min"), ("v_max_mps", "v_max"),

@@ -183,7 +183,7 @@ from .dp_types import (
     _BandMissed,
 )
 from .road import Road
-from .vehicle import FORD_ESCAPE_2015, VehicleParams, torque_for_step_nm
+from .vehicle import FORD_ESCAPE_2015, VehicleParams, braking_torque_bound_nm, torque_for_step_nm
 
 __all__ = [
     "DPBounds",
@@ -392,7 +392,7 @@ def solve_dp(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2
     for the two methods, the powertrain model (torque bound and fuel of the gear engaged) and the soft
     speed band.
     """
-    bounds = DPBounds.around(v_ref_mps) if bounds is None else bounds
+    bounds = DPBounds.around(v_ref_mps, torque_min_nm=braking_torque_bound_nm(params)) if bounds is None else bounds
     grid = DPGrid() if grid is None else grid
     return _solve(road, v_ref_mps, params, bounds, method, grid)[0]
 
@@ -416,7 +416,7 @@ def dp_frontier(road: Road, v_ref_mps: float, target_avg_speeds_mps: np.ndarray 
     -------
     DPFrontier
     """
-    bounds = DPBounds.around(v_ref_mps) if bounds is None else bounds
+    bounds = DPBounds.around(v_ref_mps, torque_min_nm=braking_torque_bound_nm(params)) if bounds is None else bounds
     grid = DPGrid() if grid is None else grid
     targets = np.sort(np.asarray(target_avg_speeds_mps, dtype=float).ravel())
     if targets.size < 1:

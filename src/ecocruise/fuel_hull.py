@@ -410,7 +410,7 @@ class FuelHull:
 
 
 def fuel_hull(params: VehicleParams, v_ref_mps: float, ds_m: float = 30.0, n_tangents: int = 3,
-              torque_max_nm: float = 249.5) -> FuelHull:
+              torque_max_nm: float | None = None) -> FuelHull:
     """The lines of the eco QP's fuel hull at ``v_ref_mps`` [m/s] (see :class:`FuelHull` for why these).
 
     Parameters
@@ -419,7 +419,8 @@ def fuel_hull(params: VehicleParams, v_ref_mps: float, ds_m: float = 30.0, n_tan
     v_ref_mps : speed at which the slopes are chosen, the set point [m/s]
     ds_m : segment length [m]
     n_tangents : tangents above the best-efficiency torque T*, >= 1
-    torque_max_nm : largest torque the QP may plan [Nm] (the last tangent touches there)
+    torque_max_nm : largest torque the QP may plan [Nm] (the last tangent touches there); None: the vehicle's peak
+        torque (``MPCConfig.for_vehicle``'s bound, 249.5 Nm for the paper's vehicle)
 
     Returns
     -------
@@ -440,6 +441,8 @@ def fuel_hull(params: VehicleParams, v_ref_mps: float, ds_m: float = 30.0, n_tan
         if not np.isfinite(value) or value <= 0:
             raise ValueError(f"{name} must be a finite positive number, got {value!r}")
     v = float(v_ref_mps)
+    if torque_max_nm is None:
+        torque_max_nm = float(params.powertrain.peak_torque_nm)
     geo = coast_geometry(np.array([v]), params, torque_max_nm)
     t_star = float(geo.pulse_torque_nm[0])
     t_vertex, f_vertex = float(geo.vertex_torque_nm[0]), float(geo.vertex_rate_kg_h[0])
@@ -554,7 +557,8 @@ def steady_cruise(params: VehicleParams, model: LinearModel, hull: FuelHull) -> 
 
 
 def nominal_lambda_kg_s(v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015, ds_m: float = 30.0,
-                        n_tangents: int = 3, torque_max_nm: float = 249.5) -> float:
-    """lambda0(Vref) [kg/s] of :func:`steady_cruise` for the default model at ``v_ref_mps`` [m/s]."""
+                        n_tangents: int = 3, torque_max_nm: float | None = None) -> float:
+    """lambda0(Vref) [kg/s] of :func:`steady_cruise` for the default model at ``v_ref_mps`` [m/s]; ``torque_max_nm``
+    None: the vehicle's peak torque (the eco MPC's hull bound, ``MPCConfig.for_vehicle``)."""
     model = linearize(params, v_ref_mps, ds_m=ds_m)
     return steady_cruise(params, model, fuel_hull(params, v_ref_mps, ds_m, n_tangents, torque_max_nm)).lambda0_kg_s

@@ -46,14 +46,17 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .qp import BACKEND_NAMES, CondensedLMPC, QPBackend, QPResult, SoftQP, checked_objective, condense, make_backend
-from .vehicle import FORD_ESCAPE_2015, LinearModel, VehicleParams, equilibrium_torque_nm, linearize
+from .vehicle import (
+    FORD_ESCAPE_2015,
+    LinearModel,
+    VehicleParams,
+    braking_torque_bound_nm,
+    equilibrium_torque_nm,
+    linearize,
+)
 
 __all__ = ["MPCConfig", "MPCSolution", "ValidatedQPSolver", "LinearMPC", "MPCStep", "ControlLaw", "MPCFormulation",
            "PaperFormulation", "FORMULATION_NAMES", "make_formulation"]
-
-
-#: The paper's eq. 1 tractive coefficient [1/(kg m)] (Table 1), the reference of the vehicle-scaled torque bounds.
-_PAPER_ALPHA0 = 0.00315
 
 
 @dataclass(frozen=True)
@@ -114,7 +117,7 @@ class MPCConfig:
         """
         peak = float(params.powertrain.peak_torque_nm)
         kw: dict[str, object] = {"torque_max_nm": peak,
-                                 "torque_min_nm": -250.0 * (_PAPER_ALPHA0 / float(params.alpha0)),
+                                 "torque_min_nm": braking_torque_bound_nm(params),
                                  "torque_scale_nm": 100.0 * (peak / 249.5)}
         kw.update(changes)
         return cls(**kw)

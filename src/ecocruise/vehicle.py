@@ -441,6 +441,13 @@ def _with_bridge(rate: np.ndarray, x: ArrayLike, torque_nm: ArrayLike, cut_of, z
 _T_ZERO_PLUS = float(np.nextafter(0.0, 1.0))
 
 
+def braking_torque_bound_nm(params: VehicleParams) -> float:
+    """The default lower torque bound of the plans (MPCs, DPs) [Nm]: the paper's -250 Nm for its vehicle, and for any
+    other the torque that asks for the same deceleration, ``-250 alpha0_paper / alpha0`` (eq. 1: ``250 alpha0`` =
+    0.79 m/s^2, 0.08 g). The crossover gets -235 Nm, the 40 t truck -6390 Nm (32 kN at its wheels)."""
+    return -250.0 * (FORD_ESCAPE_2015.alpha0 / float(params.alpha0))
+
+
 def cut_torque_6th_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
     """The in-gear cut point [Nm]: the 6th-gear-equivalent torque of the engine motoring in top gear at ``v_mps``.
 
