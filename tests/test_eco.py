@@ -362,12 +362,18 @@ def test_plan_is_consistent_with_the_linear_model_and_the_bounds() -> None:
     rng = np.random.default_rng(3)
     for _ in range(20):
         grade = rng.uniform(-0.07, 0.07, N)
-        sol = mpc.solve(float(rng.uniform(20.0, 40.0)), grade, float(rng.uniform(2e-4, 8e-3)))
+        v = float(rng.uniform(20.0, 40.0))
+        sol = mpc.solve(v, grade, float(rng.uniform(2e-4, 8e-3)))
         assert sol.success
         lm = mpc.condensed.model
         dv, dT = sol.v_mps - lm.v0_mps, sol.torque_nm - lm.torque0_nm
         np.testing.assert_allclose(dv[1:], lm.step(dv[:-1], dT, grade), atol=1e-9)
-        assert sol.torque_nm.min() >= mpc.config.torque_min_nm and sol.torque_nm.max() <= mpc.torque_max_nm + 1e-9
+        # Below the band the plan may pull with what the lower gears give at the measured speed.
+        from ecocruise.vehicle import max_tractive_torque_6th_nm
+
+        top = mpc.torque_max_nm if v >= mpc.v_min_mps else max(mpc.torque_max_nm,
+                                                                float(max_tractive_torque_6th_nm(v, P)))
+        assert sol.torque_nm.min() >= mpc.config.torque_min_nm and sol.torque_nm.max() <= top + 1e-9
         assert np.all(sol.fuel_g_pred >= 0)
 
 

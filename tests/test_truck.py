@@ -63,3 +63,26 @@ def test_pi_climbs_the_whole_i70_in_lower_gears() -> None:
     tail = (pos > road.length_m - 8000.0) & (pos < road.length_m - 3000.0)
     print(json.dumps({"v_min_mps": float(v.min()), "gear_min": int(gear.min())}))
     assert tail.any()
+
+
+def test_a_climb_that_forces_the_truck_off_its_band_is_pulled_with_its_lower_gears() -> None:
+    import dataclasses
+    import warnings
+
+    from ecocruise.dp import DPInfeasibleError, solve_dp
+    from ecocruise.inverse_eco import eco_dp_bounds
+    from ecocruise.road import Road
+
+    truck = builtin_vehicle("truck-40t")
+    # 1.5 km flat, 3 km at +4.5 %, 1.5 km flat: at 40 t the 350 kW engine holds about 14 m/s on 4.5 %, far below
+    # the band's floor of 19 m/s, where the band's climbing bound (2631 Nm) would not even hold the grade.
+    grade = np.concatenate([np.zeros(50), np.full(100, 0.045), np.zeros(50)])
+    road = Road(name="climb", ds_m=30.0, grade=grade, elevation0_m=0.0)
+    bounds = eco_dp_bounds(22.0, truck)
+    assert bounds.cap_below_band is False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        dp = solve_dp(road, 22.0, truck, bounds=bounds)
+        assert dp.soft_band and 10.0 < dp.v_mps.min() < 19.0
+        with pytest.raises(DPInfeasibleError, match="cannot be climbed"):
+            solve_dp(road, 22.0, truck, bounds=dataclasses.replace(bounds, cap_below_band=True))

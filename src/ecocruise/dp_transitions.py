@@ -325,13 +325,17 @@ def _torque_cap(bounds: DPBounds, params: VehicleParams, gear_model: str) -> flo
     return float(params.powertrain.peak_torque_nm) if gear_model == "sixth" else math.inf
 
 
+def _floor(bounds: DPBounds) -> float:
+    """The speed below which the torque cap is lifted [m/s] (:attr:`DPBounds.cap_below_band`; -inf: never)."""
+    return -math.inf if bounds.cap_below_band else float(bounds.v_min_mps)
+
+
 def _torque_max(v_mps: np.ndarray, params: VehicleParams, gear_model: str, cap_nm: float,
                 v_floor_mps: float = -math.inf) -> np.ndarray:
     """Upper torque bound [Nm] at start speed(s) ``v_mps``: ``min(cap, T6_max(V))`` (schedule) or ``cap``.
 
-    Below ``v_floor_mps`` (the speed band's floor) the cap is lifted to ``T6_max(V)`` itself: a vehicle forced out
-    of its band by a climb (a loaded truck on 4 %) pulls with what its lower gears give at that speed, where a cap
-    taken over the band (the eco MPC's climbing bound) would let it slow to a stall. Inside the band, unchanged.
+    Below ``v_floor_mps`` (the band's floor where :attr:`DPBounds.cap_below_band` is False) the cap is lifted to
+    ``T6_max(V)`` itself.
     """
     v = np.asarray(v_mps, dtype=float)
     if gear_model == "sixth":
@@ -372,7 +376,7 @@ def _soft_speed_range(road: Road, params: VehicleParams, bounds: DPBounds, grid:
 
     def t_max(n: int) -> float:
         if n not in tmax_cache:
-            tmax_cache[n] = float(_torque_max(vi + dv * n, params, grid.gear_model, cap_nm, bounds.v_min_mps))
+            tmax_cache[n] = float(_torque_max(vi + dv * n, params, grid.gear_model, cap_nm, _floor(bounds)))
         return tmax_cache[n]
 
     def step(n: int, torque: float, grade: float) -> float:
@@ -468,7 +472,7 @@ def _build_transitions(road: Road, params: VehicleParams, bounds: DPBounds, grid
     v, i0 = _speed_grid(bounds, grid.v_step_mps, lo_v, hi_v)
     nv, ds, dv = v.size, road.ds_m, grid.v_step_mps
     g = road.grade
-    tmax_node = _torque_max(v, params, gear_model, cap, bounds.v_min_mps)
+    tmax_node = _torque_max(v, params, gear_model, cap, _floor(bounds))
     if not np.all(bounds.torque_min_nm < tmax_node):
         raise ValueError(f"torque_min_nm = {bounds.torque_min_nm} Nm is not below the upper torque bound "
                          f"({tmax_node.min():.1f} Nm at {v[np.argmin(tmax_node)]:.2f} m/s)")

@@ -96,6 +96,11 @@ class DPBounds:
         ``torque_max_nm = None``: the powertrain's capability at the stage's start speed, ``T6_max(V)``
         (:func:`~ecocruise.vehicle.max_tractive_torque_6th_nm`; the engine's 249.5 Nm peak with
         ``DPGrid(gear_model="sixth")``). A number caps that: the bound is ``min(torque_max_nm, T6_max(V))``.
+    cap_below_band
+        True (default): the cap holds at every speed. False: below ``v_min_mps`` the bound is ``T6_max(V)``
+        alone, as the eco MPC plans there (:attr:`~ecocruise.eco.EcoSettings.climb_torque`): a vehicle that a
+        climb forces out of its band (a loaded truck on 4 %) pulls with what its lower gears give at that speed,
+        where the band's cap would let it slow to a stall.
     v_init_mps
         Initial speed and average speed ``Vi`` (8h-i) [m/s].
     v_avg_target_mps
@@ -116,8 +121,11 @@ class DPBounds:
     v_avg_target_mps: float
     v_final_min_mps: float | None = None
     v_final_max_mps: float | None = None
+    cap_below_band: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.cap_below_band, bool):
+            raise ValueError(f"cap_below_band must be a bool, got {self.cap_below_band!r}")
         for name in ("v_min_mps", "v_max_mps", "v_avg_min_mps", "v_avg_max_mps", "torque_min_nm",
                      "v_init_mps", "v_avg_target_mps"):
             _finite(name, getattr(self, name))
@@ -169,7 +177,7 @@ class DPBounds:
     def around(cls, v_ref_mps: float, speed_halfwidth_mps: float = 3.0, avg_speed_halfwidth_mps: float = 1.5,
                torque_min_nm: float = -250.0, torque_max_nm: float | None = None, v_init_mps: float | None = None,
                v_avg_target_mps: float | None = None, v_final_min_mps: float | None = None,
-               v_final_max_mps: float | None = None) -> DPBounds:
+               v_final_max_mps: float | None = None, cap_below_band: bool = True) -> DPBounds:
         """The paper's default bounds around a set point ``v_ref_mps`` [m/s].
 
         Speed in ``Vref +- speed_halfwidth_mps``, average speed in ``Vref +- avg_speed_halfwidth_mps``,
@@ -188,7 +196,7 @@ class DPBounds:
                    torque_min_nm=torque_min_nm, torque_max_nm=torque_max_nm,
                    v_init_mps=v_ref_mps if v_init_mps is None else v_init_mps,
                    v_avg_target_mps=v_ref_mps if v_avg_target_mps is None else v_avg_target_mps,
-                   v_final_min_mps=v_final_min_mps, v_final_max_mps=v_final_max_mps)
+                   v_final_min_mps=v_final_min_mps, v_final_max_mps=v_final_max_mps, cap_below_band=cap_below_band)
 
     def with_target(self, v_avg_target_mps: float) -> DPBounds:
         """The same bounds with another terminal average-speed target [m/s]."""

@@ -744,7 +744,8 @@ def eco_dp_bounds(v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015, co
     cfg = config if config is not None else MPCConfig.for_vehicle(params)
     settings = eco_formulation(formulation).settings
     return DPBounds.around(v_ref_mps, torque_min_nm=cfg.torque_min_nm,
-                           torque_max_nm=plan_torque_max_nm(params, v_ref_mps, cfg, settings), **around)
+                           torque_max_nm=plan_torque_max_nm(params, v_ref_mps, cfg, settings),
+                           cap_below_band=not settings.climb_torque, **around)
 
 
 def pretuned_lambda(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
