@@ -799,3 +799,16 @@ def test_a_vehicle_with_its_own_cruise_runs_at_its_set_points():
         quick.formulations
     with pytest.raises(ValueError, match="set points"):
         type(sp)(road_mps=1.0, extra_mps=(), training_mps=(20.0,))
+
+
+def test_claims_of_an_eco_only_run_leave_out_the_lmpc(tiny):
+    # A vehicle reproduced with the eco formulation alone (the truck) has no LMPC runs: the paper's LMPC claims are
+    # left out, never a KeyError.
+    from ecocruise.claims import evaluate_claims
+
+    eco_only = tuple(dataclasses.replace(x, runs=tuple(r for r in x.runs if r.formulation != "paper"))
+                     for x in tiny.result.roads)
+    names = [c.key for c in evaluate_claims(eco_only)]
+    full = [c.key for c in evaluate_claims(tiny.result.roads)]
+    assert "dp_vs_pi" in names and not {"atmpc_close", "no_single_gamma"} & set(names)
+    assert {"atmpc_close", "no_single_gamma"} <= set(full) and set(names) < set(full)

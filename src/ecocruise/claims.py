@@ -379,14 +379,17 @@ def _claim_no_single_lambda(cases: tuple[RoadExperiment, ...], c: ClaimCriteria)
 def evaluate_claims(roads: tuple[RoadExperiment, ...], criteria: ClaimCriteria | None = None,
                     all_cases: tuple[RoadExperiment, ...] | None = None,
                     step_timings: dict | None = None) -> tuple[Claim, ...]:
-    """The paper's four claims of section 7 on ``roads`` (their own set points), then, when the eco formulation
-    ran, its goals on ``all_cases`` (every road and set point; default ``roads``), each decided by ``criteria``.
-    ``step_timings``: the AT-Eco-MPC's step timed alone per case key (:mod:`ecocruise.steptiming`), which the
-    eco step goal is decided by where given (else by the grid's runs)."""
+    """The paper's four claims of section 7 on ``roads`` (their own set points; the three about its LMPC only when
+    the paper's formulation ran), then, when the eco formulation ran, its goals on ``all_cases`` (every road and
+    set point; default ``roads``), each decided by ``criteria``. ``step_timings``: the AT-Eco-MPC's step timed alone
+    per case key (:mod:`ecocruise.steptiming`), which the eco step goal is decided by where given (else by the
+    grid's runs)."""
     c = criteria if criteria is not None else ClaimCriteria()
     cases = roads if all_cases is None else all_cases
-    claims = [_claim_dp_vs_pi(roads, c), _claim_atmpc_close(roads, c), _claim_no_single_gamma(roads, c),
-              _claim_step_time(roads, c)]
+    claims = [_claim_dp_vs_pi(roads, c)]
+    if any(r.kind == "lmpc" or r.label == "AT-MPC" for ex in roads for r in ex.runs):
+        # The paper's own formulation ran (a vehicle reproduced with the eco formulation alone has no LMPC).
+        claims += [_claim_atmpc_close(roads, c), _claim_no_single_gamma(roads, c), _claim_step_time(roads, c)]
     if any(r.label in _ECO_HOLDING or r.kind == "eco_lmpc" for ex in cases for r in ex.runs):
         claims += [_claim_eco_holds_speed(cases, c), _claim_eco_vs_pi(cases, c), _claim_eco_captures_dp(cases, c),
                    _claim_no_single_lambda(cases, c), _claim_eco_step_time(cases, c, step_timings or {})]

@@ -227,6 +227,17 @@ class FastsimVehicle:
                 "road_load": None if self.road_load is None else self.road_load.summary()}
 
 
+def _read_conventional(path: Path) -> tuple[dict[str, Any], float]:
+    """A conventional FASTSim vehicle file (FASTSim 3, or 2 converted by FASTSim 3) as its dict, and its engine power
+    ramp [s]."""
+    veh = import_fastsim().Vehicle.from_file(str(path))
+    if veh.veh_type() != "Conv":
+        raise ValueError(f"{path}: the cross-check needs a conventional (Conv) FASTSim vehicle, got "
+                         f"{veh.veh_type()!r}")
+    data = veh.to_dict()
+    return data, float(data["pt_type"]["Conv"]["fc"]["pwr_ramp_lag_seconds"])
+
+
 def shipped_vehicle(path: str | os.PathLike[str] | None = None, pwr_ramp_lag_s: float = 1.0) -> FastsimVehicle:
     """FASTSim's 2016 Ford Escape as in the file, with a ``pwr_ramp_lag_s`` engine power ramp.
 
@@ -241,19 +252,14 @@ def shipped_vehicle(path: str | os.PathLike[str] | None = None, pwr_ramp_lag_s: 
     FileNotFoundError
         When no path is given and none of the default places has the file.
     """
-    fsim = import_fastsim()
+    import_fastsim()  # the installation hint before any path is looked up
     if path is None:
         path = default_vehicle_path()
         if path is None:
             raise FileNotFoundError(f"FASTSim vehicle {VEHICLE_FILE_NAME} not found: set ${VEHICLE_PATH_ENV} or "
                                     "put it under shared/fastsim/ in or beside the repository")
     path = Path(path)
-    veh = fsim.Vehicle.from_file(str(path))
-    if veh.veh_type() != "Conv":
-        raise ValueError(f"{path}: the cross-check needs a conventional (Conv) FASTSim vehicle, got "
-                         f"{veh.veh_type()!r}")
-    data = veh.to_dict()
-    file_ramp = float(data["pt_type"]["Conv"]["fc"]["pwr_ramp_lag_seconds"])
+    data, file_ramp = _read_conventional(path)
     out = FastsimVehicle(name=str(data.get("name") or path.stem), variant="shipped", data_json=json.dumps(data),
                          source=str(path), file_pwr_ramp_lag_s=file_ramp)
     return out if file_ramp == pwr_ramp_lag_s else out.with_pwr_ramp(pwr_ramp_lag_s)
@@ -276,19 +282,14 @@ def line_haul_vehicle(path: str | os.PathLike[str] | None = None, mass_kg: float
     FileNotFoundError
         When no path is given and the file is nowhere to be found.
     """
-    fsim = import_fastsim()
+    import_fastsim()
     if path is None:
         path = default_vehicle_path(LINE_HAUL_FILE_NAME)
         if path is None:
             raise FileNotFoundError(f"FASTSim vehicle {LINE_HAUL_FILE_NAME} not found: put it under shared/fastsim/ "
                                     "in or beside the repository")
     path = Path(path)
-    veh = fsim.Vehicle.from_file(str(path))
-    if veh.veh_type() != "Conv":
-        raise ValueError(f"{path}: the cross-check needs a conventional (Conv) FASTSim vehicle, got "
-                         f"{veh.veh_type()!r}")
-    data = veh.to_dict()
-    file_ramp = float(data["pt_type"]["Conv"]["fc"]["pwr_ramp_lag_seconds"])
+    data, file_ramp = _read_conventional(path)
     if not (math.isfinite(mass_kg) and mass_kg > 0):
         raise ValueError(f"mass_kg must be positive, got {mass_kg!r}")
     extra = float(mass_kg) - float(data["mass_kilograms"])
