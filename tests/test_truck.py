@@ -56,14 +56,15 @@ def test_pi_climbs_the_whole_i70_in_lower_gears() -> None:
     run = simulate(road, PI(params=truck), 25.0)
     v, gear, pos = np.asarray(run.v_mps), np.asarray(run.gear), np.asarray(run.position_m)
     assert not run.failed.any() if hasattr(run.failed, "any") else not run.failed
-    # Up the Front Range (7 % at 40 t) the 350 kW engine holds about 10.6 m/s in a lower gear, and never stalls.
+    # Up the Front Range (6.5 % at km 13) the 350 kW engine pulls the 40 t at about 10.3 m/s in 7th gear; no stall.
     assert gear.min() <= 8
     assert 9.0 < v.min() < 13.0
-    # Past the climbs it regains its set point in top gear (the last 5 km before the end margin).
-    tail = (pos > road.length_m - 8000.0) & (pos < road.length_m - 3000.0)
-    print(json.dumps({"v_min_mps": float(v.min()), "gear_min": int(gear.min())}))
-    assert tail.any()
-
+    # After the climb it regains its set point (within 0.5 m/s), and on the descents it holds it within 3 m/s
+    # (the brakes take what engine braking cannot).
+    i = int(np.argmin(v))
+    assert np.any(np.abs(v[i:] - 25.0) < 0.5)
+    assert v.max() < 28.0
+    print(json.dumps({"v_min_mps": float(v.min()), "at_km": float(pos[i] / 1000.0), "gear_min": int(gear.min())}))
 
 def test_a_climb_that_forces_the_truck_off_its_band_is_pulled_with_its_lower_gears() -> None:
     import dataclasses
