@@ -22,7 +22,8 @@ from ecocruise.road import Road, synthetic_road
 from ecocruise.vehicle import FORD_ESCAPE_2015, equilibrium_torque_nm, max_tractive_torque_6th_nm, step_speed
 
 P = FORD_ESCAPE_2015
-I70 = Path("/work/shared/roads/i70_golden_to_vail.csv")
+#: The shared roads live in the repository's sibling ``shared/`` (absent in a user's clone).
+I70 = Path(__file__).resolve().parents[2] / "shared" / "roads" / "i70_golden_to_vail.csv"
 
 #: The torque cap of the steep-climb cases [Nm]: it holds 17.1 m/s on +12 %, below the band's 22 m/s.
 CAP_NM = 430.0
@@ -195,7 +196,7 @@ def test_soft_band_is_exact_on_rp1(method):
 # ---------------------------------------------------------------------------------------------------
 
 @pytest.mark.slow
-@pytest.mark.skipif(not I70.exists(), reason="the I-70 road file is not available")
+@pytest.mark.skipif(not I70.is_file(), reason="../shared/roads/i70_golden_to_vail.csv is absent (a user's clone)")
 @pytest.mark.parametrize("v_ref", [20.0, 25.0])
 def test_i70_completes(v_ref):
     """The whole I-70 solves at 20 and 25 m/s (it used to raise "no feasible speed profile").
