@@ -275,7 +275,12 @@ def test_simulate_takes_the_dps_method_and_bounds(capsys, short_road_csv):
     assert code == 0, err
     exact = json.loads(out)
     assert exact["controller"] == lagrange["controller"] == "DP"
-    assert exact["fuel_kg"] != lagrange["fuel_kg"] and abs(exact["avg_speed_mps"] - 25.0) < 1.0
+    # --dp-method reaches the DP: the exact method (the per-step average bounds enforced, values interpolated)
+    # replays 0.071 % below the Lagrange plan on this road (0.18846 against 0.18859 kg), 0.013 m/s slower.
+    assert exact["fuel_kg"] < lagrange["fuel_kg"]
+    assert exact["fuel_kg"] == pytest.approx(lagrange["fuel_kg"], rel=2.1e-3)
+    assert exact["avg_speed_mps"] == pytest.approx(lagrange["avg_speed_mps"], abs=0.04)
+    assert abs(exact["avg_speed_mps"] - 25.0) < 0.66  # measured +0.221 m/s
     # A narrower speed band reaches the DP that PT-Eco-MPC learns from.
     code, out, err = run(capsys, *base, "--controller", "ptmpc", "--v-min", "24.5", "--v-max", "25.5")
     assert code == 0, err
