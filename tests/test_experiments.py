@@ -269,8 +269,24 @@ def test_results_json_schema(tiny):
     assert [c["key"] for c in d["claims"]] == ["dp_vs_pi", "atmpc_close", "no_single_gamma", "step_time",
                                                "eco_holds_speed", "eco_vs_pi", "eco_captures_dp", "no_single_lambda",
                                                "eco_step_time"]
+    criteria = d["settings"]["criteria"]
     for c in d["claims"]:
-        assert c["held"] in (True, False, None) and isinstance(c["criterion"], str) and c["measured"]
+        # Every claim is decided on the tiny run (None would mean it could not be evaluated).
+        assert isinstance(c["held"], bool) and isinstance(c["criterion"], str) and c["measured"], c["key"]
+        assert isinstance(c["value"], float) and math.isfinite(c["value"]), c["key"]
+    claims = {c["key"]: c for c in d["claims"]}
+    # The verdicts follow from the rows: the mean DP replay saving on the primary roads (measured 2.91 %) ...
+    primary = {r["key"] for r in d["roads"] if r["primary"]}
+    dp_savings = [r["saving_vs_pi_equal_speed_pct"] for r in rows
+                  if r["kind"] == "dp" and f"{r['road']}@{r['v_ref_mps']:g}" in primary]
+    lo, hi = criteria["dp_vs_pi_pct"]
+    assert claims["dp_vs_pi"]["value"] == pytest.approx(float(np.mean(dp_savings)), abs=1e-12)
+    assert claims["dp_vs_pi"]["held"] is (lo <= claims["dp_vs_pi"]["value"] <= hi)
+    # ... and the largest |avg - Vref| of the eco runs with the average-speed feedback (measured 0.916 m/s).
+    worst = max(abs(r["avg_speed_mps"] - r["v_ref_mps"]) for r in rows
+                if r["controller"] in ("Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC"))
+    assert claims["eco_holds_speed"]["value"] == pytest.approx(worst, abs=1e-12)
+    assert claims["eco_holds_speed"]["held"] is (worst <= criteria["speed_tolerance_mps"])
     for k in ("network_s", "grid_s", "road_rp1@30_s", "road_rp1@25_s", "road_arp@25_s", "figures_s", "report_s",
               "total_s"):
         assert isinstance(d["timings_s"][k], float) and d["timings_s"][k] >= 0
@@ -294,10 +310,60 @@ def test_pi_is_on_its_own_line(tiny):
     for e in tiny.result.roads:
         line = e.pi_line
         assert line.is_monotone()
-        assert line.residual_rms_pct < 0.5
+        assert line.residual_rms_pct < 0.03  # measured 0.0100 % at most (rp1@30)
+        assert line.residual_max_pct < 0.05  # measured 0.0159 % at most (rp1@30)
         # PI itself is one of the line's points: its equal-speed saving is the fit's residual there.
-        assert abs(e.run("PI").saving_vs_pi_equal_speed_pct) < 0.1
+        assert abs(e.run("PI").saving_vs_pi_equal_speed_pct) < 0.007  # measured 0.0022 % at most (rp1@30)
         assert e.run("PI").avg_speed_diff_to_pi_mps == 0.0
+        # PI holds its set point on average: measured -0.008 (rp1@30), -0.009 (rp1@25), +0.031 m/s (arp@25).
+        assert e.run("PI").metrics.avg_speed_mps == pytest.approx(e.v_ref_mps, abs=0.1)
+
+
+def test_the_tiny_run_is_physical(tiny):
+    """The physics of the tiny run, not only its schema: the DP is the optimum the MPCs approach, the eco runs
+    cruise where the DP does, and the kinetic-energy correction bills the change of kinetic energy."""
+    from ecocruise.vehicle import FORD_ESCAPE_2015
+
+    mass = FORD_ESCAPE_2015.powertrain.mass_kg  # the effective mass in 6th gear, 2000 kg
+    for e in tiny.result.roads:
+        runs = {r.label: r for r in e.runs}
+        assert all(r.metrics is not None and r.error is None for r in runs.values()), e.key
+        dp = e.run("DP")
+        # The DP replay saves against PI at equal speed: measured +3.88 (rp1@30), +7.40 (rp1@25), +1.95 % (arp@25).
+        assert dp.saving_vs_pi_equal_speed_pct > 0.65, e.key
+        # The DP is the optimum: no MPC saves much more at equal speed. Measured worst margin (DP minus the
+        # best MPC): -0.21 pp (rp1@30, LMPC), -0.69 pp (rp1@25, LMPC gamma=0.0195), +0.10 pp (arp@25, AT-MPC);
+        # the replay is open loop on the plant and the PI line is extrapolated, so the DP can trail a little.
+        for label, r in runs.items():
+            if r.kind in ("pi", "dp"):
+                continue
+            margin = dp.saving_vs_pi_equal_speed_pct - r.saving_vs_pi_equal_speed_pct
+            assert margin > -2.1, (e.key, label, margin)
+        # The eco runs with the average-speed feedback cruise at the DP's average speed on the evaluated
+        # stretch (which on rp1 lies about 0.9 m/s above Vref: measured DP replay 30.91 and 25.89 m/s, arp
+        # 24.92 m/s). Measured largest |eco - DP|: 0.186 (rp1@30), 0.139 (rp1@25), 0.117 m/s (arp@25).
+        for label in ("Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC"):
+            avg = runs[label].metrics.avg_speed_mps
+            assert avg == pytest.approx(dp.metrics.avg_speed_mps, abs=0.55), (e.key, label)
+            # ... and inside the band around Vref (measured 0.916 m/s at most, rp1@30 AT-Eco-MPC).
+            assert abs(avg - e.v_ref_mps) < 1.5, (e.key, label)
+        for label, r in runs.items():
+            m = r.metrics
+            # The run starts at Vref; the KE correction bills its change of kinetic energy m V^2 / 2 at the
+            # marginal fuel per joule k, and fuel_ke = fuel + correction (measured to 1e-12 relative).
+            assert m.v_start_mps == e.v_ref_mps, (e.key, label)
+            dke_j = 0.5 * mass * (m.v_end_mps ** 2 - m.v_start_mps ** 2)
+            assert m.ke_correction_kg == pytest.approx(-m.ke_factor_kg_per_j * dke_j, rel=1e-9, abs=1e-15)
+            assert m.fuel_ke_kg == pytest.approx(m.fuel_kg + m.ke_correction_kg, rel=1e-12)
+            # Ending faster than Vref is credited, ending slower billed.
+            assert (m.ke_correction_kg < 0) == (m.v_end_mps > m.v_start_mps), (e.key, label)
+            # The plant's energy audit closes (measured 6.0e-15 relative at most).
+            assert abs(m.energy_residual_rel) < 2e-14, (e.key, label)
+            assert m.time_s * m.avg_speed_mps == pytest.approx(m.distance_m, rel=1e-12)
+        # k is the marginal fuel per wheel joule in steady cruise at Vref (measured 5.52e-8 kg/J at 30 m/s,
+        # 5.38e-8 at 25 m/s): one value per set point, shared by every run.
+        ks = {r.metrics.ke_factor_kg_per_j for r in runs.values()}
+        assert len(ks) == 1 and 4e-8 < ks.pop() < 7e-8, e.key
 
 
 def test_gaps_are_to_the_frontiers_of_the_evaluated_stretch(tiny):
