@@ -8,7 +8,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from ecocruise import dp
@@ -386,6 +386,11 @@ def test_checkpointed_exact_equals_stored(rp1_piece):
 # ---------------------------------------------------------------------------------------------------
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# Fixed cases of each refusal: an average target "auto" leaves hard (Lagrange), the exact method's lag bounds,
+# and a climb the cap cannot make (measured on random draws of these ranges: 10, 27 and 1 in 300).
+@example(seed=4068, n=11, v_ref=29.92, dv=2.76, dv_avg=1.48, t_max=120.0, method="lagrange", end_at_ref=False)
+@example(seed=6758, n=11, v_ref=29.73, dv=1.09, dv_avg=0.72, t_max=120.0, method="exact", end_at_ref=True)
+@example(seed=1407, n=34, v_ref=15.52, dv=2.69, dv_avg=0.40, t_max=120.0, method="exact", end_at_ref=True)
 @given(seed=st.integers(0, 10_000), n=st.integers(5, 40), v_ref=st.floats(15.0, 32.0),
        dv=st.floats(1.0, 3.0), dv_avg=st.floats(0.2, 2.0), t_max=st.floats(120.0, 249.5),
        method=st.sampled_from(["lagrange", "exact"]), end_at_ref=st.booleans())
@@ -405,8 +410,23 @@ def test_bounds_hold_on_random_roads(seed, n, v_ref, dv, dv_avg, t_max, method, 
             hard = None
         try:
             auto = solve_dp(road, v_ref, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
-        except DPInfeasibleError:
+        except DPInfeasibleError as exc:
+            # The soft band refuses only what the module documents as infeasible (the lag bounds of the exact
+            # method stay hard, and a climb the torque bound cannot make at all), or, with the Lagrange method,
+            # an average-speed target that "auto" leaves hard while the band itself has a path: the soft
+            # problem solves that one and reports the shortfall.
             assert hard is None
+            msg = str(exc)
+            if "cannot be climbed" in msg:
+                return
+            if method == "exact":
+                assert "per-step average-speed bounds cannot all be met" in msg, msg
+                return
+            assert "terminal average speed target cannot be met" in msg, msg
+            soft = solve_dp(road, v_ref, bounds=bounds, method=method,
+                            grid=DPGrid(v_step_mps=0.25, soft_speed_band="always"))
+            assert soft.soft_band and soft.avg_speed_shortfall_mps > 0.0
+            _check_soft_report(soft, road)
             return
     if hard is not None:
         # A feasible hard band is solved exactly as with the band hard.
@@ -419,6 +439,24 @@ def test_bounds_hold_on_random_roads(seed, n, v_ref, dv, dv_avg, t_max, method, 
     else:
         assert auto.soft_band
         _check_soft_report(auto, road)
+
+
+@pytest.mark.xfail(strict=True, raises=DPInfeasibleError,
+                   reason="'auto' softens only a band without a path: an average target the band cannot reach "
+                          "still raises, where 'always' solves it and reports the shortfall")
+def test_auto_softens_an_unreachable_average_target():
+    """A climb at a 120 Nm cap keeps the band but not the average (29.69 m/s at most against 29.92): the soft
+    problem misses it by 0.277 m/s; "auto" should give that solution, as the README says a road is never refused."""
+    rng = np.random.default_rng(4068)
+    road = Road("random", 30.0, np.clip(np.cumsum(rng.normal(0.0, 0.01, 11)), -0.05, 0.05))
+    bounds = DPBounds.around(29.92, speed_halfwidth_mps=2.76, avg_speed_halfwidth_mps=1.48, torque_max_nm=120.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DPSpeedBandWarning)
+        warnings.simplefilter("ignore", DPBoundsViolationWarning)
+        soft = solve_dp(road, 29.92, bounds=bounds, grid=DPGrid(v_step_mps=0.25, soft_speed_band="always"))
+        assert soft.avg_speed_shortfall_mps == pytest.approx(0.277, abs=0.01)
+        auto = solve_dp(road, 29.92, bounds=bounds, grid=DPGrid(v_step_mps=0.25))
+    assert auto.soft_band and auto.avg_speed_shortfall_mps == pytest.approx(soft.avg_speed_shortfall_mps)
 
 
 def test_lagrange_falls_back_to_exact_on_a_degenerate_descent():
