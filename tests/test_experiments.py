@@ -835,9 +835,11 @@ def test_reproduce_vehicles_runs_each_and_compares_them(tmp_path, monkeypatch):
         rows = list(csv.DictReader(fh))
     assert {r["vehicle_key"] for r in rows} == {"paper-escape", "crossover-1p4t"}
     assert {r["controller"] for r in rows} >= {"DP", "PT-MPC", "AT-MPC", "Eco-MPC", "PT-Eco-MPC", "AT-Eco-MPC"}
-    # The savings differ between the vehicles: the fuel map is part of the result.
+    # The savings differ between the vehicles: the fuel map is part of the result. The crossover's DP replay
+    # saves more against its PI at equal speed: measured 5.38 % against the Escape's 3.88 % (1.51 pp).
     by = {(r["vehicle_key"], r["controller"]): float(r["saving_vs_pi_equal_speed_pct"]) for r in rows}
-    assert by[("paper-escape", "DP")] != by[("crossover-1p4t", "DP")]
+    assert by[("paper-escape", "DP")] == pytest.approx(3.88, abs=0.1)  # the tiny run's rp1@30 (3.876 %)
+    assert 0.5 < by[("crossover-1p4t", "DP")] - by[("paper-escape", "DP")] < 4.5
     # Each report names its vehicle and its steady-cruise economy.
     report = (out / VEHICLES_DIRNAME / "crossover-1p4t" / OUTPUT_FILES["report_html"]).read_text()
     assert "<b>Vehicle:</b> Compact crossover, 1.4 L turbo" in report and "mpg" in report
