@@ -140,7 +140,10 @@ def test_linear_fuel_fit_quality():
     assert lm.c2 > 0 and lm.c1 > 0
     slope_t = P.lambda2 + 2 * P.lambda3 * 0.5 * (lo + hi) + P.lambda4 * 30.0  # d mdot/dT at the region centre
     assert lm.c2 == pytest.approx(slope_t, rel=0.02)
-    assert float(lm.fuel_kg_h(0.0, 0.0)) == pytest.approx(4.52, abs=0.5)
+    # At the operating point the plane, fitted over the whole torque range of a convex map, lies above the
+    # map's 4.525 kg/h: measured 4.793 kg/h, 0.268 kg/h above.
+    above = float(lm.fuel_kg_h(0.0, 0.0)) - float(fuel_rate_kg_h(30.0, lm.torque0_nm, P))
+    assert 0.09 < above < 0.5
 
 
 @pytest.mark.parametrize("field,value", [("alpha0", -1.0), ("alpha2", -0.1), ("alpha1", float("nan"))])
