@@ -180,8 +180,10 @@ def test_lambda0_is_the_stationary_point_of_fuel_plus_time_per_metre(v_ref: floa
         assert st.ke_value_g_per_mj == pytest.approx(k_map, rel=1e-6)
     else:                                                         # the secant's slope, above the map's
         assert k_map < st.ke_value_g_per_mj < 1.15 * k_map
-    # The map's own steady-cruise price differs by the map's direct speed dependence (a few %).
-    assert st.map_lambda_kg_s == pytest.approx(st.lambda0_kg_s, rel=0.25)
+    # The map's own steady-cruise price lies below lambda0 by the map's direct speed dependence: measured
+    # -14.9 % (20 m/s), -6.0 % (25), -3.3 % (30), -2.9 % (32); within 3x of that (at most 25 %), a third of it at least.
+    measured = {20.0: -0.149, 25.0: -0.0598, 30.0: -0.0327, 32.0: -0.0293}[v_ref]
+    assert max(3.0 * measured, -0.25) < st.map_lambda_kg_s / st.lambda0_kg_s - 1.0 < measured / 3.0
 
 
 def test_documented_steady_cruise_figures() -> None:
