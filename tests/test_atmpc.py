@@ -56,9 +56,10 @@ def test_atmpc_runs_and_uses_the_tuners_gamma(model: tuple[GammaTuner, Path], ro
     assert np.all(res.compute_ms > 0) and np.isfinite(m.step_ms_median) and np.isfinite(m.step_ms_p99)
     assert np.all(res.compute_ms >= res.solve_ms)
     assert m.step_ms_median >= m.solve_ms_median
-    # A working cruise controller: it holds the average speed and keeps the band.
-    assert m.avg_speed_mps == pytest.approx(V_REF_MPS, abs=1.0)
-    assert m.speed_violation_max_mps < 0.5
+    # A working cruise controller: it holds the average speed and keeps the band. Measured +0.007 m/s on rp1,
+    # +0.327 m/s on arp.
+    assert m.avg_speed_mps == pytest.approx(V_REF_MPS, abs={"rp1": 0.025, "arp": 0.98}[road_name])
+    assert m.speed_violation_max_mps < 0.015  # measured 0.0048 m/s on rp1, 0 on arp
 
 
 def test_cli_simulate_atmpc_with_model(model: tuple[GammaTuner, Path], capsys: pytest.CaptureFixture[str]) -> None:

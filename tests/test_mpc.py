@@ -197,7 +197,7 @@ def test_reference_change_relinearizes_and_caches() -> None:
     sol = mpc.solve(25.0, np.zeros(N), 0.002, v_ref_mps=25.0)
     assert mpc.v_ref_mps == 25.0 and mpc.linear_model.v0_mps == 25.0
     assert sol.v_ref_mps == 25.0
-    assert sol.mean_speed_mps == pytest.approx(25.0, abs=1.0)
+    assert sol.mean_speed_mps == pytest.approx(25.0, abs=0.5)  # measured 24.83 m/s (-0.169)
     assert mpc.v_min_mps == 22.0 and mpc.v_max_mps == 28.0
     mpc.solve(30.0, np.zeros(N), 0.002, v_ref_mps=30.0)
     assert mpc.linear_model is model_30
