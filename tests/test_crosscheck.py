@@ -222,10 +222,13 @@ def test_pi_on_rp1_fuel_is_in_a_plausible_band(rp1_runs, rp1_13km, shipped, matc
         assert abs(run.ascent.error_j) < 1000.0
         assert abs(run.distance_rel_error) < 1e-4
     print(f"\nFASTSim / ecocruise fuel, PI at 25 m/s on the first 10 km of rp1: {ratios}")
-    # Measured: 1.21 (shipped Escape) and 1.32 (matched body); ecocruise's map gives 53.8 mpg in steady cruise
-    # at 25 m/s where FASTSim's EPA-calibrated engine gives 44.0 (shipped) and 39.9 (matched).
-    for ratio in ratios.values():
-        assert 0.75 < ratio < 1.5
+    # Measured: 1.204 (shipped Escape) and 1.317 (matched body); ecocruise's map gives 53.76 mpg in steady
+    # cruise at 25 m/s where FASTSim's EPA-calibrated engine gives 44.0 (shipped) and 39.9 (matched): on this
+    # near-steady run the ratio follows the steady-cruise economies (1.222 and 1.347), 1.4 % and 2.2 % below.
+    steady = {"shipped": 53.76 / 44.0, "matched": 53.76 / 39.9}
+    tolerance = {"shipped": 0.045, "matched": 0.07}
+    for variant, ratio in ratios.items():
+        assert ratio == pytest.approx(steady[variant], rel=tolerance[variant]), variant
     assert ratios["matched"] > ratios["shipped"]  # heavier, more road load
 
 
