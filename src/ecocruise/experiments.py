@@ -468,7 +468,9 @@ class RoadExperiment:
         plant, kinetic-energy corrected
     pi_line : PI's fuel_ke per km against average speed (None if too few PI runs finished)
     pretuned : DP over the whole road within the LMPC's torque bounds and gamma(k) by inverse optimization
-        (PT-MPC)
+        (PT-MPC); None where the paper's formulation was not evaluated
+    pretuned_eco : the eco MPC's lambda(k) by inverse optimization (PT-Eco-MPC,
+        :class:`~ecocruise.inverse_eco.PretunedLambda`); None where the eco formulation was not evaluated
     dp : the vehicle's DP optimum over the whole road (its own torque range), replayed open loop ("DP")
     gammas : the fixed LMPC weights swept [-]
     predicted_gamma : the paper network's gamma at every segment of ``road`` [-] (nan without it)
@@ -495,6 +497,7 @@ class RoadExperiment:
     pi_runs: tuple[ControllerRun, ...] = ()
     dp: DPSolution | None = None
     predicted_lambda_ratio: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    pretuned_eco: object | None = None
 
     @property
     def key(self) -> str:
@@ -653,6 +656,7 @@ class _PretuneTask:
     eco: bool = False
     dp_method: str = "lagrange"
     dp_speed_halfwidth_mps: float = 3.0
+    paper: bool = True
 
 
 @dataclass(frozen=True)
@@ -732,12 +736,16 @@ def _grid_task(task: object) -> _TaskOutcome:
             # vehicle's own optimum (it may climb with a kickdown's force).
             cfg = task.mpc_config
             half = task.dp_speed_halfwidth_mps
-            pre = pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config, dp_method=task.dp_method,
-                                 dp_bounds=DPBounds.around(task.v_ref_mps, speed_halfwidth_mps=half,
-                                                           torque_min_nm=cfg.torque_min_nm,
-                                                           torque_max_nm=cfg.torque_max_nm))
+            pre = None
+            if task.paper:  # the paper's formulation is evaluated (a vehicle may run the eco one alone)
+                pre = pretuned_gamma(task.road, task.v_ref_mps, task.params, task.mpc_config,
+                                     dp_method=task.dp_method,
+                                     dp_bounds=DPBounds.around(task.v_ref_mps, speed_halfwidth_mps=half,
+                                                               torque_min_nm=cfg.torque_min_nm,
+                                                               torque_max_nm=cfg.torque_max_nm))
             vehicle_dp = solve_dp(task.road, task.v_ref_mps, task.params, method=task.dp_method,
-                                  bounds=DPBounds.around(task.v_ref_mps, speed_halfwidth_mps=half))
+                                  bounds=DPBounds.around(task.v_ref_mps, speed_halfwidth_mps=half,
+                                                         torque_min_nm=cfg.torque_min_nm))
             pre_eco = None
             if task.eco:
                 from .inverse_eco import eco_dp_bounds, pretuned_lambda
@@ -853,7 +861,8 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     wave1: list[object] = []
     for i, c in enumerate(cases):
         wave1.append(_PretuneTask(i, c.road, c.v_ref_mps, params, mpc_cfg, eco="eco" in cfg.formulations,
-                                  dp_method=cfg.dp_method, dp_speed_halfwidth_mps=cfg.dp_speed_halfwidth_mps))
+                                  dp_method=cfg.dp_method, dp_speed_halfwidth_mps=cfg.dp_speed_halfwidth_mps,
+                                  paper="paper" in cfg.formulations))
         wave1.append(_FrontierTask(i, evaluated[i], c.v_ref_mps,
                                    tuple(float(x) for x in frontier_targets(c.v_ref_mps, cfg.n_frontier,
                                                                             cfg.frontier_halfwidth_mps)), params,
@@ -929,19 +938,22 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
                 pre_eco.append(outcome.value[2])  # type: ignore[index]
             else:
                 fronts.append(outcome.value)  # type: ignore[arg-type]
-        gammas = [gamma_sweep(p.inverse, cfg.n_gammas, cfg.gamma_percentiles) for p in pre]
+        gammas = [np.zeros(0) if p is None else gamma_sweep(p.inverse, cfg.n_gammas, cfg.gamma_percentiles)
+                  for p in pre]
         tuners = {f: (t() if callable(t) and not hasattr(t, "predict_one") else t) for f, t in tuners.items()}
         for f in cfg.formulations:
             _check_tuner(tuners[f], f)
         for i, c in enumerate(cases):
             p, fr = pre[i], fronts[i]
             ok = fr.plant_ok
-            say(f"{c.key}: DP {vehicle_dp[i].fuel_kg:.4f} kg (model; {p.dp.fuel_kg:.4f} kg within the MPC's torque "
-                f"bounds) in {p.dp.runtime_s + vehicle_dp[i].runtime_s:.1f} s; frontier "
+            within = ("" if p is None else f"; {p.dp.fuel_kg:.4f} kg within the MPC's torque bounds")
+            dp_s = vehicle_dp[i].runtime_s + (0.0 if p is None else p.dp.runtime_s)
+            sweep = "" if p is None else f"; gamma sweep {gammas[i][0]:.3g}..{gammas[i][-1]:.3g}"
+            say(f"{c.key}: DP {vehicle_dp[i].fuel_kg:.4f} kg (model{within}) in {dp_s:.1f} s; frontier "
                 f"{fr.model_fuel_ke_kg.min():.4f}..{fr.model_fuel_ke_kg.max():.4f} kg KE-corrected over "
                 f"{fr.model_avg_speed_mps.min():.2f}..{fr.model_avg_speed_mps.max():.2f} m/s, on the plant within "
                 f"{np.nanmax(np.abs(fr.plant_vs_model_pct), initial=math.nan):.3f} % ({int(ok.sum())}/{ok.size} "
-                f"replays); gamma sweep {gammas[i][0]:.3g}..{gammas[i][-1]:.3g}")
+                f"replays){sweep}")
         wave2: list[object] = []
         for i, c in enumerate(cases):
             plan: list[tuple[str, str, float]] = [("DP", "dp", 0.0)]
@@ -974,7 +986,7 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     for i, c in enumerate(cases):
         ex = _assemble_case(c, evaluated[i], pre[i], fronts[i], gammas[i], pi_runs[i], main_runs[i], tuners, cfg,
                             params, timings[i], tuple(sorted(caught[i])))
-        experiments.append(replace(ex, dp=vehicle_dp[i]))
+        experiments.append(replace(ex, dp=vehicle_dp[i], pretuned_eco=pre_eco[i]))
     for ex in experiments:
         for message in ex.warnings:
             # The Lagrange DP's per-step average-speed report is about bounds it does not enforce by design
@@ -985,7 +997,8 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     return tuple(experiments)
 
 
-def _assemble_case(case: EvalCase, evaluated: Road, pre: PretunedGamma, frontier: Frontier, gammas: np.ndarray,
+def _assemble_case(case: EvalCase, evaluated: Road, pre: PretunedGamma | None, frontier: Frontier,
+                   gammas: np.ndarray,
                    pi_outcomes: list[tuple[_RunTask, object]], outcomes: list[tuple[_RunTask, object]],
                    tuners: dict, cfg: ReproduceConfig, params: VehicleParams, timings: dict[str, float],
                    caught: tuple[str, ...]) -> RoadExperiment:

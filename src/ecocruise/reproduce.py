@@ -504,7 +504,14 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         rp.plot_savings_vs_set_point(roads_done, staged["fig_savings"])
         first = roads_done[0]
         rp.plot_trajectories(first, staged["fig_trajectories"])
-        rp.plot_inverse(first.pretuned.inverse, first.road, staged["fig_gamma"], predicted=first.predicted_gamma)
+        if first.pretuned is not None:
+            rp.plot_inverse(first.pretuned.inverse, first.road, staged["fig_gamma"], predicted=first.predicted_gamma)
+        else:  # the eco formulation alone: its lambda(k), and the network's lambda/lambda0 times lambda0
+            from .eco import nominal_lambda_kg_s
+
+            lam0 = float(nominal_lambda_kg_s(first.v_ref_mps, cfg.vehicle))
+            rp.plot_inverse(first.pretuned_eco.inverse, first.road, staged["fig_gamma"],
+                            predicted=lam0 * np.asarray(first.predicted_lambda_ratio, dtype=float))
         rp.plot_network(tuple(networks.values()), staged["fig_network"])
         timings["figures_s"] = time.perf_counter() - t0
         timings["total_s"] = time.perf_counter() - t_start
