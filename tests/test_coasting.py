@@ -14,11 +14,11 @@ from hypothesis import strategies as st
 from ecocruise.coasting import HONEST_COAST, IDEAL_COAST, DriveMode, coast_model_named
 from ecocruise.eco import CoastRule, CoastState, EcoMPC
 from ecocruise.fuel_hull import coast_geometry, fuel_hull
+from ecocruise.gears import engine_fuel_rate_in_gear_kg_h
 from ecocruise.vehicle import (
     FORD_ESCAPE_2015,
     VehicleParams,
     cut_torque_6th_nm,
-    engine_fuel_rate_in_gear_kg_h,
     engine_fuel_rate_kg_h,
     engine_speed_rad_s,
     fuel_rate_kg_h,

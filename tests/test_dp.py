@@ -24,11 +24,10 @@ from ecocruise.dp import (
     dp_frontier,
     solve_dp,
 )
+from ecocruise.gears import engine_fuel_rate_in_gear_kg_h, max_tractive_torque_6th_nm
 from ecocruise.road import Road, synthetic_road
 from ecocruise.vehicle import (
     FORD_ESCAPE_2015,
-    engine_fuel_rate_in_gear_kg_h,
-    max_tractive_torque_6th_nm,
     neutral_fuel_rate_kg_h,
     reengage_fuel_kg,
     stage_fuel_kg,

@@ -18,8 +18,9 @@ from ecocruise.dp import (
     DPSpeedBandWarning,
     solve_dp,
 )
+from ecocruise.gears import max_tractive_torque_6th_nm
 from ecocruise.road import Road, synthetic_road
-from ecocruise.vehicle import FORD_ESCAPE_2015, equilibrium_torque_nm, max_tractive_torque_6th_nm, step_speed
+from ecocruise.vehicle import FORD_ESCAPE_2015, equilibrium_torque_nm, step_speed
 
 P = FORD_ESCAPE_2015
 #: The shared roads live in the repository's sibling ``shared/`` (absent in a user's clone).

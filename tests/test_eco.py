@@ -371,7 +371,7 @@ def test_plan_is_consistent_with_the_linear_model_and_the_bounds() -> None:
         dv, dT = sol.v_mps - lm.v0_mps, sol.torque_nm - lm.torque0_nm
         np.testing.assert_allclose(dv[1:], lm.step(dv[:-1], dT, grade), atol=1e-9)
         # Below the band the plan may pull with what the lower gears give at the measured speed.
-        from ecocruise.vehicle import max_tractive_torque_6th_nm
+        from ecocruise.gears import max_tractive_torque_6th_nm
 
         top = mpc.torque_max_nm if v >= mpc.v_min_mps else max(mpc.torque_max_nm,
                                                                 float(max_tractive_torque_6th_nm(v, P)))
@@ -380,7 +380,7 @@ def test_plan_is_consistent_with_the_linear_model_and_the_bounds() -> None:
 
 
 def test_the_plan_may_climb_with_the_powertrains_force() -> None:
-    from ecocruise.vehicle import max_tractive_torque_6th_nm
+    from ecocruise.gears import max_tractive_torque_6th_nm
 
     mpc = EcoMPC(P, 30.0)
     band = np.linspace(30.0 - mpc.config.band_below_mps, 30.0 + mpc.config.band_above_mps, 301)

@@ -79,7 +79,8 @@ def _check_output_path(path: str | None, flag: str, folder: bool) -> None:
 
 def _check_set_point(v_ref_mps: float, vehicle=None) -> None:  # noqa: ANN001
     """A set point must be positive and one the vehicle can hold on the flat (else one error line, exit 2)."""
-    from .vehicle import FORD_ESCAPE_2015, max_sustained_speed_mps
+    from .gears import max_sustained_speed_mps
+    from .vehicle import FORD_ESCAPE_2015
 
     if v_ref_mps <= 0:
         raise ValueError(f"--v-ref must be a positive speed [m/s], got {v_ref_mps:g}")

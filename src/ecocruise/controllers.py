@@ -115,7 +115,7 @@ class PIGains:
     ki_nm_per_m : integral gain [Nm per (m/s * s)] = [Nm/m]
     torque_min_nm : lower output limit [Nm]
     torque_max_nm : upper output limit [Nm], or None (default): what the powertrain delivers at the current speed
-        in any gear, ``T6_max(V)`` (:func:`~ecocruise.vehicle.max_tractive_torque_6th_nm`), so that a climb gets
+        in any gear, ``T6_max(V)`` (:func:`~ecocruise.gears.max_tractive_torque_6th_nm`), so that a climb gets
         a kickdown's force, as a production cruise control that requests wheel torque does; the integrator
         stops at the limits (anti-windup)
 
@@ -161,7 +161,7 @@ def _t_max_floor_nm(params: VehicleParams) -> float:
     reach the bound. The minimum over a 1 mm/s grid, less 1 Nm (T6_max is piecewise linear in V with slopes of a
     few Nm per m/s, so it cannot dip further between grid points).
     """
-    from .vehicle import max_tractive_torque_6th_nm
+    from .gears import max_tractive_torque_6th_nm
 
     v = np.arange(0.0, _T_MAX_FLOOR_SPEED_MPS + 1e-9, 1e-3)
     return float(np.min(max_tractive_torque_6th_nm(v, params))) - 1.0
@@ -197,7 +197,7 @@ class PI:
         self._feedforward = float(equilibrium_torque_nm(v_ref_mps, 0.0, self.params))
 
     def _t_max(self, v_mps: float) -> float:
-        from .vehicle import max_tractive_torque_6th_nm
+        from .gears import max_tractive_torque_6th_nm
 
         return float(max_tractive_torque_6th_nm(v_mps, self.params))
 

@@ -81,13 +81,13 @@ The torque ``T`` of eq. 8 is the 6th-gear-equivalent request of every controller
 powertrain, not with 6th gear alone:
 
 * Upper torque bound (8e): ``T <= T6_max(V)``, the most force any gear delivers at the stage's start speed
-  (:func:`~ecocruise.vehicle.max_tractive_torque_6th_nm`: full load times ``i_g / i6``, over the gears
+  (:func:`~ecocruise.gears.max_tractive_torque_6th_nm`: full load times ``i_g / i6``, over the gears
   within idle and 95 % of the rev limit; 602 Nm at 30 m/s in 3rd gear), instead of the engine's 249.5 Nm
   peak in 6th gear (about 1.57 kN at the wheel). An explicit ``DPBounds.torque_max_nm`` caps it:
   ``T <= min(torque_max_nm, T6_max(V))``.
 * Fuel: where the schedule holds 6th gear for the stage's torque at its start speed
-  (:func:`~ecocruise.vehicle.gear_for_force`, the rule of ``Plant._initial_gear``), eq. 2 itself, bit for
-  bit. Elsewhere the engine map (:func:`~ecocruise.vehicle.engine_fuel_rate_in_gear_kg_h`: engine torque
+  (:func:`~ecocruise.gears.gear_for_force`, the rule of ``Plant._initial_gear``), eq. 2 itself, bit for
+  bit. Elsewhere the engine map (:func:`~ecocruise.gears.engine_fuel_rate_in_gear_kg_h`: engine torque
   ``T i6 / i_g`` at the engine speed of the gear) in the gear given by ``gear_model``:
 
   ``"climb"`` (default)

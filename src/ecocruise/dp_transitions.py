@@ -19,18 +19,15 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from .coasting import DriveMode
 from .dp_types import _BIG, _EPS_NM, DPBounds, DPGrid, DPInfeasibleError, _BandInfeasible
+from .gears import engine_fuel_rate_in_gear_kg_h, gear_for_force, gear_request_limits_6th_nm, max_tractive_torque_6th_nm
 from .road import Road
 from .units import S_PER_H
 from .vehicle import (
     VehicleParams,
     cut_torque_6th_nm,
-    engine_fuel_rate_in_gear_kg_h,
     equilibrium_torque_nm,
     fuel_rate_kg_h,
-    gear_for_force,
-    gear_request_limits_6th_nm,
     least_fuel_rate_kg_h,
-    max_tractive_torque_6th_nm,
     neutral_available,
     neutral_fuel_rate_kg_h,
     reengage_fuel_kg,
@@ -274,7 +271,7 @@ def _grid_modes(v_mps: np.ndarray, torque_nm: np.ndarray, params: VehicleParams)
 def _billed_gear(v: np.ndarray, t: np.ndarray, grade: np.ndarray, params: VehicleParams, gear_model: str
                  ) -> np.ndarray | None:
     """Gear whose fuel a stage is billed at (start speed [m/s], torque [Nm], grade [-]); None: top gear
-    everywhere. ``"schedule"``: :func:`~ecocruise.vehicle.gear_for_force` of the request; ``"climb"``: where
+    everywhere. ``"schedule"``: :func:`~ecocruise.gears.gear_for_force` of the request; ``"climb"``: where
     top gear cannot carry the request, the gear that holds the start speed on the stage's grade."""
     if gear_model == "sixth":
         return None
@@ -416,7 +413,7 @@ def _scheduled_costs(cost: np.ndarray, ok: np.ndarray, torque: np.ndarray, v: np
     wherever the schedule would not hold top gear.
 
     ``lim_lo``, ``lim_hi`` ``(n_gears, n_v)``: the request limits of every gear at the nodes
-    (:func:`~ecocruise.vehicle.gear_request_limits_6th_nm`). Same gear and the same bits as
+    (:func:`~ecocruise.gears.gear_request_limits_6th_nm`). Same gear and the same bits as
     :meth:`_Transitions.stage_fuel` at every entry (same limits, same scan from the top gear down), at the
     price of node-wise limits instead of per-entry ones.
     """

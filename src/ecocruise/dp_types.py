@@ -94,7 +94,7 @@ class DPBounds:
         least fuel over the driveline modes (:func:`~ecocruise.vehicle.least_fuel_rate_kg_h`). A cut point
         below ``torque_min_nm`` leaves out the in-gear coast move.
         ``torque_max_nm = None``: the powertrain's capability at the stage's start speed, ``T6_max(V)``
-        (:func:`~ecocruise.vehicle.max_tractive_torque_6th_nm`; the engine's 249.5 Nm peak with
+        (:func:`~ecocruise.gears.max_tractive_torque_6th_nm`; the engine's 249.5 Nm peak with
         ``DPGrid(gear_model="sixth")``). A number caps that: the bound is ``min(torque_max_nm, T6_max(V))``.
     cap_below_band
         True (default): the cap holds at every speed. False: below ``v_min_mps`` the bound is ``T6_max(V)``
@@ -390,7 +390,7 @@ class DPSolution:
     gear
         Gear each stage's fuel is billed at, ``P`` values: top gear where the plant's schedule holds it for
         the stage's torque at its start speed, else (``DPGrid.gear_model``) the gear that holds the start
-        speed on the stage's grade (``"climb"``) or :func:`~ecocruise.vehicle.gear_for_force` of the torque
+        speed on the stage's grade (``"climb"``) or :func:`~ecocruise.gears.gear_for_force` of the torque
         (``"schedule"``); all top gear with ``"sixth"``.
     soft_band
         The speed band was soft (``soft_speed_band="always"``, or ``"auto"`` and the hard band had no path).

@@ -389,7 +389,7 @@ class EcoSettings:
     daqp_primal_tol : DAQP's primal tolerance for the eco QP (the epigraph rows' exact penalty turns a
         violation within DAQP's default 1e-6 into an objective mismatch that the validation would reject)
     climb_torque : bound the plan's torque by the force the powertrain delivers in any gear: the smallest
-        ``T6_max(V)`` (:func:`ecocruise.vehicle.max_tractive_torque_6th_nm`) over the speed band, a
+        ``T6_max(V)`` (:func:`ecocruise.gears.max_tractive_torque_6th_nm`) over the speed band, a
         conservative constant per set point (any planned torque is deliverable at every speed the band
         allows, in the gear the plant's schedule engages), never below ``MPCConfig.torque_max_nm``: 574 Nm at
         30 m/s and 605 Nm at 25 m/s with the default band, where 6th gear alone gives 249.5 Nm. Above the
@@ -638,7 +638,7 @@ def plan_torque_max_nm(params: VehicleParams, v_ref_mps: float, config: MPCConfi
     """
     if not settings.climb_torque:
         return float(config.torque_max_nm)
-    from .vehicle import max_tractive_torque_6th_nm
+    from .gears import max_tractive_torque_6th_nm
 
     band = np.linspace(max(v_ref_mps - config.band_below_mps, 0.5), v_ref_mps + config.band_above_mps, 31)
     return max(float(config.torque_max_nm), float(np.min(max_tractive_torque_6th_nm(band, params))))
@@ -853,7 +853,7 @@ class EcoMPC(ValidatedQPSolver):
         if float(v_mps) < self.v_min_mps and self.settings.climb_torque:
             # Forced below the band by a climb: plan with what the powertrain delivers at this speed in any gear
             # (a loaded truck on 4 % needs more than the band's climbing bound, or it slows to a stall).
-            from .vehicle import max_tractive_torque_6th_nm
+            from .gears import max_tractive_torque_6th_nm
 
             up = float(max_tractive_torque_6th_nm(float(v_mps), self.params))
         qp, free = self.condensed._assemble(float(v_mps), g, float(lambda_kg_s), vh, self.v_min_mps,

@@ -39,7 +39,7 @@ Action
 (:meth:`ecocruise.mpc.MPCConfig.for_vehicle`; ``[-250, 249.5]`` for the paper's, 249.5 Nm being its engine's peak
 torque in top gear; a negative request brakes). An action outside the box is clipped into it. With
 ``torque_max_nm=None`` the upper bound is what the powertrain delivers at the current speed in any gear,
-``T6_max(V)`` (:func:`~ecocruise.vehicle.max_tractive_torque_6th_nm`, which a kickdown provides; PI's
+``T6_max(V)`` (:func:`~ecocruise.gears.max_tractive_torque_6th_nm`, which a kickdown provides; PI's
 default), evaluated at the segment start: the box then reaches to the largest ``T6_max`` over 0-80 m/s
 (about 1530 Nm, first gear at low speed) and each request is clipped to ``T6_max(V)``. With
 ``normalize_action=True`` the box is ``[-1, 1]`` and maps linearly onto ``[torque_min_nm, upper]`` (``upper``
@@ -107,12 +107,13 @@ from gymnasium import spaces
 
 from .coasting import DriveMode
 from .controllers import Controller, Observation
+from .gears import max_tractive_torque_6th_nm
 from .mpc import MPCConfig
 from .plant import STALL_SPEED_MPS, Plant, PlantParams, PlantStalled
 from .road import Road, SyntheticRoadSpec, synthetic_road
 from .roads_io import load_road
 from .simulate import ke_corrected_fuel_kg
-from .vehicle import VehicleParams, marginal_fuel_kg_per_j, max_tractive_torque_6th_nm, neutral_available
+from .vehicle import VehicleParams, marginal_fuel_kg_per_j, neutral_available
 
 __all__ = ["ENV_ID", "EcoCruiseEnv", "RewardConfig", "PolicyRun", "run_policy", "OBSERVATION_NAMES",
            "DEFAULT_SYNTHETIC_SPEC", "KE_CORRECTION_MODES"]

@@ -1,7 +1,7 @@
 """Steady cruise and a vehicle's summary: what it burns holding a constant speed, and the figures that identify it.
 
 The fuel of steady cruise is taken in the gear the plant's shift schedule keeps at that speed and load
-(:func:`~ecocruise.vehicle.scheduled_fuel_rate_kg_h`); :func:`summarize_vehicle` gathers a vehicle's
+(:func:`~ecocruise.gears.scheduled_fuel_rate_kg_h`); :func:`summarize_vehicle` gathers a vehicle's
 coefficients, driveline, fuel map, peak brake efficiency, steady-cruise economy and coasting physics (idle fuel
 rate, neutral permission, the coast model, the in-gear cut torque and the coast decelerations,
 :func:`coast_figures`) in one record (what ``ecocruise vehicle`` prints and the report's header names).
@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .fuel_map import TabulatedFuelMap
+from .gears import gear_for_force, scheduled_fuel_rate_kg_h
 from .units import GASOLINE_DENSITY_KG_PER_L, MILE_M, S_PER_H, US_GALLON_L
 from .vehicle import (
     FORD_ESCAPE_2015,
@@ -23,10 +24,8 @@ from .vehicle import (
     acceleration_mps2,
     cut_torque_6th_nm,
     equilibrium_torque_nm,
-    gear_for_force,
     neutral_available,
     peak_brake_efficiency,
-    scheduled_fuel_rate_kg_h,
 )
 
 __all__ = ["steady_cruise_fuel_rate_kg_h", "CruiseEconomy", "steady_cruise_economy", "CoastFigures",
