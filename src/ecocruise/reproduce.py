@@ -19,19 +19,17 @@ from pathlib import Path
 
 import numpy as np
 
+from .cases import _cut, vehicle_set_points, with_vehicle_set_points
 from .claims import Claim, evaluate_claims
 from .experiments import (
     QUICK_MODEL_DIRNAME,
     RESULT_COLUMNS,
     ReproduceConfig,
     RoadExperiment,
-    _cut,
     _noop,
     check_case,
     evaluate_grid,
     expand_cases,
-    vehicle_set_points,
-    with_vehicle_set_points,
 )
 from .mpc import MPCConfig
 from .road import Road
@@ -397,7 +395,7 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         reason, in ``out_dir/.partial/run.log`` and the earlier run's files untouched.
     quick : the smoke-test settings (:meth:`ReproduceConfig.quick_run`) instead of the full ones
     scheduler : Dask scheduler address for the network's training set and the evaluation grid
-    roads : ``(road, v_ref [m/s])`` pairs; default the paper's (:func:`paper_cases`), at the vehicle's own set point
+    roads : ``(road, v_ref [m/s])`` pairs; default the paper's (:func:`~ecocruise.cases.paper_cases`), at the vehicle's own set point
         where it has one (:func:`~ecocruise.experiments.vehicle_set_points`: the truck's 22 m/s, with its extra
         and training set points). Roads longer than
         ``config.road_length_m`` are cut to it. Each road is also evaluated at ``config.set_points_mps``.
