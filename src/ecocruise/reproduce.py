@@ -395,10 +395,10 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         reason, in ``out_dir/.partial/run.log`` and the earlier run's files untouched.
     quick : the smoke-test settings (:meth:`ReproduceConfig.quick_run`) instead of the full ones
     scheduler : Dask scheduler address for the network's training set and the evaluation grid
-    roads : ``(road, v_ref [m/s])`` pairs; default the paper's (:func:`~ecocruise.cases.paper_cases`), at the vehicle's own set point
-        where it has one (:func:`~ecocruise.experiments.vehicle_set_points`: the truck's 22 m/s, with its extra
-        and training set points). Roads longer than
-        ``config.road_length_m`` are cut to it. Each road is also evaluated at ``config.set_points_mps``.
+    roads : ``(road, v_ref [m/s])`` pairs; default the paper's (:func:`~ecocruise.cases.paper_cases`), at the
+        vehicle's own set point where it has one (:func:`~ecocruise.cases.vehicle_set_points`: the truck's
+        22 m/s, with its extra and training set points). Roads longer than ``config.road_length_m`` are cut to
+        it. Each road is also evaluated at ``config.set_points_mps``.
     progress : tqdm progress bars on stderr
     log : callable taking one message line (they also go to ``run.log``); default: none
     config : settings; overrides ``quick`` when given
