@@ -108,3 +108,15 @@ def test_a_failed_replay_is_a_hole_in_the_plant_frontier():
     only_one = _frontier(hole=True)
     object.__setattr__(only_one, "plant_fuel_ke_kg", np.array([1.0, math.nan, math.nan]))
     assert math.isnan(only_one.plant_gap(30.0, 1.1).gap_pct)
+
+
+def test_frontier_optima_at_the_same_speed_count_once():
+    # On a climb the vehicle cannot drive faster: every target above its best speed ends at it. Those optima are one
+    # point, with their least fuel; a frontier of one distinct speed gives no gap, never an error.
+    from ecocruise.accounting import frontier_gap
+
+    gap = frontier_gap(np.array([20.0, 21.0, 21.0, 21.0]), np.array([1.0, 1.2, 1.1, 1.3]), 20.5, 1.05)
+    assert gap.frontier_fuel_kg == pytest.approx(1.05) and gap.gap_pct == pytest.approx(0.0, abs=1e-12)
+    assert not gap.extrapolated
+    one = frontier_gap(np.array([21.0, 21.0]), np.array([1.1, 1.2]), 21.0, 1.1)
+    assert np.isnan(one.gap_pct) and not one.extrapolated

@@ -72,8 +72,8 @@ def test_gap_sorts_points_and_lifts_a_dip_to_the_running_maximum():
 def test_gap_rejects_a_degenerate_frontier_and_passes_nan_through():
     with pytest.raises(ValueError, match="at least two"):
         frontier_gap([30.0], [1.0], 30.0, 1.0)
-    with pytest.raises(ValueError, match="distinct"):
-        frontier_gap([30.0, 30.0], [1.0, 1.1], 30.0, 1.0)
+    # Two optima at one speed (a climb caps the speed) are one point: no frontier to interpolate, a nan gap.
+    assert math.isnan(frontier_gap([30.0, 30.0], [1.0, 1.1], 30.0, 1.0).gap_pct)
     assert math.isnan(frontier_gap(FR_V, FR_F, math.nan, 1.0).gap_pct)
 
 

@@ -53,7 +53,8 @@ def frontier_gap(frontier_speed_mps: np.ndarray, frontier_fuel_kg: np.ndarray, a
 
     Parameters
     ----------
-    frontier_speed_mps : average speeds the frontier's optima achieve [m/s] (any order, >= 2 distinct)
+    frontier_speed_mps : average speeds the frontier's optima achieve [m/s] (any order; optima at the same speed
+        count once, with their least fuel; with fewer than 2 distinct speeds the gap is nan)
     frontier_fuel_kg : their fuel [kg]
     avg_speed_mps, fuel_kg : the run's average speed [m/s] and fuel [kg] over the same stretch
 
@@ -69,10 +70,13 @@ def frontier_gap(frontier_speed_mps: np.ndarray, frontier_fuel_kg: np.ndarray, a
     if v.shape != f.shape or v.size < 2 or not (np.all(np.isfinite(v)) and np.all(np.isfinite(f))):
         raise ValueError("the frontier needs at least two finite (speed, fuel) points of equal count")
     order = np.argsort(v, kind="stable")
-    v, f = v[order], np.maximum.accumulate(f[order])
-    if np.any(np.diff(v) <= 0):
-        raise ValueError("frontier speeds must be distinct")
-    if not (math.isfinite(avg_speed_mps) and math.isfinite(fuel_kg)):
+    v, f = v[order], f[order]
+    # Optima that reach the same average speed (on a climb the vehicle cannot drive faster, every target above
+    # that speed ends at it) are one point: the least fuel for that speed.
+    v, first = np.unique(v, return_index=True)
+    f = np.minimum.reduceat(f, first)
+    f = np.maximum.accumulate(f)
+    if v.size < 2 or not (math.isfinite(avg_speed_mps) and math.isfinite(fuel_kg)):
         return FrontierGap(math.nan, math.nan, False)
     x = float(avg_speed_mps)
     extrapolated = x < v[0] or x > v[-1]
