@@ -34,7 +34,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from .plant import STALL_SPEED_MPS, Plant, PlantParams, PlantStalled
 from .road import Road
@@ -257,8 +256,3 @@ def drive_cycle(cycle: SpeedCycle, params: VehicleParams, *, control_dt_s: float
                     max_speed_error_mps=float(np.max(np.abs(err))) if err.size else 0.0,
                     rms_speed_error_mps=float(np.sqrt(np.mean(err * err))) if err.size else 0.0,
                     n_shifts=int(st.n_shifts), fuel_density_kg_per_l=_density(params), stalled=stalled)
-
-
-def cycle_speed_mps(cycle: SpeedCycle, time_s: ArrayLike) -> np.ndarray:
-    """The trace's speed at ``time_s`` [s] (linear interpolation) [m/s]."""
-    return np.interp(np.asarray(time_s, dtype=float), cycle.time_s, cycle.speed_mps)
