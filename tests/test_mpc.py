@@ -267,6 +267,26 @@ def test_forced_daqp_failure_falls_back_and_is_counted(mode: str) -> None:
     np.testing.assert_allclose(sol.torque_nm, reference.torque_nm, atol=1e-6 * 250)
     assert sol.objective == pytest.approx(reference.objective, rel=1e-8)
     assert mpc.last_primary_result is not None and mpc.last_primary_result.backend == "daqp"
+    assert mpc.n_restarts == 1  # the broken workspace was tried once from scratch before the fallback
+
+
+def test_an_unusable_warm_answer_is_solved_again_cold_before_the_fallback() -> None:
+    grade = np.linspace(0.0, 0.03, N)
+    reference = LinearMPC().solve(25.0, grade, 0.003)
+    mpc = LinearMPC()
+    real = mpc.primary._daqp
+    models = []
+
+    def model():  # noqa: ANN202  # the first workspace is broken, the one the restart sets up is sound
+        models.append(_BrokenModel("wrong_objective", real) if not models else real.Model())
+        return models[-1]
+
+    mpc.primary._daqp = SimpleNamespace(Model=model)
+    mpc.primary.reset()
+    sol = mpc.solve(25.0, grade, 0.003)
+    assert len(models) == 2 and sol.backend == "daqp" and not sol.fallback_used and sol.success
+    assert (mpc.n_solves, mpc.n_restarts, mpc.n_fallbacks, mpc.n_failures) == (1, 1, 0, 0)
+    np.testing.assert_allclose(sol.torque_nm, reference.torque_nm, atol=1e-9 * 250)
 
 
 def test_failure_of_every_backend_holds_speed_without_crashing() -> None:

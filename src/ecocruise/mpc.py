@@ -241,8 +241,9 @@ class ValidatedQPSolver:
     Attributes
     ----------
     primary, fallback : the QP backends (fallback None when disabled)
-    n_solves, n_fallbacks, n_failures : solves, solves that used the fallback, solves where every
-        backend failed
+    n_solves, n_restarts, n_fallbacks, n_failures : solves, solves where the primary backend's warm start
+        gave an unusable answer and a cold start of it was tried, solves that used the fallback, solves
+        where every backend failed
     last_qp : the :class:`~ecocruise.qp.SoftQP` of the last solve
     last_primary_result, last_result : the primary backend's answer and the answer used
 
@@ -250,7 +251,8 @@ class ValidatedQPSolver:
     -----
     The paper's LMPC (:class:`LinearMPC`) and the eco MPC (:class:`ecocruise.eco.EcoMPC`) differ only in the
     QP they build and in how a plan is read back from ``x``; one solve goes through :meth:`_solve_qp`
-    (primary backend, :func:`~ecocruise.qp.checked_objective`, fallback on an unusable answer) and
+    (primary backend, :func:`~ecocruise.qp.checked_objective`, a cold start of a warm-started primary, then
+    the fallback on an unusable answer) and
     :meth:`_accept` (clip a validated answer to the hard bounds, or take the caller's safe plan when every
     backend failed).
     """
@@ -259,6 +261,7 @@ class ValidatedQPSolver:
         self.primary: QPBackend = make_backend(config.solver)
         self.fallback: QPBackend | None = None if config.fallback == "none" else make_backend(config.fallback)
         self.n_solves = 0
+        self.n_restarts = 0
         self.n_fallbacks = 0
         self.n_failures = 0
         self.last_qp: SoftQP | None = None
@@ -269,13 +272,26 @@ class ValidatedQPSolver:
         """Solve ``qp`` with the primary backend, validated; the fallback when that answer is unusable.
 
         Returns ``(result, ok, objective, fallback_used)``; ``objective`` is the recomputed objective at
-        ``result.x`` (NaN when unusable). Counts the solve, the fallback and a failure of every backend.
+        ``result.x`` (NaN when unusable). Counts the solve, the restart, the fallback and a failure of every
+        backend.
+
+        A warm-started DAQP can stop on an active set whose soft rows are violated by ~1e-6, a violation its
+        reported objective leaves out (a 40 t truck's fixed-price eco QP on rp2: 0.002 of 157); a cold start
+        from the empty active set solves the same QP in a few milliseconds where the fallback takes seconds.
         """
         self.n_solves += 1
         self.last_qp = qp
         result = self.primary.solve(qp)
-        self.last_primary_result = result
         ok, _, objective = checked_objective(qp, result, bound_tol, objective_rtol)
+        reset = getattr(self.primary, "reset", None)
+        if not ok and reset is not None:
+            # Whatever went wrong from the warm start (DAQP resets itself after an unsuccessful solve), one try
+            # from scratch comes before the fallback.
+            self.n_restarts += 1
+            reset()
+            result = self.primary.solve(qp)
+            ok, _, objective = checked_objective(qp, result, bound_tol, objective_rtol)
+        self.last_primary_result = result
         fallback_used = False
         if not ok and self.fallback is not None:
             fallback_used = True
@@ -307,8 +323,8 @@ class ValidatedQPSolver:
         return x, qp.objective(x), "failed", "", 0
 
     def reset_counters(self) -> None:
-        """Zero ``n_solves``, ``n_fallbacks`` and ``n_failures``."""
-        self.n_solves = self.n_fallbacks = self.n_failures = 0
+        """Zero ``n_solves``, ``n_restarts``, ``n_fallbacks`` and ``n_failures``."""
+        self.n_solves = self.n_restarts = self.n_fallbacks = self.n_failures = 0
 
     # -- set point, band and step inputs (``self.config`` and ``self._v_ref`` are the subclass's) ------
     def _check_reference(self, v_ref_mps: float) -> float:
