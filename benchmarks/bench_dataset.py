@@ -5,7 +5,7 @@
 2. ``ecocruise train --quick`` end to end in a fresh process with a cold cache (target: < 2 min).
 3. The AT-MPC step on rp1 at 25 m/s with the quick model: ``step_ms_median`` of a closed-loop run
    (features + network + QP; target <= 1 ms), with the network's share timed separately.
-4. With ``--full-training``: the default tuner (Table 2, default :class:`~ecocruise.tuner.TunerConfig`) fitted
+4. With ``--full-training``: the default tuner (Table 2, default :class:`~ecocruise.tuning._tuner.TunerConfig`) fitted
    on the full dataset, with its test metrics next to the paper's (several minutes).
 
 Run ``python benchmarks/bench_dataset.py [--full-training] [--skip-serial]``; prints JSON.
@@ -25,11 +25,9 @@ from pathlib import Path
 import numpy as np
 from _timing import median_time  # benchmarks/_timing.py (the script's own folder)
 
-from ecocruise.controllers import ATMPC
-from ecocruise.dataset import DatasetSpec, build_dataset, train_tuner
-from ecocruise.roads_io import builtin_road
-from ecocruise.simulate import simulate
-from ecocruise.tuner import GammaTuner, TunerConfig
+from ecocruise.control import ATMPC, simulate
+from ecocruise.model import builtin_road
+from ecocruise.tuning import DatasetSpec, GammaTuner, TunerConfig, build_dataset, train_tuner
 
 #: Section 6 of the paper, test set: MSE / MAE on scaled and original data.
 PAPER = {"test_mse_scaled": 3.03e-4, "test_mae_scaled": 7.90e-3, "test_mse": 1.647e-8, "test_mae": 5.79e-5}

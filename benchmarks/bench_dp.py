@@ -23,8 +23,8 @@ import sys
 import textwrap
 import time
 
-from ecocruise.dp import DPGrid, solve_dp
-from ecocruise.road import synthetic_road
+from ecocruise.model import synthetic_road
+from ecocruise.optimal import DPGrid, solve_dp
 
 V_REF_MPS = 30.0
 
@@ -44,8 +44,8 @@ def _exact_trp_in_subprocess() -> dict:
     """Exact DP on trp in a fresh interpreter: runtime, fuel and peak resident memory."""
     code = textwrap.dedent(f"""
         import json, resource, time
-        from ecocruise.dp import solve_dp
-        from ecocruise.road import synthetic_road
+        from ecocruise.optimal import solve_dp
+        from ecocruise.model import synthetic_road
         road = synthetic_road("trp")
         t = time.perf_counter()
         sol = solve_dp(road, {V_REF_MPS}, method="exact")

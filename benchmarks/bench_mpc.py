@@ -1,4 +1,4 @@
-"""LMPC step (condensed QP + DAQP) against CasADi + IPOPT on identical problems (see ecocruise.bench).
+"""LMPC step (condensed QP + DAQP) against CasADi + IPOPT on identical problems (see ecocruise.evaluation).
 
 Run ``python benchmarks/bench_mpc.py [--steps N] [--no-ipopt]``; prints JSON.
 """
@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ecocruise.bench import main
+from ecocruise.evaluation import main
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

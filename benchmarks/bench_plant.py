@@ -16,9 +16,8 @@ import json
 import statistics
 import time
 
+from ecocruise.model import FORD_ESCAPE_2015, equilibrium_torque_nm, synthetic_road
 from ecocruise.plant import Plant, PlantParams
-from ecocruise.road import synthetic_road
-from ecocruise.vehicle import FORD_ESCAPE_2015, equilibrium_torque_nm
 
 V_REF_MPS = 30.0
 KP_NM_PER_MPS = 200.0

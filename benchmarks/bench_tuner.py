@@ -20,8 +20,8 @@ import warnings
 import numpy as np
 from _timing import median_time  # benchmarks/_timing.py (the script's own folder)
 
-from ecocruise.road import synthetic_road
-from ecocruise.tuner import N_PREVIEW, GammaTuner, TunerConfig, feature_vector, road_features
+from ecocruise.model import synthetic_road
+from ecocruise.tuning import N_PREVIEW, GammaTuner, TunerConfig, feature_vector, road_features
 
 SET_POINTS_MPS = (20.0, 22.0, 24.0, 26.0, 28.0, 30.0)
 #: Table 2 / section 6 figures of the paper (test set).

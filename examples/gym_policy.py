@@ -5,9 +5,8 @@ Run: python examples/gym_policy.py   (about 5 s, plus a few minutes the first ti
 the numbers equal simulate's on the same road and set point)
 """
 
-import gymnasium
-
 import ecocruise.env  # noqa: F401  (registers ecocruise/EcoCruise-v0)
+import gymnasium
 from ecocruise.controllers import PI, EcoATMPC, EcoLMPC
 from ecocruise.dataset import default_tuner
 from ecocruise.env import run_policy

@@ -14,9 +14,8 @@ from functools import cache
 import numpy as np
 from scipy.optimize import nnls
 
+from ecocruise.model import VehicleParams, builtin_vehicle
 from ecocruise.plant import PlantParams
-from ecocruise.vehicle import VehicleParams
-from ecocruise.vehicle_io import builtin_vehicle
 
 RPM = math.pi / 30.0
 G = 9.81
@@ -51,7 +50,7 @@ def drag_coefficients() -> tuple[float, float, float]:
 
 @cache
 def truck() -> VehicleParams:
-    """The built-in 40 t truck (``ecocruise.vehicle_io.builtin_vehicle("truck-40t")``, from the VECTO files)."""
+    """The built-in 40 t truck (``ecocruise.model._vehicle_io.builtin_vehicle("truck-40t")``, from the VECTO files)."""
     return builtin_vehicle("truck-40t")
 
 

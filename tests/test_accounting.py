@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ecocruise.accounting import Frontier, fit_pi_line
+from ecocruise.evaluation import Frontier, fit_pi_line
 
 
 def _quadratic_line(v: np.ndarray) -> np.ndarray:
@@ -113,7 +113,7 @@ def test_a_failed_replay_is_a_hole_in_the_plant_frontier():
 def test_frontier_optima_at_the_same_speed_count_once():
     # On a climb the vehicle cannot drive faster: every target above its best speed ends at it. Those optima are one
     # point, with their least fuel; a frontier of one distinct speed gives no gap, never an error.
-    from ecocruise.accounting import frontier_gap
+    from ecocruise.evaluation import frontier_gap
 
     gap = frontier_gap(np.array([20.0, 21.0, 21.0, 21.0]), np.array([1.0, 1.2, 1.1, 1.3]), 20.5, 1.05)
     assert gap.frontier_fuel_kg == pytest.approx(1.05) and gap.gap_pct == pytest.approx(0.0, abs=1e-12)

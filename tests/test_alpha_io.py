@@ -10,15 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecocruise.alpha_io import (
+from ecocruise.model import (
     TIER2_GASOLINE_LHV_MJ_PER_KG,
+    TabulatedFuelMap,
+    VehicleFileError,
     envelope_map,
     motoring_quadratic,
     read_alpha_engine,
     scaled,
 )
-from ecocruise.fuel_map import TabulatedFuelMap
-from ecocruise.vehicle_io import VehicleFileError
 
 ENGINE = Path(__file__).resolve().parents[1].parent / "shared" / "engines" / "alpha_mazda_2p5t_turbo"
 M_FILE = "engine_2016_Mazda_Skyactiv_Turbo_2L5_Tier2.m"

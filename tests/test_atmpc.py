@@ -9,11 +9,9 @@ import numpy as np
 import pytest
 
 from ecocruise.cli import main
-from ecocruise.controllers import ATMPC
-from ecocruise.dataset import DatasetSpec, train_tuner
-from ecocruise.roads_io import builtin_road
-from ecocruise.simulate import simulate
-from ecocruise.tuner import GammaTuner, TunerConfig
+from ecocruise.control import ATMPC, simulate
+from ecocruise.model import builtin_road
+from ecocruise.tuning import DatasetSpec, GammaTuner, TunerConfig, train_tuner
 
 V_REF_MPS = 25.0
 
@@ -97,8 +95,7 @@ def eco_model(tmp_path_factory: pytest.TempPathFactory) -> tuple[GammaTuner, Pat
 
 
 def test_at_eco_mpc_prices_time_by_the_network_and_holds_the_speed(eco_model: tuple[GammaTuner, Path]) -> None:
-    from ecocruise.controllers import TUNED_LAMBDA_RATIO_RANGE, EcoATMPC
-    from ecocruise.eco import nominal_lambda_kg_s
+    from ecocruise.control import TUNED_LAMBDA_RATIO_RANGE, EcoATMPC, nominal_lambda_kg_s
 
     tuner, _ = eco_model
     road = builtin_road("arp")

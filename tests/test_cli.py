@@ -89,8 +89,7 @@ def test_usage_error_exit_2(capsys):
 @pytest.fixture(scope="module")
 def short_road_csv(tmp_path_factory) -> Path:
     """A 9 km hilly road written as a grade CSV (exercises the file path of every command)."""
-    from ecocruise.road import synthetic_road
-    from ecocruise.roads_io import write_csv_road
+    from ecocruise.model import synthetic_road, write_csv_road
 
     path = tmp_path_factory.mktemp("roads") / "hills.csv"
     write_csv_road(synthetic_road("rp1").segment(12_000, 21_000, name="hills"), path)
@@ -344,7 +343,7 @@ def test_vehicle_figures_plot_and_template(capsys, tmp_path):
 
 
 def test_a_bad_vehicle_file_is_one_line_naming_file_and_field(capsys, tmp_path, short_road_csv):
-    from ecocruise.vehicle_io import builtin_vehicle, vehicle_to_toml
+    from ecocruise.model import builtin_vehicle, vehicle_to_toml
 
     bad = tmp_path / "heavy.toml"
     bad.write_text(vehicle_to_toml(builtin_vehicle("paper-escape")).replace("mass_kg = 2000.0", "mass_kg = -5.0"))

@@ -8,8 +8,7 @@ from pathlib import Path
 import pytest
 
 from ecocruise.cli import main
-from ecocruise.vehicle import cut_torque_6th_nm
-from ecocruise.vehicle_io import builtin_vehicle, vehicle_to_toml
+from ecocruise.model import builtin_vehicle, cut_torque_6th_nm, vehicle_to_toml
 
 
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
@@ -21,8 +20,7 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
 @pytest.fixture(scope="module")
 def hills_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 4 km stretch of rp1 as a grade CSV (a DP on it takes a tenth of a second)."""
-    from ecocruise.road import synthetic_road
-    from ecocruise.roads_io import write_csv_road
+    from ecocruise.model import synthetic_road, write_csv_road
 
     path = tmp_path_factory.mktemp("roads") / "hills.csv"
     write_csv_road(synthetic_road("rp1").segment(12_000, 16_000, name="hills"), path)
@@ -90,7 +88,7 @@ def test_vehicle_shows_the_coast_model_and_the_cut_torque(capsys):
         if model == "ideal":
             import dataclasses
 
-            from ecocruise.coasting import IDEAL_COAST
+            from ecocruise.model import IDEAL_COAST
 
             veh = dataclasses.replace(veh, coast_model=IDEAL_COAST)
         assert [c["cut_torque_nm"] for c in d["coast"]] == [float(cut_torque_6th_nm(v, veh)) for v in (20, 25, 30)]
@@ -120,7 +118,7 @@ def test_coast_model_reaches_the_vehicle_of_a_command(capsys, hills_csv, monkeyp
         seen["coast_model"] = veh.coast_model.name
         raise RuntimeError("stop here")
 
-    monkeypatch.setattr("ecocruise.dp.solve_dp", fake_solve_dp)
+    monkeypatch.setattr("ecocruise.optimal.solve_dp", fake_solve_dp)  # the command imports it from the face
     code, _, err = run(capsys, "dp", "--road", str(hills_csv), "--v-ref", "25", "--vehicle", "crossover-1p4t",
                        "--coast-model", "ideal")
     assert code == 1 and "stop here" in err and seen == {"coast_model": "ideal"}

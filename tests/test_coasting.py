@@ -11,14 +11,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ecocruise.coasting import HONEST_COAST, IDEAL_COAST, DriveMode, coast_model_named
-from ecocruise.eco import CoastRule, CoastState, EcoMPC
-from ecocruise.fuel_hull import coast_geometry, fuel_hull
-from ecocruise.gears import engine_fuel_rate_in_gear_kg_h
-from ecocruise.vehicle import (
+from ecocruise.control import CoastRule, CoastState, EcoMPC, coast_geometry, fuel_hull
+from ecocruise.model import (
     FORD_ESCAPE_2015,
+    HONEST_COAST,
+    IDEAL_COAST,
+    DriveMode,
     VehicleParams,
+    builtin_vehicle,
+    coast_model_named,
     cut_torque_6th_nm,
+    engine_fuel_rate_in_gear_kg_h,
     engine_fuel_rate_kg_h,
     engine_speed_rad_s,
     fuel_rate_kg_h,
@@ -27,7 +30,6 @@ from ecocruise.vehicle import (
     neutral_available,
     neutral_fuel_rate_kg_h,
 )
-from ecocruise.vehicle_io import builtin_vehicle
 
 P = FORD_ESCAPE_2015
 IDEAL = dataclasses.replace(P, coast_model=IDEAL_COAST)

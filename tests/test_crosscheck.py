@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from ecocruise import crosscheck as xc
 from ecocruise._json import jsonable
-from ecocruise.road import Road
+from ecocruise.interop import _crosscheck as xc
+from ecocruise.model import Road
 
 # ---------------------------------------------------------------------------------------------------
 # Fixtures: FASTSim and its vehicle file are optional; without them these tests skip.
@@ -43,7 +43,7 @@ def matched(shipped):
 
 @pytest.fixture(scope="module")
 def rp1_13km():
-    from ecocruise.roads_io import load_road
+    from ecocruise.model import load_road
 
     # 13 km so that the default 3-km evaluation margin leaves the first 10 km evaluated.
     return load_road("rp1").segment(0.0, 13000.0)
@@ -51,8 +51,7 @@ def rp1_13km():
 
 @pytest.fixture(scope="module")
 def rp1_runs(rp1_13km, vehicle_path):  # noqa: ARG001 - only worth simulating with FASTSim there
-    from ecocruise.controllers import PI, EcoLMPC
-    from ecocruise.simulate import simulate
+    from ecocruise.control import PI, EcoLMPC, simulate
 
     runs = {f"PI @ {v:g} m/s": simulate(rp1_13km, PI(), v) for v in (23.0, 25.0, 27.0)}
     runs["Eco-MPC @ 25 m/s"] = simulate(rp1_13km, EcoLMPC(), 25.0)
@@ -108,8 +107,8 @@ def test_shipped_file_has_a_1s_power_ramp_and_the_stated_lhv(shipped):
 
 
 def test_matched_vehicle_has_ecocruise_body_and_fuel_cut(matched, fastsim):
+    from ecocruise.model import FORD_ESCAPE_2015
     from ecocruise.plant import road_load_forces_n
-    from ecocruise.vehicle import FORD_ESCAPE_2015
 
     assert matched.variant == "matched"
     assert matched.mass_kg == FORD_ESCAPE_2015.powertrain.mass_kg
@@ -132,7 +131,7 @@ def test_matched_vehicle_has_ecocruise_body_and_fuel_cut(matched, fastsim):
 
 def test_steady_cruise_economy_reproduces_the_provenance_figures(shipped, matched):
     """48.9 / 44.0 / 35.2 mpg (shipped) and 44.7 / 39.9 / 32.2 mpg (matched) at 21.6 / 25 / 30 m/s."""
-    from ecocruise.units import mpg_us
+    from ecocruise.model import mpg_us
 
     road = Road("flat", 30.0, np.zeros(200))
     expected = {"shipped": (48.9, 44.0, 35.2), "matched": (44.7, 39.9, 32.2)}
@@ -259,7 +258,7 @@ def test_rank_agreement_and_savings(rp1_runs, rp1_13km, matched):
 
 
 def test_csv_input_equals_simresult_input(rp1_runs, rp1_13km, matched, tmp_path):
-    from ecocruise.report import simulation_columns, write_csv
+    from ecocruise.evaluation import simulation_columns, write_csv
 
     res = rp1_runs["PI @ 25 m/s"]
     path = write_csv(tmp_path / "sim_rp1_pi.csv", simulation_columns(res))

@@ -7,9 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecocruise.cycle_drive import SpeedCycle, drive_cycle, load_speed_cycle
-from ecocruise.vehicle import FORD_ESCAPE_2015
-from ecocruise.vehicle_summary import steady_cruise_fuel_rate_kg_h
+from ecocruise.evaluation import SpeedCycle, drive_cycle, load_speed_cycle
+from ecocruise.model import FORD_ESCAPE_2015, steady_cruise_fuel_rate_kg_h
 
 SHARED_CYCLES = Path(__file__).resolve().parents[2] / "shared" / "cycles"
 

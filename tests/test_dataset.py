@@ -10,24 +10,28 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import ecocruise.experiments as experiments
-from ecocruise import dataset as dsm
-from ecocruise import dataset_units
-from ecocruise import inverse as inverse_module
+import ecocruise.evaluation._experiments as experiments
 from ecocruise.cli import main
-from ecocruise.dataset import (
+from ecocruise.control import MPCConfig
+from ecocruise.tuning import (
     DEFAULT_SET_POINTS_MPS,
+    N_PREVIEW,
     DaskUnavailableError,
     DatasetBuildError,
     DatasetSpec,
     GammaDataset,
+    GammaTuner,
+    InverseConfig,
+    InverseStatus,
+    TunerConfig,
     build_dataset,
     default_tuner,
+    feature_vector,
     train_tuner,
 )
-from ecocruise.inverse import InverseConfig, InverseStatus
-from ecocruise.mpc import MPCConfig
-from ecocruise.tuner import N_PREVIEW, GammaTuner, TunerConfig, feature_vector
+from ecocruise.tuning import _dataset as dsm
+from ecocruise.tuning import _dataset_units as dataset_units
+from ecocruise.tuning import _inverse as inverse_module
 
 #: 12 km of trp: the first 6 km are level (every target 0), the next ones hilly. 400 segments, DP < 0.5 s.
 TINY = DatasetSpec(length_m=12_000.0, set_points_mps=(25.0, 30.0))
@@ -436,8 +440,8 @@ def built_eco(tmp_path_factory: pytest.TempPathFactory) -> tuple[GammaDataset, P
 
 
 def test_eco_spec_takes_the_eco_inverse_settings_and_keys_apart() -> None:
-    from ecocruise.eco import EcoFormulation, EcoSettings
-    from ecocruise.inverse_eco import EcoInverseConfig
+    from ecocruise.control import EcoFormulation, EcoSettings
+    from ecocruise.tuning import EcoInverseConfig
 
     assert isinstance(TINY_ECO.formulation, EcoFormulation)
     assert isinstance(TINY_ECO.inverse_config, EcoInverseConfig)
@@ -455,8 +459,9 @@ def test_eco_spec_takes_the_eco_inverse_settings_and_keys_apart() -> None:
 
 
 def test_eco_targets_are_recovered_lambda_ratios(built_eco: tuple[GammaDataset, Path]) -> None:
-    from ecocruise.controllers import TUNED_LAMBDA_RATIO_RANGE
-    from ecocruise.inverse import pretuned_weight
+    from ecocruise.control import TUNED_LAMBDA_RATIO_RANGE
+    from ecocruise.model import FORD_ESCAPE_2015
+    from ecocruise.tuning import pretuned_weight
 
     ds, _ = built_eco
     assert ds.target == "lambda_ratio"
@@ -465,7 +470,7 @@ def test_eco_targets_are_recovered_lambda_ratios(built_eco: tuple[GammaDataset, 
     lo, hi = TUNED_LAMBDA_RATIO_RANGE
     for v, _count in ds.n_per_set_point:
         rows = np.flatnonzero(ds.set_point_mps == v)
-        pre = pretuned_weight(road, v, formulation="eco", dp_bounds=TINY_ECO.dp_bounds(v))
+        pre = pretuned_weight(road, v, FORD_ESCAPE_2015, formulation="eco", dp_bounds=TINY_ECO.dp_bounds(v))
         inv = pre.inverse
         lam0 = pre.formulation.make_law(TINY_ECO.params, v, TINY_ECO.mpc_config).nominal_weight()
         expected_k = np.flatnonzero((inv.status == InverseStatus.OK) & ~inv.poor_fit & (np.arange(p) + N_PREVIEW <= p))
@@ -490,7 +495,7 @@ def test_eco_tuner_is_kept_apart_and_refused_by_the_paper_controller(
         built_eco: tuple[GammaDataset, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from types import SimpleNamespace
 
-    from ecocruise.controllers import ATMPC, EcoATMPC
+    from ecocruise.control import ATMPC, EcoATMPC
 
     ds, _ = built_eco
     tuner, _ = dsm.fit_tuner(ds, TINY_ECO, TINY_FIT, out_dir=tmp_path / "m", log=lambda m: None)

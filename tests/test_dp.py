@@ -11,9 +11,21 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from ecocruise import dp
-from ecocruise.coasting import IDEAL_COAST, DriveMode
-from ecocruise.dp import (
+from ecocruise.model import (
+    FORD_ESCAPE_2015,
+    IDEAL_COAST,
+    DriveMode,
+    Road,
+    engine_fuel_rate_in_gear_kg_h,
+    max_tractive_torque_6th_nm,
+    neutral_fuel_rate_kg_h,
+    reengage_fuel_kg,
+    stage_fuel_kg,
+    step_speed,
+    synthetic_road,
+    torque_for_step_nm,
+)
+from ecocruise.optimal import (
     DPBounds,
     DPBoundsViolationWarning,
     DPFallbackWarning,
@@ -24,16 +36,7 @@ from ecocruise.dp import (
     dp_frontier,
     solve_dp,
 )
-from ecocruise.gears import engine_fuel_rate_in_gear_kg_h, max_tractive_torque_6th_nm
-from ecocruise.road import Road, synthetic_road
-from ecocruise.vehicle import (
-    FORD_ESCAPE_2015,
-    neutral_fuel_rate_kg_h,
-    reengage_fuel_kg,
-    stage_fuel_kg,
-    step_speed,
-    torque_for_step_nm,
-)
+from ecocruise.optimal import _dp as dp
 
 P = FORD_ESCAPE_2015
 #: The paper model's free coast (labelled option): what the model properties of the ideal physics are shown on.

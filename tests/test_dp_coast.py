@@ -7,12 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ecocruise import dp
-from ecocruise.coasting import IDEAL_COAST, DriveMode
-from ecocruise.dp import DPBounds, DPGrid, solve_dp
-from ecocruise.road import Road, synthetic_road
-from ecocruise.vehicle import (
+from ecocruise.model import (
     FORD_ESCAPE_2015,
+    IDEAL_COAST,
+    DriveMode,
+    Road,
     cut_torque_6th_nm,
     least_fuel_rate_kg_h,
     neutral_available,
@@ -20,8 +19,11 @@ from ecocruise.vehicle import (
     reengage_fuel_kg,
     stage_fuel_kg,
     step_speed,
+    synthetic_road,
     torque_for_step_nm,
 )
+from ecocruise.optimal import DPBounds, DPGrid, solve_dp
+from ecocruise.optimal import _dp as dp
 
 HONEST = FORD_ESCAPE_2015
 NO_NEUTRAL = dataclasses.replace(HONEST, powertrain=dataclasses.replace(HONEST.powertrain, neutral_coasting=False))
@@ -234,8 +236,8 @@ def test_modes_on_rp1_piece(rp1_piece, method):
 def test_reengage_fuel_matches_the_plant(vehicle_name, v0):
     """reengage_fuel_kg is the plant's extra fuel over idling while it re-engages after a neutral glide (one
     NEUTRAL segment, then DRIVE on a flat road), within 15 %."""
+    from ecocruise.model import builtin_vehicle
     from ecocruise.plant import Plant, PlantParams
-    from ecocruise.vehicle_io import builtin_vehicle
 
     params = builtin_vehicle(vehicle_name)
     pt = params.powertrain

@@ -9,7 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecocruise.dp import (
+from ecocruise.model import (
+    FORD_ESCAPE_2015,
+    Road,
+    equilibrium_torque_nm,
+    max_tractive_torque_6th_nm,
+    step_speed,
+    synthetic_road,
+)
+from ecocruise.optimal import (
     DPBounds,
     DPBoundsViolationWarning,
     DPGrid,
@@ -18,9 +26,6 @@ from ecocruise.dp import (
     DPSpeedBandWarning,
     solve_dp,
 )
-from ecocruise.gears import max_tractive_torque_6th_nm
-from ecocruise.road import Road, synthetic_road
-from ecocruise.vehicle import FORD_ESCAPE_2015, equilibrium_torque_nm, step_speed
 
 P = FORD_ESCAPE_2015
 #: The shared roads live in the repository's sibling ``shared/`` (absent in a user's clone).
@@ -206,7 +211,7 @@ def test_i70_completes(v_ref):
     holds (fuel 5.119 kg at 20 m/s, 6.060 kg at 25 m/s; 5-8 s); with the controllers' 249.5 Nm cap the soft
     band gives 0.70 m/s (20 m/s) and 4.30 m/s (25 m/s) of violation at most, the target met (9 s).
     """
-    from ecocruise.roads_io import load_road
+    from ecocruise.model import load_road
 
     road = load_road(I70)
     t0 = time.perf_counter()

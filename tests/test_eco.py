@@ -1,4 +1,4 @@
-"""Tests of the eco formulation (ecocruise.eco): fuel hull, steady cruise, the QP, coast rule, speed holding."""
+"""Tests of the eco formulation (ecocruise.control): fuel hull, steady cruise, the QP, coast rule, speed holding."""
 
 from __future__ import annotations
 
@@ -11,27 +11,40 @@ import numpy as np
 import pytest
 from scipy import optimize
 
-from ecocruise.coasting import IDEAL_COAST, DriveMode
-from ecocruise.controllers import LMPC, PTMPC, EcoATMPC, EcoLMPC, EcoPTMPC
-from ecocruise.eco import (
+from ecocruise.control import (
+    LMPC,
+    PTMPC,
     CoastRule,
     CoastState,
+    EcoATMPC,
     EcoFormulation,
+    EcoLMPC,
     EcoMPC,
+    EcoPTMPC,
     EcoSettings,
     FeedbackState,
+    MPCConfig,
+    PaperFormulation,
     SpeedFeedback,
     best_efficiency_torque_nm,
+    checked_objective,
     eco_formulation,
     fuel_hull,
+    make_formulation,
     nominal_lambda_kg_s,
+    simulate,
     steady_cruise,
 )
-from ecocruise.mpc import MPCConfig, PaperFormulation, make_formulation
-from ecocruise.qp import checked_objective
-from ecocruise.road import Road, synthetic_road
-from ecocruise.simulate import simulate
-from ecocruise.vehicle import FORD_ESCAPE_2015, equilibrium_torque_nm, linearize, marginal_fuel_kg_per_j
+from ecocruise.model import (
+    FORD_ESCAPE_2015,
+    IDEAL_COAST,
+    DriveMode,
+    Road,
+    equilibrium_torque_nm,
+    linearize,
+    marginal_fuel_kg_per_j,
+    synthetic_road,
+)
 
 quadprog = pytest.importorskip("quadprog")
 
@@ -48,7 +61,7 @@ def shared_eco(v_ref_mps: float = 30.0) -> EcoMPC:
 
 
 def map_fuel_g(torque_nm: np.ndarray, v_mps: np.ndarray, ds_m: float = 30.0) -> np.ndarray:
-    """Segment fuel [g] of eq. 2 with the cut-off, written out here (not from ecocruise.eco)."""
+    """Segment fuel [g] of eq. 2 with the cut-off, written out here (not from ecocruise.control)."""
     t = np.asarray(torque_nm, dtype=float)
     v = np.asarray(v_mps, dtype=float)
     mdot = P.lambda0 + P.lambda1 * v + P.lambda2 * t + P.lambda3 * t * t + P.lambda4 * t * v + P.lambda5 * v * v
@@ -371,7 +384,7 @@ def test_plan_is_consistent_with_the_linear_model_and_the_bounds() -> None:
         dv, dT = sol.v_mps - lm.v0_mps, sol.torque_nm - lm.torque0_nm
         np.testing.assert_allclose(dv[1:], lm.step(dv[:-1], dT, grade), atol=1e-9)
         # Below the band the plan may pull with what the lower gears give at the measured speed.
-        from ecocruise.gears import max_tractive_torque_6th_nm
+        from ecocruise.model import max_tractive_torque_6th_nm
 
         top = mpc.torque_max_nm if v >= mpc.v_min_mps else max(mpc.torque_max_nm,
                                                                 float(max_tractive_torque_6th_nm(v, P)))
@@ -380,7 +393,7 @@ def test_plan_is_consistent_with_the_linear_model_and_the_bounds() -> None:
 
 
 def test_the_plan_may_climb_with_the_powertrains_force() -> None:
-    from ecocruise.gears import max_tractive_torque_6th_nm
+    from ecocruise.model import max_tractive_torque_6th_nm
 
     mpc = EcoMPC(P, 30.0)
     band = np.linspace(30.0 - mpc.config.band_below_mps, 30.0 + mpc.config.band_above_mps, 301)
@@ -647,7 +660,7 @@ def test_formulations_by_name() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("road_name", ["flat", "rp1", "rp2", "arp"])
 def test_speed_holding_on_the_evaluated_roads(road_name: str) -> None:
-    from ecocruise.roads_io import load_road
+    from ecocruise.model import load_road
 
     road = load_road(road_name)
     for v_ref in (20.0, 22.0, 24.0, 26.0, 28.0, 30.0, 32.0):

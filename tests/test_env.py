@@ -15,11 +15,17 @@ gymnasium = pytest.importorskip("gymnasium")
 
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from ecocruise.controllers import PI, EcoLMPC  # noqa: E402
-from ecocruise.env import ENV_ID, EcoCruiseEnv, RewardConfig, run_policy  # noqa: E402
-from ecocruise.road import Road, SyntheticRoadSpec  # noqa: E402
-from ecocruise.roads_io import load_road  # noqa: E402
-from ecocruise.simulate import simulate  # noqa: E402
+from ecocruise.control import (  # noqa: E402
+    PI,
+    EcoLMPC,
+    simulate,  # noqa: E402
+)
+from ecocruise.interop.gym import ENV_ID, EcoCruiseEnv, RewardConfig, run_policy  # noqa: E402
+from ecocruise.model import (  # noqa: E402
+    Road,
+    SyntheticRoadSpec,
+    load_road,  # noqa: E402
+)
 
 REL_TOL = 1e-9
 
@@ -56,8 +62,8 @@ def test_check_env_normalized_and_powertrain_bound(road6):
 
 def test_reimport_does_not_fail():
     # In a fresh interpreter: reloading here would leave this module's classes stale.
-    code = ("import importlib, gymnasium, ecocruise.env as m; importlib.reload(m); "
-            "env = gymnasium.make('ecocruise.env:ecocruise/EcoCruise-v0', n_preview=5); env.reset(seed=0); "
+    code = ("import importlib, gymnasium, ecocruise.interop.gym as m; importlib.reload(m); "
+            "env = gymnasium.make('ecocruise.interop.gym:ecocruise/EcoCruise-v0', n_preview=5); env.reset(seed=0); "
             "print(type(env.unwrapped).__name__)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "EcoCruiseEnv"
@@ -108,8 +114,7 @@ def test_synthetic_draws_depend_on_seed():
 @pytest.fixture(scope="module")
 def tiny_tuners(tmp_path_factory):
     """Small networks of both formulations (12 km of trp at one set point), for AT-MPC through the env."""
-    from ecocruise.dataset import DatasetSpec, train_tuner
-    from ecocruise.tuner import TunerConfig
+    from ecocruise.tuning import DatasetSpec, TunerConfig, train_tuner
 
     out = {}
     for formulation in ("paper", "eco"):
@@ -121,13 +126,13 @@ def tiny_tuners(tmp_path_factory):
 
 
 def _at_mpc(tuners):  # noqa: ANN202
-    from ecocruise.controllers import ATMPC
+    from ecocruise.control import ATMPC
 
     return ATMPC(tuners["paper"])
 
 
 def _at_eco_mpc(tuners):  # noqa: ANN202
-    from ecocruise.controllers import EcoATMPC
+    from ecocruise.control import EcoATMPC
 
     return EcoATMPC(tuners["eco"])
 
@@ -253,9 +258,8 @@ def test_coast_probe_no_free_coast(name: str):
     its idle fuel; never both free and fuel-free, as the ideal coast model (road load alone, no fuel) does."""
     import dataclasses
 
-    from ecocruise.coasting import IDEAL_COAST
+    from ecocruise.model import IDEAL_COAST, builtin_vehicle
     from ecocruise.plant import PlantParams
-    from ecocruise.vehicle_io import builtin_vehicle
 
     veh = builtin_vehicle(name)
     flat = Road("flat", 30.0, np.zeros(200))
@@ -284,9 +288,8 @@ def test_driveline_modes_in_the_action(road6):
 
     from gymnasium import spaces
 
-    from ecocruise.coasting import IDEAL_COAST
+    from ecocruise.model import FORD_ESCAPE_2015, IDEAL_COAST
     from ecocruise.plant import PlantParams
-    from ecocruise.vehicle import FORD_ESCAPE_2015
 
     env = EcoCruiseEnv(roads=road6, v_ref_mps=30.0, driveline_modes=True)
     assert isinstance(env.action_space, spaces.Tuple) and env.action_space[1].n == 3

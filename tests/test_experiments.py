@@ -15,24 +15,26 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ecocruise import experiments as ex
 from ecocruise.cli import main
-from ecocruise.experiments import (
+from ecocruise.evaluation import (
+    OUTPUT_FILES,
+    PARTIAL_DIRNAME,
+    QUICK_ROAD_LENGTH_M,
     RESULT_COLUMNS,
     ClaimCriteria,
     ControllerRun,
     FrontierGap,
     ReproduceConfig,
     RoadExperiment,
+    StepTiming,
     evaluate_claims,
     frontier_gap,
     gamma_sweep,
+    reproduce,
     saving_pct,
 )
-from ecocruise.reproduce import OUTPUT_FILES, PARTIAL_DIRNAME, reproduce
-from ecocruise.road import Road
-from ecocruise.roads_io import builtin_road
-from ecocruise.steptiming import StepTiming
+from ecocruise.evaluation import _experiments as ex
+from ecocruise.model import Road, builtin_road
 
 # ---------------------------------------------------------------------------------------------------
 # The gap metric, by hand
@@ -107,7 +109,7 @@ def test_config_validation():
     with pytest.raises(ValueError, match="dp_vs_pi"):
         ClaimCriteria(dp_vs_pi_pct=(6.0, 2.0))
     q = ReproduceConfig.quick_run()
-    assert q.quick and q.n_gammas == 4 and q.road_length_m == ex.QUICK_ROAD_LENGTH_M
+    assert q.quick and q.n_gammas == 4 and q.road_length_m == QUICK_ROAD_LENGTH_M
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -172,14 +174,19 @@ def test_no_single_gamma_without_overlapping_sweeps_compares_the_best_gammas():
 def _fastsim_available() -> bool:
     import importlib.util
 
-    from ecocruise.crosscheck import default_vehicle_path
+    from ecocruise.interop import default_vehicle_path
 
     return importlib.util.find_spec("fastsim") is not None and default_vehicle_path() is not None
 
 
+def fastsim_crosschecks(roads, say):  # noqa: ANN001, ANN201 - the runner, imported where the extra is
+    from ecocruise.interop import fastsim_crosschecks as run
+
+    return run(roads, say)
+
+
 def _tiny_config(model_dir: Path) -> ReproduceConfig:
-    from ecocruise.dataset import DatasetSpec
-    from ecocruise.tuner import TunerConfig
+    from ecocruise.tuning import DatasetSpec, TunerConfig
 
     return ReproduceConfig(n_gammas=2, n_frontier=5, road_length_m=6000.0, model_dir=str(model_dir),
                            crosscheck="fastsim" if _fastsim_available() else None,
@@ -198,7 +205,8 @@ def tiny(tmp_path_factory):
         cfg = _tiny_config(root / "model")
         lines: list[str] = []
         res = reproduce(root / "out", roads=[(builtin_road("rp1"), 30.0), (builtin_road("arp"), 25.0)],
-                        config=cfg, progress=False, log=lines.append)
+                        config=cfg, progress=False, log=lines.append,
+                        crosscheck=fastsim_crosschecks if cfg.crosscheck else None)
         yield SimpleNamespace(result=res, out=root / "out", root=root, config=cfg, lines=lines)
     finally:
         mp.undo()
@@ -221,7 +229,7 @@ def test_results_json_schema(tiny):
     d = json.loads((tiny.out / "results.json").read_text())  # strict JSON: NaN would not parse as null
     assert set(d) == {"settings", "results", "roads", "network", "networks", "crosscheck", "claims", "timings_s",
                       "step_timings", "files"}
-    # Every case's AT-Eco-MPC timed alone after the grid, repeating the grid's run (ecocruise.steptiming).
+    # Every case's AT-Eco-MPC timed alone after the grid, repeating the grid's run (ecocruise.evaluation).
     assert set(d["step_timings"]) == {"rp1@30", "rp1@25", "arp@25"}
     for key, t in d["step_timings"].items():
         assert t["key"] == key and t["label"] == "AT-Eco-MPC" and t["identical"] is True
@@ -322,7 +330,7 @@ def test_pi_is_on_its_own_line(tiny):
 def test_the_tiny_run_is_physical(tiny):
     """The physics of the tiny run, not only its schema: the DP is the optimum the MPCs approach, the eco runs
     cruise where the DP does, and the kinetic-energy correction bills the change of kinetic energy."""
-    from ecocruise.vehicle import FORD_ESCAPE_2015
+    from ecocruise.model import FORD_ESCAPE_2015
 
     mass = FORD_ESCAPE_2015.powertrain.mass_kg  # the effective mass in 6th gear, 2000 kg
     for e in tiny.result.roads:
@@ -505,7 +513,7 @@ def test_expand_cases_adds_each_set_point_once():
 def test_an_interrupted_rerun_leaves_the_complete_run_untouched(tiny, tmp_path, monkeypatch):
     import shutil
 
-    from ecocruise import reproduce as rmod
+    from ecocruise.evaluation import _reproduce as rmod
 
     out = tmp_path / "out"
     shutil.copytree(tiny.out, out)
@@ -517,7 +525,8 @@ def test_an_interrupted_rerun_leaves_the_complete_run_untouched(tiny, tmp_path, 
     monkeypatch.setattr(rmod, "evaluate_grid", interrupted)
     monkeypatch.setenv("ECOCRUISE_CACHE", str(tiny.root / "cache"))
     with pytest.raises(KeyboardInterrupt):
-        reproduce(out, roads=[(builtin_road("rp1"), 30.0)], config=tiny.config, progress=False)
+        reproduce(out, roads=[(builtin_road("rp1"), 30.0)], config=tiny.config, progress=False,
+                  crosscheck=fastsim_crosschecks if tiny.config.crosscheck else None)
     after = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     assert after == before  # results, report and log of the complete run, byte for byte
     partial = (out / PARTIAL_DIRNAME / "run.log").read_text()
@@ -530,7 +539,7 @@ def test_an_interrupted_rerun_leaves_the_complete_run_untouched(tiny, tmp_path, 
 # ---------------------------------------------------------------------------------------------------
 
 def _plant_frontier(road: Road, v_ref: float, n: int):  # noqa: ANN202
-    from ecocruise.vehicle import FORD_ESCAPE_2015
+    from ecocruise.model import FORD_ESCAPE_2015
 
     ev = ex.evaluation_stretch(road, 3000.0)
     return ex._frontier_on_plant(ex._FrontierTask(0, ev, v_ref, tuple(ex.frontier_targets(v_ref, n, 1.4)),
@@ -575,7 +584,7 @@ def _eco_case(name: str, v_ref: float, eco_dv: float, eco_saving: float, dp_savi
 
 
 def test_eco_claims_on_hand_made_results():
-    from ecocruise.claims import (
+    from ecocruise.evaluation._claims import (
         _claim_eco_captures_dp,
         _claim_eco_holds_speed,
         _claim_eco_step_time,
@@ -793,8 +802,8 @@ def test_grid_dp_options_are_validated(kwargs):
 
 
 def test_the_grids_dps_take_the_speed_band_and_method():
-    from ecocruise.mpc import MPCConfig
-    from ecocruise.vehicle import FORD_ESCAPE_2015
+    from ecocruise.control import MPCConfig
+    from ecocruise.model import FORD_ESCAPE_2015
 
     road = builtin_road("rp1").segment(0.0, 6000.0, name="rp1")
     task = ex._PretuneTask(0, road, 30.0, FORD_ESCAPE_2015, MPCConfig(), eco=True, dp_speed_halfwidth_mps=1.0)
@@ -812,8 +821,8 @@ def test_the_grids_dps_take_the_speed_band_and_method():
 # ---------------------------------------------------------------------------------------------------
 
 def test_reproduce_vehicles_runs_each_and_compares_them(tmp_path, monkeypatch):
-    from ecocruise.reproduce import COMPARISON_FILES, VEHICLES_DIRNAME, reproduce_vehicles
-    from ecocruise.vehicle_io import builtin_vehicle
+    from ecocruise.evaluation import COMPARISON_FILES, VEHICLES_DIRNAME, reproduce_vehicles
+    from ecocruise.model import builtin_vehicle
 
     monkeypatch.setenv("ECOCRUISE_CACHE", str(tmp_path / "cache"))
     cfg = dataclasses.replace(_tiny_config(tmp_path / "model"), crosscheck=None, set_points_mps=())
@@ -847,8 +856,8 @@ def test_reproduce_vehicles_runs_each_and_compares_them(tmp_path, monkeypatch):
 
 
 def test_a_vehicle_with_its_own_cruise_runs_at_its_set_points():
-    from ecocruise.experiments import VEHICLE_SET_POINTS, vehicle_set_points, with_vehicle_set_points
-    from ecocruise.vehicle_io import builtin_vehicle
+    from ecocruise.evaluation import VEHICLE_SET_POINTS, vehicle_set_points, with_vehicle_set_points
+    from ecocruise.model import builtin_vehicle
 
     truck = builtin_vehicle("truck-40t")
     sp = vehicle_set_points(truck)
@@ -872,7 +881,7 @@ def test_a_vehicle_with_its_own_cruise_runs_at_its_set_points():
 def test_claims_of_an_eco_only_run_leave_out_the_lmpc(tiny):
     # A vehicle reproduced with the eco formulation alone (the truck) has no LMPC runs: the paper's LMPC claims are
     # left out, never a KeyError.
-    from ecocruise.claims import evaluate_claims
+    from ecocruise.evaluation import evaluate_claims
 
     eco_only = tuple(dataclasses.replace(x, runs=tuple(r for r in x.runs if r.formulation != "paper"))
                      for x in tiny.result.roads)

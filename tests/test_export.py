@@ -14,8 +14,8 @@ onnx = pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")
 
 from ecocruise import __version__  # noqa: E402
-from ecocruise.export import DEFAULT_OPSET, INPUT_NAME, export_onnx, feature_layout  # noqa: E402
-from ecocruise.tuner import GammaTuner, TunerConfig  # noqa: E402
+from ecocruise.interop import DEFAULT_OPSET, INPUT_NAME, export_onnx, feature_layout  # noqa: E402
+from ecocruise.tuning import GammaTuner, TunerConfig  # noqa: E402
 
 N_FEATURES = 101
 RTOL = 1e-6

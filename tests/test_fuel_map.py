@@ -10,10 +10,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ecocruise.fuel_hull import best_efficiency_torque_nm, fuel_hull, nominal_lambda_kg_s, steady_cruise
-from ecocruise.fuel_map import PolynomialFuelMap, TabulatedFuelMap
-from ecocruise.vehicle import (
+from ecocruise.control import best_efficiency_torque_nm, fuel_hull, nominal_lambda_kg_s, steady_cruise
+from ecocruise.model import (
     FORD_ESCAPE_2015,
+    PolynomialFuelMap,
+    TabulatedFuelMap,
     cut_torque_6th_nm,
     engine_fuel_rate_kg_h,
     engine_speed_rad_s,

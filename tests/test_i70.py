@@ -7,11 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecocruise.controllers import LMPC, PI, PTMPC, DPReplay
-from ecocruise.dp import DPBounds, solve_dp
-from ecocruise.experiments import pretuned_gamma
-from ecocruise.roads_io import load_road
-from ecocruise.simulate import simulate
+from ecocruise.control import LMPC, PI, PTMPC, DPReplay, simulate
+from ecocruise.model import load_road
+from ecocruise.optimal import DPBounds, solve_dp
+from ecocruise.tuning import pretuned_gamma
 
 I70 = Path(__file__).resolve().parents[2] / "shared" / "roads" / "i70_golden_to_vail.csv"
 pytestmark = pytest.mark.skipif(not I70.is_file(), reason="../shared/roads is absent (a user's clone)")
@@ -64,8 +63,8 @@ def test_controllers_complete_whole_i70(kind):
 def test_the_eco_mpc_holds_the_set_speed_on_the_climb(climb, vehicle):
     """A cruise control holds the set speed on average, on a mountain road too: the Eco-MPC with its speed
     feedback averages within 0.1 m/s of Vref on the climb at every set point from 20 to 32 m/s."""
-    from ecocruise.controllers import EcoLMPC
-    from ecocruise.vehicle_io import builtin_vehicle
+    from ecocruise.control import EcoLMPC
+    from ecocruise.model import builtin_vehicle
 
     params = builtin_vehicle(vehicle)
     for v_ref in (20.0, 22.0, 24.0, 26.0, 28.0, 30.0, 32.0):

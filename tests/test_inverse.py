@@ -7,12 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ecocruise.controllers import PTMPC
-from ecocruise.inverse import InverseConfig, InverseStatus, fit_window, inverse_gamma, kkt_structure
-from ecocruise.mpc import LinearMPC, MPCConfig
-from ecocruise.road import Road, synthetic_road
-from ecocruise.simulate import simulate
-from ecocruise.vehicle import equilibrium_torque_nm, step_speed
+from ecocruise.control import PTMPC, LinearMPC, MPCConfig, simulate
+from ecocruise.model import Road, equilibrium_torque_nm, step_speed, synthetic_road
+from ecocruise.tuning import InverseConfig, InverseStatus, fit_window, inverse_gamma, kkt_structure
 
 RP1 = synthetic_road("rp1")
 

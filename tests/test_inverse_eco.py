@@ -10,20 +10,21 @@ import warnings
 import numpy as np
 import pytest
 
-from ecocruise.coasting import IDEAL_COAST
-from ecocruise.eco import EcoFormulation, EcoMPC, EcoSettings, nominal_lambda_kg_s
-from ecocruise.inverse import InverseConfig, InverseStatus, PretunedGamma, pretuned_weight
-from ecocruise.inverse_eco import (
+from ecocruise.control import EcoFormulation, EcoMPC, EcoSettings, nominal_lambda_kg_s
+from ecocruise.model import FORD_ESCAPE_2015, IDEAL_COAST, Road, synthetic_road
+from ecocruise.tuning import (
     EcoInverseConfig,
+    InverseConfig,
     InverseLambdaResult,
+    InverseStatus,
+    PretunedGamma,
     PretunedLambda,
     eco_kkt_structure,
     fit_eco_window,
     inverse_lambda,
     pretuned_lambda,
+    pretuned_weight,
 )
-from ecocruise.road import Road, synthetic_road
-from ecocruise.vehicle import FORD_ESCAPE_2015
 
 N = 60
 RP1 = synthetic_road("rp1")
@@ -218,18 +219,18 @@ def test_pretuned_weight_dispatches_on_the_formulation() -> None:
     road = Road(name="roll", ds_m=30.0, grade=0.02 * np.sin(np.arange(200) * 2 * np.pi / 70))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        paper = pretuned_weight(road, 30.0)
-        eco = pretuned_weight(road, 30.0, formulation="eco", dp=paper.dp)
-        eco_obj = pretuned_weight(road, 30.0, formulation=EcoFormulation(), dp=paper.dp)
+        paper = pretuned_weight(road, 30.0, FORD_ESCAPE_2015)
+        eco = pretuned_weight(road, 30.0, FORD_ESCAPE_2015, formulation="eco", dp=paper.dp)
+        eco_obj = pretuned_weight(road, 30.0, FORD_ESCAPE_2015, formulation=EcoFormulation(), dp=paper.dp)
     assert isinstance(paper, PretunedGamma) and paper.inverse.weight is paper.inverse.gamma
     assert paper.inverse.weight_name == "gamma"
     assert isinstance(eco, PretunedLambda) and isinstance(eco.inverse, InverseLambdaResult)
     np.testing.assert_array_equal(eco.inverse.weight, eco_obj.inverse.weight)
     assert eco.inverse.weight.shape == (road.n_segments,)
     with pytest.raises(ValueError, match="EcoInverseConfig"):
-        pretuned_weight(road, 30.0, formulation="eco", dp=paper.dp, inverse_config=InverseConfig())
+        pretuned_weight(road, 30.0, FORD_ESCAPE_2015, formulation="eco", dp=paper.dp, inverse_config=InverseConfig())
     with pytest.raises(ValueError, match="unknown MPC formulation"):
-        pretuned_weight(road, 30.0, formulation="nope", dp=paper.dp)
+        pretuned_weight(road, 30.0, FORD_ESCAPE_2015, formulation="nope", dp=paper.dp)
 
 
 def test_input_checks() -> None:

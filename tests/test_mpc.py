@@ -10,9 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ecocruise.mpc import LinearMPC, MPCConfig
-from ecocruise.road import synthetic_road
-from ecocruise.vehicle import FORD_ESCAPE_2015, LinearModel, equilibrium_torque_nm
+from ecocruise.control import LinearMPC, MPCConfig
+from ecocruise.model import FORD_ESCAPE_2015, LinearModel, equilibrium_torque_nm, synthetic_road
 
 quadprog = pytest.importorskip("quadprog")
 
@@ -36,7 +35,7 @@ def rp1_grade() -> np.ndarray:
 
 def reference_lmpc(lm: LinearModel, v1: float, grade: np.ndarray, gamma: float, v_ref: float, cfg: MPCConfig,
                    scale: float = 40.0) -> tuple[np.ndarray, float]:
-    """Torques [Nm] and objective of eq. 5-6 with soft speed bounds, built without ecocruise.qp."""
+    """Torques [Nm] and objective of eq. 5-6 with soft speed bounds, built without ecocruise.control."""
     n = grade.size
 
     def simulate(dT: np.ndarray) -> np.ndarray:
@@ -350,7 +349,7 @@ def test_asymmetric_band() -> None:
 
 def test_the_paper_formulation_is_exactly_the_lmpc() -> None:
     """The controllers reach LinearMPC through the paper's law without changing a bit of the plan."""
-    from ecocruise.mpc import PaperFormulation, make_formulation
+    from ecocruise.control import PaperFormulation, make_formulation
 
     law = make_formulation("paper").make_law(FORD_ESCAPE_2015, 30.0, MPCConfig())
     ref = LinearMPC()

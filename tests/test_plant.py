@@ -10,23 +10,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ecocruise.coasting import IDEAL_COAST, DriveMode
-from ecocruise.plant import (
-    STALL_SPEED_MPS,
-    Plant,
-    PlantParams,
-    PlantStalled,
+from ecocruise.model import (
+    FORD_ESCAPE_2015,
+    IDEAL_COAST,
+    DriveMode,
+    Road,
     ShiftSchedule,
     TorqueConverter,
-    _converter_scalar,
-    _interp_scalar,
-    converter_torques_nm,
-    road_load_forces_n,
-    shift_line_speed_mps,
-)
-from ecocruise.road import Road
-from ecocruise.vehicle import (
-    FORD_ESCAPE_2015,
     acceleration_mps2,
     cut_torque_6th_nm,
     engine_fuel_rate_kg_h,
@@ -35,6 +25,16 @@ from ecocruise.vehicle import (
     full_load_torque_nm,
     step_speed,
 )
+from ecocruise.plant import (
+    STALL_SPEED_MPS,
+    Plant,
+    PlantParams,
+    PlantStalled,
+    converter_torques_nm,
+    road_load_forces_n,
+    shift_line_speed_mps,
+)
+from ecocruise.plant._plant import _converter_scalar, _interp_scalar
 
 VEH = FORD_ESCAPE_2015
 PT = VEH.powertrain

@@ -8,24 +8,23 @@ import numpy as np
 import pytest
 
 from _truck import RATED_POWER_W, RPM, TRACTION_INTERRUPTION_S, drag_coefficients, truck, truck_plant_params
-from ecocruise.coasting import DriveMode
-from ecocruise.driveline import ShiftSchedule, engine_speed_shift_schedule
-from ecocruise.gears import (
-    engine_fuel_rate_in_gear_kg_h,
-    gear_for_force,
-    max_sustained_speed_mps,
-    scheduled_fuel_rate_kg_h,
-)
-from ecocruise.plant import GASOLINE_LHV_J_PER_KG, Plant, PlantParams
-from ecocruise.road import Road
-from ecocruise.vehicle import (
+from ecocruise.model import (
     FORD_ESCAPE_2015,
+    DriveMode,
+    Road,
+    ShiftSchedule,
+    engine_fuel_rate_in_gear_kg_h,
+    engine_speed_shift_schedule,
     equilibrium_torque_nm,
     fuel_rate_kg_h,
+    gear_for_force,
+    max_sustained_speed_mps,
     motoring_torque_nm,
     peak_brake_efficiency,
+    scheduled_fuel_rate_kg_h,
     zero_load_fuel_rate_kg_h,
 )
+from ecocruise.plant import GASOLINE_LHV_J_PER_KG, Plant, PlantParams
 
 TRUCK = truck()
 PT = TRUCK.powertrain

@@ -1,5 +1,5 @@
 """Honest coasting in the plant: engine braking on a cut, the fuelled bridge, neutral and its re-engagement,
-the energy audit in every mode, and the ideal coast model as the earlier free coast (:mod:`ecocruise.coasting`)."""
+the energy audit in every mode, and the ideal coast model as the earlier free coast (:mod:`ecocruise.model`)."""
 
 from __future__ import annotations
 
@@ -11,16 +11,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ecocruise.coasting import IDEAL_COAST, DriveMode
-from ecocruise.plant import Plant, PlantParams, PlantStalled, SegmentLog
-from ecocruise.road import Road
-from ecocruise.vehicle import (
+from ecocruise.model import (
     FORD_ESCAPE_2015,
+    IDEAL_COAST,
+    DriveMode,
+    Road,
     cut_torque_6th_nm,
     engine_fuel_rate_kg_h,
     motoring_torque_nm,
     step_speed,
 )
+from ecocruise.plant import Plant, PlantParams, PlantStalled, SegmentLog
 
 VEH = FORD_ESCAPE_2015
 PT = VEH.powertrain

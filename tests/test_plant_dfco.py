@@ -15,22 +15,22 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from ecocruise.coasting import IDEAL_COAST, DriveMode
-from ecocruise.controllers import DPReplay
-from ecocruise.dp import solve_dp
-from ecocruise.plant import Plant, PlantParams, SegmentLog
-from ecocruise.road import Road
-from ecocruise.roads_io import load_road
-from ecocruise.simulate import simulate
-from ecocruise.vehicle import (
+from ecocruise.control import DPReplay, simulate
+from ecocruise.model import (
     FORD_ESCAPE_2015,
+    IDEAL_COAST,
+    DriveMode,
+    Road,
     cut_torque_6th_nm,
     engine_fuel_rate_kg_h,
     equilibrium_torque_nm,
     kinetic_energy_j,
+    load_road,
     marginal_fuel_kg_per_j,
     motoring_torque_nm,
 )
+from ecocruise.optimal import solve_dp
+from ecocruise.plant import Plant, PlantParams, SegmentLog
 
 VEH = FORD_ESCAPE_2015
 IDEAL = dataclasses.replace(VEH, coast_model=IDEAL_COAST)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ecocruise.qp import (
+from ecocruise.control import (
     BACKEND_NAMES,
     DAQPBackend,
     QPResult,
@@ -17,7 +17,7 @@ from ecocruise.qp import (
     prediction_matrices,
     validate_result,
 )
-from ecocruise.vehicle import FORD_ESCAPE_2015, linearize
+from ecocruise.model import FORD_ESCAPE_2015, linearize
 
 quadprog = pytest.importorskip("quadprog")
 
@@ -27,7 +27,7 @@ quadprog = pytest.importorskip("quadprog")
 # ---------------------------------------------------------------------------------------------------
 
 def reference_slack_solve(qp: SoftQP) -> tuple[np.ndarray, float]:
-    """Solve the explicit-slack form of ``qp`` with quadprog (built here, independently of ecocruise.qp)."""
+    """Solve the explicit-slack form of ``qp`` with quadprog (built here, independently of ecocruise.control)."""
     n, m = qp.n, qp.m
     nz = n + 2 * m
     G = np.zeros((nz, nz))

@@ -10,8 +10,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ecocruise import report
-from ecocruise.units import l_per_100km, mpg_us
+from ecocruise.evaluation import _report as report
+from ecocruise.model import l_per_100km, mpg_us
 
 
 def test_jsonable_makes_strict_json():

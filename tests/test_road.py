@@ -1,4 +1,4 @@
-"""Tests of ecocruise.road: the uniform-grid Road, previews, segments, stats and the synthetic roads."""
+"""Tests of ecocruise.model: the uniform-grid Road, previews, segments, stats and the synthetic roads."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ecocruise.road import SYNTHETIC_SPECS, Road, SyntheticRoadSpec, synthetic_grade, synthetic_road
+from ecocruise.model import SYNTHETIC_SPECS, Road, SyntheticRoadSpec, synthetic_grade, synthetic_road
 
 HILLY = ("trp", "rp1", "rp2")
 

@@ -1,4 +1,4 @@
-"""Tests of ecocruise.roads_io: resampling, smoothing, CSV/GPX/drive-cycle loaders, validation, built-ins."""
+"""Tests of ecocruise.model: resampling, smoothing, CSV/GPX/drive-cycle loaders, validation, built-ins."""
 
 from __future__ import annotations
 
@@ -15,10 +15,11 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from ecocruise.road import SYNTHETIC_SPECS, Road
-from ecocruise.roads_io import (
+from ecocruise.model import (
     BUILTIN_ROADS,
     DEFAULT_SMOOTH_WINDOW_M,
+    SYNTHETIC_SPECS,
+    Road,
     RoadDataError,
     RoadDataWarning,
     builtin_road,
@@ -481,7 +482,7 @@ def test_builtin_names_and_descriptions() -> None:
 
 @pytest.mark.parametrize("name", list(SYNTHETIC_SPECS))
 def test_builtin_synthetic_roads_match_road_module(name: str) -> None:
-    from ecocruise.road import synthetic_road
+    from ecocruise.model import synthetic_road
 
     np.testing.assert_array_equal(builtin_road(name).grade, synthetic_road(name).grade)
     fine = builtin_road(name, ds_m=15.0)

@@ -5,11 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ecocruise.controllers import PI, DPReplay, PIGains
-from ecocruise.road import Road, SyntheticRoadSpec, synthetic_road
-from ecocruise.simulate import simulate
-from ecocruise.units import l_per_100km, mpg_us
-from ecocruise.vehicle import FORD_ESCAPE_2015, equilibrium_torque_nm
+from ecocruise.control import PI, DPReplay, PIGains, simulate
+from ecocruise.model import (
+    FORD_ESCAPE_2015,
+    Road,
+    SyntheticRoadSpec,
+    equilibrium_torque_nm,
+    l_per_100km,
+    mpg_us,
+    synthetic_road,
+)
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +104,7 @@ def test_rp1_pi_completes():
 
 def test_lmpc_gamma_sweep_on_rp1_trades_speed_for_fuel():
     """Closed loop on rp1: a larger fuel weight gives less fuel and a lower average speed (paper section 3)."""
-    from ecocruise.controllers import LMPC
+    from ecocruise.control import LMPC
 
     road = synthetic_road("rp1")
     runs = [simulate(road, LMPC(g), 30.0).metrics for g in (0.0005, 0.002, 0.005, 0.01)]
@@ -114,8 +119,8 @@ def test_lmpc_gamma_sweep_on_rp1_trades_speed_for_fuel():
 # --- kinetic-energy-corrected fuel --------------------------------------------------------------------------
 
 def test_ke_correction_credits_exactly_k_times_the_energy_stored():
-    from ecocruise.simulate import ke_corrected_fuel_kg
-    from ecocruise.vehicle import kinetic_energy_j, marginal_fuel_kg_per_j
+    from ecocruise.control import ke_corrected_fuel_kg
+    from ecocruise.model import kinetic_energy_j, marginal_fuel_kg_per_j
 
     p = FORD_ESCAPE_2015
     fuel_ke, corr, k = ke_corrected_fuel_kg(1.0, 30.0, 31.0, 30.0, p)
@@ -131,7 +136,7 @@ def test_ke_correction_credits_exactly_k_times_the_energy_stored():
 
 
 def test_run_metrics_carry_the_ke_correction(pi_gentle):
-    from ecocruise.vehicle import kinetic_energy_j, marginal_fuel_kg_per_j
+    from ecocruise.model import kinetic_energy_j, marginal_fuel_kg_per_j
 
     m = pi_gentle.metrics
     assert m.v_start_mps == pi_gentle.v_mps[0]
@@ -161,7 +166,7 @@ class _CoastAtTheEnd:
         self.inner.reset(road, v_ref_mps)
 
     def act(self, obs):  # noqa: ANN001, ANN201
-        from ecocruise.controllers import ControlOutput
+        from ecocruise.control import ControlOutput
 
         out = self.inner.act(obs)
         return ControlOutput(torque_nm=0.0, mode=self.mode) if obs.position_m >= self.coast_from_m - 1e-9 else out
@@ -186,7 +191,7 @@ def test_a_final_coast_down_costs_the_same_after_the_ke_correction(gentle, pi_ge
 def test_a_longer_coast_down_agrees_at_equal_average_speed(gentle, pi_gentle):
     """A 150-m coast also drives slower; against PI at the same average speed the corrected fuel agrees (within the
     idle fuel of the neutral coast and the PI line's fit: -0.12 % measured)."""
-    from ecocruise.accounting import fit_pi_line
+    from ecocruise.evaluation import fit_pi_line
 
     m_pi = pi_gentle.metrics
     m_c = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 150.0), 30.0).metrics
@@ -198,7 +203,7 @@ def test_a_longer_coast_down_agrees_at_equal_average_speed(gentle, pi_gentle):
 
 
 def test_dp_replay_lag_compensation_is_a_feed_forward_on_tip_ins():
-    from ecocruise.controllers import Observation
+    from ecocruise.control import Observation
 
     road = Road(name="r", ds_m=30.0, grade=np.zeros(4))
     ctrl = DPReplay(np.array([100.0, 0.0, 120.0, 80.0]), lag_s=0.1)
@@ -248,8 +253,8 @@ def test_the_old_sixth_gear_cap_could_not_climb():
 def test_mode_metrics_add_up_and_count_the_plants_modes():
     """Per run: distance in drive, in-gear cut and neutral sum to the distance; times and switches match the
     modes the plant ran; the brake energy is the plant's."""
-    from ecocruise.coasting import DriveMode
-    from ecocruise.controllers import ControlOutput
+    from ecocruise.control import ControlOutput
+    from ecocruise.model import DriveMode
 
     class Scripted:
         """Drive 40 segments, coast 20 in neutral, 20 with the injection cut, brake 5, drive the rest."""
@@ -291,8 +296,8 @@ def test_mode_metrics_add_up_and_count_the_plants_modes():
 def test_dp_replay_re_engages_in_time_after_a_neutral_coast():
     """A neutral stage that a pulse follows ends with the drive at 0 Nm once the re-engagement time is left in it, so
     the pulse's torque is not lost to the re-engagement."""
-    from ecocruise.coasting import DriveMode
-    from ecocruise.controllers import Observation
+    from ecocruise.control import Observation
+    from ecocruise.model import DriveMode
 
     modes = np.array([0, 2, 0, 2, 2, 0], dtype=np.int8)
     ctrl = DPReplay(np.array([150.0, 0.0, 150.0, 0.0, 0.0, 150.0]), lag_s=0.1, modes=modes, reengage_s=0.5)

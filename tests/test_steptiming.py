@@ -7,12 +7,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ecocruise.controllers import EcoLMPC
-from ecocruise.experiments import make_controller
-from ecocruise.road import Road
-from ecocruise.simulate import simulate
-from ecocruise.steptiming import TIMED_LABEL, time_steps_alone
-from ecocruise.vehicle import FORD_ESCAPE_2015 as P
+from ecocruise.control import EcoLMPC, simulate
+from ecocruise.evaluation import TIMED_LABEL, make_controller, time_steps_alone
+from ecocruise.model import FORD_ESCAPE_2015 as P
+from ecocruise.model import Road
 
 #: A predictor of the relative price of time that leans on the grade ahead (a stand-in for the eco network).
 PREDICTOR = SimpleNamespace(n_preview=100, target="lambda_ratio",

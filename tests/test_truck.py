@@ -8,9 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecocruise.vecto_io import read_vecto_vehicle
-from ecocruise.vehicle import peak_brake_efficiency
-from ecocruise.vehicle_io import builtin_vehicle
+from ecocruise.model import builtin_vehicle, peak_brake_efficiency, read_vecto_vehicle
 
 DATA = Path(__file__).resolve().parents[1] / "src" / "ecocruise" / "data" / "vecto_40t_long_haul"
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -47,9 +45,8 @@ def test_truck_is_its_vecto_files() -> None:
 @pytest.mark.slow
 @pytest.mark.skipif(not I70.is_file(), reason="../shared/roads is absent (a user's clone)")
 def test_pi_climbs_the_whole_i70_in_lower_gears() -> None:
-    from ecocruise.controllers import PI
-    from ecocruise.roads_io import load_road
-    from ecocruise.simulate import simulate
+    from ecocruise.control import PI, simulate
+    from ecocruise.model import load_road
 
     truck = builtin_vehicle("truck-40t")
     road = load_road(I70)
@@ -70,9 +67,9 @@ def test_a_climb_that_forces_the_truck_off_its_band_is_pulled_with_its_lower_gea
     import dataclasses
     import warnings
 
-    from ecocruise.dp import DPInfeasibleError, solve_dp
-    from ecocruise.inverse_eco import eco_dp_bounds
-    from ecocruise.road import Road
+    from ecocruise.model import Road
+    from ecocruise.optimal import DPInfeasibleError, solve_dp
+    from ecocruise.tuning import eco_dp_bounds
 
     truck = builtin_vehicle("truck-40t")
     # 1.5 km flat, 3 km at +4.5 %, 1.5 km flat: at 40 t the 350 kW engine holds about 14 m/s on 4.5 %, far below

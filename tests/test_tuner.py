@@ -13,8 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.preprocessing import MinMaxScaler
 
-from ecocruise.road import Road, SyntheticRoadSpec, synthetic_road
-from ecocruise.tuner import (
+from ecocruise.model import Road, SyntheticRoadSpec, synthetic_road
+from ecocruise.tuning import (
     DEFAULT_FEATURE_SPEC,
     N_PREVIEW,
     FeatureSpec,

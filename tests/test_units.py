@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from ecocruise import units
+from ecocruise.model import _units as units
 
 
 def test_speed_conversions_round_trip():

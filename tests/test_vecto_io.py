@@ -10,17 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecocruise.fuel_map import TabulatedFuelMap
-from ecocruise.vecto_io import (
+from ecocruise.model import (
     DIESEL_LHV_MJ_PER_KG,
     FullLoadCurve,
     ScatteredFuelMap,
+    TabulatedFuelMap,
+    VehicleFileError,
     grid_fuel_map,
     read_vecto_vehicle,
     read_vfld,
     read_vmap,
 )
-from ecocruise.vehicle_io import VehicleFileError
 
 TRUCK = Path(__file__).resolve().parents[1].parent / "shared" / "vehicles" / "vecto_40t_long_haul"
 STEM = "40t_Long_Haul_Truck"

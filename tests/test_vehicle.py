@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ecocruise.coasting import IDEAL_COAST
-from ecocruise.vehicle import (
+from ecocruise.model import (
     FORD_ESCAPE_2015,
+    IDEAL_COAST,
     Powertrain,
     VehicleParams,
     acceleration_mps2,
@@ -177,7 +177,7 @@ def test_acceleration_vectorized_shapes():
 
 
 def test_marginal_fuel_per_wheel_joule_known_values():
-    from ecocruise.vehicle import marginal_fuel_kg_per_j
+    from ecocruise.model import marginal_fuel_kg_per_j
 
     p = FORD_ESCAPE_2015
     for v in (20.0, 25.0, 30.0):
@@ -191,7 +191,7 @@ def test_marginal_fuel_per_wheel_joule_known_values():
 
 def test_marginal_fuel_matches_a_small_speed_change_in_steady_cruise():
     """k dE is the fuel of doing the work dE at the wheel at the cruise point (finite-difference check)."""
-    from ecocruise.vehicle import marginal_fuel_kg_per_j
+    from ecocruise.model import marginal_fuel_kg_per_j
 
     p = FORD_ESCAPE_2015
     v, dt_s, dtq = 30.0, 1.0, 1.0
@@ -202,6 +202,6 @@ def test_marginal_fuel_matches_a_small_speed_change_in_steady_cruise():
 
 
 def test_kinetic_energy_uses_the_effective_mass():
-    from ecocruise.vehicle import kinetic_energy_j
+    from ecocruise.model import kinetic_energy_j
 
     assert float(kinetic_energy_j(30.0)) == pytest.approx(0.5 * 2000.0 * 900.0, rel=1e-12)

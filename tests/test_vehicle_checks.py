@@ -6,8 +6,7 @@ import math
 
 import pytest
 
-from ecocruise.vehicle import FORD_ESCAPE_2015
-from ecocruise.vehicle_checks import (
+from ecocruise.interop import (
     ESCAPE_HWFET_RAW_MPG,
     REFERENCE_SETS,
     ReferenceCheck,
@@ -15,7 +14,7 @@ from ecocruise.vehicle_checks import (
     reference_set_for,
     run_reference_checks,
 )
-from ecocruise.vehicle_io import builtin_vehicle
+from ecocruise.model import FORD_ESCAPE_2015, builtin_vehicle
 
 needs_cycles = pytest.mark.skipif(default_cycle_path("hwfet") is None, reason="shared/cycles is absent")
 

@@ -7,24 +7,23 @@ import math
 import numpy as np
 import pytest
 
-from ecocruise.gears import (
+from ecocruise.model import (
     DEFAULT_MAX_ENGINE_SPEED_FRACTION,
-    engine_fuel_rate_in_gear_kg_h,
-    gear_for_force,
-    gear_request_limits_6th_nm,
-    max_tractive_torque_6th_nm,
-    scheduled_fuel_rate_kg_h,
-)
-from ecocruise.plant import Plant, PlantParams, ShiftSchedule
-from ecocruise.road import Road
-from ecocruise.vehicle import (
     FORD_ESCAPE_2015,
+    Road,
+    ShiftSchedule,
+    engine_fuel_rate_in_gear_kg_h,
     engine_fuel_rate_kg_h,
     engine_speed_rad_s,
     equilibrium_torque_nm,
     fuel_rate_kg_h,
     full_load_torque_nm,
+    gear_for_force,
+    gear_request_limits_6th_nm,
+    max_tractive_torque_6th_nm,
+    scheduled_fuel_rate_kg_h,
 )
+from ecocruise.plant import Plant, PlantParams
 
 P = FORD_ESCAPE_2015
 PT = P.powertrain
@@ -235,8 +234,7 @@ def test_gear_and_fuel_match_the_plant_on_a_climb(v, grade):
 
 
 def test_max_sustained_speed_is_where_the_force_runs_out():
-    from ecocruise.gears import max_sustained_speed_mps, max_tractive_torque_6th_nm
-    from ecocruise.vehicle import equilibrium_torque_nm
+    from ecocruise.model import equilibrium_torque_nm, max_sustained_speed_mps, max_tractive_torque_6th_nm
 
     top = max_sustained_speed_mps()
     assert 45.0 < top < 60.0  # 133 kW against the paper's road load

@@ -13,19 +13,26 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ecocruise.coasting import HONEST_COAST, IDEAL_COAST, CoastModel
-from ecocruise.driveline import ShiftSchedule, TorqueConverter
-from ecocruise.fuel_map import PolynomialFuelMap, TabulatedFuelMap
-from ecocruise.units import rpm_to_rad_s
-from ecocruise.vehicle import FORD_ESCAPE_2015, Powertrain, VehicleParams, engine_fuel_rate_kg_h
-from ecocruise.vehicle_io import (
+from ecocruise.model import (
     BUILTIN_VEHICLES,
+    FORD_ESCAPE_2015,
     FORMAT_VERSION,
+    HONEST_COAST,
+    IDEAL_COAST,
+    CoastModel,
+    PolynomialFuelMap,
+    Powertrain,
+    ShiftSchedule,
+    TabulatedFuelMap,
+    TorqueConverter,
     VehicleFileError,
+    VehicleParams,
     builtin_vehicle,
+    engine_fuel_rate_kg_h,
     load_vehicle,
     parse_vehicle,
     read_vehicle,
+    rpm_to_rad_s,
     vehicle_key,
     vehicle_to_toml,
     write_vehicle,
@@ -593,7 +600,7 @@ def _crossover_text(file: str) -> str:
 
 
 def test_alpha_fuel_map_is_the_scaled_envelope() -> None:
-    from ecocruise.alpha_io import envelope_map, motoring_quadratic, read_alpha_engine
+    from ecocruise.model import envelope_map, motoring_quadratic, read_alpha_engine
 
     car = builtin_vehicle("crossover-1p4t")
     engine = read_alpha_engine(ALPHA_M)

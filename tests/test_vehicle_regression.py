@@ -4,7 +4,7 @@
 constants of Table 1 wired into every module). The same figures from ``builtin_vehicle("paper-escape")``, the
 vehicle file, must be bit-identical to those of ``FORD_ESCAPE_2015`` in this process, and agree with the stored
 ones to 1e-12 (the stored ones come from another machine's floating point) under the ideal coast model, the
-convention of that code (:mod:`ecocruise.coasting`).
+convention of that code (:mod:`ecocruise.model`).
 """
 
 from __future__ import annotations
@@ -16,23 +16,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ecocruise import fuel_hull
-from ecocruise.coasting import IDEAL_COAST
-from ecocruise.controllers import EcoLMPC
-from ecocruise.dp import solve_dp
-from ecocruise.eco import EcoFormulation, EcoSettings, SpeedFeedback
-from ecocruise.experiments import make_controller
-from ecocruise.plant import PlantParams
-from ecocruise.roads_io import load_road
-from ecocruise.simulate import simulate
-from ecocruise.vehicle import (
+from ecocruise.control import EcoFormulation, EcoLMPC, EcoSettings, SpeedFeedback, simulate
+from ecocruise.control import _fuel_hull as fuel_hull
+from ecocruise.evaluation import make_controller
+from ecocruise.model import (
     FORD_ESCAPE_2015,
+    IDEAL_COAST,
+    builtin_vehicle,
     engine_fuel_rate_kg_h,
     fuel_rate_kg_h,
     linearize,
+    load_road,
     marginal_fuel_kg_per_j,
 )
-from ecocruise.vehicle_io import builtin_vehicle
+from ecocruise.optimal import solve_dp
+from ecocruise.plant import PlantParams
 
 #: The speed-holding feedback the stored figures were computed with (its defaults have changed since, and so has
 #: the hull's number of tangents, 3 then; this test is about the vehicle, so it keeps the stored figures' settings).

@@ -8,10 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from ecocruise.experiments import ReproduceConfig, paper_cases
-from ecocruise.reproduce import reproduce
-from ecocruise.roads_io import load_road
-from ecocruise.vehicle_io import builtin_vehicle
+from ecocruise.evaluation import ReproduceConfig, paper_cases, reproduce
+from ecocruise.model import builtin_vehicle, load_road
 
 I70 = Path(__file__).resolve().parents[2] / "shared" / "roads" / "i70_golden_to_vail.csv"
 

@@ -8,21 +8,19 @@ import json
 import numpy as np
 import pytest
 
-from ecocruise.coasting import IDEAL_COAST
-from ecocruise.fuel_map import TabulatedFuelMap
-from ecocruise.units import mpg_us
-from ecocruise.vehicle import (
+from ecocruise.model import (
     FORD_ESCAPE_2015,
+    IDEAL_COAST,
+    CoastFigures,
+    CruiseEconomy,
+    TabulatedFuelMap,
+    VehicleSummary,
     acceleration_mps2,
+    coast_figures,
     cut_torque_6th_nm,
     equilibrium_torque_nm,
     fuel_rate_kg_h,
-)
-from ecocruise.vehicle_summary import (
-    CoastFigures,
-    CruiseEconomy,
-    VehicleSummary,
-    coast_figures,
+    mpg_us,
     steady_cruise_economy,
     steady_cruise_fuel_rate_kg_h,
     summarize_vehicle,
@@ -183,7 +181,7 @@ FASTSIM_ESCAPE_MPG = {25.0: 44.0, 30.0: 35.2}
 
 
 def test_crossover_is_a_plausible_modern_car() -> None:
-    from ecocruise.vehicle_io import builtin_vehicle
+    from ecocruise.model import builtin_vehicle
 
     car = builtin_vehicle("crossover-1p4t")
     s = summarize_vehicle(car, tuple(FASTSIM_ESCAPE_MPG))

@@ -22,10 +22,14 @@ import functools
 import textwrap
 from pathlib import Path
 
-from ecocruise.fuel_map import TabulatedFuelMap
-from ecocruise.units import rpm_to_rad_s
-from ecocruise.vehicle import FORD_ESCAPE_2015, VehicleParams
-from ecocruise.vehicle_io import parse_vehicle, write_vehicle
+from ecocruise.model import (
+    FORD_ESCAPE_2015,
+    TabulatedFuelMap,
+    VehicleParams,
+    parse_vehicle,
+    rpm_to_rad_s,
+    write_vehicle,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_ENGINES = REPO.parent / "shared" / "engines"
@@ -48,7 +52,7 @@ PAPER_DESCRIPTION = (
     "The paper's vehicle (Abtahi, Rabbani & Nazari, An Automatic Tuning MPC with Application to Ecological Cruise "
     "Control, Table 1): 2015 Ford Escape with the 1.6 L EcoBoost engine and the 6F35 six-speed automatic. Eq. 1 "
     "road-load coefficients, the eq. 2 polynomial fuel map, and the plant's powertrain (full-load and motoring "
-    "curves, shift schedule, torque converter). Identical to ecocruise.vehicle.FORD_ESCAPE_2015.")
+    "curves, shift schedule, torque converter). Identical to ecocruise.model._vehicle.FORD_ESCAPE_2015.")
 
 ATTRIBUTION = (
     "Measured BSFC map of a 1.9 L four-cylinder DOHC spark-ignition engine (95 kW at 6000 rpm, 165 Nm at "

@@ -12,8 +12,7 @@ try:
 except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0+unknown"
 
-from .road import Road, synthetic_road
-from .vehicle import FORD_ESCAPE_2015, LinearModel, Powertrain, VehicleParams, linearize
+from .model import FORD_ESCAPE_2015, LinearModel, Powertrain, Road, VehicleParams, linearize, synthetic_road
 
 __all__ = ["__version__", "Road", "synthetic_road", "VehicleParams", "Powertrain", "LinearModel",
            "FORD_ESCAPE_2015", "linearize"]

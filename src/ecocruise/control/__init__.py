@@ -1,0 +1,88 @@
+"""The controllers and the closed loop: the QP layer (DAQP first, with counted fallbacks), the paper's
+and the eco formulation, the convex fuel hull, the PI and MPC controllers and :func:`simulate` on the plant.
+
+May import :mod:`ecocruise.model`, :mod:`ecocruise.plant` and :mod:`ecocruise.optimal`.
+"""
+
+from __future__ import annotations
+
+from ._controllers import (
+    ATMPC,
+    LMPC,
+    PI,
+    PTMPC,
+    TUNED_LAMBDA_RATIO_RANGE,
+    Controller,
+    ControlOutput,
+    DPReplay,
+    EcoATMPC,
+    EcoLMPC,
+    EcoPTMPC,
+    GammaPredictor,
+    Observation,
+    PIGains,
+)
+from ._eco import (
+    CoastRule,
+    CoastState,
+    CondensedEco,
+    EcoFormulation,
+    EcoMPC,
+    EcoSettings,
+    EcoSolution,
+    FeedbackState,
+    SpeedFeedback,
+    condense_eco,
+    eco_formulation,
+    plan_torque_max_nm,
+)
+from ._formulations import FORMULATION_NAMES, make_formulation
+from ._fuel_hull import (
+    CoastGeometry,
+    FuelHull,
+    SteadyCruise,
+    best_efficiency_torque_at_nm,
+    best_efficiency_torque_nm,
+    coast_geometry,
+    fuel_hull,
+    nominal_lambda_kg_s,
+    steady_cruise,
+)
+from ._mpc import (
+    ControlLaw,
+    LinearMPC,
+    MPCConfig,
+    MPCFormulation,
+    MPCSolution,
+    MPCStep,
+    PaperFormulation,
+    ValidatedQPSolver,
+)
+from ._qp import (
+    CondensedLMPC,
+    DAQPBackend,
+    PredictionMatrices,
+    QPBackend,
+    QPResult,
+    SoftQP,
+    checked_objective,
+    condense,
+    prediction_matrices,
+    validate_result,
+)
+from ._qp_fallback import BACKEND_NAMES, QuadprogBackend, ScipyBackend, SLSQPBackend, make_backend
+from ._simulate import DEFAULT_EVAL_MARGIN_M, SimMetrics, SimResult, ke_corrected_fuel_kg, simulate
+
+__all__ = [
+    "ATMPC", "BACKEND_NAMES", "CoastGeometry", "CoastRule", "CoastState", "CondensedEco", "CondensedLMPC",
+    "ControlLaw", "ControlOutput", "Controller", "DAQPBackend", "DEFAULT_EVAL_MARGIN_M", "DPReplay", "EcoATMPC",
+    "EcoFormulation", "EcoLMPC", "EcoMPC", "EcoPTMPC", "EcoSettings", "EcoSolution", "FORMULATION_NAMES",
+    "FeedbackState", "FuelHull", "GammaPredictor", "LMPC", "LinearMPC", "MPCConfig", "MPCFormulation", "MPCSolution",
+    "MPCStep", "Observation", "PI", "PIGains", "PTMPC", "PaperFormulation", "PredictionMatrices", "QPBackend",
+    "QPResult", "QuadprogBackend", "SLSQPBackend", "ScipyBackend", "SimMetrics", "SimResult", "SoftQP",
+    "SpeedFeedback", "SteadyCruise", "TUNED_LAMBDA_RATIO_RANGE", "ValidatedQPSolver", "best_efficiency_torque_at_nm",
+    "best_efficiency_torque_nm", "checked_objective", "coast_geometry", "condense", "condense_eco",
+    "eco_formulation", "fuel_hull", "ke_corrected_fuel_kg", "make_backend", "make_formulation",
+    "nominal_lambda_kg_s", "plan_torque_max_nm", "prediction_matrices", "simulate", "steady_cruise",
+    "validate_result",
+]

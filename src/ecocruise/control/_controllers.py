@@ -1,0 +1,601 @@
+"""Cruise controllers behind one protocol: an observation of the vehicle in, a torque request out.
+
+Every controller requests tractive effort as a 6th-gear-equivalent engine torque [Nm] (the plant converts it
+to the engaged gear). The closed loop in :mod:`ecocruise.control` calls :meth:`Controller.reset` once per run
+and :meth:`Controller.act` at every update, ``substeps`` times per ``ds`` segment.
+
+- :class:`PI`: a conventional cruise controller holding Vref (the paper's baseline).
+- :class:`LMPC`: the linear MPC of paper eqs. 5-6 with a fixed weight gamma.
+- :class:`PTMPC`: the LMPC with gamma(k) from inverse optimization of the DP optimum (pre-tuned, full road knowledge).
+- :class:`ATMPC`: the LMPC with gamma predicted online by the neural tuner from the grade preview (the paper's AT-MPC).
+- :class:`EcoLMPC`, :class:`EcoPTMPC`, :class:`EcoATMPC`: the same three with the eco formulation
+  (:mod:`ecocruise.control`: fuel per distance with the cut-off plus a price of time lambda, a coast rule and
+  speed holding); every MPC controller takes ``formulation="paper" | "eco"``.
+- :class:`DPReplay`: the DP torque fed open loop, as the paper does.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from ..model import FORD_ESCAPE_2015, DriveMode, Road, VehicleParams, equilibrium_torque_nm
+
+__all__ = ["Observation", "ControlOutput", "Controller", "PI", "PIGains", "LMPC", "PTMPC", "ATMPC", "EcoLMPC",
+           "EcoPTMPC", "EcoATMPC", "DPReplay", "GammaPredictor", "TUNED_LAMBDA_RATIO_RANGE"]
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a controller sees at an update.
+
+    Attributes
+    ----------
+    index : road segment the vehicle is entering (position = index*ds at a segment start)
+    position_m : travelled distance [m]
+    time_s : elapsed time [s]
+    v_mps : measured speed [m/s]
+    v_avg_mps : average speed since the start [m/s] (position/time; the set speed at t = 0)
+    gear : engaged gear (1..6)
+    """
+
+    index: int
+    position_m: float
+    time_s: float
+    v_mps: float
+    v_avg_mps: float
+    gear: int
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """A controller's answer: the torque request and what it cost to compute.
+
+    Attributes
+    ----------
+    torque_nm : 6th-gear-equivalent engine torque request [Nm]
+    gamma : MPC fuel weight used at this update (nan for controllers without one)
+    compute_s : wall time of the whole decision [s] (features + network + QP build + solve for AT-MPC)
+    solve_s : wall time of the QP solve alone [s] (nan if no QP)
+    fallback : the primary QP solver failed and the fallback answered
+    failed : every solver failed; the controller held a safe torque instead
+    coast_entries : coast phases entered so far in the run (the eco MPC's coast rule; 0 for the others)
+    mode : the driveline mode requested with the torque (:class:`~ecocruise.model.DriveMode` value): DRIVE for
+        every controller but the eco MPC's coast rule and the DP replay, which also command the in-gear cut and
+        neutral
+
+    Notes
+    -----
+    ``gamma`` carries the tuned weight of the MPC's formulation: the paper's gamma [1/(kg/h)^2], or for the
+    eco MPC the price of time lambda [kg/s] after its speed-holding trim.
+    """
+
+    torque_nm: float
+    gamma: float = math.nan
+    compute_s: float = 0.0
+    solve_s: float = math.nan
+    fallback: bool = False
+    failed: bool = False
+    coast_entries: int = 0
+    mode: int = 0
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The controller protocol of the closed loop."""
+
+    name: str
+    substeps: int
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        """Prepare for a run on ``road`` at set point ``v_ref_mps`` [m/s]."""
+
+    def act(self, obs: Observation) -> ControlOutput:
+        """The torque request for the next ``ds/substeps`` metres."""
+
+
+# ---------------------------------------------------------------------------------------------------
+# PI cruise control
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PIGains:
+    """Gains of the PI cruise controller.
+
+    Parameters
+    ----------
+    kp_nm_per_mps : proportional gain [Nm per m/s]
+    ki_nm_per_m : integral gain [Nm per (m/s * s)] = [Nm/m]
+    torque_min_nm : lower output limit [Nm]
+    torque_max_nm : upper output limit [Nm], or None (default): what the powertrain delivers at the current speed
+        in any gear, ``T6_max(V)`` (:func:`~ecocruise.model.max_tractive_torque_6th_nm`), so that a climb gets
+        a kickdown's force, as a production cruise control that requests wheel torque does; the integrator
+        stops at the limits (anti-windup)
+
+    Notes
+    -----
+    In 6th gear ``dV/dt = alpha0*T + ...`` with alpha0 = 0.00315 1/(kg m), so ``kp = 100 Nm/(m/s)`` gives a
+    proportional speed loop with time constant ``1/(alpha0*kp)`` ~ 3.2 s, and ``ki = 15 Nm/m`` an integral time
+    ``kp/ki`` ~ 6.7 s: about critically damped, enough to reject a 2 % grade change (62 Nm) within
+    +-0.5 m/s, and slow enough for the torque lag and shift transients. The feed-forward is the flat-road
+    equilibrium torque at Vref: a conventional cruise control does not know the grade.
+    """
+
+    kp_nm_per_mps: float = 100.0
+    ki_nm_per_m: float = 15.0
+    torque_min_nm: float = -250.0
+    torque_max_nm: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kp_nm_per_mps <= 0 or self.ki_nm_per_m < 0:
+            raise ValueError("PI gains must be kp > 0 and ki >= 0")
+        if self.torque_max_nm is not None and not self.torque_min_nm < self.torque_max_nm:
+            raise ValueError("torque_min_nm must be below torque_max_nm")
+
+    @classmethod
+    def for_vehicle(cls, params: VehicleParams) -> PIGains:
+        """The gains above for the vehicle ``params``: the same speed loop (time constants 3.2 s and 6.7 s) and the
+        same braking deceleration as on the paper's vehicle, every torque scaled by ``alpha0_paper / alpha0``
+        (eq. 1: the loop's gain on the speed is ``alpha0 kp``). The paper's vehicle gets exactly the defaults; the
+        40 t truck, whose top-gear torque moves it 26 times less, 2560 Nm per m/s and a -6390 Nm bound."""
+        k = FORD_ESCAPE_2015.alpha0 / float(params.alpha0)
+        return cls(kp_nm_per_mps=100.0 * k, ki_nm_per_m=15.0 * k, torque_min_nm=-250.0 * k)
+
+
+#: Speeds [m/s] up to which :func:`_t_max_floor_nm` bounds T6_max(V) from below (far above any set point).
+_T_MAX_FLOOR_SPEED_MPS = 80.0
+
+
+@functools.lru_cache(maxsize=8)
+def _t_max_floor_nm(params: VehicleParams) -> float:
+    """A lower bound of ``T6_max(V)`` [Nm] over ``0 <= V <= 80 m/s``: below it PI's output can never be clipped.
+
+    T6_max evaluates every gear (about 75 us); PI acts at 10 Hz, so it only evaluates it when its output could
+    reach the bound. The minimum over a 1 mm/s grid, less 1 Nm (T6_max is piecewise linear in V with slopes of a
+    few Nm per m/s, so it cannot dip further between grid points).
+    """
+    from ..model import max_tractive_torque_6th_nm
+
+    v = np.arange(0.0, _T_MAX_FLOOR_SPEED_MPS + 1e-9, 1e-3)
+    return float(np.min(max_tractive_torque_6th_nm(v, params))) - 1.0
+
+
+@dataclass
+class PI:
+    """Conventional PI cruise controller holding the set speed, with conditional-integration anti-windup.
+
+    ``gains`` None (the default): :meth:`PIGains.for_vehicle` of ``params`` (the paper's gains on its vehicle).
+
+    It updates ``substeps`` times per segment (default 10, i.e. every 3 m or 0.1 s at 30 m/s), like the
+    continuous-time controller of a production cruise control.
+    """
+
+    gains: PIGains | None = None
+    params: VehicleParams = FORD_ESCAPE_2015
+    substeps: int = 10
+    name: str = "PI"
+    _integral: float = field(default=0.0, init=False, repr=False)
+    _last_time: float = field(default=0.0, init=False, repr=False)
+    _v_ref: float = field(default=30.0, init=False, repr=False)
+    _feedforward: float = field(default=0.0, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.gains is None:  # the paper's gains, scaled to the vehicle (PIGains.for_vehicle)
+            self.gains = PIGains.for_vehicle(self.params)
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        self._integral = 0.0
+        self._last_time = 0.0
+        self._v_ref = float(v_ref_mps)
+        self._feedforward = float(equilibrium_torque_nm(v_ref_mps, 0.0, self.params))
+
+    def _t_max(self, v_mps: float) -> float:
+        from ..model import max_tractive_torque_6th_nm
+
+        return float(max_tractive_torque_6th_nm(v_mps, self.params))
+
+    def act(self, obs: Observation) -> ControlOutput:
+        t0 = time.perf_counter()
+        g = self.gains
+        err = self._v_ref - obs.v_mps
+        dt = max(obs.time_s - self._last_time, 0.0)
+        self._last_time = obs.time_s
+        candidate = self._integral + g.ki_nm_per_m * err * dt
+        raw = self._feedforward + g.kp_nm_per_mps * err + candidate
+        if g.torque_max_nm is not None:
+            t_max = g.torque_max_nm
+        elif raw <= _t_max_floor_nm(self.params) and obs.v_mps <= _T_MAX_FLOOR_SPEED_MPS:
+            t_max = math.inf  # the bound cannot act (see _t_max_floor_nm): no need to evaluate it
+        else:
+            t_max = self._t_max(obs.v_mps)
+        # Conditional integration: freeze the integrator while the output saturates in the error's direction.
+        if (raw > t_max and err > 0) or (raw < g.torque_min_nm and err < 0):
+            candidate = self._integral
+        self._integral = candidate
+        torque = min(max(self._feedforward + g.kp_nm_per_mps * err + self._integral, g.torque_min_nm), t_max)
+        return ControlOutput(torque_nm=torque, compute_s=time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------------------------------
+# MPC-based controllers
+# ---------------------------------------------------------------------------------------------------
+
+class GammaPredictor(Protocol):
+    """Anything that predicts the MPC weight from a grade preview and the set point (the neural tuner).
+
+    For the paper's AT-MPC the weight is gamma [-]; for AT-Eco-MPC it is the relative price of time
+    ``lambda / lambda0(Vref)`` [-]. A predictor may say which by a ``target`` attribute ("gamma" or
+    "lambda_ratio", as :class:`~ecocruise.tuning.GammaTuner` does); a controller refuses the other one.
+    """
+
+    n_preview: int
+
+    def predict_one(self, grade_preview: np.ndarray, v_ref_mps: float) -> float:
+        """The weight [-] for the preview grades [rise/run] and set point [m/s]."""
+
+
+class _MPCBase:
+    """Shared receding-horizon logic: build the preview, let the formulation's law solve, apply its torque.
+
+    The subclasses choose where the weight of each update comes from (fixed, per road index, predicted);
+    ``formulation`` chooses the problem it enters ("paper": the LMPC of eqs. 5-6 with gamma; "eco": fuel
+    per distance plus a price of time lambda, :mod:`ecocruise.control`), see
+    :class:`ecocruise.control.MPCFormulation`.
+    """
+
+    substeps = 1
+    name = "MPC"
+
+    def __init__(self, params: VehicleParams = FORD_ESCAPE_2015, config=None,  # noqa: ANN001
+                 formulation=None) -> None:  # noqa: ANN001
+        from ._formulations import make_formulation
+        from ._mpc import MPCConfig
+
+        self.params = params
+        self.config = config if config is not None else MPCConfig.for_vehicle(params)
+        self.formulation = make_formulation(formulation)
+        self._law = None
+        self._v_ref = math.nan
+        self._road: Road | None = None
+        self._coast_entries = 0
+
+    @property
+    def law(self):  # noqa: ANN201
+        """The formulation's control law of the current set point (None before the first reset)."""
+        return self._law
+
+    @property
+    def coast_entries(self) -> int:
+        """Coast phases entered in the current run (0 for formulations without a coast rule)."""
+        return self._coast_entries
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        road.require_preview(self.config.horizon)
+        if self._law is None or v_ref_mps != self._v_ref:
+            self._law = self.formulation.make_law(self.params, v_ref_mps, self.config)
+        self._law.reset()
+        self._v_ref = float(v_ref_mps)
+        self._road = road
+        self._coast_entries = 0
+
+    def _gamma(self, obs: Observation) -> float:
+        raise NotImplementedError
+
+    def act(self, obs: Observation) -> ControlOutput:
+        t0 = time.perf_counter()
+        weight = self._gamma(obs)
+        preview = self._road.preview_grade(obs.index, self.config.horizon)
+        step = self._law.step(obs, preview, weight)
+        self._coast_entries = step.coast_entries
+        return ControlOutput(torque_nm=step.torque_nm, gamma=step.weight, compute_s=time.perf_counter() - t0,
+                             solve_s=step.solve_time_s, fallback=step.fallback, failed=step.failed,
+                             coast_entries=step.coast_entries, mode=step.mode)
+
+
+class LMPC(_MPCBase):
+    """The linear MPC of paper eqs. 5-6 with a fixed fuel weight ``gamma``.
+
+    ``formulation`` ("paper" by default, or "eco" / an :class:`ecocruise.control.MPCFormulation`) selects the
+    problem the fixed weight enters; :class:`EcoLMPC` is the eco MPC with its own defaults.
+    """
+
+    def __init__(self, gamma: float, params: VehicleParams = FORD_ESCAPE_2015, config=None,  # noqa: ANN001
+                 formulation=None) -> None:  # noqa: ANN001
+        if not math.isfinite(gamma) or gamma < 0:
+            raise ValueError(f"gamma must be a finite number >= 0, got {gamma}")
+        super().__init__(params, config, formulation)
+        self.gamma: float | None = float(gamma)
+        self.name = f"LMPC(gamma={gamma:g})"
+
+    def _gamma(self, obs: Observation) -> float:
+        # None (the eco MPC without a given price of time): the formulation's nominal weight at Vref.
+        return self.gamma if self.gamma is not None else self._law.nominal_weight()
+
+
+class PTMPC(_MPCBase):
+    """Pre-tuned MPC: gamma(k) from inverse optimization of the DP optimum of the same road and set point.
+
+    Parameters
+    ----------
+    gamma_by_index : gamma for every road segment (from :mod:`ecocruise.tuning`), length ``road.n_segments``
+    formulation : the problem the weights enter ("paper" by default; see :class:`LMPC`)
+    """
+
+    name = "PT-MPC"
+
+    def __init__(self, gamma_by_index: np.ndarray, params: VehicleParams = FORD_ESCAPE_2015,
+                 config=None, formulation=None) -> None:  # noqa: ANN001
+        g = np.asarray(gamma_by_index, dtype=float)
+        if g.ndim != 1 or g.size == 0 or not np.all(np.isfinite(g)) or np.any(g < 0):
+            raise ValueError("gamma_by_index must be a non-empty 1-D array of finite values >= 0")
+        super().__init__(params, config, formulation)
+        self.gamma_by_index = g
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        if self.gamma_by_index.size != road.n_segments:
+            raise ValueError(f"{self.name} has {self.gamma_by_index.size} weights but road {road.name!r} has "
+                             f"{road.n_segments} segments")
+        super().reset(road, v_ref_mps)
+
+    def _gamma(self, obs: Observation) -> float:
+        return float(self.gamma_by_index[min(obs.index, self.gamma_by_index.size - 1)])
+
+
+def _check_predictor_target(predictor: object, expected: str) -> None:
+    """Refuse a tuner trained for the other formulation (a predictor without ``target`` is taken on trust)."""
+    target = getattr(predictor, "target", None)
+    if target is not None and target != expected:
+        raise ValueError(f"the predictor was trained to predict {target!r}, but this controller needs {expected!r} "
+                         "(train it with the matching --formulation)")
+
+
+class ATMPC(_MPCBase):
+    """Auto-tuned MPC: each step predicts gamma from the grade preview and set point, then solves the LMPC.
+
+    ``formulation`` selects the problem the predicted weight enters ("paper" by default; see :class:`LMPC`).
+    """
+
+    name = "AT-MPC"
+
+    def __init__(self, predictor: GammaPredictor, params: VehicleParams = FORD_ESCAPE_2015,
+                 config=None, formulation=None) -> None:  # noqa: ANN001
+        super().__init__(params, config, formulation)
+        if self.formulation.name == "paper":
+            _check_predictor_target(predictor, "gamma")
+        self.predictor = predictor
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        road.require_preview(self.predictor.n_preview)
+        super().reset(road, v_ref_mps)
+
+    def _gamma(self, obs: Observation) -> float:
+        preview = self._road.preview_grade(obs.index, self.predictor.n_preview)
+        return float(self.predictor.predict_one(preview, self._v_ref))
+
+
+# ---------------------------------------------------------------------------------------------------
+# The eco MPC (ecocruise.control): the same three weight sources, the eco formulation
+# ---------------------------------------------------------------------------------------------------
+
+def _eco(formulation, speed_feedback: bool | None):  # noqa: ANN001, ANN202
+    from ._eco import eco_formulation
+
+    return eco_formulation(formulation, speed_feedback)
+
+
+def _check_price_of_time(values: np.ndarray) -> None:
+    v = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise ValueError("the eco MPC's price of time lambda [kg/s] must be finite and > 0")
+
+
+class EcoLMPC(LMPC):
+    """Eco MPC (:mod:`ecocruise.control`) with a fixed price of time, trimmed to hold the average speed.
+
+    Parameters
+    ----------
+    lambda_kg_s : price of time [kg/s]; None (default): the nominal lambda0(Vref) at which steady cruise is
+        optimal (:func:`ecocruise.control.steady_cruise`)
+    params, config : vehicle and the shared MPC settings (:class:`ecocruise.control.MPCConfig`)
+    formulation : an :class:`ecocruise.control.EcoFormulation` (default settings if None)
+    speed_feedback : switch the average-speed trim of lambda on or off (None: as the formulation says,
+        on by default)
+
+    The controller's ``coast_entries`` counts the coast phases of the run (also in each ``ControlOutput``).
+    """
+
+    def __init__(self, lambda_kg_s: float | None = None, params: VehicleParams = FORD_ESCAPE_2015,
+                 config=None, formulation=None, speed_feedback: bool | None = None) -> None:  # noqa: ANN001
+        if lambda_kg_s is not None:
+            _check_price_of_time(np.asarray(float(lambda_kg_s)))
+        super().__init__(1.0 if lambda_kg_s is None else lambda_kg_s, params, config,
+                         _eco(formulation, speed_feedback))
+        self.gamma = None if lambda_kg_s is None else float(lambda_kg_s)
+        self.name = "Eco-MPC" if lambda_kg_s is None else f"Eco-MPC(lambda={lambda_kg_s:g})"
+
+    @property
+    def lambda_kg_s(self) -> float | None:
+        """The fixed price of time [kg/s] (None: the nominal lambda0 of the set point)."""
+        return self.gamma
+
+
+#: Band of the *tuned* price of time around the nominal lambda0(Vref) [-]: PT- and AT-Eco-MPC hold
+#: ``lambda / lambda0`` within it before the speed-holding trim. The inverse optimization of the DP finds
+#: ``lambda / lambda0`` in 0.94-1.87 (2.5-97.5 %) over the first 80 km of the training road trp at 20-32 m/s;
+#: its tail beyond 1.5 (to 12 at 20 m/s) comes from windows where the DP rides its speed band downhill and the
+#: price of time is barely identified. Unbounded, those prices made PT-Eco-MPC average 0.114 m/s above Vref on
+#: rp1 at 20 m/s; within this band it holds the set speed (see the reproduce report).
+TUNED_LAMBDA_RATIO_RANGE = (2.0 / 3.0, 1.5)
+
+
+def _check_ratio_range(ratio_range: tuple[float, float] | None) -> tuple[float, float] | None:
+    if ratio_range is None:
+        return None
+    try:
+        lo, hi = (float(r) for r in ratio_range)
+    except (TypeError, ValueError):
+        raise ValueError(f"ratio_range must be (low, high) or None, got {ratio_range!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= 1.0 <= hi):
+        raise ValueError(f"ratio_range must satisfy 0 < low <= 1 <= high (finite), got {ratio_range!r}")
+    return lo, hi
+
+
+class _TunedPrice:
+    """The tuned-price part of PT- and AT-Eco-MPC: ``lambda`` held to ``ratio_range * lambda0(Vref)``.
+
+    ``weights_bounded`` counts the updates of the current run whose tuned price the band changed.
+    """
+
+    ratio_range: tuple[float, float] | None = TUNED_LAMBDA_RATIO_RANGE
+    weights_bounded = 0
+
+    def _reset_bound_count(self) -> None:
+        self.weights_bounded = 0
+
+    def _bounded(self, lambda_kg_s: float) -> float:
+        """The tuned price of time ``lambda_kg_s`` [kg/s] held to ``ratio_range * lambda0``."""
+        if self.ratio_range is None:
+            return lambda_kg_s
+        lam0 = self._law.nominal_weight()  # type: ignore[attr-defined]
+        held = min(max(lambda_kg_s, self.ratio_range[0] * lam0), self.ratio_range[1] * lam0)
+        if held != lambda_kg_s:
+            self.weights_bounded += 1
+        return held
+
+
+class EcoPTMPC(_TunedPrice, PTMPC):
+    """Eco MPC with the price of time by road index, ``lambda_by_index`` [kg/s] (e.g. from inverse
+    optimization of the DP), held to ``ratio_range`` times lambda0(Vref) (:data:`TUNED_LAMBDA_RATIO_RANGE`;
+    None: unbounded) and trimmed to hold the average speed; other arguments as :class:`EcoLMPC`."""
+
+    name = "PT-Eco-MPC"
+
+    def __init__(self, lambda_by_index: np.ndarray, params: VehicleParams = FORD_ESCAPE_2015, config=None,  # noqa: ANN001
+                 formulation=None, speed_feedback: bool | None = None,
+                 ratio_range: tuple[float, float] | None = TUNED_LAMBDA_RATIO_RANGE) -> None:
+        super().__init__(lambda_by_index, params, config, _eco(formulation, speed_feedback))
+        _check_price_of_time(self.gamma_by_index)
+        self.ratio_range = _check_ratio_range(ratio_range)
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        super().reset(road, v_ref_mps)
+        self._reset_bound_count()
+
+    def _gamma(self, obs: Observation) -> float:
+        return self._bounded(super()._gamma(obs))
+
+
+class EcoATMPC(_TunedPrice, ATMPC):
+    """Eco MPC with the price of time predicted each step, trimmed to hold the average speed.
+
+    Parameters
+    ----------
+    predictor : predicts the *relative* price of time ``lambda / lambda0(Vref)`` [-] by
+        ``predictor.predict_one(grade_preview, v_ref_mps)`` (a :class:`~ecocruise.tuning.GammaTuner` trained
+        with ``formulation="eco"``, whose target is that ratio); the controller multiplies it by the nominal
+        lambda0 of its vehicle and set point
+    ratio_range : band of the ratio (:data:`TUNED_LAMBDA_RATIO_RANGE`; None: unbounded)
+    other parameters : as :class:`EcoLMPC`
+    """
+
+    name = "AT-Eco-MPC"
+
+    def __init__(self, predictor: GammaPredictor, params: VehicleParams = FORD_ESCAPE_2015, config=None,  # noqa: ANN001
+                 formulation=None, speed_feedback: bool | None = None,
+                 ratio_range: tuple[float, float] | None = TUNED_LAMBDA_RATIO_RANGE) -> None:
+        _check_predictor_target(predictor, "lambda_ratio")
+        super().__init__(predictor, params, config, _eco(formulation, speed_feedback))
+        self.ratio_range = _check_ratio_range(ratio_range)
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        super().reset(road, v_ref_mps)
+        self._reset_bound_count()
+
+    def _gamma(self, obs: Observation) -> float:
+        return self._bounded(super()._gamma(obs) * self._law.nominal_weight())
+
+
+# ---------------------------------------------------------------------------------------------------
+# DP replay
+# ---------------------------------------------------------------------------------------------------
+
+class DPReplay:
+    """Feeds the DP-optimal torque of each segment to the plant open loop (as the paper does).
+
+    Parameters
+    ----------
+    torque_nm : the DP torque per segment [Nm], length ``road.n_segments``
+    lag_s : time constant [s] of the engine's torque lag to compensate (0: the plain open-loop replay)
+    modes : the DP's driveline mode per segment (:class:`~ecocruise.model.DriveMode` values; None: DRIVE
+        everywhere, the plant then cutting the injection at requests at or below the motoring torque)
+    reengage_s : the driveline's re-engagement time after a neutral coast [s] (``Powertrain.neutral_reengage_s``)
+        to anticipate (0: none)
+
+    Notes
+    -----
+    The plant delivers a positive torque through a first-order lag of time constant ``tau`` (the engine's
+    torque build-up), while the DP plans with torque steps. A step from ``T0`` to ``T1 > 0`` at a segment
+    start therefore delivers ``T1 dt - (T1 - T0) tau`` of torque-time over the segment of duration ``dt``
+    instead of ``T1 dt``; over a road with many coast/tip-in cycles the replay falls behind the plan (on rp1
+    it ran 0.15 m/s slower). With ``lag_s = tau`` the replay requests the feed-forward
+    ``T1 + (T1 - T0) tau / dt`` in the segment of the step, which delivers the planned torque-time to first order
+    in ``tau/dt`` (about 0.1 at 30 m/s), and the plan itself in every later segment. ``T0`` is the previous
+    planned torque, taken as 0 after a closed-pedal segment (a cut engine delivers no positive torque, so its
+    torque starts from zero); a closed-pedal request (``T1 <= 0``) is sent as it is, since the fuel cut-off
+    takes the torque away at once. ``dt`` is estimated as ``ds / v`` at the segment start.
+
+    Leaving a neutral coast, the plant first re-engages the gear for ``reengage_s`` with no torque at the wheels
+    (:mod:`ecocruise.model`), which the DP does not model: a pulse right after a coast would lose that much of
+    its torque-time, and the pulses the DP plans there lie near full load, where no feed-forward can give it
+    back. The replay therefore updates :attr:`substeps` times per segment and ends a neutral stage that a fuelled
+    one follows by requesting the drive at 0 Nm once the distance left in it is within ``reengage_s`` at the
+    current speed (half a substep rounded): the gear is in when the pulse begins, as a predictive cruise control
+    would time it. Rolling in gear at 0 Nm, the car slows by its road load alone, as in neutral.
+    """
+
+    substeps = 4
+    name = "DP"
+
+    def __init__(self, torque_nm: np.ndarray, lag_s: float = 0.0, modes: np.ndarray | None = None,
+                 reengage_s: float = 0.0) -> None:
+        t = np.asarray(torque_nm, dtype=float)
+        if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)):
+            raise ValueError("torque_nm must be a non-empty 1-D array of finite values")
+        if not math.isfinite(lag_s) or lag_s < 0:
+            raise ValueError(f"lag_s must be a finite time >= 0 s, got {lag_s!r}")
+        if not math.isfinite(reengage_s) or reengage_s < 0:
+            raise ValueError(f"reengage_s must be a finite time >= 0 s, got {reengage_s!r}")
+        self.reengage_s = float(reengage_s)
+        m = np.zeros(t.size, dtype=np.int8) if modes is None else np.asarray(modes)
+        if m.shape != t.shape or not np.all(np.isin(m, [int(x) for x in DriveMode])):
+            raise ValueError("modes must hold one DriveMode value per torque")
+        self.torque_nm = t
+        self.modes = m.astype(np.int8)
+        self.lag_s = float(lag_s)
+        self._ds_m = 30.0
+
+    def reset(self, road: Road, v_ref_mps: float) -> None:
+        if self.torque_nm.size != road.n_segments:
+            raise ValueError(f"DP replay has {self.torque_nm.size} torques but road {road.name!r} has "
+                             f"{road.n_segments} segments")
+        self._ds_m = float(road.ds_m)
+
+    def act(self, obs: Observation) -> ControlOutput:
+        k = min(obs.index, self.torque_nm.size - 1)
+        t1 = float(self.torque_nm[k])
+        mode = int(self.modes[k])
+        if (mode == DriveMode.NEUTRAL and self.reengage_s > 0.0 and k + 1 < self.modes.size
+                and self.modes[k + 1] == DriveMode.DRIVE):
+            left_m = (k + 1) * self._ds_m - obs.position_m
+            if left_m <= obs.v_mps * self.reengage_s + 0.5 * self._ds_m / self.substeps:
+                return ControlOutput(torque_nm=0.0, mode=int(DriveMode.DRIVE))
+        if t1 > 0.0 and obs.v_mps > 0.0 and mode == DriveMode.DRIVE:
+            prev_fuelled = k > 0 and self.modes[k - 1] == DriveMode.DRIVE
+            t0 = max(float(self.torque_nm[k - 1]), 0.0) if prev_fuelled else (t1 if k == 0 else 0.0)
+            t1 += (t1 - t0) * self.lag_s * obs.v_mps / self._ds_m
+        return ControlOutput(torque_nm=t1, mode=mode)
