@@ -113,3 +113,16 @@ def test_no_module_imports_one_that_imports_it_back() -> None:
 @pytest.mark.parametrize("path", sorted(PKG.rglob("*.py")), ids=lambda p: str(p.relative_to(PKG)))
 def test_no_module_passes_a_thousand_lines(path: Path) -> None:
     assert len(path.read_text().splitlines()) <= 1000
+
+
+def test_the_public_api_resolves_and_each_face_exports_what_it_lists() -> None:
+    import importlib
+
+    import ecocruise
+
+    missing = [n for n in ecocruise.__all__ if not hasattr(ecocruise, n)]
+    for layer in RANK:
+        face = importlib.import_module(f"ecocruise.{layer}")
+        missing += [f"{layer}.{n}" for n in face.__all__ if not hasattr(face, n)]
+        assert face.__doc__ and "import" in face.__doc__.lower(), f"ecocruise.{layer} must say what it may import"
+    assert missing == []

@@ -22,7 +22,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from .. import __version__
+from .._version import __version__
 from ._cli_common import _add_coast_model, _with_coast_model
 from ._cli_inputs import _setup_road, _setup_vehicle, cmd_road, cmd_roads, cmd_vehicle, cmd_vehicles
 from ._cli_pipeline import (

@@ -148,7 +148,7 @@ class ReproduceResult:
     def settings(self) -> dict[str, object]:
         """The settings that shaped the numbers, JSON-ready."""
         c = self.config
-        from .. import __version__
+        from .._version import __version__
 
         mpc = c.mpc_config if c.mpc_config is not None else MPCConfig.for_vehicle(c.vehicle)
         from ..model import vehicle_key

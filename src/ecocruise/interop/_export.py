@@ -142,7 +142,7 @@ def export_onnx(tuner: GammaTuner, path: str | os.PathLike, opset: int = DEFAULT
         from onnx import TensorProto, helper, numpy_helper
     except ImportError as exc:
         raise ImportError(_MISSING_ONNX) from exc
-    from .. import __version__
+    from .._version import __version__
 
     newest = onnx.defs.onnx_opset_version()
     if isinstance(opset, bool) or not isinstance(opset, int | np.integer) or not MIN_OPSET <= opset <= newest:

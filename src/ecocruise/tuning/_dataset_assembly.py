@@ -256,7 +256,7 @@ def _targets(res: UnitResult, rows: np.ndarray) -> np.ndarray:
 
 def _assemble(spec: DatasetSpec, road: Road, results: Sequence[UnitResult], spec_hash: str,
               build: BuildStats) -> GammaDataset:
-    from .. import __version__
+    from .._version import __version__
 
     fs = spec.feature_spec
     xs, ys, vs, ks, counts, summaries = [], [], [], [], [], []

@@ -82,7 +82,7 @@ def code_fingerprint() -> str:
     Computed once per process from the files on disk; a Dask worker returns its own, and the client refuses
     results from code that differs from its own.
     """
-    from .. import __version__
+    from .._version import __version__
 
     h = hashlib.sha256(f"{_UNIT_FORMAT}:{CODE_VERSION}".encode())
     pkg = Path(__file__).resolve().parent.parent
@@ -405,7 +405,7 @@ def compute_unit(unit: WorkUnit) -> UnitResult:
     writes nothing. The Lagrange DP's per-step average-speed violations are counted in the result instead of
     being warned about from a worker.
     """
-    from .. import __version__
+    from .._version import __version__
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DPBoundsViolationWarning)

@@ -537,7 +537,7 @@ class GammaTuner:
         from sklearn.neural_network import MLPRegressor
         from sklearn.preprocessing import MinMaxScaler
 
-        from .. import __version__
+        from .._version import __version__
 
         cfg = TunerConfig() if config is None else config
         X_arr, y_arr = self._check_xy(X, y)
@@ -738,7 +738,7 @@ class GammaTuner:
         match and :meth:`load` refuses it rather than mixing two models.
         """
         self._require_fitted()
-        from .. import __version__
+        from .._version import __version__
 
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
