@@ -3,15 +3,13 @@
 Run: python examples/compare_controllers.py   (about 15 s)
 
 Fuel is kinetic-energy corrected (``fuel_ke_kg``: a run that ends faster has not yet burnt that energy); for
-savings at exactly equal average speed, fit a PI line (``ecocruise.accounting.fit_pi_line``) as ``reproduce``
+savings at exactly equal average speed, fit a PI line (``ecocruise.evaluation.fit_pi_line``) as ``reproduce``
 does.
 """
 
-from ecocruise.controllers import LMPC, PI, DPReplay, EcoLMPC
-from ecocruise.dp import solve_dp
-from ecocruise.roads_io import load_road
-from ecocruise.simulate import simulate
-from ecocruise.vehicle import FORD_ESCAPE_2015
+from ecocruise.control import LMPC, PI, DPReplay, EcoLMPC, simulate
+from ecocruise.model import FORD_ESCAPE_2015, load_road
+from ecocruise.optimal import solve_dp
 
 road = load_road("arp")  # or any .gpx / .csv road
 v_ref = 25.0  # set point [m/s]

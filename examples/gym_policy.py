@@ -5,12 +5,13 @@ Run: python examples/gym_policy.py   (about 5 s, plus a few minutes the first ti
 the numbers equal simulate's on the same road and set point)
 """
 
-import ecocruise.env  # noqa: F401  (registers ecocruise/EcoCruise-v0)
 import gymnasium
-from ecocruise.controllers import PI, EcoATMPC, EcoLMPC
-from ecocruise.dataset import default_tuner
-from ecocruise.env import run_policy
-from ecocruise.roads_io import load_road
+
+import ecocruise.interop.gym  # noqa: F401  (registers ecocruise/EcoCruise-v0)
+from ecocruise.control import PI, EcoATMPC, EcoLMPC
+from ecocruise.interop.gym import run_policy
+from ecocruise.model import load_road
+from ecocruise.tuning import default_tuner
 
 road = load_road("rp1").segment(0, 15_000)  # 15 km of rp1; the episode covers the first 12 km (3-km preview)
 env = gymnasium.make("ecocruise/EcoCruise-v0", roads=road, v_ref_mps=30.0)

@@ -1,10 +1,8 @@
 """Quick start: load a road, look at the paper's vehicle model around the cruise point."""
 
-from ecocruise.roads_io import load_road
-from ecocruise.vehicle import equilibrium_torque_nm, fuel_rate_kg_h
-
 from ecocruise import FORD_ESCAPE_2015 as car
 from ecocruise import linearize
+from ecocruise.model import equilibrium_torque_nm, fuel_rate_kg_h, load_road
 
 road = load_road("rp1")  # or a .gpx / .csv path
 print(road.stats())

@@ -17,8 +17,10 @@ import pytest
 
 from ecocruise.cli import main
 from ecocruise.evaluation import (
+    FULL_RUN_COMMAND,
     OUTPUT_FILES,
     PARTIAL_DIRNAME,
+    QUICK_DECIDES,
     QUICK_ROAD_LENGTH_M,
     RESULT_COLUMNS,
     ClaimCriteria,
@@ -581,6 +583,23 @@ def _eco_case(name: str, v_ref: float, eco_dv: float, eco_saving: float, dp_savi
     return RoadExperiment(road=road, v_ref_mps=v_ref, evaluated=road, frontier=None, pretuned=None,
                           gammas=np.zeros(0), predicted_gamma=np.zeros(10), runs=tuple(runs), timings_s={},
                           primary=primary)
+
+
+def test_a_quick_run_decides_only_the_step_times():
+    good = (_eco_case("a", 30.0, 0.05, 1.5, 2.0, {1.0: -0.3, 1.03: 0.05}),
+            _eco_case("a", 25.0, -0.02, 3.0, 4.0, {1.0: -0.2, 1.03: 0.3}, primary=False))
+    full = {c.key: c for c in evaluate_claims(good[:1], all_cases=good)}
+    quick = {c.key: c for c in evaluate_claims(good[:1], all_cases=good, quick=True)}
+    assert list(quick) == list(full) and "eco_step_time" in quick and "eco_holds_speed" in quick
+    for key, c in quick.items():
+        if key in QUICK_DECIDES:
+            assert c == full[key] and not c.not_decided and c.verdict in ("held", "NOT held")
+        else:
+            # still measured, the verdict withheld, the full run named
+            assert c.held is None and c.verdict == "not decided by a quick run"
+            assert FULL_RUN_COMMAND in c.not_decided and c.measured == full[key].measured
+            assert c.value == full[key].value or (math.isnan(c.value) and math.isnan(full[key].value))
+    assert full["eco_holds_speed"].held and full["eco_holds_speed"].verdict == "held"
 
 
 def test_eco_claims_on_hand_made_results():

@@ -126,3 +126,17 @@ def test_the_public_api_resolves_and_each_face_exports_what_it_lists() -> None:
         missing += [f"{layer}.{n}" for n in face.__all__ if not hasattr(face, n)]
         assert face.__doc__ and "import" in face.__doc__.lower(), f"ecocruise.{layer} must say what it may import"
     assert missing == []
+
+
+@pytest.mark.parametrize("path", sorted((PKG.parents[1] / "examples").glob("*.py")), ids=lambda p: p.name)
+def test_the_examples_import_what_exists(path: Path) -> None:
+    import importlib
+
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("ecocruise"):
+            module = importlib.import_module(node.module)
+            assert all(hasattr(module, a.name) for a in node.names), (node.module, [a.name for a in node.names])
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.startswith("ecocruise"):
+                    importlib.import_module(a.name)

@@ -223,6 +223,8 @@ def _reproduce_vehicles(args: argparse.Namespace, vehicles: list, cfg, cases, lo
 
 def _reproduce_lines(args: argparse.Namespace, res) -> list[str]:  # noqa: ANN001
     """The text summary of one vehicle's ``reproduce``: every row, the claims, the report's path."""
+    from ..evaluation import FULL_RUN_COMMAND
+
     lines = [f"reproduce{' (quick)' if args.quick else ''}: {len(res.roads)} road and set-point cases in "
              f"{res.timings_s['total_s']:.0f} s (network {res.network.source}, {res.network.runtime_s:.0f} s), "
              f"{res.config.vehicle.name}",
@@ -240,8 +242,9 @@ def _reproduce_lines(args: argparse.Namespace, res) -> list[str]:  # noqa: ANN00
                      f"{f('gap_to_plant_frontier_pct', '+7.2f')}{'*' if row['gap_extrapolated'] else ' '}"
                      f"{f('step_ms_median', '8.3f')}")
     for c in res.claims:
-        verdict = "n/a" if c.held is None else ("held" if c.held else "NOT held")
-        lines.append(f"  claim {c.key}: {verdict} -- {c.measured}")
+        lines.append(f"  claim {c.key}: {c.verdict} -- {c.measured}")
+    if any(c.not_decided for c in res.claims):
+        lines.append(f"  a quick run decides only the step times; the full run decides the rest: {FULL_RUN_COMMAND}")
     lines.append(f"  report: {res.files['report_html']}")
     return lines
 

@@ -36,7 +36,7 @@ from ._cases import (
     vehicle_set_points,
     with_vehicle_set_points,
 )
-from ._claims import Claim, evaluate_claims
+from ._claims import FULL_RUN_COMMAND, QUICK_DECIDES, Claim, evaluate_claims
 from ._config import (
     FORMULATIONS,
     PAPER_STEP_MS,
@@ -97,6 +97,7 @@ from ._reproduce import (
 from ._steptiming import TIMED_LABEL, StepTiming, time_steps_alone
 
 __all__ = [
+    "FULL_RUN_COMMAND", "QUICK_DECIDES",
     "COMPARISON_CONTROLLERS", "COMPARISON_FILES", "CONTROLLER_KINDS", "Claim", "ClaimCriteria", "ControllerRun",
     "CruiseSetPoints", "CycleRun", "EcoBenchmark", "EvalCase", "FORMULATIONS", "Frontier", "FrontierGap",
     "GAMMA_FIXED", "GAMMA_RANGE", "LAMBDA_RANGE_REL", "LMPCBenchmark", "NetworkOutcome", "OUTPUT_FILES",

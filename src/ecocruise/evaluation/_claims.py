@@ -8,7 +8,7 @@ experiments at the roads' own (paper) set points.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -18,7 +18,7 @@ from ._config import PAPER_STEP_MS, ClaimCriteria
 if TYPE_CHECKING:
     from ._experiments import RoadExperiment
 
-__all__ = ["Claim", "evaluate_claims"]
+__all__ = ["Claim", "evaluate_claims", "QUICK_DECIDES", "FULL_RUN_COMMAND"]
 
 
 @dataclass(frozen=True)
@@ -32,9 +32,11 @@ class Claim:
     criterion : what "held" means here, with its thresholds
     measured : the measured figures, in words
     value : the headline figure the criterion tests (units in ``criterion``)
-    held : whether the criterion is met (None when it could not be evaluated)
+    held : whether the criterion is met (None when it could not be evaluated, or when the run cannot decide it)
     decided_by : which part of the criterion decided the verdict, with the case and figure (for a claim of
         several parts or cases: the first part that failed, or the closest one when all hold)
+    not_decided : why this run cannot decide the claim, with the run that can (empty when it can); ``held`` is
+        then None, and ``measured`` and ``value`` still give what this run measured
     """
 
     key: str
@@ -44,6 +46,14 @@ class Claim:
     value: float
     held: bool | None
     decided_by: str = ""
+    not_decided: str = ""
+
+    @property
+    def verdict(self) -> str:
+        """``held``, ``NOT held``, ``not decided by a quick run`` (see :attr:`not_decided`) or ``n/a``."""
+        if self.not_decided:
+            return "not decided by a quick run"
+        return "n/a" if self.held is None else ("held" if self.held else "NOT held")
 
 
 
@@ -327,14 +337,23 @@ def _claim_no_single_lambda(cases: tuple[RoadExperiment, ...], c: ClaimCriteria)
                  f"the best factor {best_factor} holds {best} of {n_cases} cases")
 
 
+#: The claims a quick run (12 km stretches, networks trained for a few epochs) decides: the controller step's
+#: time, which neither the stretch nor the network's training changes. The others rest on whole roads (the
+#: savings, the speed holding, the DP's share, the sweeps) or on a trained network (AT-MPC's gap).
+QUICK_DECIDES = ("step_time", "eco_step_time")
+#: The run that decides the rest.
+FULL_RUN_COMMAND = "ecocruise reproduce"
+
+
 def evaluate_claims(roads: tuple[RoadExperiment, ...], criteria: ClaimCriteria | None = None,
                     all_cases: tuple[RoadExperiment, ...] | None = None,
-                    step_timings: dict | None = None) -> tuple[Claim, ...]:
+                    step_timings: dict | None = None, quick: bool = False) -> tuple[Claim, ...]:
     """The paper's four claims of section 7 on ``roads`` (their own set points; the three about its LMPC only when
     the paper's formulation ran), then, when the eco formulation ran, its goals on ``all_cases`` (every road and
     set point; default ``roads``), each decided by ``criteria``. ``step_timings``: the AT-Eco-MPC's step timed alone
     per case key (:mod:`ecocruise.evaluation`), which the eco step goal is decided by where given (else by the
-    grid's runs)."""
+    grid's runs). ``quick``: the cases are a quick run's, which decides only :data:`QUICK_DECIDES`; the other
+    claims are measured and marked not decided (``held`` None, :attr:`Claim.not_decided` says why)."""
     c = criteria if criteria is not None else ClaimCriteria()
     cases = roads if all_cases is None else all_cases
     claims = [_claim_dp_vs_pi(roads, c)]
@@ -344,4 +363,8 @@ def evaluate_claims(roads: tuple[RoadExperiment, ...], criteria: ClaimCriteria |
     if any(r.label in _ECO_HOLDING or r.kind == "eco_lmpc" for ex in cases for r in ex.runs):
         claims += [_claim_eco_holds_speed(cases, c), _claim_eco_vs_pi(cases, c), _claim_eco_captures_dp(cases, c),
                    _claim_no_single_lambda(cases, c), _claim_eco_step_time(cases, c, step_timings or {})]
+    if quick:
+        why = (f"a quick run (12 km stretches, quick networks) cannot decide it; the full run does: "
+               f"{FULL_RUN_COMMAND}")
+        claims = [cl if cl.key in QUICK_DECIDES else replace(cl, held=None, not_decided=why) for cl in claims]
     return tuple(claims)

@@ -635,10 +635,12 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
         "<th class='l'>claim (paper)</th><th class='l'>criterion</th><th class='l'>measured</th><th>verdict</th>",
         " id='claims'"))
     for c in result.claims:
-        cls, word = ("na", "n/a") if c.held is None else (("held", "held") if c.held else ("not", "not held"))
+        cls, word = (("na", "not decided by a quick run") if c.not_decided else ("na", "n/a") if c.held is None
+                     else (("held", "held") if c.held else ("not", "not held")))
         parts.append(f"<tr><td class='l'>{e(c.paper)}</td><td class='l'>{e(c.criterion)}</td>"
                      f"<td class='l'>{e(c.measured)}"
-                     + (f"<br><b>Decided by:</b> {e(c.decided_by)}" if c.decided_by else "")
+                     + (f"<br><b>Not decided:</b> {e(c.not_decided)}" if c.not_decided else
+                        f"<br><b>Decided by:</b> {e(c.decided_by)}" if c.decided_by else "")
                      + f"</td><td class='{cls}'>{word}</td></tr>")
     parts.append(_TABLE_CLOSE)
     figs = [("fig_fuel_economy", "Fig. 1 &mdash; fuel economy versus average speed (paper Fig. 6)"),

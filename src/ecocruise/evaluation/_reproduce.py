@@ -188,7 +188,7 @@ class ReproduceResult:
                 "roads": [ex.summary() for ex in self.roads], "network": self.network.summary(),
                 "crosscheck": dict(self.crosschecks),
                 "networks": {f: n.summary() for f, n in self.networks.items()},
-                "claims": [asdict(c) for c in self.claims], "timings_s": dict(self.timings_s),
+                "claims": [{**asdict(c), "verdict": c.verdict} for c in self.claims], "timings_s": dict(self.timings_s),
                 "step_timings": {k: asdict(t) for k, t in self.step_timings.items()},
                 "files": dict(self.files)}
 
@@ -504,9 +504,9 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
             crosschecks = crosscheck(roads_done, say)
             timings["crosscheck_s"] = time.perf_counter() - t0
         claims = evaluate_claims(tuple(ex for ex in roads_done if ex.primary), cfg.criteria, all_cases=roads_done,
-                                 step_timings=step_timings)
+                                 step_timings=step_timings, quick=cfg.quick)
         for c in claims:
-            say(f"claim {c.key}: {'held' if c.held else ('n/a' if c.held is None else 'NOT held')} -- {c.measured}")
+            say(f"claim {c.key}: {c.verdict} -- {c.measured}" + (f" ({c.not_decided})" if c.not_decided else ""))
         files = {k: str(out / v) for k, v in OUTPUT_FILES.items()}
         staged = {k: str(stage / v) for k, v in OUTPUT_FILES.items()}
         t0 = time.perf_counter()
@@ -562,8 +562,8 @@ def _summary_rows(result: ReproduceResult) -> list[dict[str, object]]:
             if not isinstance(v, dict | list):
                 rows.append({"section": "network" if f == "paper" else f"network_{f}", "name": k, "value": v})
     for c in result.claims:
-        rows.append({"section": "claim", "name": c.key, "value": "n/a" if c.held is None else ("held" if c.held
-                                                                                             else "not held")})
+        rows.append({"section": "claim", "name": c.key, "value": "not decided by a quick run" if c.not_decided else
+                     "n/a" if c.held is None else ("held" if c.held else "not held")})
         rows.append({"section": "claim_value", "name": c.key, "value": c.value})
         rows.append({"section": "claim_decided_by", "name": c.key, "value": c.decided_by})
     for k, v in result.timings_s.items():
