@@ -26,7 +26,7 @@ import numpy as np
 from _timing import median_time  # benchmarks/_timing.py (the script's own folder)
 
 from ecocruise.control import ATMPC, simulate
-from ecocruise.model import builtin_road
+from ecocruise.model import FORD_ESCAPE_2015, builtin_road
 from ecocruise.tuning import DatasetSpec, GammaTuner, TunerConfig, build_dataset, train_tuner
 
 #: Section 6 of the paper, test set: MSE / MAE on scaled and original data.
@@ -80,7 +80,7 @@ def bench_atmpc_step(model_dir: Path) -> dict:
     tuner = GammaTuner.load(model_dir)
     road = builtin_road("rp1")
     v = 25.0
-    res = simulate(road, ATMPC(tuner), v)
+    res = simulate(road, ATMPC(tuner, params=FORD_ESCAPE_2015), v)
     m = res.metrics
     previews = [road.preview(k, tuner.n_preview).grade for k in range(0, road.n_segments, 7)]
     it = iter(range(10**9))

@@ -10,7 +10,7 @@ import pytest
 
 from ecocruise.cli import main
 from ecocruise.control import ATMPC, simulate
-from ecocruise.model import builtin_road
+from ecocruise.model import FORD_ESCAPE_2015, builtin_road
 from ecocruise.tuning import DatasetSpec, GammaTuner, TunerConfig, train_tuner
 
 V_REF_MPS = 25.0
@@ -40,7 +40,7 @@ def test_tuner_is_a_gamma_predictor(model: tuple[GammaTuner, Path]) -> None:
 def test_atmpc_runs_and_uses_the_tuners_gamma(model: tuple[GammaTuner, Path], road_name: str) -> None:
     tuner, _ = model
     road = builtin_road(road_name)
-    res = simulate(road, ATMPC(tuner), V_REF_MPS)
+    res = simulate(road, ATMPC(tuner, params=FORD_ESCAPE_2015), V_REF_MPS)
     m = res.metrics
     assert res.controller == "AT-MPC"
     assert m.solver_failures == 0
@@ -99,7 +99,7 @@ def test_at_eco_mpc_prices_time_by_the_network_and_holds_the_speed(eco_model: tu
 
     tuner, _ = eco_model
     road = builtin_road("arp")
-    ctrl = EcoATMPC(tuner, speed_feedback=False)
+    ctrl = EcoATMPC(tuner, speed_feedback=False, params=FORD_ESCAPE_2015)
     res = simulate(road, ctrl, V_REF_MPS)
     lam0 = nominal_lambda_kg_s(V_REF_MPS)
     lo, hi = TUNED_LAMBDA_RATIO_RANGE
@@ -108,7 +108,7 @@ def test_at_eco_mpc_prices_time_by_the_network_and_holds_the_speed(eco_model: tu
         ratio = tuner.predict_one(road.preview(k, tuner.n_preview).grade, V_REF_MPS)
         assert res.gamma[k] == pytest.approx(lam0 * min(max(ratio, lo), hi), rel=1e-9)
     assert res.metrics.solver_failures == 0 and ctrl.coast_entries > 0
-    held = simulate(road, EcoATMPC(tuner), V_REF_MPS)
+    held = simulate(road, EcoATMPC(tuner, params=FORD_ESCAPE_2015), V_REF_MPS)
     assert held.metrics.avg_speed_mps == pytest.approx(V_REF_MPS, abs=0.1)
     assert held.metrics.solver_failures == 0
 

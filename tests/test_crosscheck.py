@@ -11,7 +11,7 @@ import pytest
 
 from ecocruise._json import jsonable
 from ecocruise.interop import _crosscheck as xc
-from ecocruise.model import Road
+from ecocruise.model import FORD_ESCAPE_2015, Road
 
 # ---------------------------------------------------------------------------------------------------
 # Fixtures: FASTSim and its vehicle file are optional; without them these tests skip.
@@ -54,7 +54,7 @@ def rp1_runs(rp1_13km, vehicle_path):  # noqa: ARG001 - only worth simulating wi
     from ecocruise.control import PI, EcoLMPC, simulate
 
     runs = {f"PI @ {v:g} m/s": simulate(rp1_13km, PI(), v) for v in (23.0, 25.0, 27.0)}
-    runs["Eco-MPC @ 25 m/s"] = simulate(rp1_13km, EcoLMPC(), 25.0)
+    runs["Eco-MPC @ 25 m/s"] = simulate(rp1_13km, EcoLMPC(params=FORD_ESCAPE_2015), 25.0)
     return runs
 
 

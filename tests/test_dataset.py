@@ -13,6 +13,7 @@ import pytest
 import ecocruise.evaluation._experiments as experiments
 from ecocruise.cli import main
 from ecocruise.control import MPCConfig
+from ecocruise.model import FORD_ESCAPE_2015
 from ecocruise.tuning import (
     DEFAULT_SET_POINTS_MPS,
     N_PREVIEW,
@@ -506,10 +507,10 @@ def test_eco_tuner_is_kept_apart_and_refused_by_the_paper_controller(
     with pytest.raises(ValueError, match="lambda_ratio"):
         GammaTuner.load(tmp_path / "m", expected_target="gamma")
     with pytest.raises(ValueError, match="trained to predict"):
-        ATMPC(loaded)
+        ATMPC(loaded, params=FORD_ESCAPE_2015)
     with pytest.raises(ValueError, match="trained to predict"):
-        EcoATMPC(SimpleNamespace(n_preview=100, target="gamma", predict_one=lambda g, v: 1.0))
-    EcoATMPC(loaded)
+        EcoATMPC(SimpleNamespace(n_preview=100, target="gamma", predict_one=lambda g, v: 1.0), params=FORD_ESCAPE_2015)
+    EcoATMPC(loaded, params=FORD_ESCAPE_2015)
     monkeypatch.setenv("ECOCRUISE_CACHE", str(tmp_path / "cache"))
     assert dsm.default_model_dir("eco") != dsm.default_model_dir("paper")
     assert dsm.default_model_dir("eco").name == "model-eco"

@@ -391,6 +391,8 @@ def test_checkpointed_exact_equals_stored(rp1_piece):
 # Fixed cases of each refusal: an average target "auto" leaves hard (Lagrange), the exact method's lag bounds,
 # and a climb the cap cannot make (measured on random draws of these ranges: 10, 27 and 1 in 300).
 @example(seed=4068, n=11, v_ref=29.92, dv=2.76, dv_avg=1.48, t_max=120.0, method="lagrange", end_at_ref=False)
+@example(seed=8624, n=32, v_ref=32.0, dv=3.0, dv_avg=0.5, t_max=187.0, method="lagrange", end_at_ref=False)
+@example(seed=3416, n=18, v_ref=26.0, dv=1.0, dv_avg=0.25, t_max=120.0, method="lagrange", end_at_ref=False)
 @example(seed=6758, n=11, v_ref=29.73, dv=1.09, dv_avg=0.72, t_max=120.0, method="exact", end_at_ref=True)
 @example(seed=1407, n=34, v_ref=15.52, dv=2.69, dv_avg=0.40, t_max=120.0, method="exact", end_at_ref=True)
 @given(seed=st.integers(0, 10_000), n=st.integers(5, 40), v_ref=st.floats(15.0, 32.0),
@@ -424,10 +426,14 @@ def test_bounds_hold_on_random_roads(seed, n, v_ref, dv, dv_avg, t_max, method, 
             if method == "exact":
                 assert "per-step average-speed bounds cannot all be met" in msg, msg
                 return
-            assert "terminal average speed target cannot be met" in msg, msg
+            # the target from below (a climb) or the maximum from above (a descent the car rolls down too fast)
+            assert ("terminal average speed target cannot be met" in msg
+                    or "terminal average speed maximum cannot be met" in msg), msg
             soft = solve_dp(road, v_ref, bounds=bounds, method=method,
                             grid=DPGrid(v_step_mps=0.25, soft_speed_band="always"))
-            assert soft.soft_band and soft.avg_speed_shortfall_mps > 0.0
+            # the soft problem reports what it gave up: the average-speed shortfall or the band (a descent that
+            # runs too fast keeps its average by leaving the band)
+            assert soft.soft_band and (soft.avg_speed_shortfall_mps > 0.0 or soft.speed_violation_max_mps > 0.0)
             _check_soft_report(soft, road)
             return
     if hard is not None:

@@ -405,8 +405,9 @@ def test_the_plan_may_climb_with_the_powertrains_force() -> None:
     assert capped.torque_max_nm == mpc.config.torque_max_nm
     # On a 7 % climb at 25 m/s the plan asks for more than 6th gear has, and the plant delivers it by a kickdown.
     road = Road(name="climb7", ds_m=30.0, grade=np.concatenate([np.zeros(40), np.full(400, 0.07)]))
-    held = simulate(road, EcoLMPC(), 25.0, eval_margin_m=2000.0)
-    lost = simulate(road, EcoLMPC(formulation=EcoFormulation(EcoSettings(climb_torque=False))), 25.0,
+    held = simulate(road, EcoLMPC(params=FORD_ESCAPE_2015), 25.0, eval_margin_m=2000.0)
+    lost = simulate(road, EcoLMPC(formulation=EcoFormulation(EcoSettings(climb_torque=False)),
+                                  params=FORD_ESCAPE_2015), 25.0,
                     eval_margin_m=2000.0)
     assert held.metrics.avg_speed_mps == pytest.approx(25.0, abs=0.5) and held.torque_request_nm.max() > 300.0
     assert lost.metrics.avg_speed_mps < 23.0 and lost.torque_request_nm.max() <= 249.5 + 1e-9
@@ -491,9 +492,9 @@ def test_invalid_inputs_raise() -> None:
     with pytest.raises(ValueError, match="eco"):
         eco_formulation("paper")
     with pytest.raises(ValueError, match="lambda"):
-        EcoLMPC(-1e-3)
+        EcoLMPC(-1e-3, params=FORD_ESCAPE_2015)
     with pytest.raises(ValueError, match="lambda"):
-        EcoPTMPC(np.zeros(10))
+        EcoPTMPC(np.zeros(10), params=FORD_ESCAPE_2015)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -593,7 +594,8 @@ def test_the_plans_term_raises_the_price_of_time_before_a_climb() -> None:
     runs = {}
     for name, gain in (("with", SpeedFeedback().plan_gain_per_mps), ("without", 0.0)):
         fb = dataclasses.replace(SpeedFeedback(), plan_gain_per_mps=gain)
-        runs[name] = simulate(road, EcoLMPC(formulation=EcoFormulation(EcoSettings(feedback=fb))), 25.0)
+        ctrl = EcoLMPC(formulation=EcoFormulation(EcoSettings(feedback=fb)), params=FORD_ESCAPE_2015)
+        runs[name] = simulate(road, ctrl, 25.0)
     before = int(5900.0 / 30.0)  # the last segments before the climb, within the plan's 1.8 km preview
     trim = {k: np.log(r.gamma[before] / nominal_lambda_kg_s(25.0)) for k, r in runs.items()}
     assert trim["with"] > trim["without"] + 0.02, trim
@@ -603,7 +605,7 @@ def test_the_plans_term_raises_the_price_of_time_before_a_climb() -> None:
 @pytest.mark.parametrize("v_ref", [20.0, 30.0, 32.0])
 def test_speed_holding_on_the_flat(v_ref: float) -> None:
     road = Road("flat9", 30.0, np.zeros(300))
-    ctrl = EcoLMPC()
+    ctrl = EcoLMPC(params=FORD_ESCAPE_2015)
     res = simulate(road, ctrl, v_ref)
     assert res.metrics.avg_speed_mps == pytest.approx(v_ref, abs=0.1)
     assert res.metrics.solver_failures == 0 and res.metrics.solver_fallbacks == 0
@@ -613,8 +615,8 @@ def test_speed_holding_on_the_flat(v_ref: float) -> None:
 @pytest.mark.parametrize("v_ref", [25.0, 30.0])
 def test_speed_holding_on_a_short_rolling_road(v_ref: float) -> None:
     road = _rolling_road()
-    held = simulate(road, EcoLMPC(), v_ref)
-    free = simulate(road, EcoLMPC(speed_feedback=False), v_ref)
+    held = simulate(road, EcoLMPC(params=FORD_ESCAPE_2015), v_ref)
+    free = simulate(road, EcoLMPC(speed_feedback=False, params=FORD_ESCAPE_2015), v_ref)
     assert held.metrics.avg_speed_mps == pytest.approx(v_ref, abs=0.1)
     # Without the trim, lambda0 lets the hills pull the average down (the feedback is what holds it).
     assert free.metrics.avg_speed_mps < v_ref - 0.05
@@ -628,9 +630,11 @@ def test_eco_controllers_share_the_weight_sources_and_count_coasts() -> None:
     road = _rolling_road(6000.0, 0.06, 3000.0)
     lam0 = nominal_lambda_kg_s(30.0)
     runs = {
-        "fixed": EcoLMPC(1.2 * lam0, speed_feedback=False),
-        "pt": EcoPTMPC(np.full(road.n_segments, 1.2 * lam0), speed_feedback=False),
-        "at": EcoATMPC(SimpleNamespace(n_preview=100, predict_one=lambda g, v: 1.2), speed_feedback=False),
+        "fixed": EcoLMPC(1.2 * lam0, speed_feedback=False, params=FORD_ESCAPE_2015),
+        "pt": EcoPTMPC(np.full(road.n_segments, 1.2 * lam0), speed_feedback=False,
+                       params=FORD_ESCAPE_2015),
+        "at": EcoATMPC(SimpleNamespace(n_preview=100, predict_one=lambda g, v: 1.2), speed_feedback=False,
+                       params=FORD_ESCAPE_2015),
     }
     results = {k: simulate(road, c, 30.0) for k, c in runs.items()}
     ref = results["fixed"]
@@ -638,20 +642,23 @@ def test_eco_controllers_share_the_weight_sources_and_count_coasts() -> None:
         np.testing.assert_array_equal(res.torque_request_nm, ref.torque_request_nm, err_msg=k)
         np.testing.assert_allclose(res.gamma, 1.2 * lam0)
     assert runs["fixed"].coast_entries > 0 and runs["pt"].coast_entries == runs["fixed"].coast_entries
-    assert runs["fixed"].name == f"Eco-MPC(lambda={1.2 * lam0:g})" and EcoLMPC().name == "Eco-MPC"
+    assert runs["fixed"].name == f"Eco-MPC(lambda={1.2 * lam0:g})"
+    assert EcoLMPC(params=FORD_ESCAPE_2015).name == "Eco-MPC"
     assert runs["pt"].name == "PT-Eco-MPC" and runs["at"].name == "AT-Eco-MPC"
     # The same weight sources with formulation="eco" on the generic controllers are the same controllers.
-    generic = simulate(road, LMPC(1.2 * lam0, formulation=EcoFormulation(EcoSettings(speed_feedback=False))), 30.0)
+    generic_ctrl = LMPC(1.2 * lam0, formulation=EcoFormulation(EcoSettings(speed_feedback=False)),
+                        params=FORD_ESCAPE_2015)
+    generic = simulate(road, generic_ctrl, 30.0)
     np.testing.assert_array_equal(generic.torque_request_nm, ref.torque_request_nm)
     with pytest.raises(ValueError, match="segments"):
-        simulate(road, EcoPTMPC(np.full(10, lam0)), 30.0)
+        simulate(road, EcoPTMPC(np.full(10, lam0), params=FORD_ESCAPE_2015), 30.0)
 
 
 def test_formulations_by_name() -> None:
     assert isinstance(make_formulation(None), PaperFormulation) and make_formulation("paper").name == "paper"
     eco = make_formulation("eco")
     assert isinstance(eco, EcoFormulation) and eco.weight_name == "lambda_kg_s"
-    assert PTMPC(np.full(5, 0.003), formulation="eco").formulation.name == "eco"
+    assert PTMPC(np.full(5, 0.003), formulation="eco", params=FORD_ESCAPE_2015).formulation.name == "eco"
     assert not eco_formulation(None, speed_feedback=False).settings.speed_feedback
     assert eco_formulation(eco, speed_feedback=None) is eco
     assert math.isnan(PaperFormulation().make_law(P, 30.0, MPCConfig()).nominal_weight())
@@ -664,6 +671,6 @@ def test_speed_holding_on_the_evaluated_roads(road_name: str) -> None:
 
     road = load_road(road_name)
     for v_ref in (20.0, 22.0, 24.0, 26.0, 28.0, 30.0, 32.0):
-        res = simulate(road, EcoLMPC(), v_ref)
+        res = simulate(road, EcoLMPC(params=FORD_ESCAPE_2015), v_ref)
         assert res.metrics.avg_speed_mps == pytest.approx(v_ref, abs=0.1), v_ref
         assert res.metrics.solver_failures == 0

@@ -22,6 +22,7 @@ from ecocruise.control import (  # noqa: E402
 )
 from ecocruise.interop.gym import ENV_ID, EcoCruiseEnv, RewardConfig, run_policy  # noqa: E402
 from ecocruise.model import (  # noqa: E402
+    FORD_ESCAPE_2015,
     Road,
     SyntheticRoadSpec,
     load_road,  # noqa: E402
@@ -128,16 +129,17 @@ def tiny_tuners(tmp_path_factory):
 def _at_mpc(tuners):  # noqa: ANN202
     from ecocruise.control import ATMPC
 
-    return ATMPC(tuners["paper"])
+    return ATMPC(tuners["paper"], params=FORD_ESCAPE_2015)
 
 
 def _at_eco_mpc(tuners):  # noqa: ANN202
     from ecocruise.control import EcoATMPC
 
-    return EcoATMPC(tuners["eco"])
+    return EcoATMPC(tuners["eco"], params=FORD_ESCAPE_2015)
 
 
-@pytest.mark.parametrize("make", [PI, EcoLMPC, _at_mpc, _at_eco_mpc], ids=["PI", "Eco-MPC", "AT-MPC", "AT-Eco-MPC"])
+@pytest.mark.parametrize("make", [PI, lambda: EcoLMPC(params=FORD_ESCAPE_2015), _at_mpc, _at_eco_mpc],
+                         ids=["PI", "Eco-MPC", "AT-MPC", "AT-Eco-MPC"])
 def test_controller_through_env_matches_simulate(road6, make, request):
     if make in (_at_mpc, _at_eco_mpc):
         tuners = request.getfixturevalue("tiny_tuners")

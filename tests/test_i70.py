@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ecocruise.control import LMPC, PI, PTMPC, DPReplay, simulate
-from ecocruise.model import load_road
+from ecocruise.model import FORD_ESCAPE_2015, load_road
 from ecocruise.optimal import DPBounds, solve_dp
 from ecocruise.tuning import pretuned_gamma
 
@@ -40,10 +40,10 @@ def climb():
 
 def _ptmpc(road):  # noqa: ANN001, ANN202
     pre = pretuned_gamma(road, V_REF, dp_bounds=_bounds())
-    return PTMPC(pre.inverse.gamma)
+    return PTMPC(pre.inverse.gamma, params=FORD_ESCAPE_2015)
 
 
-@pytest.mark.parametrize("make", [lambda r: PI(), lambda r: LMPC(0.003),
+@pytest.mark.parametrize("make", [lambda r: PI(), lambda r: LMPC(0.003, params=FORD_ESCAPE_2015),
                                   lambda r: DPReplay(solve_dp(r, V_REF, bounds=_bounds()).torque_nm), _ptmpc],
                          ids=["pi", "lmpc", "dp", "ptmpc"])
 def test_controllers_complete_the_climb(climb, make):
@@ -54,7 +54,8 @@ def test_controllers_complete_the_climb(climb, make):
 @pytest.mark.parametrize("kind", ["pi", "lmpc", "dp"])
 def test_controllers_complete_whole_i70(kind):
     road = load_road(I70)
-    ctrl = {"pi": PI(), "lmpc": LMPC(0.003)}.get(kind) or DPReplay(solve_dp(road, V_REF, bounds=_bounds()).torque_nm)
+    ctrl = {"pi": PI(), "lmpc": LMPC(0.003, params=FORD_ESCAPE_2015)}.get(kind) \
+        or DPReplay(solve_dp(road, V_REF, bounds=_bounds()).torque_nm)
     _check(simulate(road, ctrl, V_REF))
 
 

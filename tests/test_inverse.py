@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ecocruise.control import PTMPC, LinearMPC, MPCConfig, simulate
-from ecocruise.model import Road, equilibrium_torque_nm, step_speed, synthetic_road
+from ecocruise.model import FORD_ESCAPE_2015, Road, equilibrium_torque_nm, step_speed, synthetic_road
 from ecocruise.tuning import InverseConfig, InverseStatus, fit_window, inverse_gamma, kkt_structure
 
 RP1 = synthetic_road("rp1")
@@ -131,10 +131,10 @@ def test_inverse_gamma_input_checks():
 def test_ptmpc_uses_gamma_schedule():
     road = RP1.segment(10_000, 16_000)
     schedule = np.where(np.arange(road.n_segments) < 100, 0.001, 0.004)
-    res = simulate(road, PTMPC(schedule), 30.0)
+    res = simulate(road, PTMPC(schedule, params=FORD_ESCAPE_2015), 30.0)
     np.testing.assert_allclose(res.gamma, schedule)
     assert res.metrics.solver_failures == 0
     with pytest.raises(ValueError, match="segments"):
-        simulate(road, PTMPC(schedule[:-1]), 30.0)
+        simulate(road, PTMPC(schedule[:-1], params=FORD_ESCAPE_2015), 30.0)
     with pytest.raises(ValueError):
-        PTMPC(np.array([-1.0, 0.1]))
+        PTMPC(np.array([-1.0, 0.1]), params=FORD_ESCAPE_2015)

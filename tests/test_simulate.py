@@ -107,7 +107,7 @@ def test_lmpc_gamma_sweep_on_rp1_trades_speed_for_fuel():
     from ecocruise.control import LMPC
 
     road = synthetic_road("rp1")
-    runs = [simulate(road, LMPC(g), 30.0).metrics for g in (0.0005, 0.002, 0.005, 0.01)]
+    runs = [simulate(road, LMPC(g, params=FORD_ESCAPE_2015), 30.0).metrics for g in (0.0005, 0.002, 0.005, 0.01)]
     fuel = [m.fuel_kg for m in runs]
     speed = [m.avg_speed_mps for m in runs]
     assert all(a > b for a, b in zip(fuel, fuel[1:], strict=False))

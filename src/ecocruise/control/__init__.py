@@ -6,22 +6,7 @@ May import :mod:`ecocruise.model`, :mod:`ecocruise.plant` and :mod:`ecocruise.op
 
 from __future__ import annotations
 
-from ._controllers import (
-    ATMPC,
-    LMPC,
-    PI,
-    PTMPC,
-    TUNED_LAMBDA_RATIO_RANGE,
-    Controller,
-    ControlOutput,
-    DPReplay,
-    EcoATMPC,
-    EcoLMPC,
-    EcoPTMPC,
-    GammaPredictor,
-    Observation,
-    PIGains,
-)
+from ._controllers import PI, Controller, ControlOutput, DPReplay, Observation, PIGains
 from ._eco import (
     CoastRule,
     CoastState,
@@ -58,6 +43,21 @@ from ._mpc import (
     PaperFormulation,
     ValidatedQPSolver,
 )
+from ._mpc_controller import (
+    ATMPC,
+    LMPC,
+    PTMPC,
+    TUNED_LAMBDA_RATIO_RANGE,
+    EcoATMPC,
+    EcoLMPC,
+    EcoPTMPC,
+    FixedWeight,
+    GammaPredictor,
+    MPCController,
+    PredictedWeight,
+    WeightSchedule,
+    WeightSource,
+)
 from ._qp import (
     CondensedLMPC,
     DAQPBackend,
@@ -74,6 +74,11 @@ from ._qp_fallback import BACKEND_NAMES, QuadprogBackend, ScipyBackend, SLSQPBac
 from ._simulate import DEFAULT_EVAL_MARGIN_M, SimMetrics, SimResult, ke_corrected_fuel_kg, simulate
 
 __all__ = [
+    "PredictedWeight",
+    "WeightSchedule",
+    "FixedWeight",
+    "WeightSource",
+    "MPCController",
     "ATMPC", "BACKEND_NAMES", "CoastGeometry", "CoastRule", "CoastState", "CondensedEco", "CondensedLMPC",
     "ControlLaw", "ControlOutput", "Controller", "DAQPBackend", "DEFAULT_EVAL_MARGIN_M", "DPReplay", "EcoATMPC",
     "EcoFormulation", "EcoLMPC", "EcoMPC", "EcoPTMPC", "EcoSettings", "EcoSolution", "FORMULATION_NAMES",
