@@ -1,6 +1,6 @@
 """Benchmarks of the DP global optimum (paper section 4): runtime, memory and accuracy.
 
-Targets (issue 3, on the 2-core development machine, which other work shares):
+Targets (on the 2-core development machine, which other work shares):
 
 * ``lagrange`` on trp (270 km, 9000 stages) <= 10 s;
 * ``exact`` on rp1 (36 km) <= 60 s;

@@ -156,7 +156,7 @@ def plot_inverse(inv, road: Road, path: str | os.PathLike[str], predicted: np.nd
 
 
 # ---------------------------------------------------------------------------------------------------
-# reproduce: tables, figures and the HTML report (issue 7)
+# reproduce: tables, figures and the HTML report
 # ---------------------------------------------------------------------------------------------------
 
 #: ``L/100 km = K / mpg`` (both are the same fuel per distance): K = 1e5 * US gallon [L] / mile [m].
