@@ -77,7 +77,8 @@ class ReproduceConfig:
 
     Parameters
     ----------
-    n_gammas : fixed LMPC weights in the sweep (the paper's figure shows several; the full run sweeps 8, the quick run 4)
+    n_gammas : fixed LMPC weights in the sweep (the paper's figure shows several; the full run sweeps 8, the
+        quick run 4)
     gamma_percentiles : the sweep spans these percentiles of the nonzero inverse-optimization gammas [%]
     n_frontier : DP frontier points (target average speeds)
     frontier_halfwidth_mps : the targets span ``Vref +- frontier_halfwidth_mps`` [m/s]
