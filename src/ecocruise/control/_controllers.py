@@ -4,7 +4,8 @@ Every controller requests tractive effort as a 6th-gear-equivalent engine torque
 to the engaged gear). The closed loop in :mod:`ecocruise.control` calls :meth:`Controller.reset` once per run
 and :meth:`Controller.act` at every update, ``substeps`` times per ``ds`` segment.
 
-- :class:`PI`: a conventional cruise controller holding Vref (the paper's baseline).
+- :class:`PI`: a conventional cruise controller holding Vref (the paper's baseline), optionally with a truck's
+  downhill speed control (:attr:`PIGains.brake_offset_mps`).
 - :class:`LMPC`: the linear MPC of paper eqs. 5-6 with a fixed weight gamma.
 - :class:`PTMPC`: the LMPC with gamma(k) from inverse optimization of the DP optimum (pre-tuned, full road knowledge).
 - :class:`ATMPC`: the LMPC with gamma predicted online by the neural tuner from the grade preview (the paper's AT-MPC).
@@ -67,7 +68,7 @@ class ControlOutput:
     coast_entries : coast phases entered so far in the run (the eco MPC's coast rule; 0 for the others)
     mode : the driveline mode requested with the torque (:class:`~ecocruise.model.DriveMode` value): DRIVE for
         every controller but the eco MPC's coast rule and the DP replay, which also command the in-gear cut and
-        neutral
+        neutral, and a PI with a downhill brake offset, which commands the cut
 
     Notes
     -----
@@ -116,6 +117,13 @@ class PIGains:
         in any gear, ``T6_max(V)`` (:func:`~ecocruise.model.max_tractive_torque_6th_nm`), so that a climb gets
         a kickdown's force, as a production cruise control that requests wheel torque does; the integrator
         stops at the limits (anti-windup)
+    brake_offset_mps : downhill brake offset [m/s], >= 0 (default 0: the friction brakes hold Vref itself, the
+        paper's PI). With an offset the PI is a cruise control with a downhill speed control ("brake cruise"):
+        below ``Vref + brake_offset_mps`` it requests no less than the engine braking in gear with the injection
+        cut, ``T6_cut(V)`` (:func:`~ecocruise.model.cut_torque_6th_nm`), and commands the cut there
+        (:attr:`~ecocruise.model.DriveMode.CUT`), so a descent lets the vehicle gain speed on engine braking
+        alone; above it the brakes hold ``Vref + brake_offset_mps`` with the gain ``kp_nm_per_mps`` on the
+        overspeed, down to ``torque_min_nm``
 
     Notes
     -----
@@ -124,27 +132,38 @@ class PIGains:
     ``kp/ki`` ~ 6.7 s: about critically damped, enough to reject a 2 % grade change (62 Nm) within
     +-0.5 m/s, and slow enough for the torque lag and shift transients. The feed-forward is the flat-road
     equilibrium torque at Vref: a conventional cruise control does not know the grade.
+
+    A production truck's cruise control does not brake at the set speed: its downhill speed control lets the truck
+    run up to a brake speed above it (by default typically 5 km/h, adjustable by the driver) on engine braking
+    with the fuel cut, and brakes only above that. ``brake_offset_mps`` is that offset; the paper's car PI has
+    none.
     """
 
     kp_nm_per_mps: float = 100.0
     ki_nm_per_m: float = 15.0
     torque_min_nm: float = -250.0
     torque_max_nm: float | None = None
+    brake_offset_mps: float = 0.0
 
     def __post_init__(self) -> None:
         if self.kp_nm_per_mps <= 0 or self.ki_nm_per_m < 0:
             raise ValueError("PI gains must be kp > 0 and ki >= 0")
         if self.torque_max_nm is not None and not self.torque_min_nm < self.torque_max_nm:
             raise ValueError("torque_min_nm must be below torque_max_nm")
+        if (isinstance(self.brake_offset_mps, bool) or not isinstance(self.brake_offset_mps, int | float)
+                or not math.isfinite(self.brake_offset_mps) or self.brake_offset_mps < 0):
+            raise ValueError(f"brake_offset_mps must be a finite speed >= 0 m/s, got {self.brake_offset_mps!r}")
 
     @classmethod
-    def for_vehicle(cls, params: VehicleParams) -> PIGains:
+    def for_vehicle(cls, params: VehicleParams, brake_offset_mps: float = 0.0) -> PIGains:
         """The gains above for the vehicle ``params``: the same speed loop (time constants 3.2 s and 6.7 s) and the
         same braking deceleration as on the paper's vehicle, every torque scaled by ``alpha0_paper / alpha0``
         (eq. 1: the loop's gain on the speed is ``alpha0 kp``). The paper's vehicle gets exactly the defaults; the
-        40 t truck, whose top-gear torque moves it 26 times less, 2560 Nm per m/s and a -6390 Nm bound."""
+        40 t truck, whose top-gear torque moves it 26 times less, 2560 Nm per m/s and a -6390 Nm bound.
+        ``brake_offset_mps`` [m/s]: the downhill brake offset (0: none)."""
         k = FORD_ESCAPE_2015.alpha0 / float(params.alpha0)
-        return cls(kp_nm_per_mps=100.0 * k, ki_nm_per_m=15.0 * k, torque_min_nm=-250.0 * k)
+        return cls(kp_nm_per_mps=100.0 * k, ki_nm_per_m=15.0 * k, torque_min_nm=-250.0 * k,
+                   brake_offset_mps=brake_offset_mps)
 
 
 #: Speeds [m/s] up to which :func:`_t_max_floor_nm` bounds T6_max(V) from below (far above any set point).
@@ -170,6 +189,9 @@ class PI:
     """Conventional PI cruise controller holding the set speed, with conditional-integration anti-windup.
 
     ``gains`` None (the default): :meth:`PIGains.for_vehicle` of ``params`` (the paper's gains on its vehicle).
+    With a downhill brake offset (``PIGains.brake_offset_mps``) its lower output limit is the engine's braking
+    in gear, ``T6_cut(V)``, below ``Vref + offset`` (the request commands the cut there) and
+    ``T6_cut(V) - kp (V - Vref - offset)`` above it, the friction brakes holding the brake speed.
 
     It updates ``substeps`` times per segment (default 10, i.e. every 3 m or 0.1 s at 30 m/s), like the
     continuous-time controller of a production cruise control.
@@ -213,12 +235,43 @@ class PI:
             t_max = math.inf  # the bound cannot act (see _t_max_floor_nm): no need to evaluate it
         else:
             t_max = self._t_max(obs.v_mps)
+        if g.brake_offset_mps > 0.0:
+            return self._act_brake_cruise(obs, err, candidate, raw, t_max, t0)
         # Conditional integration: freeze the integrator while the output saturates in the error's direction.
         if (raw > t_max and err > 0) or (raw < g.torque_min_nm and err < 0):
             candidate = self._integral
         self._integral = candidate
         torque = min(max(self._feedforward + g.kp_nm_per_mps * err + self._integral, g.torque_min_nm), t_max)
         return ControlOutput(torque_nm=torque, compute_s=time.perf_counter() - t0)
+
+    def _act_brake_cruise(self, obs: Observation, err: float, candidate: float, raw: float, t_max: float,
+                          t0: float) -> ControlOutput:
+        """The PI with a downhill speed control (``brake_offset_mps > 0``): the same loop, a different floor."""
+        from ..model import cut_torque_6th_nm
+
+        g = self.gains
+        # Below the brake speed Vref + offset the floor is the engine's braking in gear with the fuel cut (no
+        # friction brakes: a descent is let to gain speed); above it the brakes hold the brake speed by the
+        # proportional gain on the overspeed, within the PI's braking bound.
+        t_cut = float(cut_torque_6th_nm(obs.v_mps, self.params))
+        overspeed = obs.v_mps - (self._v_ref + g.brake_offset_mps)
+        floor = t_cut - g.kp_nm_per_mps * overspeed if overspeed > 0.0 else t_cut
+        floor = max(floor, g.torque_min_nm)
+        # Conditional integration as above: while the output sits on the floor with the speed above Vref, the
+        # integrator holds the value it had on the flat, so the PI resumes there once the descent ends.
+        if (raw > t_max and err > 0) or (raw < floor and err < 0):
+            candidate = self._integral
+        self._integral = candidate
+        torque = min(max(self._feedforward + g.kp_nm_per_mps * err + self._integral, floor), t_max)
+        if torque > t_cut:
+            return ControlOutput(torque_nm=torque, compute_s=time.perf_counter() - t0)
+        # On the floor the pedal is closed: CUT has the plant cut the injection and brake only for what the request
+        # asks below the engine braking at the speed of each plant step. Below the brake speed the request is
+        # 0 Nm, which CUT does not deliver: engine braking alone. (T6_cut at the measured speed would brake a
+        # fraction of a newton whenever the speed falls within the update, and in DRIVE it would be fuelled
+        # whenever the speed rises.)
+        return ControlOutput(torque_nm=torque if overspeed > 0.0 else 0.0, compute_s=time.perf_counter() - t0,
+                             mode=int(DriveMode.CUT))
 
 
 # ---------------------------------------------------------------------------------------------------
