@@ -278,6 +278,7 @@ def test_results_json_schema(tiny):
                                                "eco_holds_speed", "eco_vs_pi", "eco_captures_dp", "no_single_lambda",
                                                "eco_step_time"]
     criteria = d["settings"]["criteria"]
+    assert d["settings"]["pi_brake_offset_mps"] == 0.0  # the car's PI brakes at Vref
     for c in d["claims"]:
         # Every claim is decided on the tiny run (None would mean it could not be evaluated).
         assert isinstance(c["held"], bool) and isinstance(c["criterion"], str) and c["measured"], c["key"]
@@ -865,17 +866,58 @@ def test_a_vehicle_with_its_own_cruise_runs_at_its_set_points():
     cfg, cases = with_vehicle_set_points(ReproduceConfig(vehicle=truck), None)
     assert [(r.name, v) for r, v in cases] == [("rp1", 22.0), ("rp2", 22.0), ("arp", 22.0)]
     assert cfg.set_points_mps == (22.0, 25.0) and cfg.formulations == ("eco",)
+    assert cfg.pi_brake_offset_mps == sp.pi_brake_offset_mps == 5.0 / 3.6  # its downhill speed control, 5 km/h
     assert cfg.dataset_spec.set_points_mps == sp.training_mps and cfg.dataset_spec.params == truck
     # The cars are the paper's way; a quick run is always the paper car's smoke test.
     car = builtin_vehicle("crossover-1p4t")
     assert vehicle_set_points(car) is None
     same, car_cases = with_vehicle_set_points(ReproduceConfig(vehicle=car), None)
     assert same == ReproduceConfig(vehicle=car) and [v for _, v in car_cases] == [30.0, 30.0, 25.0]
+    assert same.pi_brake_offset_mps == 0.0
     quick = ReproduceConfig.quick_run()
-    assert with_vehicle_set_points(dataclasses.replace(quick, vehicle=truck), None)[0].formulations == \
-        quick.formulations
+    quick_truck = with_vehicle_set_points(dataclasses.replace(quick, vehicle=truck), None)[0]
+    assert quick_truck.formulations == quick.formulations
+    assert quick_truck.pi_brake_offset_mps == 5.0 / 3.6  # the baseline belongs to the vehicle, also in a quick run
     with pytest.raises(ValueError, match="set points"):
         type(sp)(road_mps=1.0, extra_mps=(), training_mps=(20.0,))
+    for bad in (-1.0, math.nan, True):
+        with pytest.raises(ValueError, match="pi_brake_offset_mps"):
+            type(sp)(road_mps=22.0, extra_mps=(), training_mps=(20.0,), pi_brake_offset_mps=bad)
+        with pytest.raises(ValueError, match="pi_brake_offset_mps"):
+            ReproduceConfig(pi_brake_offset_mps=bad)
+
+
+def test_every_pi_of_the_grid_has_the_brake_offset_of_the_config(monkeypatch):
+    from ecocruise.control import PIGains
+    from ecocruise.evaluation import with_vehicle_set_points
+    from ecocruise.model import builtin_vehicle
+
+    class Stop(Exception):
+        pass
+
+    seen: list[object] = []
+
+    def capture(fn, tasks, **kwargs):  # noqa: ANN001, ANN003, ANN202 - stands in for the grid's executor
+        seen.extend(tasks)
+        raise Stop
+
+    monkeypatch.setattr(ex, "run_tasks", capture)
+    truck = builtin_vehicle("truck-40t")
+    cfg, _ = with_vehicle_set_points(ReproduceConfig(vehicle=truck), None)
+    road = builtin_road("arp")
+    with pytest.raises(Stop):
+        ex.evaluate_grid(ex.expand_cases([(road, 22.0)]), {"eco": object()}, cfg, executor="serial")
+    pis = [t for t in seen if isinstance(t, ex._RunTask) and t.kind == "pi"]
+    assert [t.label for t in pis] == ["PI(20.5)", "PI(21)", "PI(21.5)", "PI", "PI(22.5)", "PI(23)", "PI(23.5)"]
+    gains = PIGains.for_vehicle(truck, brake_offset_mps=5.0 / 3.6)
+    assert all(t.pi_gains == gains for t in pis)
+    assert ex.make_controller("pi", road, 22.0, truck, pi_gains=pis[0].pi_gains).gains == gains
+    # Without the vehicle's settings (the car's way) the PI brakes at Vref.
+    seen.clear()
+    with pytest.raises(Stop):
+        ex.evaluate_grid(ex.expand_cases([(road, 22.0)]), {"eco": object()},
+                         dataclasses.replace(cfg, pi_brake_offset_mps=0.0), executor="serial")
+    assert {t.pi_gains for t in seen if isinstance(t, ex._RunTask)} == {PIGains.for_vehicle(truck)}
 
 
 def test_claims_of_an_eco_only_run_leave_out_the_lmpc(tiny):

@@ -1,8 +1,8 @@
 """Which roads and set points a reproduction runs: the paper's cases and a vehicle's own cruise.
 
 The paper evaluates its car on rp1 and rp2 at 30 m/s and arp at 25 m/s (:data:`PAPER_CASES`); a vehicle that cruises
-elsewhere (the 40 t truck) has its own set points, training set points and formulations (:class:`CruiseSetPoints`,
-:data:`VEHICLE_SET_POINTS`), which :func:`with_vehicle_set_points` applies to a
+elsewhere (the 40 t truck) has its own set points, training set points, formulations and PI baseline
+(:class:`CruiseSetPoints`, :data:`VEHICLE_SET_POINTS`), which :func:`with_vehicle_set_points` applies to a
 :class:`~ecocruise.evaluation.ReproduceConfig`.
 """
 
@@ -32,12 +32,15 @@ class CruiseSetPoints:
     extra_mps : the further set points of every road [m/s] (the car: 20, 25, 30)
     training_mps : the networks' training set points on trp [m/s] (the car: 20, 22, 25, 28, 30, 32)
     formulations : the MPC formulations evaluated (the car: both, :data:`FORMULATIONS`)
+    pi_brake_offset_mps : the downhill brake offset of the vehicle's PI baseline [m/s]
+        (:attr:`~ecocruise.control.PIGains.brake_offset_mps`; the car: 0, the brakes hold Vref)
     """
 
     road_mps: float
     extra_mps: tuple[float, ...]
     training_mps: tuple[float, ...]
     formulations: tuple[str, ...] = ("paper", "eco")
+    pi_brake_offset_mps: float = 0.0
 
     def __post_init__(self) -> None:
         for v in (self.road_mps, *self.extra_mps, *self.training_mps):
@@ -47,6 +50,9 @@ class CruiseSetPoints:
             raise ValueError("training_mps is empty")
         if not self.formulations or any(f not in FORMULATIONS for f in self.formulations):
             raise ValueError(f"formulations must be some of {FORMULATIONS}, got {self.formulations}")
+        if (isinstance(self.pi_brake_offset_mps, bool) or not isinstance(self.pi_brake_offset_mps, int | float)
+                or not math.isfinite(self.pi_brake_offset_mps) or self.pi_brake_offset_mps < 0):
+            raise ValueError(f"pi_brake_offset_mps must be a finite speed >= 0 m/s, got {self.pi_brake_offset_mps!r}")
 
 
 #: Vehicles (by :func:`~ecocruise.model.vehicle_key`) whose cruise is not the paper car's. The 40 t truck
@@ -55,9 +61,17 @@ class CruiseSetPoints:
 #: formulation only: the paper's plans with the engine's top-gear torque (eq. 6c), with which a loaded truck cannot
 #: climb trp (its DP finds no profile that stays above 1 m/s at 52.6 km, a 4.5 % grade), while the eco MPC plans
 #: with the climbing force of every gear.
+#:
+#: Its PI baseline has a downhill speed control with a brake offset of 5 km/h: a truck's cruise control does not
+#: brake at the set speed, it lets the truck run on engine braking with the fuel cut up to a brake speed above it
+#: and brakes only there. 5 km/h is the typical default of European trucks' downhill speed control (the driver may
+#: set another); it is a choice of baseline. A PI that brakes at the set speed throws away what each descent gives
+#: (43 MJ of brake energy over rp1 at 22 m/s, 31 MJ with the offset), and the eco MPC saved 13-18 % against it,
+#: where the field reports 1-5 % for predictive truck cruise control against a production one.
 VEHICLE_SET_POINTS: dict[str, CruiseSetPoints] = {
     "truck-40t": CruiseSetPoints(road_mps=22.0, extra_mps=(22.0, 25.0),
-                                 training_mps=(19.0, 20.5, 22.0, 23.5, 25.0, 26.5), formulations=("eco",)),
+                                 training_mps=(19.0, 20.5, 22.0, 23.5, 25.0, 26.5), formulations=("eco",),
+                                 pi_brake_offset_mps=5.0 / 3.6),
 }
 
 
@@ -71,12 +85,16 @@ def vehicle_set_points(params: VehicleParams) -> CruiseSetPoints | None:
 def with_vehicle_set_points(config: ReproduceConfig,
                             cases: list[tuple[Road, float]] | None) -> tuple[ReproduceConfig, list[tuple[Road, float]]]:
     """``config`` and ``cases`` (None: :func:`paper_cases`) at the set points of ``config.vehicle``
-    (:func:`vehicle_set_points`): every road at its ``road_mps``, the extra set points, the training set points
-    and the formulations replaced. Unchanged for a vehicle without its own, and for a quick run (the paper car's
-    smoke test)."""
+    (:func:`vehicle_set_points`): every road at its ``road_mps``, the extra set points, the training set points,
+    the formulations and the PI's brake offset replaced. Unchanged for a vehicle without its own; a quick run (the
+    paper car's smoke test) keeps the car's set points and formulations but takes the vehicle's PI baseline, which
+    belongs to the vehicle, not to the experiment."""
     cases = paper_cases() if cases is None else list(cases)
     sp = vehicle_set_points(config.vehicle)
-    if sp is None or config.quick:
+    if sp is None:
+        return config, cases
+    config = replace(config, pi_brake_offset_mps=sp.pi_brake_offset_mps)
+    if config.quick:
         return config, cases
     from ..tuning import DatasetSpec
 

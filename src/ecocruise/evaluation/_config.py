@@ -100,6 +100,10 @@ class ReproduceConfig:
     pi_line_offsets_mps : PI's set points on each road and set point, as offsets from Vref [m/s]; must include 0
         (that PI run is the "PI" row) and span the runs' average speeds (the paper LMPC runs up to 1 m/s fast)
     pi_line_degree : degree of the PI line's polynomial fit
+    pi_brake_offset_mps : the downhill brake offset of every PI of the run, the "PI" row and the PI line's runs
+        [m/s], >= 0 (:attr:`~ecocruise.control.PIGains.brake_offset_mps`): 0 (default) brakes at Vref, the paper's
+        PI; a vehicle with its own cruise may have one (:data:`~ecocruise.evaluation.VEHICLE_SET_POINTS`, the
+        truck's downhill speed control)
     executor : where the evaluation grid runs: "local" (a process pool), "serial" (this process); a Dask
         scheduler given to :func:`~ecocruise.evaluation.reproduce` takes precedence
     max_workers : size of the local pool (default: the CPU count)
@@ -136,6 +140,7 @@ class ReproduceConfig:
     set_points_mps: tuple[float, ...] = (20.0, 25.0, 30.0)
     pi_line_offsets_mps: tuple[float, ...] = (-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5)
     pi_line_degree: int = 2
+    pi_brake_offset_mps: float = 0.0
     executor: str = "local"
     max_workers: int | None = None
     formulations: tuple[str, ...] = ("paper", "eco")
@@ -184,6 +189,9 @@ class ReproduceConfig:
                 or len(set(offs)) != len(offs) or len(offs) < self.pi_line_degree + 2):
             raise ValueError(f"pi_line_offsets_mps must be {self.pi_line_degree + 2} or more distinct finite offsets "
                              f"including 0, got {offs}")
+        if (isinstance(self.pi_brake_offset_mps, bool) or not isinstance(self.pi_brake_offset_mps, int | float)
+                or not math.isfinite(self.pi_brake_offset_mps) or self.pi_brake_offset_mps < 0):
+            raise ValueError(f"pi_brake_offset_mps must be a finite speed >= 0 m/s, got {self.pi_brake_offset_mps!r}")
         if self.max_workers is not None and (isinstance(self.max_workers, bool) or not isinstance(self.max_workers, int)
                                              or self.max_workers < 1):
             raise ValueError(f"max_workers must be a positive integer or None, got {self.max_workers!r}")

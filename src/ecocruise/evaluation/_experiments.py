@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..control import ATMPC, LMPC, PI, PTMPC, Controller, DPReplay, MPCConfig
+from ..control import ATMPC, LMPC, PI, PTMPC, Controller, DPReplay, MPCConfig, PIGains
 from ..model import FORD_ESCAPE_2015, Road, VehicleParams, mpg_us
 from ..optimal import DPBounds, DPSolution, dp_frontier, solve_dp
 from ..plant import PlantParams
@@ -50,7 +50,7 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
                     gamma: float | None = 0.003, mpc_config: MPCConfig | None = None,
                     pretuned: PretunedGamma | None = None, tuner=None,  # noqa: ANN001
                     dp: DPSolution | None = None, formulation: str = "paper",
-                    speed_feedback: bool | None = None) -> Controller:
+                    speed_feedback: bool | None = None, pi_gains: PIGains | None = None) -> Controller:
     """Build a controller by name (see :data:`CONTROLLER_KINDS`) in an MPC formulation (:data:`FORMULATIONS`).
 
     Parameters
@@ -65,13 +65,15 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
     formulation : "paper" (the paper's LMPC, reproducible as published) or "eco" (fuel per distance with the
         cut-off, a price of time, the coast rule and the average-speed feedback)
     speed_feedback : eco only: the average-speed trim of lambda on (default) or off
+    pi_gains : the gains of "pi" (None: :meth:`PIGains.for_vehicle <ecocruise.control.PIGains.for_vehicle>` of
+        ``params``, no brake offset)
     """
     if kind not in CONTROLLER_KINDS:
         raise ValueError(f"unknown controller {kind!r}; choose from {', '.join(CONTROLLER_KINDS)}")
     if formulation not in FORMULATIONS:
         raise ValueError(f"unknown MPC formulation {formulation!r}; choose from {', '.join(FORMULATIONS)}")
     if kind == "pi":
-        return PI(params=params)
+        return PI(gains=pi_gains, params=params)
     if kind == "dp":
         sol = dp if dp is not None else (pretuned.dp if pretuned is not None else solve_dp(road, v_ref_mps, params))
         # The replay compensates the engine's torque lag (a feed-forward), so that the plant drives the plan.
@@ -462,6 +464,7 @@ class _RunTask:
     pretuned: PretunedGamma | None = None
     tuner: object | None = None
     dp: DPSolution | None = None
+    pi_gains: PIGains | None = None
 
 
 @dataclass(frozen=True)
@@ -548,7 +551,7 @@ def _grid_task(task: object) -> _TaskOutcome:
             else:
                 ctrl = make_controller(task.kind, task.road, task.set_point_mps, task.params, gamma=task.gamma,
                                        mpc_config=task.mpc_config, pretuned=task.pretuned, tuner=task.tuner,
-                                       dp=task.dp)
+                                       dp=task.dp, pi_gains=task.pi_gains)
             value = simulate(task.road, ctrl, task.set_point_mps, plant_params=PlantParams(vehicle=task.params),
                              eval_margin_m=task.eval_margin_m)
         else:
@@ -614,10 +617,11 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     Two waves of independent tasks. The first: per case, the DP over the whole road with gamma(k) by inverse
     optimization; the DP frontier on the evaluated stretch (terminal speed >= Vref, so that no optimum counts
     the starting kinetic energy as saved fuel), each optimum replayed on the plant; and PI at every set point
-    of the PI line. The second, which needs the first's DP and gammas: the DP replay, the fixed-gamma LMPC
-    sweep, PT-MPC and AT-MPC. Every run starts at Vref and is judged on the evaluated stretch with
-    kinetic-energy-corrected fuel; its equal-speed saving is taken against the PI line and its gap against the
-    plant frontier (:mod:`ecocruise.evaluation`). The result does not depend on the executor.
+    of the PI line (every PI with ``config.pi_brake_offset_mps``). The second, which needs the first's DP and
+    gammas: the DP replay, the fixed-gamma LMPC sweep, PT-MPC and AT-MPC. Every run starts at Vref and is judged
+    on the evaluated stretch with kinetic-energy-corrected fuel; its equal-speed saving is taken against the PI
+    line and its gap against the plant frontier (:mod:`ecocruise.evaluation`). The result does not depend on the
+    executor.
     """
     cfg = config if config is not None else ReproduceConfig()
     params = cfg.vehicle if params is None else params
@@ -628,6 +632,9 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
     n_c = len(cases)
     evaluated = [evaluation_stretch(c.road, cfg.eval_margin_m) for c in cases]
     offsets = sorted(float(o) for o in cfg.pi_line_offsets_mps)
+    # Every PI of the grid, the "PI" row and the PI line's, is the same cruise control (the brake offset of a
+    # vehicle with a downhill speed control, the truck's).
+    pi_gains = PIGains.for_vehicle(params, brake_offset_mps=cfg.pi_brake_offset_mps)
     eco = "eco" in cfg.formulations
     paper = "paper" in cfg.formulations
     n_second = n_c * (1 + (cfg.n_gammas + 2 if paper else 0) + (3 + len(cfg.eco_lambda_factors) if eco else 0))
@@ -647,7 +654,7 @@ def evaluate_grid(cases: list[EvalCase], tuner, config: ReproduceConfig | None =
         for o in offsets:
             label = "PI" if o == 0.0 else f"PI({c.v_ref_mps + o:g})"
             wave1.append(_RunTask(i, label, "pi", c.road, c.v_ref_mps, c.v_ref_mps + o, math.nan, params, mpc_cfg,
-                                  cfg.eval_margin_m))
+                                  cfg.eval_margin_m, pi_gains=pi_gains))
     bar = Progress(len(wave1) + n_second, 0, "evaluation grid", progress, unit="task")
     caught: list[set[str]] = [set() for _ in cases]
     timings: list[dict[str, float]] = [dict.fromkeys(("dp_inverse_s", "frontier_s", "pi_line_s", "simulations_s"),

@@ -631,6 +631,11 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
              "gaps are to the <em>plant frontier</em> (the DP optima of the stretch, terminal speed at least "
              "Vref, replayed on the plant) at the run's own average speed (extrapolated linearly from the two "
              "nearest points and marked *). The claims use each road's own set point.</p>"]
+    if result.config.pi_brake_offset_mps > 0:
+        parts.append("<p class='small'>Every PI run has a downhill speed control, as a truck's cruise control does: "
+                     "below Vref + "
+                     f"{result.config.pi_brake_offset_mps * 3.6:.3g} km/h it brakes by the engine alone (in gear "
+                     "with the fuel cut), above it the brakes hold that speed.</p>")
     parts.append("<h2>The paper's claims</h2>" + _table_open(
         "<th class='l'>claim (paper)</th><th class='l'>criterion</th><th class='l'>measured</th><th>verdict</th>",
         " id='claims'"))

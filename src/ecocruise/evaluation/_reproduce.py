@@ -168,7 +168,8 @@ class ReproduceResult:
                 "fuel_comparison": "kinetic-energy-corrected fuel (fuel_ke_kg); equal-speed saving against the PI "
                                    "line; gap to the plant frontier",
                 "set_points_mps": list(c.set_points_mps), "pi_line_offsets_mps": list(c.pi_line_offsets_mps),
-                "pi_line_degree": c.pi_line_degree, "executor": c.executor, "dp_method": c.dp_method,
+                "pi_line_degree": c.pi_line_degree, "pi_brake_offset_mps": c.pi_brake_offset_mps,
+                "executor": c.executor, "dp_method": c.dp_method,
                 "dp_speed_halfwidth_mps": c.dp_speed_halfwidth_mps,
                 "crosscheck": c.crosscheck,
                 "criteria": {"dp_vs_pi_pct": list(c.criteria.dp_vs_pi_pct),
