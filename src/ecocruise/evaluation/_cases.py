@@ -66,8 +66,11 @@ class CruiseSetPoints:
 #: brake at the set speed, it lets the truck run on engine braking with the fuel cut up to a brake speed above it
 #: and brakes only there. 5 km/h is the typical default of European trucks' downhill speed control (the driver may
 #: set another); it is a choice of baseline. A PI that brakes at the set speed throws away what each descent gives
-#: (43 MJ of brake energy over rp1 at 22 m/s, 31 MJ with the offset), and the eco MPC saved 13-18 % against it,
-#: where the field reports 1-5 % for predictive truck cruise control against a production one.
+#: (43 MJ of brake energy over rp1 at 22 m/s, 31 MJ with the offset), and the AT-Eco-MPC saved 13-18 % against it
+#: at equal speed, where the field reports 1-5 % for predictive truck cruise control against a production one.
+#: Against the PI with the offset it saves 8.7-12.1 % at 22 m/s on rp1, rp2 and arp (the full run): the truck
+#: gains speed on any descent steeper than about 1.4 %, so that PI still brakes (31, 13 and 5 MJ) where the eco
+#: MPC, slowing before the crests, brakes 17, 0.1 and 0.9 MJ.
 VEHICLE_SET_POINTS: dict[str, CruiseSetPoints] = {
     "truck-40t": CruiseSetPoints(road_mps=22.0, extra_mps=(22.0, 25.0),
                                  training_mps=(19.0, 20.5, 22.0, 23.5, 25.0, 26.5), formulations=("eco",),
