@@ -876,6 +876,7 @@ def test_reproduce_vehicles_runs_each_and_compares_them(tmp_path, monkeypatch):
 
 
 def test_a_vehicle_with_its_own_cruise_runs_at_its_set_points():
+    from ecocruise.control import MPCConfig
     from ecocruise.evaluation import VEHICLE_SET_POINTS, vehicle_set_points, with_vehicle_set_points
     from ecocruise.model import builtin_vehicle
 
@@ -885,7 +886,8 @@ def test_a_vehicle_with_its_own_cruise_runs_at_its_set_points():
     cfg, cases = with_vehicle_set_points(ReproduceConfig(vehicle=truck), None)
     assert [(r.name, v) for r, v in cases] == [("rp1", 22.0), ("rp2", 22.0), ("arp", 22.0)]
     assert cfg.set_points_mps == (22.0, 25.0) and cfg.formulations == ("eco",)
-    assert cfg.pi_brake_offset_mps == sp.pi_brake_offset_mps == 5.0 / 3.6  # its downhill speed control, 5 km/h
+    # its downhill speed control brakes at the overspeed the eco MPC's band allows, no sooner and no later
+    assert cfg.pi_brake_offset_mps == sp.pi_brake_offset_mps == MPCConfig.for_vehicle(truck).band_above_mps == 3.0
     assert cfg.dataset_spec.set_points_mps == sp.training_mps and cfg.dataset_spec.params == truck
     # The cars are the paper's way; a quick run is always the paper car's smoke test.
     car = builtin_vehicle("crossover-1p4t")
@@ -896,7 +898,7 @@ def test_a_vehicle_with_its_own_cruise_runs_at_its_set_points():
     quick = ReproduceConfig.quick_run()
     quick_truck = with_vehicle_set_points(dataclasses.replace(quick, vehicle=truck), None)[0]
     assert quick_truck.formulations == quick.formulations
-    assert quick_truck.pi_brake_offset_mps == 5.0 / 3.6  # the baseline belongs to the vehicle, also in a quick run
+    assert quick_truck.pi_brake_offset_mps == 3.0  # the baseline belongs to the vehicle, also in a quick run
     with pytest.raises(ValueError, match="set points"):
         type(sp)(road_mps=1.0, extra_mps=(), training_mps=(20.0,))
     for bad in (-1.0, math.nan, True):
@@ -928,7 +930,8 @@ def test_every_pi_of_the_grid_has_the_brake_offset_of_the_config(monkeypatch):
         ex.evaluate_grid(ex.expand_cases([(road, 22.0)]), {"eco": object()}, cfg, executor="serial")
     pis = [t for t in seen if isinstance(t, ex._RunTask) and t.kind == "pi"]
     assert [t.label for t in pis] == ["PI(20.5)", "PI(21)", "PI(21.5)", "PI", "PI(22.5)", "PI(23)", "PI(23.5)"]
-    gains = PIGains.for_vehicle(truck, brake_offset_mps=5.0 / 3.6)
+    gains = PIGains.for_vehicle(truck, brake_offset_mps=cfg.pi_brake_offset_mps)
+    assert gains.brake_offset_mps == 3.0
     assert all(t.pi_gains == gains for t in pis)
     assert ex.make_controller("pi", road, 22.0, truck, pi_gains=pis[0].pi_gains).gains == gains
     # Without the vehicle's settings (the car's way) the PI brakes at Vref.

@@ -11,7 +11,7 @@ import pytest
 from ecocruise.control import PI, PIGains, simulate
 from ecocruise.model import FORD_ESCAPE_2015, Road, builtin_vehicle
 
-OFFSET_MPS = 5.0 / 3.6  # the truck's default brake offset, 5 km/h
+OFFSET_MPS = 5.0 / 3.6  # a common default of a truck's downhill speed control, 5 km/h
 V_REF = 22.0
 DS = 30.0
 

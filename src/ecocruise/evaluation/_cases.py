@@ -62,19 +62,19 @@ class CruiseSetPoints:
 #: climb trp (its DP finds no profile that stays above 1 m/s at 52.6 km, a 4.5 % grade), while the eco MPC plans
 #: with the climbing force of every gear.
 #:
-#: Its PI baseline has a downhill speed control with a brake offset of 5 km/h: a truck's cruise control does not
-#: brake at the set speed, it lets the truck run on engine braking with the fuel cut up to a brake speed above it
-#: and brakes only there. 5 km/h is the typical default of European trucks' downhill speed control (the driver may
-#: set another); it is a choice of baseline. A PI that brakes at the set speed throws away what each descent gives
-#: (43 MJ of brake energy over rp1 at 22 m/s, 31 MJ with the offset), and the AT-Eco-MPC saved 13-18 % against it
-#: at equal speed, where the field reports 1-5 % for predictive truck cruise control against a production one.
-#: Against the PI with the offset it saves 8.7-12.1 % at 22 m/s on rp1, rp2 and arp (the full run): the truck
-#: gains speed on any descent steeper than about 1.4 %, so that PI still brakes (31, 13 and 5 MJ) where the eco
-#: MPC, slowing before the crests, brakes 17, 0.1 and 0.9 MJ.
+#: Its PI baseline has a downhill speed control: a truck's cruise control does not brake at the set speed, it
+#: lets the truck run on engine braking with the fuel cut up to a brake speed above it and brakes only there (the
+#: driver sets the offset; 5 km/h is a common default). The offset here is 3 m/s (10.8 km/h), the overspeed the
+#: eco MPC's speed band allows above Vref (``MPCConfig.band_above_mps``): neither controller may run faster than
+#: the other down a descent before it brakes, so the saving is anticipation, not a wider allowance. It is a
+#: choice of baseline, and the saving depends on it. A PI that brakes at the set speed throws away what each
+#: descent gives (43 MJ of brake energy over rp1 at 22 m/s) and the AT-Eco-MPC saved 13-18 % against it at equal
+#: speed; with a 5 km/h offset (33 MJ) it saved 8.7-12.1 % at 22 m/s on rp1, rp2 and arp (full runs); with
+#: 3 m/s the PI brakes 23.5, 10.1 and 2.6 MJ on rp1, rp2 and arp.
 VEHICLE_SET_POINTS: dict[str, CruiseSetPoints] = {
     "truck-40t": CruiseSetPoints(road_mps=22.0, extra_mps=(22.0, 25.0),
                                  training_mps=(19.0, 20.5, 22.0, 23.5, 25.0, 26.5), formulations=("eco",),
-                                 pi_brake_offset_mps=5.0 / 3.6),
+                                 pi_brake_offset_mps=3.0),
 }
 
 
