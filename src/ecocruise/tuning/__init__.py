@@ -29,6 +29,7 @@ from ._dataset_units import (
     compute_unit,
 )
 from ._executors import EXECUTORS, DaskUnavailableError, Progress, pool_context, resolve_executor, run_tasks
+from ._formulation_tuning import FormulationTuning, tuning_of
 from ._inverse import (
     InverseConfig,
     InverseResult,
@@ -74,6 +75,7 @@ from ._tuner import (
 )
 
 __all__ = [
+    "FormulationTuning", "tuning_of",
     "BuildStats", "CODE_VERSION", "DEFAULT_FEATURE_SPEC", "DEFAULT_SET_POINTS_MPS", "DaskUnavailableError",
     "DatasetBuildError", "DatasetSpec", "EXECUTORS", "EcoInverseConfig", "EcoKKTStructure", "EcoWindowFit",
     "FEATURE_DS_M", "FeatureSpec", "GammaDataset", "GammaTuner", "InverseConfig", "InverseLambdaResult",

@@ -26,6 +26,7 @@ import numpy as np
 from .._atomic import atomic_path
 from ..model import Road
 from ._dataset_units import _DATASET_FORMAT, _DATASET_FORMAT_VERSION, DatasetSpec, UnitResult
+from ._formulation_tuning import tuning_of
 from ._inverse import InverseStatus
 from ._tuner import TARGETS, FeatureSpec, road_features, target_of_formulation
 
@@ -221,12 +222,8 @@ def _unit_rows(road: Road, res: UnitResult, spec: FeatureSpec) -> tuple[np.ndarr
     k = np.arange(p)
     full = res.status != InverseStatus.END_OF_ROAD
     identifiable = full & (res.status != InverseStatus.DEGENERATE)
-    n_poor = 0
-    if res.formulation == "eco":
-        # Only recovered lambdas are targets: the eco inverse fills every other window from its neighbours.
-        recovered = res.status == InverseStatus.OK
-        n_poor = int(np.sum(recovered & res.poor_fit & (k + spec.n_preview <= p)))
-        identifiable = recovered & ~res.poor_fit
+    identifiable, n_poor = tuning_of(res.formulation).identifiable(res.status, res.poor_fit, identifiable,
+                                                                   k + spec.n_preview <= p)
     keep = identifiable & (k + spec.n_preview <= p)
     idx = k[keep]
     target = _targets(res, idx)[idx]
@@ -244,14 +241,7 @@ def _unit_rows(road: Road, res: UnitResult, spec: FeatureSpec) -> tuple[np.ndarr
 def _targets(res: UnitResult, rows: np.ndarray) -> np.ndarray:
     """The training target of every step of a unit: gamma, or lambda / lambda0(Vref) over its geometric mean on
     ``rows`` (the unit's dataset rows), held to the tuned band (see :mod:`ecocruise.tuning`)."""
-    if res.formulation != "eco":
-        return res.weight
-    from ..control import TUNED_LAMBDA_RATIO_RANGE
-
-    lo, hi = TUNED_LAMBDA_RATIO_RANGE
-    ratio = res.weight / res.nominal_weight
-    level = float(np.exp(np.mean(np.log(ratio[rows])))) if rows.size else 1.0
-    return np.clip(ratio / level, lo, hi)
+    return tuning_of(res.formulation).targets(res.weight, res.nominal_weight, rows)
 
 
 def _assemble(spec: DatasetSpec, road: Road, results: Sequence[UnitResult], spec_hash: str,

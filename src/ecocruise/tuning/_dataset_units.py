@@ -30,7 +30,7 @@ from .._atomic import atomic_path
 from ..control import MPCConfig, MPCFormulation, make_formulation
 from ..model import FORD_ESCAPE_2015, Road, VehicleParams
 from ..optimal import DPBounds, DPBoundsViolationWarning, DPGrid
-from ._inverse import InverseConfig
+from ._formulation_tuning import tuning_of
 from ._pretune import pretuned_weight
 from ._tuner import DEFAULT_FEATURE_SPEC, FeatureSpec
 
@@ -58,9 +58,10 @@ DP_METHOD = "lagrange"
 #: Source modules whose text enters :func:`code_fingerprint`: those a unit's result is computed by. The road
 #: profile itself is hashed, and features are computed at assembly, so roads_io and tuner are not among them.
 _SOURCE_MODULES = ("optimal/_dp", "optimal/_dp_types", "optimal/_dp_transitions", "optimal/_dp_lagrange",
-                   "optimal/_dp_exact", "tuning/_inverse", "tuning/_inverse_eco", "control/_eco", "control/_fuel_hull",
-                   "control/_mpc", "control/_qp", "control/_qp_fallback", "model/_fuel_map", "model/_driveline",
-                   "model/_road", "model/_vehicle", "model/_gears", "model/_coasting", "model/_units")
+                   "optimal/_dp_exact", "tuning/_inverse", "tuning/_inverse_eco", "tuning/_formulation_tuning",
+                   "control/_eco", "control/_fuel_hull", "control/_mpc", "control/_qp", "control/_qp_fallback",
+                   "model/_fuel_map", "model/_driveline", "model/_road", "model/_vehicle", "model/_gears",
+                   "model/_coasting", "model/_units")
 _UNIT_FORMAT = "ecocruise-gamma-unit"
 _DATASET_FORMAT = "ecocruise-gamma-dataset"
 _DATASET_FORMAT_VERSION = 1
@@ -217,12 +218,7 @@ class DatasetSpec:
             object.__setattr__(self, "mpc_config", MPCConfig.for_vehicle(self.params))
         form = make_formulation(self.formulation)
         object.__setattr__(self, "formulation", form)
-        if form.name == "eco":
-            from ._inverse_eco import EcoInverseConfig
-
-            config_type: type = EcoInverseConfig
-        else:
-            config_type = InverseConfig
+        config_type = tuning_of(form).inverse_config_type
         if self.inverse_config is None:
             object.__setattr__(self, "inverse_config", config_type())
         elif not isinstance(self.inverse_config, config_type):
@@ -282,16 +278,9 @@ class DatasetSpec:
     def dp_bounds(self, v_ref_mps: float) -> DPBounds:
         """The DP bounds of the unit at ``v_ref_mps`` [m/s]: the MPC's torque bounds (for the eco formulation its
         climbing bound, :func:`ecocruise.tuning.eco_dp_bounds`) and the spec's speed widths."""
-        if self.formulation.name == "eco":
-            from ._inverse_eco import eco_dp_bounds
-
-            return eco_dp_bounds(v_ref_mps, self.params, self.mpc_config, self.formulation,  # type: ignore[arg-type]
-                                 speed_halfwidth_mps=self.dp_speed_halfwidth_mps,
-                                 avg_speed_halfwidth_mps=self.dp_avg_speed_halfwidth_mps)
-        return DPBounds.around(v_ref_mps, speed_halfwidth_mps=self.dp_speed_halfwidth_mps,
-                               avg_speed_halfwidth_mps=self.dp_avg_speed_halfwidth_mps,
-                               torque_min_nm=self.mpc_config.torque_min_nm,
-                               torque_max_nm=self.mpc_config.torque_max_nm)
+        return tuning_of(self.formulation).dp_bounds(
+            v_ref_mps, self.params, self.mpc_config, self.formulation,  # type: ignore[arg-type]
+            speed_halfwidth_mps=self.dp_speed_halfwidth_mps, avg_speed_halfwidth_mps=self.dp_avg_speed_halfwidth_mps)
 
     def units(self, road: Road | None = None) -> list[WorkUnit]:
         """The work units, one per set point (``road`` defaults to :meth:`load_road`)."""
