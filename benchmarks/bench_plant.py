@@ -28,7 +28,7 @@ def drive_rp1() -> dict[str, float]:
     """One closed-loop rp1 drive: ``T6 = T_eq(Vref, flat) + Kp (Vref - V)``, one update per 30 m."""
     road = synthetic_road("rp1")
     plant = Plant(road, PlantParams(), v0_mps=V_REF_MPS)
-    t_ff = float(equilibrium_torque_nm(V_REF_MPS))
+    t_ff = float(equilibrium_torque_nm(V_REF_MPS, 0.0, FORD_ESCAPE_2015))
     steps = 0
     t0 = time.perf_counter()
     for _ in range(road.n_segments):
@@ -46,7 +46,7 @@ def baseline_euler(n_steps: int, dt: float = 0.01) -> float:
     """Wall time [s] of ``n_steps`` explicit-Euler steps of eq. 1 with a proportional torque, plain Python."""
     p = FORD_ESCAPE_2015
     v, x = V_REF_MPS, 0.0
-    t_ff = float(equilibrium_torque_nm(V_REF_MPS))
+    t_ff = float(equilibrium_torque_nm(V_REF_MPS, 0.0, FORD_ESCAPE_2015))
     t0 = time.perf_counter()
     for _ in range(n_steps):
         torque = t_ff + KP_NM_PER_MPS * (V_REF_MPS - v)

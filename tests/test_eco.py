@@ -460,7 +460,7 @@ def test_failure_of_every_backend_holds_speed_and_is_counted() -> None:
     grade = np.full(N, 0.02)
     sol = mpc.solve(30.0, grade, 2e-3)
     assert sol.status == "failed" and not sol.success and mpc.n_failures == 1
-    np.testing.assert_allclose(sol.torque_nm, np.clip(equilibrium_torque_nm(30.0, grade), -250.0, 249.5))
+    np.testing.assert_allclose(sol.torque_nm, np.clip(equilibrium_torque_nm(30.0, grade, P), -250.0, 249.5))
     assert np.isfinite(sol.objective) and np.all(np.isfinite(sol.v_mps))
     # In closed loop the law reports it, so the simulation counts it.
     law = EcoFormulation().make_law(P, 30.0, MPCConfig(fallback="none"))

@@ -81,7 +81,7 @@ def test_negative_fit_is_clipped_with_reason():
     # gamma would balance the conditions.
     kkt = kkt_structure(LinearMPC(v_ref_mps=30.0))
     v = np.full(61, 31.0)
-    t = np.full(60, float(equilibrium_torque_nm(31.0)))
+    t = np.full(60, float(equilibrium_torque_nm(31.0, 0.0, FORD_ESCAPE_2015)))
     fit = fit_window(kkt, v, t)
     assert fit.gamma == 0.0
     assert fit.gamma_unconstrained < 0
@@ -95,7 +95,7 @@ def _closed_loop_plan(mpc: LinearMPC, road: Road, gamma_of_k) -> tuple[np.ndarra
     for k in range(road.n_segments):
         sol = mpc.solve(v[-1], road.preview(k, 60).grade, gamma_of_k(k))
         t.append(sol.first_torque_nm)
-        v.append(float(step_speed(v[-1], t[-1], road.grade[k])))
+        v.append(float(step_speed(v[-1], t[-1], road.grade[k], FORD_ESCAPE_2015)))
     return np.array(v), np.array(t)
 
 

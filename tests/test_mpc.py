@@ -212,7 +212,7 @@ def test_terminal_weight_pulls_the_final_speed_to_the_set_point() -> None:
 def test_flat_road_steady_state_at_gamma_zero() -> None:
     """At Vi = Vref on a flat road with gamma -> 0 the plan holds the equilibrium torque."""
     sol = LinearMPC().solve(30.0, np.zeros(N), 0.0)
-    np.testing.assert_allclose(sol.torque_nm, equilibrium_torque_nm(30.0, 0.0), atol=1e-3)
+    np.testing.assert_allclose(sol.torque_nm, equilibrium_torque_nm(30.0, 0.0, FORD_ESCAPE_2015), atol=1e-3)
     np.testing.assert_allclose(sol.v_mps, 30.0, atol=1e-6)
 
 
@@ -294,7 +294,8 @@ def test_failure_of_every_backend_holds_speed_without_crashing() -> None:
     grade = np.full(N, 0.02)
     sol = mpc.solve(30.0, grade, 0.003)
     assert sol.status == "failed" and not sol.success and mpc.n_failures == 1 and mpc.n_fallbacks == 0
-    np.testing.assert_allclose(sol.torque_nm, np.clip(equilibrium_torque_nm(30.0, grade), -250.0, 249.5))
+    np.testing.assert_allclose(sol.torque_nm,
+                               np.clip(equilibrium_torque_nm(30.0, grade, FORD_ESCAPE_2015), -250.0, 249.5))
     assert np.all(np.isfinite(sol.v_mps)) and np.isfinite(sol.objective)
     mpc.reset_counters()
     assert mpc.n_solves == mpc.n_failures == mpc.n_fallbacks == 0

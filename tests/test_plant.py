@@ -52,7 +52,7 @@ def piecewise_road(pieces: list[tuple[float, float]]) -> Road:
 
 
 def t_eq(v: float, grade: float = 0.0) -> float:
-    return float(equilibrium_torque_nm(v, grade))
+    return float(equilibrium_torque_nm(v, grade, VEH))
 
 
 def speed_hold(plant: Plant, v_ref: float, n: int, kp: float = 200.0, t_lo: float = -900.0,
@@ -141,7 +141,7 @@ def test_fuel_rate_at_steady_30_mps_is_the_paper_map() -> None:
         log = plant.advance(t_eq(30.0))
     rate = log.fuel_kg / (log.t_end_s - log.t_start_s) * 3600.0
     assert t_eq(30.0) == pytest.approx(120.2, abs=0.05)
-    assert rate == pytest.approx(float(fuel_rate_kg_h(30.0, t_eq(30.0))), rel=1e-6)
+    assert rate == pytest.approx(float(fuel_rate_kg_h(30.0, t_eq(30.0), VEH)), rel=1e-6)
     assert rate == pytest.approx(4.52, abs=0.01)
 
 
@@ -164,7 +164,7 @@ def test_advance_lands_on_the_target_position() -> None:
 def test_steep_climb_kicks_down_and_returns_to_sixth() -> None:
     """+5 % at 30 m/s needs 275.7 Nm in 6th, above the 235 Nm full load at 2005 rpm: one kickdown to 5th."""
     assert t_eq(30.0, 0.05) == pytest.approx(275.7, abs=0.3)
-    assert float(full_load_torque_nm(30.0 * C6)) < t_eq(30.0, 0.05)
+    assert float(full_load_torque_nm(30.0 * C6, VEH)) < t_eq(30.0, 0.05)
     road = piecewise_road([(300.0, 0.0), (3000.0, 0.05), (3000.0, 0.0)])
     plant = Plant(road, v0_mps=30.0)
     logs = speed_hold(plant, 30.0, 100)
@@ -377,7 +377,7 @@ def test_invariants_for_any_held_request(t6: float, v0: float, grade: float) -> 
         assert log.brake_force_mean_n >= 0.0 and log.fuel_kg >= 0.0
         assert log.engine_torque_mean_nm <= PT.peak_torque_nm + 1e-9
     v_hi = max(v0, s.v_mps)  # a held request on a constant grade: the speed is monotone
-    if (t6 <= float(cut_torque_6th_nm(v_hi)) - 0.5 and s.gear == 6
+    if (t6 <= float(cut_torque_6th_nm(v_hi, VEH)) - 0.5 and s.gear == 6
             and s.omega_e_rad_s > plant.params.dfco_reengage_speed_rad_s
             and all(log.converter_locked_end and log.n_shifts == 0 and log.gear_end == 6 for log in logs)):
         # Fuel cut on a closed pedal, a request below the motoring torque (an open converter idles, fuelled;
@@ -432,14 +432,14 @@ def test_scalar_full_load_lookup_matches_vehicle_map() -> None:
     plant = Plant(const_road(0.0), v0_mps=25.0)
     for w in np.linspace(0.0, 800.0, 97):
         assert _interp_scalar(float(w), plant._fl_w, plant._fl_t, plant._fl_s) == pytest.approx(
-            float(full_load_torque_nm(w)), rel=1e-12)
+            float(full_load_torque_nm(w, VEH)), rel=1e-12)
 
 
 def test_road_loads_reduce_to_eq1() -> None:
     v = np.array([20.0, 30.0])
     fg, fr, fl, fa = road_load_forces_n(v, 0.0)
     total = (fg + fr + fl + fa) / PT.mass_kg
-    assert np.allclose(total, -acceleration_mps2(v, 0.0, 0.0), rtol=1e-12)
+    assert np.allclose(total, -acceleration_mps2(v, 0.0, 0.0, VEH), rtol=1e-12)
     fg, fr, _, _ = road_load_forces_n(25.0, 0.05)
     assert float(fg) == pytest.approx(PT.mass_kg * 9.81 * math.sin(math.atan(0.05)), rel=1e-12)
     assert float(fr) == pytest.approx(PT.mass_kg * VEH.alpha2 * math.cos(math.atan(0.05)), rel=1e-12)

@@ -90,7 +90,7 @@ def test_cut_decelerates_more_than_road_load() -> None:
     v_rl = road_load_only_v(25.0, 600.0)
     assert plant.state.v_mps < v_rl - 0.5
     # Engine braking in 6th (locked) at the end: the wheel sees T_mot / eta^2 in 6th-gear terms.
-    assert log.torque_delivered_nm == pytest.approx(float(cut_torque_6th_nm(log.v_mean_mps)), rel=0.02)
+    assert log.torque_delivered_nm == pytest.approx(float(cut_torque_6th_nm(log.v_mean_mps, VEH)), rel=0.02)
     audit_ok(plant)
 
 

@@ -88,11 +88,11 @@ def test_initial_state_reports_the_cut() -> None:
     log = downhill.advance(downhill.state.engine_torque_nm, 30.0)  # the steady closed pedal stays cut
     assert log.fuel_kg == 0.0 and log.fuel_cut_time_s == pytest.approx(duration(log), abs=1e-9)
     # Honest: -5 % at 30 m/s needs about the cut point itself; -8 % needs engine braking and the brakes.
-    t6 = float(equilibrium_torque_nm(30.0, -0.08))
+    t6 = float(equilibrium_torque_nm(30.0, -0.08, VEH))
     assert t6 < float(cut_torque_6th_nm(30.0, VEH))
     downhill = Plant(Road("down", 30.0, np.full(100, -0.08)), v0_mps=30.0)
     s = downhill.state
-    assert s.fuel_cut and s.engine_torque_nm == pytest.approx(float(motoring_torque_nm(s.omega_e_rad_s)))
+    assert s.fuel_cut and s.engine_torque_nm == pytest.approx(float(motoring_torque_nm(s.omega_e_rad_s, VEH)))
     log = downhill.advance(t6, 30.0)
     assert log.fuel_kg == 0.0 and log.fuel_cut_time_s == pytest.approx(duration(log), abs=1e-9)
     assert log.brake_force_mean_n > 0.0 and abs(log.v_end_mps - 30.0) < 0.01

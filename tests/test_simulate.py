@@ -129,7 +129,7 @@ def test_ke_correction_credits_exactly_k_times_the_energy_stored():
     # A run that ends 1 m/s faster than it started has k*dE of its fuel still in the vehicle.
     assert corr == pytest.approx(-k * de, rel=1e-12)
     assert fuel_ke == pytest.approx(1.0 - k * de, rel=1e-12)
-    assert float(kinetic_energy_j(31.0) - kinetic_energy_j(30.0)) == pytest.approx(de, rel=1e-12)
+    assert float(kinetic_energy_j(31.0, p) - kinetic_energy_j(30.0, p)) == pytest.approx(de, rel=1e-12)
     # Ending slower than the start is charged for the energy spent; ending at the start speed changes nothing.
     assert ke_corrected_fuel_kg(1.0, 30.0, 29.0, 30.0, p)[1] > 0
     assert ke_corrected_fuel_kg(1.0, 30.0, 30.0, 30.0, p)[0] == 1.0
@@ -141,8 +141,8 @@ def test_run_metrics_carry_the_ke_correction(pi_gentle):
     m = pi_gentle.metrics
     assert m.v_start_mps == pi_gentle.v_mps[0]
     assert m.v_end_mps == pi_gentle.v_mps[pi_gentle.n_eval]
-    k = float(marginal_fuel_kg_per_j(30.0))
-    de = float(kinetic_energy_j(m.v_end_mps) - kinetic_energy_j(m.v_start_mps))
+    k = float(marginal_fuel_kg_per_j(30.0, FORD_ESCAPE_2015))
+    de = float(kinetic_energy_j(m.v_end_mps, FORD_ESCAPE_2015) - kinetic_energy_j(m.v_start_mps, FORD_ESCAPE_2015))
     assert m.ke_factor_kg_per_j == k
     assert m.ke_correction_kg == pytest.approx(-k * de, rel=1e-12, abs=1e-15)
     assert m.fuel_ke_kg == pytest.approx(m.fuel_kg - k * de, rel=1e-12)
@@ -273,7 +273,7 @@ def test_mode_metrics_add_up_and_count_the_plants_modes():
                 return ControlOutput(torque_nm=-40.0, mode=int(DriveMode.CUT))
             if 80 <= k < 85:
                 return ControlOutput(torque_nm=-150.0)
-            return ControlOutput(torque_nm=float(equilibrium_torque_nm(obs.v_mps, 0.0)) + 40.0)
+            return ControlOutput(torque_nm=float(equilibrium_torque_nm(obs.v_mps, 0.0, FORD_ESCAPE_2015)) + 40.0)
 
     road = Road(name="flat", ds_m=30.0, grade=np.zeros(300))
     res = simulate(road, Scripted(), 28.0)

@@ -185,8 +185,8 @@ def test_marginal_fuel_per_wheel_joule_known_values():
         analytic = (p.lambda2 + 2 * p.lambda3 * t0 + p.lambda4 * v) / (3600.0 * p.powertrain.mass_kg * p.alpha0 * v)
         assert float(marginal_fuel_kg_per_j(v, p)) == pytest.approx(analytic, rel=1e-9)
     # The figures quoted in the docstring: 55.2 g/MJ at 30 m/s, 53.8 g/MJ at 25 m/s.
-    assert float(marginal_fuel_kg_per_j(30.0)) * 1e9 == pytest.approx(55.18, abs=0.01)
-    assert float(marginal_fuel_kg_per_j(25.0)) * 1e9 == pytest.approx(53.75, abs=0.01)
+    assert float(marginal_fuel_kg_per_j(30.0, P)) * 1e9 == pytest.approx(55.18, abs=0.01)
+    assert float(marginal_fuel_kg_per_j(25.0, P)) * 1e9 == pytest.approx(53.75, abs=0.01)
 
 
 def test_marginal_fuel_matches_a_small_speed_change_in_steady_cruise():
@@ -204,4 +204,4 @@ def test_marginal_fuel_matches_a_small_speed_change_in_steady_cruise():
 def test_kinetic_energy_uses_the_effective_mass():
     from ecocruise.model import kinetic_energy_j
 
-    assert float(kinetic_energy_j(30.0)) == pytest.approx(0.5 * 2000.0 * 900.0, rel=1e-12)
+    assert float(kinetic_energy_j(30.0, P)) == pytest.approx(0.5 * 2000.0 * 900.0, rel=1e-12)

@@ -236,8 +236,8 @@ def test_gear_and_fuel_match_the_plant_on_a_climb(v, grade):
 def test_max_sustained_speed_is_where_the_force_runs_out():
     from ecocruise.model import equilibrium_torque_nm, max_sustained_speed_mps, max_tractive_torque_6th_nm
 
-    top = max_sustained_speed_mps()
+    top = max_sustained_speed_mps(P)
     assert 45.0 < top < 60.0  # 133 kW against the paper's road load
-    assert max_tractive_torque_6th_nm(top) >= equilibrium_torque_nm(top, 0.0)
-    assert max_tractive_torque_6th_nm(top + 0.02) < equilibrium_torque_nm(top + 0.02, 0.0)
-    assert max_sustained_speed_mps(grade=0.05) < top
+    assert max_tractive_torque_6th_nm(top, P) >= equilibrium_torque_nm(top, 0.0, P)
+    assert max_tractive_torque_6th_nm(top + 0.02, P) < equilibrium_torque_nm(top + 0.02, 0.0, P)
+    assert max_sustained_speed_mps(P, grade=0.05) < top

@@ -16,7 +16,6 @@ from numpy.typing import ArrayLike
 
 from ._units import rpm_to_rad_s
 from ._vehicle import (
-    FORD_ESCAPE_2015,
     Powertrain,
     VehicleParams,
     engine_fuel_rate_kg_h,
@@ -68,7 +67,7 @@ def _gear_speeds_rad_s(v: np.ndarray, pt: Powertrain) -> np.ndarray:
     return v[None, ...] * ratios * pt.final_drive / pt.wheel_radius_m
 
 
-def max_tractive_torque_6th_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+def max_tractive_torque_6th_nm(v_mps: ArrayLike, params: VehicleParams,
                                max_engine_speed_fraction: float = DEFAULT_MAX_ENGINE_SPEED_FRACTION
                                ) -> np.ndarray:
     """Largest wheel force the powertrain delivers at speed ``v_mps``, as a 6th-gear-equivalent torque [Nm].
@@ -156,7 +155,7 @@ def _request_limits_one_gear(v: np.ndarray, g: int, params: VehicleParams, sh) -
     return (np.full_like(hi, -np.inf) if lo is None else lo), hi
 
 
-def gear_request_limits_6th_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+def gear_request_limits_6th_nm(v_mps: ArrayLike, params: VehicleParams,
                                schedule=None, gear: int | None = None  # noqa: ANN001
                                ) -> tuple[np.ndarray, np.ndarray]:
     """Range of 6th-gear-equivalent requests [Nm] for which the shift schedule keeps each gear at ``v_mps``.
@@ -196,7 +195,7 @@ def gear_request_limits_6th_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ES
     return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
 
 
-def gear_for_force(v_mps: ArrayLike, t6_nm: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+def gear_for_force(v_mps: ArrayLike, t6_nm: ArrayLike, params: VehicleParams,
                    schedule=None) -> np.ndarray:  # noqa: ANN001
     """Gear (1-based) the plant's shift schedule holds to deliver the request ``t6_nm`` at ``v_mps`` in steady state.
 
@@ -253,7 +252,7 @@ def gear_for_force(v_mps: ArrayLike, t6_nm: ArrayLike, params: VehicleParams = F
 
 
 def engine_fuel_rate_in_gear_kg_h(v_mps: ArrayLike, t6_nm: ArrayLike, gear: ArrayLike,
-                                  params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+                                  params: VehicleParams) -> np.ndarray:
     """Fuel rate [kg/h] of delivering the wheel force of ``t6_nm`` at ``v_mps`` in ``gear`` (1-based).
 
     Parameters
@@ -290,7 +289,7 @@ def engine_fuel_rate_in_gear_kg_h(v_mps: ArrayLike, t6_nm: ArrayLike, gear: Arra
     return engine_fuel_rate_kg_h(w, te, params)
 
 
-def scheduled_fuel_rate_kg_h(v_mps: ArrayLike, t6_nm: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+def scheduled_fuel_rate_kg_h(v_mps: ArrayLike, t6_nm: ArrayLike, params: VehicleParams,
                              schedule=None) -> np.ndarray:  # noqa: ANN001
     """Fuel rate [kg/h] of the request ``t6_nm`` at ``v_mps`` in the gear the plant's schedule holds for it.
 
@@ -320,7 +319,7 @@ def scheduled_fuel_rate_kg_h(v_mps: ArrayLike, t6_nm: ArrayLike, params: Vehicle
     return rate
 
 
-def max_sustained_speed_mps(params: VehicleParams = FORD_ESCAPE_2015, grade: float = 0.0,
+def max_sustained_speed_mps(params: VehicleParams, grade: float = 0.0,
                             v_hi_mps: float = 120.0) -> float:
     """Highest steady speed [m/s] the vehicle can hold on ``grade`` [rise/run] in any gear.
 

@@ -328,7 +328,7 @@ FORD_ESCAPE_2015 = VehicleParams()
 # ---------------------------------------------------------------------------------------------------
 
 def acceleration_mps2(v_mps: ArrayLike, torque_nm: ArrayLike, grade: ArrayLike,
-                      params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+                      params: VehicleParams) -> np.ndarray:
     """Longitudinal acceleration in 6th gear [m/s^2].
 
     Parameters
@@ -349,13 +349,13 @@ def acceleration_mps2(v_mps: ArrayLike, torque_nm: ArrayLike, grade: ArrayLike,
 
 
 def dv_ds(v_mps: ArrayLike, torque_nm: ArrayLike, grade: ArrayLike,
-          params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+          params: VehicleParams) -> np.ndarray:
     """Space-domain speed derivative dV/ds [1/s] (paper eq. 3a): ``a / V``."""
     return acceleration_mps2(v_mps, torque_nm, grade, params) / np.asarray(v_mps, dtype=float)
 
 
 def step_speed(v_mps: ArrayLike, torque_nm: ArrayLike, grade: ArrayLike,
-               params: VehicleParams = FORD_ESCAPE_2015, ds_m: float = 30.0) -> np.ndarray:
+               params: VehicleParams, ds_m: float = 30.0) -> np.ndarray:
     """Speed after one position step [m/s], explicit Euler of eq. 3a.
 
     Notes
@@ -367,7 +367,7 @@ def step_speed(v_mps: ArrayLike, torque_nm: ArrayLike, grade: ArrayLike,
 
 
 def torque_for_step_nm(v_mps: ArrayLike, v_next_mps: ArrayLike, grade: ArrayLike,
-                       params: VehicleParams = FORD_ESCAPE_2015, ds_m: float = 30.0) -> np.ndarray:
+                       params: VehicleParams, ds_m: float = 30.0) -> np.ndarray:
     """Torque [Nm] that takes speed ``v_mps`` to ``v_next_mps`` in one step: the inverse of :func:`step_speed`.
 
     Notes
@@ -382,8 +382,8 @@ def torque_for_step_nm(v_mps: ArrayLike, v_next_mps: ArrayLike, grade: ArrayLike
     return (dv * v / ds_m + resist) / p.alpha0
 
 
-def equilibrium_torque_nm(v_mps: ArrayLike, grade: ArrayLike = 0.0,
-                          params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+def equilibrium_torque_nm(v_mps: ArrayLike, grade: ArrayLike,
+                          params: VehicleParams) -> np.ndarray:
     """Torque [Nm] that holds speed ``v_mps`` [m/s] constant on ``grade`` [rise/run] (eq. 1 with a = 0)."""
     v = np.asarray(v_mps, dtype=float)
     p = params
@@ -395,7 +395,7 @@ def equilibrium_torque_nm(v_mps: ArrayLike, grade: ArrayLike = 0.0,
 # ---------------------------------------------------------------------------------------------------
 
 def fuel_rate_kg_h(v_mps: ArrayLike, torque_nm: ArrayLike,
-                   params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+                   params: VehicleParams) -> np.ndarray:
     """Engine fuel mass flow [kg/h] in 6th gear, the one fuel map of the package, with the vehicle's coast model.
 
     Parameters
@@ -448,7 +448,7 @@ def braking_torque_bound_nm(params: VehicleParams) -> float:
     return -250.0 * (FORD_ESCAPE_2015.alpha0 / float(params.alpha0))
 
 
-def cut_torque_6th_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+def cut_torque_6th_nm(v_mps: ArrayLike, params: VehicleParams) -> np.ndarray:
     """The in-gear cut point [Nm]: the 6th-gear-equivalent torque of the engine motoring in top gear at ``v_mps``.
 
     ``T6_cut(V) = T_mot(w6(V)) / eta^2`` (honest coast model): the motoring torque :func:`motoring_torque_nm` at
@@ -463,17 +463,17 @@ def cut_torque_6th_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015
     return motoring_torque_nm(engine_speed_rad_s(v, params), params) / (eta * eta)
 
 
-def neutral_available(params: VehicleParams = FORD_ESCAPE_2015) -> bool:
+def neutral_available(params: VehicleParams) -> bool:
     """Whether ``params`` may coast in neutral: its coast model has neutral and its driveline allows it."""
     return bool(params.coast_model.neutral and params.powertrain.neutral_coasting)
 
 
-def neutral_fuel_rate_kg_h(params: VehicleParams = FORD_ESCAPE_2015) -> float:
+def neutral_fuel_rate_kg_h(params: VehicleParams) -> float:
     """Fuel rate [kg/h] of a neutral coast: the engine idling (``Powertrain.idle_fuel_kg_h``); inf without neutral."""
     return float(params.powertrain.idle_fuel_kg_h) if neutral_available(params) else np.inf
 
 
-def least_fuel_rate_kg_h(v_mps: ArrayLike, torque_nm: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015
+def least_fuel_rate_kg_h(v_mps: ArrayLike, torque_nm: ArrayLike, params: VehicleParams
                          ) -> tuple[np.ndarray, np.ndarray]:
     """Least fuel rate [kg/h] of delivering ``T6`` at ``v_mps`` over the driveline modes, and the mode chosen.
 
@@ -509,7 +509,7 @@ def least_fuel_rate_kg_h(v_mps: ArrayLike, torque_nm: ArrayLike, params: Vehicle
     return np.broadcast_to(rate, shape), mode
 
 
-def reengage_fuel_kg(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015, gear: int | None = None
+def reengage_fuel_kg(v_mps: ArrayLike, params: VehicleParams, gear: int | None = None
                      ) -> np.ndarray:
     """Extra fuel [kg] of re-engaging a gear after a neutral coast at ``v_mps``, over idling for as long.
 
@@ -549,7 +549,7 @@ def reengage_fuel_kg(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
     return (ramp - pt.idle_fuel_kg_h) * t_re / S_PER_H
 
 
-def fuel_map_speed(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+def fuel_map_speed(v_mps: ArrayLike, params: VehicleParams) -> np.ndarray:
     """The speed coordinate of the vehicle's fuel map at top-gear vehicle speed ``v_mps`` [m/s].
 
     The paper's polynomial is written over the vehicle speed itself (returned unchanged); a measured map over
@@ -560,7 +560,7 @@ def fuel_map_speed(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -
     return engine_speed_rad_s(v_mps, params)
 
 
-def peak_brake_efficiency(params: VehicleParams = FORD_ESCAPE_2015, lhv_j_per_kg: float | None = None) -> float:
+def peak_brake_efficiency(params: VehicleParams, lhv_j_per_kg: float | None = None) -> float:
     """Highest brake efficiency ``T omega / (mdot LHV)`` [-] of the fuel map below the full-load curve.
 
     Searched on a grid of engine speeds from idle to the rev limit (within a measured map's speed axis) and torques
@@ -586,14 +586,14 @@ def peak_brake_efficiency(params: VehicleParams = FORD_ESCAPE_2015, lhv_j_per_kg
     return float(np.max(eff))
 
 
-def stage_fuel_kg(v_mps: ArrayLike, torque_nm: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+def stage_fuel_kg(v_mps: ArrayLike, torque_nm: ArrayLike, params: VehicleParams,
                   ds_m: float = 30.0) -> np.ndarray:
     """Fuel burnt over one position step [kg]: ``ds * mdot(V, Te) / (3600 * V)`` (eq. 3b times ds)."""
     v = np.asarray(v_mps, dtype=float)
     return ds_m * fuel_rate_kg_h(v, torque_nm, params) / (S_PER_H * v)
 
 
-def kinetic_energy_j(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+def kinetic_energy_j(v_mps: ArrayLike, params: VehicleParams) -> np.ndarray:
     """Kinetic energy [J] of the vehicle at ``v_mps`` [m/s]: ``m V^2 / 2`` with the effective mass ``m``.
 
     ``m`` = ``Powertrain.mass_kg``, the paper's effective mass in 6th gear (rotating inertia included, the
@@ -603,7 +603,7 @@ def kinetic_energy_j(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015)
     return 0.5 * params.powertrain.mass_kg * v * v
 
 
-def marginal_fuel_kg_per_j(v_ref_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+def marginal_fuel_kg_per_j(v_ref_mps: ArrayLike, params: VehicleParams) -> np.ndarray:
     """Marginal fuel per joule of wheel work in steady cruise on the flat at ``v_ref_mps`` [kg/J].
 
     The price at which kinetic energy is exchanged for fuel: a run that ends faster than it started has
@@ -637,7 +637,7 @@ def marginal_fuel_kg_per_j(v_ref_mps: ArrayLike, params: VehicleParams = FORD_ES
 # Engine maps over engine speed (for the plant)
 # ---------------------------------------------------------------------------------------------------
 
-def engine_speed_rad_s(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+def engine_speed_rad_s(v_mps: ArrayLike, params: VehicleParams,
                        gear: int | None = None) -> np.ndarray:
     """Engine speed [rad/s] at vehicle speed ``v_mps`` with the clutch locked in ``gear`` (1-based; top if None)."""
     pt = params.powertrain
@@ -648,13 +648,13 @@ def engine_speed_rad_s(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_201
     return np.asarray(v_mps, dtype=float) * ratio / pt.wheel_radius_m
 
 
-def vehicle_speed_from_engine_mps(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+def vehicle_speed_from_engine_mps(omega_e_rad_s: ArrayLike, params: VehicleParams) -> np.ndarray:
     """The 6th-gear vehicle speed [m/s] that corresponds to engine speed ``omega_e_rad_s`` [rad/s]."""
     return np.asarray(omega_e_rad_s, dtype=float) * params.powertrain.wheel_radius_m / params.powertrain.top_gear_ratio
 
 
 def engine_fuel_rate_kg_h(omega_e_rad_s: ArrayLike, torque_nm: ArrayLike,
-                          params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+                          params: VehicleParams) -> np.ndarray:
     """Engine fuel map over engine speed [rad/s] and engine torque [Nm] -> [kg/h], with the vehicle's coast model.
 
     Notes
@@ -681,20 +681,20 @@ def engine_fuel_rate_kg_h(omega_e_rad_s: ArrayLike, torque_nm: ArrayLike,
                         lambda w_: _map(w_, _T_ZERO_PLUS))
 
 
-def full_load_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+def full_load_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams) -> np.ndarray:
     """Full-load (wide-open throttle) engine torque [Nm] at engine speed [rad/s], linear in the table."""
     pt = params.powertrain
     return np.interp(np.asarray(omega_e_rad_s, dtype=float), rpm_to_rad_s(np.asarray(pt.full_load_rpm)),
                      np.asarray(pt.full_load_nm))
 
 
-def zero_load_fuel_rate_kg_h(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+def zero_load_fuel_rate_kg_h(omega_e_rad_s: ArrayLike, params: VehicleParams) -> np.ndarray:
     """The fuel map's zero-load rate [kg/h] at engine speed [rad/s]: its limit from above, ``mdot(omega, 0+)``,
     the least fuel that keeps the engine running in gear (the upper end of the coast model's bridge)."""
     return engine_fuel_rate_kg_h(omega_e_rad_s, _T_ZERO_PLUS, params)
 
 
-def motoring_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015) -> np.ndarray:
+def motoring_torque_nm(omega_e_rad_s: ArrayLike, params: VehicleParams) -> np.ndarray:
     """Motoring (fuel cut, closed throttle) engine torque [Nm], negative: ``-(c0 + c1*omega + c2*omega^2)``."""
     pt = params.powertrain
     w = np.maximum(np.asarray(omega_e_rad_s, dtype=float), 0.0)

@@ -18,7 +18,6 @@ from ._fuel_map import TabulatedFuelMap
 from ._gears import gear_for_force, scheduled_fuel_rate_kg_h
 from ._units import GASOLINE_DENSITY_KG_PER_L, MILE_M, S_PER_H, US_GALLON_L
 from ._vehicle import (
-    FORD_ESCAPE_2015,
     VehicleParams,
     _finite_positive,
     acceleration_mps2,
@@ -35,7 +34,7 @@ __all__ = ["steady_cruise_fuel_rate_kg_h", "CruiseEconomy", "steady_cruise_econo
 _CRUISE_SPEEDS_MPS = (20.0, 25.0, 30.0)
 
 
-def steady_cruise_fuel_rate_kg_h(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+def steady_cruise_fuel_rate_kg_h(v_mps: ArrayLike, params: VehicleParams,
                                  grade: ArrayLike = 0.0) -> np.ndarray:
     """Fuel rate [kg/h] of holding speed ``v_mps`` [m/s] on the constant ``grade`` [rise/run].
 
@@ -105,7 +104,7 @@ def _fuel_density_kg_per_l(params: VehicleParams, density_kg_per_l: float | None
     return GASOLINE_DENSITY_KG_PER_L
 
 
-def steady_cruise_economy(params: VehicleParams = FORD_ESCAPE_2015,
+def steady_cruise_economy(params: VehicleParams,
                           speeds_mps: ArrayLike = _CRUISE_SPEEDS_MPS,
                           density_kg_per_l: float | None = None, grade: float = 0.0) -> list[CruiseEconomy]:
     """Steady-cruise fuel economy at each of ``speeds_mps`` [m/s] on the constant ``grade`` [rise/run].
@@ -183,7 +182,7 @@ class CoastFigures:
                 "neutral_deceleration_mps2": self.neutral_deceleration_mps2}
 
 
-def coast_figures(params: VehicleParams = FORD_ESCAPE_2015,
+def coast_figures(params: VehicleParams,
                   speeds_mps: ArrayLike = _CRUISE_SPEEDS_MPS) -> list[CoastFigures]:
     """The cut torque and the coast decelerations on the flat at each of ``speeds_mps`` [m/s], with the vehicle's
     coast model (``params.coast_model``).
@@ -268,7 +267,7 @@ class VehicleSummary:
                 "coast": [c.to_json() for c in self.coast]}
 
 
-def summarize_vehicle(params: VehicleParams = FORD_ESCAPE_2015,
+def summarize_vehicle(params: VehicleParams,
                       speeds_mps: ArrayLike = _CRUISE_SPEEDS_MPS) -> VehicleSummary:
     """Summarize ``params``: its coefficients, driveline, fuel map, flat-road cruise economy and coasting physics at
     ``speeds_mps``.
