@@ -27,7 +27,7 @@ T_MIN_NM, T_MAX_NM = -600.0, 300.0
 def drive_rp1() -> dict[str, float]:
     """One closed-loop rp1 drive: ``T6 = T_eq(Vref, flat) + Kp (Vref - V)``, one update per 30 m."""
     road = synthetic_road("rp1")
-    plant = Plant(road, PlantParams(), v0_mps=V_REF_MPS)
+    plant = Plant(road, PlantParams(vehicle=FORD_ESCAPE_2015), v0_mps=V_REF_MPS)
     t_ff = float(equilibrium_torque_nm(V_REF_MPS, 0.0, FORD_ESCAPE_2015))
     steps = 0
     t0 = time.perf_counter()

@@ -10,12 +10,15 @@ import pytest
 from ecocruise.control import LMPC, PI, PTMPC, DPReplay, simulate
 from ecocruise.model import FORD_ESCAPE_2015, load_road
 from ecocruise.optimal import DPBounds, solve_dp
+from ecocruise.plant import PlantParams
 from ecocruise.tuning import pretuned_gamma
 
 I70 = Path(__file__).resolve().parents[2] / "shared" / "roads" / "i70_golden_to_vail.csv"
 pytestmark = pytest.mark.skipif(not I70.is_file(), reason="../shared/roads is absent (a user's clone)")
 
 V_REF = 25.0
+#: The plant of the paper's vehicle (the DP replay carries none).
+PLANT = PlantParams(vehicle=FORD_ESCAPE_2015)
 
 
 def _bounds() -> DPBounds:
@@ -47,7 +50,7 @@ def _ptmpc(road):  # noqa: ANN001, ANN202
                                   lambda r: DPReplay(solve_dp(r, V_REF, bounds=_bounds()).torque_nm), _ptmpc],
                          ids=["pi", "lmpc", "dp", "ptmpc"])
 def test_controllers_complete_the_climb(climb, make):
-    _check(simulate(climb, make(climb), V_REF))
+    _check(simulate(climb, make(climb), V_REF, plant_params=PLANT))
 
 
 @pytest.mark.slow
@@ -56,7 +59,7 @@ def test_controllers_complete_whole_i70(kind):
     road = load_road(I70)
     ctrl = {"pi": PI(), "lmpc": LMPC(0.003, params=FORD_ESCAPE_2015)}.get(kind) \
         or DPReplay(solve_dp(road, V_REF, bounds=_bounds()).torque_nm)
-    _check(simulate(road, ctrl, V_REF))
+    _check(simulate(road, ctrl, V_REF, plant_params=PLANT))
 
 
 @pytest.mark.slow

@@ -37,6 +37,7 @@ from ecocruise.plant import (
 from ecocruise.plant._plant import _converter_scalar, _interp_scalar
 
 VEH = FORD_ESCAPE_2015
+PLANT = PlantParams(vehicle=VEH)
 PT = VEH.powertrain
 C6 = PT.top_gear_ratio / PT.wheel_radius_m  # engine speed per vehicle speed in 6th [rad/m]
 
@@ -74,7 +75,7 @@ def speed_hold(plant: Plant, v_ref: float, n: int, kp: float = 200.0, t_lo: floa
 @pytest.mark.parametrize("v, grade", [(25.0, 0.0), (25.0, 0.02), (30.0, 0.0), (20.0, 0.03), (33.0, 0.03),
                                       (20.0, -0.03), (33.0, -0.03), (22.0, 0.01)])
 def test_equilibrium_request_holds_speed_in_sixth_locked(v: float, grade: float) -> None:
-    plant = Plant(const_road(grade), v0_mps=v)
+    plant = Plant(const_road(grade), PLANT, v0_mps=v)
     s0 = plant.state
     assert s0.gear == 6 and s0.converter_locked
     assert s0.omega_e_rad_s == pytest.approx(v * C6, rel=1e-12)
@@ -93,7 +94,7 @@ def test_equilibrium_request_holds_speed_in_sixth_locked(v: float, grade: float)
 
 def test_initial_engine_torque_is_the_equilibrium_torque() -> None:
     for v, grade in [(25.0, 0.0), (30.0, 0.02)]:
-        plant = Plant(const_road(grade), v0_mps=v)
+        plant = Plant(const_road(grade), PLANT, v0_mps=v)
         assert plant.state.engine_torque_nm == pytest.approx(t_eq(v, grade), rel=1e-3)
 
 
@@ -101,7 +102,7 @@ def test_initial_engine_torque_is_the_equilibrium_torque() -> None:
                                               (30.0, 50.0, 0.02, 20), (22.0, -40.0, 0.02, 20)])
 def test_torque_step_matches_space_domain_model(v0: float, dT: float, grade: float, n: int) -> None:
     """A held torque step in 6th gear: the plant's speed change equals eq. 3a iterated (1-2 %)."""
-    plant = Plant(const_road(grade), v0_mps=v0)
+    plant = Plant(const_road(grade), PLANT, v0_mps=v0)
     t6 = t_eq(v0, grade) + dT
     v_paper = v0
     v_fine = v0
@@ -121,7 +122,7 @@ def test_torque_step_matches_space_domain_model(v0: float, dT: float, grade: flo
 def test_instantaneous_acceleration_is_eq1() -> None:
     """Once the torque lag has settled, the plant's acceleration in 6th locked is eq. 1 (sin/cos aside)."""
     grade = 0.02
-    plant = Plant(const_road(grade), v0_mps=26.0)
+    plant = Plant(const_road(grade), PLANT, v0_mps=26.0)
     t6 = t_eq(26.0, grade) + 30.0
     plant.advance(t6, 30.0)
     s0 = plant.state
@@ -135,7 +136,7 @@ def test_instantaneous_acceleration_is_eq1() -> None:
 
 
 def test_fuel_rate_at_steady_30_mps_is_the_paper_map() -> None:
-    plant = Plant(const_road(0.0), v0_mps=30.0)
+    plant = Plant(const_road(0.0), PLANT, v0_mps=30.0)
     log = None
     for _ in range(10):
         log = plant.advance(t_eq(30.0))
@@ -146,7 +147,7 @@ def test_fuel_rate_at_steady_30_mps_is_the_paper_map() -> None:
 
 
 def test_advance_lands_on_the_target_position() -> None:
-    plant = Plant(const_road(0.01), v0_mps=27.0)
+    plant = Plant(const_road(0.01), PLANT, v0_mps=27.0)
     pos = 0.0
     for d in (30.0, 7.5, 0.3, 30.0, 12.345):
         log = plant.advance(t_eq(27.0, 0.01) + 20.0, d)
@@ -166,7 +167,7 @@ def test_steep_climb_kicks_down_and_returns_to_sixth() -> None:
     assert t_eq(30.0, 0.05) == pytest.approx(275.7, abs=0.3)
     assert float(full_load_torque_nm(30.0 * C6, VEH)) < t_eq(30.0, 0.05)
     road = piecewise_road([(300.0, 0.0), (3000.0, 0.05), (3000.0, 0.0)])
-    plant = Plant(road, v0_mps=30.0)
+    plant = Plant(road, PLANT, v0_mps=30.0)
     logs = speed_hold(plant, 30.0, 100)
     gears = [log.gear_end for log in logs]
     assert gears[5] == 6
@@ -181,7 +182,7 @@ def test_steep_climb_kicks_down_and_returns_to_sixth() -> None:
 
 
 def test_full_request_on_climb_downshifts() -> None:
-    plant = Plant(piecewise_road([(60.0, 0.0), (3000.0, 0.05)]), v0_mps=30.0)
+    plant = Plant(piecewise_road([(60.0, 0.0), (3000.0, 0.05)]), PLANT, v0_mps=30.0)
     plant.advance(t_eq(30.0), 60.0)
     assert plant.state.gear == 6
     plant.advance(300.0, 90.0)
@@ -193,7 +194,7 @@ def test_gentle_hills_stay_in_sixth() -> None:
     s = np.arange(400) * 30.0
     road = Road("gentle", 30.0, 0.025 * np.sin(2 * np.pi * s / 3000.0))
     for v_ref in (20.0, 26.0, 33.0):
-        plant = Plant(road, v0_mps=v_ref)
+        plant = Plant(road, PLANT, v0_mps=v_ref)
         logs = speed_hold(plant, v_ref, 200, kp=150.0)
         assert plant.state.n_shifts == 0
         assert all(log.gear_end == 6 and log.converter_locked_end for log in logs)
@@ -203,7 +204,7 @@ def test_gentle_hills_stay_in_sixth() -> None:
 @given(v=st.floats(8.0, 33.0), grade=st.floats(-0.05, 0.06))
 def test_no_shift_hunting_at_constant_conditions(v: float, grade: float) -> None:
     """Constant grade, constant equilibrium request: at most one shift (a settling one), never hunting."""
-    plant = Plant(const_road(grade, 1200.0), v0_mps=v)
+    plant = Plant(const_road(grade, 1200.0), PLANT, v0_mps=v)
     for _ in range(20):
         plant.advance(t_eq(v, grade))
     assert plant.state.n_shifts <= 1
@@ -211,7 +212,7 @@ def test_no_shift_hunting_at_constant_conditions(v: float, grade: float) -> None
 
 def test_min_time_in_gear_separates_shifts() -> None:
     """A launch under heavy request upshifts through the gears no faster than the minimum time in gear."""
-    plant = Plant(const_road(0.0, 3000.0), v0_mps=3.0)
+    plant = Plant(const_road(0.0, 3000.0), PLANT, v0_mps=3.0)
     starts, last = [], 0
     while plant.state.v_mps < 30.0 and plant.state.position_m < 2500.0:
         log = plant.advance(400.0, 0.5)
@@ -227,7 +228,7 @@ def test_min_time_in_gear_separates_shifts() -> None:
 
 def test_brakes_engage_below_motoring_and_fuel_is_cut() -> None:
     road = piecewise_road([(150.0, 0.0), (3000.0, -0.06)])
-    plant = Plant(road, v0_mps=25.0)
+    plant = Plant(road, PLANT, v0_mps=25.0)
     logs = speed_hold(plant, 25.0, 40)
     steady = logs[10:]
     t6 = steady[-1].torque_request_nm
@@ -263,7 +264,7 @@ def test_small_negative_request_is_delivered_by_the_engine_alone(ideal: bool) ->
 
 
 def test_braking_to_a_stop_raises_plant_stalled() -> None:
-    plant = Plant(const_road(0.0), v0_mps=15.0)
+    plant = Plant(const_road(0.0), PLANT, v0_mps=15.0)
     with pytest.raises(PlantStalled, match="stalled"):
         for _ in range(200):
             plant.advance(-1500.0)
@@ -274,7 +275,7 @@ def test_braking_to_a_stop_raises_plant_stalled() -> None:
 
 
 def test_brake_force_is_limited() -> None:
-    params = PlantParams(brake_max_n=2000.0)
+    params = PlantParams(vehicle=VEH, brake_max_n=2000.0)
     plant = Plant(const_road(0.0), params, v0_mps=25.0)
     log = plant.advance(-5000.0)
     assert 0.0 < log.brake_force_mean_n <= 2000.0 + 1e-9
@@ -282,7 +283,7 @@ def test_brake_force_is_limited() -> None:
 
 def test_engine_idles_with_open_converter_at_low_speed() -> None:
     """Zero request at low speed on a climb: the converter opens, the engine never drops below idle."""
-    plant = Plant(const_road(0.04, 3000.0), v0_mps=8.0)
+    plant = Plant(const_road(0.04, 3000.0), PLANT, v0_mps=8.0)
     w_min = math.inf
     for _ in range(60):
         plant.advance(0.0, 5.0)
@@ -296,7 +297,7 @@ def test_engine_idles_with_open_converter_at_low_speed() -> None:
 
 
 def test_low_initial_speed_starts_in_a_low_gear_with_open_converter() -> None:
-    plant = Plant(const_road(0.0), v0_mps=5.0)
+    plant = Plant(const_road(0.0), PLANT, v0_mps=5.0)
     s = plant.state
     assert s.gear <= 3 and not s.converter_locked
     assert s.omega_e_rad_s >= PT.idle_speed_rad_s
@@ -311,7 +312,7 @@ def hilly_drive() -> tuple[Plant, list]:
     """Launch from 6 m/s to 25 m/s, then hills of +-6 %: shifts, lock-up events, engine braking, brakes."""
     road = piecewise_road([(1200.0, 0.0), (900.0, 0.06), (300.0, 0.0), (900.0, -0.06), (600.0, 0.02),
                            (600.0, -0.03), (600.0, 0.0)])
-    plant = Plant(road, v0_mps=6.0)
+    plant = Plant(road, PLANT, v0_mps=6.0)
     logs = speed_hold(plant, 25.0, 170, kp=250.0)
     return plant, logs
 
@@ -346,7 +347,7 @@ def test_elevation_integrates_the_road(hilly_drive) -> None:
 
 def test_shift_transient_reduces_delivered_torque() -> None:
     """A kickdown's inertia phase diverts engine torque to spin the engine up: the delivered torque dips."""
-    plant = Plant(piecewise_road([(30.0, 0.0), (3000.0, 0.05)]), v0_mps=30.0)
+    plant = Plant(piecewise_road([(30.0, 0.0), (3000.0, 0.05)]), PLANT, v0_mps=30.0)
     plant.advance(t_eq(30.0), 30.0)
     dips = []
     for _ in range(30):
@@ -363,7 +364,7 @@ def test_shift_transient_reduces_delivered_torque() -> None:
 @settings(max_examples=20, deadline=None)
 @given(t6=st.floats(-600.0, 350.0), v0=st.floats(12.0, 33.0), grade=st.floats(-0.05, 0.05))
 def test_invariants_for_any_held_request(t6: float, v0: float, grade: float) -> None:
-    plant = Plant(const_road(grade, 600.0), v0_mps=v0)
+    plant = Plant(const_road(grade, 600.0), PLANT, v0_mps=v0)
     try:
         logs = [plant.advance(t6, 45.0) for _ in range(3)]
     except PlantStalled:
@@ -429,7 +430,7 @@ def test_converter_laws() -> None:
 
 
 def test_scalar_full_load_lookup_matches_vehicle_map() -> None:
-    plant = Plant(const_road(0.0), v0_mps=25.0)
+    plant = Plant(const_road(0.0), PLANT, v0_mps=25.0)
     for w in np.linspace(0.0, 800.0, 97):
         assert _interp_scalar(float(w), plant._fl_w, plant._fl_t, plant._fl_s) == pytest.approx(
             float(full_load_torque_nm(w, VEH)), rel=1e-12)
@@ -437,16 +438,16 @@ def test_scalar_full_load_lookup_matches_vehicle_map() -> None:
 
 def test_road_loads_reduce_to_eq1() -> None:
     v = np.array([20.0, 30.0])
-    fg, fr, fl, fa = road_load_forces_n(v, 0.0)
+    fg, fr, fl, fa = road_load_forces_n(v, 0.0, VEH)
     total = (fg + fr + fl + fa) / PT.mass_kg
     assert np.allclose(total, -acceleration_mps2(v, 0.0, 0.0, VEH), rtol=1e-12)
-    fg, fr, _, _ = road_load_forces_n(25.0, 0.05)
+    fg, fr, _, _ = road_load_forces_n(25.0, 0.05, VEH)
     assert float(fg) == pytest.approx(PT.mass_kg * 9.81 * math.sin(math.atan(0.05)), rel=1e-12)
     assert float(fr) == pytest.approx(PT.mass_kg * VEH.alpha2 * math.cos(math.atan(0.05)), rel=1e-12)
 
 
 def test_shift_line_interpolation() -> None:
-    plant = Plant(const_road(0.0), v0_mps=25.0)
+    plant = Plant(const_road(0.0), PLANT, v0_mps=25.0)
     sh = ShiftSchedule()
     for p in (-1.0, 0.0, 0.2, 0.5, 0.9, 1.5):
         ref = float(shift_line_speed_mps(p, 18.0, 45.0, sh.pedal_light, sh.pedal_heavy))
@@ -455,7 +456,7 @@ def test_shift_line_interpolation() -> None:
 
 
 def test_sixth_gear_effective_mass_is_the_paper_mass() -> None:
-    pp = PlantParams()
+    pp = PlantParams(vehicle=VEH)
     reflected = PT.engine_inertia_kgm2 * C6 ** 2 * PT.driveline_efficiency
     assert pp.vehicle_side_mass_kg + reflected == pytest.approx(PT.mass_kg, rel=1e-12)
     assert 0.99 * PT.mass_kg < pp.vehicle_side_mass_kg < PT.mass_kg
@@ -479,14 +480,14 @@ def test_sixth_gear_effective_mass_is_the_paper_mass() -> None:
     lambda: TorqueConverter(coupling_speed_ratio=1.0),
     lambda: TorqueConverter(lockup_speed_mps=(math.inf, -1.0, 8.0, 10.0, 13.0, 16.0)),
     lambda: TorqueConverter(unlock_hysteresis_mps=-1.0),
-    lambda: PlantParams(dt_s=0.0),
-    lambda: PlantParams(dt_s=0.2),
-    lambda: PlantParams(brake_max_n=-1.0),
-    lambda: PlantParams(idle_governor_gain_nm_s_per_rad=0.0),
-    lambda: PlantParams(converter=TorqueConverter(lockup_speed_mps=(math.inf, 8.0, 10.0))),
-    lambda: Plant(const_road(0.0), v0_mps=0.2),
-    lambda: Plant(const_road(0.0), v0_mps=math.inf),
-    lambda: Plant(const_road(0.0), position_m=-5.0),
+    lambda: PlantParams(vehicle=VEH, dt_s=0.0),
+    lambda: PlantParams(vehicle=VEH, dt_s=0.2),
+    lambda: PlantParams(vehicle=VEH, brake_max_n=-1.0),
+    lambda: PlantParams(vehicle=VEH, idle_governor_gain_nm_s_per_rad=0.0),
+    lambda: PlantParams(vehicle=VEH, converter=TorqueConverter(lockup_speed_mps=(math.inf, 8.0, 10.0))),
+    lambda: Plant(const_road(0.0), PLANT, v0_mps=0.2),
+    lambda: Plant(const_road(0.0), PLANT, v0_mps=math.inf),
+    lambda: Plant(const_road(0.0), PLANT, position_m=-5.0),
 ])
 def test_invalid_parameters_raise_value_error(make) -> None:
     with pytest.raises(ValueError):
@@ -494,7 +495,7 @@ def test_invalid_parameters_raise_value_error(make) -> None:
 
 
 def test_invalid_advance_arguments_raise_value_error() -> None:
-    plant = Plant(const_road(0.0), v0_mps=25.0)
+    plant = Plant(const_road(0.0), PLANT, v0_mps=25.0)
     with pytest.raises(ValueError):
         plant.advance(math.nan)
     with pytest.raises(ValueError):

@@ -24,6 +24,7 @@ from ecocruise.model import (
 from ecocruise.plant import Plant, PlantParams, PlantStalled, SegmentLog
 
 VEH = FORD_ESCAPE_2015
+PLANT = PlantParams(vehicle=VEH)
 PT = VEH.powertrain
 IDEAL = dataclasses.replace(VEH, coast_model=IDEAL_COAST)
 #: A vehicle whose motoring torque has a quadratic term (3.2 Nm more drag at 200 rad/s).
@@ -83,7 +84,7 @@ def test_cut_engine_delivers_its_motoring_torque(mode: DriveMode, t6: float) -> 
 
 
 def test_cut_decelerates_more_than_road_load() -> None:
-    plant = Plant(flat(), v0_mps=25.0)
+    plant = Plant(flat(), PLANT, v0_mps=25.0)
     for _ in range(20):
         log = plant.advance(0.0, 30.0, CUT)
         assert log.fuel_kg == 0.0
@@ -120,7 +121,7 @@ def test_drive_between_motoring_and_zero_burns_the_bridge(t6: float) -> None:
 # ---------------------------------------------------------------------------------------------------
 
 def test_neutral_rolls_on_road_load_with_the_engine_idling_on_fuel() -> None:
-    plant = Plant(flat(), v0_mps=25.0)
+    plant = Plant(flat(), PLANT, v0_mps=25.0)
     m_v = plant.params.vehicle_side_mass_kg
     gear = plant.state.gear
     first = plant.advance(-50.0, 30.0, NEUTRAL)  # a negative request in neutral is braked
@@ -161,7 +162,7 @@ def test_neutral_engine_falls_at_its_motoring_torque_unfuelled() -> None:
 
 
 def test_reengagement_lasts_its_time_burns_fuel_and_ends_with_matched_speeds() -> None:
-    plant = Plant(flat(), v0_mps=25.0)
+    plant = Plant(flat(), PLANT, v0_mps=25.0)
     plant.advance(0.0, 120.0, NEUTRAL)
     assert plant.state.omega_e_rad_s == W_IDLE
     t_open = fuel = 0.0
@@ -188,7 +189,7 @@ def test_reengagement_lasts_its_time_burns_fuel_and_ends_with_matched_speeds() -
 
 
 def test_reengagement_while_engine_still_falling_and_back_to_neutral() -> None:
-    plant = Plant(flat(), v0_mps=28.0)
+    plant = Plant(flat(), PLANT, v0_mps=28.0)
     plant.advance(0.0, 3.0, NEUTRAL)  # the engine has not reached idle
     assert plant.state.omega_e_rad_s > W_IDLE
     log = plant.advance(0.0, 3.0, CUT)  # re-engaging
@@ -202,7 +203,7 @@ def test_reengagement_while_engine_still_falling_and_back_to_neutral() -> None:
 
 
 def test_neutral_during_a_shift_completes_it() -> None:
-    plant = Plant(flat(), v0_mps=30.0)
+    plant = Plant(flat(), PLANT, v0_mps=30.0)
     assert plant.state.gear == 6
     for _ in range(100):  # a heavy request kicks down
         plant.advance(300.0, 0.5)
@@ -222,7 +223,7 @@ def test_neutral_unavailable_raises() -> None:
         with pytest.raises(ValueError, match="neutral"):
             plant.advance(0.0, 30.0, NEUTRAL)
         assert plant.state.time_s == 0.0
-    plant = Plant(flat(), v0_mps=25.0)
+    plant = Plant(flat(), PLANT, v0_mps=25.0)
     with pytest.raises(ValueError, match="mode"):
         plant.advance(0.0, 30.0, 7)
     assert plant.advance(0.0, 1.0, 2).mode_end == NEUTRAL  # the int of a DriveMode is accepted

@@ -35,7 +35,7 @@ from ecocruise.plant import Plant, PlantParams, SegmentLog
 VEH = FORD_ESCAPE_2015
 IDEAL = dataclasses.replace(VEH, coast_model=IDEAL_COAST)
 PT = VEH.powertrain
-PARAMS = PlantParams()
+PARAMS = PlantParams(vehicle=VEH)
 PARAMS_IDEAL = PlantParams(vehicle=IDEAL)
 DRIVE, CUT = DriveMode.DRIVE, DriveMode.CUT
 #: (coast model, plant parameters, mode that closes the pedal at a request <= 0)
@@ -77,11 +77,11 @@ def test_dfco_defaults() -> None:
 ])
 def test_invalid_dfco_parameters_raise_value_error(kw: dict) -> None:
     with pytest.raises(ValueError, match="dfco_"):
-        PlantParams(**kw)
+        PlantParams(vehicle=VEH, **kw)
 
 
 def test_initial_state_reports_the_cut() -> None:
-    assert not Plant(flat(), v0_mps=30.0).state.fuel_cut
+    assert not Plant(flat(), PARAMS, v0_mps=30.0).state.fuel_cut
     # Ideal: holding 30 m/s on -5 % needs T < 0, a closed pedal.
     downhill = Plant(Road("down", 30.0, np.full(100, -0.05)), PARAMS_IDEAL, v0_mps=30.0)
     assert downhill.state.fuel_cut and downhill.state.engine_torque_nm < 0.0
@@ -90,7 +90,7 @@ def test_initial_state_reports_the_cut() -> None:
     # Honest: -5 % at 30 m/s needs about the cut point itself; -8 % needs engine braking and the brakes.
     t6 = float(equilibrium_torque_nm(30.0, -0.08, VEH))
     assert t6 < float(cut_torque_6th_nm(30.0, VEH))
-    downhill = Plant(Road("down", 30.0, np.full(100, -0.08)), v0_mps=30.0)
+    downhill = Plant(Road("down", 30.0, np.full(100, -0.08)), PARAMS, v0_mps=30.0)
     s = downhill.state
     assert s.fuel_cut and s.engine_torque_nm == pytest.approx(float(motoring_torque_nm(s.omega_e_rad_s, VEH)))
     log = downhill.advance(t6, 30.0)
@@ -125,7 +125,7 @@ def test_coast_entry_burns_no_fuel_ideal() -> None:
 
 def test_coast_entry_burns_no_fuel_and_brakes_on_the_engine_honest() -> None:
     """Honest model, 140 Nm -> CUT at 30 m/s: no fuel from the first step, the engine at its motoring torque."""
-    plant = Plant(flat(), v0_mps=30.0)
+    plant = Plant(flat(), PARAMS, v0_mps=30.0)
     for _ in range(5):
         plant.advance(140.0, 30.0)
     f0 = plant.state.fuel_kg
@@ -172,7 +172,7 @@ def test_torque_while_cut_stays_between_motoring_and_zero_and_rises_through_the_
 
 
 def test_torque_while_cut_is_motoring_at_once_and_rises_through_the_lag_honest() -> None:
-    plant = Plant(flat(), v0_mps=30.0)
+    plant = Plant(flat(), PARAMS, v0_mps=30.0)
     plant.advance(140.0, 30.0)
     w0 = plant.state.omega_e_rad_s
     first = plant.advance(-100.0, 0.25)  # one step: 140 Nm -> motoring at once (no combustion, no lag)
@@ -203,7 +203,7 @@ def test_fuel_resumes_on_the_first_positive_request() -> None:
     rate = float(engine_fuel_rate_kg_h(omega, math.ulp(0.0), VEH))  # the T = 0+ rate at T <= 0, fuelled
     assert log.fuel_kg == pytest.approx(rate * duration(log) / 3600.0, rel=1e-3)
     # Honest: the first fuelled step after a cut is priced by the bridge at the torque it delivers.
-    plant = Plant(flat(), v0_mps=30.0)
+    plant = Plant(flat(), PARAMS, v0_mps=30.0)
     plant.advance(0.0, 30.0, CUT)
     assert plant.state.fuel_cut
     for _ in range(3):

@@ -15,6 +15,10 @@ from ecocruise.model import (
     mpg_us,
     synthetic_road,
 )
+from ecocruise.plant import PlantParams
+
+#: The plant of the paper's vehicle, for the controllers that carry no vehicle (the DP replay, scripted drivers).
+PLANT = PlantParams(vehicle=FORD_ESCAPE_2015)
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +63,7 @@ def test_energy_audit_closes(pi_gentle):
 def test_fuel_rate_on_flat_matches_map():
     flat = Road("flat", 30.0, np.zeros(200))
     t0 = float(equilibrium_torque_nm(30.0, 0.0, FORD_ESCAPE_2015))
-    res = simulate(flat, DPReplay(np.full(200, t0)), 30.0)
+    res = simulate(flat, DPReplay(np.full(200, t0)), 30.0, plant_params=PLANT)
     np.testing.assert_allclose(res.v_mps, 30.0, atol=0.01)
     assert np.median(res.fuel_rate_kg_h) == pytest.approx(4.52, abs=0.01)
 
@@ -93,7 +97,13 @@ def test_bad_set_point_rejected(gentle):
 
 def test_dp_replay_length_checked(gentle):
     with pytest.raises(ValueError, match="segments"):
-        simulate(gentle, DPReplay(np.zeros(10)), 30.0)
+        simulate(gentle, DPReplay(np.zeros(10)), 30.0, plant_params=PLANT)
+
+
+def test_a_controller_without_a_vehicle_needs_the_plant(gentle):
+    """The DP replay carries no vehicle: the plant is not guessed (it once fell back to the paper's car)."""
+    with pytest.raises(ValueError, match="plant_params"):
+        simulate(gentle, DPReplay(np.zeros(gentle.n_segments)), 30.0)
 
 
 def test_rp1_pi_completes():
@@ -174,7 +184,7 @@ class _CoastAtTheEnd:
 
 def test_a_final_coast_down_costs_the_same_after_the_ke_correction(gentle, pi_gentle):
     m_pi = pi_gentle.metrics
-    coast = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 90.0), 30.0)
+    coast = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 90.0), 30.0, plant_params=PLANT)
     m_c = coast.metrics
     assert m_c.v_end_mps < m_pi.v_end_mps - 1.0  # it did coast down, by 1.5 m/s
     raw = abs(m_c.fuel_kg - m_pi.fuel_kg) / m_pi.fuel_kg
@@ -183,7 +193,7 @@ def test_a_final_coast_down_costs_the_same_after_the_ke_correction(gentle, pi_ge
     assert corrected < 0.001  # rolling free exchanges kinetic energy for road load: the corrected fuel agrees
     # In gear with the injection cut the engine's drag wastes part of that energy: the correction charges it
     # (+0.2 % measured).
-    cut = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 90.0, mode=1), 30.0).metrics
+    cut = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 90.0, mode=1), 30.0, plant_params=PLANT).metrics
     assert cut.v_end_mps < m_c.v_end_mps - 0.2
     assert cut.fuel_ke_kg > m_pi.fuel_ke_kg * 1.001
 
@@ -194,7 +204,7 @@ def test_a_longer_coast_down_agrees_at_equal_average_speed(gentle, pi_gentle):
     from ecocruise.evaluation import fit_pi_line
 
     m_pi = pi_gentle.metrics
-    m_c = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 150.0), 30.0).metrics
+    m_c = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 150.0), 30.0, plant_params=PLANT).metrics
     runs = [simulate(gentle, PI(), v).metrics for v in (29.0, 29.5, 30.5, 31.0)] + [m_pi]
     line = fit_pi_line(np.array([m.avg_speed_mps for m in runs]), np.array([m.avg_speed_mps for m in runs]),
                        np.array([1000.0 * m.fuel_ke_kg / m.distance_m for m in runs]))
@@ -276,7 +286,7 @@ def test_mode_metrics_add_up_and_count_the_plants_modes():
             return ControlOutput(torque_nm=float(equilibrium_torque_nm(obs.v_mps, 0.0, FORD_ESCAPE_2015)) + 40.0)
 
     road = Road(name="flat", ds_m=30.0, grade=np.zeros(300))
-    res = simulate(road, Scripted(), 28.0)
+    res = simulate(road, Scripted(), 28.0, plant_params=PLANT)
     m = res.metrics
     assert m.drive_distance_m + m.cut_distance_m + m.neutral_distance_m == pytest.approx(m.distance_m, rel=1e-12)
     assert m.neutral_distance_m == pytest.approx(20 * 30.0, abs=45.0)     # the re-engagement counts as neutral

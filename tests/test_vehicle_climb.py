@@ -99,7 +99,7 @@ def test_default_speed_fraction_is_the_plants():
 
 def test_gear_for_force_is_the_plants_initial_gear():
     """Same rule as ``Plant._initial_gear`` over the whole operating range (random speeds and requests)."""
-    plant = Plant(Road("flat", 30.0, np.zeros(10)), PlantParams(), v0_mps=25.0)
+    plant = Plant(Road("flat", 30.0, np.zeros(10)), PlantParams(vehicle=P), v0_mps=25.0)
     rng = np.random.default_rng(7)
     v = rng.uniform(1.0, 60.0, 3000)
     t6 = rng.uniform(-300.0, 1300.0, 3000)
@@ -215,7 +215,7 @@ def test_gear_and_fuel_match_the_plant_on_a_climb(v, grade):
     leaves 0.01-0.03 m/s below ``v`` (within 0.15 % at ``v`` itself).
     """
     road = Road("climb", 30.0, np.concatenate([np.zeros(10), np.full(130, grade)]))
-    plant = Plant(road, PlantParams(), v0_mps=v)
+    plant = Plant(road, PlantParams(vehicle=P), v0_mps=v)
     for _ in range(10):
         plant.advance(_t6_hold(v, 0.0), 30.0)
     assert plant.state.gear == 6

@@ -225,7 +225,8 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     controller : any :class:`~ecocruise.control.Controller`
     v_ref_mps : speed set point [m/s]
     plant_params : plant parameters (default :class:`~ecocruise.plant.PlantParams` of the controller's vehicle, its
-        ``params`` attribute, or of the paper's vehicle for a controller without one)
+        ``params`` attribute; required for a controller without one, such as
+        :class:`~ecocruise.control.DPReplay`)
     v0_mps : initial speed [m/s] (default ``v_ref_mps``, the paper's ``Vi = Vref``)
     v_band_mps : half-width of the speed band used for the violation metrics [m/s]
     eval_margin_m : metrics stop this far before the end of the road [m]
@@ -247,7 +248,10 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     t_start = time.perf_counter()
     if plant_params is None:
         vehicle = getattr(controller, "params", None)
-        plant_params = PlantParams(vehicle=vehicle) if isinstance(vehicle, VehicleParams) else PlantParams()
+        if not isinstance(vehicle, VehicleParams):
+            raise ValueError(f"controller {getattr(controller, 'name', type(controller).__name__)!r} has no vehicle "
+                             "(a params attribute): give plant_params")
+        plant_params = PlantParams(vehicle=vehicle)
     params = plant_params
     v0 = float(v_ref_mps if v0_mps is None else v0_mps)
     plant = Plant(road, params, v0_mps=v0)

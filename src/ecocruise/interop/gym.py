@@ -111,6 +111,7 @@ from ..model import (
     Road,
     SyntheticRoadSpec,
     VehicleParams,
+    builtin_vehicle,
     load_road,
     marginal_fuel_kg_per_j,
     max_tractive_torque_6th_nm,
@@ -250,7 +251,8 @@ class EcoCruiseEnv(gymnasium.Env):
         start
     normalize_action : actions in ``[-1, 1]`` mapped linearly onto the torque bounds
     reward : the reward's terms (:class:`RewardConfig`)
-    plant_params : the plant (default :class:`~ecocruise.plant.PlantParams`)
+    plant_params : the plant (default :class:`~ecocruise.plant.PlantParams` of the built-in registry's paper
+        vehicle, ``builtin_vehicle("paper-escape")``)
     render_mode : must be None (no rendering)
 
     Attributes
@@ -279,7 +281,8 @@ class EcoCruiseEnv(gymnasium.Env):
         self.n_preview = int(n_preview)
         self.end_margin_m = None if end_margin_m is None else _check_finite("end_margin_m", end_margin_m,
                                                                                nonneg=True)
-        self.plant_params = plant_params if plant_params is not None else PlantParams()
+        self.plant_params = (plant_params if plant_params is not None
+                             else PlantParams(vehicle=builtin_vehicle("paper-escape")))
         if not isinstance(self.plant_params, PlantParams):
             raise ValueError("plant_params must be a PlantParams")
         self.reward_config = reward if reward is not None else RewardConfig()

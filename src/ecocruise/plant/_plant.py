@@ -219,7 +219,7 @@ class Plant:
     line), the converter locked if above the gear's lock-up speed, the engine torque at its equilibrium.
     """
 
-    def __init__(self, road: Road, params: PlantParams = PlantParams(), v0_mps: float = 25.0,
+    def __init__(self, road: Road, params: PlantParams, v0_mps: float = 25.0,
                  position_m: float = 0.0) -> None:
         if not isinstance(road, Road):
             raise ValueError("road must be a Road")

@@ -13,7 +13,7 @@ from bisect import bisect_right
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..model import FORD_ESCAPE_2015, TorqueConverter, VehicleParams
+from ..model import TorqueConverter, VehicleParams
 
 __all__ = [
     "converter_torques_nm",
@@ -23,7 +23,7 @@ __all__ = [
 
 
 def road_load_forces_n(v_mps: ArrayLike, grade: ArrayLike,
-                       vehicle: VehicleParams = FORD_ESCAPE_2015) -> tuple[np.ndarray, ...]:
+                       vehicle: VehicleParams) -> tuple[np.ndarray, ...]:
     """Road loads [N]: gravity, rolling, linear and aerodynamic, each positive when it opposes motion.
 
     Parameters
@@ -50,14 +50,14 @@ def road_load_forces_n(v_mps: ArrayLike, grade: ArrayLike,
 
 
 def converter_torques_nm(omega_pump_rad_s: ArrayLike, omega_turbine_rad_s: ArrayLike,
-                         converter: TorqueConverter | None = None) -> tuple[np.ndarray, np.ndarray]:
+                         converter: TorqueConverter) -> tuple[np.ndarray, np.ndarray]:
     """Pump and turbine torques [Nm] of the open torque converter.
 
     Parameters
     ----------
     omega_pump_rad_s : pump (engine) speed [rad/s], > 0
     omega_turbine_rad_s : turbine (transmission input) speed [rad/s], >= 0
-    converter : converter parameters; default the paper vehicle's
+    converter : converter parameters (a vehicle's ``Powertrain.converter``)
 
     Returns
     -------
@@ -67,8 +67,6 @@ def converter_torques_nm(omega_pump_rad_s: ArrayLike, omega_turbine_rad_s: Array
     -----
     See :class:`TorqueConverter` for the K-factor, torque-ratio and fluid-coupling laws.
     """
-    if converter is None:
-        converter = FORD_ESCAPE_2015.powertrain.converter
     wp = np.asarray(omega_pump_rad_s, dtype=float)
     wt = np.asarray(omega_turbine_rad_s, dtype=float)
     k2 = converter.k_factor ** 2

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..model import FORD_ESCAPE_2015, ShiftSchedule, TorqueConverter, VehicleParams
+from ..model import ShiftSchedule, TorqueConverter, VehicleParams
 from ..model._driveline import _finite, _positive
 
 __all__ = [
@@ -46,7 +46,8 @@ class PlantParams:
     Parameters
     ----------
     vehicle
-        Paper coefficients and powertrain (:data:`~ecocruise.model.FORD_ESCAPE_2015`).
+        The vehicle's coefficients and powertrain (no default: e.g. :data:`~ecocruise.model.FORD_ESCAPE_2015`, the
+        paper's).
     dt_s
         Integration step [s], in (0, 0.05].
     shift
@@ -82,7 +83,7 @@ class PlantParams:
         the cut ends below 15.0 m/s.
     """
 
-    vehicle: VehicleParams = FORD_ESCAPE_2015
+    vehicle: VehicleParams
     dt_s: float = 0.01
     shift: ShiftSchedule | None = None
     converter: TorqueConverter | None = None
