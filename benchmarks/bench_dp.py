@@ -23,7 +23,7 @@ import sys
 import textwrap
 import time
 
-from ecocruise.model import synthetic_road
+from ecocruise.model import FORD_ESCAPE_2015, synthetic_road
 from ecocruise.optimal import DPGrid, solve_dp
 
 V_REF_MPS = 30.0
@@ -63,13 +63,15 @@ def _study(road) -> list[dict]:
     """Fuel and runtime over the speed and lag grid steps (the basis of the DPGrid defaults)."""
     rows = []
     for dv in (0.2, 0.1, 0.05, 0.025):
-        w, _, sol = _timed(lambda dv=dv: solve_dp(road, V_REF_MPS, grid=DPGrid(v_step_mps=dv)), 1)
+        w, _, sol = _timed(lambda dv=dv: solve_dp(road, V_REF_MPS, FORD_ESCAPE_2015, grid=DPGrid(v_step_mps=dv)), 1)
         rows.append({"method": "lagrange", "v_step_mps": dv, "fuel_kg": sol.fuel_kg, "wall_s": w})
     for dv, coast in ((0.1, False), (0.05, False)):
-        w, _, sol = _timed(lambda dv=dv, c=coast: solve_dp(road, V_REF_MPS, grid=DPGrid(v_step_mps=dv, coast=c)), 1)
+        w, _, sol = _timed(lambda dv=dv, c=coast: solve_dp(road, V_REF_MPS, FORD_ESCAPE_2015,
+                                                           grid=DPGrid(v_step_mps=dv, coast=c)), 1)
         rows.append({"method": "lagrange", "v_step_mps": dv, "coast": False, "fuel_kg": sol.fuel_kg, "wall_s": w})
     for h in (0.2, 0.1, 0.05):
-        w, _, sol = _timed(lambda h=h: solve_dp(road, V_REF_MPS, method="exact", grid=DPGrid(tau_step_s=h)), 1)
+        w, _, sol = _timed(lambda h=h: solve_dp(road, V_REF_MPS, FORD_ESCAPE_2015, method="exact",
+                                                grid=DPGrid(tau_step_s=h)), 1)
         rows.append({"method": "exact", "v_step_mps": 0.1, "tau_step_s": h, "fuel_kg": sol.fuel_kg, "wall_s": w})
     return rows
 
@@ -79,14 +81,14 @@ def main(study: bool = False, quick: bool = False) -> dict:
     figures: dict = {"load_avg_start": os.getloadavg(), "cpu_count": os.cpu_count()}
     trp, rp1 = synthetic_road("trp"), synthetic_road("rp1")
 
-    w, c, lag_trp = _timed(lambda: solve_dp(trp, V_REF_MPS, method="lagrange"), 3)
+    w, c, lag_trp = _timed(lambda: solve_dp(trp, V_REF_MPS, FORD_ESCAPE_2015, method="lagrange"), 3)
     figures["lagrange_trp"] = {"wall_s_median": w, "cpu_s_median": c, "target_s": 10.0, "fuel_kg": lag_trp.fuel_kg,
                                "avg_speed_mps": lag_trp.avg_speed_mps, "lambda_kg_per_s": lag_trp.lambda_,
                                "n_dp_passes": lag_trp.n_dp_passes, "dual_gap_pct": lag_trp.dual_gap_pct,
                                "n_v_avg_violations": lag_trp.n_v_avg_violations}
 
-    w_l, c_l, lag_rp1 = _timed(lambda: solve_dp(rp1, V_REF_MPS, method="lagrange"), 3)
-    w_e, c_e, ex_rp1 = _timed(lambda: solve_dp(rp1, V_REF_MPS, method="exact"), 2)
+    w_l, c_l, lag_rp1 = _timed(lambda: solve_dp(rp1, V_REF_MPS, FORD_ESCAPE_2015, method="lagrange"), 3)
+    w_e, c_e, ex_rp1 = _timed(lambda: solve_dp(rp1, V_REF_MPS, FORD_ESCAPE_2015, method="exact"), 2)
     figures["lagrange_rp1"] = {"wall_s_median": w_l, "cpu_s_median": c_l, "fuel_kg": lag_rp1.fuel_kg,
                                "avg_speed_mps": lag_rp1.avg_speed_mps, "dual_gap_pct": lag_rp1.dual_gap_pct}
     figures["exact_rp1"] = {"wall_s_median": w_e, "cpu_s_median": c_e, "target_s": 60.0, "fuel_kg": ex_rp1.fuel_kg,

@@ -197,9 +197,9 @@ def test_bounds_invalid_direct():
 
 def test_reference_outside_speed_bounds_and_bad_method(rp1_piece):
     with pytest.raises(ValueError, match="v_ref_mps = 40"):
-        solve_dp(rp1_piece, 40.0, bounds=DPBounds.around(30.0))
+        solve_dp(rp1_piece, 40.0, P, bounds=DPBounds.around(30.0))
     with pytest.raises(ValueError, match="method"):
-        solve_dp(rp1_piece, 30.0, method="simplex")
+        solve_dp(rp1_piece, 30.0, P, method="simplex")
 
 
 @pytest.mark.parametrize("kwargs", [{"v_step_mps": 0.0}, {"tau_step_s": -1.0}, {"lambda_batch": 1},
@@ -214,7 +214,7 @@ def test_infeasible_torque_on_a_climb(method):
     road = Road("wall", 30.0, np.full(60, 0.05))
     bounds = DPBounds.around(30.0, torque_max_nm=60.0)
     with pytest.raises(DPInfeasibleError, match="no feasible speed profile"):
-        solve_dp(road, 30.0, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
+        solve_dp(road, 30.0, P, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
 
 
 @pytest.mark.parametrize("method", ["lagrange", "exact"])
@@ -223,14 +223,14 @@ def test_infeasible_average_speed_target(method):
     road = Road("level", 30.0, np.zeros(20))
     bounds = DPBounds(27.0, 33.0, 27.0, 33.0, -250.0, 249.5, 30.0, 33.0)
     with pytest.raises(DPInfeasibleError, match="average"):
-        solve_dp(road, 30.0, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
+        solve_dp(road, 30.0, P, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
 
 
 def test_infeasible_lag_window_is_named():
     # With the 249.5 Nm of 6th gear the climb slows the vehicle (in 5th gear it would hold 30 m/s).
     road = Road("climb", 30.0, np.concatenate([np.zeros(10), np.full(60, 0.05), np.zeros(10)]))
     with pytest.raises(DPInfeasibleError, match="lag window"):
-        solve_dp(road, 30.0, bounds=DPBounds.around(30.0, torque_max_nm=249.5), method="exact",
+        solve_dp(road, 30.0, P, bounds=DPBounds.around(30.0, torque_max_nm=249.5), method="exact",
                  grid=DPGrid(v_step_mps=0.25, lag_window_s=0.05))
 
 
@@ -250,7 +250,7 @@ def test_exact_equals_brute_force(grade):
     bounds = DPBounds.around(20.0, speed_halfwidth_mps=1.0, avg_speed_halfwidth_mps=0.3)
     best, _, _ = _brute_force(road, bounds, 0.5)
     for tau_step, rel in ((0.02, 0.15), (0.001, 1e-9)):
-        sol = solve_dp(road, 20.0, bounds=bounds, method="exact",
+        sol = solve_dp(road, 20.0, P, bounds=bounds, method="exact",
                        grid=DPGrid(v_step_mps=0.5, tau_step_s=tau_step, coast=False))
         # Always feasible, hence never below the optimum; equal to it once the lag grid is fine.
         assert best * (1 - 1e-12) <= sol.fuel_kg <= best * (1 + rel)
@@ -280,7 +280,7 @@ def test_lagrange_bracketed_by_duality(grade):
     relaxed, _, _ = _brute_force(road, bounds, 0.5, per_step=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DPBoundsViolationWarning)
-        sol = solve_dp(road, 20.0, bounds=bounds, grid=DPGrid(v_step_mps=0.5, coast=False))
+        sol = solve_dp(road, 20.0, P, bounds=bounds, grid=DPGrid(v_step_mps=0.5, coast=False))
     assert sol.dual_bound_kg <= relaxed * (1 + 1e-12)
     assert sol.fuel_kg >= relaxed * (1 - 1e-12)
     _check_trajectory(sol, road)
@@ -297,7 +297,7 @@ def test_flat_road_holds_reference_speed(method, v_ref):
     grid = DPGrid(v_step_mps=0.1)
     # Ending at the set point: nothing to gain from the kinetic energy of the start.
     bounds = DPBounds.around(v_ref, v_final_min_mps=v_ref)
-    sol = solve_dp(road, v_ref, bounds=bounds, method=method, grid=grid)
+    sol = solve_dp(road, v_ref, P, bounds=bounds, method=method, grid=grid)
     assert np.max(np.abs(sol.v_mps - v_ref)) <= grid.v_step_mps + 1e-9
     assert sol.avg_speed_mps == pytest.approx(v_ref, abs=grid.v_step_mps)
     steady = stage_fuel_kg(v_ref, torque_for_step_nm(v_ref, v_ref, 0.0, P, 30.0), P, 30.0) * 150
@@ -315,7 +315,7 @@ def test_flat_road_pulse_and_glide_at_light_load():
     assert ideal.fuel_kg < steady * (1 - 5e-3)
     assert np.mean(ideal.torque_nm == 0.0) > 0.1 and np.all(ideal.modes[ideal.torque_nm <= 0] == DriveMode.CUT)
     assert np.max(np.abs(ideal.v_mps - 22.0)) < 0.5
-    honest = solve_dp(road, 22.0, bounds=bounds)
+    honest = solve_dp(road, 22.0, P, bounds=bounds)
     assert honest.fuel_kg <= steady * (1 + 1e-12) and honest.fuel_kg > ideal.fuel_kg * (1 + 5e-3)
     assert np.all(honest.modes == DriveMode.DRIVE)
 
@@ -336,8 +336,8 @@ def test_flat_road_free_end_spends_kinetic_energy():
 
 
 def test_exact_and_lagrange_agree_on_rp1_piece(rp1_piece):
-    lag = solve_dp(rp1_piece, 30.0, method="lagrange")
-    ex = solve_dp(rp1_piece, 30.0, method="exact")
+    lag = solve_dp(rp1_piece, 30.0, P, method="lagrange")
+    ex = solve_dp(rp1_piece, 30.0, P, method="exact")
     assert lag.n_v_avg_violations == 0
     assert ex.fuel_kg == pytest.approx(lag.fuel_kg, rel=1e-3)
     # The exact method re-optimizes with interpolated values: no better than the Lagrange grid optimum
@@ -351,24 +351,24 @@ def test_exact_and_lagrange_agree_on_rp1_piece(rp1_piece):
 @pytest.mark.slow
 def test_exact_and_lagrange_agree_on_rp1():
     road = synthetic_road("rp1")
-    lag = solve_dp(road, 30.0, method="lagrange")
-    ex = solve_dp(road, 30.0, method="exact")
+    lag = solve_dp(road, 30.0, P, method="lagrange")
+    ex = solve_dp(road, 30.0, P, method="exact")
     assert ex.fuel_kg == pytest.approx(lag.fuel_kg, rel=1e-3)
 
 
 def test_coasting_moves_save_fuel(rp1_piece):
     """Without the T = 0 move a coast must round to a node (braking or fuel at T = 0+)."""
-    with_coast = solve_dp(rp1_piece, 30.0, grid=DPGrid(coast=True))
-    without = solve_dp(rp1_piece, 30.0, grid=DPGrid(coast=False))
+    with_coast = solve_dp(rp1_piece, 30.0, P, grid=DPGrid(coast=True))
+    without = solve_dp(rp1_piece, 30.0, P, grid=DPGrid(coast=False))
     assert with_coast.fuel_kg < without.fuel_kg
     assert np.any(with_coast.torque_nm == 0.0)
 
 
 def test_grid_refinement_converges(rp1_piece):
-    fuels = [solve_dp(rp1_piece, 30.0, grid=DPGrid(v_step_mps=dv)).fuel_kg for dv in (0.4, 0.2, 0.1, 0.05)]
+    fuels = [solve_dp(rp1_piece, 30.0, P, grid=DPGrid(v_step_mps=dv)).fuel_kg for dv in (0.4, 0.2, 0.1, 0.05)]
     steps = np.abs(np.diff(fuels))
     assert np.all(np.diff(steps) < 0), fuels
-    lags = [solve_dp(rp1_piece, 30.0, method="exact", grid=DPGrid(v_step_mps=0.2, tau_step_s=h)).fuel_kg
+    lags = [solve_dp(rp1_piece, 30.0, P, method="exact", grid=DPGrid(v_step_mps=0.2, tau_step_s=h)).fuel_kg
             for h in (0.4, 0.2, 0.1)]
     assert abs(lags[2] - lags[1]) < abs(lags[1] - lags[0]), lags
 
@@ -376,9 +376,9 @@ def test_grid_refinement_converges(rp1_piece):
 def test_checkpointed_exact_equals_stored(rp1_piece):
     road = rp1_piece.segment(0.0, 3000.0)
     grid = DPGrid(v_step_mps=0.2)
-    full = solve_dp(road, 30.0, method="exact", grid=grid)
+    full = solve_dp(road, 30.0, P, method="exact", grid=grid)
     # About 2 MB of value functions in all, 0.7 MB with checkpoints every 10 stages.
-    ckpt = solve_dp(road, 30.0, method="exact", grid=DPGrid(v_step_mps=0.2, memory_budget_mb=1.0))
+    ckpt = solve_dp(road, 30.0, P, method="exact", grid=DPGrid(v_step_mps=0.2, memory_budget_mb=1.0))
     assert full.storage == "all" and ckpt.storage == "checkpoint" and ckpt.n_dp_passes == 2
     np.testing.assert_array_equal(full.v_mps, ckpt.v_mps)
 
@@ -408,12 +408,12 @@ def test_bounds_hold_on_random_roads(seed, n, v_ref, dv, dv_avg, t_max, method, 
         warnings.simplefilter("ignore", DPFallbackWarning)
         warnings.simplefilter("ignore", DPSpeedBandWarning)
         try:
-            hard = solve_dp(road, v_ref, bounds=bounds, method=method,
+            hard = solve_dp(road, v_ref, P, bounds=bounds, method=method,
                             grid=DPGrid(v_step_mps=0.25, soft_speed_band="off"))
         except DPInfeasibleError:
             hard = None
         try:
-            auto = solve_dp(road, v_ref, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
+            auto = solve_dp(road, v_ref, P, bounds=bounds, method=method, grid=DPGrid(v_step_mps=0.25))
         except DPInfeasibleError as exc:
             # The soft band refuses only what the module documents as infeasible (the lag bounds of the exact
             # method stay hard, and a climb the torque bound cannot make at all), or, with the Lagrange method,
@@ -429,7 +429,7 @@ def test_bounds_hold_on_random_roads(seed, n, v_ref, dv, dv_avg, t_max, method, 
             # the target from below (a climb) or the maximum from above (a descent the car rolls down too fast)
             assert ("terminal average speed target cannot be met" in msg
                     or "terminal average speed maximum cannot be met" in msg), msg
-            soft = solve_dp(road, v_ref, bounds=bounds, method=method,
+            soft = solve_dp(road, v_ref, P, bounds=bounds, method=method,
                             grid=DPGrid(v_step_mps=0.25, soft_speed_band="always"))
             # the soft problem reports what it gave up: the average-speed shortfall or the band (a descent that
             # runs too fast keeps its average by leaving the band)
@@ -461,9 +461,9 @@ def test_auto_softens_an_unreachable_average_target():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DPSpeedBandWarning)
         warnings.simplefilter("ignore", DPBoundsViolationWarning)
-        soft = solve_dp(road, 29.92, bounds=bounds, grid=DPGrid(v_step_mps=0.25, soft_speed_band="always"))
+        soft = solve_dp(road, 29.92, P, bounds=bounds, grid=DPGrid(v_step_mps=0.25, soft_speed_band="always"))
         assert soft.avg_speed_shortfall_mps == pytest.approx(0.277, abs=0.01)
-        auto = solve_dp(road, 29.92, bounds=bounds, grid=DPGrid(v_step_mps=0.25))
+        auto = solve_dp(road, 29.92, P, bounds=bounds, grid=DPGrid(v_step_mps=0.25))
     assert auto.soft_band and auto.avg_speed_shortfall_mps == pytest.approx(soft.avg_speed_shortfall_mps)
 
 
@@ -476,7 +476,7 @@ def test_lagrange_falls_back_to_exact_on_a_degenerate_descent():
         sol = solve_dp(road, 15.0, IDEAL, bounds=bounds, grid=DPGrid(v_step_mps=0.25))
     assert sol.method == "exact" and "terminal average speed" in sol.fallback
     # With the honest physics no profile is fuel-free (neutral idles, the cut engine drags): no jump.
-    honest = solve_dp(road, 15.0, bounds=bounds, grid=DPGrid(v_step_mps=0.25))
+    honest = solve_dp(road, 15.0, P, bounds=bounds, grid=DPGrid(v_step_mps=0.25))
     assert honest.method == "lagrange" and not honest.fallback
     _check_trajectory(honest, road)
 
@@ -488,11 +488,11 @@ def test_lagrange_warns_when_per_step_average_bounds_are_violated():
     bounds = DPBounds.around(30.0, avg_speed_halfwidth_mps=0.2)
     grid = DPGrid(v_step_mps=0.2)
     with pytest.warns(DPBoundsViolationWarning, match="violate") as rec:
-        lag = solve_dp(road, 30.0, bounds=bounds, grid=grid)
+        lag = solve_dp(road, 30.0, P, bounds=bounds, grid=grid)
     # The remedy names the argument of the API.
     assert "method='exact'" in str(rec[0].message)
     assert lag.n_v_avg_violations > 0 and lag.active.v_avg_min > 0
-    ex = solve_dp(road, 30.0, bounds=bounds, method="exact", grid=grid)
+    ex = solve_dp(road, 30.0, P, bounds=bounds, method="exact", grid=grid)
     _check_trajectory(ex, road)
     assert ex.active.v_avg_min + ex.active.v_avg_max > 0
     # The per-step bounds cost fuel: the exact optimum is above the relaxed (Lagrange) one.
@@ -508,7 +508,7 @@ def test_frontier_fuel_increases_with_speed(rp1_piece):
     with warnings.catch_warnings():
         # At 31 m/s the early average speed overshoots 31.5 m/s (not enforced by the Lagrange method).
         warnings.simplefilter("ignore", DPBoundsViolationWarning)
-        fr = dp_frontier(rp1_piece, 30.0, targets)
+        fr = dp_frontier(rp1_piece, 30.0, targets, P)
     assert np.all(np.diff(fr.fuel_kg) > 0)
     assert np.all(fr.avg_speed_mps >= fr.target_avg_speed_mps - 1e-9)
     np.testing.assert_allclose(fr.fuel_at(fr.target_avg_speed_mps), fr.fuel_kg)
@@ -521,11 +521,11 @@ def test_frontier_fuel_increases_with_speed(rp1_piece):
 
 def test_frontier_rejects_target_outside_bounds(rp1_piece):
     with pytest.raises(ValueError, match="above v_avg_max_mps"):
-        dp_frontier(rp1_piece, 30.0, [30.0, 32.0])
+        dp_frontier(rp1_piece, 30.0, [30.0, 32.0], P)
 
 
 def test_solution_properties(rp1_piece):
-    sol = solve_dp(rp1_piece, 30.0)
+    sol = solve_dp(rp1_piece, 30.0, P)
     assert sol.distance_m == pytest.approx(6000.0)
     assert sol.total_time_s == pytest.approx(6000.0 / sol.avg_speed_mps)
     assert sol.n_stages == 200 and sol.position_m.size == 201
@@ -542,7 +542,7 @@ def test_solution_properties(rp1_piece):
 def test_torque_bound_is_the_powertrains():
     """+8 % for 1.5 km at 25 m/s needs 340 Nm: beyond 6th gear's 249.5 Nm, within 4th gear's force."""
     road = Road("climb", 30.0, np.concatenate([np.zeros(10), np.full(50, 0.08), np.zeros(20)]))
-    sol = solve_dp(road, 25.0)
+    sol = solve_dp(road, 25.0, P)
     _check_trajectory(sol, road)
     assert not sol.soft_band and sol.torque_nm.max() > 300.0
     climb = slice(15, 60)
@@ -551,23 +551,23 @@ def test_torque_bound_is_the_powertrains():
     assert np.all(sol.torque_nm <= max_tractive_torque_6th_nm(sol.v_mps[:-1], P) + 1e-9)
     # An explicit bound caps it: with 6th gear's 249.5 Nm the speed band cannot be held.
     with pytest.warns(DPSpeedBandWarning):
-        capped = solve_dp(road, 25.0, bounds=DPBounds.around(25.0, torque_max_nm=249.5))
+        capped = solve_dp(road, 25.0, P, bounds=DPBounds.around(25.0, torque_max_nm=249.5))
     assert capped.soft_band and capped.torque_nm.max() <= 249.5 + 1e-9 and capped.speed_violation_max_mps > 0
 
 
 def test_sixth_gear_model_is_the_papers(rp1_piece):
-    sol = solve_dp(rp1_piece, 30.0, grid=DPGrid(gear_model="sixth"))
+    sol = solve_dp(rp1_piece, 30.0, P, grid=DPGrid(gear_model="sixth"))
     assert np.all(sol.gear == 6)
     _check_stage_fuel(sol, rp1_piece)
     road = Road("climb", 30.0, np.concatenate([np.zeros(10), np.full(50, 0.045), np.zeros(20)]))
-    six = solve_dp(road, 30.0, grid=DPGrid(gear_model="sixth"))
+    six = solve_dp(road, 30.0, P, grid=DPGrid(gear_model="sixth"))
     assert six.torque_nm.max() <= 249.5 + 1e-9  # the engine's peak, the paper's bound
 
 
 def test_default_model_changes_nothing_where_the_plant_holds_sixth(rp1_piece):
     """No stage of the first 6 km of rp1 needs a kickdown: the optimum is the 6th-gear model's, bit for bit."""
-    six = solve_dp(rp1_piece, 30.0, grid=DPGrid(gear_model="sixth"))
-    sol = solve_dp(rp1_piece, 30.0)
+    six = solve_dp(rp1_piece, 30.0, P, grid=DPGrid(gear_model="sixth"))
+    sol = solve_dp(rp1_piece, 30.0, P)
     np.testing.assert_array_equal(sol.v_mps, six.v_mps)
     np.testing.assert_array_equal(sol.stage_fuel_kg, six.stage_fuel_kg)
     assert sol.fuel_kg == six.fuel_kg and np.all(sol.gear == 6)
@@ -615,7 +615,7 @@ def test_schedule_model_pulses_in_low_gears(rp1_piece):
     engine's drag or the idle fuel, leaves far fewer such pulses."""
     sched = solve_dp(rp1_piece, 30.0, IDEAL, grid=DPGrid(gear_model="schedule"))
     climb = solve_dp(rp1_piece, 30.0, IDEAL)
-    honest = solve_dp(rp1_piece, 30.0, grid=DPGrid(gear_model="schedule"))
+    honest = solve_dp(rp1_piece, 30.0, P, grid=DPGrid(gear_model="schedule"))
     assert 0 < np.sum(honest.gear < 6) < 0.5 * np.sum(sched.gear < 6)
     low = sched.gear < 6
     assert low.sum() > 20 and np.all(sched.torque_nm[low] > 400.0)

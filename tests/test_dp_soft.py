@@ -79,9 +79,9 @@ def test_steep_climb_gives_the_least_violating_optimum():
     # A terminal target the slow climb leaves reachable (21 m/s), so only the speed band is at stake.
     bounds = DPBounds.around(25.0, torque_max_nm=CAP_NM, avg_speed_halfwidth_mps=6.0, v_avg_target_mps=21.0)
     with pytest.raises(DPInfeasibleError, match="no feasible speed profile"):
-        solve_dp(road, 25.0, bounds=bounds, grid=DPGrid(soft_speed_band="off"))
+        solve_dp(road, 25.0, P, bounds=bounds, grid=DPGrid(soft_speed_band="off"))
     with pytest.warns(DPSpeedBandWarning, match="cannot hold the speed band") as rec:
-        sol = solve_dp(road, 25.0, bounds=bounds)
+        sol = solve_dp(road, 25.0, P, bounds=bounds)
     assert "4.9" in str(rec[0].message)
     assert sol.soft_band
     _check_report(sol, road)
@@ -96,7 +96,7 @@ def test_steep_climb_gives_the_least_violating_optimum():
     # Least violating: a penalty far below the fuel it saves lets the optimum trade violation for fuel.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DPSpeedBandWarning)
-        lax = solve_dp(road, 25.0, bounds=bounds, grid=DPGrid(soft_linear_kg_per_mps=1e-6,
+        lax = solve_dp(road, 25.0, P, bounds=bounds, grid=DPGrid(soft_linear_kg_per_mps=1e-6,
                                                                soft_quadratic_kg_per_mps2=0.0))
     assert lax.speed_violation_integral_m > sol.speed_violation_integral_m + 10.0
     assert lax.fuel_kg < sol.fuel_kg
@@ -108,7 +108,7 @@ def test_unreachable_target_is_missed_at_the_multiplier_cap():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DPBoundsViolationWarning)
         with pytest.warns(DPSpeedBandWarning, match="outside the terminal average-speed bounds"):
-            sol = solve_dp(road, 25.0, bounds=DPBounds.around(25.0, torque_max_nm=CAP_NM))
+            sol = solve_dp(road, 25.0, P, bounds=DPBounds.around(25.0, torque_max_nm=CAP_NM))
     assert sol.soft_band
     assert sol.lambda_ == pytest.approx(sol.grid.soft_lambda_max_kg_per_s)
     assert sol.avg_speed_shortfall_mps == pytest.approx(25.0 - sol.avg_speed_mps, abs=1e-9)
@@ -123,7 +123,7 @@ def test_unreachable_target_is_missed_at_the_multiplier_cap():
 
 def test_steep_climb_without_a_cap_keeps_the_band():
     """Without the cap the powertrain's T6_max(V) (4th gear, 484 Nm at 22 m/s) holds the band on +12 %."""
-    sol = solve_dp(_ramp(100), 25.0)
+    sol = solve_dp(_ramp(100), 25.0, P)
     assert not sol.soft_band and sol.speed_violation_max_mps == 0.0
     assert sol.v_mps.min() >= 22.0 - 1e-9
     assert sol.torque_nm.max() > 430.0 and set(np.unique(sol.gear)) <= {3, 4, 5, 6} and sol.gear.min() <= 4
@@ -135,12 +135,12 @@ def test_soft_band_with_the_exact_method():
     bounds = DPBounds.around(25.0, torque_max_nm=CAP_NM, avg_speed_halfwidth_mps=5.0, v_avg_target_mps=22.0)
     grid = DPGrid(v_step_mps=0.2, tau_step_s=0.2)
     with pytest.raises(DPInfeasibleError, match="no feasible speed profile"):
-        solve_dp(road, 25.0, bounds=bounds, method="exact", grid=DPGrid(v_step_mps=0.2, tau_step_s=0.2,
+        solve_dp(road, 25.0, P, bounds=bounds, method="exact", grid=DPGrid(v_step_mps=0.2, tau_step_s=0.2,
                                                                         soft_speed_band="off"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DPSpeedBandWarning)
-        ex = solve_dp(road, 25.0, bounds=bounds, method="exact", grid=grid)
-        lag = solve_dp(road, 25.0, bounds=bounds, method="lagrange", grid=grid)
+        ex = solve_dp(road, 25.0, P, bounds=bounds, method="exact", grid=grid)
+        lag = solve_dp(road, 25.0, P, bounds=bounds, method="lagrange", grid=grid)
     for sol in (ex, lag):
         assert sol.soft_band and sol.speed_violation_max_mps > 1.0
         _check_report(sol, road)
@@ -154,7 +154,7 @@ def test_a_road_that_cannot_be_climbed_is_infeasible():
     bounds = DPBounds.around(25.0, torque_max_nm=249.5)
     for method in ("lagrange", "exact"):
         with pytest.raises(DPInfeasibleError, match="cannot be climbed"):
-            solve_dp(_ramp(100), 25.0, bounds=bounds, method=method)
+            solve_dp(_ramp(100), 25.0, P, bounds=bounds, method=method)
 
 
 def test_contradictory_bounds_still_raise():
@@ -164,7 +164,7 @@ def test_contradictory_bounds_still_raise():
         DPBounds.around(30.0, torque_min_nm=300.0, torque_max_nm=200.0)
     # torque_min above the powertrain's bound: caught when the DP builds its transitions.
     with pytest.raises(ValueError, match="not below the upper torque bound"):
-        solve_dp(_ramp(5), 25.0, bounds=DPBounds.around(25.0, torque_min_nm=700.0))
+        solve_dp(_ramp(5), 25.0, P, bounds=DPBounds.around(25.0, torque_min_nm=700.0))
 
 
 def test_soft_options_are_validated():
@@ -175,7 +175,7 @@ def test_soft_options_are_validated():
             DPGrid(**kwargs)
     # Penalties that could reach the DP's infeasibility marker are refused.
     with pytest.raises(ValueError, match="infeasibility marker"):
-        solve_dp(_ramp(100), 25.0, bounds=DPBounds.around(25.0, torque_max_nm=CAP_NM),
+        solve_dp(_ramp(100), 25.0, P, bounds=DPBounds.around(25.0, torque_max_nm=CAP_NM),
                  grid=DPGrid(soft_speed_band="always", soft_linear_kg_per_mps=1e3))
 
 
@@ -188,8 +188,8 @@ def test_soft_band_is_exact_on_rp1(method):
     """On the first 12 km of rp1 (6 km for exact) the soft band from the start gives the hard optimum."""
     road = synthetic_road("rp1").segment(0.0, 12000.0 if method == "lagrange" else 6000.0)
     grid = DPGrid() if method == "lagrange" else DPGrid(v_step_mps=0.2, tau_step_s=0.1)
-    hard = solve_dp(road, 30.0, method=method, grid=grid)
-    soft = solve_dp(road, 30.0, method=method, grid=DPGrid(**{**grid.__dict__, "soft_speed_band": "always"}))
+    hard = solve_dp(road, 30.0, P, method=method, grid=grid)
+    soft = solve_dp(road, 30.0, P, method=method, grid=DPGrid(**{**grid.__dict__, "soft_speed_band": "always"}))
     assert not hard.soft_band and soft.soft_band
     assert soft.n_v_nodes == hard.n_v_nodes + 2 * round(1.0 / grid.v_step_mps)  # 1 m/s of margin on either side
     np.testing.assert_array_equal(soft.v_mps, hard.v_mps)
@@ -215,7 +215,7 @@ def test_i70_completes(v_ref):
 
     road = load_road(I70)
     t0 = time.perf_counter()
-    sol = solve_dp(road, v_ref)
+    sol = solve_dp(road, v_ref, P)
     assert time.perf_counter() - t0 < 120.0
     assert not sol.soft_band and sol.speed_violation_max_mps == 0.0
     assert sol.avg_speed_mps >= v_ref - 1e-9
@@ -224,7 +224,7 @@ def test_i70_completes(v_ref):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DPSpeedBandWarning)
         warnings.simplefilter("ignore", DPBoundsViolationWarning)
-        capped = solve_dp(road, v_ref, bounds=DPBounds.around(v_ref, torque_max_nm=249.5))
+        capped = solve_dp(road, v_ref, P, bounds=DPBounds.around(v_ref, torque_max_nm=249.5))
     assert capped.soft_band and capped.speed_violation_max_mps > 0.0
     assert capped.avg_speed_shortfall_mps == 0.0
     assert np.all(capped.torque_nm <= 249.5 + 1e-6)

@@ -47,7 +47,8 @@ def _ptmpc(road):  # noqa: ANN001, ANN202
 
 
 @pytest.mark.parametrize("make", [lambda r: PI(), lambda r: LMPC(0.003, params=FORD_ESCAPE_2015),
-                                  lambda r: DPReplay(solve_dp(r, V_REF, bounds=_bounds()).torque_nm), _ptmpc],
+                                  lambda r: DPReplay(solve_dp(r, V_REF, FORD_ESCAPE_2015, bounds=_bounds()).torque_nm),
+                                  _ptmpc],
                          ids=["pi", "lmpc", "dp", "ptmpc"])
 def test_controllers_complete_the_climb(climb, make):
     _check(simulate(climb, make(climb), V_REF, plant_params=PLANT))
@@ -58,7 +59,7 @@ def test_controllers_complete_the_climb(climb, make):
 def test_controllers_complete_whole_i70(kind):
     road = load_road(I70)
     ctrl = {"pi": PI(), "lmpc": LMPC(0.003, params=FORD_ESCAPE_2015)}.get(kind) \
-        or DPReplay(solve_dp(road, V_REF, bounds=_bounds()).torque_nm)
+        or DPReplay(solve_dp(road, V_REF, FORD_ESCAPE_2015, bounds=_bounds()).torque_nm)
     _check(simulate(road, ctrl, V_REF, plant_params=PLANT))
 
 

@@ -158,7 +158,7 @@ import warnings
 
 import numpy as np
 
-from ..model import FORD_ESCAPE_2015, DriveMode, Road, VehicleParams, torque_for_step_nm
+from ..model import DriveMode, Road, VehicleParams, torque_for_step_nm
 from ..model._vehicle import braking_torque_bound_nm
 from ._dp_exact import _solve_exact
 from ._dp_lagrange import _lagrange_values as _lagrange_values
@@ -348,7 +348,7 @@ def _solve(road: Road, v_ref_mps: float, params: VehicleParams, bounds: DPBounds
     return _solve_on(road, v_ref_mps, bounds, method, grid, tr, t0), tr
 
 
-def solve_dp(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
+def solve_dp(road: Road, v_ref_mps: float, params: VehicleParams,
              bounds: DPBounds | None = None, method: str = "lagrange", grid: DPGrid | None = None) -> DPSolution:
     """Minimum-fuel speed profile over a whole road (paper section 4).
 
@@ -397,7 +397,7 @@ def solve_dp(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2
 
 
 def dp_frontier(road: Road, v_ref_mps: float, target_avg_speeds_mps: np.ndarray | list[float],
-                params: VehicleParams = FORD_ESCAPE_2015, bounds: DPBounds | None = None,
+                params: VehicleParams, bounds: DPBounds | None = None,
                 method: str = "lagrange", grid: DPGrid | None = None) -> DPFrontier:
     """Minimum fuel at each terminal average-speed target: the fuel-vs-speed frontier.
 
