@@ -101,7 +101,7 @@ def test_at_eco_mpc_prices_time_by_the_network_and_holds_the_speed(eco_model: tu
     road = builtin_road("arp")
     ctrl = EcoATMPC(tuner, speed_feedback=False, params=FORD_ESCAPE_2015)
     res = simulate(road, ctrl, V_REF_MPS)
-    lam0 = nominal_lambda_kg_s(V_REF_MPS)
+    lam0 = nominal_lambda_kg_s(V_REF_MPS, FORD_ESCAPE_2015)
     lo, hi = TUNED_LAMBDA_RATIO_RANGE
     # Without the trim, lambda at segment k is lambda0 times the network's ratio there, held to the band.
     for k in range(0, road.n_segments, 89):

@@ -186,7 +186,7 @@ def test_lambda0_is_the_stationary_point_of_fuel_plus_time_per_metre(v_ref: floa
     # Hull fuel per metre at the set point's line values (the QP prices fuel at the stage's hull).
     per_m = hull.fuel_g(equilibrium_torque_nm(v, 0.0, P), np.full(2, v_ref)) / 30.0
     assert st.lambda0_kg_s == pytest.approx(v_ref ** 2 * (per_m[1] - per_m[0]) / (2 * h) / 1000.0, rel=1e-5)
-    assert nominal_lambda_kg_s(v_ref) == pytest.approx(st.lambda0_kg_s, rel=1e-12)
+    assert nominal_lambda_kg_s(v_ref, P) == pytest.approx(st.lambda0_kg_s, rel=1e-12)
     # The terminal value per joule is the marginal fuel per wheel joule (the hull's slope at T_eq).
     k_map = 1e9 * float(marginal_fuel_kg_per_j(v_ref, P))
     if st.torque_eq_nm in hull.tangent_torques_nm:                # the hull is the map there (a tangent)
@@ -597,7 +597,7 @@ def test_the_plans_term_raises_the_price_of_time_before_a_climb() -> None:
         ctrl = EcoLMPC(formulation=EcoFormulation(EcoSettings(feedback=fb)), params=FORD_ESCAPE_2015)
         runs[name] = simulate(road, ctrl, 25.0)
     before = int(5900.0 / 30.0)  # the last segments before the climb, within the plan's 1.8 km preview
-    trim = {k: np.log(r.gamma[before] / nominal_lambda_kg_s(25.0)) for k, r in runs.items()}
+    trim = {k: np.log(r.gamma[before] / nominal_lambda_kg_s(25.0, P)) for k, r in runs.items()}
     assert trim["with"] > trim["without"] + 0.02, trim
     assert runs["with"].metrics.avg_speed_mps == pytest.approx(25.0, abs=0.1)
 
@@ -621,14 +621,14 @@ def test_speed_holding_on_a_short_rolling_road(v_ref: float) -> None:
     # Without the trim, lambda0 lets the hills pull the average down (the feedback is what holds it).
     assert free.metrics.avg_speed_mps < v_ref - 0.05
     assert abs(held.metrics.avg_speed_mps - v_ref) < abs(free.metrics.avg_speed_mps - v_ref) / 2
-    assert np.nanmax(np.abs(np.log(held.gamma / nominal_lambda_kg_s(v_ref)))) <= SpeedFeedback().max_trim + 1e-12
+    assert np.nanmax(np.abs(np.log(held.gamma / nominal_lambda_kg_s(v_ref, P)))) <= SpeedFeedback().max_trim + 1e-12
 
 
 def test_eco_controllers_share_the_weight_sources_and_count_coasts() -> None:
     # Hills steep enough to coast down (6 %): with the honest coast a neutral coast costs idle fuel and gentler
     # slopes are driven with fuelled low torques instead.
     road = _rolling_road(6000.0, 0.06, 3000.0)
-    lam0 = nominal_lambda_kg_s(30.0)
+    lam0 = nominal_lambda_kg_s(30.0, P)
     runs = {
         "fixed": EcoLMPC(1.2 * lam0, speed_feedback=False, params=FORD_ESCAPE_2015),
         "pt": EcoPTMPC(np.full(road.n_segments, 1.2 * lam0), speed_feedback=False,

@@ -16,7 +16,7 @@ RP1 = synthetic_road("rp1")
 
 @pytest.fixture(scope="module", params=[0.0, 0.5], ids=["paper", "terminal"])
 def mpc(request) -> LinearMPC:
-    return LinearMPC(v_ref_mps=30.0, config=MPCConfig(terminal_weight=request.param))
+    return LinearMPC(FORD_ESCAPE_2015, v_ref_mps=30.0, config=MPCConfig(terminal_weight=request.param))
 
 
 def _solve(mpc: LinearMPC, k: int, gamma: float, v0: float, grade_gain: float = 1.0):
@@ -38,7 +38,7 @@ def test_recovers_known_gamma_exactly(mpc, k, gamma, v0, gain):
 
 
 def test_cases_cover_active_bounds():
-    mpc = LinearMPC(v_ref_mps=30.0)
+    mpc = LinearMPC(FORD_ESCAPE_2015, v_ref_mps=30.0)
     kkt = kkt_structure(mpc)
     on_bound = _solve(mpc, 600, 0.003, 32.8, 1.5)
     assert fit_window(kkt, on_bound.v_mps, on_bound.torque_nm).n_active_speed > 0
@@ -51,7 +51,7 @@ def test_cases_cover_active_bounds():
 @given(k=st.integers(0, RP1.n_segments - 60), log_gamma=st.floats(-3.5, -2.0), v0=st.floats(26.5, 33.5),
        gain=st.floats(0.5, 2.5))
 def test_recovery_property(k, log_gamma, v0, gain):
-    mpc = LinearMPC(v_ref_mps=30.0)
+    mpc = LinearMPC(FORD_ESCAPE_2015, v_ref_mps=30.0)
     gamma = 10.0 ** log_gamma
     sol = mpc.solve(v0, RP1.preview(k, 60).grade * gain, gamma)
     fit = fit_window(kkt_structure(mpc), sol.v_mps, sol.torque_nm)
@@ -67,7 +67,7 @@ def test_recovery_property(k, log_gamma, v0, gain):
 
 
 def test_stable_under_small_noise():
-    mpc = LinearMPC(v_ref_mps=30.0)
+    mpc = LinearMPC(FORD_ESCAPE_2015, v_ref_mps=30.0)
     kkt = kkt_structure(mpc)
     rng = np.random.default_rng(0)
     sol = _solve(mpc, 500, 0.002, 30.5)
@@ -79,7 +79,7 @@ def test_stable_under_small_noise():
 def test_negative_fit_is_clipped_with_reason():
     # Too fast and burning fuel to stay there: tracking and fuel both want less torque, so only a negative
     # gamma would balance the conditions.
-    kkt = kkt_structure(LinearMPC(v_ref_mps=30.0))
+    kkt = kkt_structure(LinearMPC(FORD_ESCAPE_2015, v_ref_mps=30.0))
     v = np.full(61, 31.0)
     t = np.full(60, float(equilibrium_torque_nm(31.0, 0.0, FORD_ESCAPE_2015)))
     fit = fit_window(kkt, v, t)
@@ -100,7 +100,7 @@ def _closed_loop_plan(mpc: LinearMPC, road: Road, gamma_of_k) -> tuple[np.ndarra
 
 
 def test_inverse_gamma_along_a_trajectory_matches_window_fits():
-    mpc = LinearMPC(v_ref_mps=30.0)
+    mpc = LinearMPC(FORD_ESCAPE_2015, v_ref_mps=30.0)
     kkt = kkt_structure(mpc)
     road = RP1.segment(12_000, 18_000)
     v, t = _closed_loop_plan(mpc, road, lambda k: 0.002)
@@ -117,7 +117,7 @@ def test_inverse_gamma_along_a_trajectory_matches_window_fits():
 
 
 def test_inverse_gamma_input_checks():
-    kkt = kkt_structure(LinearMPC(v_ref_mps=30.0))
+    kkt = kkt_structure(LinearMPC(FORD_ESCAPE_2015, v_ref_mps=30.0))
     with pytest.raises(ValueError, match="len"):
         inverse_gamma(kkt, np.zeros(10), np.zeros(10))
     with pytest.raises(ValueError, match="shorter"):

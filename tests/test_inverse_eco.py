@@ -208,7 +208,7 @@ def test_dp_of_rp1_gives_lambda_near_the_nominal() -> None:
         warnings.simplefilter("ignore")
         pre = pretuned_lambda(road, 30.0)
     s = pre.inverse.summary()
-    nominal = nominal_lambda_kg_s(30.0)
+    nominal = nominal_lambda_kg_s(30.0, FORD_ESCAPE_2015)
     assert 0.9 * nominal < s["lambda_median_kg_s"] < 1.2 * nominal
     assert 0.8 * nominal < s["lambda_p05_kg_s"] and s["lambda_p95_kg_s"] < 1.5 * nominal
     assert s["degenerate_fraction"] < 0.05 and s["failed_fraction"] == 0.0

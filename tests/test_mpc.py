@@ -131,7 +131,7 @@ def test_solution_is_consistent_with_the_linear_model() -> None:
 
 def test_multipliers_of_the_used_solution_satisfy_stationarity() -> None:
     """The exposed QP and duals rebuild the KKT stationarity condition (what the inverse optimization uses)."""
-    mpc = LinearMPC()
+    mpc = LinearMPC(FORD_ESCAPE_2015)
     sol = mpc.solve(30.0, np.concatenate([np.full(30, 0.055), np.full(30, -0.05)]), 0.003)
     qp, res = mpc.last_qp, mpc.last_result
     assert res is not None and res.backend == "daqp"
@@ -179,19 +179,19 @@ def test_larger_gamma_means_less_fuel_and_lower_speed() -> None:
 
 def test_gamma_changes_each_step_match_fresh_solves() -> None:
     """Warm-started DAQP with a new H every step equals a cold controller at every step."""
-    mpc = LinearMPC()
+    mpc = LinearMPC(FORD_ESCAPE_2015)
     grade = rp1_grade()
     v = 30.0
     for k, gamma in enumerate([0.001, 0.004, 0.004, 0.002, 0.005, 0.0015]):
         preview = grade[10 * k:10 * k + N]
         warm = mpc.solve(v, preview, gamma)
-        cold = LinearMPC().solve(v, preview, gamma)
+        cold = LinearMPC(FORD_ESCAPE_2015).solve(v, preview, gamma)
         np.testing.assert_allclose(warm.torque_nm, cold.torque_nm, atol=1e-7)
         v = float(warm.v_mps[1])
 
 
 def test_reference_change_relinearizes_and_caches() -> None:
-    mpc = LinearMPC(v_ref_mps=30.0)
+    mpc = LinearMPC(FORD_ESCAPE_2015, v_ref_mps=30.0)
     model_30 = mpc.linear_model
     sol = mpc.solve(25.0, np.zeros(N), 0.002, v_ref_mps=25.0)
     assert mpc.v_ref_mps == 25.0 and mpc.linear_model.v0_mps == 25.0
@@ -204,14 +204,14 @@ def test_reference_change_relinearizes_and_caches() -> None:
 
 def test_terminal_weight_pulls_the_final_speed_to_the_set_point() -> None:
     grade = rp1_grade()[100:100 + N]
-    plain = LinearMPC().solve(30.0, grade, 0.003)
-    term = LinearMPC(config=MPCConfig(terminal_weight=1.0)).solve(30.0, grade, 0.003)
+    plain = LinearMPC(FORD_ESCAPE_2015).solve(30.0, grade, 0.003)
+    term = LinearMPC(FORD_ESCAPE_2015, config=MPCConfig(terminal_weight=1.0)).solve(30.0, grade, 0.003)
     assert abs(term.v_mps[-1] - 30.0) < 0.5 * abs(plain.v_mps[-1] - 30.0)
 
 
 def test_flat_road_steady_state_at_gamma_zero() -> None:
     """At Vi = Vref on a flat road with gamma -> 0 the plan holds the equilibrium torque."""
-    sol = LinearMPC().solve(30.0, np.zeros(N), 0.0)
+    sol = LinearMPC(FORD_ESCAPE_2015).solve(30.0, np.zeros(N), 0.0)
     np.testing.assert_allclose(sol.torque_nm, equilibrium_torque_nm(30.0, 0.0, FORD_ESCAPE_2015), atol=1e-3)
     np.testing.assert_allclose(sol.v_mps, 30.0, atol=1e-6)
 
@@ -257,8 +257,8 @@ def _break_daqp(mpc: LinearMPC, mode: str) -> None:
 @pytest.mark.parametrize("mode", ["exitflag", "nan", "wrong_objective", "exception"])
 def test_forced_daqp_failure_falls_back_and_is_counted(mode: str) -> None:
     grade = np.linspace(0.0, 0.03, N)
-    reference = LinearMPC().solve(25.0, grade, 0.003)  # includes a violated soft bound
-    mpc = LinearMPC()
+    reference = LinearMPC(FORD_ESCAPE_2015).solve(25.0, grade, 0.003)  # includes a violated soft bound
+    mpc = LinearMPC(FORD_ESCAPE_2015)
     _break_daqp(mpc, mode)
     sol = mpc.solve(25.0, grade, 0.003)
     assert sol.fallback_used and sol.backend == "scipy" and sol.success
@@ -271,8 +271,8 @@ def test_forced_daqp_failure_falls_back_and_is_counted(mode: str) -> None:
 
 def test_an_unusable_warm_answer_is_solved_again_cold_before_the_fallback() -> None:
     grade = np.linspace(0.0, 0.03, N)
-    reference = LinearMPC().solve(25.0, grade, 0.003)
-    mpc = LinearMPC()
+    reference = LinearMPC(FORD_ESCAPE_2015).solve(25.0, grade, 0.003)
+    mpc = LinearMPC(FORD_ESCAPE_2015)
     real = mpc.primary._daqp
     models = []
 
@@ -289,7 +289,7 @@ def test_an_unusable_warm_answer_is_solved_again_cold_before_the_fallback() -> N
 
 
 def test_failure_of_every_backend_holds_speed_without_crashing() -> None:
-    mpc = LinearMPC(config=MPCConfig(fallback="none"))
+    mpc = LinearMPC(FORD_ESCAPE_2015, config=MPCConfig(fallback="none"))
     _break_daqp(mpc, "exitflag")
     grade = np.full(N, 0.02)
     sol = mpc.solve(30.0, grade, 0.003)
@@ -305,7 +305,7 @@ def test_failure_of_every_backend_holds_speed_without_crashing() -> None:
 def test_other_primary_backends_give_the_same_plan(solver: str) -> None:
     grade = rp1_grade()[700:700 + N]
     ref = shared_mpc().solve(31.0, grade, 0.002)
-    sol = LinearMPC(config=MPCConfig(solver=solver)).solve(31.0, grade, 0.002)
+    sol = LinearMPC(FORD_ESCAPE_2015, config=MPCConfig(solver=solver)).solve(31.0, grade, 0.002)
     assert sol.backend == solver and not sol.fallback_used
     np.testing.assert_allclose(sol.torque_nm, ref.torque_nm, atol=1e-6 * 250)
 
@@ -336,13 +336,13 @@ def test_invalid_solve_inputs_raise() -> None:
     with pytest.raises(ValueError):
         mpc.solve(30.0, np.full(N, np.nan), 0.002)
     with pytest.raises(ValueError):
-        LinearMPC(v_ref_mps=2.0)  # no positive lower bound with the 3 m/s band
+        LinearMPC(FORD_ESCAPE_2015, v_ref_mps=2.0)  # no positive lower bound with the 3 m/s band
     with pytest.raises(ValueError):
-        LinearMPC(config={"horizon": 10})
+        LinearMPC(FORD_ESCAPE_2015, config={"horizon": 10})
 
 
 def test_asymmetric_band() -> None:
-    mpc = LinearMPC(config=MPCConfig(v_band_mps=2.0, v_band_upper_mps=1.0))
+    mpc = LinearMPC(FORD_ESCAPE_2015, config=MPCConfig(v_band_mps=2.0, v_band_upper_mps=1.0))
     assert mpc.v_min_mps == 28.0 and mpc.v_max_mps == 31.0
     sol = mpc.solve(30.0, np.full(N, -0.04), 0.003)
     assert sol.v_mps.max() <= 31.0 + 1e-6
@@ -353,7 +353,7 @@ def test_the_paper_formulation_is_exactly_the_lmpc() -> None:
     from ecocruise.control import PaperFormulation, make_formulation
 
     law = make_formulation("paper").make_law(FORD_ESCAPE_2015, 30.0, MPCConfig())
-    ref = LinearMPC()
+    ref = LinearMPC(FORD_ESCAPE_2015)
     grade = rp1_grade()
     v = 30.0
     for k in range(5):

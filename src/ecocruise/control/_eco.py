@@ -86,7 +86,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..model import FORD_ESCAPE_2015, DriveMode, LinearModel, VehicleParams, equilibrium_torque_nm, linearize
+from ..model import DriveMode, LinearModel, VehicleParams, equilibrium_torque_nm, linearize
 from ._fuel_hull import (
     _G_PER_KG,
     FuelHull,
@@ -771,7 +771,7 @@ class EcoMPC(ValidatedQPSolver):
     the plan holds the measured speed (equilibrium torque on each previewed grade, clipped), as the LMPC.
     """
 
-    def __init__(self, params: VehicleParams = FORD_ESCAPE_2015, v_ref_mps: float = 30.0,
+    def __init__(self, params: VehicleParams, v_ref_mps: float = 30.0,
                  config: MPCConfig | None = None, settings: EcoSettings | None = None) -> None:
         self.params = params
         self.config = MPCConfig.for_vehicle(params) if config is None else config

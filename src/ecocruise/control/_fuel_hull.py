@@ -18,7 +18,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..model import (
-    FORD_ESCAPE_2015,
     S_PER_H,
     LinearModel,
     PolynomialFuelMap,
@@ -51,7 +50,7 @@ def _polynomial(params: VehicleParams) -> PolynomialFuelMap | None:
     return fm if isinstance(fm, PolynomialFuelMap) else None
 
 
-def best_efficiency_torque_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ESCAPE_2015,
+def best_efficiency_torque_nm(v_mps: ArrayLike, params: VehicleParams,
                               torque_cap_nm: float | None = None) -> np.ndarray:
     """Torque [Nm] of least fuel per unit torque at speed ``v_mps`` [m/s] (6th gear).
 
@@ -67,7 +66,7 @@ def best_efficiency_torque_nm(v_mps: ArrayLike, params: VehicleParams = FORD_ESC
     return params.fuel_map.best_efficiency_torque_nm(fuel_map_speed(v_mps, params), torque_cap_nm)
 
 
-def best_efficiency_torque_at_nm(v_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
+def best_efficiency_torque_at_nm(v_mps: float, params: VehicleParams,
                                  torque_cap_nm: float | None = None) -> float:
     """:func:`best_efficiency_torque_nm` at one speed [m/s], in scalar arithmetic where the map allows (every step)."""
     fm = params.fuel_map
@@ -556,7 +555,7 @@ def steady_cruise(params: VehicleParams, model: LinearModel, hull: FuelHull) -> 
                         ke_value_g_per_mj=float(1e6 * k_val / (mass * v0)), map_lambda_kg_s=map_lam)
 
 
-def nominal_lambda_kg_s(v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015, ds_m: float = 30.0,
+def nominal_lambda_kg_s(v_ref_mps: float, params: VehicleParams, ds_m: float = 30.0,
                         n_tangents: int = 3, torque_max_nm: float | None = None) -> float:
     """lambda0(Vref) [kg/s] of :func:`steady_cruise` for the default model at ``v_ref_mps`` [m/s]; ``torque_max_nm``
     None: the vehicle's peak torque (the eco MPC's hull bound, ``MPCConfig.for_vehicle``)."""

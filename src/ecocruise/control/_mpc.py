@@ -45,7 +45,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..model import FORD_ESCAPE_2015, LinearModel, VehicleParams, equilibrium_torque_nm, linearize
+from ..model import LinearModel, VehicleParams, equilibrium_torque_nm, linearize
 from ..model._vehicle import braking_torque_bound_nm
 from ._qp import CondensedLMPC, QPBackend, QPResult, SoftQP, checked_objective, condense
 from ._qp_fallback import BACKEND_NAMES, make_backend
@@ -389,7 +389,7 @@ class LinearMPC(ValidatedQPSolver):
     changes. See the module docstring for the problem and :mod:`ecocruise.control` for the exact QP.
     """
 
-    def __init__(self, params: VehicleParams = FORD_ESCAPE_2015, v_ref_mps: float = 30.0,
+    def __init__(self, params: VehicleParams, v_ref_mps: float = 30.0,
                  config: MPCConfig | None = None) -> None:
         self.params = params
         self.config = MPCConfig.for_vehicle(params) if config is None else config
