@@ -150,7 +150,7 @@ def test_features_align_with_positions_and_targets_with_inverse(built: tuple[Gam
         for i, kk in zip(rows, k, strict=True):
             np.testing.assert_array_equal(ds.X[i], feature_vector(road.preview(int(kk), N_PREVIEW).grade, v))
         # Recomputation through experiments.pretuned_gamma: the targets are its gammas at the same k.
-        pre = experiments.pretuned_gamma(road, v, dp_bounds=TINY.dp_bounds(v))
+        pre = experiments.pretuned_gamma(road, v, FORD_ESCAPE_2015, dp_bounds=TINY.dp_bounds(v))
         inv = pre.inverse
         expected_k = np.flatnonzero(inv.valid & (inv.status != InverseStatus.DEGENERATE)
                                     & (np.arange(p) + N_PREVIEW <= p))
@@ -255,7 +255,7 @@ def test_results_from_other_code_are_refused(tmp_path: Path, monkeypatch: pytest
 def test_cache_dir_follows_the_environment(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("ECOCRUISE_CACHE", str(tmp_path / "c"))
     assert dsm.cache_dir() == tmp_path / "c" and (tmp_path / "c").is_dir()
-    assert dsm.default_model_dir() == tmp_path / "c" / "model"
+    assert dsm.default_model_dir("paper", FORD_ESCAPE_2015) == tmp_path / "c" / "model"
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -389,6 +389,14 @@ def test_default_tuner_refuses_a_bad_explicit_model_dir(tmp_path: Path) -> None:
         default_tuner(tmp_path)
 
 
+def test_default_tuner_assumes_no_vehicle(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without a model directory, a vehicle or a spec (which carries one) it has no default model to pick."""
+    monkeypatch.setenv("ECOCRUISE_CACHE", str(tmp_path))
+    with pytest.raises(ValueError, match="vehicle"):
+        default_tuner(formulation="eco")
+    assert list(tmp_path.iterdir()) == []  # nothing trained, nothing written
+
+
 # ---------------------------------------------------------------------------------------------------
 # CLI
 # ---------------------------------------------------------------------------------------------------
@@ -512,7 +520,7 @@ def test_eco_tuner_is_kept_apart_and_refused_by_the_paper_controller(
         EcoATMPC(SimpleNamespace(n_preview=100, target="gamma", predict_one=lambda g, v: 1.0), params=FORD_ESCAPE_2015)
     EcoATMPC(loaded, params=FORD_ESCAPE_2015)
     monkeypatch.setenv("ECOCRUISE_CACHE", str(tmp_path / "cache"))
-    assert dsm.default_model_dir("eco") != dsm.default_model_dir("paper")
-    assert dsm.default_model_dir("eco").name == "model-eco"
+    assert dsm.default_model_dir("eco", FORD_ESCAPE_2015) != dsm.default_model_dir("paper", FORD_ESCAPE_2015)
+    assert dsm.default_model_dir("eco", FORD_ESCAPE_2015).name == "model-eco"
     with pytest.raises(ValueError, match="formulation"):
-        dsm.default_model_dir("fast")
+        dsm.default_model_dir("fast", FORD_ESCAPE_2015)

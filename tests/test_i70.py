@@ -42,7 +42,7 @@ def climb():
 
 
 def _ptmpc(road):  # noqa: ANN001, ANN202
-    pre = pretuned_gamma(road, V_REF, dp_bounds=_bounds())
+    pre = pretuned_gamma(road, V_REF, FORD_ESCAPE_2015, dp_bounds=_bounds())
     return PTMPC(pre.inverse.gamma, params=FORD_ESCAPE_2015)
 
 

@@ -196,7 +196,7 @@ def _dp_rp1_12km() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     road = RP1.segment(0.0, 12000.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        pre = pretuned_lambda(road, 30.0)
+        pre = pretuned_lambda(road, 30.0, FORD_ESCAPE_2015)
     return pre.dp.v_mps, pre.dp.torque_nm, road.grade
 
 
@@ -206,7 +206,7 @@ def test_dp_of_rp1_gives_lambda_near_the_nominal() -> None:
     road = RP1.segment(0.0, 12000.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        pre = pretuned_lambda(road, 30.0)
+        pre = pretuned_lambda(road, 30.0, FORD_ESCAPE_2015)
     s = pre.inverse.summary()
     nominal = nominal_lambda_kg_s(30.0, FORD_ESCAPE_2015)
     assert 0.9 * nominal < s["lambda_median_kg_s"] < 1.2 * nominal

@@ -168,10 +168,10 @@ def cache_dir() -> Path:
     return _user_cache_dir()
 
 
-def default_model_dir(formulation: str = "paper", vehicle: VehicleParams | None = None) -> Path:
-    """Where the default AT-MPC tuner of ``formulation`` for ``vehicle`` lives.
+def default_model_dir(formulation: str, vehicle: VehicleParams) -> Path:
+    """Where the default AT-MPC tuner of ``formulation`` ("paper" or "eco") for ``vehicle`` lives.
 
-    For the paper's vehicle (the default) ``cache_dir()/model`` for the paper's gamma and ``cache_dir()/model-eco``
+    For the paper's vehicle ``cache_dir()/model`` for the paper's gamma and ``cache_dir()/model-eco``
     for the eco formulation's relative price of time; for another vehicle ``model-<key>`` and ``model-<key>-eco``
     with its :func:`~ecocruise.model.vehicle_key` (a built-in's name, or ``custom-`` and a content hash), so
     that each vehicle has its own networks.
@@ -180,12 +180,12 @@ def default_model_dir(formulation: str = "paper", vehicle: VehicleParams | None 
     return _user_cache_dir() / model_dirname(formulation, vehicle)
 
 
-def model_dirname(formulation: str = "paper", vehicle: VehicleParams | None = None, base: str = "model") -> str:
+def model_dirname(formulation: str, vehicle: VehicleParams, base: str = "model") -> str:
     """``base``, ``-<vehicle key>`` unless the vehicle is the paper's, ``-<formulation>`` unless it is "paper"."""
     from ..model import vehicle_key
 
     name = base
-    if vehicle is not None and vehicle != FORD_ESCAPE_2015:
+    if vehicle != FORD_ESCAPE_2015:
         name += f"-{vehicle_key(vehicle)}"
     return name if formulation == "paper" else f"{name}-{formulation}"
 
@@ -375,7 +375,8 @@ def default_tuner(model_dir: str | os.PathLike | None = None, log: Callable[[str
         to be trained
     formulation : "paper" (gamma) or "eco" (lambda / lambda0); the default models are kept apart
         (:func:`default_model_dir`)
-    vehicle : whose default model (default the paper's vehicle); its training set is that vehicle's
+    vehicle : whose default model; its training set is that vehicle's. None: the vehicle of ``spec``; one of the
+        two is needed unless ``model_dir`` is given (no vehicle is assumed)
     executor, progress : as :func:`build_dataset`, for that training
 
     Returns
@@ -392,13 +393,15 @@ def default_tuner(model_dir: str | os.PathLike | None = None, log: Callable[[str
     wanted = target_of_formulation(formulation)
     if model_dir is not None:
         return GammaTuner.load(model_dir, expected_target=wanted)
-    target = default_model_dir(formulation, vehicle)
+    if vehicle is None and spec is None:
+        raise ValueError("default_tuner needs the vehicle whose default model it is (vehicle=, or a spec)")
+    veh = spec.params if vehicle is None else vehicle
+    target = default_model_dir(formulation, veh)
     if (target / "manifest.json").exists() or (target / "model.npz").exists():
         try:
             return GammaTuner.load(target, expected_target=wanted)
         except ValueError as exc:
             log(f"ecocruise: the default AT-MPC tuner in {target} is unusable ({exc}); retraining it")
-    veh = FORD_ESCAPE_2015 if vehicle is None else vehicle
     s = DatasetSpec(formulation=formulation, params=veh) if spec is None else spec
     if s.params != veh:
         raise ValueError(f"the training set is for the vehicle {s.params.name!r}, not {veh.name!r}")

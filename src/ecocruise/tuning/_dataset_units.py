@@ -28,7 +28,7 @@ import numpy as np
 
 from .._atomic import atomic_path
 from ..control import MPCConfig, MPCFormulation, make_formulation
-from ..model import FORD_ESCAPE_2015, Road, VehicleParams
+from ..model import Road, VehicleParams, builtin_vehicle
 from ..optimal import DPBounds, DPBoundsViolationWarning, DPGrid
 from ._inverse import InverseConfig
 from ._pretune import pretuned_weight
@@ -185,7 +185,7 @@ class DatasetSpec:
     road : built-in road name or road file (:func:`ecocruise.model.load_road`); the paper trains on ``trp``
     set_points_mps : speed set points [m/s] (the paper's six, 20-32 m/s with 25 and 30, by default)
     length_m : use only the first ``length_m`` metres of the road [m]; None: the whole road
-    params : vehicle model
+    params : vehicle model; default the built-in registry's paper vehicle, ``builtin_vehicle("paper-escape")``
     mpc_config : the MPC that will use the weights (its KKT system and speed band); None: the vehicle's defaults,
         :meth:`MPCConfig.for_vehicle(params) <ecocruise.control.MPCConfig.for_vehicle>`
     dp_grid : DP discretization
@@ -202,7 +202,7 @@ class DatasetSpec:
     road: str = "trp"
     set_points_mps: tuple[float, ...] = DEFAULT_SET_POINTS_MPS
     length_m: float | None = None
-    params: VehicleParams = FORD_ESCAPE_2015
+    params: VehicleParams = field(default_factory=lambda: builtin_vehicle("paper-escape"))
     mpc_config: MPCConfig | None = None
     dp_grid: DPGrid = field(default_factory=DPGrid)
     inverse_config: object = None

@@ -62,7 +62,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.optimize import lsq_linear
 
 from ..control import LinearMPC, MPCConfig
-from ..model import FORD_ESCAPE_2015, LinearModel, Road, VehicleParams
+from ..model import LinearModel, Road, VehicleParams
 from ..optimal import DPBounds, DPGrid, DPSolution, solve_dp
 
 __all__ = ["InverseStatus", "InverseConfig", "KKTStructure", "WindowFit", "InverseResult", "fit_window",
@@ -477,7 +477,7 @@ class PretunedGamma:
     inverse: InverseResult
 
 
-def pretuned_gamma(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
+def pretuned_gamma(road: Road, v_ref_mps: float, params: VehicleParams,
                    mpc_config: MPCConfig | None = None, dp: DPSolution | None = None,
                    dp_bounds: DPBounds | None = None, dp_grid: DPGrid | None = None,
                    inverse_config: InverseConfig | None = None, dp_method: str = "lagrange") -> PretunedGamma:

@@ -81,7 +81,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.optimize import lsq_linear
 
 from ..control import CondensedEco, EcoFormulation, EcoMPC, EcoSettings, MPCConfig, eco_formulation, plan_torque_max_nm
-from ..model import FORD_ESCAPE_2015, Road, VehicleParams
+from ..model import Road, VehicleParams
 from ..optimal import DPBounds, DPGrid, DPSolution, solve_dp
 from ._inverse import InverseStatus
 
@@ -733,7 +733,7 @@ class PretunedLambda:
             raise ValueError(f"inverse must be an InverseLambdaResult, got {type(self.inverse).__name__}")
 
 
-def eco_dp_bounds(v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015, config: MPCConfig | None = None,
+def eco_dp_bounds(v_ref_mps: float, params: VehicleParams, config: MPCConfig | None = None,
                   formulation: EcoFormulation | str | None = None, **around: float) -> DPBounds:
     """The DP bounds whose optimum the eco QP at ``v_ref_mps`` [m/s] is inverted against: :meth:`DPBounds.around`
     the set point, with the QP's torque bounds (the upper one its climbing bound,
@@ -746,7 +746,7 @@ def eco_dp_bounds(v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015, co
                            cap_below_band=not settings.climb_torque, **around)
 
 
-def pretuned_lambda(road: Road, v_ref_mps: float, params: VehicleParams = FORD_ESCAPE_2015,
+def pretuned_lambda(road: Road, v_ref_mps: float, params: VehicleParams,
                     mpc_config: MPCConfig | None = None, formulation: EcoFormulation | str | None = None,
                     dp: DPSolution | None = None, dp_bounds: DPBounds | None = None, dp_grid: DPGrid | None = None,
                     inverse_config: EcoInverseConfig | None = None, dp_method: str = "lagrange") -> PretunedLambda:
