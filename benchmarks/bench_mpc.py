@@ -9,10 +9,11 @@ import argparse
 import json
 
 from ecocruise.evaluation import main
+from ecocruise.model import FORD_ESCAPE_2015
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=500)
     parser.add_argument("--no-ipopt", action="store_true", help="skip the CasADi + IPOPT comparison")
     args = parser.parse_args()
-    print(json.dumps(main(args.steps, ipopt=not args.no_ipopt), indent=2))
+    print(json.dumps(main(args.steps, ipopt=not args.no_ipopt, params=FORD_ESCAPE_2015), indent=2))

@@ -376,15 +376,16 @@ def cmd_crosscheck(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise ValueError(str(exc).splitlines()[0]) from None
     from .._json import jsonable
-    from ..model import load_road
+    from ..model import builtin_vehicle, load_road
 
     runs = _crosscheck_runs(args.runs)
+    paper = builtin_vehicle("paper-escape")  # FASTSim's Escape is matched to the paper's car, whose runs these are
     vehicle_path = args.fastsim_vehicle or cc.default_vehicle_path()
     if vehicle_path is None or not Path(vehicle_path).is_file():
         raise ValueError(f"FASTSim vehicle file {vehicle_path or cc.VEHICLE_FILE_NAME} not found (give "
                          "--fastsim-vehicle FILE)")
     base = cc.shipped_vehicle(vehicle_path)
-    vehicle = cc.matched_vehicle(base) if args.vehicle == "matched" else base
+    vehicle = cc.matched_vehicle(base, paper) if args.vehicle == "matched" else base
     by_road: dict[tuple[str, float, float | None], list[tuple[Path, dict[str, Any]]]] = {}
     for csv, meta in runs:
         key = (str(meta["road_input"]), float(meta.get("ds_m", 30.0)), meta.get("smooth_window_m"))
@@ -396,7 +397,8 @@ def cmd_crosscheck(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise ValueError(f"{group[0][0]}: its road {source!r} cannot be loaded again ({exc})") from None
         traces = [cc.SpeedTrace.from_csv(csv, float(meta["v_ref_mps"]), controller=str(meta.get("controller")),
-                                         road_name=road.name, eval_margin_m=float(meta.get("eval_margin_m", 3000.0)))
+                                         road_name=road.name, eval_margin_m=float(meta.get("eval_margin_m", 3000.0)),
+                                         params=paper)
                   for csv, meta in group]
         _log(args, f"ecocruise: FASTSim ({args.vehicle} vehicle) on {road.name}: {len(traces)} runs")
         try:

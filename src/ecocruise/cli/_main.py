@@ -77,13 +77,13 @@ def _check_output_path(path: str | None, flag: str, folder: bool) -> None:
         raise ValueError(f"{flag} {path}: {target} is not writable")
 
 
-def _check_set_point(v_ref_mps: float, vehicle=None) -> None:  # noqa: ANN001
+def _check_set_point(v_ref_mps: float, vehicle) -> None:  # noqa: ANN001
     """A set point must be positive and one the vehicle can hold on the flat (else one error line, exit 2)."""
-    from ..model import FORD_ESCAPE_2015, max_sustained_speed_mps
+    from ..model import max_sustained_speed_mps
 
     if v_ref_mps <= 0:
         raise ValueError(f"--v-ref must be a positive speed [m/s], got {v_ref_mps:g}")
-    top = max_sustained_speed_mps(FORD_ESCAPE_2015 if vehicle is None else vehicle)
+    top = max_sustained_speed_mps(vehicle)
     if v_ref_mps > top:
         raise ValueError(f"--v-ref {v_ref_mps:g} m/s is above the {top:.1f} m/s the vehicle can sustain on the flat "
                          "in any gear")
@@ -199,7 +199,11 @@ def _main(argv: Sequence[str] | None) -> int:
 
             args.vehicles_params = [_with_coast_model(args, load_vehicle(v)) for v in args.vehicle_specs or []]
             vehicles = args.vehicles_params
-        for veh in vehicles or [None]:
+        if not vehicles:
+            from ..model import builtin_vehicle
+
+            vehicles = [builtin_vehicle("paper-escape")]  # a command without a vehicle checks the paper's
+        for veh in vehicles:
             if isinstance(getattr(args, "v_ref", None), float):
                 _check_set_point(args.v_ref, veh)
             for v in getattr(args, "v_refs", None) or []:

@@ -8,12 +8,12 @@ imports the configuration and none imports another back.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..control import MPCConfig
-from ..model import FORD_ESCAPE_2015, VehicleParams
+from ..model import VehicleParams, builtin_vehicle
 
 __all__ = ["FORMULATIONS", "PAPER_STEP_MS", "ClaimCriteria", "ReproduceConfig", "QUICK_ROAD_LENGTH_M",
            "QUICK_MODEL_DIRNAME"]
@@ -121,8 +121,9 @@ class ReproduceConfig:
         where a road cannot be driven inside it
     crosscheck : "fastsim" drives every run of the grid through NREL FASTSim as well
         (:mod:`ecocruise.interop`, the matched vehicle) and reports both models' savings; None (default) skips it
-    vehicle : the vehicle of the whole run (DP, MPCs, plant, the networks' training sets); default the paper's
-        (:mod:`ecocruise.model` loads others from vehicle files)
+    vehicle : the vehicle of the whole run (DP, MPCs, plant, the networks' training sets); default the built-in
+        registry's paper vehicle, ``builtin_vehicle("paper-escape")`` (:mod:`ecocruise.model` loads others from
+        vehicle files)
     """
 
     n_gammas: int = 8
@@ -149,7 +150,7 @@ class ReproduceConfig:
     dp_method: str = "lagrange"
     crosscheck: str | None = None
     dp_speed_halfwidth_mps: float = 3.0
-    vehicle: VehicleParams = FORD_ESCAPE_2015
+    vehicle: VehicleParams = field(default_factory=lambda: builtin_vehicle("paper-escape"))
 
     def __post_init__(self) -> None:
         if not isinstance(self.vehicle, VehicleParams):

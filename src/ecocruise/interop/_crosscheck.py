@@ -407,7 +407,7 @@ def fastsim_fuel(trace: SimResult | SpeedTrace, road: Road, vehicle: FastsimVehi
     """
     t0 = time.perf_counter()
     tr = as_trace(trace)
-    veh = matched_vehicle() if vehicle is None else vehicle
+    veh = matched_vehicle(params=FORD_ESCAPE_2015) if vehicle is None else vehicle
     if not (math.isfinite(trace_miss_tol_mps) and trace_miss_tol_mps > 0):
         raise ValueError(f"trace_miss_tol_mps must be positive, got {trace_miss_tol_mps!r}")
     if tr.position_m[0] < -1e-9 or tr.position_m[-1] > road.length_m + 1e-6:
@@ -612,7 +612,7 @@ def crosscheck(runs: Iterable[SimResult | SpeedTrace], road: Road, vehicle: Fast
     labels = [t.label for t in traces]
     if len(set(labels)) != len(labels):
         raise ValueError(f"runs must be distinct (controller, set point) pairs, got {labels}")
-    veh = matched_vehicle() if vehicle is None else vehicle
+    veh = matched_vehicle(params=FORD_ESCAPE_2015) if vehicle is None else vehicle
     fs_runs = [fastsim_fuel(t, road, veh, **fastsim_options) for t in traces]
     is_ref = [t.controller.lower() == reference.lower() for t in traces]
     ref_idx = [i for i, r in enumerate(is_ref) if r]
@@ -678,7 +678,7 @@ def fastsim_crosschecks(roads: tuple[RoadExperiment, ...], say) -> dict[str, dic
     if path is None:
         raise ValueError(f"--crosscheck fastsim: the FASTSim vehicle {VEHICLE_FILE_NAME} was not found (set "
                          f"${VEHICLE_PATH_ENV})")
-    vehicle = matched_vehicle(shipped_vehicle(path))
+    vehicle = matched_vehicle(shipped_vehicle(path), FORD_ESCAPE_2015)
     out: dict[str, dict[str, object]] = {}
     for ex in roads:
         sims = [r.sim for r in ex.pi_runs if r.sim is not None]
