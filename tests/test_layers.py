@@ -140,3 +140,107 @@ def test_the_examples_import_what_exists(path: Path) -> None:
             for a in node.names:
                 if a.name.startswith("ecocruise"):
                     importlib.import_module(a.name)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The vehicle is always passed: no default vehicle below the evaluation layer
+# ---------------------------------------------------------------------------------------------------
+
+#: The layers whose functions and dataclasses take the vehicle without a default.
+NO_VEHICLE_DEFAULT_LAYERS = ("model", "plant", "optimal", "control", "tuning")
+#: Modules not checked yet.
+NO_VEHICLE_DEFAULT_EXCLUDED = {
+    "ecocruise.control._controllers",  # the controllers' defaults: see the composition work
+}
+#: The configuration fields, built with no arguments, whose default is the built-in registry's paper vehicle
+#: (``field(default_factory=...)`` reading ``builtin_vehicle("paper-escape")``); a factory anywhere else fails.
+REGISTRY_DEFAULTS = {("ecocruise.tuning._dataset_units", "DatasetSpec", "params")}
+#: Calls that build a built-in vehicle (``VehicleParams()`` is the paper's car).
+_VEHICLE_BUILDERS = {"VehicleParams", "ford_escape_2015", "builtin_vehicle", "load_vehicle"}
+
+
+def _name(node: ast.AST) -> str | None:
+    """The name a Name or an Attribute ends with (``FORD_ESCAPE_2015``, ``model.FORD_ESCAPE_2015``)."""
+    return node.id if isinstance(node, ast.Name) else node.attr if isinstance(node, ast.Attribute) else None
+
+
+def _names_a_vehicle(expr: ast.AST) -> bool:
+    """Whether ``expr`` mentions ``FORD_ESCAPE_2015`` or calls a builder of a built-in vehicle, at any depth."""
+    return any(_name(n) == "FORD_ESCAPE_2015" or (isinstance(n, ast.Call) and _name(n.func) in _VEHICLE_BUILDERS)
+               for n in ast.walk(expr))
+
+
+def _reads_the_registry(factory: ast.AST) -> bool:
+    """Whether a ``default_factory`` builds its vehicle with ``builtin_vehicle`` and names no constant."""
+    nodes = list(ast.walk(factory))
+    return (any(isinstance(n, ast.Call) and _name(n.func) == "builtin_vehicle" for n in nodes)
+            and not any(_name(n) == "FORD_ESCAPE_2015" for n in nodes))
+
+
+def _vehicle_defaults(tree: ast.AST, module: str) -> list[str]:
+    """``module:line what`` for every default of a function (lambdas included) or a class field that is a vehicle."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+            a = node.args
+            named = a.posonlyargs + a.args
+            pairs = [*zip(named[len(named) - len(a.defaults):], a.defaults, strict=True),
+                     *((k, d) for k, d in zip(a.kwonlyargs, a.kw_defaults, strict=True) if d is not None)]
+            name = getattr(node, "name", "<lambda>")
+            found += [f"{module}:{d.lineno} {name}({arg.arg}=...)" for arg, d in pairs if _names_a_vehicle(d)]
+        elif isinstance(node, ast.ClassDef):
+            for stmt in node.body:
+                if not (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name) and stmt.value):
+                    continue
+                value = stmt.value
+                keywords = value.keywords if isinstance(value, ast.Call) and _name(value.func) == "field" else []
+                factory = [k.value for k in keywords if k.arg == "default_factory"]
+                if factory and (module, node.name, stmt.target.id) in REGISTRY_DEFAULTS:
+                    rest = [k.value for k in keywords if k.arg != "default_factory"]
+                    if _reads_the_registry(factory[0]) and not any(_names_a_vehicle(v) for v in rest):
+                        continue  # the sanctioned registry default of a configuration object
+                # a builder itself as the factory (``default_factory=VehicleParams``) builds a built-in too
+                if _names_a_vehicle(value) or any(_name(f) in _VEHICLE_BUILDERS for f in factory):
+                    found.append(f"{module}:{stmt.lineno} {node.name}.{stmt.target.id}")
+    return found
+
+
+def test_no_function_or_dataclass_below_the_evaluation_layer_defaults_to_a_vehicle() -> None:
+    """A call that forgets the vehicle must fail, not compute with the paper's car: no function or dataclass field in
+    the model, plant, optimal, control or tuning layers defaults to ``FORD_ESCAPE_2015`` or builds a built-in
+    vehicle as its default. The built-ins live in one registry (:func:`ecocruise.model.builtin_vehicle`) that the CLI
+    and the configurations read."""
+    found = []
+    for module, path in MODULES.items():
+        if _layer(module) in NO_VEHICLE_DEFAULT_LAYERS and module not in NO_VEHICLE_DEFAULT_EXCLUDED:
+            found += _vehicle_defaults(ast.parse(path.read_text()), module)
+    assert found == []
+
+
+def test_the_vehicle_default_check_sees_each_form() -> None:
+    """The check itself: every form of a vehicle default is seen, a required vehicle or a None is not."""
+    src = """
+def a(v, params=FORD_ESCAPE_2015): ...
+def b(v, *, vehicle=model.FORD_ESCAPE_2015): ...
+def c(v, converter=FORD_ESCAPE_2015.powertrain.converter): ...
+def d(v, params=VehicleParams()): ...
+def e(v, params=builtin_vehicle("paper-escape")): ...
+f = lambda v, params=FORD_ESCAPE_2015: v
+def ok(v, params, grade=0.0, vehicle=None, *, plant=None): ...
+@dataclass
+class Spec:
+    params: VehicleParams = FORD_ESCAPE_2015
+    other: VehicleParams = field(default_factory=lambda: builtin_vehicle("paper-escape"))
+    plain: VehicleParams
+"""
+    found = {f.split(" ", 1)[1] for f in _vehicle_defaults(ast.parse(src), "m")}
+    assert found == {"a(params=...)", "b(vehicle=...)", "c(converter=...)", "d(params=...)", "e(params=...)",
+                     "<lambda>(params=...)", "Spec.params", "Spec.other"}
+    # The registry's factory is a default only where a configuration is allowed one.
+    registry = "field(default_factory=lambda: builtin_vehicle('paper-escape'))"
+    config = f"class DatasetSpec:\n    params: VehicleParams = {registry}\n"
+    assert _vehicle_defaults(ast.parse(config), "ecocruise.tuning._dataset_units") == []
+    assert _vehicle_defaults(ast.parse(config), "ecocruise.tuning._other") != []
+    for other in ("FORD_ESCAPE_2015", "field(default_factory=lambda: FORD_ESCAPE_2015)",
+                  "field(default_factory=VehicleParams)"):
+        assert _vehicle_defaults(ast.parse(config.replace(registry, other)), "ecocruise.tuning._dataset_units") != []
