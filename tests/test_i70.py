@@ -10,12 +10,15 @@ import pytest
 from ecocruise.control import LMPC, PI, PTMPC, DPReplay, simulate
 from ecocruise.model import FORD_ESCAPE_2015, load_road
 from ecocruise.optimal import DPBounds, solve_dp
+from ecocruise.plant import PlantParams
 from ecocruise.tuning import pretuned_gamma
 
 I70 = Path(__file__).resolve().parents[2] / "shared" / "roads" / "i70_golden_to_vail.csv"
 pytestmark = pytest.mark.skipif(not I70.is_file(), reason="../shared/roads is absent (a user's clone)")
 
 V_REF = 25.0
+#: The plant of the paper's vehicle (the DP replay carries none).
+PLANT = PlantParams(vehicle=FORD_ESCAPE_2015)
 
 
 def _bounds() -> DPBounds:
@@ -39,15 +42,16 @@ def climb():
 
 
 def _ptmpc(road):  # noqa: ANN001, ANN202
-    pre = pretuned_gamma(road, V_REF, dp_bounds=_bounds())
+    pre = pretuned_gamma(road, V_REF, FORD_ESCAPE_2015, dp_bounds=_bounds())
     return PTMPC(pre.inverse.gamma, params=FORD_ESCAPE_2015)
 
 
 @pytest.mark.parametrize("make", [lambda r: PI(), lambda r: LMPC(0.003, params=FORD_ESCAPE_2015),
-                                  lambda r: DPReplay(solve_dp(r, V_REF, bounds=_bounds()).torque_nm), _ptmpc],
+                                  lambda r: DPReplay(solve_dp(r, V_REF, FORD_ESCAPE_2015, bounds=_bounds()).torque_nm),
+                                  _ptmpc],
                          ids=["pi", "lmpc", "dp", "ptmpc"])
 def test_controllers_complete_the_climb(climb, make):
-    _check(simulate(climb, make(climb), V_REF))
+    _check(simulate(climb, make(climb), V_REF, plant_params=PLANT))
 
 
 @pytest.mark.slow
@@ -55,8 +59,8 @@ def test_controllers_complete_the_climb(climb, make):
 def test_controllers_complete_whole_i70(kind):
     road = load_road(I70)
     ctrl = {"pi": PI(), "lmpc": LMPC(0.003, params=FORD_ESCAPE_2015)}.get(kind) \
-        or DPReplay(solve_dp(road, V_REF, bounds=_bounds()).torque_nm)
-    _check(simulate(road, ctrl, V_REF))
+        or DPReplay(solve_dp(road, V_REF, FORD_ESCAPE_2015, bounds=_bounds()).torque_nm)
+    _check(simulate(road, ctrl, V_REF, plant_params=PLANT))
 
 
 @pytest.mark.slow

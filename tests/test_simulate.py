@@ -15,6 +15,10 @@ from ecocruise.model import (
     mpg_us,
     synthetic_road,
 )
+from ecocruise.plant import PlantParams
+
+#: The plant of the paper's vehicle, for the controllers that carry no vehicle (the DP replay, scripted drivers).
+PLANT = PlantParams(vehicle=FORD_ESCAPE_2015)
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +63,7 @@ def test_energy_audit_closes(pi_gentle):
 def test_fuel_rate_on_flat_matches_map():
     flat = Road("flat", 30.0, np.zeros(200))
     t0 = float(equilibrium_torque_nm(30.0, 0.0, FORD_ESCAPE_2015))
-    res = simulate(flat, DPReplay(np.full(200, t0)), 30.0)
+    res = simulate(flat, DPReplay(np.full(200, t0)), 30.0, plant_params=PLANT)
     np.testing.assert_allclose(res.v_mps, 30.0, atol=0.01)
     assert np.median(res.fuel_rate_kg_h) == pytest.approx(4.52, abs=0.01)
 
@@ -93,7 +97,13 @@ def test_bad_set_point_rejected(gentle):
 
 def test_dp_replay_length_checked(gentle):
     with pytest.raises(ValueError, match="segments"):
-        simulate(gentle, DPReplay(np.zeros(10)), 30.0)
+        simulate(gentle, DPReplay(np.zeros(10)), 30.0, plant_params=PLANT)
+
+
+def test_a_controller_without_a_vehicle_needs_the_plant(gentle):
+    """The DP replay carries no vehicle: the plant is not guessed (it once fell back to the paper's car)."""
+    with pytest.raises(ValueError, match="plant_params"):
+        simulate(gentle, DPReplay(np.zeros(gentle.n_segments)), 30.0)
 
 
 def test_rp1_pi_completes():
@@ -129,7 +139,7 @@ def test_ke_correction_credits_exactly_k_times_the_energy_stored():
     # A run that ends 1 m/s faster than it started has k*dE of its fuel still in the vehicle.
     assert corr == pytest.approx(-k * de, rel=1e-12)
     assert fuel_ke == pytest.approx(1.0 - k * de, rel=1e-12)
-    assert float(kinetic_energy_j(31.0) - kinetic_energy_j(30.0)) == pytest.approx(de, rel=1e-12)
+    assert float(kinetic_energy_j(31.0, p) - kinetic_energy_j(30.0, p)) == pytest.approx(de, rel=1e-12)
     # Ending slower than the start is charged for the energy spent; ending at the start speed changes nothing.
     assert ke_corrected_fuel_kg(1.0, 30.0, 29.0, 30.0, p)[1] > 0
     assert ke_corrected_fuel_kg(1.0, 30.0, 30.0, 30.0, p)[0] == 1.0
@@ -141,8 +151,8 @@ def test_run_metrics_carry_the_ke_correction(pi_gentle):
     m = pi_gentle.metrics
     assert m.v_start_mps == pi_gentle.v_mps[0]
     assert m.v_end_mps == pi_gentle.v_mps[pi_gentle.n_eval]
-    k = float(marginal_fuel_kg_per_j(30.0))
-    de = float(kinetic_energy_j(m.v_end_mps) - kinetic_energy_j(m.v_start_mps))
+    k = float(marginal_fuel_kg_per_j(30.0, FORD_ESCAPE_2015))
+    de = float(kinetic_energy_j(m.v_end_mps, FORD_ESCAPE_2015) - kinetic_energy_j(m.v_start_mps, FORD_ESCAPE_2015))
     assert m.ke_factor_kg_per_j == k
     assert m.ke_correction_kg == pytest.approx(-k * de, rel=1e-12, abs=1e-15)
     assert m.fuel_ke_kg == pytest.approx(m.fuel_kg - k * de, rel=1e-12)
@@ -174,7 +184,7 @@ class _CoastAtTheEnd:
 
 def test_a_final_coast_down_costs_the_same_after_the_ke_correction(gentle, pi_gentle):
     m_pi = pi_gentle.metrics
-    coast = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 90.0), 30.0)
+    coast = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 90.0), 30.0, plant_params=PLANT)
     m_c = coast.metrics
     assert m_c.v_end_mps < m_pi.v_end_mps - 1.0  # it did coast down, by 1.5 m/s
     raw = abs(m_c.fuel_kg - m_pi.fuel_kg) / m_pi.fuel_kg
@@ -183,7 +193,7 @@ def test_a_final_coast_down_costs_the_same_after_the_ke_correction(gentle, pi_ge
     assert corrected < 0.001  # rolling free exchanges kinetic energy for road load: the corrected fuel agrees
     # In gear with the injection cut the engine's drag wastes part of that energy: the correction charges it
     # (+0.2 % measured).
-    cut = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 90.0, mode=1), 30.0).metrics
+    cut = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 90.0, mode=1), 30.0, plant_params=PLANT).metrics
     assert cut.v_end_mps < m_c.v_end_mps - 0.2
     assert cut.fuel_ke_kg > m_pi.fuel_ke_kg * 1.001
 
@@ -194,7 +204,7 @@ def test_a_longer_coast_down_agrees_at_equal_average_speed(gentle, pi_gentle):
     from ecocruise.evaluation import fit_pi_line
 
     m_pi = pi_gentle.metrics
-    m_c = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 150.0), 30.0).metrics
+    m_c = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 150.0), 30.0, plant_params=PLANT).metrics
     runs = [simulate(gentle, PI(), v).metrics for v in (29.0, 29.5, 30.5, 31.0)] + [m_pi]
     line = fit_pi_line(np.array([m.avg_speed_mps for m in runs]), np.array([m.avg_speed_mps for m in runs]),
                        np.array([1000.0 * m.fuel_ke_kg / m.distance_m for m in runs]))
@@ -273,10 +283,10 @@ def test_mode_metrics_add_up_and_count_the_plants_modes():
                 return ControlOutput(torque_nm=-40.0, mode=int(DriveMode.CUT))
             if 80 <= k < 85:
                 return ControlOutput(torque_nm=-150.0)
-            return ControlOutput(torque_nm=float(equilibrium_torque_nm(obs.v_mps, 0.0)) + 40.0)
+            return ControlOutput(torque_nm=float(equilibrium_torque_nm(obs.v_mps, 0.0, FORD_ESCAPE_2015)) + 40.0)
 
     road = Road(name="flat", ds_m=30.0, grade=np.zeros(300))
-    res = simulate(road, Scripted(), 28.0)
+    res = simulate(road, Scripted(), 28.0, plant_params=PLANT)
     m = res.metrics
     assert m.drive_distance_m + m.cut_distance_m + m.neutral_distance_m == pytest.approx(m.distance_m, rel=1e-12)
     assert m.neutral_distance_m == pytest.approx(20 * 30.0, abs=45.0)     # the re-engagement counts as neutral
