@@ -17,8 +17,8 @@ v_ref = 25.0  # set point [m/s]
 dp = solve_dp(road, v_ref, FORD_ESCAPE_2015)  # global fuel optimum (paper section 4)
 lag = FORD_ESCAPE_2015.powertrain.torque_time_constant_s  # the replay compensates the engine's torque lag
 plant = PlantParams(vehicle=FORD_ESCAPE_2015)  # the DP replay carries no vehicle: the plant says which
-controllers = (PI(), EcoLMPC(params=FORD_ESCAPE_2015), LMPC(gamma=0.003, params=FORD_ESCAPE_2015),
-               DPReplay(dp.torque_nm, lag_s=lag))
+car = FORD_ESCAPE_2015
+controllers = (PI(params=car), EcoLMPC(params=car), LMPC(gamma=0.003, params=car), DPReplay(dp.torque_nm, lag_s=lag))
 for controller in controllers:
     m = simulate(road, controller, v_ref, plant_params=plant).metrics  # closed loop on the nonlinear plant
     print(f"{controller.name:18s} {m.avg_speed_mps:6.2f} m/s  {1000 * m.fuel_ke_kg:6.1f} g KE-corrected  "

@@ -16,7 +16,8 @@ from ecocruise.tuning import default_tuner
 road = load_road("rp1").segment(0, 15_000)  # 15 km of rp1; the episode covers the first 12 km (3-km preview)
 env = gymnasium.make("ecocruise/EcoCruise-v0", roads=road, v_ref_mps=30.0)
 network = default_tuner(formulation="eco", vehicle=FORD_ESCAPE_2015)  # trained on first use
-for controller in (PI(), EcoLMPC(params=FORD_ESCAPE_2015), EcoATMPC(network, params=FORD_ESCAPE_2015)):
+car = FORD_ESCAPE_2015
+for controller in (PI(params=car), EcoLMPC(params=car), EcoATMPC(network, params=car)):
     run = run_policy(env, controller, seed=0)  # the controller acts on the env's state, substeps as in simulate
     print(f"{run.policy:8s} {run.distance_m / 1000:5.1f} km  fuel {1000 * run.fuel_kg:6.1f} g "
           f"(KE-corrected {1000 * run.fuel_ke_kg:6.1f} g)  avg speed {run.avg_speed_mps:5.2f} m/s  "

@@ -53,7 +53,7 @@ def rp1_13km():
 def rp1_runs(rp1_13km, vehicle_path):  # noqa: ARG001 - only worth simulating with FASTSim there
     from ecocruise.control import PI, EcoLMPC, simulate
 
-    runs = {f"PI @ {v:g} m/s": simulate(rp1_13km, PI(), v) for v in (23.0, 25.0, 27.0)}
+    runs = {f"PI @ {v:g} m/s": simulate(rp1_13km, PI(params=FORD_ESCAPE_2015), v) for v in (23.0, 25.0, 27.0)}
     runs["Eco-MPC @ 25 m/s"] = simulate(rp1_13km, EcoLMPC(params=FORD_ESCAPE_2015), 25.0)
     return runs
 

@@ -138,7 +138,8 @@ def _at_eco_mpc(tuners):  # noqa: ANN202
     return EcoATMPC(tuners["eco"], params=FORD_ESCAPE_2015)
 
 
-@pytest.mark.parametrize("make", [PI, lambda: EcoLMPC(params=FORD_ESCAPE_2015), _at_mpc, _at_eco_mpc],
+@pytest.mark.parametrize("make", [lambda: PI(params=FORD_ESCAPE_2015), lambda: EcoLMPC(params=FORD_ESCAPE_2015),
+                                  _at_mpc, _at_eco_mpc],
                          ids=["PI", "Eco-MPC", "AT-MPC", "AT-Eco-MPC"])
 def test_controller_through_env_matches_simulate(road6, make, request):
     if make in (_at_mpc, _at_eco_mpc):

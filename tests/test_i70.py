@@ -46,7 +46,7 @@ def _ptmpc(road):  # noqa: ANN001, ANN202
     return PTMPC(pre.inverse.gamma, params=FORD_ESCAPE_2015)
 
 
-@pytest.mark.parametrize("make", [lambda r: PI(), lambda r: LMPC(0.003, params=FORD_ESCAPE_2015),
+@pytest.mark.parametrize("make", [lambda r: PI(params=FORD_ESCAPE_2015), lambda r: LMPC(0.003, params=FORD_ESCAPE_2015),
                                   lambda r: DPReplay(solve_dp(r, V_REF, FORD_ESCAPE_2015, bounds=_bounds()).torque_nm),
                                   _ptmpc],
                          ids=["pi", "lmpc", "dp", "ptmpc"])
@@ -58,7 +58,7 @@ def test_controllers_complete_the_climb(climb, make):
 @pytest.mark.parametrize("kind", ["pi", "lmpc", "dp"])
 def test_controllers_complete_whole_i70(kind):
     road = load_road(I70)
-    ctrl = {"pi": PI(), "lmpc": LMPC(0.003, params=FORD_ESCAPE_2015)}.get(kind) \
+    ctrl = {"pi": PI(params=FORD_ESCAPE_2015), "lmpc": LMPC(0.003, params=FORD_ESCAPE_2015)}.get(kind) \
         or DPReplay(solve_dp(road, V_REF, FORD_ESCAPE_2015, bounds=_bounds()).torque_nm)
     _check(simulate(road, ctrl, V_REF, plant_params=PLANT))
 

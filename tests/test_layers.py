@@ -148,10 +148,8 @@ def test_the_examples_import_what_exists(path: Path) -> None:
 
 #: The layers whose functions and dataclasses take the vehicle without a default.
 NO_VEHICLE_DEFAULT_LAYERS = ("model", "plant", "optimal", "control", "tuning")
-#: Modules not checked yet.
-NO_VEHICLE_DEFAULT_EXCLUDED = {
-    "ecocruise.control._controllers",  # the controllers' defaults: see the composition work
-}
+#: Modules not checked (none: every module of those layers is).
+NO_VEHICLE_DEFAULT_EXCLUDED: set[str] = set()
 #: The configuration fields, built with no arguments, whose default is the built-in registry's paper vehicle
 #: (``field(default_factory=...)`` reading ``builtin_vehicle("paper-escape")``); a factory anywhere else fails.
 REGISTRY_DEFAULTS = {("ecocruise.tuning._dataset_units", "DatasetSpec", "params")}

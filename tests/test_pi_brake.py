@@ -31,11 +31,11 @@ CAR_HILL_BEFORE = {"fuel_kg": 0.25537427720030365, "fuel_ke_kg": 0.2553753986358
 
 
 def test_no_offset_is_the_pi_without_one_bit_for_bit():
-    default = simulate(CAR_HILL, PI(), 30.0)
+    default = simulate(CAR_HILL, PI(params=FORD_ESCAPE_2015), 30.0)
     explicit = PIGains(kp_nm_per_mps=100.0, ki_nm_per_m=15.0, torque_min_nm=-250.0, torque_max_nm=None,
                        brake_offset_mps=0.0)
     assert PIGains.for_vehicle(FORD_ESCAPE_2015) == explicit
-    run = simulate(CAR_HILL, PI(gains=explicit), 30.0)
+    run = simulate(CAR_HILL, PI(gains=explicit, params=FORD_ESCAPE_2015), 30.0)
     for name in ("v_mps", "time_s", "torque_request_nm", "brake_force_n", "fuel_kg_cum", "fuel_cut_s", "mode"):
         assert np.array_equal(getattr(run, name), getattr(default, name)), name
     # And the figures of the code before (another machine's floating point may differ in the last bits).

@@ -28,7 +28,7 @@ def gentle() -> Road:
 
 @pytest.fixture(scope="module")
 def pi_gentle(gentle):
-    return simulate(gentle, PI(), 30.0)
+    return simulate(gentle, PI(params=FORD_ESCAPE_2015), 30.0)
 
 
 def test_pi_holds_set_speed_on_gentle_grades(pi_gentle):
@@ -79,7 +79,8 @@ def test_anti_windup_limits_integrator():
     # A long steep climb saturates a PI capped at 6th gear's full load: after the climb it must not overshoot far
     # (integrator frozen).
     grade = np.concatenate([np.zeros(50), np.full(150, 0.07), np.zeros(250)])
-    res = simulate(Road("wall", 30.0, grade), PI(gains=PIGains(torque_max_nm=249.5)), 30.0, eval_margin_m=0.0)
+    pi = PI(gains=PIGains(torque_max_nm=249.5), params=FORD_ESCAPE_2015)
+    res = simulate(Road("wall", 30.0, grade), pi, 30.0, eval_margin_m=0.0)
     assert res.torque_request_nm.max() == pytest.approx(249.5, abs=0.5)
     after = res.v_mps[260:]
     assert after.max() < 30.0 + 1.5
@@ -87,12 +88,12 @@ def test_anti_windup_limits_integrator():
 
 def test_road_shorter_than_margin_rejected():
     with pytest.raises(ValueError, match="shorter"):
-        simulate(Road("short", 30.0, np.zeros(50)), PI(), 30.0)
+        simulate(Road("short", 30.0, np.zeros(50)), PI(params=FORD_ESCAPE_2015), 30.0)
 
 
 def test_bad_set_point_rejected(gentle):
     with pytest.raises(ValueError):
-        simulate(gentle, PI(), -1.0)
+        simulate(gentle, PI(params=FORD_ESCAPE_2015), -1.0)
 
 
 def test_dp_replay_length_checked(gentle):
@@ -107,7 +108,7 @@ def test_a_controller_without_a_vehicle_needs_the_plant(gentle):
 
 
 def test_rp1_pi_completes():
-    res = simulate(synthetic_road("rp1"), PI(), 30.0)
+    res = simulate(synthetic_road("rp1"), PI(params=FORD_ESCAPE_2015), 30.0)
     assert res.metrics.avg_speed_mps == pytest.approx(30.0, abs=0.1)
     assert res.metrics.fuel_l_per_100km == pytest.approx(5.3, abs=0.6)
 
@@ -166,7 +167,7 @@ class _CoastAtTheEnd:
     run that differs only in a final coast-down."""
 
     def __init__(self, coast_from_m: float, mode: int = 2) -> None:
-        self.inner = PI()
+        self.inner = PI(params=FORD_ESCAPE_2015)
         self.coast_from_m = coast_from_m
         self.mode = mode
         self.substeps = self.inner.substeps
@@ -205,7 +206,7 @@ def test_a_longer_coast_down_agrees_at_equal_average_speed(gentle, pi_gentle):
 
     m_pi = pi_gentle.metrics
     m_c = simulate(gentle, _CoastAtTheEnd(m_pi.distance_m - 150.0), 30.0, plant_params=PLANT).metrics
-    runs = [simulate(gentle, PI(), v).metrics for v in (29.0, 29.5, 30.5, 31.0)] + [m_pi]
+    runs = [simulate(gentle, PI(params=FORD_ESCAPE_2015), v).metrics for v in (29.0, 29.5, 30.5, 31.0)] + [m_pi]
     line = fit_pi_line(np.array([m.avg_speed_mps for m in runs]), np.array([m.avg_speed_mps for m in runs]),
                        np.array([1000.0 * m.fuel_ke_kg / m.distance_m for m in runs]))
     assert abs(m_c.fuel_kg - m_pi.fuel_kg) / m_pi.fuel_kg > 0.02
@@ -243,7 +244,7 @@ def _grade_road(grade: float, length_m: float = 13_000.0) -> Road:
 def test_pi_holds_the_set_speed_on_steep_constant_grades(v_ref, grade):
     """The average over 10 km of constant grade within 0.5 m/s (with the 6th-gear cap: 19.6, 11.0 and 2.2 m/s
     at 6, 7 and 8 % and 25 m/s, 1.4 m/s at 10 % and 20 m/s), and the set speed itself once the kickdown is done."""
-    res = simulate(_grade_road(grade), PI(), v_ref)
+    res = simulate(_grade_road(grade), PI(params=FORD_ESCAPE_2015), v_ref)
     assert abs(res.metrics.avg_speed_mps - v_ref) < 0.5  # measured 0.03-0.04 m/s below
     steady = res.v_mps[100: res.n_eval + 1]  # after the first 3 km: the start-up transient of the integrator
     assert np.max(np.abs(steady - v_ref)) < 0.1
@@ -251,12 +252,12 @@ def test_pi_holds_the_set_speed_on_steep_constant_grades(v_ref, grade):
 
 
 def test_pi_climbs_fourteen_percent_without_stalling():
-    res = simulate(_grade_road(0.14, 6_000.0), PI(), 20.0)
+    res = simulate(_grade_road(0.14, 6_000.0), PI(params=FORD_ESCAPE_2015), 20.0)
     assert res.metrics.avg_speed_mps > 15.0 and res.gear[-1] <= 3
 
 
 def test_the_old_sixth_gear_cap_could_not_climb():
-    capped = simulate(_grade_road(0.07), PI(gains=PIGains(torque_max_nm=249.5)), 25.0)
+    capped = simulate(_grade_road(0.07), PI(gains=PIGains(torque_max_nm=249.5), params=FORD_ESCAPE_2015), 25.0)
     assert capped.metrics.avg_speed_mps < 15.0  # measured 11.0 m/s: 6th gear's full-load force
 
 

@@ -184,7 +184,8 @@ def _t_max_floor_nm(params: VehicleParams) -> float:
 class PI:
     """Conventional PI cruise controller holding the set speed, with conditional-integration anti-windup.
 
-    ``gains`` None (the default): :meth:`PIGains.for_vehicle` of ``params`` (the paper's gains on its vehicle).
+    ``params`` (keyword, required): the vehicle. ``gains`` None (the default): :meth:`PIGains.for_vehicle` of
+    ``params`` (the paper's gains on its vehicle).
     With a downhill brake offset (``PIGains.brake_offset_mps``) its lower output limit is the engine's braking
     in gear, ``T6_cut(V)``, below ``Vref + offset`` (the request commands the cut there) and
     ``T6_cut(V) - kp (V - Vref - offset)`` above it, the friction brakes holding the brake speed.
@@ -194,7 +195,7 @@ class PI:
     """
 
     gains: PIGains | None = None
-    params: VehicleParams = FORD_ESCAPE_2015
+    params: VehicleParams = field(kw_only=True)
     substeps: int = 10
     name: str = "PI"
     _integral: float = field(default=0.0, init=False, repr=False)
