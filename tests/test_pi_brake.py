@@ -116,3 +116,24 @@ def test_the_integrator_does_not_wind_down_on_the_floor(truck_runs):
     run = truck_runs[OFFSET_MPS]
     assert run.v_mps[AFTER:].min() > V_REF - 0.25
     assert run.v_mps[-1] == pytest.approx(V_REF, abs=0.02)
+
+
+def test_the_command_line_runs_the_vehicles_own_pi_baseline(capsys, tmp_path):
+    import json
+
+    from ecocruise.cli import main
+    from ecocruise.evaluation import vehicle_set_points
+    from ecocruise.model import builtin_road, write_csv_road
+
+    truck = builtin_vehicle("truck-40t")
+    road = builtin_road("arp").segment(0, 9000.0)
+    path = tmp_path / "arp9.csv"
+    write_csv_road(road, path)
+    assert main(["simulate", "--road", str(path), "--v-ref", "22", "--vehicle", "truck-40t", "--controller", "pi",
+                 "--json"]) == 0
+    cli = json.loads(capsys.readouterr().out)
+    offset = vehicle_set_points(truck).pi_brake_offset_mps
+    ref = simulate(road, PI(gains=PIGains.for_vehicle(truck, brake_offset_mps=offset), params=truck), 22.0)
+    plain = simulate(road, PI(params=truck), 22.0)
+    assert offset > 0 and cli["fuel_kg"] == pytest.approx(ref.metrics.fuel_kg, rel=1e-9)
+    assert cli["fuel_kg"] != pytest.approx(plain.metrics.fuel_kg, rel=1e-3)  # not the PI that brakes at Vref

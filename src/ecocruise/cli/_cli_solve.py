@@ -243,9 +243,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         else:
             pretuned = pretuned_weight(road, args.v_ref, veh, mpc_config=cfg, formulation=args.formulation,
                                        dp_bounds=bounds, dp_method=args.dp_method)
+    from ..control import PIGains
+    from ..evaluation import vehicle_set_points
+
+    # The vehicle's own PI baseline where it has one (the truck's downhill speed control), as reproduce runs it.
+    sp = vehicle_set_points(veh)
+    pi_gains = PIGains.for_vehicle(veh, brake_offset_mps=sp.pi_brake_offset_mps) if sp is not None else None
     ctrl = make_controller(args.controller, road, args.v_ref, veh, gamma=args.lambda_kg_s if eco else args.gamma,
                            mpc_config=cfg, tuner=tuner, formulation=args.formulation, dp=dp, pretuned=pretuned,
-                           speed_feedback=False if args.no_speed_feedback else None)
+                           speed_feedback=False if args.no_speed_feedback else None, pi_gains=pi_gains)
     _log(args, f"ecocruise: {ctrl.name} on {road.name} ({road.length_m / 1000:.1f} km) at {args.v_ref:g} m/s, "
                f"{veh.name}")
     from ..plant import PlantParams
