@@ -586,6 +586,23 @@ def _eco_case(name: str, v_ref: float, eco_dv: float, eco_saving: float, dp_savi
                           primary=primary)
 
 
+def test_a_set_point_the_vehicle_cannot_hold_is_reported_not_judged():
+    from ecocruise.evaluation._claims import _claim_eco_holds_speed
+
+    c = ClaimCriteria()
+    flat = _eco_case("a", 22.0, 0.05, 1.5, 2.0, {})
+    climb = _eco_case("climb", 22.0, -3.3, 1.0, 1.2, {})  # the eco runs 3.3 m/s below Vref ...
+    pi = climb.runs[0]
+    assert pi.label == "PI"
+    slow_pi = dataclasses.replace(pi, sim=SimpleNamespace(metrics=SimpleNamespace(
+        avg_speed_mps=18.5, step_ms_median=0.5, solve_ms_median=0.2)))
+    limited = dataclasses.replace(climb, runs=(slow_pi, *climb.runs[1:]))  # ... and so does PI at full power
+    claim = _claim_eco_holds_speed((flat, limited), c)
+    assert claim.held and claim.value == pytest.approx(0.05) and "climb@22 18.50 m/s" in claim.measured
+    # where PI holds the set point, the same eco runs are a defect
+    assert not _claim_eco_holds_speed((flat, climb), c).held
+
+
 def test_a_quick_run_decides_only_the_step_times():
     good = (_eco_case("a", 30.0, 0.05, 1.5, 2.0, {1.0: -0.3, 1.03: 0.05}),
             _eco_case("a", 25.0, -0.02, 3.0, 4.0, {1.0: -0.2, 1.03: 0.3}, primary=False))

@@ -198,19 +198,36 @@ def _eco_runs(cases: tuple[RoadExperiment, ...]) -> list[tuple[RoadExperiment, o
     return [(ex, r) for ex in cases for r in ex.runs if r.label in _ECO_HOLDING and r.metrics is not None]
 
 
+def _pi_at_vref(ex: RoadExperiment) -> object | None:
+    """The PI run at the set point itself (the one labelled "PI"), or None."""
+    return next((r for r in (*ex.pi_runs, *ex.runs) if r.label == "PI" and r.metrics is not None), None)
+
+
 def _claim_eco_holds_speed(cases: tuple[RoadExperiment, ...], c: ClaimCriteria) -> Claim:
     paper = _ECO_PAPER + " A cruise control holds the set speed on average."
     criterion = (f"held if every eco run with the average-speed feedback ({', '.join(_ECO_HOLDING)}) averages within "
-                 f"{c.speed_tolerance_mps:g} m/s of Vref, on every road and set point")
-    runs = _eco_runs(cases)
+                 f"{c.speed_tolerance_mps:g} m/s of Vref, on every road and set point that the vehicle can hold: "
+                 f"where the PI at Vref itself averages more than {c.speed_tolerance_mps:g} m/s below it (a climb "
+                 f"beyond the engine's power), the set point is not reachable and the case is reported, not judged")
+    # A set point the powertrain cannot hold on the road (a 40 t truck on the I-70 climb) is no cruise control's
+    # defect: PI at full power is the measure of what the road allows.
+    unreachable = {}
+    for ex in cases:
+        pi = _pi_at_vref(ex)
+        if pi is not None and pi.metrics.avg_speed_mps < ex.v_ref_mps - c.speed_tolerance_mps:
+            unreachable[ex.key] = pi.metrics.avg_speed_mps
+    runs = [(ex, r) for ex, r in _eco_runs(cases) if ex.key not in unreachable]
     if not runs:
-        return Claim("eco_holds_speed", paper, criterion, "no eco run finished", math.nan, None)
+        return Claim("eco_holds_speed", paper, criterion, "no eco run finished on a reachable set point", math.nan,
+                     None)
     dev = {f"{ex.key} {r.label}": r.metrics.avg_speed_mps - ex.v_ref_mps for ex, r in runs}
     worst_key = max(dev, key=lambda k: abs(dev[k]))
     worst = abs(dev[worst_key])
     off = [k for k, d in dev.items() if abs(d) > c.speed_tolerance_mps]
     measured = (f"largest |avg - Vref| {worst:.3f} m/s ({worst_key}) over {len(dev)} runs"
-                + (f"; off by more than {c.speed_tolerance_mps:g} m/s: {', '.join(off)}" if off else ""))
+                + (f"; off by more than {c.speed_tolerance_mps:g} m/s: {', '.join(off)}" if off else "")
+                + (f"; set point not reachable (PI at Vref averages): "
+                   f"{', '.join(f'{k} {v:.2f} m/s' for k, v in unreachable.items())}" if unreachable else ""))
     return Claim("eco_holds_speed", paper, criterion, measured, worst, not off,
                  f"the largest deviation {worst:.3f} m/s ({worst_key}) against {c.speed_tolerance_mps:g} m/s")
 
