@@ -1,5 +1,6 @@
 """The vehicle and its world, knowing nothing of control: units, roads and road files, vehicles and vehicle
-files (TOML, EPA ALPHA, VECTO), fuel maps, the driveline and its gears, and the coast physics every layer shares.
+files (TOML, EPA ALPHA, VECTO), fuel maps, the driveline and its gears, the coast physics every layer shares,
+and lead vehicles (their speed over time and where they start).
 
 Imports nothing from the other layers.
 """
@@ -19,6 +20,22 @@ from ._gears import (
     max_sustained_speed_mps,
     max_tractive_torque_6th_nm,
     scheduled_fuel_rate_kg_h,
+)
+from ._lead import (
+    CUT_IN_TIME_GAP_S,
+    HARD_BRAKING_DECEL_MPS2,
+    HARD_BRAKING_FRACTION,
+    MIN_LEAD_SPEED_MPS,
+    LeadFileError,
+    LeadScenario,
+    LeadTrajectory,
+    constant_lead,
+    cut_in_lead,
+    cycle_lead,
+    hard_braking_lead,
+    load_lead_csv,
+    packaged_cycle_path,
+    read_speed_cycle,
 )
 from ._road import SYNTHETIC_SPECS, Preview, Road, RoadStats, SyntheticRoadSpec, synthetic_grade, synthetic_road
 from ._roads_io import (
@@ -121,6 +138,9 @@ from ._vehicle_summary import (
 
 __all__ = [
     "VehicleFileError", "motoring_quadratic",
+    "CUT_IN_TIME_GAP_S", "HARD_BRAKING_DECEL_MPS2", "HARD_BRAKING_FRACTION", "MIN_LEAD_SPEED_MPS", "LeadFileError",
+    "LeadScenario", "LeadTrajectory", "constant_lead", "cut_in_lead", "cycle_lead", "hard_braking_lead",
+    "load_lead_csv", "packaged_cycle_path", "read_speed_cycle",
     "AlphaEngine", "BUILTIN_ROADS", "BUILTIN_VEHICLES", "COAST_MODELS", "CoastFigures", "CoastModel",
     "CruiseEconomy", "DEFAULT_MAX_ENGINE_SPEED_FRACTION", "DEFAULT_SMOOTH_WINDOW_M", "DIESEL_LHV_MJ_PER_KG",
     "DriveMode", "FORD_ESCAPE_2015", "FORMAT", "FORMAT_VERSION", "FUEL_MAP_QUANTITIES", "FuelMap", "FullLoadCurve",
