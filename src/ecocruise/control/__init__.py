@@ -1,5 +1,6 @@
 """The controllers and the closed loop: the QP layer (DAQP first, with counted fallbacks), the paper's
-and the eco formulation, the convex fuel hull, the PI and MPC controllers and :func:`simulate` on the plant.
+and the eco formulation, the convex fuel hull, the PI and MPC controllers, :func:`simulate` on the plant, and
+traffic: the spacing policy, the safety filter no controller can bypass, the baseline ACC and the built-in leads.
 
 May import :mod:`ecocruise.model`, :mod:`ecocruise.plant` and :mod:`ecocruise.optimal`.
 """
@@ -71,9 +72,24 @@ from ._qp import (
     validate_result,
 )
 from ._qp_fallback import BACKEND_NAMES, QuadprogBackend, ScipyBackend, SLSQPBackend, make_backend
+from ._safety import (
+    EGO_BRAKE_CAP_MPS2,
+    T_GAP_RANGE_S,
+    FollowingMetrics,
+    LeadTracker,
+    SafetyFilter,
+    SpacingPolicy,
+    ego_brake_limit_mps2,
+    safe_distance_m,
+    stopping_distance_m,
+)
 from ._simulate import DEFAULT_EVAL_MARGIN_M, SimMetrics, SimResult, ke_corrected_fuel_kg, simulate
+from ._traffic import ACC, BUILTIN_LEADS, ACCGains, builtin_lead, pi_cruise_lead
 
 __all__ = [
+    "ACC", "ACCGains", "BUILTIN_LEADS", "EGO_BRAKE_CAP_MPS2", "FollowingMetrics", "LeadTracker", "SafetyFilter",
+    "SpacingPolicy", "T_GAP_RANGE_S", "builtin_lead", "ego_brake_limit_mps2", "pi_cruise_lead", "safe_distance_m",
+    "stopping_distance_m",
     "PredictedWeight",
     "WeightSchedule",
     "FixedWeight",

@@ -39,6 +39,9 @@ class Observation:
     v_mps : measured speed [m/s]
     v_avg_mps : average speed since the start [m/s] (position/time; the set speed at t = 0)
     gear : engaged gear (1..6)
+    gap_m : bumper-to-bumper gap to the lead vehicle [m] (None: no lead in the lane)
+    lead_speed_mps : the lead's speed [m/s] (None: no lead)
+    lead_accel_mps2 : the lead's acceleration [m/s^2] (None: no lead)
     """
 
     index: int
@@ -47,6 +50,9 @@ class Observation:
     v_mps: float
     v_avg_mps: float
     gear: int
+    gap_m: float | None = None
+    lead_speed_mps: float | None = None
+    lead_accel_mps2: float | None = None
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -37,6 +37,7 @@ from .._blas import single_threaded_blas
 from ..model import (
     S_PER_H,
     DriveMode,
+    LeadScenario,
     Road,
     VehicleParams,
     kinetic_energy_j,
@@ -46,6 +47,7 @@ from ..model import (
 )
 from ..plant import EnergyAudit, Plant, PlantParams
 from ._controllers import Controller, Observation
+from ._safety import FollowingMetrics, LeadTracker, SafetyFilter, SpacingPolicy, stopping_distance_m
 
 __all__ = ["SimMetrics", "SimResult", "simulate", "ke_corrected_fuel_kg", "DEFAULT_EVAL_MARGIN_M"]
 
@@ -134,6 +136,8 @@ class SimResult:
     with the injection cut in gear in the segment), ``neutral_s`` (time in neutral), ``mode`` (the plant's
     :class:`~ecocruise.model.DriveMode` at the segment's end).
     ``n_eval`` is the number of segments the metrics cover.
+    With a lead vehicle: ``gap_m`` and ``lead_speed_mps`` at each grid point (nan while the lane ahead is empty)
+    and ``following`` (:class:`~ecocruise.control.FollowingMetrics`); None without one.
     """
 
     road_name: str
@@ -165,10 +169,20 @@ class SimResult:
     runtime_s: float
     neutral_s: np.ndarray | None = None
     mode: np.ndarray | None = None
+    gap_m: np.ndarray | None = None
+    lead_speed_mps: np.ndarray | None = None
+    following: FollowingMetrics | None = None
 
     def summary(self) -> dict[str, float | int | str]:
-        """The headline figures as a flat mapping (for JSON and tables)."""
+        """The headline figures as a flat mapping (for JSON and tables); with a lead, its following metrics
+        too (prefixed ``following_``)."""
         m = self.metrics
+        out = self._summary(m)
+        if self.following is not None:
+            out.update({f"following_{k}": v for k, v in asdict(self.following).items()})
+        return out
+
+    def _summary(self, m: SimMetrics) -> dict[str, float | int | str]:
         return {"road": self.road_name, "controller": self.controller, "v_ref_mps": self.v_ref_mps,
                 "distance_m": m.distance_m, "time_s": m.time_s, "avg_speed_mps": m.avg_speed_mps,
                 "fuel_kg": m.fuel_kg, "fuel_l_per_100km": m.fuel_l_per_100km, "mpg": m.mpg,
@@ -216,7 +230,8 @@ def _percentile(values: np.ndarray, q: float) -> float:
 
 def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params: PlantParams | None = None,
              v0_mps: float | None = None, v_band_mps: float = 3.0,
-             eval_margin_m: float = DEFAULT_EVAL_MARGIN_M, progress: bool = False) -> SimResult:
+             eval_margin_m: float = DEFAULT_EVAL_MARGIN_M, progress: bool = False,
+             lead: LeadScenario | None = None, spacing: SpacingPolicy | None = None) -> SimResult:
     """Run ``controller`` in closed loop with the nonlinear plant over ``road``.
 
     Parameters
@@ -231,6 +246,10 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     v_band_mps : half-width of the speed band used for the violation metrics [m/s]
     eval_margin_m : metrics stop this far before the end of the road [m]
     progress : show a tqdm progress bar on stderr
+    lead : a lead vehicle ahead (None: an empty road). The controller sees its gap, speed and acceleration in
+        its :class:`~ecocruise.control.Observation`, and the :class:`~ecocruise.control.SafetyFilter` caps
+        every request between the controller and the plant, every ``spacing.filter_period_s``
+    spacing : the spacing policy of the lead (default :class:`~ecocruise.control.SpacingPolicy`)
 
     Returns
     -------
@@ -274,6 +293,16 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     coasts = np.zeros(n + 1, dtype=int)  # the controller's running count of coast entries, at each grid point
     st = plant.state
     v[0], gear[0] = st.v_mps, st.gear
+    tracker = guard = None
+    gap = v_lead = None
+    if lead is not None:
+        spacing = SpacingPolicy() if spacing is None else spacing
+        tracker = LeadTracker(lead)
+        guard = _Guard(plant, tracker, SafetyFilter(spacing, params.vehicle), road)
+        gap, v_lead = np.full(n + 1, np.nan), np.full(n + 1, np.nan)
+        seen = tracker.observe(0.0, 0.0, v0)
+        if seen is not None:
+            gap[0], v_lead[0] = seen[0], seen[1]
 
     iterator = range(n)
     if progress:
@@ -292,19 +321,18 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
             solved = False
             for j in range(sub):
                 st = plant.state
+                seen = tracker.observe(st.time_s, st.position_m, st.v_mps) if tracker is not None else None
                 obs = Observation(index=k, position_m=st.position_m, time_s=st.time_s, v_mps=st.v_mps,
-                                  v_avg_mps=st.position_m / st.time_s if st.time_s > 0 else v0, gear=st.gear)
+                                  v_avg_mps=st.position_m / st.time_s if st.time_s > 0 else v0, gear=st.gear,
+                                  gap_m=None if seen is None else seen[0],
+                                  lead_speed_mps=None if seen is None else seen[1],
+                                  lead_accel_mps2=None if seen is None else seen[2])
                 out = controller.act(obs)
-                log = plant.advance(out.torque_nm, ds_sub, out.mode)
-                dt = log.t_end_s - log.t_start_s
-                acc["treq"] += out.torque_nm * dt
-                acc["tdel"] += log.torque_delivered_nm * dt
-                acc["teng"] += log.engine_torque_mean_nm * dt
-                acc["weng"] += log.omega_e_mean_rad_s * dt
-                acc["brake"] += log.brake_force_mean_n * dt
-                acc["cut"] += log.fuel_cut_time_s
-                acc["neutral"] += log.neutral_time_s
-                acc["brake_j"] += log.brake_energy_j
+                if tracker is None:
+                    log = plant.advance(out.torque_nm, ds_sub, out.mode)
+                    _accumulate(acc, log, out.torque_nm)
+                else:
+                    log = guard.advance(out.torque_nm, ds_sub, out.mode, acc, k < n_eval)
                 switches[k] += int(log.mode_end != last_mode)
                 last_mode = log.mode_end
                 acc["compute"] += out.compute_s
@@ -319,6 +347,10 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
                 shifts[k] += log.n_shifts
             st = plant.state
             time_s[k + 1], v[k + 1], gear[k + 1], fuel_cum[k + 1] = st.time_s, st.v_mps, st.gear, st.fuel_kg
+            if tracker is not None:
+                seen = tracker.observe(st.time_s, st.position_m, st.v_mps)
+                if seen is not None:
+                    gap[k + 1], v_lead[k + 1] = seen[0], seen[1]
             seg_t = time_s[k + 1] - time_s[k]
             for key in ("treq", "tdel", "teng", "weng", "brake"):
                 seg[key][k] = acc[key] / seg_t
@@ -373,4 +405,87 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
         compute_ms=seg["compute"], solve_ms=seg["solve"], fallback=fallback, failed=failed, n_shifts=shifts,
         fuel_cut_s=seg["cut"],
         n_eval=n_eval, metrics=metrics, energy=audit, runtime_s=time.perf_counter() - t_start,
-        neutral_s=seg["neutral"], mode=mode)
+        neutral_s=seg["neutral"], mode=mode, gap_m=gap, lead_speed_mps=v_lead,
+        following=None if guard is None else guard.metrics(lead.name))
+
+
+def _accumulate(acc: dict[str, float], log, torque_nm: float) -> None:  # noqa: ANN001
+    """Add one plant advance to the segment's time-weighted sums."""
+    dt = log.t_end_s - log.t_start_s
+    acc["treq"] += torque_nm * dt
+    acc["tdel"] += log.torque_delivered_nm * dt
+    acc["teng"] += log.engine_torque_mean_nm * dt
+    acc["weng"] += log.omega_e_mean_rad_s * dt
+    acc["brake"] += log.brake_force_mean_n * dt
+    acc["cut"] += log.fuel_cut_time_s
+    acc["neutral"] += log.neutral_time_s
+    acc["brake_j"] += log.brake_energy_j
+
+
+class _Guard:
+    """The safety filter between the controller and the plant: it advances the plant in pieces of one filter
+    period, each with the request capped by :class:`SafetyFilter`, and keeps the following statistics."""
+
+    def __init__(self, plant: Plant, tracker: LeadTracker, safety: SafetyFilter, road: Road) -> None:
+        self.plant, self.tracker, self.safety, self.road = plant, tracker, safety, road
+        pol = safety.policy
+        self.a_e, self.a_l = pol.limits(safety.params)
+        self.min_gap = self.min_tgap = self.min_margin = math.inf
+        self.close_m = self.follow_m = self.active_s = self.max_decel = self.max_ego_decel = 0.0
+        self.violations = 0
+
+    def advance(self, torque_nm: float, distance_m: float, mode: int, acc: dict[str, float],
+                evaluated: bool) -> object:
+        plant, safety, pol = self.plant, self.safety, self.safety.policy
+        left = distance_m
+        log = None
+        while left > 1e-9:
+            st = plant.state
+            v = max(st.v_mps, 0.1)
+            piece = min(left, max(v * pol.filter_period_s, 0.05))
+            if left - piece < 0.05 * piece:
+                piece = left  # no sliver at the end of the segment
+            seen = self.tracker.observe(st.time_s, st.position_m, st.v_mps)
+            request = torque_nm
+            if seen is not None:
+                gap, vl, al = seen
+                cap_a = safety.accel_cap_mps2(st.v_mps, gap, vl, al)
+                grade = float(self.road.grade[min(int(st.position_m / self.road.ds_m), self.road.n_segments - 1)])
+                cap = safety.torque_cap_nm(st.v_mps, grade, cap_a)
+                if cap < request:
+                    request = cap
+                if evaluated:
+                    self._record(st.v_mps, gap, vl, piece, request < torque_nm, cap_a)
+            v_before = st.v_mps
+            log = plant.advance(request, piece, mode)
+            if seen is not None and evaluated:
+                dt = log.t_end_s - log.t_start_s
+                self.active_s += dt if request < torque_nm else 0.0
+                if dt > 0:
+                    self.max_ego_decel = max(self.max_ego_decel, (v_before - plant.state.v_mps) / dt)
+            _accumulate(acc, log, request)
+            left -= piece
+        return log
+
+    def _record(self, v: float, gap: float, vl: float, piece: float, active: bool, cap_a: float) -> None:
+        pol = self.safety.policy
+        d_stop = float(stopping_distance_m(v, vl, pol.standstill_m, self.a_e, self.a_l))
+        self.min_gap = min(self.min_gap, gap)
+        self.min_tgap = min(self.min_tgap, gap / max(v, 1e-9))
+        self.min_margin = min(self.min_margin, gap - d_stop)
+        self.violations += int(gap < d_stop)
+        self.follow_m += piece
+        self.close_m += piece if gap < pol.t_gap_s * v else 0.0
+        if active:
+            self.max_decel = max(self.max_decel, -cap_a)
+
+    def metrics(self, name: str) -> FollowingMetrics:
+        pol = self.safety.policy
+        nan = math.nan
+        return FollowingMetrics(
+            lead=name, t_gap_s=pol.t_gap_s, min_gap_m=self.min_gap if self.follow_m else nan,
+            min_time_gap_s=self.min_tgap if self.follow_m else nan,
+            close_distance_share=self.close_m / self.follow_m if self.follow_m else 0.0,
+            violations=self.violations, min_margin_m=self.min_margin if self.follow_m else nan,
+            filter_active_s=self.active_s, max_filter_decel_mps2=self.max_decel, following_distance_m=self.follow_m,
+            max_decel_mps2=self.max_ego_decel)
