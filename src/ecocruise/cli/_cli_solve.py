@@ -174,9 +174,10 @@ def _setup_simulate(p: argparse.ArgumentParser) -> None:
     _add_road_source(p)
     p.add_argument("--v-ref", type=_finite_float, required=True, metavar="MPS", help="set point Vref [m/s]")
     p.add_argument("--controller", choices=CONTROLLER_KINDS, required=True,
-                   help="pi: cruise control; lmpc: MPC with a fixed weight (--lambda, or --gamma with --formulation "
-                        "paper); dp: DP torque open loop; ptmpc: the weight from inverse optimization of the DP; "
-                        "atmpc: the weight from the neural tuner")
+                   help="pi: cruise control; acc: the PI with a constant-time-gap ACC over it (the baseline "
+                        "follower behind --lead); lmpc: MPC with a fixed weight (--lambda, or --gamma with "
+                        "--formulation paper); dp: DP torque open loop; ptmpc: the weight from inverse optimization "
+                        "of the DP; atmpc: the weight from the neural tuner")
     _add_formulation(p, "'eco' (default): fuel per distance with the fuel cut-off, a price of time lambda, coasting "
                         "and average-speed holding; 'paper': the paper's LMPC with its weight gamma, as published")
     p.add_argument("--gamma", type=_finite_float, default=0.003,
@@ -197,6 +198,47 @@ def _setup_simulate(p: argparse.ArgumentParser) -> None:
                    help="let AT-MPC run at a set point outside the range its network was trained on (otherwise an "
                         "error: the network's gamma there is a guess)")
     p.add_argument("--out", metavar="DIR", help="write the trajectory (CSV) and a plot into DIR")
+    p.add_argument("--lead", metavar="NAME|FILE",
+                   help="a lead vehicle ahead: a built-in (pi-cruise, hard-brake, hwfet, cut-in) or a CSV file with "
+                        "time_s (or distance_m) and speed_mps; a safety filter keeps every controller at the safe "
+                        "distance behind it")
+    p.add_argument("--t-gap", type=_finite_float, default=1.5, metavar="S",
+                   help="time gap to the lead [s] (0.8-3, default 1.5)")
+    p.add_argument("--lead-gap", type=_finite_float, default=None, metavar="M",
+                   help="the lead's gap ahead of the ego at the start [m] (a file lead: default 100; built-ins: their "
+                        "own, see docs/traffic.md)")
+    p.add_argument("--lead-speed", type=_finite_float, default=None, metavar="MPS",
+                   help="the built-in lead's speed [m/s] (pi-cruise: its set point, default 0.9 Vref; hard-brake and "
+                        "cut-in: default Vref; hwfet: its average, default 0.95 Vref)")
+
+
+def _lead_scenario(args: argparse.Namespace, road, veh, pi_gains):  # noqa: ANN001, ANN202
+    """The lead and spacing policy of ``--lead`` (None, None without one)."""
+    from dataclasses import replace
+
+    from ..control import BUILTIN_LEADS, SpacingPolicy, builtin_lead
+    from ..model import LeadScenario, load_lead_csv
+
+    lead_given = args.lead is not None
+    if not lead_given:
+        if args.lead_gap is not None or args.lead_speed is not None:
+            raise ValueError("--lead-gap and --lead-speed need --lead")
+        return None, None
+    policy = SpacingPolicy(t_gap_s=args.t_gap)
+    if args.lead_gap is not None and not args.lead_gap > 0:
+        raise ValueError(f"--lead-gap must be > 0 m (the lead starts ahead of the ego), got {args.lead_gap:g}")
+    if args.lead in BUILTIN_LEADS:
+        lead = builtin_lead(args.lead, road, args.v_ref, veh, policy=policy, lead_speed_mps=args.lead_speed,
+                            pi_gains=pi_gains)
+        if args.lead_gap is not None:
+            if lead.is_cut_in:
+                raise ValueError("--lead-gap does not apply to the cut-in lead (it enters 0.8 s ahead of the ego)")
+            lead = replace(lead, initial_gap_m=args.lead_gap)
+        return lead, policy
+    if args.lead_speed is not None:
+        raise ValueError("--lead-speed applies to the built-in leads; a lead file gives its own speeds")
+    traj = load_lead_csv(args.lead)
+    return LeadScenario(traj, initial_gap_m=100.0 if args.lead_gap is None else args.lead_gap), policy
 
 
 def _sim_payload(res) -> dict[str, Any]:  # noqa: ANN001
@@ -249,14 +291,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     # The vehicle's own PI baseline where it has one (the truck's downhill speed control), as reproduce runs it.
     sp = vehicle_set_points(veh)
     pi_gains = PIGains.for_vehicle(veh, brake_offset_mps=sp.pi_brake_offset_mps) if sp is not None else None
+    lead, spacing = _lead_scenario(args, road, veh, pi_gains)
     ctrl = make_controller(args.controller, road, args.v_ref, veh, gamma=args.lambda_kg_s if eco else args.gamma,
                            mpc_config=cfg, tuner=tuner, formulation=args.formulation, dp=dp, pretuned=pretuned,
-                           speed_feedback=False if args.no_speed_feedback else None, pi_gains=pi_gains)
+                           speed_feedback=False if args.no_speed_feedback else None, pi_gains=pi_gains,
+                           spacing=spacing)
     _log(args, f"ecocruise: {ctrl.name} on {road.name} ({road.length_m / 1000:.1f} km) at {args.v_ref:g} m/s, "
                f"{veh.name}")
     from ..plant import PlantParams
 
-    res = simulate(road, ctrl, args.v_ref, plant_params=PlantParams(vehicle=veh), progress=not args.json)
+    res = simulate(road, ctrl, args.v_ref, plant_params=PlantParams(vehicle=veh), progress=not args.json,
+                   lead=lead, spacing=spacing)
     payload = _sim_payload(res)
     payload["vehicle"] = veh.name
     payload["coast_model"] = veh.coast_model.name
@@ -268,6 +313,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if np.isfinite(payload["solve_ms_median"]):
         text += (f", QP solve {payload['solve_ms_median']:.3f} ms median / {payload['solve_ms_p99']:.3f} ms p99, "
                  f"{payload['solver_fallbacks']} fallbacks")
+    if res.following is not None:
+        from dataclasses import asdict
+
+        f = res.following
+        payload["following"] = asdict(f)
+        text += (f"; behind lead {f.lead!r}: gap >= {f.min_gap_m:.1f} m, time gap >= {f.min_time_gap_s:.2f} s, "
+                 f"{100 * f.close_distance_share:.1f} % of the distance below {f.t_gap_s:g} s, "
+                 f"{f.violations} safe-distance violations, safety filter active {f.filter_active_s:.1f} s")
     if args.out:
         from ..evaluation import plot_simulation, simulation_columns, write_json
 

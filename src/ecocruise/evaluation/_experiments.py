@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..control import ATMPC, LMPC, PI, PTMPC, Controller, DPReplay, MPCConfig, PIGains
+from ..control import ACC, ATMPC, LMPC, PI, PTMPC, Controller, DPReplay, MPCConfig, PIGains, SpacingPolicy
 from ..model import FORD_ESCAPE_2015, Road, VehicleParams, mpg_us
 from ..optimal import DPBounds, DPSolution, dp_frontier, solve_dp
 from ..plant import PlantParams
@@ -40,7 +40,7 @@ __all__ = ["CONTROLLER_KINDS", "make_controller", "gamma_sweep", "ControllerRun"
            "evaluate_grid", "evaluate_road"]
 
 #: Controller names accepted by :func:`make_controller` and the CLI.
-CONTROLLER_KINDS = ("pi", "lmpc", "dp", "ptmpc", "atmpc")
+CONTROLLER_KINDS = ("pi", "acc", "lmpc", "dp", "ptmpc", "atmpc")
 #: The grid's run kinds in the eco formulation -> (controller kind, average-speed feedback).
 _ECO_KINDS = {"eco": ("lmpc", True), "eco_lmpc": ("lmpc", False), "eco_ptmpc": ("ptmpc", True),
               "eco_atmpc": ("atmpc", True)}
@@ -50,13 +50,15 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
                     gamma: float | None = 0.003, mpc_config: MPCConfig | None = None,
                     pretuned: PretunedGamma | None = None, tuner=None,  # noqa: ANN001
                     dp: DPSolution | None = None, formulation: str = "paper",
-                    speed_feedback: bool | None = None, pi_gains: PIGains | None = None) -> Controller:
+                    speed_feedback: bool | None = None, pi_gains: PIGains | None = None,
+                    spacing: SpacingPolicy | None = None) -> Controller:
     """Build a controller by name (see :data:`CONTROLLER_KINDS`) in an MPC formulation (:data:`FORMULATIONS`).
 
     Parameters
     ----------
-    kind : "pi", "lmpc" (a fixed weight), "dp" (DP replay, compensating the engine's torque lag), "ptmpc" (the
-        weight from inverse optimization of the DP of this road), "atmpc" (the weight from ``tuner``)
+    kind : "pi", "acc" (the PI with a constant-time-gap ACC over it: the baseline follower), "lmpc" (a fixed
+        weight), "dp" (DP replay, compensating the engine's torque lag), "ptmpc" (the weight from inverse
+        optimization of the DP of this road), "atmpc" (the weight from ``tuner``)
     road, v_ref_mps : road and set point [m/s]
     gamma : the fixed weight of "lmpc": the paper's gamma, or the eco formulation's price of time lambda
         [kg/s] (None: the nominal lambda0(Vref) at which steady cruise is optimal)
@@ -65,8 +67,9 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
     formulation : "paper" (the paper's LMPC, reproducible as published) or "eco" (fuel per distance with the
         cut-off, a price of time, the coast rule and the average-speed feedback)
     speed_feedback : eco only: the average-speed trim of lambda on (default) or off
-    pi_gains : the gains of "pi" (None: :meth:`PIGains.for_vehicle <ecocruise.control.PIGains.for_vehicle>` of
-        ``params``, no brake offset)
+    spacing : the spacing policy of "acc" (None: :class:`~ecocruise.control.SpacingPolicy`)
+    pi_gains : the gains of "pi" and of the cruise PI of "acc" (None:
+        :meth:`PIGains.for_vehicle <ecocruise.control.PIGains.for_vehicle>` of ``params``, no brake offset)
     """
     if kind not in CONTROLLER_KINDS:
         raise ValueError(f"unknown controller {kind!r}; choose from {', '.join(CONTROLLER_KINDS)}")
@@ -74,6 +77,8 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
         raise ValueError(f"unknown MPC formulation {formulation!r}; choose from {', '.join(FORMULATIONS)}")
     if kind == "pi":
         return PI(gains=pi_gains, params=params)
+    if kind == "acc":
+        return ACC(params=params, pi_gains=pi_gains, policy=SpacingPolicy() if spacing is None else spacing)
     if kind == "dp":
         sol = dp if dp is not None else (pretuned.dp if pretuned is not None else solve_dp(road, v_ref_mps, params))
         # The replay compensates the engine's torque lag (a feed-forward), so that the plant drives the plan.

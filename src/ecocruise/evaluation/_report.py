@@ -75,7 +75,8 @@ def simulation_columns(res) -> dict[str, np.ndarray]:  # noqa: ANN001 - a SimRes
             "gear": res.gear, "fuel_kg_cum": res.fuel_kg_cum, "torque_request_nm": res.torque_request_nm,
             "torque_delivered_nm": res.torque_delivered_nm, "engine_torque_nm": res.engine_torque_nm,
             "engine_speed_rad_s": res.engine_speed_rad_s, "fuel_rate_kg_h": res.fuel_rate_kg_h,
-            "brake_force_n": res.brake_force_n, "gamma": res.gamma, "solve_ms": res.solve_ms}
+            "brake_force_n": res.brake_force_n, "gamma": res.gamma, "solve_ms": res.solve_ms,
+            **({} if res.gap_m is None else {"gap_m": res.gap_m, "lead_speed_mps": res.lead_speed_mps})}
 
 
 def plot_simulation(results, path: str | os.PathLike[str], road: Road | None = None) -> Path:  # noqa: ANN001
