@@ -332,7 +332,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
                     log = plant.advance(out.torque_nm, ds_sub, out.mode)
                     _accumulate(acc, log, out.torque_nm)
                 else:
-                    log = guard.advance(out.torque_nm, ds_sub, out.mode, acc, k < n_eval)
+                    log = guard.advance(out.torque_nm, ds_sub, out.mode, acc, k < n_eval, seen)
                 switches[k] += int(log.mode_end != last_mode)
                 last_mode = log.mode_end
                 acc["compute"] += out.compute_s
@@ -435,22 +435,26 @@ class _Guard:
         self.violations = 0
 
     def advance(self, torque_nm: float, distance_m: float, mode: int, acc: dict[str, float],
-                evaluated: bool) -> object:
+                evaluated: bool, seen: tuple[float, float, float] | None) -> object:
+        """Advance ``distance_m`` [m] under the filter; ``seen`` is the lead as the controller saw it now."""
         plant, safety, pol = self.plant, self.safety, self.safety.policy
         left = distance_m
         log = None
+        first = True
         while left > 1e-9:
             st = plant.state
             v = max(st.v_mps, 0.1)
             piece = min(left, max(v * pol.filter_period_s, 0.05))
             if left - piece < 0.05 * piece:
                 piece = left  # no sliver at the end of the segment
-            seen = self.tracker.observe(st.time_s, st.position_m, st.v_mps)
+            if not first:  # the first piece starts where the controller's observation was taken
+                seen = self.tracker.observe(st.time_s, st.position_m, st.v_mps)
+            first = False
             request = torque_nm
             if seen is not None:
                 gap, vl, al = seen
                 cap_a = safety.accel_cap_mps2(st.v_mps, gap, vl, al)
-                grade = float(self.road.grade[min(int(st.position_m / self.road.ds_m), self.road.n_segments - 1)])
+                grade = float(self.road.grade_at(st.position_m))
                 cap = safety.torque_cap_nm(st.v_mps, grade, cap_a)
                 if cap < request:
                     request = cap

@@ -118,7 +118,7 @@ class ACC:
         if not math.isfinite(a_gap):
             return out
         road = self._road
-        grade = float(road.grade[min(int(obs.position_m / road.ds_m), road.n_segments - 1)]) if road else 0.0
+        grade = float(road.grade_at(obs.position_m)) if road is not None else 0.0
         t_gap = float(equilibrium_torque_nm(obs.v_mps, grade, self.params)) + a_gap / self.params.alpha0
         if t_gap >= out.torque_nm:
             return out
