@@ -8,20 +8,10 @@ May import :mod:`ecocruise.model`, :mod:`ecocruise.plant` and :mod:`ecocruise.op
 from __future__ import annotations
 
 from ._controllers import PI, Controller, ControlOutput, DPReplay, Observation, PIGains
-from ._eco import (
-    CoastRule,
-    CoastState,
-    CondensedEco,
-    EcoFormulation,
-    EcoMPC,
-    EcoSettings,
-    EcoSolution,
-    FeedbackState,
-    SpeedFeedback,
-    condense_eco,
-    eco_formulation,
-    plan_torque_max_nm,
-)
+from ._eco import EcoFormulation, EcoMPC, EcoSolution, eco_formulation
+from ._eco_lead import FollowSettings
+from ._eco_qp import CondensedEco, condense_eco, plan_torque_max_nm
+from ._eco_settings import CoastRule, CoastState, EcoSettings, FeedbackState, SpeedFeedback
 from ._formulations import FORMULATION_NAMES, make_formulation
 from ._fuel_hull import (
     CoastGeometry,
@@ -96,6 +86,7 @@ __all__ = [
     "WeightSource",
     "MPCController",
     "ATMPC", "BACKEND_NAMES", "CoastGeometry", "CoastRule", "CoastState", "CondensedEco", "CondensedLMPC",
+    "FollowSettings",
     "ControlLaw", "ControlOutput", "Controller", "DAQPBackend", "DEFAULT_EVAL_MARGIN_M", "DPReplay", "EcoATMPC",
     "EcoFormulation", "EcoLMPC", "EcoMPC", "EcoPTMPC", "EcoSettings", "EcoSolution", "FORMULATION_NAMES",
     "FeedbackState", "FuelHull", "GammaPredictor", "LMPC", "LinearMPC", "MPCConfig", "MPCFormulation", "MPCSolution",

@@ -49,6 +49,7 @@ from ..model import LinearModel, VehicleParams, equilibrium_torque_nm, linearize
 from ..model._vehicle import braking_torque_bound_nm
 from ._qp import CondensedLMPC, QPBackend, QPResult, SoftQP, checked_objective, condense
 from ._qp_fallback import BACKEND_NAMES, make_backend
+from ._safety import SpacingPolicy
 
 __all__ = ["MPCConfig", "MPCSolution", "ValidatedQPSolver", "LinearMPC", "MPCStep", "ControlLaw", "MPCFormulation",
            "PaperFormulation"]
@@ -587,8 +588,10 @@ class MPCFormulation(Protocol):
     name: str
     weight_name: str
 
-    def make_law(self, params: VehicleParams, v_ref_mps: float, config: MPCConfig) -> ControlLaw:
-        """A fresh control law (own solver and warm start) for set point ``v_ref_mps`` [m/s]."""
+    def make_law(self, params: VehicleParams, v_ref_mps: float, config: MPCConfig,
+                 spacing: SpacingPolicy | None = None) -> ControlLaw:
+        """A fresh control law (own solver and warm start) for set point ``v_ref_mps`` [m/s]; ``spacing``: the
+        time gap to keep behind a lead (:class:`~ecocruise.control.SpacingPolicy`), None: blind to leads."""
 
 
 class _PaperLaw:
@@ -618,6 +621,8 @@ class PaperFormulation:
     name: str = "paper"
     weight_name: str = "gamma"
 
-    def make_law(self, params: VehicleParams, v_ref_mps: float, config: MPCConfig) -> ControlLaw:
-        """A :class:`LinearMPC` at ``v_ref_mps`` [m/s] behind the paper's law."""
+    def make_law(self, params: VehicleParams, v_ref_mps: float, config: MPCConfig,
+                 spacing: SpacingPolicy | None = None) -> ControlLaw:
+        """A :class:`LinearMPC` at ``v_ref_mps`` [m/s] behind the paper's law. The paper's LMPC has no gap
+        constraint: ``spacing`` is not used, and behind a lead only the safety filter keeps the gap."""
         return _PaperLaw(LinearMPC(params, v_ref_mps, config))

@@ -30,6 +30,7 @@ from ._controllers import ControlOutput, Observation
 from ._eco import EcoFormulation, eco_formulation
 from ._formulations import make_formulation
 from ._mpc import ControlLaw, MPCConfig, MPCFormulation
+from ._safety import SpacingPolicy
 
 __all__ = ["MPCController", "WeightSource", "FixedWeight", "WeightSchedule", "PredictedWeight", "GammaPredictor",
            "TUNED_LAMBDA_RATIO_RANGE", "LMPC", "PTMPC", "ATMPC", "EcoLMPC", "EcoPTMPC", "EcoATMPC"]
@@ -209,6 +210,9 @@ class MPCController:
     params : vehicle
     config : shared MPC settings (None: :meth:`MPCConfig.for_vehicle` of ``params``)
     name : label of the runs (None: the weight source's)
+    spacing : the time gap to keep behind a lead (:class:`~ecocruise.control.SpacingPolicy`); None: the plan
+        is blind to leads (the safety filter of :func:`~ecocruise.control.simulate` still keeps the gap safe).
+        The eco formulation binds its plan's arrival times to the lead's; the paper's does not use it
 
     Attributes
     ----------
@@ -222,6 +226,7 @@ class MPCController:
     params: VehicleParams
     config: MPCConfig | None = None
     name: str | None = None
+    spacing: SpacingPolicy | None = None
     substeps: int = field(default=1, init=False)
     law: ControlLaw | None = field(default=None, init=False, repr=False)
     coast_entries: int = field(default=0, init=False)
@@ -247,7 +252,7 @@ class MPCController:
         road.require_preview(self.config.horizon)
         self.weights.reset(road, v_ref_mps, self.formulation)
         if self.law is None or v_ref_mps != self._v_ref:
-            self.law = self.formulation.make_law(self.params, v_ref_mps, self.config)
+            self.law = self.formulation.make_law(self.params, v_ref_mps, self.config, self.spacing)
         self.law.reset()
         self._v_ref = float(v_ref_mps)
         self._road = road
@@ -296,7 +301,8 @@ def ATMPC(predictor: GammaPredictor, params: VehicleParams, config: MPCConfig | 
 
 
 def EcoLMPC(lambda_kg_s: float | None = None, *, params: VehicleParams, config: MPCConfig | None = None,
-            formulation: EcoFormulation | str | None = None, speed_feedback: bool | None = None) -> MPCController:
+            formulation: EcoFormulation | str | None = None, speed_feedback: bool | None = None,
+            spacing: SpacingPolicy | None = None) -> MPCController:
     """Eco MPC with a fixed price of time, trimmed to hold the average speed.
 
     Parameters
@@ -307,28 +313,31 @@ def EcoLMPC(lambda_kg_s: float | None = None, *, params: VehicleParams, config: 
     formulation : an :class:`ecocruise.control.EcoFormulation` (default settings if None)
     speed_feedback : switch the average-speed trim of lambda on or off (None: as the formulation says, on by
         default)
+    spacing : keep this time gap behind a lead (:class:`MPCController`); None: blind to leads
     """
     if lambda_kg_s is not None:
         _check_price_of_time(np.asarray(float(lambda_kg_s)))
     name = "Eco-MPC" if lambda_kg_s is None else f"Eco-MPC(lambda={lambda_kg_s:g})"
     return MPCController(eco_formulation(formulation, speed_feedback), FixedWeight(lambda_kg_s), params, config,
-                         name)
+                         name, spacing)
 
 
 def EcoPTMPC(lambda_by_index: np.ndarray, *, params: VehicleParams, config: MPCConfig | None = None,
              formulation: EcoFormulation | str | None = None, speed_feedback: bool | None = None,
-             ratio_range: tuple[float, float] | None = TUNED_LAMBDA_RATIO_RANGE) -> MPCController:
+             ratio_range: tuple[float, float] | None = TUNED_LAMBDA_RATIO_RANGE,
+             spacing: SpacingPolicy | None = None) -> MPCController:
     """Eco MPC with the price of time by road index, ``lambda_by_index`` [kg/s] (e.g. from inverse optimization
     of the DP), held to ``ratio_range`` times lambda0(Vref) (:data:`TUNED_LAMBDA_RATIO_RANGE`; None: unbounded)
     and trimmed to hold the average speed; other arguments as :func:`EcoLMPC`."""
     source = WeightSchedule(lambda_by_index, ratio_range)
     _check_price_of_time(source.values)
-    return MPCController(eco_formulation(formulation, speed_feedback), source, params, config, "PT-Eco-MPC")
+    return MPCController(eco_formulation(formulation, speed_feedback), source, params, config, "PT-Eco-MPC", spacing)
 
 
 def EcoATMPC(predictor: GammaPredictor, *, params: VehicleParams, config: MPCConfig | None = None,
              formulation: EcoFormulation | str | None = None, speed_feedback: bool | None = None,
-             ratio_range: tuple[float, float] | None = TUNED_LAMBDA_RATIO_RANGE) -> MPCController:
+             ratio_range: tuple[float, float] | None = TUNED_LAMBDA_RATIO_RANGE,
+             spacing: SpacingPolicy | None = None) -> MPCController:
     """Eco MPC with the price of time predicted each update, trimmed to hold the average speed.
 
     ``predictor`` predicts the *relative* price of time ``lambda / lambda0(Vref)`` [-] (a
@@ -337,4 +346,4 @@ def EcoATMPC(predictor: GammaPredictor, *, params: VehicleParams, config: MPCCon
     (:data:`TUNED_LAMBDA_RATIO_RANGE`; None: unbounded). Other arguments as :func:`EcoLMPC`.
     """
     source = PredictedWeight(predictor, relative=True, ratio_range=ratio_range)
-    return MPCController(eco_formulation(formulation, speed_feedback), source, params, config, "AT-Eco-MPC")
+    return MPCController(eco_formulation(formulation, speed_feedback), source, params, config, "AT-Eco-MPC", spacing)

@@ -67,7 +67,8 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
     formulation : "paper" (the paper's LMPC, reproducible as published) or "eco" (fuel per distance with the
         cut-off, a price of time, the coast rule and the average-speed feedback)
     speed_feedback : eco only: the average-speed trim of lambda on (default) or off
-    spacing : the spacing policy of "acc" (None: :class:`~ecocruise.control.SpacingPolicy`)
+    spacing : the time gap behind a lead: the policy of "acc" (None: :class:`~ecocruise.control.SpacingPolicy`)
+        and of the eco MPCs, whose plan keeps it (None: blind to leads; the paper's LMPC never sees it)
     pi_gains : the gains of "pi" and of the cruise PI of "acc" (None:
         :meth:`PIGains.for_vehicle <ecocruise.control.PIGains.for_vehicle>` of ``params``, no brake offset)
     """
@@ -88,16 +89,17 @@ def make_controller(kind: str, road: Road, v_ref_mps: float, params: VehiclePara
         from ..control import EcoATMPC, EcoLMPC, EcoPTMPC
 
         if kind == "lmpc":
-            return EcoLMPC(gamma, params=params, config=mpc_config, speed_feedback=speed_feedback)
+            return EcoLMPC(gamma, params=params, config=mpc_config, speed_feedback=speed_feedback, spacing=spacing)
         if kind == "atmpc":
             if tuner is None:
                 raise ValueError("AT-MPC in eco form needs a trained lambda tuner")
-            return EcoATMPC(tuner, params=params, config=mpc_config, speed_feedback=speed_feedback)
+            return EcoATMPC(tuner, params=params, config=mpc_config, speed_feedback=speed_feedback,
+                            spacing=spacing)
         from ..tuning import pretuned_weight
 
         pre = pretuned if pretuned is not None else pretuned_weight(road, v_ref_mps, params, mpc_config, "eco")
         return EcoPTMPC(np.asarray(pre.inverse.weight), params=params, config=mpc_config,
-                        speed_feedback=speed_feedback)
+                        speed_feedback=speed_feedback, spacing=spacing)
     if kind == "lmpc":
         return LMPC(0.003 if gamma is None else gamma, params=params, config=mpc_config)
     if kind == "atmpc":
