@@ -37,7 +37,18 @@ from ._lead import (
     packaged_cycle_path,
     read_speed_cycle,
 )
-from ._road import SYNTHETIC_SPECS, Preview, Road, RoadStats, SyntheticRoadSpec, synthetic_grade, synthetic_road
+from ._road import (
+    DEFAULT_LATERAL_ACCEL_MPS2,
+    MIN_SPEED_LIMIT_MPS,
+    SYNTHETIC_SPECS,
+    Preview,
+    Road,
+    RoadStats,
+    SyntheticRoadSpec,
+    curve_speed_mps,
+    synthetic_grade,
+    synthetic_road,
+)
 from ._roads_io import (
     BUILTIN_ROADS,
     DEFAULT_SMOOTH_WINDOW_M,
@@ -146,7 +157,8 @@ __all__ = [
     "DriveMode", "FORD_ESCAPE_2015", "FORMAT", "FORMAT_VERSION", "FUEL_MAP_QUANTITIES", "FuelMap", "FullLoadCurve",
     "GASOLINE_DENSITY_KG_PER_L", "GRADE_ERROR_LIMIT", "GRADE_WARN_LIMIT", "G_MPS2", "GriddedFuelMap", "HONEST_COAST",
     "IDEAL_COAST", "LinearModel", "MILE_M", "PolynomialFuelMap", "Powertrain", "Preview", "READABLE_VERSIONS",
-    "Road", "RoadDataError", "RoadDataWarning", "RoadStats", "SYNTHETIC_SPECS", "S_PER_H", "ScatteredFuelMap",
+    "Road", "MIN_SPEED_LIMIT_MPS", "DEFAULT_LATERAL_ACCEL_MPS2", "curve_speed_mps",
+    "RoadDataError", "RoadDataWarning", "RoadStats", "SYNTHETIC_SPECS", "S_PER_H", "ScatteredFuelMap",
     "ShiftSchedule", "SyntheticRoadSpec", "TIER2_GASOLINE_LHV_MJ_PER_KG", "TabulatedFuelMap", "TorqueConverter",
     "TorqueCurve", "US_GALLON_L", "VECTO_SOURCE", "VectoAxle", "VectoTruck", "VehicleParams", "VehicleSummary",
     "acceleration_mps2", "builtin_road", "builtin_vehicle", "check_preview", "coast_figures", "coast_model_named",

@@ -15,6 +15,9 @@ from numpy.typing import ArrayLike
 
 __all__ = [
     "Road",
+    "MIN_SPEED_LIMIT_MPS",
+    "DEFAULT_LATERAL_ACCEL_MPS2",
+    "curve_speed_mps",
     "Preview",
     "RoadStats",
     "SyntheticRoadSpec",
@@ -25,6 +28,21 @@ __all__ = [
 
 #: Default position step [m] (paper section 2).
 DEFAULT_DS_M = 30.0
+#: The lowest speed limit a road may carry [m/s] (the space-domain plant and controllers cannot stop).
+MIN_SPEED_LIMIT_MPS = 5.0
+#: Default lateral-acceleration limit of the curve speed [m/s^2] (a comfortable highway curve; the ISO 15622
+#: ACC's own bound in curves is 2-3 m/s^2).
+DEFAULT_LATERAL_ACCEL_MPS2 = 2.0
+
+
+def curve_speed_mps(curvature_per_m: ArrayLike, lateral_accel_mps2: float = DEFAULT_LATERAL_ACCEL_MPS2) -> np.ndarray:
+    """``sqrt(a_lat / kappa)`` [m/s]: the speed at which a curve of curvature ``curvature_per_m`` [1/m] takes the
+    lateral acceleration ``lateral_accel_mps2`` [m/s^2]; ``inf`` on a straight (``kappa = 0``)."""
+    if not (np.isfinite(lateral_accel_mps2) and lateral_accel_mps2 > 0):
+        raise ValueError(f"lateral_accel_mps2 must be > 0, got {lateral_accel_mps2!r}")
+    k = np.asarray(curvature_per_m, dtype=float)
+    with np.errstate(divide="ignore"):
+        return np.where(k > 0, np.sqrt(lateral_accel_mps2 / np.where(k > 0, k, 1.0)), np.inf)
 
 
 @dataclass(frozen=True)
@@ -77,6 +95,10 @@ class Road:
     grade : grade of each segment [rise/run], length ``n_segments`` (>= 1)
     elevation0_m : elevation at the start [m]
     source : where the profile came from (file path, generator), for provenance
+    speed_limit_mps : posted speed limit of each segment [m/s], length ``n_segments``, each >=
+        :data:`~ecocruise.model.MIN_SPEED_LIMIT_MPS` (``inf`` where none is posted); None: no limits
+    curvature_per_m : horizontal curvature of each segment [1/m] (>= 0, from the road's positions: a GPX
+        track); None: unknown (no curve limits)
     """
 
     name: str
@@ -84,6 +106,8 @@ class Road:
     grade: np.ndarray
     elevation0_m: float = 0.0
     source: str = ""
+    speed_limit_mps: np.ndarray | None = None
+    curvature_per_m: np.ndarray | None = None
     _elevation: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -97,6 +121,21 @@ class Road:
         if not np.isfinite(self.elevation0_m):
             raise ValueError(f"road {self.name!r}: elevation0_m must be finite")
         g.setflags(write=False)
+        for name, low, what in (("speed_limit_mps", MIN_SPEED_LIMIT_MPS, "a speed limit"),
+                                ("curvature_per_m", 0.0, "a curvature")):
+            values = getattr(self, name)
+            if values is None:
+                continue
+            arr = np.array(values, dtype=float).ravel()
+            if arr.size != g.size:
+                raise ValueError(f"road {self.name!r}: {name} has {arr.size} values for {g.size} segments")
+            bad = np.flatnonzero(~(arr >= low) | np.isnan(arr) | (np.isinf(arr) & (name == "curvature_per_m")))
+            if bad.size:
+                k = int(bad[0])
+                raise ValueError(f"road {self.name!r}: {what} of {arr[k]:g} at {k * self.ds_m:.0f} m "
+                                 f"(must be >= {low:g}{' m/s' if low else ''} and not NaN)")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
         elev = np.concatenate([[self.elevation0_m], self.elevation0_m + np.cumsum(g * self.ds_m)])
         elev.setflags(write=False)
         object.__setattr__(self, "grade", g)
@@ -138,6 +177,18 @@ class Road:
         h = np.interp(s, self.positions_m, self._elevation)
         beyond = s > self.length_m
         return np.where(beyond, self._elevation[-1] + (s - self.length_m) * self.grade[-1], h)
+
+    # -- speed limits and curves ----------------------------------------------------------------
+    def speed_cap_mps(self, lateral_accel_mps2: float = DEFAULT_LATERAL_ACCEL_MPS2) -> np.ndarray | None:
+        """The highest speed allowed on each segment [m/s]: the posted limit and, where the curvature is known,
+        the curve's ``sqrt(a_lat / kappa)`` at the lateral acceleration ``lateral_accel_mps2`` [m/s^2]; ``inf``
+        where neither binds; None for a road with neither limits nor curvature."""
+        if self.speed_limit_mps is None and self.curvature_per_m is None:
+            return None
+        cap = np.full(self.n_segments, np.inf) if self.speed_limit_mps is None else self.speed_limit_mps.copy()
+        if self.curvature_per_m is not None:
+            cap = np.minimum(cap, curve_speed_mps(self.curvature_per_m, lateral_accel_mps2))
+        return cap
 
     # -- preview --------------------------------------------------------------------------------
     def preview(self, index: int, n_steps: int) -> Preview:
@@ -190,7 +241,9 @@ class Road:
         if i1 <= i0:
             raise ValueError(f"road {self.name!r}: empty segment [{start_m}, {end_m}] m")
         return Road(name=name or f"{self.name}[{i0 * self.ds_m:.0f}:{i1 * self.ds_m:.0f}]", ds_m=self.ds_m,
-                    grade=self.grade[i0:i1], elevation0_m=float(self._elevation[i0]), source=self.source)
+                    grade=self.grade[i0:i1], elevation0_m=float(self._elevation[i0]), source=self.source,
+                    speed_limit_mps=None if self.speed_limit_mps is None else self.speed_limit_mps[i0:i1],
+                    curvature_per_m=None if self.curvature_per_m is None else self.curvature_per_m[i0:i1])
 
     def stats(self) -> RoadStats:
         """Length, grade range and spread, elevation gain and loss."""

@@ -638,7 +638,8 @@ def _make_road(path: Path | str, grade: np.ndarray, h0: float, ds_m: float, name
 
 def _renamed(road: Road, name: str | None = None, source: str | None = None) -> Road:
     return Road(name=name or road.name, ds_m=road.ds_m, grade=road.grade, elevation0_m=road.elevation0_m,
-                source=road.source if source is None else source)
+                source=road.source if source is None else source, speed_limit_mps=road.speed_limit_mps,
+                curvature_per_m=road.curvature_per_m)
 
 
 def check_preview(road: Road, n_steps: int, source: str | Path | None = None) -> None:
