@@ -49,6 +49,12 @@ from ._road import (
     synthetic_grade,
     synthetic_road,
 )
+from ._road_geometry import (
+    DEFAULT_CURVATURE_WINDOW_M,
+    STRAIGHT_CURVATURE_PER_M,
+    curvature_from_positions,
+    resample_speed_limit,
+)
 from ._roads_io import (
     BUILTIN_ROADS,
     DEFAULT_SMOOTH_WINDOW_M,
@@ -158,6 +164,7 @@ __all__ = [
     "GASOLINE_DENSITY_KG_PER_L", "GRADE_ERROR_LIMIT", "GRADE_WARN_LIMIT", "G_MPS2", "GriddedFuelMap", "HONEST_COAST",
     "IDEAL_COAST", "LinearModel", "MILE_M", "PolynomialFuelMap", "Powertrain", "Preview", "READABLE_VERSIONS",
     "Road", "MIN_SPEED_LIMIT_MPS", "DEFAULT_LATERAL_ACCEL_MPS2", "curve_speed_mps",
+    "DEFAULT_CURVATURE_WINDOW_M", "STRAIGHT_CURVATURE_PER_M", "curvature_from_positions", "resample_speed_limit",
     "RoadDataError", "RoadDataWarning", "RoadStats", "SYNTHETIC_SPECS", "S_PER_H", "ScatteredFuelMap",
     "ShiftSchedule", "SyntheticRoadSpec", "TIER2_GASOLINE_LHV_MJ_PER_KG", "TabulatedFuelMap", "TorqueConverter",
     "TorqueCurve", "US_GALLON_L", "VECTO_SOURCE", "VectoAxle", "VectoTruck", "VehicleParams", "VehicleSummary",

@@ -16,6 +16,13 @@ Two kinds of input are understood:
   elevation is noisy and quantized; differentiated raw, the -8 .. +7 % I-70 record gives up to +19 %),
   then differenced (:func:`grade_from_elevation`). The default window is :data:`DEFAULT_SMOOTH_WINDOW_M`.
 
+Beside the profile, a road may carry the posted **speed limit** of each segment (a CSV column
+``speed_limit_mps``, ``speed_limit_kmh`` or ``speed_limit_mph``; GPX point extensions ``speed_limit_mps``,
+``speed_limit_kmh`` or OSM's ``maxspeed``), held forward from its sample and put on the segments at the lowest
+limit within each (:func:`~ecocruise.model.resample_speed_limit`), and, from a GPX track's
+positions, the horizontal **curvature** of each segment
+(:func:`~ecocruise.model.curvature_from_positions`).
+
 Every problem with an input file is a :class:`RoadDataError` (a ``ValueError``) whose message is one line
 naming the file; steep but plausible grades give a :class:`RoadDataWarning`.
 """
@@ -34,6 +41,15 @@ from numpy.typing import ArrayLike
 from scipy.ndimage import gaussian_filter1d
 
 from ._road import DEFAULT_DS_M, SYNTHETIC_SPECS, Road, synthetic_road
+from ._road_geometry import (
+    DEFAULT_CURVATURE_WINDOW_M,
+    SPEED_LIMIT_COLUMNS,
+    curvature_from_positions,
+    extension_speed_limit,
+    local_plane_m,
+    parse_speed_limit,
+    resample_speed_limit,
+)
 
 __all__ = [
     "RoadDataError",
@@ -132,7 +148,7 @@ def builtin_road(name: str, ds_m: float = DEFAULT_DS_M) -> Road:
 # ---------------------------------------------------------------------------------------------------
 
 def load_road(name_or_path: str | Path, ds_m: float = DEFAULT_DS_M, smooth_window_m: float | None = None,
-              name: str | None = None) -> Road:
+              name: str | None = None, curvature_window_m: float = DEFAULT_CURVATURE_WINDOW_M) -> Road:
     """A road from a built-in name or a file (``.gpx``; ``.csv``, a drive cycle if it has ``time_s``).
 
     Parameters
@@ -142,6 +158,7 @@ def load_road(name_or_path: str | Path, ds_m: float = DEFAULT_DS_M, smooth_windo
     smooth_window_m : smoothing window [m]; ``None`` smooths elevation input with
         :data:`DEFAULT_SMOOTH_WINDOW_M` and leaves grade input as is; ``0`` never smooths
     name : road name (default: the built-in name or the file stem)
+    curvature_window_m : window [m] of a GPX track's curvature (:func:`load_gpx_road`)
 
     Notes
     -----
@@ -166,7 +183,7 @@ def load_road(name_or_path: str | Path, ds_m: float = DEFAULT_DS_M, smooth_windo
                             f"(known: {', '.join(BUILTIN_ROADS)})")
     suffix = path.suffix.lower()
     if suffix == ".gpx":
-        return load_gpx_road(path, ds_m, smooth_window_m, name)
+        return load_gpx_road(path, ds_m, smooth_window_m, name, curvature_window_m)
     if suffix == ".csv":
         table = _read_csv(path)
         if "time_s" in table.columns:
@@ -212,6 +229,18 @@ class _Table:
             i = int(bad[0])
             raise RoadDataError(f"{self.path}: row {self.lines[i]}: column {column!r} is "
                                 f"{cells[i].strip()!r} (values must be finite)")
+        return values
+
+    def speed_limits(self, column: str) -> np.ndarray:
+        """A speed-limit column (:data:`SPEED_LIMIT_COLUMNS`) in m/s, ``inf`` where a cell is empty, ``inf``
+        or ``none``; a non-number, NaN, negative or too low limit is an error naming its row."""
+        unit = SPEED_LIMIT_COLUMNS[column]
+        values = np.empty(len(self.lines))
+        for i, (cell, line) in enumerate(zip(self.columns[column], self.lines, strict=True)):
+            try:
+                values[i] = parse_speed_limit(cell, unit)
+            except ValueError as exc:
+                raise RoadDataError(f"{self.path}: row {line}: {exc}") from None
         return values
 
 
@@ -265,10 +294,19 @@ def _value_column(table: _Table) -> str:
     return found[0]
 
 
+def _speed_limit_column(table: _Table) -> str | None:
+    """The table's speed-limit column (:data:`SPEED_LIMIT_COLUMNS`), None without one."""
+    found = [c for c in SPEED_LIMIT_COLUMNS if c in table.columns]
+    if len(found) > 1:
+        raise RoadDataError(f"{table.path}: several speed-limit columns ({', '.join(found)}); keep one")
+    return found[0] if found else None
+
+
 def load_csv_road(path: str | Path, ds_m: float = DEFAULT_DS_M, smooth_window_m: float | None = None,
                   name: str | None = None) -> Road:
     """A road from a CSV with a header, ``distance_m`` [m] and one of ``elevation_m`` [m],
-    ``grade_percent`` [%] or ``grade`` [rise/run].
+    ``grade_percent`` [%] or ``grade`` [rise/run], and optionally the posted speed limit in one of
+    ``speed_limit_mps`` [m/s], ``speed_limit_kmh`` [km/h] or ``speed_limit_mph`` [mph].
 
     Parameters
     ----------
@@ -282,12 +320,17 @@ def load_csv_road(path: str | Path, ds_m: float = DEFAULT_DS_M, smooth_window_m:
     Other columns are ignored. Distances must not decrease; rows at the same distance are merged into
     their mean. Grade samples hold forward to the next row (see the module docstring).
 
+    A speed limit holds forward from its row to the next; each segment gets the lowest limit in force
+    anywhere within it (:func:`~ecocruise.model.resample_speed_limit`). An empty cell, ``inf``
+    or ``none`` posts no limit there. The road carries ``speed_limit_mps`` only if some segment has a limit.
+
     Raises
     ------
     RoadDataError
         For a missing file, missing or ambiguous columns, non-numeric or non-finite cells, decreasing
         distance, fewer than two distinct points, a profile shorter than one segment, |grade| above
-        :data:`GRADE_ERROR_LIMIT`.
+        :data:`GRADE_ERROR_LIMIT`; for a speed limit that is no number, NaN, negative or below
+        :data:`~ecocruise.model.MIN_SPEED_LIMIT_MPS` (5 m/s) after conversion.
     """
     path = Path(path)
     if not path.is_file():
@@ -302,13 +345,20 @@ def _csv_road_from_table(table: _Table, ds_m: float, smooth_window_m: float | No
                             f"load_drive_cycle_csv)")
     table.require(["distance_m"])
     column = _value_column(table)
+    limit_column = _speed_limit_column(table)
     distance = table.numeric("distance_m")
     values = table.numeric(column)
+    limits = None if limit_column is None else table.speed_limits(limit_column)
     kind = "elevation" if column == _ELEVATION_COLUMN else "grade"
     if kind == "grade":
         values = values * _GRADE_COLUMNS[column]
-    return _road_from_samples(table.path, distance, values, kind, ds_m, smooth_window_m, name,
+    road = _road_from_samples(table.path, distance, values, kind, ds_m, smooth_window_m, name,
                               labels=[f"row {n}" for n in table.lines])
+    if limits is None:
+        return road
+    # After the profile's checks: the distances are known to be non-decreasing and to span the grid.
+    return _with_segment_fields(road, speed_limit_mps=_posted(resample_speed_limit(distance, limits, ds_m,
+                                                                                   road.n_segments)))
 
 
 def write_csv_road(road: Road, path: str | Path, column: str = "grade_percent") -> Path:
@@ -321,6 +371,12 @@ def write_csv_road(road: Road, path: str | Path, column: str = "grade_percent") 
     column : ``grade_percent``, ``grade`` or ``elevation_m``. Grades are written at the grid points
         (segment starts, plus the end point repeating the last grade, which closes the profile); elevation
         at the grid points (read back with ``smooth_window_m=0`` to get the same grades).
+
+    Notes
+    -----
+    A road with speed limits gets a ``speed_limit_mps`` column too, written like the grades (each
+    segment's limit at its start, ``inf`` where none is posted), which reads back to the same limits. The
+    curvature is not written: a CSV has no positions to take it from.
     """
     path = Path(path)
     s = road.positions_m
@@ -330,10 +386,17 @@ def write_csv_road(road: Road, path: str | Path, column: str = "grade_percent") 
         values = np.append(road.grade, road.grade[-1]) / _GRADE_COLUMNS[column]
     else:
         raise ValueError(f"column must be elevation_m, grade_percent or grade, got {column!r}")
+    header = ["distance_m", column]
+    rows = [[f"{a:.6f}", repr(float(b))] for a, b in zip(s, values, strict=True)]
+    if road.speed_limit_mps is not None:
+        header.append("speed_limit_mps")
+        limits = np.append(road.speed_limit_mps, road.speed_limit_mps[-1])
+        for row, limit in zip(rows, limits, strict=True):
+            row.append(repr(float(limit)))
     with path.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["distance_m", column])
-        writer.writerows((f"{a:.6f}", repr(float(b))) for a, b in zip(s, values, strict=True))
+        writer.writerow(header)
+        writer.writerows(rows)
     return path
 
 
@@ -391,19 +454,39 @@ def _drive_cycle_from_table(table: _Table, ds_m: float, smooth_window_m: float |
 # ---------------------------------------------------------------------------------------------------
 
 def load_gpx_road(path: str | Path, ds_m: float = DEFAULT_DS_M, smooth_window_m: float | None = None,
-                  name: str | None = None) -> Road:
-    """A road from the elevation of a GPX file's points.
+                  name: str | None = None, curvature_window_m: float = DEFAULT_CURVATURE_WINDOW_M) -> Road:
+    """A road from the elevation, positions and speed-limit tags of a GPX file's points.
 
     The points are those of all tracks and their segments in file order; a file without track points
     falls back to its routes, then its waypoints. Distance is the horizontal great-circle (haversine,
     :func:`gpxpy.geo.haversine_distance`) distance between consecutive points; elevation is smoothed
     like any elevation input (:func:`grade_from_elevation`).
 
+    Parameters
+    ----------
+    path : GPX file
+    ds_m : position step [m]
+    smooth_window_m : smoothing window of the elevation [m] (see :func:`load_road`)
+    name : road name (default: the file stem)
+    curvature_window_m : centred window [m] over which the heading change gives the curvature
+        (:data:`~ecocruise.model.DEFAULT_CURVATURE_WINDOW_M`, 90 m; widen it for a noisy recorded track)
+
+    Notes
+    -----
+    The road's ``curvature_per_m`` comes from the points' positions on a plane around the first point
+    (:func:`~ecocruise.model.curvature_from_positions`). Its ``speed_limit_mps`` comes from
+    the points' extension elements, nested or not, in any namespace: ``speed_limit_mps`` [m/s],
+    ``speed_limit_kmh`` [km/h] or OSM's ``maxspeed`` (km/h, or ``"NN mph"``; a value that is no number,
+    such as ``none`` or ``signals``, posts no limit). A point's limit holds forward to the next point that
+    carries one, and each segment gets the lowest limit within it; the road has limits only if some point
+    carries one.
+
     Raises
     ------
     RoadDataError
-        For an unreadable or invalid GPX, no points, a point without elevation, and the profile checks of
-        :func:`load_csv_road`.
+        For an unreadable or invalid GPX, no points, a point without elevation, a speed limit that is no
+        number, negative or below :data:`~ecocruise.model.MIN_SPEED_LIMIT_MPS` (naming the point), and the
+        profile checks of :func:`load_csv_road`.
     """
     import gpxpy
     import gpxpy.geo
@@ -435,11 +518,37 @@ def load_gpx_road(path: str | Path, ds_m: float = DEFAULT_DS_M, smooth_window_m:
         if p.elevation is None:
             raise RoadDataError(f"{path}: {label} has no elevation (a road profile needs <ele> on every "
                                 f"point)")
+    if not (np.isfinite(curvature_window_m) and curvature_window_m >= 0):
+        raise RoadDataError(f"{path}: curvature window must be >= 0 m, got {curvature_window_m}")
+    limits = _gpx_speed_limits(path, points, labels)
     elevation = np.array([p.elevation for p in points], dtype=float)
     step = [gpxpy.geo.haversine_distance(a.latitude, a.longitude, b.latitude, b.longitude)
             for a, b in zip(points[:-1], points[1:], strict=True)]
     distance = np.concatenate([[0.0], np.cumsum(step)])
-    return _road_from_samples(path, distance, elevation, "elevation", ds_m, smooth_window_m, name, labels)
+    road = _road_from_samples(path, distance, elevation, "elevation", ds_m, smooth_window_m, name, labels)
+    x, y = local_plane_m([p.latitude for p in points], [p.longitude for p in points])
+    curvature = curvature_from_positions(distance, x, y, ds_m, road.n_segments, curvature_window_m)
+    speed_limit = None if limits is None else _posted(resample_speed_limit(distance, limits, ds_m,
+                                                                           road.n_segments))
+    return _with_segment_fields(road, speed_limit_mps=speed_limit, curvature_per_m=curvature)
+
+
+def _gpx_speed_limits(path: Path, points: Sequence, labels: Sequence[str]) -> np.ndarray | None:
+    """The speed limit in force at each point [m/s], each held forward to the next point that carries one
+    (``inf`` before the first); None when no point carries one."""
+    limits = np.full(len(points), np.inf)
+    carried = False
+    current = np.inf
+    for i, (point, label) in enumerate(zip(points, labels, strict=True)):
+        try:
+            limit = extension_speed_limit(getattr(point, "extensions", None) or ())
+        except ValueError as exc:
+            raise RoadDataError(f"{path}: {label}: {exc}") from None
+        if limit is not None:
+            carried = True
+            current = limit
+        limits[i] = current
+    return limits if carried else None
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -634,6 +743,20 @@ def _make_road(path: Path | str, grade: np.ndarray, h0: float, ds_m: float, name
                       f"(the paper targets moderate grades without gear shifts)", RoadDataWarning,
                       stacklevel=4)
     return Road(name=name, ds_m=float(ds_m), grade=grade, elevation0_m=h0, source=source)
+
+
+def _posted(limit_mps: np.ndarray) -> np.ndarray | None:
+    """Segment limits as a road carries them: None where no segment has a posted limit."""
+    return limit_mps if np.isfinite(limit_mps).any() else None
+
+
+def _with_segment_fields(road: Road, speed_limit_mps: np.ndarray | None = None,
+                         curvature_per_m: np.ndarray | None = None) -> Road:
+    """``road`` with these per-segment speed limits and curvature (None keeps what it has)."""
+    return Road(name=road.name, ds_m=road.ds_m, grade=road.grade, elevation0_m=road.elevation0_m,
+                source=road.source,
+                speed_limit_mps=road.speed_limit_mps if speed_limit_mps is None else speed_limit_mps,
+                curvature_per_m=road.curvature_per_m if curvature_per_m is None else curvature_per_m)
 
 
 def _renamed(road: Road, name: str | None = None, source: str | None = None) -> Road:
