@@ -10,11 +10,18 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ._cli_common import _add_coast_model, _add_road_source, _emit, _load_road, _log, _with_coast_model
 
 # ---------------------------------------------------------------------------------------------------
 # roads / road
 # ---------------------------------------------------------------------------------------------------
+
+#: Speed [m/s] below which a curve is reported where no limit is posted (144 km/h: above any posted highway
+#: limit but the few unlimited roads', so a curve under it is one a driver slows for).
+CURVE_REPORT_SPEED_MPS = 40.0
+
 
 def _road_payload(road) -> dict[str, Any]:  # noqa: ANN001
     st = road.stats()
@@ -24,7 +31,76 @@ def _road_payload(road) -> dict[str, Any]:  # noqa: ANN001
         "grade_mean_abs": st.grade_mean_abs, "grade_std": st.grade_std,
         "elevation_gain_m": st.elevation_gain_m, "elevation_loss_m": st.elevation_loss_m,
         "elevation_min_m": st.elevation_min_m, "elevation_max_m": st.elevation_max_m,
+        "speed_limits": _speed_limits_payload(road), "curve_limited": _curve_limited(road),
     }
+
+
+def _speed_limits_payload(road) -> dict[str, Any] | None:  # noqa: ANN001
+    """The posted limits and the speed cap (limits and curves at the default lateral acceleration); None for a
+    road with neither limits nor curvature."""
+    from ..model import DEFAULT_LATERAL_ACCEL_MPS2
+
+    cap = road.speed_cap_mps(DEFAULT_LATERAL_ACCEL_MPS2)
+    if cap is None:
+        return None
+    posted = np.full(road.n_segments, np.inf) if road.speed_limit_mps is None else road.speed_limit_mps
+    finite = posted[np.isfinite(posted)]
+    return {
+        "min_mps": float(finite.min()) if finite.size else None,
+        "max_mps": float(finite.max()) if finite.size else None,
+        "posted_share": float(np.mean(np.isfinite(posted))),
+        "cap_min_mps": float(cap.min()),  # inf (null in JSON) where nothing binds anywhere
+        "limited_share": float(np.mean(np.isfinite(cap))),
+        "lateral_accel_mps2": DEFAULT_LATERAL_ACCEL_MPS2,
+    }
+
+
+def _curve_limited(road) -> list[dict[str, Any]] | None:  # noqa: ANN001
+    """Stretches of adjacent segments whose curve speed is below the posted limit (below
+    :data:`CURVE_REPORT_SPEED_MPS` where none is posted); None where the curvature is unknown."""
+    from ..model import DEFAULT_LATERAL_ACCEL_MPS2, curve_speed_mps
+
+    if road.curvature_per_m is None:
+        return None
+    curve = curve_speed_mps(road.curvature_per_m, DEFAULT_LATERAL_ACCEL_MPS2)
+    posted = np.full(road.n_segments, np.inf) if road.speed_limit_mps is None else road.speed_limit_mps
+    below = curve < np.where(np.isfinite(posted), posted, CURVE_REPORT_SPEED_MPS)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], below.astype(np.int8), [0]])))
+    stretches = []
+    for i0, i1 in zip(edges[::2], edges[1::2], strict=True):
+        limits = posted[i0:i1]
+        stretches.append({
+            "start_m": i0 * road.ds_m, "end_m": i1 * road.ds_m,
+            "min_curve_speed_mps": float(curve[i0:i1].min()),
+            "min_radius_m": float(1.0 / road.curvature_per_m[i0:i1].max()),
+            "speed_limit_mps": float(limits.min()) if np.isfinite(limits).any() else None,
+        })
+    return stretches
+
+
+def _limit_lines(payload: dict[str, Any]) -> list[str]:
+    """The human-readable lines of the speed limits and curves of ``payload``."""
+    lines = []
+    limits = payload["speed_limits"]
+    if limits is not None:
+        if limits["min_mps"] is None:
+            posted = "none posted"
+        else:
+            posted = (f"{3.6 * limits['min_mps']:.0f} .. {3.6 * limits['max_mps']:.0f} km/h ({limits['min_mps']:.1f} "
+                      f".. {limits['max_mps']:.1f} m/s) posted on {100 * limits['posted_share']:.0f} % of the length")
+        lines.append(f"  speed limits  {posted}; capped by a limit or a curve "
+                     f"({limits['lateral_accel_mps2']:g} m/s^2) on {100 * limits['limited_share']:.0f} %")
+    curves = payload["curve_limited"]
+    if curves is not None:
+        if not curves:
+            lines.append(f"  curves        none slower than the posted limit (or {CURVE_REPORT_SPEED_MPS:g} m/s)")
+        for c in curves:
+            against = (f"limit {c['speed_limit_mps']:.1f} m/s" if c["speed_limit_mps"] is not None
+                       else "no limit posted")
+            lines.append(f"  curve         {c['start_m'] / 1000:.2f} .. {c['end_m'] / 1000:.2f} km: "
+                         f"{c['min_curve_speed_mps']:.1f} m/s ({3.6 * c['min_curve_speed_mps']:.0f} km/h), "
+                         f"radius {c['min_radius_m']:.0f} m ({against})")
+    return lines
 
 
 def cmd_roads(args: argparse.Namespace) -> int:
@@ -54,6 +130,8 @@ def cmd_road(args: argparse.Namespace) -> int:
             f"mean |grade| {100 * payload['grade_mean_abs']:.2f} %, std {100 * payload['grade_std']:.2f} %\n"
             f"  elevation     +{payload['elevation_gain_m']:.0f} m / -{payload['elevation_loss_m']:.0f} m "
             f"({payload['elevation_min_m']:.0f} .. {payload['elevation_max_m']:.0f} m)")
+    for line in _limit_lines(payload):
+        text += "\n" + line
     if args.plot:
         text += f"\n  plot          {payload['plot']}"
     _emit(args, payload, text)
