@@ -317,6 +317,17 @@ def hilly_drive() -> tuple[Plant, list]:
     return plant, logs
 
 
+@pytest.mark.parametrize("piece_m", [30.0, 2.0])
+def test_energy_audit_closes_to_round_off_through_locked_shifts(piece_m) -> None:
+    """Drive and brake in turn on the flat: the locked converter shifts up and down (inertia phases with the
+    engine tied to the wheels), and the audit still closes to round-off (measured 1.3e-16 and 3.2e-16)."""
+    plant = Plant(const_road(0.0, 6000.0), PLANT, v0_mps=22.0)
+    for i in range(int(6000.0 / piece_m)):
+        plant.advance((150.0, -50.0)[i % 2], piece_m)
+    assert plant.state.n_shifts >= 4
+    assert plant.energy_audit().relative_residual < 1e-13
+
+
 def test_energy_audit_closes_over_hilly_drive(hilly_drive) -> None:
     plant, logs = hilly_drive
     a = plant.energy_audit()
@@ -324,7 +335,7 @@ def test_energy_audit_closes_over_hilly_drive(hilly_drive) -> None:
     assert sum(log.brake_force_mean_n for log in logs) > 0
     assert a.converter_loss_j > 0 and a.shift_loss_j > 0 and a.brake_j > 0
     assert abs(a.residual_j) < 0.005 * a.engine_work_abs_j
-    assert a.relative_residual < 0.005
+    assert a.relative_residual < 1e-12
     for name in ("driveline_loss_j", "converter_loss_j", "shift_loss_j", "brake_j", "rolling_j", "linear_j",
                  "aero_j"):
         assert getattr(a, name) >= 0.0, name

@@ -125,9 +125,9 @@ Semi-implicit Euler with the step held fixed (a step is shortened so that a re-e
 interruption ends on its time); the speed update is explicit, the engine speed with the
 converter open is linearly implicit in the converter and governor torques (they are stiff at 10 ms).
 Positions advance with the mean speed of the step, and every power in the energy audit is the force or
-torque used by the step times the mean speed of the step, so the audit closes to round-off except for the
-small kinematic mismatch of a locked inertia phase; its residual therefore checks the bookkeeping of all
-terms.
+torque used by the step times the mean speed of the step, so the audit closes to round-off (a locked inertia
+phase included: the engine's inertia is charged the speed change its moving ratio gives over the step); its
+residual therefore checks the bookkeeping of all terms.
 
 The parameters and results are in :mod:`ecocruise.plant` and the vectorized physics in
 :mod:`ecocruise.plant`; this module holds the time integration (:class:`Plant`) and re-exports
@@ -815,8 +815,12 @@ class Plant:
                 f_ext = f_g + f_r + f_l + f_a + brake
 
                 if locked:
+                    # The engine speed is tied to the wheels, c i v, and the ratio moves from ik to ik_end over
+                    # the step: the engine's inertia takes J c (ik_end v1 - ik v) / h of its torque. With v1 =
+                    # v + acc h that is x - J c ik_end acc, x = te - J c v (ik_end - ik) / h, so that the work
+                    # balance of the step closes exactly in an inertia phase as well.
                     x = te - J * c * v * (ik_end - ik) / h
-                    if x * m_v + J * c * ik * f_ext >= 0.0:
+                    if x * m_v + J * c * ik_end * f_ext >= 0.0:
                         gw = c * iop * eta
                         io = iop
                         ed = eta
@@ -824,8 +828,8 @@ class Plant:
                         gw = c * ion * inv_eta
                         io = ion
                         ed = inv_eta
-                    acc = (x * gw - f_ext) / (m_v + J * c * ik * gw)
-                    t_in = x - J * c * ik * acc
+                    acc = (x * gw - f_ext) / (m_v + J * c * ik_end * gw)
+                    t_in = x - J * c * ik_end * acc
                     te_eff = te
                     v1 = v + acc * h
                     we1 = c * ik_end * v1
