@@ -135,7 +135,7 @@ def test_filter_keeps_a_lead_blind_pi_behind_a_hard_braking_lead():
     assert f.filter_active_s > 100.0  # measured 434 s (it follows the lead the rest of the road)
     # The audit closes: 5.7e-8 of the engine work is left over the filter's many short, braked advances (4e-14
     # with a lead far ahead); within about three times that.
-    assert res.metrics.energy_residual_rel < 2e-7
+    assert res.metrics.energy_residual_rel < 1e-12
     assert np.nanmin(res.gap_m) >= f.min_gap_m - 1e-9 >= 5.0 - 1e-9
 
 
@@ -173,7 +173,7 @@ def test_every_builtin_lead_is_safe_for_the_eco_mpc(name):
     lead = builtin_lead(name, road, 25.0, CAR)
     res = simulate(road, EcoLMPC(params=CAR), 25.0, lead=lead, eval_margin_m=0.0)
     assert res.following.violations == 0 and res.following.min_margin_m >= 0.0
-    assert res.metrics.energy_residual_rel < 2e-7
+    assert res.metrics.energy_residual_rel < 1e-12
 
 
 # --- the command line ------------------------------------------------------------------------------------

@@ -24,6 +24,14 @@ from ._fuel_hull import (
     nominal_lambda_kg_s,
     steady_cruise,
 )
+from ._limits import (
+    RoutePreview,
+    SpeedCeiling,
+    SpeedLimitPolicy,
+    band_top_profile,
+    plant_ceiling,
+    set_speed_profile,
+)
 from ._mpc import (
     ControlLaw,
     LinearMPC,
@@ -73,7 +81,7 @@ from ._safety import (
     safe_distance_m,
     stopping_distance_m,
 )
-from ._simulate import DEFAULT_EVAL_MARGIN_M, SimMetrics, SimResult, ke_corrected_fuel_kg, simulate
+from ._simulate import DEFAULT_EVAL_MARGIN_M, LimitMetrics, SimMetrics, SimResult, ke_corrected_fuel_kg, simulate
 from ._traffic import ACC, BUILTIN_LEADS, ACCGains, builtin_lead, pi_cruise_lead
 
 __all__ = [
@@ -86,7 +94,8 @@ __all__ = [
     "WeightSource",
     "MPCController",
     "ATMPC", "BACKEND_NAMES", "CoastGeometry", "CoastRule", "CoastState", "CondensedEco", "CondensedLMPC",
-    "FollowSettings",
+    "FollowSettings", "RoutePreview", "SpeedCeiling", "SpeedLimitPolicy", "band_top_profile", "plant_ceiling",
+    "set_speed_profile", "LimitMetrics",
     "ControlLaw", "ControlOutput", "Controller", "DAQPBackend", "DEFAULT_EVAL_MARGIN_M", "DPReplay", "EcoATMPC",
     "EcoFormulation", "EcoLMPC", "EcoMPC", "EcoPTMPC", "EcoSettings", "EcoSolution", "FORMULATION_NAMES",
     "FeedbackState", "FuelHull", "GammaPredictor", "LMPC", "LinearMPC", "MPCConfig", "MPCFormulation", "MPCSolution",

@@ -23,6 +23,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from ..model import FORD_ESCAPE_2015, DriveMode, Road, VehicleParams, equilibrium_torque_nm
+from ._limits import SpeedCeiling, SpeedLimitPolicy, band_top_profile, set_speed_profile
 
 __all__ = ["Observation", "ControlOutput", "Controller", "PI", "PIGains", "DPReplay"]
 
@@ -198,16 +199,23 @@ class PI:
 
     It updates ``substeps`` times per segment (default 10, i.e. every 3 m or 0.1 s at 30 m/s), like the
     continuous-time controller of a production cruise control.
+
+    On a road with speed limits or curves it holds the set speed capped by the limit ahead
+    (:func:`~ecocruise.control.set_speed_profile` of ``limits``), as a production cruise control with
+    traffic-sign recognition does.
     """
 
     gains: PIGains | None = None
     params: VehicleParams = field(kw_only=True)
     substeps: int = 10
     name: str = "PI"
+    limits: SpeedLimitPolicy = field(default_factory=SpeedLimitPolicy, kw_only=True)
     _integral: float = field(default=0.0, init=False, repr=False)
     _last_time: float = field(default=0.0, init=False, repr=False)
     _v_ref: float = field(default=30.0, init=False, repr=False)
     _feedforward: float = field(default=0.0, init=False, repr=False)
+    _profile: SpeedCeiling | None = field(default=None, init=False, repr=False)
+    _top: SpeedCeiling | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.gains is None:  # the paper's gains, scaled to the vehicle (PIGains.for_vehicle)
@@ -218,6 +226,8 @@ class PI:
         self._last_time = 0.0
         self._v_ref = float(v_ref_mps)
         self._feedforward = float(equilibrium_torque_nm(v_ref_mps, 0.0, self.params))
+        self._profile = set_speed_profile(road, v_ref_mps, self.limits)
+        self._top = band_top_profile(road, self.limits)
 
     def _t_max(self, v_mps: float) -> float:
         from ..model import max_tractive_torque_6th_nm
@@ -227,7 +237,8 @@ class PI:
     def act(self, obs: Observation) -> ControlOutput:
         t0 = time.perf_counter()
         g = self.gains
-        err = self._v_ref - obs.v_mps
+        v_set = self._v_ref if self._profile is None else float(self._profile.at(obs.position_m))
+        err = v_set - obs.v_mps
         dt = max(obs.time_s - self._last_time, 0.0)
         self._last_time = obs.time_s
         candidate = self._integral + g.ki_nm_per_m * err * dt
@@ -239,7 +250,7 @@ class PI:
         else:
             t_max = self._t_max(obs.v_mps)
         if g.brake_offset_mps > 0.0:
-            return self._act_brake_cruise(obs, err, candidate, raw, t_max, t0)
+            return self._act_brake_cruise(obs, err, candidate, raw, t_max, t0, v_set)
         # Conditional integration: freeze the integrator while the output saturates in the error's direction.
         if (raw > t_max and err > 0) or (raw < g.torque_min_nm and err < 0):
             candidate = self._integral
@@ -248,7 +259,7 @@ class PI:
         return ControlOutput(torque_nm=torque, compute_s=time.perf_counter() - t0)
 
     def _act_brake_cruise(self, obs: Observation, err: float, candidate: float, raw: float, t_max: float,
-                          t0: float) -> ControlOutput:
+                          t0: float, v_set: float) -> ControlOutput:
         """The PI with a downhill speed control (``brake_offset_mps > 0``): the same loop, a different floor."""
         from ..model import cut_torque_6th_nm
 
@@ -257,7 +268,10 @@ class PI:
         # friction brakes: a descent is let to gain speed); above it the brakes hold the brake speed by the
         # proportional gain on the overspeed, within the PI's braking bound.
         t_cut = float(cut_torque_6th_nm(obs.v_mps, self.params))
-        overspeed = obs.v_mps - (self._v_ref + g.brake_offset_mps)
+        brake_speed = v_set + g.brake_offset_mps
+        if self._top is not None:  # never aim above the cap's allowance
+            brake_speed = min(brake_speed, float(self._top.at(obs.position_m)))
+        overspeed = obs.v_mps - brake_speed
         floor = t_cut - g.kp_nm_per_mps * overspeed if overspeed > 0.0 else t_cut
         floor = max(floor, g.torque_min_nm)
         # Conditional integration as above: while the output sits on the floor with the speed above Vref, the

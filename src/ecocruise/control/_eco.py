@@ -43,6 +43,7 @@ from ._eco_lead import LeadTrack, gap_row_lower
 from ._eco_qp import CondensedEco, condense_eco, plan_torque_max_nm
 from ._eco_settings import CoastState, EcoSettings, FeedbackState
 from ._fuel_hull import SteadyCruise, fuel_hull
+from ._limits import RoutePreview
 from ._mpc import SOFT_VIOLATION_TOL_MPS, MPCConfig, MPCStep, PlanProperties, ValidatedQPSolver
 from ._qp import DAQPBackend, SoftQP, _frozen_record
 from ._safety import SpacingPolicy
@@ -279,27 +280,28 @@ class _EcoLaw:
         """Coast entries since the last reset."""
         return self._coast.entries
 
-    def _trimmed(self, obs: Any, weight: float) -> float:
+    def _trimmed(self, obs: Any, weight: float, route: RoutePreview | None) -> float:
         if not self.settings.speed_feedback:
             return weight
         v_ref = self.solver.v_ref_mps
-        if self.spacing is None:
+        if self.spacing is None and route is None:
             trim, self._feedback = self.settings.feedback.update(self._feedback, float(obs.time_s),
                                                                  float(obs.v_avg_mps), v_ref, self._plan_avg_speed_mps)
             return weight * math.exp(trim)
-        t, x = float(obs.time_s), float(obs.position_m)
+        # The deficit is counted against the time the (capped) set speed takes to here, T_ref(x): x / Vref on a
+        # road without speed caps.
+        t = float(obs.time_s)
+        ref_t = float(obs.position_m) / v_ref if route is None else float(route.reference_time_s)
         if self._limited:
-            # Held back by the lead since the last update: the time it cost against Vref is the lead's pace,
-            # not the set speed's to make up. It leaves the deficit, and the feedback holds.
-            last_t, last_x = self._last
-            self._excluded_deficit_s += (t - last_t) - (x - last_x) / v_ref
-        self._last = (t, x)
+            # Held back by the lead since the last update: the time it cost against the set speed is the lead's
+            # pace, not the set speed's to make up. It leaves the deficit, and the feedback holds.
+            last_t, last_ref = self._last
+            self._excluded_deficit_s += (t - last_t) - (ref_t - last_ref)
+        self._last = (t, ref_t)
         if self._limited:
             return weight * math.exp(self._feedback.trim)
-        v_avg = float(obs.v_avg_mps)
-        if self._excluded_deficit_s != 0.0 and t > 0.0:
-            # The average speed that leaves the free road's deficit D = t - x / Vref - excluded: e = Vref D / t.
-            v_avg = v_ref * (1.0 - (t - x / v_ref - self._excluded_deficit_s) / t)
+        # The average speed that has this deficit D against Vref (the feedback's e = Vref D / t).
+        v_avg = v_ref * (1.0 - (t - ref_t - self._excluded_deficit_s) / t) if t > 0.0 else v_ref
         trim, self._feedback = self.settings.feedback.update(self._feedback, t, v_avg, v_ref,
                                                              self._plan_avg_speed_mps)
         return weight * math.exp(trim)
@@ -308,6 +310,20 @@ class _EcoLaw:
     def trim(self) -> float:
         """The last speed-holding trim, ``log(lambda / lambda_in)`` [-]."""
         return self._feedback.trim
+
+    def _band(self, obs: Any, grade_preview: np.ndarray,
+              route: RoutePreview | None) -> tuple[tuple[Any, Any] | None, np.ndarray | None]:
+        """The speed band of this update (None: the set point's) and the gap rows' lower sides (None: no lead)."""
+        solver = self.solver
+        lead = self._lead_terms(obs, grade_preview)
+        if route is None and lead is None:
+            return None, None
+        v_min, v_max = (solver.v_min_mps, solver.v_max_mps) if lead is None else lead[0]
+        if route is not None:
+            # The band follows the capped set speed: its floor below it, its top at most the caps' allowance.
+            v_min = np.minimum(v_min, route.set_speed_mps - solver.config.band_below_mps)
+            v_max = np.minimum(v_max, route.band_top_mps)
+        return (v_min, v_max), None if lead is None else lead[1]
 
     def _lead_terms(self, obs: Any, grade_preview: np.ndarray) -> tuple[Any, np.ndarray] | None:
         """The band and the gap rows' lower sides of this update behind the lead, None without one."""
@@ -328,12 +344,11 @@ class _EcoLaw:
         v_min = min(solver.v_min_mps, max(v_slow - solver.config.band_below_mps, fol.min_speed_mps))
         return (v_min, solver.v_max_mps), lower
 
-    def step(self, obs: Any, grade_preview: np.ndarray, weight: float) -> MPCStep:
-        lam = self._trimmed(obs, float(weight))
+    def step(self, obs: Any, grade_preview: np.ndarray, weight: float, route: RoutePreview | None = None) -> MPCStep:
+        lam = self._trimmed(obs, float(weight), route)
         v = float(obs.v_mps)
         plan = self.settings.hull_speed == "plan"
-        lead = self._lead_terms(obs, grade_preview)
-        band, gap_lower = (None, None) if lead is None else lead
+        band, gap_lower = self._band(obs, grade_preview, route)
         sol = self.solver.solve(v, grade_preview, lam, hull_speeds_mps=self._plan_speeds if plan else None,
                                 band=band, gap_lower=gap_lower)
         if gap_lower is not None:
@@ -351,6 +366,9 @@ class _EcoLaw:
         if self.settings.feedback.plan_gain_per_mps:
             n = sol.v_mps.size - 1
             self._plan_avg_speed_mps = float(n / np.add.reduce(1.0 / sol.v_mps[:n]))
+            if route is not None:  # its error against the capped set speed's average over the horizon
+                set_avg = float(route.set_speed_mps.size / np.add.reduce(1.0 / route.set_speed_mps))
+                self._plan_avg_speed_mps += self.solver.v_ref_mps - set_avg
         solver = self.solver
         request, mode, self._coast = self.settings.coast.apply(self._coast, sol.first_torque_nm,
                                                                solver.condensed.hull.coast_at(v),

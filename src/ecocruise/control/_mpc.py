@@ -571,8 +571,10 @@ class ControlLaw(Protocol):
     def nominal_weight(self) -> float:
         """The formulation's default weight at this set point (NaN where it has none)."""
 
-    def step(self, obs: Any, grade_preview: np.ndarray, weight: float) -> MPCStep:
-        """Solve the QP of this update with the weight ``weight`` and return the torque request."""
+    def step(self, obs: Any, grade_preview: np.ndarray, weight: float, route: Any = None) -> MPCStep:
+        """Solve the QP of this update with the weight ``weight`` and return the torque request; ``route``: the
+        capped set speed ahead on a road with speed limits (:class:`~ecocruise.control.RoutePreview`), None on a
+        road without."""
 
 
 @runtime_checkable
@@ -606,7 +608,8 @@ class _PaperLaw:
     def nominal_weight(self) -> float:
         return float("nan")
 
-    def step(self, obs: Any, grade_preview: np.ndarray, weight: float) -> MPCStep:
+    def step(self, obs: Any, grade_preview: np.ndarray, weight: float, route: Any = None) -> MPCStep:
+        # The published LMPC keeps its band about Vref: on a road with speed caps the plant's ceiling holds it.
         sol = self.solver.solve(obs.v_mps, grade_preview, weight)
         # When every backend fails, LinearMPC plans to hold the current speed (equilibrium torque on the
         # previewed grades, clipped): a safe request, and the failure is counted in the result.

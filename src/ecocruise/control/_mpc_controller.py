@@ -29,6 +29,7 @@ from ..model import Road, VehicleParams
 from ._controllers import ControlOutput, Observation
 from ._eco import EcoFormulation, eco_formulation
 from ._formulations import make_formulation
+from ._limits import RoutePreview, SpeedCeiling, SpeedLimitPolicy, band_top_profile, set_speed_profile
 from ._mpc import ControlLaw, MPCConfig, MPCFormulation
 from ._safety import SpacingPolicy
 
@@ -213,6 +214,9 @@ class MPCController:
     spacing : the time gap to keep behind a lead (:class:`~ecocruise.control.SpacingPolicy`); None: the plan
         is blind to leads (the safety filter of :func:`~ecocruise.control.simulate` still keeps the gap safe).
         The eco formulation binds its plan's arrival times to the lead's; the paper's does not use it
+    limits : how the road's speed limits and curves enter the plan (:class:`~ecocruise.control.SpeedLimitPolicy`):
+        on a road with caps the eco formulation's band follows the capped set speed and its speed holding the
+        time that set speed takes; the paper's LMPC keeps its published band (the plant's ceiling holds it)
 
     Attributes
     ----------
@@ -227,11 +231,13 @@ class MPCController:
     config: MPCConfig | None = None
     name: str | None = None
     spacing: SpacingPolicy | None = None
+    limits: SpeedLimitPolicy = field(default_factory=SpeedLimitPolicy)
     substeps: int = field(default=1, init=False)
     law: ControlLaw | None = field(default=None, init=False, repr=False)
     coast_entries: int = field(default=0, init=False)
     _v_ref: float = field(default=math.nan, init=False, repr=False)
     _road: Road | None = field(default=None, init=False, repr=False)
+    _profiles: tuple[SpeedCeiling, SpeedCeiling] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, VehicleParams):
@@ -257,12 +263,21 @@ class MPCController:
         self._v_ref = float(v_ref_mps)
         self._road = road
         self.coast_entries = 0
+        set_speed = set_speed_profile(road, v_ref_mps, self.limits)
+        self._profiles = None if set_speed is None else (set_speed, band_top_profile(road, self.limits))
 
     def act(self, obs: Observation) -> ControlOutput:
         t0 = time.perf_counter()
         weight = self.weights.weight(obs, self._road, self._v_ref, self.law)
         preview = self._road.preview_grade(obs.index, self.config.horizon)
-        step = self.law.step(obs, preview, weight)
+        if self._profiles is None:
+            step = self.law.step(obs, preview, weight)
+        else:
+            set_speed, top = self._profiles
+            ahead = obs.position_m + self.config.ds_m * np.arange(1, self.config.horizon + 1)
+            route = RoutePreview(set_speed_mps=set_speed.at(ahead), band_top_mps=top.at(ahead),
+                                 reference_time_s=set_speed.time_to_s(obs.position_m))
+            step = self.law.step(obs, preview, weight, route)
         self.coast_entries = step.coast_entries
         return ControlOutput(torque_nm=step.torque_nm, gamma=step.weight, compute_s=time.perf_counter() - t0,
                              solve_s=step.solve_time_s, fallback=step.fallback, failed=step.failed,

@@ -40,6 +40,7 @@ from ..model import (
     LeadScenario,
     Road,
     VehicleParams,
+    equilibrium_torque_nm,
     kinetic_energy_j,
     l_per_100km,
     marginal_fuel_kg_per_j,
@@ -47,6 +48,7 @@ from ..model import (
 )
 from ..plant import EnergyAudit, Plant, PlantParams
 from ._controllers import Controller, Observation
+from ._limits import SpeedCeiling, SpeedLimitPolicy, plant_ceiling
 from ._safety import FollowingMetrics, LeadTracker, SafetyFilter, SpacingPolicy, stopping_distance_m
 
 __all__ = ["SimMetrics", "SimResult", "simulate", "ke_corrected_fuel_kg", "DEFAULT_EVAL_MARGIN_M"]
@@ -124,6 +126,24 @@ class SimMetrics:
         return 1000.0 * self.fuel_ke_kg / self.distance_m
 
 
+@dataclass(frozen=True)
+class LimitMetrics:
+    """How a run kept the road's speed caps (over the evaluated stretch, checked every filter period).
+
+    Attributes
+    ----------
+    allowance_mps : the policy's allowance over the cap [m/s]
+    max_excess_mps : the largest speed above the cap [m/s] (negative: always below it; nan: no cap on the stretch)
+    violations : filter periods above ``cap + allowance``
+    filter_active_s : time the plant's ceiling capped the request [s]
+    """
+
+    allowance_mps: float
+    max_excess_mps: float
+    violations: int
+    filter_active_s: float
+
+
 @dataclass(frozen=True, eq=False)
 class SimResult:
     """Trajectories of a closed-loop run and its metrics.
@@ -138,6 +158,8 @@ class SimResult:
     ``n_eval`` is the number of segments the metrics cover.
     With a lead vehicle: ``gap_m`` and ``lead_speed_mps`` at each grid point (nan while the lane ahead is empty)
     and ``following`` (:class:`~ecocruise.control.FollowingMetrics`); None without one.
+    On a road with speed limits or curves: ``speed_cap_mps`` (the cap of each segment, length ``n``) and ``limits``
+    (:class:`LimitMetrics`); None without.
     """
 
     road_name: str
@@ -172,14 +194,18 @@ class SimResult:
     gap_m: np.ndarray | None = None
     lead_speed_mps: np.ndarray | None = None
     following: FollowingMetrics | None = None
+    speed_cap_mps: np.ndarray | None = None
+    limits: LimitMetrics | None = None
 
     def summary(self) -> dict[str, float | int | str]:
         """The headline figures as a flat mapping (for JSON and tables); with a lead, its following metrics
-        too (prefixed ``following_``)."""
+        too (prefixed ``following_``), with speed caps the limit metrics (prefixed ``limits_``)."""
         m = self.metrics
         out = self._summary(m)
         if self.following is not None:
             out.update({f"following_{k}": v for k, v in asdict(self.following).items()})
+        if self.limits is not None:
+            out.update({f"limits_{k}": v for k, v in asdict(self.limits).items()})
         return out
 
     def _summary(self, m: SimMetrics) -> dict[str, float | int | str]:
@@ -231,7 +257,8 @@ def _percentile(values: np.ndarray, q: float) -> float:
 def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params: PlantParams | None = None,
              v0_mps: float | None = None, v_band_mps: float = 3.0,
              eval_margin_m: float = DEFAULT_EVAL_MARGIN_M, progress: bool = False,
-             lead: LeadScenario | None = None, spacing: SpacingPolicy | None = None) -> SimResult:
+             lead: LeadScenario | None = None, spacing: SpacingPolicy | None = None,
+             limits: SpeedLimitPolicy | None = None) -> SimResult:
     """Run ``controller`` in closed loop with the nonlinear plant over ``road``.
 
     Parameters
@@ -250,6 +277,9 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
         its :class:`~ecocruise.control.Observation`, and the :class:`~ecocruise.control.SafetyFilter` caps
         every request between the controller and the plant, every ``spacing.filter_period_s``
     spacing : the spacing policy of the lead (default :class:`~ecocruise.control.SpacingPolicy`)
+    limits : how the road's speed limits and curves are kept on the plant (default
+        :class:`~ecocruise.control.SpeedLimitPolicy`): on a road with caps the filter keeps every point below
+        ``cap + allowance`` whatever the controller asks (:func:`~ecocruise.control.plant_ceiling`)
 
     Returns
     -------
@@ -295,14 +325,18 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
     v[0], gear[0] = st.v_mps, st.gear
     tracker = guard = None
     gap = v_lead = None
+    limits = SpeedLimitPolicy() if limits is None else limits
+    ceiling = plant_ceiling(road, limits, params.vehicle)
     if lead is not None:
         spacing = SpacingPolicy() if spacing is None else spacing
         tracker = LeadTracker(lead)
-        guard = _Guard(plant, tracker, SafetyFilter(spacing, params.vehicle), road)
         gap, v_lead = np.full(n + 1, np.nan), np.full(n + 1, np.nan)
         seen = tracker.observe(0.0, 0.0, v0)
         if seen is not None:
             gap[0], v_lead[0] = seen[0], seen[1]
+    if lead is not None or ceiling is not None:
+        guard = _Guard(plant, road, tracker, None if lead is None else SafetyFilter(spacing, params.vehicle),
+                       ceiling, limits)
 
     iterator = range(n)
     if progress:
@@ -328,7 +362,7 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
                                   lead_speed_mps=None if seen is None else seen[1],
                                   lead_accel_mps2=None if seen is None else seen[2])
                 out = controller.act(obs)
-                if tracker is None:
+                if guard is None:
                     log = plant.advance(out.torque_nm, ds_sub, out.mode)
                     _accumulate(acc, log, out.torque_nm)
                 else:
@@ -406,7 +440,9 @@ def simulate(road: Road, controller: Controller, v_ref_mps: float, plant_params:
         fuel_cut_s=seg["cut"],
         n_eval=n_eval, metrics=metrics, energy=audit, runtime_s=time.perf_counter() - t_start,
         neutral_s=seg["neutral"], mode=mode, gap_m=gap, lead_speed_mps=v_lead,
-        following=None if guard is None else guard.metrics(lead.name))
+        following=None if tracker is None else guard.metrics(lead.name),
+        speed_cap_mps=road.speed_cap_mps(limits.lateral_accel_mps2),
+        limits=None if ceiling is None else guard.limit_metrics())
 
 
 def _accumulate(acc: dict[str, float], log, torque_nm: float) -> None:  # noqa: ANN001
@@ -423,53 +459,87 @@ def _accumulate(acc: dict[str, float], log, torque_nm: float) -> None:  # noqa: 
 
 
 class _Guard:
-    """The safety filter between the controller and the plant: it advances the plant in pieces of one filter
-    period, each with the request capped by :class:`SafetyFilter`, and keeps the following statistics."""
+    """The filters between the controller and the plant: it advances the plant in pieces of one filter period,
+    each with the request capped by the :class:`SafetyFilter` behind a lead and by the speed ceiling of the
+    road's caps, and keeps the following and the speed-limit statistics."""
 
-    def __init__(self, plant: Plant, tracker: LeadTracker, safety: SafetyFilter, road: Road) -> None:
+    def __init__(self, plant: Plant, road: Road, tracker: LeadTracker | None, safety: SafetyFilter | None,
+                 ceiling: SpeedCeiling | None, limits: SpeedLimitPolicy) -> None:
         self.plant, self.tracker, self.safety, self.road = plant, tracker, safety, road
-        pol = safety.policy
-        self.a_e, self.a_l = pol.limits(safety.params)
+        self.ceiling, self.limits = ceiling, limits
+        self.period_s = limits.filter_period_s if safety is None else safety.policy.filter_period_s
+        if safety is not None:
+            self.a_e, self.a_l = safety.policy.limits(safety.params)
+        self.cap = road.speed_cap_mps(limits.lateral_accel_mps2)
         self.min_gap = self.min_tgap = self.min_margin = math.inf
         self.close_m = self.follow_m = self.active_s = self.max_decel = self.max_ego_decel = 0.0
         self.violations = 0
+        self.limit_excess = -math.inf
+        self.limit_violations = 0
+        self.limit_active_s = 0.0
+        self.limit_checked = 0
 
     def advance(self, torque_nm: float, distance_m: float, mode: int, acc: dict[str, float],
                 evaluated: bool, seen: tuple[float, float, float] | None) -> object:
-        """Advance ``distance_m`` [m] under the filter; ``seen`` is the lead as the controller saw it now."""
-        plant, safety, pol = self.plant, self.safety, self.safety.policy
+        """Advance ``distance_m`` [m] under the filters; ``seen`` is the lead as the controller saw it now."""
+        plant, safety = self.plant, self.safety
         left = distance_m
         log = None
         first = True
+        vehicle = plant.params.vehicle
         while left > 1e-9:
             st = plant.state
             v = max(st.v_mps, 0.1)
-            piece = min(left, max(v * pol.filter_period_s, 0.05))
+            piece = min(left, max(v * self.period_s, 0.05))
             if left - piece < 0.05 * piece:
                 piece = left  # no sliver at the end of the segment
-            if not first:  # the first piece starts where the controller's observation was taken
+            if not first and self.tracker is not None:  # the first piece starts where the controller looked
                 seen = self.tracker.observe(st.time_s, st.position_m, st.v_mps)
             first = False
             request = torque_nm
+            grade = float(self.road.grade_at(st.position_m))
             if seen is not None:
                 gap, vl, al = seen
                 cap_a = safety.accel_cap_mps2(st.v_mps, gap, vl, al)
-                grade = float(self.road.grade_at(st.position_m))
                 cap = safety.torque_cap_nm(st.v_mps, grade, cap_a)
                 if cap < request:
                     request = cap
                 if evaluated:
                     self._record(st.v_mps, gap, vl, piece, request < torque_nm, cap_a)
+            limited = False
+            if self.ceiling is not None:
+                # The speed at the end of the piece at most the ceiling there, at a constant deceleration.
+                v_end = float(self.ceiling.at(st.position_m + piece))
+                a_cap = (v_end * v_end - st.v_mps * st.v_mps) / (2.0 * piece)
+                cap = float(equilibrium_torque_nm(st.v_mps, grade, vehicle)) + a_cap / vehicle.alpha0
+                if cap < request:
+                    request, limited = cap, True
+                if evaluated:
+                    self._check_limit(st.v_mps, st.position_m)
             v_before = st.v_mps
             log = plant.advance(request, piece, mode)
-            if seen is not None and evaluated:
+            if evaluated:
                 dt = log.t_end_s - log.t_start_s
-                self.active_s += dt if request < torque_nm else 0.0
-                if dt > 0:
-                    self.max_ego_decel = max(self.max_ego_decel, (v_before - plant.state.v_mps) / dt)
+                if seen is not None:
+                    self.active_s += dt if request < torque_nm and not limited else 0.0
+                    if dt > 0:
+                        self.max_ego_decel = max(self.max_ego_decel, (v_before - plant.state.v_mps) / dt)
+                self.limit_active_s += dt if limited else 0.0
             _accumulate(acc, log, request)
             left -= piece
         return log
+
+    def _check_limit(self, v: float, position_m: float) -> None:
+        cap = float(self.cap[self.road.index_at(position_m)])
+        if math.isfinite(cap):
+            self.limit_excess = max(self.limit_excess, v - cap)
+            self.limit_violations += int(v > cap + self.limits.allowance_mps)
+            self.limit_checked += 1
+
+    def limit_metrics(self) -> LimitMetrics:
+        return LimitMetrics(allowance_mps=self.limits.allowance_mps,
+                            max_excess_mps=self.limit_excess if self.limit_checked else math.nan,
+                            violations=self.limit_violations, filter_active_s=self.limit_active_s)
 
     def _record(self, v: float, gap: float, vl: float, piece: float, active: bool, cap_a: float) -> None:
         pol = self.safety.policy

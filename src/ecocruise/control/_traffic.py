@@ -45,6 +45,7 @@ from ..model import (
     read_speed_cycle,
 )
 from ._controllers import PI, ControlOutput, Observation, PIGains
+from ._limits import SpeedLimitPolicy
 from ._safety import SpacingPolicy
 
 __all__ = ["ACC", "ACCGains", "BUILTIN_LEADS", "builtin_lead", "pi_cruise_lead"]
@@ -82,7 +83,8 @@ class ACC:
     """A constant-time-gap adaptive cruise control over the vehicle's PI cruise control (module notes).
 
     ``params`` (keyword, required): the vehicle. ``policy``: the spacing (its ``t_gap_s`` and ``standstill_m``).
-    ``pi_gains``: the cruise PI's gains (None: :meth:`PIGains.for_vehicle`).
+    ``pi_gains``: the cruise PI's gains (None: :meth:`PIGains.for_vehicle`). ``limits``: how its PI keeps a
+    road's speed limits and curves (:class:`~ecocruise.control.SpeedLimitPolicy`).
     """
 
     params: VehicleParams = field(kw_only=True)
@@ -91,11 +93,12 @@ class ACC:
     pi_gains: PIGains | None = None
     substeps: int = 10
     name: str = "ACC"
+    limits: SpeedLimitPolicy = field(default_factory=SpeedLimitPolicy)
     _pi: PI = field(init=False, repr=False)
     _road: Road | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self._pi = PI(gains=self.pi_gains, params=self.params, substeps=self.substeps)
+        self._pi = PI(gains=self.pi_gains, params=self.params, substeps=self.substeps, limits=self.limits)
 
     def reset(self, road: Road, v_ref_mps: float) -> None:
         self._pi.reset(road, v_ref_mps)
