@@ -195,7 +195,7 @@ def _tiny_config(model_dir: Path) -> ReproduceConfig:
                            eco_lambda_factors=(0.985, 1.0, 1.03),
                            dataset_spec=DatasetSpec(length_m=12000.0, set_points_mps=(25.0, 30.0)),
                            tuner_config=TunerConfig(hidden_layers=(16,), max_epochs=3), dataset_executor="serial",
-                           set_points_mps=(25.0,), pi_line_offsets_mps=(-1.0, -0.5, 0.0, 0.5, 1.0))
+                           set_points_mps=(25.0,), pi_line_offsets_mps=(-1.0, -0.5, 0.0, 0.5, 1.0), traffic=True)
 
 
 @pytest.fixture(scope="module")
@@ -227,10 +227,29 @@ def test_every_output_is_written(tiny):
     assert any("reproduce done" in m for m in tiny.lines)
 
 
+def test_traffic_scenarios_are_run_written_and_decided(tiny):
+    """Each road's own case behind each built-in lead: the ACC, the Eco-MPC and the AT-Eco-MPC."""
+    import csv
+
+    rows = list(csv.DictReader((tiny.out / "traffic.csv").open()))
+    assert len(rows) == 2 * 4 * 3
+    assert {r["lead"] for r in rows} == {"pi-cruise", "hard-brake", "hwfet", "cut-in"}
+    assert {r["controller"] for r in rows} == {"ACC", "Eco-MPC", "AT-Eco-MPC"}
+    assert all(int(r["violations"]) == 0 for r in rows)
+    assert (tiny.out / "fig6_traffic.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    claims = {c.key: c for c in tiny.result.claims}
+    assert claims["traffic_safe"].held is True  # a full (not quick) configuration decides them
+    assert claims["traffic_gap"].held is not None and claims["traffic_saving"].held is not None
+    assert claims["traffic_step"].held is True
+    assert "Traffic:" in (tiny.out / "report.html").read_text()
+    d = json.loads((tiny.out / "results.json").read_text())
+    assert d["settings"]["traffic"] is True and len(d["traffic"]["runs"]) == len(rows)
+
+
 def test_results_json_schema(tiny):
     d = json.loads((tiny.out / "results.json").read_text())  # strict JSON: NaN would not parse as null
     assert set(d) == {"settings", "results", "roads", "network", "networks", "crosscheck", "claims", "timings_s",
-                      "step_timings", "files"}
+                      "step_timings", "traffic", "files"}
     # Every case's AT-Eco-MPC timed alone after the grid, repeating the grid's run (ecocruise.evaluation).
     assert set(d["step_timings"]) == {"rp1@30", "rp1@25", "arp@25"}
     for key, t in d["step_timings"].items():
@@ -278,7 +297,8 @@ def test_results_json_schema(tiny):
     assert eco_net["model_dir"] == net["model_dir"] + "-eco"
     assert [c["key"] for c in d["claims"]] == ["dp_vs_pi", "atmpc_close", "no_single_gamma", "step_time",
                                                "eco_holds_speed", "eco_vs_pi", "eco_captures_dp", "no_single_lambda",
-                                               "eco_step_time"]
+                                               "eco_step_time", "traffic_safe", "traffic_gap", "traffic_saving",
+                                               "traffic_step"]
     criteria = d["settings"]["criteria"]
     assert d["settings"]["pi_brake_offset_mps"] == 0.0  # the car's PI brakes at Vref
     for c in d["claims"]:
@@ -414,13 +434,13 @@ def test_results_csv_matches_the_json(tiny):
 def test_report_html_is_self_contained_with_every_figure_and_the_claims(tiny):
     page = (tiny.out / "report.html").read_text()
     uris = re.findall(r"<img [^>]*src='data:image/png;base64,([A-Za-z0-9+/=]+)'", page)
-    assert len(uris) == 5
+    assert len(uris) == 6  # five figures and the traffic scenarios' (the configuration runs them)
     assert all(base64.b64decode(u)[:4] == b"\x89PNG" for u in uris)
     assert "src='http" not in page and 'src="http' not in page and "<link" not in page
     assert "The paper's claims" in page
     for c in tiny.result.claims:
         assert html.escape(c.criterion) in page and html.escape(c.paper) in page
-    assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 9
+    assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 13
     assert "LMPC(gamma=" in page and "AT-MPC" in page and "Settings" in page
     assert "Is the comparison fair?" in page and "PI line" in page and "plant frontier" in page
 
@@ -785,13 +805,14 @@ def test_report_html_in_a_headless_browser(request, tmp_path):
     probe = json.loads(html.unescape(found.group(1)))
     assert probe["errors"] == []
     assert probe["external"] == []  # self-contained: nothing loaded but data: URIs
-    assert len(probe["images"]) == 5
+    assert len(probe["images"]) == 6
     assert all(i["complete"] and i["natural_width"] > 0 for i in probe["images"]), probe["images"]
     assert probe["inner_width"] == _BROWSER_WIDTH_PX
     assert probe["scroll_width"] <= probe["client_width"] <= _BROWSER_WIDTH_PX  # no horizontal overflow
     assert probe["first_table"] == {"id": "claims", "head": "claim (paper)criterionmeasuredverdict"}
     # claims, results, fairness, DP frontier, PI line; and the FASTSim cross-check when it ran
-    n_tables = 5 + bool(request.getfixturevalue("tiny").result.crosschecks)
+    res = request.getfixturevalue("tiny").result
+    n_tables = 5 + bool(res.crosschecks) + (res.traffic is not None)
     assert probe["n_head_tables"] == n_tables and probe["header_rows_outside_thead"] == 0
     assert probe["head_cells"] > 0 and probe["head_cells_not_sticky"] == 0
     assert probe["stuck"] is True  # the results table scrolls in its box (85vh), and its header stays on top

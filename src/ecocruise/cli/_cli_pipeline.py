@@ -120,6 +120,9 @@ def _setup_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--crosscheck", choices=("fastsim",), default=None,
                    help="also drive every run through NREL FASTSim (the matched vehicle; needs the fastsim extra) and "
                         "report both models' savings")
+    p.add_argument("--traffic", action="store_true",
+                   help="also run each road's case behind each built-in lead (pi-cruise, hard-brake, hwfet, cut-in): "
+                        "the ACC against the eco MPCs, with the safety filter; traffic.csv, fig6_traffic.png")
     p.add_argument("--road", dest="roads", action="append", default=None, metavar="NAME|FILE",
                    help="evaluate this road instead of the paper's rp1, rp2 and arp (repeatable; each needs a "
                         "--v-ref, paired in order)")
@@ -153,6 +156,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         except ImportError as exc:
             raise ValueError(str(exc).splitlines()[0]) from None
         changes["crosscheck"] = args.crosscheck
+    if args.traffic:
+        changes["traffic"] = True
     if changes:
         cfg = dataclasses.replace(cfg, **changes)
     cases = None

@@ -321,6 +321,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         text += (f"; behind lead {f.lead!r}: gap >= {f.min_gap_m:.1f} m, time gap >= {f.min_time_gap_s:.2f} s, "
                  f"{100 * f.close_distance_share:.1f} % of the distance below {f.t_gap_s:g} s, "
                  f"{f.violations} safe-distance violations, safety filter active {f.filter_active_s:.1f} s")
+    if res.limits is not None:
+        from dataclasses import asdict
+
+        lim = res.limits
+        payload["limits"] = asdict(lim)
+        text += (f"; speed limits: at most {lim.max_excess_mps:+.2f} m/s over the cap (allowance "
+                 f"{lim.allowance_mps:g}), {lim.violations} violations, ceiling active {lim.filter_active_s:.1f} s")
     if args.out:
         from ..evaluation import plot_simulation, simulation_columns, write_json
 

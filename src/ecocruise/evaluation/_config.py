@@ -121,6 +121,8 @@ class ReproduceConfig:
         where a road cannot be driven inside it
     crosscheck : "fastsim" drives every run of the grid through NREL FASTSim as well
         (:mod:`ecocruise.interop`, the matched vehicle) and reports both models' savings; None (default) skips it
+    traffic : also run the traffic scenarios (:func:`~ecocruise.evaluation.traffic_grid`: each road's own case
+        behind each built-in lead, the ACC against the eco MPCs) and decide the traffic goals
     vehicle : the vehicle of the whole run (DP, MPCs, plant, the networks' training sets); default the built-in
         registry's paper vehicle, ``builtin_vehicle("paper-escape")`` (:mod:`ecocruise.model` loads others from
         vehicle files)
@@ -149,6 +151,7 @@ class ReproduceConfig:
     eco_lambda_factors: tuple[float, ...] = (0.985, 1.0, 1.015, 1.03, 1.045)
     dp_method: str = "lagrange"
     crosscheck: str | None = None
+    traffic: bool = False
     dp_speed_halfwidth_mps: float = 3.0
     vehicle: VehicleParams = field(default_factory=lambda: builtin_vehicle("paper-escape"))
 

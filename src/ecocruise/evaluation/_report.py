@@ -76,26 +76,55 @@ def simulation_columns(res) -> dict[str, np.ndarray]:  # noqa: ANN001 - a SimRes
             "torque_delivered_nm": res.torque_delivered_nm, "engine_torque_nm": res.engine_torque_nm,
             "engine_speed_rad_s": res.engine_speed_rad_s, "fuel_rate_kg_h": res.fuel_rate_kg_h,
             "brake_force_n": res.brake_force_n, "gamma": res.gamma, "solve_ms": res.solve_ms,
-            **({} if res.gap_m is None else {"gap_m": res.gap_m, "lead_speed_mps": res.lead_speed_mps})}
+            **({} if res.gap_m is None else {"gap_m": res.gap_m, "lead_speed_mps": res.lead_speed_mps,
+                                             "time_gap_s": res.gap_m / np.maximum(res.v_mps, 1e-9)}),
+            **({} if res.speed_cap_mps is None else {"speed_cap_mps": res.speed_cap_mps})}
 
 
 def plot_simulation(results, path: str | os.PathLike[str], road: Road | None = None) -> Path:  # noqa: ANN001
-    """Speed, average speed, torque and gear over distance for one or more SimResults (same road)."""
+    """Speed, average speed, torque and gear over distance for one or more SimResults (same road); behind a
+    lead also the gap and the time gap (with ``t_gap``, the minimum gap and the share of the distance below
+    ``t_gap`` in the legend), and on a road with speed caps the cap and its allowance on the speed panel."""
     results = list(results)
-    fig = Figure(figsize=(10, 9), layout="constrained")
-    axes = fig.subplots(4 + (road is not None), 1, sharex=True)
+    following = [r for r in results if r.gap_m is not None and r.following is not None]
+    fig = Figure(figsize=(10, 9 + 3 * bool(following)), layout="constrained")
+    axes = fig.subplots(4 + (road is not None) + 2 * bool(following), 1, sharex=True)
     i = 0
     if road is not None:
         axes[0].plot(road.positions_m / 1000, road.elevation_m, color="tab:brown")
         axes[0].set_ylabel("elevation [m]")
         i = 1
-    ax_v, ax_va, ax_t, ax_g = axes[i:]
+    ax_v, ax_va, ax_t, ax_g = axes[i:i + 4]
     for res in results:
         s = res.position_m / 1000
         ax_v.plot(s, res.v_mps, lw=1.0, label=res.controller)
         ax_va.plot(s[1:], res.v_avg_mps[1:], lw=1.0)
         ax_t.step(s[:-1], res.torque_request_nm, where="post", lw=0.8)
         ax_g.step(s, res.gear, where="post", lw=0.8)
+    first = results[0]
+    if first.speed_cap_mps is not None and np.any(np.isfinite(first.speed_cap_mps)):
+        s = first.position_m / 1000
+        cap = np.append(first.speed_cap_mps, first.speed_cap_mps[-1])
+        ax_v.step(s, cap, where="post", color="k", lw=0.8, label="speed cap")
+        if first.limits is not None:
+            ax_v.step(s, cap + first.limits.allowance_mps, where="post", color="k", lw=0.6, ls=":",
+                      label="cap + allowance")
+    if following:
+        ax_gap, ax_tg = axes[i + 4:]
+        for res in following:
+            s = res.position_m / 1000
+            f = res.following
+            ax_gap.plot(s, res.gap_m, lw=1.0, label=f"{res.controller}: min {f.min_gap_m:.1f} m")
+            ax_tg.plot(s, res.gap_m / np.maximum(res.v_mps, 1e-9), lw=1.0,
+                       label=f"{res.controller}: min {f.min_time_gap_s:.2f} s, "
+                             f"{100 * f.close_distance_share:.1f} % below t_gap")
+        ax_tg.axhline(following[0].following.t_gap_s, color="0.4", lw=0.6, ls="--")
+        ax_gap.set_ylabel(f"gap to {following[0].following.lead} [m]")
+        ax_tg.set_ylabel("time gap [s]")
+        ax_tg.set_ylim(0.0, max(4.0, 2.0 * following[0].following.t_gap_s))
+        ax_gap.legend(loc="best", fontsize=8)
+        ax_tg.legend(loc="best", fontsize=8)
+        axes[-1].set_xlabel("distance [km]")
     ref = results[0].v_ref_mps
     for ax in (ax_v, ax_va):
         ax.axhline(ref, color="0.4", lw=0.6, ls="--")
@@ -103,7 +132,8 @@ def plot_simulation(results, path: str | os.PathLike[str], road: Road | None = N
     ax_va.set_ylabel("average speed [m/s]")
     ax_t.set_ylabel("torque request [Nm]\n(6th-gear equiv.)")
     ax_g.set_ylabel("gear")
-    ax_g.set_xlabel("distance [km]")
+    if not following:
+        ax_g.set_xlabel("distance [km]")
     ax_v.legend(loc="best", fontsize=8)
     for ax in axes:
         ax.grid(alpha=0.3)
@@ -685,6 +715,11 @@ def reproduce_html(result, figures: dict[str, str] | None = None) -> str:  # noq
             f"<td>{_num(row['step_ms_median'], '.3f')}</td><td>{_num(row['solver_fallbacks'], 'd')}</td></tr>")
     parts.append(_TABLE_CLOSE)
     parts.append(f"<h2>{figs[4][1]}</h2><img alt='savings' src='{_png_data_uri(f[figs[4][0]])}'>")
+    if result.traffic is not None:
+        from ._traffic_grid import traffic_html
+
+        fig = f.get("fig_traffic")
+        parts.append(traffic_html(result.traffic, _png_data_uri(fig) if fig and os.path.exists(fig) else None))
     parts.append(_fairness_html(result))
     if result.crosschecks:
         parts.append(_crosscheck_html(result))

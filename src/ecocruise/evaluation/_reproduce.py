@@ -34,6 +34,7 @@ from ._experiments import (
     expand_cases,
 )
 from ._steptiming import StepTiming, time_steps_alone
+from ._traffic_grid import TRAFFIC_COLUMNS, TrafficResult, traffic_claims, traffic_grid
 
 __all__ = ["NetworkOutcome", "PendingNetwork", "ReproduceResult", "OUTPUT_FILES", "PARTIAL_DIRNAME", "obtain_network",
            "reproduce", "reproduce_vehicles", "VehicleComparison", "comparison_rows", "COMPARISON_CONTROLLERS",
@@ -109,6 +110,7 @@ class ReproduceResult:
         :meth:`ecocruise.interop.CrossCheck.summary` of its runs under FASTSim, or ``{"error": ...}``
     step_timings : per case key, the AT-Eco-MPC's step timed alone after the grid
         (:class:`~ecocruise.evaluation.StepTiming`; empty without the eco formulation)
+    traffic : with ``config.traffic``, the scenario grid (:class:`~ecocruise.evaluation.TrafficResult`)
     """
 
     out_dir: str
@@ -120,6 +122,7 @@ class ReproduceResult:
     files: dict[str, str]
     crosschecks: dict[str, dict[str, object]] = field(default_factory=dict)
     step_timings: dict[str, StepTiming] = field(default_factory=dict)
+    traffic: TrafficResult | None = None
 
     @property
     def network(self) -> NetworkOutcome:
@@ -171,7 +174,7 @@ class ReproduceResult:
                 "pi_line_degree": c.pi_line_degree, "pi_brake_offset_mps": c.pi_brake_offset_mps,
                 "executor": c.executor, "dp_method": c.dp_method,
                 "dp_speed_halfwidth_mps": c.dp_speed_halfwidth_mps,
-                "crosscheck": c.crosscheck,
+                "crosscheck": c.crosscheck, "traffic": c.traffic,
                 "criteria": {"dp_vs_pi_pct": list(c.criteria.dp_vs_pi_pct),
                              "close_to_ptmpc_pp": c.criteria.close_to_ptmpc_pp,
                              "close_to_frontier_pct": c.criteria.close_to_frontier_pct,
@@ -191,6 +194,7 @@ class ReproduceResult:
                 "networks": {f: n.summary() for f, n in self.networks.items()},
                 "claims": [{**asdict(c), "verdict": c.verdict} for c in self.claims], "timings_s": dict(self.timings_s),
                 "step_timings": {k: asdict(t) for k, t in self.step_timings.items()},
+                "traffic": None if self.traffic is None else self.traffic.to_json(),
                 "files": dict(self.files)}
 
 
@@ -383,6 +387,8 @@ OUTPUT_FILES = {"results_json": "results.json", "results_csv": "results.csv", "s
                 "fig_gamma": "fig3_gamma.png", "fig_network": "fig4_network.png",
                 "fig_savings": "fig5_savings_vs_set_point.png", "report_html": "report.html",
                 "run_log": "run.log"}
+#: The further files of a run with traffic scenarios (``ReproduceConfig.traffic``).
+TRAFFIC_FILES = {"traffic_csv": "traffic.csv", "fig_traffic": "fig6_traffic.png"}
 
 
 def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: str | None = None,
@@ -506,10 +512,23 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
             timings["crosscheck_s"] = time.perf_counter() - t0
         claims = evaluate_claims(tuple(ex for ex in roads_done if ex.primary), cfg.criteria, all_cases=roads_done,
                                  step_timings=step_timings, quick=cfg.quick)
+        traffic = None
+        if cfg.traffic:
+            t0 = time.perf_counter()
+            from ..control import PIGains
+
+            primary = [(ex.road, ex.v_ref_mps) for ex in roads_done if ex.primary]
+            eco_tuner = networks["eco"].tuner if "eco" in networks else None
+            traffic = traffic_grid(primary, cfg.vehicle, eco_tuner, eval_margin_m=cfg.eval_margin_m,
+                                   pi_gains=PIGains.for_vehicle(cfg.vehicle, brake_offset_mps=cfg.pi_brake_offset_mps),
+                                   progress=progress, log=say)
+            claims = claims + traffic_claims(traffic, quick=cfg.quick)
+            timings["traffic_s"] = time.perf_counter() - t0
         for c in claims:
             say(f"claim {c.key}: {c.verdict} -- {c.measured}" + (f" ({c.not_decided})" if c.not_decided else ""))
-        files = {k: str(out / v) for k, v in OUTPUT_FILES.items()}
-        staged = {k: str(stage / v) for k, v in OUTPUT_FILES.items()}
+        outputs = {**OUTPUT_FILES, **(TRAFFIC_FILES if traffic is not None else {})}
+        files = {k: str(out / v) for k, v in outputs.items()}
+        staged = {k: str(stage / v) for k, v in outputs.items()}
         t0 = time.perf_counter()
         rp.plot_fuel_economy(tuple(ex for ex in roads_done if ex.primary), staged["fig_fuel_economy"])
         rp.plot_savings_vs_set_point(roads_done, staged["fig_savings"])
@@ -524,13 +543,18 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
             rp.plot_inverse(first.pretuned_eco.inverse, first.road, staged["fig_gamma"],
                             predicted=lam0 * np.asarray(first.predicted_lambda_ratio, dtype=float))
         rp.plot_network(tuple(networks.values()), staged["fig_network"])
+        if traffic is not None and traffic.showcase:
+            rp.plot_simulation(traffic.showcase, staged["fig_traffic"], primary[0][0])
         timings["figures_s"] = time.perf_counter() - t0
         timings["total_s"] = time.perf_counter() - t_start
         result = ReproduceResult(out_dir=str(out), config=cfg, roads=roads_done, networks=networks, claims=claims,
-                                 timings_s=timings, files=files, crosschecks=crosschecks, step_timings=step_timings)
+                                 timings_s=timings, files=files, crosschecks=crosschecks, step_timings=step_timings,
+                                 traffic=traffic)
         t0 = time.perf_counter()
         rp.write_table_csv(staged["results_csv"], result.rows(), RESULT_COLUMNS)
         rp.write_table_csv(staged["summary_csv"], _summary_rows(result), ("section", "name", "value"))
+        if traffic is not None:
+            rp.write_table_csv(staged["traffic_csv"], traffic.rows(), TRAFFIC_COLUMNS)
         rp.write_reproduce_html(result, staged["report_html"], figures=staged)
         timings["report_s"] = time.perf_counter() - t0
         timings["total_s"] = time.perf_counter() - t_start
@@ -552,6 +576,11 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
             # Move the complete run in: each file by an atomic rename, all at once at the very end.
             for name in OUTPUT_FILES.values():
                 os.replace(stage / name, out / name)
+            for name in TRAFFIC_FILES.values():
+                if (stage / name).exists():
+                    os.replace(stage / name, out / name)
+                elif (out / name).exists():
+                    os.remove(out / name)  # an earlier run's traffic files do not belong to this one
             shutil.rmtree(stage, ignore_errors=True)
 
 

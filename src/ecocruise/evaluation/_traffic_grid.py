@@ -1,0 +1,281 @@
+"""Traffic scenarios: each test road with each built-in lead, the eco MPCs against the baseline ACC.
+
+Every scenario runs the ego behind one lead (:data:`~ecocruise.control.BUILTIN_LEADS`) at the case's set point
+with the same spacing policy and the same safety filter for every controller: the baseline ACC (the
+vehicle's PI with a constant-time-gap law), the Eco-MPC (its nominal price of time, trimmed to hold the set
+speed) and, with a trained network, the AT-Eco-MPC, both keeping the time gap by their arrival-time rows
+(:mod:`ecocruise.control`). Fuel is kinetic-energy corrected; the saving is against the ACC *at the same
+arrival time*: the lead sets the pace, so every follower arrives within a few tenths of a percent of the others,
+and a saving is counted only where the arrival time is within 1 % of the ACC's.
+
+The goals each scenario grid decides (:func:`traffic_claims`):
+
+* no violation of the safe distance on the plant, for every controller and lead; after the cut-in the gap
+  recovers to ``t_gap`` with no deceleration beyond 3 m/s^2;
+* behind the lead on PI cruise, the eco MPCs keep a time gap of at least 1.0 s everywhere and ``t_gap`` on at
+  least 95 % of the distance, and use less fuel than the ACC at the same arrival time;
+* the eco MPC's step median with the lead at most 1 ms.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..control import (
+    ACC,
+    BUILTIN_LEADS,
+    EcoATMPC,
+    EcoLMPC,
+    PIGains,
+    SimResult,
+    SpacingPolicy,
+    builtin_lead,
+    simulate,
+)
+from ..model import Road, VehicleParams
+from ._claims import Claim
+
+__all__ = ["TrafficRun", "TrafficResult", "traffic_grid", "traffic_claims", "TRAFFIC_COLUMNS"]
+
+#: A follower's arrival time may differ from the ACC's by at most this share for its saving to count [-].
+ARRIVAL_TOLERANCE = 0.01
+#: The deceleration a cut-in may cause at most [m/s^2].
+CUT_IN_DECEL_MAX_MPS2 = 3.0
+#: Behind the lead on PI cruise: the smallest time gap anywhere [s] and the share of the distance at t_gap.
+MIN_TIME_GAP_S = 1.0
+AT_GAP_SHARE_MIN = 0.95
+#: The eco MPC's step median with a lead, at most [ms].
+STEP_MS_MAX = 1.0
+
+TRAFFIC_COLUMNS = ("road", "v_ref_mps", "lead", "controller", "fuel_ke_kg", "time_s", "avg_speed_mps",
+                   "saving_vs_acc_pct", "arrival_ratio", "min_gap_m", "min_time_gap_s", "close_distance_share",
+                   "end_time_gap_s", "violations", "filter_active_s", "max_decel_mps2", "step_ms_median")
+
+
+@dataclass(frozen=True)
+class TrafficRun:
+    """One follower in one scenario (the evaluated stretch, KE-corrected fuel).
+
+    Attributes
+    ----------
+    road, v_ref_mps, lead, controller : the scenario and the follower
+    fuel_ke_kg, time_s, avg_speed_mps : fuel [kg], time [s] and average speed [m/s]
+    saving_vs_acc_pct : ``100 (1 - fuel / fuel_ACC)`` [%] (0 for the ACC itself)
+    arrival_ratio : time over the ACC's time [-]
+    min_gap_m, min_time_gap_s, close_distance_share, violations, filter_active_s, max_decel_mps2 : the
+        :class:`~ecocruise.control.FollowingMetrics`
+    end_time_gap_s : the time gap at the end of the evaluated stretch [s] (a cut-in's recovery)
+    step_ms_median : the controller's step median [ms]
+    """
+
+    road: str
+    v_ref_mps: float
+    lead: str
+    controller: str
+    fuel_ke_kg: float
+    time_s: float
+    avg_speed_mps: float
+    saving_vs_acc_pct: float
+    arrival_ratio: float
+    min_gap_m: float
+    min_time_gap_s: float
+    close_distance_share: float
+    end_time_gap_s: float
+    violations: int
+    filter_active_s: float
+    max_decel_mps2: float
+    step_ms_median: float
+
+    @property
+    def eco(self) -> bool:
+        """An eco MPC (not the baseline ACC)."""
+        return self.controller != "ACC"
+
+
+@dataclass(frozen=True, eq=False)
+class TrafficResult:
+    """The scenario grid: one :class:`TrafficRun` per road, lead and controller, and the spacing it kept.
+
+    ``showcase`` holds the runs of the first road behind the lead on PI cruise (for the report's figure).
+    """
+
+    runs: tuple[TrafficRun, ...]
+    t_gap_s: float
+    vehicle: str
+    showcase: tuple[SimResult, ...] = ()
+
+    def rows(self) -> list[dict[str, object]]:
+        return [asdict(r) for r in self.runs]
+
+    def to_json(self) -> dict[str, object]:
+        return {"t_gap_s": self.t_gap_s, "vehicle": self.vehicle, "runs": self.rows()}
+
+
+def _run(road: Road, v_ref: float, ctrl, lead, spacing: SpacingPolicy,  # noqa: ANN001
+         eval_margin_m: float) -> tuple[SimResult, dict[str, float]]:
+    res = simulate(road, ctrl, v_ref, lead=lead, spacing=spacing, eval_margin_m=eval_margin_m)
+    f = res.following
+    n = res.n_eval
+    end_tg = float(res.gap_m[n] / max(res.v_mps[n], 1e-9)) if res.gap_m is not None else math.nan
+    return res, dict(fuel_ke_kg=res.metrics.fuel_ke_kg, time_s=res.metrics.time_s,
+                     avg_speed_mps=res.metrics.avg_speed_mps, min_gap_m=f.min_gap_m, min_time_gap_s=f.min_time_gap_s,
+                     close_distance_share=f.close_distance_share, end_time_gap_s=end_tg, violations=f.violations,
+                     filter_active_s=f.filter_active_s, max_decel_mps2=f.max_decel_mps2,
+                     step_ms_median=res.metrics.step_ms_median)
+
+
+def traffic_grid(cases: list[tuple[Road, float]], vehicle: VehicleParams, tuner=None,  # noqa: ANN001
+                 leads: tuple[str, ...] = BUILTIN_LEADS, spacing: SpacingPolicy | None = None,
+                 pi_gains: PIGains | None = None, eval_margin_m: float = 1800.0,
+                 progress: bool = False, log: Callable[[str], None] | None = None) -> TrafficResult:
+    """Run every ``(road, v_ref [m/s])`` case behind every lead of ``leads`` (module notes).
+
+    Parameters
+    ----------
+    cases : the roads and set points
+    vehicle : the ego (and the lead on PI cruise)
+    tuner : the eco network (a :class:`~ecocruise.tuning.GammaTuner` trained with the eco formulation) for the
+        AT-Eco-MPC; None runs the ACC and the Eco-MPC only
+    leads : built-in lead names
+    spacing : the spacing policy of every follower and of the safety filter (default
+        :class:`~ecocruise.control.SpacingPolicy`)
+    pi_gains : the PI of the ACC and of the lead on PI cruise (the vehicle's own baseline, e.g. a truck's downhill
+        speed control; None: :meth:`~ecocruise.control.PIGains.for_vehicle`)
+    eval_margin_m : the metrics stop this far before each road's end [m]
+    progress : a tqdm bar on stderr
+    log : one line per scenario
+    """
+    spacing = SpacingPolicy() if spacing is None else spacing
+    say = log if log is not None else (lambda _m: None)
+    runs: list[TrafficRun] = []
+    showcase: tuple[SimResult, ...] = ()
+    work = [(road, float(v), name) for road, v in cases for name in leads]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(work), desc="traffic scenarios", unit="scenario", leave=False)
+    try:
+        for road, v_ref, name in work:
+            lead = builtin_lead(name, road, v_ref, vehicle, spacing, pi_gains=pi_gains)
+            followers = [ACC(params=vehicle, policy=spacing, pi_gains=pi_gains),
+                         EcoLMPC(params=vehicle, spacing=spacing)]
+            if tuner is not None:
+                followers.append(EcoATMPC(tuner, params=vehicle, spacing=spacing))
+            results = [_run(road, v_ref, c, lead, spacing, eval_margin_m) for c in followers]
+            base = results[0][1]
+            for ctrl, (_res, m) in zip(followers, results, strict=True):
+                runs.append(TrafficRun(road=road.name, v_ref_mps=v_ref, lead=name, controller=ctrl.name,
+                                       saving_vs_acc_pct=100.0 * (1.0 - m["fuel_ke_kg"] / base["fuel_ke_kg"]),
+                                       arrival_ratio=m["time_s"] / base["time_s"], **m))
+            if not showcase and name == "pi-cruise":
+                showcase = tuple(r for r, _ in results)
+            eco = runs[-1]
+            say(f"traffic {road.name}@{v_ref:g} behind {name}: {eco.controller} {eco.saving_vs_acc_pct:+.2f} % vs "
+                f"ACC at {eco.arrival_ratio:.4f} of its time, min time gap {eco.min_time_gap_s:.2f} s, "
+                f"{sum(r.violations for r in runs[-len(followers):])} violations")
+            if bar is not None:
+                bar.update()
+    finally:
+        if bar is not None:
+            bar.close()
+    return TrafficResult(runs=tuple(runs), t_gap_s=spacing.t_gap_s, vehicle=vehicle.name, showcase=showcase)
+
+
+def traffic_claims(traffic: TrafficResult, quick: bool = False) -> tuple[Claim, ...]:
+    """The traffic goals (module notes) as claims. A quick run (12 km roads) decides only the step time."""
+    runs = traffic.runs
+    eco = [r for r in runs if r.eco]
+    behind_pi = [r for r in eco if r.lead == "pi-cruise"]
+    cut_in = [r for r in runs if r.lead == "cut-in"]
+    not_quick = ("12 km roads: the traffic grid of 'ecocruise reproduce --traffic' on the whole roads decides it"
+                 if quick else "")
+    claims: list[Claim] = []
+    n_viol = sum(r.violations for r in runs)
+    worst_decel = max((r.max_decel_mps2 for r in cut_in), default=math.nan)
+    worst_end = min((r.end_time_gap_s for r in cut_in), default=math.nan)
+    closest = min(runs, key=lambda r: r.min_time_gap_s)
+    safe_by = (f"{sum(r.violations > 0 for r in runs)} runs with a violation" if n_viol else
+               f"closest: {closest.controller} on {closest.road} behind {closest.lead}, time gap "
+               f"{closest.min_time_gap_s:.2f} s")
+    held = n_viol == 0 and (not cut_in or (worst_decel <= CUT_IN_DECEL_MAX_MPS2 + 0.05
+                                           and worst_end >= traffic.t_gap_s))
+    claims.append(Claim(
+        key="traffic_safe", paper="(traffic) no controller ever comes closer than the safe distance",
+        criterion=f"0 safe-distance violations over {len(runs)} runs; after the cut-in the time gap back at "
+                  f">= t_gap = {traffic.t_gap_s:g} s and no deceleration beyond {CUT_IN_DECEL_MAX_MPS2:g} m/s^2",
+        measured=f"{n_viol} violations; cut-in: hardest deceleration {worst_decel:.2f} m/s^2, time gap at the end "
+                 f">= {worst_end:.2f} s", value=float(n_viol),
+        held=None if quick else held, decided_by=safe_by, not_decided=not_quick))
+    if behind_pi:
+        tg_run = min(behind_pi, key=lambda r: r.min_time_gap_s)
+        tg = tg_run.min_time_gap_s
+        close = max(r.close_distance_share for r in behind_pi)
+        claims.append(Claim(
+            key="traffic_gap", paper="(traffic) the eco MPC keeps its time gap behind a lead on PI cruise",
+            criterion=f"time gap >= {MIN_TIME_GAP_S:g} s everywhere and >= t_gap on >= "
+                      f"{100 * AT_GAP_SHARE_MIN:g} % of the distance, every eco run behind the PI-cruise lead",
+            measured=f"smallest time gap {tg:.2f} s; at most {100 * close:.1f} % of the distance below t_gap",
+            value=tg, held=None if quick else (tg >= MIN_TIME_GAP_S and close <= 1.0 - AT_GAP_SHARE_MIN),
+            decided_by=f"{tg_run.controller} on {tg_run.road}@{tg_run.v_ref_mps:g}: {tg:.2f} s",
+            not_decided=not_quick))
+        same_time = [r for r in behind_pi if abs(r.arrival_ratio - 1.0) <= ARRIVAL_TOLERANCE]
+        worst = min(behind_pi, key=lambda r: r.saving_vs_acc_pct)
+        claims.append(Claim(
+            key="traffic_saving", paper="(traffic) behind a lead the eco MPC burns less than an ACC",
+            criterion=f"KE-corrected fuel below the ACC's at an arrival time within {100 * ARRIVAL_TOLERANCE:g} % "
+                      "of its, every eco run behind the PI-cruise lead",
+            measured="; ".join(f"{r.controller} {r.road}@{r.v_ref_mps:g}: {r.saving_vs_acc_pct:+.2f} % "
+                               f"(time x{r.arrival_ratio:.4f})" for r in behind_pi),
+            value=worst.saving_vs_acc_pct,
+            held=None if quick else (len(same_time) == len(behind_pi) and worst.saving_vs_acc_pct > 0.0),
+            decided_by=f"{worst.controller} on {worst.road}@{worst.v_ref_mps:g}", not_decided=not_quick))
+    if eco:
+        slow = max(eco, key=lambda r: r.step_ms_median)
+        claims.append(Claim(
+            key="traffic_step", paper="(traffic) the eco MPC with a lead steps in real time",
+            criterion=f"step median <= {STEP_MS_MAX:g} ms with the lead, every eco run",
+            measured=f"at most {slow.step_ms_median:.3f} ms ({slow.controller} on {slow.road} behind {slow.lead})",
+            value=slow.step_ms_median, held=slow.step_ms_median <= STEP_MS_MAX,
+            decided_by=f"{slow.controller} on {slow.road}@{slow.v_ref_mps:g} behind {slow.lead}"))
+    return tuple(claims)
+
+
+def traffic_html(traffic: TrafficResult, figure_uri: str | None = None) -> str:
+    """The report's traffic section: the scenario table (and the showcase figure's data URI, if given)."""
+    e = html.escape
+    parts = [f"<h2>Traffic: {e(traffic.vehicle)} behind each built-in lead, t_gap = {traffic.t_gap_s:g} s</h2>",
+             "<p class='small'>Every follower has the same spacing policy and the same safety filter on the plant. "
+             "Savings are KE-corrected against the baseline ACC of the same scenario, whose arrival time the "
+             "followers share (the ratio is given).</p>",
+             "<div class='tw' style='overflow-x:auto'><table><thead><tr><th class='l'>road</th><th>Vref [m/s]</th>"
+             "<th class='l'>lead</th>"
+             "<th class='l'>controller</th><th>fuel KE [kg]</th><th>saving vs ACC [%]</th><th>time / ACC's</th>"
+             "<th>min gap [m]</th><th>min time gap [s]</th><th>below t_gap [%]</th><th>violations</th>"
+             "<th>filter active [s]</th><th>hardest decel [m/s^2]</th><th>step median [ms]</th></tr></thead><tbody>"]
+    for r in traffic.runs:
+        parts.append(f"<tr><td class='l'>{e(r.road)}</td><td>{r.v_ref_mps:g}</td><td class='l'>{e(r.lead)}</td>"
+                     f"<td class='l'>{e(r.controller)}</td><td>{r.fuel_ke_kg:.4f}</td>"
+                     f"<td>{r.saving_vs_acc_pct:+.2f}</td><td>{r.arrival_ratio:.4f}</td><td>{r.min_gap_m:.1f}</td>"
+                     f"<td>{r.min_time_gap_s:.2f}</td><td>{100 * r.close_distance_share:.1f}</td>"
+                     f"<td>{r.violations}</td><td>{r.filter_active_s:.1f}</td><td>{r.max_decel_mps2:.2f}</td>"
+                     f"<td>{r.step_ms_median:.3f}</td></tr>")
+    parts.append("</tbody></table></div>")
+    if figure_uri:
+        parts.append(f"<h3>Gap and time gap behind the lead on PI cruise ({e(traffic.runs[0].road)})</h3>"
+                     f"<img alt='traffic' src='{figure_uri}'>")
+    return "".join(parts)
+
+
+def traffic_summary(traffic: TrafficResult) -> dict[str, float]:
+    """Headline figures: the smallest eco saving behind the PI-cruise lead, violations, the slowest step."""
+    eco = [r for r in traffic.runs if r.eco]
+    pi = [r for r in eco if r.lead == "pi-cruise"]
+    return {"runs": float(len(traffic.runs)), "violations": float(sum(r.violations for r in traffic.runs)),
+            "min_eco_saving_vs_acc_pct": float(min((r.saving_vs_acc_pct for r in pi), default=np.nan)),
+            "max_eco_step_ms_median": float(max((r.step_ms_median for r in eco), default=np.nan))}
