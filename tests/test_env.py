@@ -316,3 +316,65 @@ def test_driveline_modes_in_the_action(road6):
                          plant_params=PlantParams(vehicle=dataclasses.replace(FORD_ESCAPE_2015,
                                                                                 coast_model=IDEAL_COAST)))
     assert ideal.action_space[1].n == 2
+
+
+# --- traffic and speed limits --------------------------------------------------------------------------------
+
+def _hills() -> Road:
+    return Road("hills", 30.0, 0.03 * np.sin(np.arange(400) * 30.0 / 1500.0), elevation0_m=100.0)
+
+
+@pytest.mark.parametrize("lead", ["pi-cruise", "cut-in"])
+def test_a_controller_behind_a_lead_gives_simulate_to_the_last_bit(lead):
+    from ecocruise.control import ACC, SpacingPolicy, builtin_lead
+    from ecocruise.plant import PlantParams
+
+    road, pol = _hills(), SpacingPolicy()
+    env = EcoCruiseEnv(roads=road, v_ref_mps=25.0, lead=lead, spacing=pol,
+                       plant_params=PlantParams(vehicle=FORD_ESCAPE_2015))
+    scenario = builtin_lead(lead, road, 25.0, FORD_ESCAPE_2015, pol)
+    for make in (lambda: EcoLMPC(params=FORD_ESCAPE_2015, spacing=pol), lambda: ACC(params=FORD_ESCAPE_2015)):
+        run = run_policy(env, make(), seed=0)
+        res = simulate(road, make(), 25.0, lead=scenario, spacing=pol)
+        assert run.fuel_kg == res.metrics.fuel_kg and run.time_s == res.metrics.time_s
+
+
+def test_the_lead_in_the_observation_and_the_gap_penalty_in_the_reward():
+    from ecocruise.model import LeadScenario, constant_lead, cut_in_lead
+
+    env = EcoCruiseEnv(roads=_hills(), v_ref_mps=25.0, lead=cut_in_lead(25.0, appears_s=5.0), n_preview=20)
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.shape == (4 + 2 + 20,)
+    assert obs[4] == 500.0 and obs[5] == 0.0  # the lane ahead is empty before the cut-in
+    while obs[4] == 500.0:
+        obs, _, _, _, info = env.step(np.array([60.0]))
+    # It cut in 0.8 s ahead at 5 s, within the segment just driven (measured 0.83 s at the segment's end).
+    assert info["time_s"] < 7.0 and info["time_gap_s"] == pytest.approx(0.8, abs=0.05)
+    assert obs[5] == pytest.approx(25.0 - info["v_mps"], abs=1e-12)
+    assert info["cost_gap_kg"] > 0.0  # below t_gap: priced
+    # Full throttle behind a slower lead: the safety filter keeps the distance whatever the action asks.
+    env = EcoCruiseEnv(roads=_hills(), v_ref_mps=25.0, lead=LeadScenario(constant_lead(18.0), initial_gap_m=40.0),
+                       torque_max_nm=None)
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, term, trunc, info = env.step(np.array([1.0e4]))
+        done = term or trunc
+    f = info["following"]
+    assert f["violations"] == 0 and f["filter_active_s"] > 0.0 and f["min_margin_m"] >= 0.0
+
+
+def test_speed_caps_hold_on_the_plant_of_the_env():
+    cap = np.full(400, 24.0)
+    cap[150:250] = 16.0
+    road = Road("zoned", 30.0, np.zeros(400), speed_limit_mps=cap)
+    env = EcoCruiseEnv(roads=road, v_ref_mps=22.0, torque_max_nm=None)
+    env.reset(seed=0)
+    done, top = False, 0.0
+    while not done:
+        _, _, term, trunc, info = env.step(np.array([1.0e4]))
+        k = min(int(info["distance_m"] // 30.0), 399)
+        top = max(top, info["v_mps"] - cap[max(k - 1, 0)])
+        done = term or trunc
+    assert top <= 1.0  # the cap plus its allowance (the ceiling rides at +0.7 m/s)

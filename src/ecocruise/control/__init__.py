@@ -24,6 +24,7 @@ from ._fuel_hull import (
     nominal_lambda_kg_s,
     steady_cruise,
 )
+from ._guard import LimitMetrics, PlantGuard
 from ._limits import (
     RoutePreview,
     SpeedCeiling,
@@ -81,7 +82,7 @@ from ._safety import (
     safe_distance_m,
     stopping_distance_m,
 )
-from ._simulate import DEFAULT_EVAL_MARGIN_M, LimitMetrics, SimMetrics, SimResult, ke_corrected_fuel_kg, simulate
+from ._simulate import DEFAULT_EVAL_MARGIN_M, SimMetrics, SimResult, ke_corrected_fuel_kg, simulate
 from ._traffic import ACC, BUILTIN_LEADS, ACCGains, builtin_lead, pi_cruise_lead
 
 __all__ = [
@@ -95,7 +96,7 @@ __all__ = [
     "MPCController",
     "ATMPC", "BACKEND_NAMES", "CoastGeometry", "CoastRule", "CoastState", "CondensedEco", "CondensedLMPC",
     "FollowSettings", "RoutePreview", "SpeedCeiling", "SpeedLimitPolicy", "band_top_profile", "plant_ceiling",
-    "set_speed_profile", "LimitMetrics",
+    "set_speed_profile", "LimitMetrics", "PlantGuard",
     "ControlLaw", "ControlOutput", "Controller", "DAQPBackend", "DEFAULT_EVAL_MARGIN_M", "DPReplay", "EcoATMPC",
     "EcoFormulation", "EcoLMPC", "EcoMPC", "EcoPTMPC", "EcoSettings", "EcoSolution", "FORMULATION_NAMES",
     "FeedbackState", "FuelHull", "GammaPredictor", "LMPC", "LinearMPC", "MPCConfig", "MPCFormulation", "MPCSolution",

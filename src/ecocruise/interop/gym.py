@@ -33,6 +33,12 @@ tuner's preview). Bounds: speeds in ``[0, 100]`` m/s, grades in ``[-1, 1]``; val
 the built-in roads: the vehicle tops out at 54 m/s on the flat) are clipped to the bounds, ``info`` carries
 the true speed.
 
+Behind a lead (``lead=``, a built-in name of :data:`~ecocruise.control.BUILTIN_LEADS`, built on each episode's
+road and set point, or a :class:`~ecocruise.model.LeadScenario`) two entries follow ``gear``
+(:data:`LEAD_OBSERVATION_NAMES`): the gap to the lead [m] and its speed relative to the ego, ``V_lead - V`` [m/s];
+while the lane ahead is empty (before a cut-in) they read ``gap_max_m`` (500 m) and 0. Bounds: the gap in
+``[0, gap_max_m]``, the relative speed in ``[-50, 50]`` m/s.
+
 Action
 ------
 ``Box(low=torque_min_nm, high=torque_max_nm, shape=(1,))`` [Nm], default the MPCs' torque bounds for the vehicle
@@ -66,7 +72,13 @@ Reward
 * ``band``: ``band_penalty_kg_per_m * excursion * dt``, ``excursion`` [m/s] being how far the segment's mid
   speed ``(V_start + V_end) / 2`` lies outside ``[V_ref - band, V_ref + band]``; the episode sum is the
   penalty times ``simulate``'s ``speed_violation_integral_m``;
+* ``gap``: behind a lead, ``gap_penalty_kg_per_s2 * max(0, t_gap - gap / V) * dt`` at the segment's end: the
+  time spent below the spacing policy's time gap, priced per second of shortfall;
 * ``stall``: ``stall_penalty_kg`` once if the vehicle stalls (:class:`~ecocruise.plant.PlantStalled`).
+
+The plant is driven through the same filters as in ``simulate`` (:class:`~ecocruise.control.PlantGuard`): behind
+a lead the safety filter keeps the safe distance whatever the action asks, and on a road with speed limits or
+curves the ceiling keeps every point within the cap plus its allowance.
 
 Episodes
 --------
@@ -86,9 +98,11 @@ Every ``info`` holds ``road``, ``v_ref_mps``, ``segment`` (segments driven), ``d
 integrated position, equal to it within round-off), ``time_s``,
 ``fuel_kg`` (cumulative since the start), ``v_mps``, ``v_avg_mps``, ``gear``, and after a step also
 ``segment_fuel_kg``, ``segment_time_s``, ``torque_request_nm`` (time-mean request over the segment),
-``cost_fuel_kg``, ``cost_ke_kg``, ``cost_time_kg``, ``cost_band_kg``, ``cost_stall_kg`` and ``stalled``. At the
-episode end it adds ``fuel_ke_kg``, ``ke_correction_kg``, ``ke_factor_kg_per_j`` (as
-:func:`~ecocruise.control.ke_corrected_fuel_kg`) and ``avg_speed_mps``.
+``cost_fuel_kg``, ``cost_ke_kg``, ``cost_time_kg``, ``cost_band_kg``, ``cost_gap_kg``, ``cost_stall_kg`` and
+``stalled``; behind a lead also ``gap_m``, ``lead_speed_mps`` and ``time_gap_s`` (None while the lane is empty).
+At the episode end it adds ``fuel_ke_kg``, ``ke_correction_kg``, ``ke_factor_kg_per_j`` (as
+:func:`~ecocruise.control.ke_corrected_fuel_kg`) and ``avg_speed_mps``, and behind a lead ``following`` (the
+:class:`~ecocruise.control.FollowingMetrics` as a dict).
 """
 
 from __future__ import annotations
@@ -105,9 +119,22 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from ..control import Controller, MPCConfig, Observation, ke_corrected_fuel_kg
+from ..control import (
+    Controller,
+    MPCConfig,
+    Observation,
+    PlantGuard,
+    SafetyFilter,
+    SpacingPolicy,
+    SpeedLimitPolicy,
+    builtin_lead,
+    ke_corrected_fuel_kg,
+    plant_ceiling,
+)
+from ..control._safety import LeadTracker
 from ..model import (
     DriveMode,
+    LeadScenario,
     Road,
     SyntheticRoadSpec,
     VehicleParams,
@@ -121,12 +148,18 @@ from ..model import (
 from ..plant import STALL_SPEED_MPS, Plant, PlantParams, PlantStalled
 
 __all__ = ["ENV_ID", "EcoCruiseEnv", "RewardConfig", "PolicyRun", "run_policy", "OBSERVATION_NAMES",
-           "DEFAULT_SYNTHETIC_SPEC", "KE_CORRECTION_MODES"]
+           "LEAD_OBSERVATION_NAMES", "DEFAULT_SYNTHETIC_SPEC", "KE_CORRECTION_MODES"]
 
 #: The registered id.
 ENV_ID = "ecocruise/EcoCruise-v0"
 #: Names of the leading observation entries; the grade preview follows.
 OBSERVATION_NAMES = ("v_mps", "v_avg_mps", "v_ref_mps", "gear")
+#: With a lead, these two follow ``gear`` (the gap [m] and ``V_lead - V`` [m/s]).
+LEAD_OBSERVATION_NAMES = ("gap_m", "lead_relative_speed_mps")
+#: The gap reported while the lane ahead is empty, and the bound of the gap entry [m].
+GAP_MAX_M = 500.0
+#: Bound of the relative-speed entry [m/s].
+REL_SPEED_MAX_MPS = 50.0
 #: How the reward books the kinetic-energy correction (see :class:`RewardConfig`).
 KE_CORRECTION_MODES = ("step", "terminal", "none")
 #: Template of the ``"synthetic"`` road entry: a 20 km hilly road, seed redrawn at every reset.
@@ -189,6 +222,8 @@ class RewardConfig:
     band_penalty_kg_per_m : price of the excursion outside the band [kg per (m/s * s)], >= 0; the default
         2e-3 charges 2 g per second and m/s outside, above the 1.25 g/s that cruise at 30 m/s burns
     stall_penalty_kg : charged once when the vehicle stalls [kg], >= 0
+    gap_penalty_kg_per_s2 : behind a lead, the price of a second of time gap below ``t_gap``, per second
+        [kg/s per s], >= 0; the default 5e-3 charges 2.5 g/s at half a second short, twice cruise's fuel rate
 
     Raises
     ------
@@ -202,6 +237,7 @@ class RewardConfig:
     band_half_width_mps: float = 3.0
     band_penalty_kg_per_m: float = 2e-3
     stall_penalty_kg: float = 1.0
+    gap_penalty_kg_per_s2: float = 5e-3
 
     def __post_init__(self) -> None:
         _check_finite("RewardConfig.reward_per_kg", self.reward_per_kg, positive=True)
@@ -213,6 +249,7 @@ class RewardConfig:
         _check_finite("RewardConfig.band_half_width_mps [m/s]", self.band_half_width_mps, positive=True)
         _check_finite("RewardConfig.band_penalty_kg_per_m", self.band_penalty_kg_per_m, nonneg=True)
         _check_finite("RewardConfig.stall_penalty_kg [kg]", self.stall_penalty_kg, nonneg=True)
+        _check_finite("RewardConfig.gap_penalty_kg_per_s2", self.gap_penalty_kg_per_s2, nonneg=True)
 
 
 @functools.lru_cache(maxsize=8)
@@ -254,6 +291,11 @@ class EcoCruiseEnv(gymnasium.Env):
     plant_params : the plant (default :class:`~ecocruise.plant.PlantParams` of the built-in registry's paper
         vehicle, ``builtin_vehicle("paper-escape")``)
     render_mode : must be None (no rendering)
+    lead : a lead vehicle ahead: a built-in name (:data:`~ecocruise.control.BUILTIN_LEADS`, built on each
+        episode's road and set point) or a :class:`~ecocruise.model.LeadScenario`; None: an empty road
+    spacing : the spacing policy of the lead (default :class:`~ecocruise.control.SpacingPolicy`)
+    limits : how a road's speed limits and curves are kept on the plant (default
+        :class:`~ecocruise.control.SpeedLimitPolicy`)
 
     Attributes
     ----------
@@ -271,7 +313,8 @@ class EcoCruiseEnv(gymnasium.Env):
                  torque_min_nm: float | None = None, torque_max_nm: float | str | None = "peak",
                  normalize_action: bool = False, reward: RewardConfig | None = None,
                  plant_params: PlantParams | None = None, render_mode: str | None = None,
-                 driveline_modes: bool = False) -> None:
+                 driveline_modes: bool = False, lead: str | LeadScenario | None = None,
+                 spacing: SpacingPolicy | None = None, limits: SpeedLimitPolicy | None = None) -> None:
         super().__init__()
         if render_mode is not None:
             raise ValueError(f"EcoCruiseEnv does not render; render_mode must be None, got {render_mode!r}")
@@ -289,6 +332,13 @@ class EcoCruiseEnv(gymnasium.Env):
         if not isinstance(self.reward_config, RewardConfig):
             raise ValueError("reward must be a RewardConfig")
         self._vehicle = self.plant_params.vehicle
+        if lead is not None and not isinstance(lead, (str, LeadScenario)):
+            raise ValueError(f"lead must be a built-in lead name or a LeadScenario, got {lead!r}")
+        self.lead = lead
+        self.spacing = SpacingPolicy() if spacing is None else spacing
+        self.limits = SpeedLimitPolicy() if limits is None else limits
+        self._tracker: LeadTracker | None = None
+        self._guard: PlantGuard | None = None
 
         # Set points.
         if v_ref_range_mps is not None:
@@ -361,8 +411,10 @@ class EcoCruiseEnv(gymnasium.Env):
             (DriveMode.NEUTRAL,) if neutral_available(self._vehicle) else ())
         self.action_space = spaces.Tuple((box, spaces.Discrete(len(self._modes)))) if self.driveline_modes else box
         n_gears = self._vehicle.powertrain.n_gears
-        low = np.concatenate([[0.0, 0.0, 0.0, 1.0], np.full(self.n_preview, -1.0)])
-        high_obs = np.concatenate([[OBS_SPEED_MAX_MPS] * 3 + [float(n_gears)], np.full(self.n_preview, 1.0)])
+        lead_low, lead_high = (([0.0, -REL_SPEED_MAX_MPS], [GAP_MAX_M, REL_SPEED_MAX_MPS]) if lead is not None
+                               else ([], []))
+        low = np.concatenate([[0.0, 0.0, 0.0, 1.0], lead_low, np.full(self.n_preview, -1.0)])
+        high_obs = np.concatenate([[OBS_SPEED_MAX_MPS] * 3 + [float(n_gears)], lead_high, np.full(self.n_preview, 1.0)])
         self.observation_space = spaces.Box(low, high_obs, dtype=np.float64)
         self._obs_low, self._obs_high = low, high_obs
 
@@ -433,12 +485,21 @@ class EcoCruiseEnv(gymnasium.Env):
         return min(max(a, self.torque_min_nm), upper)
 
     # -- observation ----------------------------------------------------------------------------------
-    def _controller_obs(self) -> Observation:
+    def _seen(self) -> tuple[float, float, float] | None:
+        """The lead as the radar sees it now (gap [m], speed [m/s], acceleration [m/s^2]), None without one."""
+        if self._tracker is None:
+            return None
+        st = self.plant.state
+        return self._tracker.observe(st.time_s, st.position_m, st.v_mps)
+
+    def _controller_obs(self, seen: tuple[float, float, float] | None = None) -> Observation:
         """The controllers' view of the plant state, built as simulate builds it."""
         st = self.plant.state
         v0 = self._v_start
         return Observation(index=self._k, position_m=st.position_m, time_s=st.time_s, v_mps=st.v_mps,
-                           v_avg_mps=st.position_m / st.time_s if st.time_s > 0 else v0, gear=st.gear)
+                           v_avg_mps=st.position_m / st.time_s if st.time_s > 0 else v0, gear=st.gear,
+                           gap_m=None if seen is None else seen[0], lead_speed_mps=None if seen is None else seen[1],
+                           lead_accel_mps2=None if seen is None else seen[2])
 
     def _observation(self) -> np.ndarray:
         st = self.plant.state
@@ -448,7 +509,11 @@ class EcoCruiseEnv(gymnasium.Env):
         window = grade[k:k + self.n_preview]
         if window.size < self.n_preview:  # past the road end: the last grade, as Road.preview pads
             window = np.concatenate([window, np.full(self.n_preview - window.size, grade[-1])])
-        obs = np.concatenate([[st.v_mps, v_avg, self.v_ref_mps, float(st.gear)], window]).astype(np.float64)
+        head = [st.v_mps, v_avg, self.v_ref_mps, float(st.gear)]
+        if self.lead is not None:
+            seen = self._seen()
+            head += [GAP_MAX_M, 0.0] if seen is None else [seen[0], seen[1] - st.v_mps]
+        obs = np.concatenate([head, window]).astype(np.float64)
         return np.clip(obs, self._obs_low, self._obs_high)
 
     def _distance_m(self) -> float:
@@ -519,6 +584,15 @@ class EcoCruiseEnv(gymnasium.Env):
         self.road = road
         self.v_ref_mps = v_ref
         self.plant = Plant(road, self.plant_params, v0_mps=float(v0))
+        self._tracker = None
+        if self.lead is not None:
+            scenario = (self.lead if isinstance(self.lead, LeadScenario)
+                        else builtin_lead(self.lead, road, v_ref, self._vehicle, self.spacing))
+            self._tracker = LeadTracker(scenario)
+        ceiling = plant_ceiling(road, self.limits, self._vehicle)
+        self._guard = None if self._tracker is None and ceiling is None else PlantGuard(
+            self.plant, road, self._tracker,
+            None if self._tracker is None else SafetyFilter(self.spacing, self._vehicle), ceiling, self.limits)
         self.n_steps = road.n_segments - self._margin_segments(road.ds_m)
         self._k = 0
         self._done = False
@@ -593,12 +667,17 @@ class EcoCruiseEnv(gymnasium.Env):
         ds_sub = self.road.ds_m / substeps  # as simulate: ds / substeps
         treq = 0.0
         stalled = False
+        guard = self._guard
         for _ in range(substeps):
             t_before = plant.state.time_s
-            t6, mode = request(self._controller_obs())
+            seen = self._seen()
+            t6, mode = request(self._controller_obs(seen))
             t6 = float(t6)
             try:
-                plant.advance(t6, ds_sub, mode)
+                if guard is None:
+                    plant.advance(t6, ds_sub, mode)
+                else:
+                    guard.advance(t6, ds_sub, mode, None, True, seen)
             except PlantStalled:
                 stalled = True
             treq += t6 * (plant.state.time_s - t_before)
@@ -624,19 +703,31 @@ class EcoCruiseEnv(gymnasium.Env):
         c_time = self._lambda * dt
         c_band = cfg.band_penalty_kg_per_m * excursion * dt
         c_stall = cfg.stall_penalty_kg if stalled else 0.0
-        reward = -cfg.reward_per_kg * (fuel + ke + c_time + c_band + c_stall)
+        c_gap = 0.0
+        lead_info: dict[str, float | None] = {}
+        if self._tracker is not None:
+            seen = self._seen()
+            lead_info = {"gap_m": None, "lead_speed_mps": None, "time_gap_s": None}  # the lane ahead is empty
+            if seen is not None:
+                time_gap = seen[0] / max(st1.v_mps, 1e-9)
+                c_gap = cfg.gap_penalty_kg_per_s2 * max(0.0, self.spacing.t_gap_s - time_gap) * dt
+                lead_info = {"gap_m": float(seen[0]), "lead_speed_mps": float(seen[1]), "time_gap_s": float(time_gap)}
+        reward = -cfg.reward_per_kg * (fuel + ke + c_time + c_band + c_gap + c_stall)
 
         info = self._info()
         info.update(segment_fuel_kg=float(fuel), segment_time_s=float(dt),
                     torque_request_nm=float(t6 if substeps == 1 else treq / dt) if dt > 0 else float("nan"),
                     cost_fuel_kg=float(fuel), cost_ke_kg=float(ke), cost_time_kg=float(c_time),
-                    cost_band_kg=float(c_band), cost_stall_kg=float(c_stall), stalled=bool(stalled))
+                    cost_band_kg=float(c_band), cost_gap_kg=float(c_gap), cost_stall_kg=float(c_stall),
+                    stalled=bool(stalled), **lead_info)
         if last:
             self._done = True
             fuel_ke, corr, k = ke_corrected_fuel_kg(st1.fuel_kg, self._v_start, st1.v_mps, self.v_ref_mps,
                                                     self._vehicle)
             info.update(fuel_ke_kg=float(fuel_ke), ke_correction_kg=float(corr), ke_factor_kg_per_j=float(k),
                         avg_speed_mps=self._distance_m() / st1.time_s if st1.time_s > 0 else float("nan"))
+            if self._tracker is not None:
+                info["following"] = dataclasses.asdict(self._guard.metrics(self._tracker.scenario.name))
         return self._observation(), float(reward), bool(stalled), bool(last and not stalled), info
 
 
