@@ -241,6 +241,9 @@ def test_traffic_scenarios_are_run_written_and_decided(tiny):
     assert claims["traffic_safe"].held is True  # a full (not quick) configuration decides them
     assert claims["traffic_gap"].held is not None and claims["traffic_saving"].held is not None
     assert claims["traffic_step"].held is True
+    assert claims["limits_respected"].held is True and claims["limits_saving"].held is not None
+    limits = list(csv.DictReader((tiny.out / "speed_limits.csv").open()))
+    assert len(limits) == 2 * (5 + 2)  # the PI line's five points, the Eco-MPC and the AT-Eco-MPC per road
     assert "Traffic:" in (tiny.out / "report.html").read_text()
     d = json.loads((tiny.out / "results.json").read_text())
     assert d["settings"]["traffic"] is True and len(d["traffic"]["runs"]) == len(rows)
@@ -298,7 +301,7 @@ def test_results_json_schema(tiny):
     assert [c["key"] for c in d["claims"]] == ["dp_vs_pi", "atmpc_close", "no_single_gamma", "step_time",
                                                "eco_holds_speed", "eco_vs_pi", "eco_captures_dp", "no_single_lambda",
                                                "eco_step_time", "traffic_safe", "traffic_gap", "traffic_saving",
-                                               "traffic_step"]
+                                               "traffic_step", "limits_respected", "limits_saving"]
     criteria = d["settings"]["criteria"]
     assert d["settings"]["pi_brake_offset_mps"] == 0.0  # the car's PI brakes at Vref
     for c in d["claims"]:
@@ -440,7 +443,7 @@ def test_report_html_is_self_contained_with_every_figure_and_the_claims(tiny):
     assert "The paper's claims" in page
     for c in tiny.result.claims:
         assert html.escape(c.criterion) in page and html.escape(c.paper) in page
-    assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 13
+    assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 15
     assert "LMPC(gamma=" in page and "AT-MPC" in page and "Settings" in page
     assert "Is the comparison fair?" in page and "PI line" in page and "plant frontier" in page
 
@@ -812,7 +815,7 @@ def test_report_html_in_a_headless_browser(request, tmp_path):
     assert probe["first_table"] == {"id": "claims", "head": "claim (paper)criterionmeasuredverdict"}
     # claims, results, fairness, DP frontier, PI line; and the FASTSim cross-check when it ran
     res = request.getfixturevalue("tiny").result
-    n_tables = 5 + bool(res.crosschecks) + (res.traffic is not None)
+    n_tables = 5 + bool(res.crosschecks) + (res.traffic is not None) + bool(res.traffic and res.traffic.limits)
     assert probe["n_head_tables"] == n_tables and probe["header_rows_outside_thead"] == 0
     assert probe["head_cells"] > 0 and probe["head_cells_not_sticky"] == 0
     assert probe["stuck"] is True  # the results table scrolls in its box (85vh), and its header stays on top

@@ -63,3 +63,39 @@ def test_a_quick_run_decides_only_the_step():
     c = _claims(_grid(), quick=True)
     assert c["traffic_step"].held is True
     assert all(c[k].held is None and c[k].not_decided for k in ("traffic_safe", "traffic_gap", "traffic_saving"))
+
+
+def _limit(controller: str, **kw):
+    from ecocruise.evaluation import LimitRun
+
+    base = dict(road="rp1+limits", v_ref_mps=25.0, controller=controller, fuel_ke_kg=1.0, avg_speed_mps=24.0,
+                saving_vs_pi_line_pct=float("nan"), pi_line_extrapolated=False, max_excess_mps=0.7, violations=0,
+                filter_active_s=0.0, step_ms_median=0.2)
+    base.update(kw)
+    return LimitRun(**base)
+
+
+def test_limit_claims_fail_on_a_violation_or_a_loss_to_the_pi_line():
+    from ecocruise.evaluation import limits_claims
+
+    ok = (_limit("PI@25"), _limit("Eco-MPC", saving_vs_pi_line_pct=1.5))
+    c = {x.key: x for x in limits_claims(ok)}
+    assert c["limits_respected"].held is True and c["limits_saving"].held is True
+    c = {x.key: x for x in limits_claims((_limit("PI@25", violations=2, max_excess_mps=1.3), ok[1]))}
+    assert c["limits_respected"].held is False and c["limits_saving"].held is True
+    c = {x.key: x for x in limits_claims((ok[0], _limit("Eco-MPC", saving_vs_pi_line_pct=-0.2)))}
+    assert c["limits_saving"].held is False
+
+
+def test_the_limit_layout():
+    import numpy as np
+
+    from ecocruise.evaluation import limit_layout
+    from ecocruise.model import Road
+
+    road = limit_layout(Road("r", 30.0, np.zeros(1200)), 25.0)
+    cap = road.speed_limit_mps
+    assert cap[0] == 26.0 and cap[-1] == 26.0
+    assert np.count_nonzero(np.isclose(cap, 26.0 - 20 / 3.6)) == 100  # 3 km at 20 km/h lower, from 9 km
+    assert cap[300] == pytest.approx(26.0 - 20 / 3.6) and cap[299] == 26.0
+    assert np.count_nonzero(np.isclose(cap, 26.0 - 10 / 3.6)) == round(2000 / 30)

@@ -95,11 +95,23 @@ from ._reproduce import (
     reproduce_vehicles,
 )
 from ._steptiming import TIMED_LABEL, StepTiming, time_steps_alone
-from ._traffic_grid import TRAFFIC_COLUMNS, TrafficResult, TrafficRun, traffic_claims, traffic_grid
+from ._traffic_grid import (
+    LIMIT_COLUMNS,
+    TRAFFIC_COLUMNS,
+    LimitRun,
+    TrafficResult,
+    TrafficRun,
+    limit_layout,
+    limits_claims,
+    limits_grid,
+    traffic_claims,
+    traffic_grid,
+)
 
 __all__ = [
     "FULL_RUN_COMMAND", "QUICK_DECIDES",
-    "TRAFFIC_COLUMNS", "TrafficResult", "TrafficRun", "traffic_claims", "traffic_grid",
+    "TRAFFIC_COLUMNS", "TrafficResult", "TrafficRun", "traffic_claims", "traffic_grid", "LIMIT_COLUMNS", "LimitRun",
+    "limit_layout", "limits_claims", "limits_grid",
     "COMPARISON_CONTROLLERS", "COMPARISON_FILES", "CONTROLLER_KINDS", "Claim", "ClaimCriteria", "ControllerRun",
     "CruiseSetPoints", "CycleRun", "EcoBenchmark", "EvalCase", "FORMULATIONS", "Frontier", "FrontierGap",
     "GAMMA_FIXED", "GAMMA_RANGE", "LAMBDA_RANGE_REL", "LMPCBenchmark", "NetworkOutcome", "OUTPUT_FILES",

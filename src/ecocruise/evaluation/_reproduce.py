@@ -34,7 +34,7 @@ from ._experiments import (
     expand_cases,
 )
 from ._steptiming import StepTiming, time_steps_alone
-from ._traffic_grid import TRAFFIC_COLUMNS, TrafficResult, traffic_claims, traffic_grid
+from ._traffic_grid import LIMIT_COLUMNS, TRAFFIC_COLUMNS, TrafficResult, traffic_claims, traffic_grid
 
 __all__ = ["NetworkOutcome", "PendingNetwork", "ReproduceResult", "OUTPUT_FILES", "PARTIAL_DIRNAME", "obtain_network",
            "reproduce", "reproduce_vehicles", "VehicleComparison", "comparison_rows", "COMPARISON_CONTROLLERS",
@@ -388,7 +388,7 @@ OUTPUT_FILES = {"results_json": "results.json", "results_csv": "results.csv", "s
                 "fig_savings": "fig5_savings_vs_set_point.png", "report_html": "report.html",
                 "run_log": "run.log"}
 #: The further files of a run with traffic scenarios (``ReproduceConfig.traffic``).
-TRAFFIC_FILES = {"traffic_csv": "traffic.csv", "fig_traffic": "fig6_traffic.png"}
+TRAFFIC_FILES = {"traffic_csv": "traffic.csv", "limits_csv": "speed_limits.csv", "fig_traffic": "fig6_traffic.png"}
 
 
 def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: str | None = None,
@@ -555,6 +555,7 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
         rp.write_table_csv(staged["summary_csv"], _summary_rows(result), ("section", "name", "value"))
         if traffic is not None:
             rp.write_table_csv(staged["traffic_csv"], traffic.rows(), TRAFFIC_COLUMNS)
+            rp.write_table_csv(staged["limits_csv"], traffic.limit_rows(), LIMIT_COLUMNS)
         rp.write_reproduce_html(result, staged["report_html"], figures=staged)
         timings["report_s"] = time.perf_counter() - t0
         timings["total_s"] = time.perf_counter() - t_start

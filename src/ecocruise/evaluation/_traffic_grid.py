@@ -15,6 +15,13 @@ The goals each scenario grid decides (:func:`traffic_claims`):
 * behind the lead on PI cruise, the eco MPCs keep a time gap of at least 1.0 s everywhere and ``t_gap`` on at
   least 95 % of the distance, and use less fuel than the ACC at the same arrival time;
 * the eco MPC's step median with the lead at most 1 ms.
+
+Speed limits (:func:`limits_grid`): the test roads carry no posted limits, so each is given the layout of
+:func:`limit_layout` (a posted limit 1 m/s above the set point, where a driver sets a cruise control, a 3 km zone
+20 km/h lower from a quarter of the road and a 2 km zone 10 km/h lower from two thirds of it). The PI (at the
+set point and 1 and 0.5 m/s either side of it, the *PI line*), the Eco-MPC and the AT-Eco-MPC drive it; the goals:
+no point above the cap plus its allowance for any of them, and each eco MPC at most the PI line's fuel at its own
+average speed (interpolated, or extrapolated from the two nearest points and marked).
 """
 
 from __future__ import annotations
@@ -40,7 +47,8 @@ from ..control import (
 from ..model import Road, VehicleParams
 from ._claims import Claim
 
-__all__ = ["TrafficRun", "TrafficResult", "traffic_grid", "traffic_claims", "TRAFFIC_COLUMNS"]
+__all__ = ["TrafficRun", "TrafficResult", "traffic_grid", "traffic_claims", "TRAFFIC_COLUMNS", "LimitRun",
+           "limit_layout", "limits_grid", "limits_claims", "LIMIT_COLUMNS"]
 
 #: A follower's arrival time may differ from the ACC's by at most this share for its saving to count [-].
 ARRIVAL_TOLERANCE = 0.01
@@ -108,12 +116,128 @@ class TrafficResult:
     t_gap_s: float
     vehicle: str
     showcase: tuple[SimResult, ...] = ()
+    limits: tuple[LimitRun, ...] = ()
 
     def rows(self) -> list[dict[str, object]]:
         return [asdict(r) for r in self.runs]
 
+    def limit_rows(self) -> list[dict[str, object]]:
+        return [asdict(r) for r in self.limits]
+
     def to_json(self) -> dict[str, object]:
-        return {"t_gap_s": self.t_gap_s, "vehicle": self.vehicle, "runs": self.rows()}
+        return {"t_gap_s": self.t_gap_s, "vehicle": self.vehicle, "runs": self.rows(), "limits": self.limit_rows()}
+
+
+LIMIT_COLUMNS = ("road", "v_ref_mps", "controller", "fuel_ke_kg", "avg_speed_mps", "saving_vs_pi_line_pct",
+                 "pi_line_extrapolated", "max_excess_mps", "violations", "filter_active_s", "step_ms_median")
+#: The PI line's set points under the caps: the set point plus these [m/s].
+LIMIT_PI_OFFSETS_MPS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+
+
+@dataclass(frozen=True)
+class LimitRun:
+    """One controller on a road under :func:`limit_layout`'s caps (the evaluated stretch, KE-corrected fuel).
+
+    Attributes
+    ----------
+    road, v_ref_mps, controller : the case and the controller (``PI@23.5`` for the PI line's points)
+    fuel_ke_kg, avg_speed_mps : fuel [kg] and average speed [m/s]
+    saving_vs_pi_line_pct : ``100 (1 - fuel / PI line at the same average speed)`` [%] (nan for the PI line)
+    pi_line_extrapolated : the average speed lies outside the PI line's (extrapolated from its two nearest points)
+    max_excess_mps, violations, filter_active_s : the :class:`~ecocruise.control.LimitMetrics`
+    step_ms_median : the controller's step median [ms]
+    """
+
+    road: str
+    v_ref_mps: float
+    controller: str
+    fuel_ke_kg: float
+    avg_speed_mps: float
+    saving_vs_pi_line_pct: float
+    pi_line_extrapolated: bool
+    max_excess_mps: float
+    violations: int
+    filter_active_s: float
+    step_ms_median: float
+
+
+def limit_layout(road: Road, v_ref_mps: float) -> Road:
+    """``road`` with the evaluation's speed limits (module notes): posted ``Vref + 1`` m/s, a 3 km zone 20 km/h
+    lower from a quarter of the road and a 2 km zone 10 km/h lower from two thirds of it (never below 5 m/s)."""
+    import dataclasses
+
+    n = road.n_segments
+    cap = np.full(n, v_ref_mps + 1.0)
+    for start, length_m, drop_kmh in ((0.25, 3000.0, 20.0), (2.0 / 3.0, 2000.0, 10.0)):
+        i0 = int(start * n)
+        cap[i0:i0 + int(round(length_m / road.ds_m))] = max(v_ref_mps + 1.0 - drop_kmh / 3.6, 5.0)
+    return dataclasses.replace(road, speed_limit_mps=cap, name=f"{road.name}+limits")
+
+
+def _pi_line_at(speeds: np.ndarray, fuels: np.ndarray, v: float) -> tuple[float, bool]:
+    """The PI line's fuel at the average speed ``v``: interpolated, or extrapolated from its two nearest points."""
+    order = np.argsort(speeds)
+    s, f = speeds[order], fuels[order]
+    if s[0] <= v <= s[-1]:
+        return float(np.interp(v, s, f)), False
+    i = (0, 1) if v < s[0] else (-2, -1)
+    slope = (f[i[1]] - f[i[0]]) / (s[i[1]] - s[i[0]])
+    return float(f[i[0]] + slope * (v - s[i[0]])), True
+
+
+def limits_grid(cases: list[tuple[Road, float]], vehicle: VehicleParams, tuner=None,  # noqa: ANN001
+                pi_gains: PIGains | None = None, eval_margin_m: float = 1800.0) -> tuple[LimitRun, ...]:
+    """Every case under :func:`limit_layout` (module notes): the PI line, the Eco-MPC and the AT-Eco-MPC."""
+    from ..control import PI
+
+    out: list[LimitRun] = []
+    for road0, v_ref in cases:
+        road = limit_layout(road0, float(v_ref))
+        line = [(f"PI@{v_ref + o:g}", simulate(road, PI(gains=pi_gains, params=vehicle), v_ref + o,
+                                               eval_margin_m=eval_margin_m)) for o in LIMIT_PI_OFFSETS_MPS]
+        eco = [("Eco-MPC", simulate(road, EcoLMPC(params=vehicle), v_ref, eval_margin_m=eval_margin_m))]
+        if tuner is not None:
+            eco.append(("AT-Eco-MPC", simulate(road, EcoATMPC(tuner, params=vehicle), v_ref,
+                                               eval_margin_m=eval_margin_m)))
+        speeds = np.array([r.metrics.avg_speed_mps for _, r in line])
+        fuels = np.array([r.metrics.fuel_ke_kg for _, r in line])
+        for name, res in line + eco:
+            m, lim = res.metrics, res.limits
+            saving, extrapolated = math.nan, False
+            if not name.startswith("PI@"):
+                pi_fuel, extrapolated = _pi_line_at(speeds, fuels, m.avg_speed_mps)
+                saving = 100.0 * (1.0 - m.fuel_ke_kg / pi_fuel)
+            out.append(LimitRun(road=road.name, v_ref_mps=float(v_ref), controller=name, fuel_ke_kg=m.fuel_ke_kg,
+                                avg_speed_mps=m.avg_speed_mps, saving_vs_pi_line_pct=saving,
+                                pi_line_extrapolated=extrapolated, max_excess_mps=lim.max_excess_mps,
+                                violations=lim.violations, filter_active_s=lim.filter_active_s,
+                                step_ms_median=m.step_ms_median))
+    return tuple(out)
+
+
+def limits_claims(runs: tuple[LimitRun, ...], quick: bool = False) -> tuple[Claim, ...]:
+    """The speed-limit goals (module notes) as claims; a quick run decides neither."""
+    if not runs:
+        return ()
+    not_quick = ("12 km roads: 'ecocruise reproduce --traffic' on the whole roads decides it" if quick else "")
+    worst = max(runs, key=lambda r: r.max_excess_mps)
+    n_viol = sum(r.violations for r in runs)
+    eco = [r for r in runs if not r.controller.startswith("PI@")]
+    least = min(eco, key=lambda r: r.saving_vs_pi_line_pct)
+    return (
+        Claim(key="limits_respected", paper="(speed limits) no controller passes a limit by more than the allowance",
+              criterion="0 points above cap + allowance (1 m/s), every controller on every road under the limits",
+              measured=f"{n_viol} violations; at most {worst.max_excess_mps:+.2f} m/s over the cap",
+              value=float(worst.max_excess_mps), held=None if quick else n_viol == 0,
+              decided_by=f"{worst.controller} on {worst.road}", not_decided=not_quick),
+        Claim(key="limits_saving", paper="(speed limits) the eco MPC never burns more than PI under the same limits",
+              criterion="KE-corrected fuel at most the PI line's (PI under the same limits) at the eco run's "
+                        "average speed, every eco run",
+              measured="; ".join(f"{r.controller} {r.road}: {r.saving_vs_pi_line_pct:+.2f} %"
+                                 + ("*" if r.pi_line_extrapolated else "") for r in eco),
+              value=least.saving_vs_pi_line_pct, held=None if quick else least.saving_vs_pi_line_pct >= 0.0,
+              decided_by=f"{least.controller} on {least.road}", not_decided=not_quick),
+    )
 
 
 def _run(road: Road, v_ref: float, ctrl, lead, spacing: SpacingPolicy,  # noqa: ANN001
@@ -132,7 +256,8 @@ def _run(road: Road, v_ref: float, ctrl, lead, spacing: SpacingPolicy,  # noqa: 
 def traffic_grid(cases: list[tuple[Road, float]], vehicle: VehicleParams, tuner=None,  # noqa: ANN001
                  leads: tuple[str, ...] = BUILTIN_LEADS, spacing: SpacingPolicy | None = None,
                  pi_gains: PIGains | None = None, eval_margin_m: float = 1800.0,
-                 progress: bool = False, log: Callable[[str], None] | None = None) -> TrafficResult:
+                 progress: bool = False, log: Callable[[str], None] | None = None,
+                 limits: bool = True) -> TrafficResult:
     """Run every ``(road, v_ref [m/s])`` case behind every lead of ``leads`` (module notes).
 
     Parameters
@@ -149,6 +274,7 @@ def traffic_grid(cases: list[tuple[Road, float]], vehicle: VehicleParams, tuner=
     eval_margin_m : the metrics stop this far before each road's end [m]
     progress : a tqdm bar on stderr
     log : one line per scenario
+    limits : also run the speed-limit cases (:func:`limits_grid`)
     """
     spacing = SpacingPolicy() if spacing is None else spacing
     say = log if log is not None else (lambda _m: None)
@@ -184,7 +310,15 @@ def traffic_grid(cases: list[tuple[Road, float]], vehicle: VehicleParams, tuner=
     finally:
         if bar is not None:
             bar.close()
-    return TrafficResult(runs=tuple(runs), t_gap_s=spacing.t_gap_s, vehicle=vehicle.name, showcase=showcase)
+    limit_runs: tuple[LimitRun, ...] = ()
+    if limits:
+        limit_runs = limits_grid(cases, vehicle, tuner, pi_gains, eval_margin_m)
+        for r in limit_runs:
+            if not r.controller.startswith("PI@"):
+                say(f"limits {r.road}@{r.v_ref_mps:g}: {r.controller} {r.saving_vs_pi_line_pct:+.2f} % vs the PI line "
+                    f"at {r.avg_speed_mps:.2f} m/s, at most {r.max_excess_mps:+.2f} m/s over a cap")
+    return TrafficResult(runs=tuple(runs), t_gap_s=spacing.t_gap_s, vehicle=vehicle.name, showcase=showcase,
+                         limits=limit_runs)
 
 
 def traffic_claims(traffic: TrafficResult, quick: bool = False) -> tuple[Claim, ...]:
@@ -243,7 +377,7 @@ def traffic_claims(traffic: TrafficResult, quick: bool = False) -> tuple[Claim, 
             measured=f"at most {slow.step_ms_median:.3f} ms ({slow.controller} on {slow.road} behind {slow.lead})",
             value=slow.step_ms_median, held=slow.step_ms_median <= STEP_MS_MAX,
             decided_by=f"{slow.controller} on {slow.road}@{slow.v_ref_mps:g} behind {slow.lead}"))
-    return tuple(claims)
+    return tuple(claims) + limits_claims(traffic.limits, quick)
 
 
 def traffic_html(traffic: TrafficResult, figure_uri: str | None = None) -> str:
@@ -266,6 +400,19 @@ def traffic_html(traffic: TrafficResult, figure_uri: str | None = None) -> str:
                      f"<td>{r.violations}</td><td>{r.filter_active_s:.1f}</td><td>{r.max_decel_mps2:.2f}</td>"
                      f"<td>{r.step_ms_median:.3f}</td></tr>")
     parts.append("</tbody></table></div>")
+    if traffic.limits:
+        parts.append("<h3>Speed limits (posted Vref + 1 m/s, a 3 km zone 20 km/h lower, a 2 km zone 10 km/h lower)</h3>"
+                     "<div class='tw' style='overflow-x:auto'><table><thead><tr><th class='l'>road</th>"
+                     "<th>Vref [m/s]</th><th class='l'>controller</th><th>avg speed [m/s]</th><th>fuel KE [kg]</th>"
+                     "<th>saving vs PI line at equal speed [%]</th><th>max over cap [m/s]</th><th>violations</th>"
+                     "<th>ceiling active [s]</th><th>step median [ms]</th></tr></thead><tbody>")
+        for r in traffic.limits:
+            star = "*" if r.pi_line_extrapolated else ""
+            parts.append(f"<tr><td class='l'>{e(r.road)}</td><td>{r.v_ref_mps:g}</td><td class='l'>{e(r.controller)}"
+                         f"</td><td>{r.avg_speed_mps:.3f}</td><td>{r.fuel_ke_kg:.4f}</td>"
+                         f"<td>{r.saving_vs_pi_line_pct:+.2f}{star}</td><td>{r.max_excess_mps:+.2f}</td>"
+                         f"<td>{r.violations}</td><td>{r.filter_active_s:.1f}</td><td>{r.step_ms_median:.3f}</td></tr>")
+        parts.append("</tbody></table></div>")
     if figure_uri:
         parts.append(f"<h3>Gap and time gap behind the lead on PI cruise ({e(traffic.runs[0].road)})</h3>"
                      f"<img alt='traffic' src='{figure_uri}'>")
