@@ -13,7 +13,8 @@ per query with the running minimum over the segments ahead, :class:`SpeedCeiling
   what a driver's coast-down to a sign looks like): the PI and the ACC track it, the eco MPC's band follows it
   and its speed holding counts its time deficit against the time the set speed would take (``T_ref(x) =
   int_0^x ds / v_set``); the same profile without the top ``Vref`` and with ``offset = allowance -
-  filter_margin`` is the highest speed a controller aims for (the MPC band's top, the PI's brake speed);
+  2 filter_margin`` (0.4 m/s) is the highest speed a controller aims for (the MPC band's top, the PI's brake
+  speed), a margin below the ceiling;
 * the **ceiling** on the plant: ``offset = allowance - filter_margin`` (1.0 - 0.3 m/s) and half the ego's
   braking limit (3 m/s^2 for the cars, 1.8 for the truck): every ``filter_period_s`` the filter between the
   controller and the plant caps the request so that the speed at the end of the period is at most the ceiling
@@ -138,12 +139,13 @@ def set_speed_profile(road: Road, v_ref_mps: float, policy: SpeedLimitPolicy) ->
 
 def band_top_profile(road: Road, policy: SpeedLimitPolicy) -> SpeedCeiling | None:
     """The highest speed a controller aims for under the caps, ``v(s)`` with ``offset = allowance -
-    filter_margin`` and the set speed's deceleration (module notes): the MPCs' band top and the PI's brake speed;
-    None for a road without caps."""
+    2 filter_margin`` (a margin below the plant's ceiling, so that a controller that aims there does not ride on
+    it) and the set speed's deceleration (module notes): the MPCs' band top and the PI's brake speed; None for a
+    road without caps."""
     cap = road.speed_cap_mps(policy.lateral_accel_mps2)
     if cap is None:
         return None
-    return SpeedCeiling(cap, road.ds_m, policy.set_decel_mps2, policy.allowance_mps - policy.filter_margin_mps)
+    return SpeedCeiling(cap, road.ds_m, policy.set_decel_mps2, policy.allowance_mps - 2.0 * policy.filter_margin_mps)
 
 
 def plant_ceiling(road: Road, policy: SpeedLimitPolicy, params: VehicleParams) -> SpeedCeiling | None:
