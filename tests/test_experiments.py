@@ -899,6 +899,8 @@ def test_reproduce_vehicles_runs_each_and_compares_them(tmp_path, monkeypatch):
     # The first vehicle's run is the output folder's; the other's in vehicles/<key>; the comparison beside them.
     for name in OUTPUT_FILES.values():
         assert (out / name).is_file() and (out / VEHICLES_DIRNAME / "crossover-1p4t" / name).is_file()
+    for name in ("traffic.csv", "speed_limits.csv", "fig6_traffic.png"):  # the configuration runs the traffic grid
+        assert (out / name).is_file() and (out / VEHICLES_DIRNAME / "crossover-1p4t" / name).is_file(), name
     page = (out / COMPARISON_FILES["comparison_html"]).read_text()
     assert "Compact crossover, 1.4 L turbo" in page and "id='comparison'" in page
     with open(out / COMPARISON_FILES["comparison_csv"], newline="") as fh:

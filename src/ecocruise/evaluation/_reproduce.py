@@ -722,9 +722,11 @@ def reproduce_vehicles(out_dir: str | os.PathLike[str], vehicles, config: Reprod
                                       f"{VEHICLES_DIRNAME}/{k}/{OUTPUT_FILES['report_html']}")
                                   for i, k in enumerate(results)})
     # Move in: the first vehicle's files and the comparison by atomic renames, the other vehicles' folder whole.
-    for name in (*OUTPUT_FILES.values(), *COMPARISON_FILES.values()):
+    for name in (*OUTPUT_FILES.values(), *TRAFFIC_FILES.values(), *COMPARISON_FILES.values()):
         if (stage / name).exists():
             os.replace(stage / name, out / name)
+        elif name in TRAFFIC_FILES.values() and (out / name).exists():
+            os.remove(out / name)  # an earlier run's traffic files do not belong to this one
     if (stage / VEHICLES_DIRNAME).exists():
         old = out / VEHICLES_DIRNAME
         if old.exists():
