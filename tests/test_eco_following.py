@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -168,3 +170,44 @@ def test_eco_mpc_behind_a_pi_cruise_lead_saves_fuel_against_the_acc_at_the_same_
     assert eco.metrics.time_s == pytest.approx(acc.metrics.time_s, rel=0.01)  # measured 1.0029
     assert eco.metrics.fuel_ke_kg < acc.metrics.fuel_ke_kg  # measured 4.3 % less
     assert eco.following.min_time_gap_s >= 1.0 and eco.following.close_distance_share <= 0.05
+
+
+# --- the DP behind a known lead (a clairvoyant optimum) -------------------------------------------------------
+
+def test_lead_arrival_times_of_a_constant_lead():
+    from ecocruise.model import lead_arrival_min_s
+
+    lead = LeadScenario(constant_lead(20.0), initial_gap_m=65.0)
+    s = np.array([0.0, 100.0, 1000.0])
+    # The lead's rear passes s + 5 m at (s + 5 - 65) / 20 s; plus t_gap = 1.5 s (its 3 s start gap needs no ramp).
+    np.testing.assert_allclose(lead_arrival_min_s(lead, s, 1.5, 5.0), (s - 60.0) / 20.0 + 1.5, atol=1e-6)
+    close = LeadScenario(constant_lead(20.0), initial_gap_m=15.0)  # 0.5 s of gap at the start: it recovers
+    t = lead_arrival_min_s(close, np.array([0.0, 200.0, 400.0]), 1.5, 5.0)
+    np.testing.assert_allclose(t, np.array([-10.0, 190.0, 390.0]) / 20.0 + [0.5, 1.5, 1.5], atol=1e-6)
+    with pytest.raises(ValueError, match="cut-in"):
+        from ecocruise.model import cut_in_lead
+
+        lead_arrival_min_s(cut_in_lead(20.0), s, 1.5, 5.0)
+
+
+def test_the_exact_dp_keeps_the_time_gap_behind_a_known_lead():
+    from ecocruise.model import lead_arrival_min_s
+    from ecocruise.model._vehicle import braking_torque_bound_nm
+    from ecocruise.optimal import DPBounds, solve_dp
+
+    road = hills(200)
+    lead = LeadScenario(constant_lead(20.0), initial_gap_m=80.0)
+    arrival = lead_arrival_min_s(lead, road.positions_m, 1.5, 5.0)
+    free = DPBounds(v_min_mps=15.0, v_max_mps=26.0, v_avg_min_mps=10.0, v_avg_max_mps=26.0,
+                    torque_min_nm=braking_torque_bound_nm(CAR), torque_max_nm=None, v_init_mps=22.0,
+                    v_avg_target_mps=road.length_m / (arrival[-1] + 2.0))
+    bound = dataclasses.replace(free, arrival_min_s=tuple(arrival))
+    unconstrained = solve_dp(road, 22.0, CAR, free, method="exact")
+    behind = solve_dp(road, 22.0, CAR, bound, method="exact")
+    t_free = np.concatenate([[0.0], np.cumsum(road.ds_m / unconstrained.v_mps[:-1])])
+    t_behind = np.concatenate([[0.0], np.cumsum(road.ds_m / behind.v_mps[:-1])])
+    assert np.min(t_free - arrival) < -1.0  # alone it would close in on the lead (measured -8.75 s)
+    assert np.min(t_behind - arrival) >= -0.06  # behind it, within the lag grid's 0.05 s (measured +0.002)
+    assert behind.fuel_kg >= unconstrained.fuel_kg  # a constraint costs fuel or nothing (0.2346 vs 0.2318 kg)
+    with pytest.raises(ValueError, match="exact"):
+        solve_dp(road, 22.0, CAR, bound, method="lagrange")

@@ -232,9 +232,9 @@ def test_traffic_scenarios_are_run_written_and_decided(tiny):
     import csv
 
     rows = list(csv.DictReader((tiny.out / "traffic.csv").open()))
-    assert len(rows) == 2 * 4 * 3
+    assert len(rows) == 2 * 4 * 3 + 2  # and the clairvoyant DP's replay behind the PI-cruise lead on each road
     assert {r["lead"] for r in rows} == {"pi-cruise", "hard-brake", "hwfet", "cut-in"}
-    assert {r["controller"] for r in rows} == {"ACC", "Eco-MPC", "AT-Eco-MPC"}
+    assert {r["controller"] for r in rows} == {"ACC", "Eco-MPC", "AT-Eco-MPC", "DP replay (known lead)"}
     assert all(int(r["violations"]) == 0 for r in rows)
     assert (tiny.out / "fig6_traffic.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     claims = {c.key: c for c in tiny.result.claims}

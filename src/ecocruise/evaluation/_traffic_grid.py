@@ -16,6 +16,10 @@ The goals each scenario grid decides (:func:`traffic_claims`):
   least 95 % of the distance, and use less fuel than the ACC at the same arrival time;
 * the eco MPC's step median with the lead at most 1 ms.
 
+Behind the lead on PI cruise the grid also gives the clairvoyant optimum: the exact DP with the lead's arrival
+times as its bounds (the same constraint as the eco MPC's), arriving 0.1 % after the ACC, replayed on the plant
+behind the lead (``DP replay (known lead)``).
+
 Speed limits (:func:`limits_grid`): the test roads carry no posted limits, so each is given the layout of
 :func:`limit_layout` (a posted limit 1 m/s above the set point, where a driver sets a cruise control, a 3 km zone
 20 km/h lower from a quarter of the road and a 2 km zone 10 km/h lower from two thirds of it). The PI (at the
@@ -101,8 +105,8 @@ class TrafficRun:
 
     @property
     def eco(self) -> bool:
-        """An eco MPC (not the baseline ACC)."""
-        return self.controller != "ACC"
+        """An eco MPC (not the baseline ACC, not the clairvoyant DP's replay)."""
+        return "Eco" in self.controller
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,9 +244,45 @@ def limits_claims(runs: tuple[LimitRun, ...], quick: bool = False) -> tuple[Clai
     )
 
 
+#: The label of the clairvoyant DP's replay behind the lead.
+DP_LABEL = "DP replay (known lead)"
+
+
+def _clairvoyant_dp(road: Road, v_ref: float, vehicle: VehicleParams, lead, spacing: SpacingPolicy,  # noqa: ANN001
+                    eval_margin_m: float, acc: dict[str, float]) -> dict[str, float] | None:
+    """The fuel optimum behind the known lead on the evaluated stretch, replayed on the plant behind it.
+
+    The exact DP takes the lead's arrival times as per-stage bounds (``DPBounds.arrival_min_s``,
+    :func:`~ecocruise.model.lead_arrival_min_s`) and a terminal average speed that arrives 0.1 % after the ACC
+    (which rides on the constraint; the lag grid needs that slack), within the eco MPC's speed band's top and
+    down to half the set point. None where no profile meets the bounds.
+    """
+    from ..control import DPReplay, MPCConfig
+    from ..model import lead_arrival_min_s
+    from ..optimal import DPBounds, DPInfeasibleError, solve_dp
+    from ..plant import PlantParams
+
+    stretch = road.segment(0.0, road.length_m - eval_margin_m)
+    arrival = lead_arrival_min_s(lead, stretch.positions_m, spacing.t_gap_s, spacing.standstill_m)
+    target = acc["avg_speed_mps"] / 1.001
+    v_lo = max(5.0, 0.5 * v_ref)
+    bounds = DPBounds(v_min_mps=v_lo, v_max_mps=v_ref + 3.0, v_avg_min_mps=v_lo, v_avg_max_mps=v_ref + 3.0,
+                      torque_min_nm=MPCConfig.for_vehicle(vehicle).torque_min_nm, torque_max_nm=None, v_init_mps=v_ref,
+                      v_avg_target_mps=min(target, v_ref + 3.0), arrival_min_s=tuple(arrival))
+    try:
+        sol = solve_dp(stretch, v_ref, vehicle, bounds, method="exact")
+    except DPInfeasibleError:
+        return None
+    pt = vehicle.powertrain
+    replay = DPReplay(sol.torque_nm, lag_s=pt.torque_time_constant_s, modes=sol.modes, reengage_s=pt.neutral_reengage_s)
+    _, m = _run(stretch, v_ref, replay, lead, spacing, 0.0, PlantParams(vehicle=vehicle))
+    return m
+
+
 def _run(road: Road, v_ref: float, ctrl, lead, spacing: SpacingPolicy,  # noqa: ANN001
-         eval_margin_m: float) -> tuple[SimResult, dict[str, float]]:
-    res = simulate(road, ctrl, v_ref, lead=lead, spacing=spacing, eval_margin_m=eval_margin_m)
+         eval_margin_m: float, plant_params=None) -> tuple[SimResult, dict[str, float]]:  # noqa: ANN001
+    res = simulate(road, ctrl, v_ref, lead=lead, spacing=spacing, eval_margin_m=eval_margin_m,
+                   plant_params=plant_params)
     f = res.following
     n = res.n_eval
     end_tg = float(res.gap_m[n] / max(res.v_mps[n], 1e-9)) if res.gap_m is not None else math.nan
@@ -302,6 +342,14 @@ def traffic_grid(cases: list[tuple[Road, float]], vehicle: VehicleParams, tuner=
             if not showcase and name == "pi-cruise":
                 showcase = tuple(r for r, _ in results)
             eco = runs[-1]
+            if name == "pi-cruise":
+                dp = _clairvoyant_dp(road, v_ref, vehicle, lead, spacing, eval_margin_m, base)
+                if dp is None:
+                    say(f"traffic {road.name}@{v_ref:g} behind {name}: the DP with the known lead found no profile")
+                else:
+                    runs.append(TrafficRun(road=road.name, v_ref_mps=v_ref, lead=name, controller=DP_LABEL,
+                                           saving_vs_acc_pct=100.0 * (1.0 - dp["fuel_ke_kg"] / base["fuel_ke_kg"]),
+                                           arrival_ratio=dp["time_s"] / base["time_s"], **dp))
             say(f"traffic {road.name}@{v_ref:g} behind {name}: {eco.controller} {eco.saving_vs_acc_pct:+.2f} % vs "
                 f"ACC at {eco.arrival_ratio:.4f} of its time, min time gap {eco.min_time_gap_s:.2f} s, "
                 f"{sum(r.violations for r in runs[-len(followers):])} violations")

@@ -33,6 +33,7 @@ from ._lead import (
     cut_in_lead,
     cycle_lead,
     hard_braking_lead,
+    lead_arrival_min_s,
     load_lead_csv,
     packaged_cycle_path,
     read_speed_cycle,
@@ -156,8 +157,8 @@ from ._vehicle_summary import (
 __all__ = [
     "VehicleFileError", "motoring_quadratic",
     "CUT_IN_TIME_GAP_S", "HARD_BRAKING_DECEL_MPS2", "HARD_BRAKING_FRACTION", "MIN_LEAD_SPEED_MPS", "LeadFileError",
-    "LeadScenario", "LeadTrajectory", "constant_lead", "cut_in_lead", "cycle_lead", "hard_braking_lead",
-    "load_lead_csv", "packaged_cycle_path", "read_speed_cycle",
+    "LeadScenario", "LeadTrajectory", "lead_arrival_min_s", "constant_lead", "cut_in_lead", "cycle_lead",
+    "hard_braking_lead", "load_lead_csv", "packaged_cycle_path", "read_speed_cycle",
     "AlphaEngine", "BUILTIN_ROADS", "BUILTIN_VEHICLES", "COAST_MODELS", "CoastFigures", "CoastModel",
     "CruiseEconomy", "DEFAULT_MAX_ENGINE_SPEED_FRACTION", "DEFAULT_SMOOTH_WINDOW_M", "DIESEL_LHV_MJ_PER_KG",
     "DriveMode", "FORD_ESCAPE_2015", "FORMAT", "FORMAT_VERSION", "FUEL_MAP_QUANTITIES", "FuelMap", "FullLoadCurve",

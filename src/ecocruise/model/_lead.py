@@ -22,9 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["LeadTrajectory", "LeadScenario", "LeadFileError", "MIN_LEAD_SPEED_MPS", "load_lead_csv",
-           "constant_lead", "hard_braking_lead", "cycle_lead", "cut_in_lead", "HARD_BRAKING_DECEL_MPS2",
-           "HARD_BRAKING_FRACTION", "CUT_IN_TIME_GAP_S", "read_speed_cycle", "packaged_cycle_path"]
+__all__ = ["lead_arrival_min_s", "LeadTrajectory", "LeadScenario", "LeadFileError", "MIN_LEAD_SPEED_MPS",
+           "load_lead_csv", "constant_lead", "hard_braking_lead", "cycle_lead", "cut_in_lead",
+           "HARD_BRAKING_DECEL_MPS2", "HARD_BRAKING_FRACTION", "CUT_IN_TIME_GAP_S", "read_speed_cycle",
+           "packaged_cycle_path"]
 
 #: The slowest a lead may drive [m/s]: the space-domain plant cannot follow it to a stop.
 MIN_LEAD_SPEED_MPS = 5.0
@@ -156,6 +157,43 @@ class LeadScenario:
     @property
     def is_cut_in(self) -> bool:
         return self.appear_time_gap_s is not None
+
+
+def lead_arrival_min_s(scenario: LeadScenario, positions_m: np.ndarray, t_gap_s: float, standstill_m: float,
+                       recovery_s: float = 10.0) -> np.ndarray:
+    """The earliest time [s] the ego may reach each of ``positions_m`` [m] behind a known lead.
+
+    The ego keeps the time gap when it reaches position ``s`` no earlier than the lead's rear passed ``s +
+    standstill_m``, plus ``t_gap_s``: ``t(s) >= T_lead(s + d0) + t_gap`` (the eco MPC's constraint, and with this
+    the DP's, a clairvoyant optimum behind the lead). A lead that starts closer than that (its arrival gap
+    ``tau0`` below ``t_gap``) is given the gap ``tau0 + (t_gap - tau0) min(1, t / recovery_s)`` at the time ``t =
+    s / v0`` the ego would reach ``s`` at its start speed ``v0`` (the lead's). Positions the lead had passed
+    before ``t = 0`` take their times back at its start speed.
+
+    Raises
+    ------
+    ValueError
+        For a cut-in (where it enters depends on the ego) or a non-positive time gap.
+    """
+    if scenario.is_cut_in:
+        raise ValueError("a cut-in enters at a gap that depends on the ego: it has no arrival times known ahead")
+    if not (math.isfinite(t_gap_s) and t_gap_s > 0):
+        raise ValueError(f"t_gap_s must be > 0 s, got {t_gap_s!r}")
+    traj = scenario.trajectory
+    gap0 = float(scenario.initial_gap_m)
+    x = np.asarray(positions_m, dtype=float) + standstill_m - gap0   # distance the lead must have driven [m]
+    v0 = float(traj.speed_mps[0])
+    # The lead's distance on a fine time grid out to the farthest position (it holds its last speed after its end).
+    t_end = max(traj.duration_s, traj.duration_s + (float(x.max()) - float(traj._distance_m[-1])) / traj.speed_mps[-1])
+    tt = np.linspace(0.0, t_end + 1.0, int(10 * (t_end + 1.0)) + 2)
+    dd = traj.distance_at(tt)
+    t_lead = np.where(x >= 0.0, np.interp(x, dd, tt), x / v0)
+    tau0 = (gap0 - standstill_m) / v0
+    tau = np.full_like(x, float(t_gap_s))
+    if tau0 < t_gap_s:
+        t_reach = np.asarray(positions_m, dtype=float) / v0
+        tau = tau0 + (t_gap_s - tau0) * np.minimum(1.0, t_reach / recovery_s)
+    return t_lead + tau
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -337,6 +337,9 @@ def _solve(road: Road, v_ref_mps: float, params: VehicleParams, bounds: DPBounds
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     bounds.check_reference(v_ref_mps)
+    if bounds.arrival_min_s is not None and method != "exact":
+        raise ValueError("arrival_min_s (a known lead) is a constraint on arrival times that only "
+                         "method='exact' enforces")
     if tr is None:
         tr = _initial_transitions(road, params, bounds, grid)
     try:

@@ -54,6 +54,12 @@ def _lag_sets(tr: _Transitions, bounds: DPBounds, grid: DPGrid) -> _LagSets:
     g_lo = s * (1.0 / bounds.v_avg_max_mps - 1.0 / vs)
     g_hi = s * (1.0 / bounds.v_avg_min_mps - 1.0 / vs)
     g_hi[-1] = min(g_hi[-1], 0.0)  # terminal target (8g)
+    if bounds.arrival_min_s is not None:
+        # The earliest arrival behind a known lead: t(k) >= T_min(k), a lower lag bound tau >= T_min - S/Vs.
+        arr = np.asarray(bounds.arrival_min_s, dtype=float)
+        if arr.size != p + 1:
+            raise ValueError(f"arrival_min_s has {arr.size} times for the road's {p + 1} grid points")
+        g_lo = np.maximum(g_lo, arr - s / vs)
     # Forward-reachable lags: tau_1 = delta(Vi), then at most one extreme delta per stage.
     k = np.arange(p + 1)
     r_lo = np.where(k == 0, 0.0, delta[tr.i0] + (k - 1) * delta.min())

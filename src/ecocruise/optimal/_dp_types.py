@@ -109,6 +109,11 @@ class DPBounds:
         Optional tighter bounds on the terminal speed ``V(P)`` [m/s]; None gives the paper's (8f),
         ``[v_min_mps, v_max_mps]``. ``v_final_min_mps = Vi`` stops the optimum from spending the kinetic
         energy of the start (a fair comparison with a controller that ends at its set point).
+    arrival_min_s
+        Optional earliest arrival time at each grid point ``k = 0..P`` [s] (``-inf``: free), the same constraint
+        as the eco MPC's behind a lead (``t(s) >= T_lead(s + d0) + t_gap``,
+        :func:`ecocruise.model.lead_arrival_min_s`): the clairvoyant optimum behind a known lead. Only the
+        exact method enforces it (it is a per-stage bound on its lag state).
     """
 
     v_min_mps: float
@@ -122,8 +127,14 @@ class DPBounds:
     v_final_min_mps: float | None = None
     v_final_max_mps: float | None = None
     cap_below_band: bool = True
+    arrival_min_s: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.arrival_min_s is not None:
+            arr = tuple(float(x) for x in self.arrival_min_s)
+            if not arr or any(math.isnan(x) or x == math.inf for x in arr):
+                raise ValueError("arrival_min_s must be times [s] (or -inf where free), one per grid point")
+            object.__setattr__(self, "arrival_min_s", arr)
         if not isinstance(self.cap_below_band, bool):
             raise ValueError(f"cap_below_band must be a bool, got {self.cap_below_band!r}")
         for name in ("v_min_mps", "v_max_mps", "v_avg_min_mps", "v_avg_max_mps", "torque_min_nm",
