@@ -165,6 +165,9 @@ def test_cut_in_gap_recovers_without_hard_braking(vehicle):
     assert f.max_decel_mps2 <= 3.0 + 0.05  # the ACC's comfort bound (measured 2.996 car, 2.998 truck)
     assert res.gap_m[-1] / res.v_mps[-1] >= 1.5  # recovered to t_gap (measured 1.73 car, 2.07 truck)
     assert f.close_distance_share < 0.03  # measured 0.010 car, 0.009 truck
+    # The time below t_gap is that distance at the speeds driven (a few seconds after the cut-in).
+    assert 0.0 < f.close_time_s < 0.05 * res.metrics.time_s
+    assert f.close_time_s == pytest.approx(f.close_distance_share * f.following_distance_m / 22.0, rel=0.15)
 
 
 @pytest.mark.parametrize("name", ["pi-cruise", "hard-brake", "hwfet", "cut-in"])

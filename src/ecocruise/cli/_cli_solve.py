@@ -319,7 +319,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         f = res.following
         payload["following"] = asdict(f)
         text += (f"; behind lead {f.lead!r}: gap >= {f.min_gap_m:.1f} m, time gap >= {f.min_time_gap_s:.2f} s, "
-                 f"{100 * f.close_distance_share:.1f} % of the distance below {f.t_gap_s:g} s, "
+                 f"{f.close_time_s:.1f} s ({100 * f.close_distance_share:.1f} % of the distance) below "
+                 f"{f.t_gap_s:g} s, "
                  f"{f.violations} safe-distance violations, safety filter active {f.filter_active_s:.1f} s")
     if res.limits is not None:
         from dataclasses import asdict

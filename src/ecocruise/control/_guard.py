@@ -61,7 +61,7 @@ class PlantGuard:
             self.a_e, self.a_l = safety.policy.limits(safety.params)
         self.cap = road.speed_cap_mps(limits.lateral_accel_mps2)
         self.min_gap = self.min_tgap = self.min_margin = math.inf
-        self.close_m = self.follow_m = self.active_s = self.max_decel = self.max_ego_decel = 0.0
+        self.close_m = self.close_s = self.follow_m = self.active_s = self.max_decel = self.max_ego_decel = 0.0
         self.violations = 0
         self.limit_excess = -math.inf
         self.limit_violations = 0
@@ -143,7 +143,9 @@ class PlantGuard:
         self.min_margin = min(self.min_margin, gap - d_stop)
         self.violations += int(gap < d_stop)
         self.follow_m += piece
-        self.close_m += piece if gap < pol.t_gap_s * v else 0.0
+        if gap < pol.t_gap_s * v:
+            self.close_m += piece
+            self.close_s += piece / max(v, 0.1)
         if active:
             self.max_decel = max(self.max_decel, -cap_a)
 
@@ -156,4 +158,4 @@ class PlantGuard:
             close_distance_share=self.close_m / self.follow_m if self.follow_m else 0.0,
             violations=self.violations, min_margin_m=self.min_margin if self.follow_m else nan,
             filter_active_s=self.active_s, max_filter_decel_mps2=self.max_decel, following_distance_m=self.follow_m,
-            max_decel_mps2=self.max_ego_decel)
+            max_decel_mps2=self.max_ego_decel, close_time_s=self.close_s)

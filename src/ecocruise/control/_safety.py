@@ -205,6 +205,7 @@ class FollowingMetrics:
     following_distance_m : distance driven with a lead present [m]
     max_decel_mps2 : the ego's hardest deceleration on the plant with a lead present [m/s^2], over one filter
         period
+    close_time_s : time driven with a lead at a time gap below ``t_gap`` [s]
     """
 
     lead: str
@@ -218,3 +219,4 @@ class FollowingMetrics:
     max_filter_decel_mps2: float
     following_distance_m: float
     max_decel_mps2: float = 0.0
+    close_time_s: float = 0.0

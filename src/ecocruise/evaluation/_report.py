@@ -117,7 +117,8 @@ def plot_simulation(results, path: str | os.PathLike[str], road: Road | None = N
             ax_gap.plot(s, res.gap_m, lw=1.0, label=f"{res.controller}: min {f.min_gap_m:.1f} m")
             ax_tg.plot(s, res.gap_m / np.maximum(res.v_mps, 1e-9), lw=1.0,
                        label=f"{res.controller}: min {f.min_time_gap_s:.2f} s, "
-                             f"{100 * f.close_distance_share:.1f} % below t_gap")
+                             f"{f.close_time_s:.0f} s ({100 * f.close_distance_share:.1f} % of the distance) "
+                             "below t_gap")
         ax_tg.axhline(following[0].following.t_gap_s, color="0.4", lw=0.6, ls="--")
         ax_gap.set_ylabel(f"gap to {following[0].following.lead} [m]")
         ax_tg.set_ylabel("time gap [s]")

@@ -66,7 +66,8 @@ STEP_MS_MAX = 1.0
 
 TRAFFIC_COLUMNS = ("road", "v_ref_mps", "lead", "controller", "fuel_ke_kg", "time_s", "avg_speed_mps",
                    "saving_vs_acc_pct", "arrival_ratio", "min_gap_m", "min_time_gap_s", "close_distance_share",
-                   "end_time_gap_s", "violations", "filter_active_s", "max_decel_mps2", "step_ms_median")
+                   "end_time_gap_s", "violations", "filter_active_s", "max_decel_mps2", "step_ms_median",
+                   "close_time_s")
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,7 @@ class TrafficRun:
         :class:`~ecocruise.control.FollowingMetrics`
     end_time_gap_s : the time gap at the end of the evaluated stretch [s] (a cut-in's recovery)
     step_ms_median : the controller's step median [ms]
+    close_time_s : time at a time gap below ``t_gap`` [s]
     """
 
     road: str
@@ -102,6 +104,7 @@ class TrafficRun:
     filter_active_s: float
     max_decel_mps2: float
     step_ms_median: float
+    close_time_s: float = 0.0
 
     @property
     def eco(self) -> bool:
@@ -289,7 +292,7 @@ def _run(road: Road, v_ref: float, ctrl, lead, spacing: SpacingPolicy,  # noqa: 
     return res, dict(fuel_ke_kg=res.metrics.fuel_ke_kg, time_s=res.metrics.time_s,
                      avg_speed_mps=res.metrics.avg_speed_mps, min_gap_m=f.min_gap_m, min_time_gap_s=f.min_time_gap_s,
                      close_distance_share=f.close_distance_share, end_time_gap_s=end_tg, violations=f.violations,
-                     filter_active_s=f.filter_active_s, max_decel_mps2=f.max_decel_mps2,
+                     filter_active_s=f.filter_active_s, max_decel_mps2=f.max_decel_mps2, close_time_s=f.close_time_s,
                      step_ms_median=res.metrics.step_ms_median)
 
 
@@ -438,13 +441,14 @@ def traffic_html(traffic: TrafficResult, figure_uri: str | None = None) -> str:
              "<div class='tw' style='overflow-x:auto'><table><thead><tr><th class='l'>road</th><th>Vref [m/s]</th>"
              "<th class='l'>lead</th>"
              "<th class='l'>controller</th><th>fuel KE [kg]</th><th>saving vs ACC [%]</th><th>time / ACC's</th>"
-             "<th>min gap [m]</th><th>min time gap [s]</th><th>below t_gap [%]</th><th>violations</th>"
+             "<th>min gap [m]</th><th>min time gap [s]</th><th>below t_gap [% of distance / s]</th><th>violations</th>"
              "<th>filter active [s]</th><th>hardest decel [m/s^2]</th><th>step median [ms]</th></tr></thead><tbody>"]
     for r in traffic.runs:
         parts.append(f"<tr><td class='l'>{e(r.road)}</td><td>{r.v_ref_mps:g}</td><td class='l'>{e(r.lead)}</td>"
                      f"<td class='l'>{e(r.controller)}</td><td>{r.fuel_ke_kg:.4f}</td>"
                      f"<td>{r.saving_vs_acc_pct:+.2f}</td><td>{r.arrival_ratio:.4f}</td><td>{r.min_gap_m:.1f}</td>"
-                     f"<td>{r.min_time_gap_s:.2f}</td><td>{100 * r.close_distance_share:.1f}</td>"
+                     f"<td>{r.min_time_gap_s:.2f}</td>"
+                     f"<td>{100 * r.close_distance_share:.1f} / {r.close_time_s:.1f}</td>"
                      f"<td>{r.violations}</td><td>{r.filter_active_s:.1f}</td><td>{r.max_decel_mps2:.2f}</td>"
                      f"<td>{r.step_ms_median:.3f}</td></tr>")
     parts.append("</tbody></table></div>")
