@@ -159,3 +159,21 @@ def test_a_run_under_limits_reports_them():
     assert res.speed_cap_mps is not None and res.speed_cap_mps.size == road.n_segments
     assert "limits_violations" in res.summary()
     assert set_speed_profile(Road("plain", 30.0, np.zeros(100)), 25.0, SpeedLimitPolicy()) is None
+
+
+def test_cli_simulate_on_a_road_with_limits_reports_them(tmp_path, capsys):
+    import json
+
+    from ecocruise.cli import main
+    from ecocruise.model import write_csv_road
+
+    n = 400
+    limit = np.full(n, 26.0)
+    limit[150:250] = 19.0
+    path = write_csv_road(Road("zoned", 30.0, 0.02 * np.sin(np.arange(n) / 20.0), speed_limit_mps=limit),
+                          tmp_path / "zoned.csv")
+    code = main(["simulate", "--road", str(path), "--v-ref", "25", "--controller", "lmpc", "--json"])
+    out, _ = capsys.readouterr()
+    assert code == 0
+    lim = json.loads(out)["limits"]
+    assert lim["violations"] == 0 and lim["max_excess_mps"] <= lim["allowance_mps"]
