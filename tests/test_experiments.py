@@ -242,6 +242,7 @@ def test_traffic_scenarios_are_run_written_and_decided(tiny):
     assert claims["traffic_gap"].held is not None and claims["traffic_saving"].held is not None
     assert claims["traffic_step"].held is True
     assert claims["limits_respected"].held is True and claims["limits_saving"].held is not None
+    assert claims["limits_holds_speed"].held is not None
     limits = list(csv.DictReader((tiny.out / "speed_limits.csv").open()))
     assert len(limits) == 2 * (5 + 2)  # the PI line's five points, the Eco-MPC and the AT-Eco-MPC per road
     assert "Traffic:" in (tiny.out / "report.html").read_text()
@@ -301,7 +302,8 @@ def test_results_json_schema(tiny):
     assert [c["key"] for c in d["claims"]] == ["dp_vs_pi", "atmpc_close", "no_single_gamma", "step_time",
                                                "eco_holds_speed", "eco_vs_pi", "eco_captures_dp", "no_single_lambda",
                                                "eco_step_time", "traffic_safe", "traffic_gap", "traffic_saving",
-                                               "traffic_step", "limits_respected", "limits_saving"]
+                                               "traffic_step", "limits_holds_speed", "limits_respected",
+                                               "limits_saving"]
     criteria = d["settings"]["criteria"]
     assert d["settings"]["pi_brake_offset_mps"] == 0.0  # the car's PI brakes at Vref
     for c in d["claims"]:
@@ -443,7 +445,7 @@ def test_report_html_is_self_contained_with_every_figure_and_the_claims(tiny):
     assert "The paper's claims" in page
     for c in tiny.result.claims:
         assert html.escape(c.criterion) in page and html.escape(c.paper) in page
-    assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 15
+    assert page.count("class='held'") + page.count("class='not'") + page.count("class='na'") == 16
     assert "LMPC(gamma=" in page and "AT-MPC" in page and "Settings" in page
     assert "Is the comparison fair?" in page and "PI line" in page and "plant frontier" in page
 

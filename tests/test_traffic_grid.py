@@ -70,7 +70,7 @@ def _limit(controller: str, **kw):
 
     base = dict(road="rp1+limits", v_ref_mps=25.0, controller=controller, fuel_ke_kg=1.0, avg_speed_mps=24.0,
                 saving_vs_pi_line_pct=float("nan"), pi_line_extrapolated=False, max_excess_mps=0.7, violations=0,
-                filter_active_s=0.0, step_ms_median=0.2)
+                filter_active_s=0.0, step_ms_median=0.2, set_speed_avg_mps=24.05)
     base.update(kw)
     return LimitRun(**base)
 
@@ -85,6 +85,9 @@ def test_limit_claims_fail_on_a_violation_or_a_loss_to_the_pi_line():
     assert c["limits_respected"].held is False and c["limits_saving"].held is True
     c = {x.key: x for x in limits_claims((ok[0], _limit("Eco-MPC", saving_vs_pi_line_pct=-0.2)))}
     assert c["limits_saving"].held is False
+    assert c["limits_holds_speed"].held is True  # 0.05 m/s below the capped set speed's average
+    c = {x.key: x for x in limits_claims((ok[0], _limit("Eco-MPC", saving_vs_pi_line_pct=1.0, avg_speed_mps=23.9)))}
+    assert c["limits_holds_speed"].held is False and c["limits_saving"].held is True
 
 
 def test_the_limit_layout():

@@ -136,7 +136,10 @@ class TrafficResult:
 
 
 LIMIT_COLUMNS = ("road", "v_ref_mps", "controller", "fuel_ke_kg", "avg_speed_mps", "saving_vs_pi_line_pct",
-                 "pi_line_extrapolated", "max_excess_mps", "violations", "filter_active_s", "step_ms_median")
+                 "pi_line_extrapolated", "max_excess_mps", "violations", "filter_active_s", "step_ms_median",
+                 "set_speed_avg_mps")
+#: An eco run under the caps holds the capped set speed's average within this [m/s] (as on a free road).
+LIMIT_SPEED_TOLERANCE_MPS = 0.1
 #: The PI line's set points under the caps: the set point plus these [m/s].
 LIMIT_PI_OFFSETS_MPS = (-1.0, -0.5, 0.0, 0.5, 1.0)
 
@@ -153,6 +156,8 @@ class LimitRun:
     pi_line_extrapolated : the average speed lies outside the PI line's (extrapolated from its two nearest points)
     max_excess_mps, violations, filter_active_s : the :class:`~ecocruise.control.LimitMetrics`
     step_ms_median : the controller's step median [ms]
+    set_speed_avg_mps : the average speed of the set speed capped by the limits over the same stretch [m/s]
+        (:func:`~ecocruise.control.set_speed_profile` at ``v_ref_mps``: what a cruise control holds there)
     """
 
     road: str
@@ -166,6 +171,7 @@ class LimitRun:
     violations: int
     filter_active_s: float
     step_ms_median: float
+    set_speed_avg_mps: float = math.nan
 
 
 def limit_layout(road: Road, v_ref_mps: float) -> Road:
@@ -195,7 +201,7 @@ def _pi_line_at(speeds: np.ndarray, fuels: np.ndarray, v: float) -> tuple[float,
 def limits_grid(cases: list[tuple[Road, float]], vehicle: VehicleParams, tuner=None,  # noqa: ANN001
                 pi_gains: PIGains | None = None, eval_margin_m: float = 1800.0) -> tuple[LimitRun, ...]:
     """Every case under :func:`limit_layout` (module notes): the PI line, the Eco-MPC and the AT-Eco-MPC."""
-    from ..control import PI
+    from ..control import PI, SpeedLimitPolicy, set_speed_profile
 
     out: list[LimitRun] = []
     for road0, v_ref in cases:
@@ -206,6 +212,9 @@ def limits_grid(cases: list[tuple[Road, float]], vehicle: VehicleParams, tuner=N
         if tuner is not None:
             eco.append(("AT-Eco-MPC", simulate(road, EcoATMPC(tuner, params=vehicle), v_ref,
                                                eval_margin_m=eval_margin_m)))
+        profile = set_speed_profile(road, float(v_ref), SpeedLimitPolicy())
+        stretch_m = line[0][1].metrics.distance_m
+        set_avg = stretch_m / profile.time_to_s(stretch_m)
         speeds = np.array([r.metrics.avg_speed_mps for _, r in line])
         fuels = np.array([r.metrics.fuel_ke_kg for _, r in line])
         for name, res in line + eco:
@@ -218,12 +227,13 @@ def limits_grid(cases: list[tuple[Road, float]], vehicle: VehicleParams, tuner=N
                                 avg_speed_mps=m.avg_speed_mps, saving_vs_pi_line_pct=saving,
                                 pi_line_extrapolated=extrapolated, max_excess_mps=lim.max_excess_mps,
                                 violations=lim.violations, filter_active_s=lim.filter_active_s,
-                                step_ms_median=m.step_ms_median))
+                                step_ms_median=m.step_ms_median, set_speed_avg_mps=set_avg))
     return tuple(out)
 
 
 def limits_claims(runs: tuple[LimitRun, ...], quick: bool = False) -> tuple[Claim, ...]:
-    """The speed-limit goals (module notes) as claims; a quick run decides neither."""
+    """The speed-limit goals (module notes) as claims, and the eco runs' speed holding under the caps; a quick run
+    decides none of them."""
     if not runs:
         return ()
     not_quick = ("12 km roads: 'ecocruise reproduce --traffic' on the whole roads decides it" if quick else "")
@@ -231,7 +241,18 @@ def limits_claims(runs: tuple[LimitRun, ...], quick: bool = False) -> tuple[Clai
     n_viol = sum(r.violations for r in runs)
     eco = [r for r in runs if not r.controller.startswith("PI@")]
     least = min(eco, key=lambda r: r.saving_vs_pi_line_pct)
+    worst_hold = max(eco, key=lambda r: abs(r.avg_speed_mps - r.set_speed_avg_mps))
+    off = [r for r in eco if abs(r.avg_speed_mps - r.set_speed_avg_mps) > LIMIT_SPEED_TOLERANCE_MPS]
     return (
+        Claim(key="limits_holds_speed", paper="(speed limits) the eco MPC holds the capped set speed on average",
+              criterion=f"|average speed - the capped set speed's average| <= {LIMIT_SPEED_TOLERANCE_MPS:g} m/s, "
+                        "every eco run under the limits",
+              measured="; ".join(f"{r.controller} {r.road}: {r.avg_speed_mps - r.set_speed_avg_mps:+.3f} m/s"
+                                 for r in eco)
+                       + (f" (off: {', '.join(f'{r.controller} {r.road}' for r in off)})" if off else ""),
+              value=abs(worst_hold.avg_speed_mps - worst_hold.set_speed_avg_mps),
+              held=None if quick else not off, decided_by=f"{worst_hold.controller} on {worst_hold.road}",
+              not_decided=not_quick),
         Claim(key="limits_respected", paper="(speed limits) no controller passes a limit by more than the allowance",
               criterion="0 points above cap + allowance (1 m/s), every controller on every road under the limits",
               measured=f"{n_viol} violations; at most {worst.max_excess_mps:+.2f} m/s over the cap",
@@ -456,13 +477,15 @@ def traffic_html(traffic: TrafficResult, figure_uri: str | None = None) -> str:
         parts.append("<h3>Speed limits (posted Vref + 1 m/s, a 3 km zone 20 km/h lower, a 2 km zone 10 km/h lower)</h3>"
                      "<div class='tw' style='overflow-x:auto'><table><thead><tr><th class='l'>road</th>"
                      "<th>Vref [m/s]</th><th class='l'>controller</th><th>avg speed [m/s]</th><th>fuel KE [kg]</th>"
-                     "<th>saving vs PI line at equal speed [%]</th><th>max over cap [m/s]</th><th>violations</th>"
+                     "<th>saving vs PI line at equal speed [%]</th><th>avg - capped set speed's avg [m/s]</th>"
+                     "<th>max over cap [m/s]</th><th>violations</th>"
                      "<th>ceiling active [s]</th><th>step median [ms]</th></tr></thead><tbody>")
         for r in traffic.limits:
             star = "*" if r.pi_line_extrapolated else ""
             parts.append(f"<tr><td class='l'>{e(r.road)}</td><td>{r.v_ref_mps:g}</td><td class='l'>{e(r.controller)}"
                          f"</td><td>{r.avg_speed_mps:.3f}</td><td>{r.fuel_ke_kg:.4f}</td>"
-                         f"<td>{r.saving_vs_pi_line_pct:+.2f}{star}</td><td>{r.max_excess_mps:+.2f}</td>"
+                         f"<td>{r.saving_vs_pi_line_pct:+.2f}{star}</td>"
+                         f"<td>{r.avg_speed_mps - r.set_speed_avg_mps:+.3f}</td><td>{r.max_excess_mps:+.2f}</td>"
                          f"<td>{r.violations}</td><td>{r.filter_active_s:.1f}</td><td>{r.step_ms_median:.3f}</td></tr>")
         parts.append("</tbody></table></div>")
     if figure_uri:
