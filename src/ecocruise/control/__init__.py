@@ -9,9 +9,8 @@ from __future__ import annotations
 
 from ._controllers import PI, Controller, ControlOutput, DPReplay, Observation, PIGains
 from ._eco import EcoFormulation, EcoMPC, EcoSolution, eco_formulation
-from ._eco_lead import FollowSettings
 from ._eco_qp import CondensedEco, condense_eco, plan_torque_max_nm
-from ._eco_settings import CoastRule, CoastState, EcoSettings, FeedbackState, SpeedFeedback
+from ._eco_settings import CoastRule, CoastState, EcoSettings, FeedbackState, FollowSettings, SpeedFeedback
 from ._formulations import FORMULATION_NAMES, make_formulation
 from ._fuel_hull import (
     CoastGeometry,

@@ -327,8 +327,10 @@ class _EcoLaw:
 
     def _lead_terms(self, obs: Any, grade_preview: np.ndarray) -> tuple[Any, np.ndarray] | None:
         """The band and the gap rows' lower sides of this update behind the lead, None without one."""
-        gap = getattr(obs, "gap_m", None)
-        if self.spacing is None or gap is None:
+        if self.spacing is None:
+            return None
+        gap = obs.gap_m
+        if gap is None:  # the lane ahead is empty: a lead that appears later starts a new track
             self._track.clear()
             return None
         v_lead, a_lead = float(obs.lead_speed_mps), float(obs.lead_accel_mps2 or 0.0)
@@ -353,7 +355,7 @@ class _EcoLaw:
                                 band=band, gap_lower=gap_lower)
         if gap_lower is not None:
             cond = self.solver.condensed
-            rows = cond.row_values(sol.x)[-cond.n_gap_rows:]
+            rows = cond.gap_row_values(sol.x)
             vh = max(v, 1.0)
             slack_s = float(np.min(rows - gap_lower)) * cond.model.ds_m / (vh * vh)
             self._limited = slack_s < self.settings.following.limited_slack_s

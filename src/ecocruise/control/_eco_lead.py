@@ -45,44 +45,11 @@ lead even when it is still far: the end of the plan would reach it.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import numpy as np
 
-__all__ = ["FollowSettings", "LeadTrack", "lead_travel_time_s", "gap_row_lower"]
+from ._eco_settings import FollowSettings
 
-
-@dataclass(frozen=True)
-class FollowSettings:
-    """How the eco MPC follows a lead (module notes).
-
-    Parameters
-    ----------
-    accel_window_s : the lead keeps its measured acceleration this long in the prediction [s], >= 0
-        (0: constant speed)
-    min_speed_mps : the predicted lead never slows below this [m/s], > 0
-    recovery_s : time over which a gap below ``t_gap`` is required to recover [s], > 0
-    gap_soft_linear : exact penalty of a gap row [s per s of shortfall]
-    gap_soft_quadratic : its quadratic penalty [s per s^2], > 0
-    limited_slack_s : a plan whose arrival at some stage is within this of the required time is held back by
-        the lead [s]
-    """
-
-    accel_window_s: float = 2.0
-    min_speed_mps: float = 1.0
-    recovery_s: float = 10.0
-    gap_soft_linear: float = 100.0
-    gap_soft_quadratic: float = 1000.0
-    limited_slack_s: float = 0.3
-
-    def __post_init__(self) -> None:
-        for name in ("accel_window_s", "min_speed_mps", "recovery_s", "gap_soft_linear", "gap_soft_quadratic",
-                     "limited_slack_s"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0 or (
-                    value == 0 and name not in ("accel_window_s", "gap_soft_linear")):
-                raise ValueError(f"FollowSettings.{name} must be a finite number > 0, got {value!r}")
+__all__ = ["LeadTrack", "lead_travel_time_s", "gap_row_lower"]
 
 
 def lead_travel_time_s(distance_m: np.ndarray, v_lead_mps: float, a_lead_mps2: float, window_s: float,

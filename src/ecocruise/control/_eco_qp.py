@@ -165,10 +165,19 @@ class CondensedEco(LinearizedAt):
         np.multiply.outer(self._epi_slopes, x[:n], out=epi)
         np.subtract(x[n:], epi, out=epi)
         if self.n_gap_rows:
-            # The gap rows -sum_{i<=k} S[i] u (k = 2..N) are the running sums of the band rows, negated.
-            np.cumsum(band[:n - 1], out=out[end:])
-            np.negative(out[end:], out=out[end:])
+            self._gap_rows(band, out[end:])
         return out
+
+    def _gap_rows(self, band: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """The gap rows ``-sum_{i<=k} S[i] u`` (k = 2..N) into ``out`` (G,): the running sums of the band rows
+        ``band = S[1:] u``, negated."""
+        np.cumsum(band[:self.horizon - 1], out=out)
+        return np.negative(out, out=out)
+
+    def gap_row_values(self, x: np.ndarray) -> np.ndarray:
+        """The lead-gap rows of ``A x`` (G,) alone: what :meth:`row_values` gives in its last G entries, without
+        the band's and the epigraph's."""
+        return self._gap_rows(self._speed_matrix[1:] @ x[:self.horizon], np.empty(self.n_gap_rows))
 
     def hessian_product(self, x: np.ndarray) -> np.ndarray:
         """``H x`` (2N,) from H's blocks (the u block and the z diagonal ``2 rho_z``), as :meth:`row_values`."""

@@ -8,10 +8,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model import DriveMode
-from ._eco_lead import FollowSettings
 from ._qp import _frozen_record
 
-__all__ = ["CoastRule", "CoastState", "SpeedFeedback", "FeedbackState", "EcoSettings"]
+__all__ = ["CoastRule", "CoastState", "SpeedFeedback", "FeedbackState", "FollowSettings", "EcoSettings"]
 
 # ---------------------------------------------------------------------------------------------------
 # Settings: the QP's weights, the coast rule and the speed-holding feedback
@@ -238,6 +237,34 @@ class FeedbackState:
     time_s: float = 0.0
     integral: float = 0.0
     trim: float = 0.0
+
+
+@dataclass(frozen=True)
+class FollowSettings:
+    """How the eco MPC follows a lead (:mod:`ecocruise.control._eco_lead`).
+
+    Parameters
+    ----------
+    accel_window_s : the lead keeps its measured acceleration this long in the prediction [s], >= 0
+        (0: constant speed)
+    min_speed_mps : the predicted lead never slows below this [m/s], > 0
+    recovery_s : time over which a gap below ``t_gap`` is required to recover [s], > 0
+    gap_soft_linear : exact penalty of a gap row [s per s of shortfall]
+    gap_soft_quadratic : its quadratic penalty [s per s^2], > 0
+    limited_slack_s : a plan whose arrival at some stage is within this of the required time is held back by
+        the lead [s]
+    """
+
+    accel_window_s: float = 2.0
+    min_speed_mps: float = 1.0
+    recovery_s: float = 10.0
+    gap_soft_linear: float = 100.0
+    gap_soft_quadratic: float = 1000.0
+    limited_slack_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ("min_speed_mps", "recovery_s", "gap_soft_quadratic", "limited_slack_s"))
+        _check_positive(self, ("accel_window_s", "gap_soft_linear"), allow_zero=True)
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,6 @@ class LimitMetrics:
     filter_active_s: float
 
 
-
 def accumulate(acc: dict[str, float], log, torque_nm: float) -> None:  # noqa: ANN001
     """Add one plant advance to the segment's time-weighted sums."""
     dt = log.t_end_s - log.t_start_s
@@ -63,10 +62,9 @@ class PlantGuard:
         self.min_gap = self.min_tgap = self.min_margin = math.inf
         self.close_m = self.close_s = self.follow_m = self.active_s = self.max_decel = self.max_ego_decel = 0.0
         self.violations = 0
-        self.limit_excess = -math.inf
+        self.limit_excess = -math.inf  # stays -inf while no piece has met a finite cap
         self.limit_violations = 0
         self.limit_active_s = 0.0
-        self.limit_checked = 0
 
     def advance(self, torque_nm: float, distance_m: float, mode: int, acc: dict[str, float] | None,
                 evaluated: bool, seen: tuple[float, float, float] | None) -> object:
@@ -128,11 +126,10 @@ class PlantGuard:
         if math.isfinite(cap):
             self.limit_excess = max(self.limit_excess, v - cap)
             self.limit_violations += int(v > cap + self.limits.allowance_mps)
-            self.limit_checked += 1
 
     def limit_metrics(self) -> LimitMetrics:
         return LimitMetrics(allowance_mps=self.limits.allowance_mps,
-                            max_excess_mps=self.limit_excess if self.limit_checked else math.nan,
+                            max_excess_mps=self.limit_excess if math.isfinite(self.limit_excess) else math.nan,
                             violations=self.limit_violations, filter_active_s=self.limit_active_s)
 
     def _record(self, v: float, gap: float, vl: float, piece: float, active: bool, cap_a: float) -> None:

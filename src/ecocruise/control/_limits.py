@@ -87,7 +87,7 @@ class SpeedCeiling:
     def __init__(self, cap_mps: ArrayLike, ds_m: float, decel_mps2: float, offset_mps: float = 0.0,
                  top_mps: float = math.inf) -> None:
         cap = np.asarray(cap_mps, dtype=float) + offset_mps
-        self.ds_m, self.decel_mps2, self.top_mps = float(ds_m), float(decel_mps2), float(top_mps)
+        self.ds_m, self.decel_mps2 = float(ds_m), float(decel_mps2)
         self.cap_sq = np.minimum(cap, top_mps) ** 2
         n = cap.size
         starts = np.arange(n) * self.ds_m
@@ -96,27 +96,22 @@ class SpeedCeiling:
         ahead = np.minimum.accumulate(term[::-1])[::-1]
         self._ahead = np.append(ahead[1:], np.inf)
         grid = np.arange(n + 1) * self.ds_m
+        starts_v = self.at(grid[:-1])
         mid = self.at(grid[:-1] + 0.5 * self.ds_m)
-        ends = self.at(grid)
+        # The speed at each segment's end, within that segment (a lower cap after it starts at its start).
+        ends_v = self._speed(np.arange(n), grid[1:])
         # Simpson on each segment: the time the profile takes from the start to each grid point [s].
-        seg_t = self.ds_m / 6.0 * (1.0 / ends[:-1] + 4.0 / mid + 1.0 / np.maximum(self._left_limit(grid[1:]), 1e-9))
+        seg_t = self.ds_m / 6.0 * (1.0 / starts_v + 4.0 / mid + 1.0 / np.maximum(ends_v, 1e-9))
         self._time_grid = np.concatenate([[0.0], np.cumsum(seg_t)])
-        self.grid_mps = ends
 
-    def _index(self, s: np.ndarray) -> np.ndarray:
-        return np.clip(np.floor(s / self.ds_m + 1e-9).astype(int), 0, self.cap_sq.size - 1)
+    def _speed(self, i: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """The profile's speed [m/s] at positions ``s`` [m] taken within segments ``i``."""
+        return np.sqrt(np.maximum(np.minimum(self.cap_sq[i], self._ahead[i] - 2.0 * self.decel_mps2 * s), 0.0))
 
     def at(self, position_m: ArrayLike) -> np.ndarray:
         """The profile's speed [m/s] at ``position_m`` [m] (the last segment's past the end)."""
         s = np.asarray(position_m, dtype=float)
-        i = self._index(s)
-        v_sq = np.minimum(self.cap_sq[i], self._ahead[i] - 2.0 * self.decel_mps2 * s)
-        return np.sqrt(np.maximum(v_sq, 0.0))
-
-    def _left_limit(self, s: np.ndarray) -> np.ndarray:
-        """The speed just before ``s`` (the end of the segment that ends there)."""
-        i = np.clip(np.ceil(s / self.ds_m - 1e-9).astype(int) - 1, 0, self.cap_sq.size - 1)
-        return np.sqrt(np.maximum(np.minimum(self.cap_sq[i], self._ahead[i] - 2.0 * self.decel_mps2 * s), 0.0))
+        return self._speed(np.clip(np.floor(s / self.ds_m + 1e-9).astype(int), 0, self.cap_sq.size - 1), s)
 
     def time_to_s(self, position_m: float) -> float:
         """The time the profile takes from the start to ``position_m`` [m] [s]."""
@@ -129,12 +124,16 @@ class SpeedCeiling:
         return float(self._time_grid[k] + rest / 6.0 * (1.0 / v_a + 4.0 / v_m + 1.0 / v_b))
 
 
+def _profile(road: Road, policy: SpeedLimitPolicy, decel_mps2: float, offset_mps: float,
+             top_mps: float = math.inf) -> SpeedCeiling | None:
+    """A :class:`SpeedCeiling` under ``road``'s caps at the policy's lateral acceleration; None without caps."""
+    cap = road.speed_cap_mps(policy.lateral_accel_mps2)
+    return None if cap is None else SpeedCeiling(cap, road.ds_m, decel_mps2, offset_mps, top_mps)
+
+
 def set_speed_profile(road: Road, v_ref_mps: float, policy: SpeedLimitPolicy) -> SpeedCeiling | None:
     """The set speed ``min(Vref, v(s))`` under ``road``'s caps (module notes); None for a road without caps."""
-    cap = road.speed_cap_mps(policy.lateral_accel_mps2)
-    if cap is None:
-        return None
-    return SpeedCeiling(cap, road.ds_m, policy.set_decel_mps2, 0.0, float(v_ref_mps))
+    return _profile(road, policy, policy.set_decel_mps2, 0.0, float(v_ref_mps))
 
 
 def band_top_profile(road: Road, policy: SpeedLimitPolicy) -> SpeedCeiling | None:
@@ -142,19 +141,13 @@ def band_top_profile(road: Road, policy: SpeedLimitPolicy) -> SpeedCeiling | Non
     2 filter_margin`` (a margin below the plant's ceiling, so that a controller that aims there does not ride on
     it) and the set speed's deceleration (module notes): the MPCs' band top and the PI's brake speed; None for a
     road without caps."""
-    cap = road.speed_cap_mps(policy.lateral_accel_mps2)
-    if cap is None:
-        return None
-    return SpeedCeiling(cap, road.ds_m, policy.set_decel_mps2, policy.allowance_mps - 2.0 * policy.filter_margin_mps)
+    return _profile(road, policy, policy.set_decel_mps2, policy.allowance_mps - 2.0 * policy.filter_margin_mps)
 
 
 def plant_ceiling(road: Road, policy: SpeedLimitPolicy, params: VehicleParams) -> SpeedCeiling | None:
     """The ceiling the plant's filter keeps (module notes); None for a road without caps."""
-    cap = road.speed_cap_mps(policy.lateral_accel_mps2)
-    if cap is None:
-        return None
-    return SpeedCeiling(cap, road.ds_m, policy.filter_decel_fraction * ego_brake_limit_mps2(params),
-                        policy.allowance_mps - policy.filter_margin_mps)
+    return _profile(road, policy, policy.filter_decel_fraction * ego_brake_limit_mps2(params),
+                    policy.allowance_mps - policy.filter_margin_mps)
 
 
 @dataclass(frozen=True)
