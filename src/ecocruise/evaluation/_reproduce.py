@@ -577,12 +577,18 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, scheduler: s
             # Move the complete run in: each file by an atomic rename, all at once at the very end.
             for name in OUTPUT_FILES.values():
                 os.replace(stage / name, out / name)
-            for name in TRAFFIC_FILES.values():
-                if (stage / name).exists():
-                    os.replace(stage / name, out / name)
-                elif (out / name).exists():
-                    os.remove(out / name)  # an earlier run's traffic files do not belong to this one
+            _move_traffic_files(stage, out)
             shutil.rmtree(stage, ignore_errors=True)
+
+
+def _move_traffic_files(stage: Path, out: Path) -> None:
+    """Move a run's traffic files (:data:`TRAFFIC_FILES`) from ``stage`` into ``out``; where the run has none, an
+    earlier run's in ``out`` go, as they do not belong to this one."""
+    for name in TRAFFIC_FILES.values():
+        if (stage / name).exists():
+            os.replace(stage / name, out / name)
+        elif (out / name).exists():
+            os.remove(out / name)
 
 
 def _summary_rows(result: ReproduceResult) -> list[dict[str, object]]:
@@ -722,11 +728,10 @@ def reproduce_vehicles(out_dir: str | os.PathLike[str], vehicles, config: Reprod
                                       f"{VEHICLES_DIRNAME}/{k}/{OUTPUT_FILES['report_html']}")
                                   for i, k in enumerate(results)})
     # Move in: the first vehicle's files and the comparison by atomic renames, the other vehicles' folder whole.
-    for name in (*OUTPUT_FILES.values(), *TRAFFIC_FILES.values(), *COMPARISON_FILES.values()):
+    for name in (*OUTPUT_FILES.values(), *COMPARISON_FILES.values()):
         if (stage / name).exists():
             os.replace(stage / name, out / name)
-        elif name in TRAFFIC_FILES.values() and (out / name).exists():
-            os.remove(out / name)  # an earlier run's traffic files do not belong to this one
+    _move_traffic_files(stage, out)
     if (stage / VEHICLES_DIRNAME).exists():
         old = out / VEHICLES_DIRNAME
         if old.exists():

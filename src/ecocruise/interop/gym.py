@@ -121,6 +121,7 @@ from gymnasium import spaces
 
 from ..control import (
     Controller,
+    LeadTracker,
     MPCConfig,
     Observation,
     PlantGuard,
@@ -131,7 +132,6 @@ from ..control import (
     ke_corrected_fuel_kg,
     plant_ceiling,
 )
-from ..control._safety import LeadTracker
 from ..model import (
     DriveMode,
     LeadScenario,
@@ -160,6 +160,8 @@ LEAD_OBSERVATION_NAMES = ("gap_m", "lead_relative_speed_mps")
 GAP_MAX_M = 500.0
 #: Bound of the relative-speed entry [m/s].
 REL_SPEED_MAX_MPS = 50.0
+#: ``_observation``'s default: look the lead up (the caller has not).
+_LOOK = object()
 #: How the reward books the kinetic-energy correction (see :class:`RewardConfig`).
 KE_CORRECTION_MODES = ("step", "terminal", "none")
 #: Template of the ``"synthetic"`` road entry: a 20 km hilly road, seed redrawn at every reset.
@@ -501,7 +503,9 @@ class EcoCruiseEnv(gymnasium.Env):
                            gap_m=None if seen is None else seen[0], lead_speed_mps=None if seen is None else seen[1],
                            lead_accel_mps2=None if seen is None else seen[2])
 
-    def _observation(self) -> np.ndarray:
+    def _observation(self, seen: object = _LOOK) -> np.ndarray:
+        """The observation of the present state; ``seen``: the lead as the radar sees it now, if the caller has
+        it already (default: looked up)."""
         st = self.plant.state
         v_avg = st.position_m / st.time_s if st.time_s > 0 else self._v_start
         grade = self.road.grade
@@ -511,7 +515,7 @@ class EcoCruiseEnv(gymnasium.Env):
             window = np.concatenate([window, np.full(self.n_preview - window.size, grade[-1])])
         head = [st.v_mps, v_avg, self.v_ref_mps, float(st.gear)]
         if self.lead is not None:
-            seen = self._seen()
+            seen = self._seen() if seen is _LOOK else seen
             head += [GAP_MAX_M, 0.0] if seen is None else [seen[0], seen[1] - st.v_mps]
         obs = np.concatenate([head, window]).astype(np.float64)
         return np.clip(obs, self._obs_low, self._obs_high)
@@ -705,6 +709,7 @@ class EcoCruiseEnv(gymnasium.Env):
         c_stall = cfg.stall_penalty_kg if stalled else 0.0
         c_gap = 0.0
         lead_info: dict[str, float | None] = {}
+        seen: object = _LOOK
         if self._tracker is not None:
             seen = self._seen()
             lead_info = {"gap_m": None, "lead_speed_mps": None, "time_gap_s": None}  # the lane ahead is empty
@@ -728,7 +733,7 @@ class EcoCruiseEnv(gymnasium.Env):
                         avg_speed_mps=self._distance_m() / st1.time_s if st1.time_s > 0 else float("nan"))
             if self._tracker is not None:
                 info["following"] = dataclasses.asdict(self._guard.metrics(self._tracker.scenario.name))
-        return self._observation(), float(reward), bool(stalled), bool(last and not stalled), info
+        return self._observation(seen), float(reward), bool(stalled), bool(last and not stalled), info
 
 
 # ---------------------------------------------------------------------------------------------------

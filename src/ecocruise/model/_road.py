@@ -129,7 +129,7 @@ class Road:
             arr = np.array(values, dtype=float).ravel()
             if arr.size != g.size:
                 raise ValueError(f"road {self.name!r}: {name} has {arr.size} values for {g.size} segments")
-            bad = np.flatnonzero(~(arr >= low) | np.isnan(arr) | (np.isinf(arr) & (name == "curvature_per_m")))
+            bad = np.flatnonzero(~(arr >= low) | (np.isinf(arr) & (name == "curvature_per_m")))  # NaN fails >=
             if bad.size:
                 k = int(bad[0])
                 raise ValueError(f"road {self.name!r}: {what} of {arr[k]:g} at {k * self.ds_m:.0f} m "
